@@ -1,0 +1,186 @@
+"""Via-points: where (and how) an adapted trajectory must pass.
+
+A via-point set has `M` times and, per time, any of: a value `y (D,)`, a direction of travel, a
+full velocity. NaN marks what is free: a NaN coordinate of ``y`` leaves that coordinate free, a
+NaN row of ``direction``/``velocity`` sets no derivative constraint. Sets of different sizes are
+batched by padding with all-NaN rows (the padding constrains nothing).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from torchpwlfd._validation import as_float_tensor
+
+
+@dataclass(frozen=True, eq=False)
+class ViaPoints:
+    """`B` sets of `M` via-points for a `D`-dimensional primitive.
+
+    Args:
+        t: `(M,)` times shared by every set, or `(*B, M)` one row of times per set (seconds).
+        y: `(*B, M, D)` values; NaN = that coordinate is free at that via-point.
+        direction: `(*B, M, D)` prescribed direction of travel (any non-zero length; normalised).
+            The velocity there becomes ``speed * direction / |direction|`` and the acceleration
+            zero, so the path runs straight along it for a while. NaN rows: no constraint.
+        velocity: `(*B, M, D)` prescribed velocity (units of ``y`` per second), acceleration left
+            free unless ``zero_acceleration=True``. NaN rows: no constraint. A via-point may not
+            carry both a direction and a velocity.
+        speed: speed along ``direction``: a float or `(*B, M)`; ``None`` lets the primitive choose
+            a multiple (``speed_factor``, default 2) of its mean speed over the demonstration.
+        noise: observation noise variance of the values, a float or `(*B, M, D)` (0 = exact).
+        zero_acceleration: constrain the acceleration to zero at via-points with a derivative
+            constraint; default True for ``direction``, False for ``velocity``.
+
+    Raises:
+        ValueError: Inf anywhere, NaN times, shapes that do not agree, zero directions, negative
+            noise, a via-point with both direction and velocity, or nothing given at all.
+    """
+
+    t: torch.Tensor
+    y: torch.Tensor | None = None
+    direction: torch.Tensor | None = None
+    velocity: torch.Tensor | None = None
+    speed: torch.Tensor | None = None
+    noise: torch.Tensor | None = None
+    zero_acceleration: bool | None = None
+
+    def __init__(
+        self,
+        t: Any,
+        y: Any = None,
+        direction: Any = None,
+        velocity: Any = None,
+        speed: Any = None,
+        noise: Any = None,
+        zero_acceleration: bool | None = None,
+    ):
+        if y is None and direction is None and velocity is None:
+            raise ValueError("ViaPoints needs at least one of y, direction or velocity")
+        first = next(v for v in (y, direction, velocity) if v is not None)
+        ref = as_float_tensor(first, "y" if y is not None else ("direction" if direction is not None else "velocity"), allow_nan=True)
+        kw = dict(dtype=ref.dtype, device=ref.device)
+
+        fields: dict[str, torch.Tensor | None] = {}
+        shape = None
+        for name, value in (("y", y), ("direction", direction), ("velocity", velocity)):
+            if value is None:
+                fields[name] = None
+                continue
+            tensor = as_float_tensor(value, name, allow_nan=True, **kw)
+            if tensor.dim() < 2:
+                raise ValueError(f"{name} must have shape (*B, M, D), got {tuple(tensor.shape)}")
+            if shape is None:
+                shape = tensor.shape
+            elif tensor.shape != shape:
+                raise ValueError(
+                    f"{name} has shape {tuple(tensor.shape)} but the other via-point fields have {tuple(shape)}"
+                )
+            fields[name] = tensor.detach().clone()
+        assert shape is not None
+        batch_shape, m, d = shape[:-2], shape[-2], shape[-1]
+        if d == 0:
+            raise ValueError("via-points must have at least one output dimension (D >= 1)")
+
+        t = as_float_tensor(t, "t", **kw)
+        if t.dim() == 0:
+            t = t.reshape(1)
+        if t.shape[-1] != m:
+            raise ValueError(f"t has {t.shape[-1]} via-point times but y/direction/velocity have M = {m}")
+        if t.dim() > 1:
+            try:
+                torch.broadcast_shapes(t.shape[:-1], batch_shape)
+            except RuntimeError:
+                raise ValueError(
+                    f"t with shape {tuple(t.shape)} does not broadcast against the via-point batch {tuple(batch_shape)}"
+                ) from None
+            if t.shape[:-1] != batch_shape:
+                t = t.expand(*batch_shape, m)
+        t = t.detach().clone()
+
+        for name in ("direction", "velocity"):
+            value = fields[name]
+            if value is None:
+                continue
+            partial = torch.isnan(value).any(-1) & ~torch.isnan(value).all(-1)
+            if partial.any():
+                raise ValueError(f"{name} rows must be all finite or all NaN; got a partly NaN row")
+        if fields["direction"] is not None:
+            norm = fields["direction"].norm(dim=-1)
+            zero = (norm <= torch.finfo(norm.dtype).eps) & ~torch.isnan(norm)
+            if zero.any():
+                raise ValueError("direction has a zero-length row; give a non-zero direction or NaN for none")
+        if fields["direction"] is not None and fields["velocity"] is not None:
+            both = ~torch.isnan(fields["direction"][..., 0]) & ~torch.isnan(fields["velocity"][..., 0])
+            if both.any():
+                raise ValueError("a via-point may carry a direction or a velocity, not both")
+
+        if speed is not None:
+            speed = as_float_tensor(speed, "speed", **kw)
+            if (speed <= 0).any():
+                raise ValueError("speed must be positive")
+            try:
+                speed = torch.broadcast_to(speed, (*batch_shape, m)).clone()
+            except RuntimeError:
+                raise ValueError(f"speed must broadcast to (*B, M) = {(*batch_shape, m)}, got {tuple(speed.shape)}") from None
+            if fields["direction"] is None:
+                raise ValueError("speed is given but no direction is")
+        if noise is not None:
+            noise = as_float_tensor(noise, "noise", **kw)
+            if (noise < 0).any():
+                raise ValueError("noise must be non-negative (a variance)")
+            try:
+                noise = torch.broadcast_to(noise, shape).clone()
+            except RuntimeError:
+                raise ValueError(f"noise must broadcast to (*B, M, D) = {tuple(shape)}, got {tuple(noise.shape)}") from None
+
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "y", fields["y"])
+        object.__setattr__(self, "direction", fields["direction"])
+        object.__setattr__(self, "velocity", fields["velocity"])
+        object.__setattr__(self, "speed", speed)
+        object.__setattr__(self, "noise", noise)
+        object.__setattr__(self, "zero_acceleration", zero_acceleration)
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return self._field.shape[:-2]
+
+    @property
+    def n_points(self) -> int:
+        return int(self._field.shape[-2])
+
+    @property
+    def dim(self) -> int:
+        return int(self._field.shape[-1])
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self._field.dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self._field.device
+
+    @property
+    def _field(self) -> torch.Tensor:
+        return next(v for v in (self.y, self.direction, self.velocity) if v is not None)
+
+    def to(self, *args: Any, **kwargs: Any) -> "ViaPoints":
+        def move(x):
+            return None if x is None else x.to(*args, **kwargs)
+
+        return ViaPoints(
+            move(self.t), move(self.y), move(self.direction), move(self.velocity),
+            move(self.speed), move(self.noise), self.zero_acceleration,
+        )
+
+    def __repr__(self) -> str:
+        parts = [f"B={tuple(self.batch_shape)}", f"M={self.n_points}", f"D={self.dim}"]
+        for name in ("y", "direction", "velocity"):
+            if getattr(self, name) is not None:
+                parts.append(name)
+        return "ViaPoints(" + ", ".join(parts) + ")"
