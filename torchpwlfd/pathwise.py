@@ -1,0 +1,586 @@
+"""Zero-shot adaptation by pathwise (Matheron) conditioning.
+
+For each output dimension, a prior trajectory ``h_prior`` (the learned posterior mean, or a sample
+path of the learned GP) is corrected so that it meets new via-point observations ``y_o`` at
+``t_o``:
+
+    h_post(t) = h_prior(t) + k_c(t, t_o) [k_c(t_o, t_o) + Sigma_obs]^-1 (y_o - h_prior(t_o))
+
+- Observations may be values, velocities or accelerations (derivative orders 0, 1, 2); the
+  cross-covariances are the kernel's derivatives ``d^a_t d^b_t' k_c``. A direction of travel is a
+  velocity ``speed * direction`` plus a zero acceleration, so the path runs straight there.
+- ``h_prior(t_o)`` (and its derivatives) are evaluated at the exact observation times.
+- ``k_c`` is the learned kernel (``"learned"``, the paper's choice), the learned GP's posterior
+  kernel (``"posterior"``: with a posterior sample as prior this is Matheron's rule, the corrected
+  paths are distributed exactly as the GP posterior given the demonstrations plus the new
+  via-points, and the corrected mean equals the re-fitted GP's mean), or a GPyTorch kernel.
+- NaN in a via value (or an all-NaN direction/velocity row) makes that observation inactive: its
+  row and column of the Gram matrix become the identity and its residual zero, so batches with
+  different patterns share one batched solve without a Python loop.
+- Sample paths: random-feature prior paths plus the exact pathwise update on the demonstrations
+  (Wilson et al., 2020, "Efficiently sampling functions from Gaussian process posteriors"). Why
+  not exact joint samples on a grid: the adapted module is evaluated on *any* grid and needs the
+  paths' derivatives at the via times, so each path must be a function; with per-path features the
+  paths' mean and covariance are exact, only their Gaussianity is approximate (many features).
+
+Everything is batched: via-point sets `*B`, sample paths `S`, dimensions `D`. Cost: one
+`(M' x M')` Cholesky per set and dimension and one `(T x M')` product, `M'` the number of scalar
+observations per dimension.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from torchpwlfd._validation import as_float_tensor
+from torchpwlfd.viapoints import ViaPoints
+
+__all__ = ["pathwise_update", "AdaptedPrimitive", "Adapter", "Observations", "PosteriorKernel"]
+
+# Observations of the same order on the same dimension closer than this fraction of the kernel's
+# lengthscale are merged when they agree and rejected when they do not.
+_RESOLUTION = 1e-6
+
+
+def pathwise_update(
+    prior: torch.Tensor,
+    prior_at_observations: torch.Tensor,
+    observations: torch.Tensor,
+    cross_covariance: torch.Tensor,
+    gram: torch.Tensor,
+    noise: torch.Tensor | None = None,
+    jitter: float = 1e-10,
+) -> torch.Tensor:
+    """The Matheron update, as a tensor function.
+
+    ``h_post = h_prior + K_to (K_oo + Sigma)^-1 (y_o - h_prior(t_o))``
+
+    Args:
+        prior: `(*batch, T)` prior values on the grid.
+        prior_at_observations: `(*batch, M)` prior at the observation points.
+        observations: `(*batch, M)` observed values ``y_o``.
+        cross_covariance: `(*batch, T, M)` ``k_c(t, t_o)``.
+        gram: `(*batch, M, M)` ``k_c(t_o, t_o)``.
+        noise: `(*batch, M)` observation noise variances (default 0).
+        jitter: added to the diagonal relative to its mean, for a stable Cholesky.
+
+    Returns:
+        `(*batch, T)` the corrected values.
+    """
+    from torchpwlfd.primitive import _cholesky
+
+    m = gram.shape[-1]
+    diag = gram.diagonal(dim1=-2, dim2=-1)
+    extra = jitter * diag.mean(-1, keepdim=True).expand_as(diag)
+    if noise is not None:
+        extra = extra + noise
+    chol = _cholesky(gram + torch.diag_embed(extra))
+    residual = (observations - prior_at_observations).unsqueeze(-1)
+    weights = torch.cholesky_solve(residual, chol)
+    assert weights.shape[-2] == m
+    return prior + (cross_covariance @ weights).squeeze(-1)
+
+
+class PosteriorKernel:
+    """The learned GP's posterior kernel (given the demonstrations), in standardised units.
+
+    ``k_post(a, b) = k(a, b) - k(a, X) (K_XX + R)^-1 k(X, b)``, derivatives included.
+    """
+
+    def __init__(self, model):
+        self.model = model
+        self.max_order = model.kernel_.max_order
+
+    def __call__(self, t1, t2, order1=0, order2=0):
+        m = self.model
+        k = m.kernel_
+        a = k(t1, m.train_t, order1, 0)  # (*, D, n1, N)
+        b = k(m.train_t, t2, 0, order2)  # (*, D, N, n2)
+        chol = m.chol
+        while chol.dim() < b.dim():
+            chol = chol.unsqueeze(0)
+        z = torch.cholesky_solve(b, chol.expand(*b.shape[:-2], *chol.shape[-2:]))
+        return k(t1, t2, order1, order2) - a @ z
+
+    def diag(self, t, order=0):
+        m = self.model
+        kxt = m.kernel_(m.train_t, t, 0, order)
+        v = torch.linalg.solve_triangular(m.chol, kxt, upper=False)
+        return m.kernel_.diag(t, order) - v.pow(2).sum(-2)
+
+
+class GPyTorchCorrectionKernel:
+    """A user's GPyTorch kernel used as correction kernel ``k_c``.
+
+    It is evaluated on raw times (seconds) and read in data units (divided by each dimension's
+    output scale squared to match the standardised residuals). Derivative cross-covariances come
+    from autograd, element by element (each output depends on its own pair of inputs only).
+    """
+
+    max_order = 2
+
+    def __init__(self, kernel, model):
+        self.kernel = kernel.to(dtype=model.train_t.dtype, device=model.train_t.device)
+        self.model = model
+
+    def _pairs(self, t1, t2, o1, o2):
+        d = self.model.n_dims
+        t1, t2 = torch.broadcast_tensors(t1.unsqueeze(-1), t2.unsqueeze(-2))
+        batch = t1.shape[:-2]
+        a = t1.reshape(*batch, 1, -1).expand(*batch, d, -1).clone().requires_grad_(True)
+        b = t2.reshape(*batch, 1, -1).expand(*batch, d, -1).clone().requires_grad_(True)
+        with torch.enable_grad():
+            k = self.kernel(a.unsqueeze(-1), b.unsqueeze(-1), diag=True)
+            k = k.expand(*batch, d, a.shape[-1])
+            for _ in range(o1):
+                (k,) = torch.autograd.grad(k.sum(), a, create_graph=True)
+            for _ in range(o2):
+                (k,) = torch.autograd.grad(k.sum(), b, create_graph=True)
+        return k.detach().reshape(*batch, d, t1.shape[-2], t1.shape[-1])
+
+    def __call__(self, t1, t2, order1=0, order2=0):
+        o1 = torch.as_tensor(order1).expand(t1.shape) if not isinstance(order1, int) else None
+        o2 = torch.as_tensor(order2).expand(t2.shape) if not isinstance(order2, int) else None
+        pairs = {(a, b) for a in (range(3) if o1 is not None else [order1]) for b in (range(3) if o2 is not None else [order2])}
+        out = None
+        for a, b in pairs:
+            sel = torch.ones((), dtype=torch.bool, device=t1.device)
+            if o1 is not None:
+                sel = sel & (o1 == a).unsqueeze(-2).unsqueeze(-1)
+                if not bool((o1 == a).any()):
+                    continue
+            if o2 is not None:
+                sel = sel & (o2 == b).unsqueeze(-2).unsqueeze(-2)
+                if not bool((o2 == b).any()):
+                    continue
+            k = self._pairs(t1, t2, a, b)
+            out = torch.where(sel, k, torch.zeros_like(k)) if out is None else torch.where(sel, k, out)
+        return out / self.model.y_scale.pow(2)[:, None, None]
+
+    def diag(self, t, order=0):
+        k = self(t.unsqueeze(-1), t.unsqueeze(-1), order, order)
+        return k.squeeze(-1).squeeze(-1) if k.shape[-1] == 1 else k[..., 0, 0]
+
+
+def _correction_kernel(model, kernel: Any):
+    if isinstance(kernel, str):
+        if kernel == "learned":
+            return model.kernel_
+        if kernel == "posterior":
+            return PosteriorKernel(model)
+        raise ValueError(f"kernel must be 'learned', 'posterior' or a GPyTorch kernel, got {kernel!r}")
+    import gpytorch
+
+    if isinstance(kernel, gpytorch.kernels.Kernel):
+        return GPyTorchCorrectionKernel(kernel, model)
+    raise TypeError(f"kernel must be 'learned', 'posterior' or a gpytorch.kernels.Kernel, got {type(kernel).__name__}")
+
+
+@dataclass
+class Observations:
+    """Scalar observations per dimension built from :class:`ViaPoints`, in standardised units.
+
+    Attributes:
+        times: `(*Bt, K)` observation times (``Bt`` empty when all sets share their times).
+        orders: `(K,)` derivative order of each observation (0 value, 1 velocity, 2 acceleration).
+        targets: `(*B, D, K)` target values (0 where inactive).
+        active: `(*B, D, K)` which observations constrain the path.
+        noise: `(*B, D, K)` observation noise variances.
+        via_index: `(K,)` the via-point each observation comes from.
+        residual_override: `(*B, D, K)` or None: residuals given directly (orientation).
+    """
+
+    times: torch.Tensor
+    orders: torch.Tensor
+    targets: torch.Tensor
+    active: torch.Tensor
+    noise: torch.Tensor
+    via_index: torch.Tensor
+
+    @property
+    def n_orders(self) -> list[int]:
+        return sorted(set(int(o) for o in self.orders.unique()))
+
+
+def build_observations(model, vias: ViaPoints, *, speed_factor: float = 2.0, extrapolate: bool = False,
+                       check_resolution: bool = True) -> Observations:
+    """Turn via-points into standardised scalar observations for ``model`` (validated)."""
+    if not isinstance(vias, ViaPoints):
+        raise TypeError(f"via_points must be ViaPoints, got {type(vias).__name__}")
+    d = model.n_dims
+    if vias.dim != d:
+        raise ValueError(f"via_points have D = {vias.dim} but the primitive has D = {d}")
+    dev, dt = model.train_t.device, model.train_t.dtype
+    if vias.device != dev:
+        raise ValueError(f"via_points are on {vias.device} but the model is on {dev}; move one with .to()")
+    t = vias.t.to(dt)
+    if not extrapolate:
+        lo, hi = model.t_range_[0], model.t_range_[1]
+        outside = (t < lo) | (t > hi)
+        if bool(outside.any()):
+            bad = float(t[outside][0])
+            raise ValueError(
+                f"via_points time {bad:.6g} s lies outside the demonstrated range [{float(lo):.6g}, {float(hi):.6g}] s; "
+                "pass extrapolate=True to allow it"
+            )
+    m = vias.n_points
+    batch = vias.batch_shape
+    scale = model.y_scale
+    times, orders, targets, active, noise, index = [], [], [], [], [], []
+    arange = torch.arange(m, device=dev)
+
+    def add(order: int, value: torch.Tensor, act: torch.Tensor, var: torch.Tensor | None):
+        # value (*B, M, D) data units -> (*B, D, M) standardised
+        times.append(t)
+        orders.append(torch.full((m,), order, dtype=torch.long, device=dev))
+        v = ((value - model.y_offset if order == 0 else value) / scale).transpose(-1, -2)
+        a = act.transpose(-1, -2)
+        targets.append(torch.where(a, v, torch.zeros_like(v)))
+        active.append(a)
+        noise.append(torch.zeros_like(v) if var is None else (var / scale.pow(2)).transpose(-1, -2))
+        index.append(arange)
+
+    if vias.y is not None:
+        y = vias.y.to(dt)
+        add(0, y, ~torch.isnan(y), None if vias.noise is None else vias.noise.to(dt))
+    derivative_rows = None
+    if vias.direction is not None:
+        direction = vias.direction.to(dt)
+        rows = ~torch.isnan(direction[..., :1])
+        unit = direction / direction.norm(dim=-1, keepdim=True)
+        if vias.speed is not None:
+            speed = vias.speed.to(dt).unsqueeze(-1)
+        else:
+            speed = speed_factor * model.mean_speed_
+        velocity = unit * speed
+        act = rows.expand_as(direction)
+        if vias.velocity is not None:
+            vrows = ~torch.isnan(vias.velocity[..., :1])
+            velocity = torch.where(vrows, vias.velocity.to(dt), velocity)
+            act = act | vrows.expand_as(direction)
+        add(1, torch.nan_to_num(velocity), act, None)
+        derivative_rows = rows if vias.zero_acceleration in (None, True) else None
+        if vias.velocity is not None and vias.zero_acceleration:
+            derivative_rows = act[..., :1]
+    elif vias.velocity is not None:
+        velocity = vias.velocity.to(dt)
+        act = ~torch.isnan(velocity)
+        add(1, torch.nan_to_num(velocity), act, None)
+        if vias.zero_acceleration:
+            derivative_rows = act[..., :1]
+    if derivative_rows is not None and bool(derivative_rows.any()):
+        if model.kernel_.max_order < 2:
+            raise ValueError(
+                f"a direction constraint fixes the acceleration, which kernel {model.kernel_.spec!r} cannot; "
+                "fit with kernel='rbf' or 'matern52', or pass velocity= with zero_acceleration=False"
+            )
+        zeros = torch.zeros((*batch, m, d), dtype=dt, device=dev)
+        add(2, zeros, derivative_rows.expand(*batch, m, d), None)
+
+    obs = Observations(
+        times=torch.cat(times, dim=-1),
+        orders=torch.cat(orders),
+        targets=torch.cat(targets, dim=-1),
+        active=torch.cat(active, dim=-1),
+        noise=torch.cat(noise, dim=-1),
+        via_index=torch.cat(index),
+    )
+    if int(obs.orders.max()) > 0 and model.kernel_.max_order < int(obs.orders.max()):
+        raise ValueError(model.kernel_._order_message(2 * int(obs.orders.max())))
+    if check_resolution and m > 1:
+        _merge_close(obs, model.kernel_.lengthscale)
+    return obs
+
+
+def _merge_close(obs: Observations, lengthscale: torch.Tensor) -> None:
+    """Merge agreeing, reject contradicting observations closer than the kernel resolves."""
+    t = obs.times
+    same_order = obs.orders[:, None] == obs.orders[None, :]
+    gap = (t.unsqueeze(-1) - t.unsqueeze(-2)).abs().unsqueeze(-3)  # (*Bt, 1, K, K)
+    close = gap < _RESOLUTION * lengthscale[:, None, None]
+    upper = torch.ones_like(same_order).triu(1) & same_order
+    exact = obs.noise <= 0
+    both = (obs.active & exact).unsqueeze(-1) & (obs.active & exact).unsqueeze(-2)
+    pairs = close & upper & both
+    if not bool(pairs.any()):
+        return
+    scale = obs.targets.abs().amax(-1, keepdim=True).clamp_min(1.0)
+    diff = (obs.targets.unsqueeze(-1) - obs.targets.unsqueeze(-2)).abs() > 1e-9 * scale.unsqueeze(-1)
+    conflict = pairs & diff
+    if bool(conflict.any()):
+        idx = torch.nonzero(conflict)[0]
+        i, j = int(idx[-2]), int(idx[-1])
+        vi, vj = int(obs.via_index[i]), int(obs.via_index[j])
+        raise ValueError(
+            f"via_points {vi} and {vj} are {float(gap.reshape(-1, *gap.shape[-2:])[0, i, j]):.3g} s apart, closer than "
+            f"the kernel resolves ({_RESOLUTION:g} x lengthscale), with different targets; merge them or give them noise"
+        )
+    # agreeing duplicates: keep the first of each pair
+    drop = pairs.any(-2)
+    obs.active = obs.active & ~drop
+    obs.targets = torch.where(obs.active, obs.targets, torch.zeros_like(obs.targets))
+
+
+def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float):
+    """``[k_c(t_o, t_o) + Sigma]^-1 residual`` with inactive observations masked out.
+
+    Returns the weights `(*, D, K)` and the masked Cholesky factor `(*, D, K, K)`.
+    """
+    from torchpwlfd.primitive import _cholesky
+
+    gram = kc(obs.times, obs.times, obs.orders, obs.orders)  # (*Bt, D, K, K)
+    act = obs.active
+    both = act.unsqueeze(-1) & act.unsqueeze(-2)
+    gram = torch.where(both, gram, torch.zeros((), dtype=gram.dtype, device=gram.device))
+    diag = gram.diagonal(dim1=-2, dim2=-1)
+    extra = torch.where(act, obs.noise + jitter * diag.abs(), torch.ones_like(diag))
+    gram = gram + torch.diag_embed(extra)
+    chol = _cholesky(gram)
+    r = torch.where(act, residual, torch.zeros_like(residual))
+    weights = torch.cholesky_solve(r.unsqueeze(-1), chol).squeeze(-1)
+    return weights, chol
+
+
+class AdaptedPrimitive(nn.Module):
+    """A primitive adapted to via-points; evaluate it on any time grid.
+
+    Built by :meth:`GPMovementPrimitive.adapt`; the fitted model is shared, never changed.
+
+    Calling ``adapted(t)`` with ``t (T,)`` returns `(*B, T, D)` for the mean prior, or
+    `(S, *B, T, D)` for ``n_samples = S`` sample paths, in the dtype of ``t``.
+    """
+
+    def __init__(self, model, via_points: ViaPoints, *, n_samples: int | None = None,
+                 generator: torch.Generator | None = None, kernel: Any = "learned", extrapolate: bool = False,
+                 speed_factor: float = 2.0, jitter: float | None = None, n_features: int = 1024,
+                 residual_fn=None):
+        super().__init__()
+        if n_samples is not None and (not isinstance(n_samples, int) or n_samples < 1):
+            raise ValueError(f"n_samples must be a positive int or None, got {n_samples!r}")
+        if speed_factor <= 0:
+            raise ValueError(f"speed_factor must be positive, got {speed_factor}")
+        object.__setattr__(self, "model", model)  # shared, not a registered child: adapt never copies it
+        self.kc = _correction_kernel(model, kernel)
+        self.kernel_name = kernel if isinstance(kernel, str) else type(kernel).__name__
+        dt = model.train_t.dtype
+        self.jitter = (1e-10 if dt == torch.float64 else 1e-6) if jitter is None else float(jitter)
+        self.via_points = via_points
+        obs = build_observations(model, via_points, speed_factor=speed_factor, extrapolate=extrapolate)
+        self.obs = obs
+        self.n_samples = n_samples
+        self.batch_shape = via_points.batch_shape
+        self.out_dtype = via_points.dtype
+        if n_samples is None:
+            self.paths = None
+            prior_obs = self._prior_mean_at(obs)
+        else:
+            self.paths = _PosteriorPaths(model, n_samples, n_features, generator)
+            prior_obs = self.paths.at_observations(obs)  # (S, *B?, D, K)
+        residual = obs.targets - prior_obs if residual_fn is None else residual_fn(obs, prior_obs)
+        self.residual = residual
+        self.weights, self._chol = _solve_weights(self.kc, obs, residual, self.jitter)
+        self._grid: torch.Tensor | None = None
+        self._cross: torch.Tensor | None = None
+
+    # prior ------------------------------------------------------------------------------
+    def _prior_mean_at(self, obs: Observations) -> torch.Tensor:
+        model = self.model
+        out = None
+        for order in obs.n_orders:
+            sel = obs.orders == order
+            value = model._mean_standardized(obs.times, order)  # (*Bt, D, K)
+            out = value if out is None else torch.where(sel, value, out)
+        return out
+
+    def _cross_covariance(self, t: torch.Tensor) -> torch.Tensor:
+        if self._grid is not None and self._grid.shape == t.shape and torch.equal(self._grid, t):
+            return self._cross
+        cross = self.kc(t, self.obs.times, 0, self.obs.orders)  # (*Bt, D, T, K)
+        self._grid, self._cross = t.clone(), cross
+        return cross
+
+    def correction(self, t: Any) -> torch.Tensor:
+        """The correction alone, standardised: `(*B, D, T)` or `(S, *B, D, T)`."""
+        ts = self.model._as_times(t, "t").to(self.model.train_t.dtype)
+        cross = self._cross_covariance(ts)
+        return (cross @ self.weights.unsqueeze(-1)).squeeze(-1)
+
+    def forward(self, t: Any) -> torch.Tensor:
+        """Adapted trajectory at times ``t (T,)``: `(*B, T, D)` or `(S, *B, T, D)`."""
+        model = self.model
+        t_in = model._as_times(t, "t")
+        ts = t_in.to(model.train_t.dtype)
+        cross = self._cross_covariance(ts)  # (*Bt, D, T, K)
+        scale, offset = model.y_scale, model.y_offset
+        if self.paths is None:
+            prior = model._mean_on_grid(ts)  # (D, T)
+        else:
+            prior = self.paths(ts, 0)  # (S, D, T)
+            prior = prior.reshape(prior.shape[0], *([1] * len(self.batch_shape)), *prior.shape[1:])
+        out = torch.einsum("...dtk,...dk->...td", cross, self.weights * scale[:, None])
+        out = out + (prior * scale[:, None] + offset[:, None]).transpose(-1, -2)
+        return out.to(t_in.dtype if t_in.dtype in (torch.float32, torch.float64) else self.out_dtype)
+
+    def derivative(self, t: Any, order: int = 1) -> torch.Tensor:
+        """``d^order/dt^order`` of the adapted trajectory, same shapes as :meth:`forward`."""
+        model = self.model
+        t_in = model._as_times(t, "t")
+        ts = t_in.to(model.train_t.dtype)
+        if order > self.kc.max_order if hasattr(self.kc, "max_order") else False:
+            raise ValueError(f"order {order} exceeds what the correction kernel supports")
+        cross = self.kc(ts, self.obs.times, order, self.obs.orders)
+        corr = torch.einsum("...dtk,...dk->...td", cross, self.weights * model.y_scale[:, None])
+        if self.paths is None:
+            prior = model._mean_standardized(ts, order)
+        else:
+            prior = self.paths(ts, order)
+            prior = prior.reshape(prior.shape[0], *([1] * len(self.batch_shape)), *prior.shape[1:])
+        out = corr + (prior * model.y_scale[:, None]).transpose(-1, -2)
+        if order == 0:
+            out = out + model.y_offset
+        return out.to(t_in.dtype)
+
+    def variance(self, t: Any) -> torch.Tensor:
+        """``k_c(t, t) - k_c(t, t_o) G^-1 k_c(t_o, t)`` per dimension, `(*B, T, D)`, data units.
+
+        With ``kernel="posterior"`` this is the posterior variance given demonstrations and
+        via-points (0 at exact via-points).
+        """
+        model = self.model
+        ts = model._as_times(t, "t").to(model.train_t.dtype)
+        cross = self._cross_covariance(ts) * self.obs.active.unsqueeze(-2).to(ts.dtype)  # (*B, D, T, K)
+        v = torch.linalg.solve_triangular(self._chol, cross.transpose(-1, -2), upper=False)
+        var = self.kc.diag(ts) - v.pow(2).sum(-2)
+        return (var.clamp_min(0) * model.y_scale.pow(2)[:, None]).transpose(-1, -2)
+
+
+class _PosteriorPaths:
+    """Posterior sample paths of the learned GP given the demonstrations, as functions of time.
+
+    ``f_s(t) = g_s(t) + k(t, X) (K + R)^-1 (y - g_s(X) - eps_s)``, ``g_s`` random-feature prior
+    paths, ``eps_s ~ N(0, R)``; standardised units.
+    """
+
+    def __init__(self, model, n_samples: int, n_features: int, generator):
+        self.model = model
+        self.prior = model.kernel_.sample_paths(n_samples, n_features, generator)
+        eps = torch.randn(model.train_y.shape, generator=generator, dtype=model.train_t.dtype,
+                          device=model.train_t.device) if n_samples == 0 else torch.randn(
+            (n_samples, *model.train_y.shape), generator=generator, dtype=model.train_t.dtype, device=model.train_t.device)
+        eps = eps * model.train_noise.sqrt()
+        g_x = self._prior(model.train_t, 0)  # (S, D, N)
+        rhs = (model.train_y - g_x - eps).unsqueeze(-1)
+        self.beta = torch.cholesky_solve(rhs, model.chol.expand(n_samples, *model.chol.shape)).squeeze(-1)  # (S, D, N)
+
+    def _prior(self, t: torch.Tensor, order: int) -> torch.Tensor:
+        # chunk over time so that S x D x L x chunk stays small
+        s, d, l = self.prior.omega.shape
+        chunk = max(1, (1 << 22) // max(1, s * d * l))
+        if t.numel() <= chunk:
+            return self.prior(t, order)
+        return torch.cat([self.prior(t[i:i + chunk], order) for i in range(0, t.numel(), chunk)], dim=-1)
+
+    def __call__(self, t: torch.Tensor, order: int = 0) -> torch.Tensor:
+        """`(S, D, T)` for ``t (T,)``."""
+        k = self.model.kernel_(t, self.model.train_t, order, 0)  # (D, T, N)
+        update = torch.einsum("dtn,sdn->sdt", k, self.beta)
+        return self._prior(t, order) + update
+
+    def at_observations(self, obs: Observations) -> torch.Tensor:
+        """Path values/derivatives at the observations: `(S, *Bt, D, K)`."""
+        flat = obs.times.reshape(-1)
+        k = obs.times.shape[-1]
+        bt = obs.times.shape[:-1]
+        out = None
+        for order in obs.n_orders:
+            v = self(flat, order)  # (S, D, prod(Bt) * K)
+            v = v.reshape(v.shape[0], v.shape[1], *bt, k).movedim(1, -2)  # (S, *Bt, D, K)
+            sel = obs.orders == order
+            out = v if out is None else torch.where(sel, v, out)
+        return out
+
+
+class Adapter:
+    """Real-time re-adaptation for via-points whose *times* stay fixed and values move.
+
+    The weights ``W = k_c(t, t_o) [k_c(t_o, t_o) + Sigma]^-1`` on the grid ``t`` and the learned
+    mean there are computed once; each :meth:`update` is then one small product:
+
+        h_post(t) = m(t) + W (y_o - m(t_o))
+
+    Args:
+        model: a fitted :class:`GPMovementPrimitive`.
+        t_via: `(M,)` via-point times.
+        t: `(T,)` the grid the trajectory is wanted on.
+        direction: also constrain a direction of travel at every via-point (velocity + zero
+            acceleration); then :meth:`update` takes ``direction=``.
+        kernel: correction kernel, as in :meth:`GPMovementPrimitive.adapt`.
+
+    A via-point set with NaN (a missing detection) falls back to the general masked solve for that
+    call, so the answer is always the exact update for the coordinates given.
+    """
+
+    def __init__(self, model, t_via: Any, t: Any, *, direction: bool = False, kernel: Any = "learned",
+                 speed_factor: float = 2.0, jitter: float | None = None, extrapolate: bool = False):
+        self.model = model
+        dt = model.train_t.dtype
+        t_via = as_float_tensor(t_via, "t_via", dtype=dt, device=model.train_t.device)
+        if t_via.dim() != 1:
+            raise ValueError(f"t_via must be 1-D (M,), got shape {tuple(t_via.shape)}")
+        self.t = model._as_times(t, "t").to(dt)
+        self.t_via = t_via
+        self.direction = direction
+        self.kernel = kernel
+        self.speed_factor = speed_factor
+        self.jitter = jitter
+        self.extrapolate = extrapolate
+        m, d = t_via.shape[0], model.n_dims
+        zeros = torch.zeros((m, d), dtype=dt, device=t_via.device)
+        template = ViaPoints(t=t_via, y=zeros, direction=torch.ones_like(zeros) if direction else None)
+        adapted = AdaptedPrimitive(model, template, kernel=kernel, extrapolate=extrapolate,
+                                   speed_factor=speed_factor, jitter=jitter)
+        obs = adapted.obs
+        self._obs = obs
+        self._prior_obs = adapted._prior_mean_at(obs)  # (D, K) standardised
+        cross = adapted._cross_covariance(self.t)  # (D, T, K)
+        eye = torch.eye(obs.times.shape[-1], dtype=dt, device=t_via.device).expand(d, -1, -1)
+        chol = adapted._chol
+        inv = torch.cholesky_solve(eye, chol)  # (D, K, K)
+        # W in data units: the scale cancels for every observation order
+        self._weights = (cross @ inv).contiguous()  # (D, T, K)
+        self._prior_grid = (model._mean_on_grid(self.t) * model.y_scale[:, None] + model.y_offset[:, None]).T.contiguous()
+        self._prior_obs_data = (self._prior_obs * model.y_scale[:, None]).T.contiguous()  # (K, D)
+        self._m = m
+        self._speed = speed_factor * model.mean_speed_
+        self._template = template
+
+    def update(self, y: Any, direction: Any = None) -> torch.Tensor:
+        """New via values `(*B, M, D)` (and directions `(*B, M, D)`) -> trajectory `(*B, T, D)`."""
+        y = as_float_tensor(y, "y", dtype=self.model.train_t.dtype, allow_nan=True)
+        if y.shape[-2:] != (self._m, self.model.n_dims):
+            raise ValueError(f"y must have shape (*B, {self._m}, {self.model.n_dims}), got {tuple(y.shape)}")
+        if self.direction:
+            if direction is None:
+                raise ValueError("this Adapter constrains directions: pass direction=")
+            direction = as_float_tensor(direction, "direction", dtype=y.dtype, allow_nan=True)
+            if direction.shape != y.shape:
+                raise ValueError(f"direction must have the shape of y {tuple(y.shape)}, got {tuple(direction.shape)}")
+            nan = bool(torch.isnan(y).any()) or bool(torch.isnan(direction).any())
+        else:
+            nan = bool(torch.isnan(y).any())
+        if nan:
+            vias = ViaPoints(t=self.t_via, y=y, direction=direction if self.direction else None)
+            return AdaptedPrimitive(self.model, vias, kernel=self.kernel, extrapolate=self.extrapolate,
+                                    speed_factor=self.speed_factor, jitter=self.jitter)(self.t)
+        if self.direction:
+            unit = direction / direction.norm(dim=-1, keepdim=True)
+            target = torch.cat([y, unit * self._speed, torch.zeros_like(y)], dim=-2)
+        else:
+            target = y
+        residual = target - self._prior_obs_data  # (*B, K, D)
+        return self._prior_grid + torch.einsum("dtk,...kd->...td", self._weights, residual)

@@ -1,0 +1,530 @@
+"""GPMovementPrimitive: one exact GP per output dimension, learned from demonstrations.
+
+Learning (METHOD.md section 2), in order:
+
+1. Several demonstrations are aligned by DTW onto one clock (:func:`torchpwlfd.data.align`); the
+   envelope rejects outlier samples and gives per-time inlier mean ``mu_in(t)`` and spread
+   ``sigma_in(t)`` (:mod:`torchpwlfd.noise`).
+2. Training data are the per-time sufficient statistics: the inlier mean with noise variance
+   ``R(t) / n_in(t)`` where ``R(t) = sigma_in(t)^2 + floor^2``. For equal-length aligned
+   demonstrations this gives exactly the posterior of training on every sample with noise
+   ``R(t)``, at ``1 / K`` of the cost. Initial via-points join the training set with noise
+   ``via_noise`` (relative to the data variance, default 1e-10), so the mean passes through them.
+3. Outputs are standardised per dimension; the kernel (``kernel="auto"``: ABC selection among
+   :data:`torchpwlfd.kernels.CANDIDATES`) starts from the demonstration statistics and its
+   hyperparameters are refined by maximising GPyTorch's exact marginal likelihood
+   (``ExactGP``, ``batch_shape = [D]``, ``FixedNoiseGaussianLikelihood`` with ``R(t)/n_in``) with
+   L-BFGS on at most ``max_hyperparameter_points`` evenly spaced training points.
+4. One exact Cholesky solve on *all* training points with those hyperparameters gives the
+   posterior used everywhere (prediction, adaptation). What is approximate: only the
+   hyperparameters, when they are fitted on a subsample; the posterior is exact for them.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+from typing import Any, Sequence
+
+import torch
+from torch import nn
+
+from torchpwlfd._validation import as_float_tensor
+from torchpwlfd.data.demonstration import Demonstration
+from torchpwlfd.kernels import CANDIDATES, KernelSelection, TimeKernel, initial_hyperparameters, parse_spec, select_kernel
+from torchpwlfd.viapoints import ViaPoints
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["GPMovementPrimitive"]
+
+_STATE_VERSION = 1
+
+
+def _cholesky(matrix: torch.Tensor) -> torch.Tensor:
+    """Cholesky with adaptive jitter (linear_operator's ``psd_safe_cholesky``)."""
+    from linear_operator.utils.cholesky import psd_safe_cholesky
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return psd_safe_cholesky(matrix, max_tries=6)
+
+
+def _as_demonstrations(demos: Any) -> list[Demonstration]:
+    if isinstance(demos, Demonstration):
+        return [demos]
+    if not isinstance(demos, (list, tuple)):
+        raise TypeError(f"demos must be a Demonstration or a list of them, got {type(demos).__name__}")
+    if len(demos) == 0:
+        raise ValueError("demos is empty: give at least one Demonstration")
+    for i, d in enumerate(demos):
+        if not isinstance(d, Demonstration):
+            raise TypeError(f"demos[{i}] must be a Demonstration, got {type(d).__name__}")
+    dims = {d.dim for d in demos}
+    if len(dims) != 1:
+        raise ValueError(f"demos must all have the same output dimension D, got {sorted(dims)}")
+    return list(demos)
+
+
+class GPMovementPrimitive(nn.Module):
+    """A movement primitive: `D` independent exact GPs over time, learned from demonstrations.
+
+    Args:
+        kernel: ``"auto"`` (ABC kernel selection among ``candidates``) or a kernel spec such as
+            ``"rbf"``, ``"matern52"``, ``"matern32"``, ``"rbf+linear"``.
+        candidates: kernel specs compared when ``kernel="auto"``.
+        noise_floor: noise standard deviation floor per dimension (data units), a float or `(D,)`;
+            default :func:`torchpwlfd.noise.default_noise_floor` (relative to the data range).
+        via_noise: variance of initial via-points relative to each dimension's data variance.
+        envelope_k: width of the outlier envelope (``k`` robust standard deviations).
+        envelope: ``"mad"`` (median +/- k MAD, robust) or ``"std"``.
+        align: DTW-align several demonstrations first (``True``); ``False`` requires them to share
+            their time stamps already.
+        max_hyperparameter_points: training points used to fit the hyperparameters.
+        optimizer_iterations: L-BFGS iterations for the marginal likelihood.
+        seed: seed of the kernel selection's random draws (reproducible fits).
+        dtype: numerics dtype, float64 by default.
+    """
+
+    def __init__(
+        self,
+        kernel: str = "auto",
+        *,
+        candidates: Sequence[str] = CANDIDATES,
+        noise_floor: float | torch.Tensor | None = None,
+        via_noise: float = 1e-10,
+        envelope_k: float = 3.0,
+        envelope: str = "mad",
+        align: bool = True,
+        max_hyperparameter_points: int = 200,
+        optimizer_iterations: int = 60,
+        seed: int = 0,
+        dtype: torch.dtype = torch.float64,
+    ):
+        super().__init__()
+        if kernel != "auto":
+            parse_spec(kernel)
+        for c in candidates:
+            parse_spec(c)
+        if via_noise < 0 or not math.isfinite(via_noise):
+            raise ValueError(f"via_noise must be a finite non-negative variance, got {via_noise}")
+        if envelope_k <= 0:
+            raise ValueError(f"envelope_k must be positive, got {envelope_k}")
+        if dtype not in (torch.float64, torch.float32):
+            raise TypeError(f"dtype must be torch.float64 or torch.float32, got {dtype}")
+        self.kernel_spec = kernel
+        self.candidates = tuple(candidates)
+        self.noise_floor = noise_floor
+        self.via_noise = float(via_noise)
+        self.envelope_k = float(envelope_k)
+        self.envelope = envelope
+        self.align = align
+        self.max_hyperparameter_points = int(max_hyperparameter_points)
+        self.optimizer_iterations = int(optimizer_iterations)
+        self.seed = int(seed)
+        self.dtype = dtype
+        self.kernel_: TimeKernel | None = None
+        self.selection_: KernelSelection | None = None
+        self.selection_summary_: dict[str, Any] = {}
+        for name in ("train_t", "train_y", "train_noise", "y_offset", "y_scale", "chol", "alpha", "noise_",
+                     "demo_t", "mean_speed_", "t_range_"):
+            self.register_buffer(name, torch.empty(0, dtype=dtype))
+        self._grid_cache: list[tuple[torch.Tensor, torch.Tensor]] = []
+
+    # --- public ---------------------------------------------------------------------------
+
+    @property
+    def is_fitted(self) -> bool:
+        return self.kernel_ is not None
+
+    @property
+    def n_dims(self) -> int:
+        self._check_fitted()
+        return int(self.train_y.shape[0])
+
+    @property
+    def time_range(self) -> tuple[float, float]:
+        """The demonstrated time range `(t_min, t_max)` in seconds."""
+        self._check_fitted()
+        return float(self.t_range_[0]), float(self.t_range_[1])
+
+    def fit(self, demos: Demonstration | Sequence[Demonstration], via_points: ViaPoints | None = None,
+            extrapolate: bool = False) -> "GPMovementPrimitive":
+        """Learn the primitive. Returns ``self``.
+
+        Args:
+            demos: one or several :class:`Demonstration` of equal `D`.
+            via_points: initial via-points passed exactly (values only, `(M,)` times, `(M, D)`
+                values, NaN = free); they must lie in the demonstrated time range unless
+                ``extrapolate=True``.
+
+        Raises:
+            ValueError / TypeError: bad demonstrations or via-points (named in the message). The
+                model is left as it was before the call.
+        """
+        from torchpwlfd import noise as noise_model
+
+        demos = [d.to(dtype=self.dtype) for d in _as_demonstrations(demos)]
+        device = demos[0].y.device
+        if len(demos) > 1:
+            same_clock = all(d.t.shape == demos[0].t.shape and torch.equal(d.t, demos[0].t) for d in demos)
+            if self.align:
+                from torchpwlfd.data.align import align
+
+                demos = align(demos)
+            elif not same_clock:
+                raise ValueError("demos have different time stamps; pass align=True or align them with tp.data.align")
+        for i, d in enumerate(demos):
+            if d.n_samples < 2:
+                raise ValueError(f"demos[{i}] has {d.n_samples} sample(s); a primitive needs at least 2")
+        t = demos[0].t
+        stats = noise_model.local_statistics(demos, k=self.envelope_k, method=self.envelope)
+        floor = self.noise_floor
+        if floor is not None:
+            floor = as_float_tensor(floor, "noise_floor", dtype=self.dtype, device=device)
+            if (floor <= 0).any():
+                raise ValueError("noise_floor must be positive")
+        per_sample_noise = noise_model.heteroscedastic_noise(stats, floor)  # R(t) (N, D)
+        n_in = stats.n_inliers.to(self.dtype).clamp_min(1)
+        y_mean = stats.mean  # (N, D)
+        noise_of_mean = per_sample_noise / n_in
+        d_out = y_mean.shape[1]
+
+        t_all, y_all, r_all = t, y_mean, noise_of_mean
+        t_min, t_max = float(t[0]), float(t[-1])
+        if via_points is not None:
+            if not isinstance(via_points, ViaPoints):
+                raise TypeError(f"via_points must be ViaPoints, got {type(via_points).__name__}")
+            if via_points.y is None or via_points.direction is not None or via_points.velocity is not None:
+                raise ValueError("via_points in fit must give values y only; derivative constraints belong in adapt()")
+            if len(via_points.batch_shape) != 0:
+                raise ValueError(f"via_points in fit must be one set (M, D), got batch {tuple(via_points.batch_shape)}")
+            if via_points.dim != d_out:
+                raise ValueError(f"via_points have D = {via_points.dim} but the demonstrations have D = {d_out}")
+            tv = via_points.t.to(device=device, dtype=self.dtype)
+            if not extrapolate and ((tv < t_min) | (tv > t_max)).any():
+                raise ValueError(
+                    f"via_points times must lie in the demonstrated range [{t_min:.6g}, {t_max:.6g}] s; pass extrapolate=True"
+                )
+            yv = via_points.y.to(device=device, dtype=self.dtype)
+            free = torch.isnan(yv)
+            scale = y_mean.var(0).clamp_min(torch.finfo(self.dtype).tiny)
+            rv = (self.via_noise * scale).expand_as(yv).clone()
+            if via_points.noise is not None:
+                rv = rv + via_points.noise.to(device=device, dtype=self.dtype)
+            # a free coordinate joins the batch with a huge variance: it cannot move that GP
+            rv = torch.where(free, torch.full_like(rv, 1e12) * scale, rv)
+            yv = torch.where(free, y_mean.mean(0).expand_as(yv), yv)
+            order = torch.argsort(torch.cat([t, tv]), stable=True)
+            t_all = torch.cat([t, tv])[order]
+            y_all = torch.cat([y_mean, yv])[order]
+            r_all = torch.cat([noise_of_mean, rv])[order]
+        if not torch.isfinite(r_all).all() or (r_all <= 0).any():
+            raise ValueError("the noise model produced non-finite or non-positive variances; check noise_floor")
+
+        offset = y_mean.mean(0)
+        scale = y_mean.std(0) if y_mean.shape[0] > 1 else torch.ones_like(offset)
+        scale = torch.where(scale > 1e-12 * offset.abs().clamp_min(1), scale, torch.ones_like(scale))
+        ys = ((y_all - offset) / scale).T.contiguous()  # (D, N)
+        rs = (r_all / scale.pow(2)).T.contiguous()
+
+        generator = torch.Generator(device="cpu").manual_seed(self.seed)
+        selection = None
+        if self.kernel_spec == "auto":
+            selection = select_kernel(t_all, ys, rs, candidates=self.candidates, generator=generator)
+            spec = selection.chosen
+            start = selection.best_hyperparameters
+        else:
+            spec = self.kernel_spec
+            start = initial_hyperparameters(t_all, ys, spec)
+        kernel = self._refine(spec, start, t_all, ys, rs)
+
+        kxx = kernel(t_all, t_all) + torch.diag_embed(rs)
+        chol = _cholesky(kxx)
+        alpha = torch.cholesky_solve(ys.unsqueeze(-1), chol).squeeze(-1)
+
+        # commit: nothing above touched the model
+        self.kernel_ = kernel
+        self.selection_ = selection
+        self.selection_summary_ = {
+            "kernel": spec,
+            "probabilities": dict(selection.probabilities) if selection else {spec: 1.0},
+        }
+        self.train_t = t_all
+        self.train_y = ys
+        self.train_noise = rs
+        self.y_offset = offset
+        self.y_scale = scale
+        self.chol = chol
+        self.alpha = alpha
+        self.noise_ = per_sample_noise
+        self.demo_t = t
+        self.t_range_ = torch.tensor([t_min, t_max], dtype=self.dtype, device=device)
+        self._grid_cache = []
+        grid = torch.linspace(t_min, t_max, 512, dtype=self.dtype, device=device)
+        velocity = self._mean_standardized(grid, 1).T * scale
+        self.mean_speed_ = velocity.norm(dim=-1).mean()
+        logger.info("fitted %s on %d points (D=%d)", spec, t_all.numel(), d_out)
+        return self
+
+    def predict(self, t: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posterior mean and variance of each output dimension.
+
+        Args:
+            t: `(T,)` times in seconds (any times, not only training times).
+
+        Returns:
+            mean `(T, D)` and variance `(T, D)` in data units, dtype/device of ``t``.
+
+        Raises:
+            ValueError: before ``fit``, or ``t`` not a finite 1-D tensor.
+        """
+        self._check_fitted()
+        t_in = self._as_times(t, "t")
+        ts = t_in.to(self.dtype)
+        mean = self._mean_standardized(ts, 0).T * self.y_scale + self.y_offset
+        kxt = self.kernel_(self.train_t, ts)  # (D, N, T)
+        v = torch.linalg.solve_triangular(self.chol, kxt, upper=False)
+        var = (self.kernel_.diag(ts) - v.pow(2).sum(-2)).clamp_min(0).T * self.y_scale.pow(2)
+        return mean.to(t_in.dtype), var.to(t_in.dtype)
+
+    def predict_derivative(self, t: Any, order: int = 1) -> torch.Tensor:
+        """Time derivative of the posterior mean, `(T, D)` (units of y per second^order)."""
+        self._check_fitted()
+        if order not in (0, 1, 2):
+            raise ValueError(f"order must be 0, 1 or 2, got {order}")
+        t_in = self._as_times(t, "t")
+        m = self._mean_standardized(t_in.to(self.dtype), order).T * self.y_scale
+        if order == 0:
+            m = m + self.y_offset
+        return m.to(t_in.dtype)
+
+    def adapt(self, via_points: ViaPoints, n_samples: int | None = None, generator: torch.Generator | None = None,
+              kernel: Any = "learned", *, extrapolate: bool = False, speed_factor: float = 2.0,
+              jitter: float | None = None, n_features: int = 1024):
+        """Zero-shot adaptation to new via-points by pathwise conditioning (see :mod:`torchpwlfd.pathwise`).
+
+        Returns a new :class:`torchpwlfd.pathwise.AdaptedPrimitive`; this model is not changed.
+        """
+        from torchpwlfd.pathwise import AdaptedPrimitive
+
+        self._check_fitted()
+        return AdaptedPrimitive(self, via_points, n_samples=n_samples, generator=generator, kernel=kernel,
+                                extrapolate=extrapolate, speed_factor=speed_factor, jitter=jitter,
+                                n_features=n_features)
+
+    def adapter(self, t_via: Any, t: Any, **kwargs: Any):
+        """A real-time :class:`torchpwlfd.pathwise.Adapter` for fixed via times ``t_via`` on grid ``t``."""
+        from torchpwlfd.pathwise import Adapter
+
+        self._check_fitted()
+        return Adapter(self, t_via, t, **kwargs)
+
+    def gpytorch_model(self):
+        """The fitted GP as a GPyTorch ``ExactGP`` on all training points (eval mode): for users
+        who want GPyTorch's own predictive distributions; the library uses the same numbers."""
+        self._check_fitted()
+        import gpytorch
+
+        gp = _make_gpytorch_model(self.kernel_, self.train_t, self.train_y, self.train_noise)
+        gp.eval()
+        gp.likelihood.eval()
+        return gp
+
+    def save(self, path: Any) -> None:
+        """Save the fitted state (tensors and plain metadata only) with ``torch.save``."""
+        self._check_fitted()
+        torch.save(self.state_dict(), path)
+
+    @classmethod
+    def load(cls, path: Any, map_location: Any = None) -> "GPMovementPrimitive":
+        """Load a model saved by :meth:`save`; never unpickles code (``weights_only=True``)."""
+        state = torch.load(path, map_location=map_location, weights_only=True)
+        model = cls()
+        model.load_state_dict(state)
+        return model
+
+    # --- state -----------------------------------------------------------------------------
+
+    def get_extra_state(self) -> dict[str, Any]:
+        return {
+            "version": _STATE_VERSION,
+            "class": type(self).__name__,
+            "fitted": self.is_fitted,
+            "kernel_spec": self.kernel_.spec if self.kernel_ is not None else None,
+            "selection": self.selection_summary_,
+            "config": {
+                "kernel": self.kernel_spec,
+                "candidates": list(self.candidates),
+                "via_noise": self.via_noise,
+                "envelope_k": self.envelope_k,
+                "envelope": self.envelope,
+                "align": self.align,
+                "max_hyperparameter_points": self.max_hyperparameter_points,
+                "optimizer_iterations": self.optimizer_iterations,
+                "seed": self.seed,
+            },
+        }
+
+    def set_extra_state(self, state: Any) -> None:
+        pass  # applied in load_state_dict, which must see it before the buffers
+
+    def load_state_dict(self, state_dict: dict[str, Any], strict: bool = True, assign: bool = False):
+        """Load a state saved from a fitted :class:`GPMovementPrimitive` (checked before any change)."""
+        extra = state_dict.get("_extra_state")
+        if not isinstance(extra, dict) or extra.get("class") != "GPMovementPrimitive":
+            raise ValueError("state_dict is not from a GPMovementPrimitive (missing or foreign '_extra_state')")
+        if extra.get("version") != _STATE_VERSION:
+            raise ValueError(f"state_dict has version {extra.get('version')}, expected {_STATE_VERSION}")
+        if not extra.get("fitted"):
+            raise ValueError("state_dict is from an unfitted model")
+        expected = {"train_t", "train_y", "train_noise", "y_offset", "y_scale", "chol", "alpha", "noise_", "demo_t",
+                    "mean_speed_", "t_range_", "kernel_.outputscale", "kernel_.lengthscale",
+                    "kernel_.linear_variance", "kernel_.center", "_extra_state"}
+        missing = expected - set(state_dict)
+        unexpected = set(state_dict) - expected
+        if missing or (strict and unexpected):
+            raise ValueError(f"state_dict does not match GPMovementPrimitive: missing {sorted(missing)}, unexpected {sorted(unexpected)}")
+        n = state_dict["train_t"].shape[0]
+        d = state_dict["train_y"].shape[0]
+        shapes = {"train_y": (d, n), "train_noise": (d, n), "chol": (d, n, n), "alpha": (d, n), "y_offset": (d,),
+                  "y_scale": (d,), "kernel_.outputscale": (d,), "kernel_.lengthscale": (d,)}
+        for key, shape in shapes.items():
+            if tuple(state_dict[key].shape) != shape:
+                raise ValueError(f"state_dict[{key!r}] has shape {tuple(state_dict[key].shape)}, expected {shape}")
+        config = extra["config"]
+        self.kernel_spec = config["kernel"]
+        self.candidates = tuple(config["candidates"])
+        self.via_noise = config["via_noise"]
+        self.envelope_k = config["envelope_k"]
+        self.envelope = config["envelope"]
+        self.align = config["align"]
+        self.max_hyperparameter_points = config["max_hyperparameter_points"]
+        self.optimizer_iterations = config["optimizer_iterations"]
+        self.seed = config["seed"]
+        self.selection_summary_ = extra["selection"]
+        self.selection_ = None
+        dtype = state_dict["train_t"].dtype
+        self.dtype = dtype
+        self.kernel_ = TimeKernel(
+            extra["kernel_spec"], state_dict["kernel_.outputscale"], state_dict["kernel_.lengthscale"],
+            state_dict["kernel_.linear_variance"], state_dict["kernel_.center"],
+        )
+        for name in ("train_t", "train_y", "train_noise", "y_offset", "y_scale", "chol", "alpha", "noise_", "demo_t",
+                     "mean_speed_", "t_range_"):
+            setattr(self, name, state_dict[name].clone())
+        self._grid_cache = []
+        return torch.nn.modules.module._IncompatibleKeys([], [])
+
+    def _apply(self, fn, recurse=True):
+        self._grid_cache = []
+        result = super()._apply(fn, recurse)
+        if self.train_t.numel():
+            self.dtype = self.train_t.dtype
+        return result
+
+    # --- internals -------------------------------------------------------------------------
+
+    def _check_fitted(self) -> None:
+        if self.kernel_ is None:
+            raise ValueError("this GPMovementPrimitive is not fitted yet: call fit(demos) first")
+
+    def _as_times(self, t: Any, name: str) -> torch.Tensor:
+        t = as_float_tensor(t, name)
+        if t.dim() != 1:
+            raise ValueError(f"{name} must be 1-D (T,), got shape {tuple(t.shape)}")
+        if t.device != self.train_t.device:
+            raise ValueError(f"{name} is on {t.device} but the model is on {self.train_t.device}; move one with .to()")
+        return t
+
+    def _mean_standardized(self, t: torch.Tensor, order: int = 0) -> torch.Tensor:
+        """``d^order/dt^order`` of the standardised posterior mean: `(D, T)` for ``t (T,)``."""
+        k = self.kernel_(t, self.train_t, order, 0)  # (D, T, N)
+        return (k @ self.alpha.unsqueeze(-1)).squeeze(-1)
+
+    def _mean_on_grid(self, t: torch.Tensor) -> torch.Tensor:
+        """Standardised mean `(D, T)`, reused for a grid seen before (the last 4 grids are kept)."""
+        for grid, mean in self._grid_cache:
+            if grid.shape == t.shape and grid.device == t.device and torch.equal(grid, t):
+                return mean
+        mean = self._mean_standardized(t, 0)
+        self._grid_cache = [(t.clone(), mean)] + self._grid_cache[:3]
+        return mean
+
+    def _refine(self, spec: str, start: dict[str, torch.Tensor], t: torch.Tensor, y: torch.Tensor,
+                noise: torch.Tensor) -> TimeKernel:
+        """Maximise GPyTorch's exact marginal likelihood from ``start`` (on a subsample)."""
+        import gpytorch
+
+        family, linear = parse_spec(spec)
+        n = t.shape[0]
+        if n > self.max_hyperparameter_points:
+            idx = torch.linspace(0, n - 1, self.max_hyperparameter_points, device=t.device).round().long().unique()
+        else:
+            idx = torch.arange(n, device=t.device)
+        center = start.get("center", t.mean())
+        kernel0 = TimeKernel(spec, start["outputscale"], start["lengthscale"], start.get("linear_variance"), center)
+        if self.optimizer_iterations <= 0:
+            return kernel0
+        gp = _make_gpytorch_model(kernel0, t[idx], y[:, idx], noise[:, idx])
+        gp.train()
+        gp.likelihood.train()
+        mll = gpytorch.mlls.ExactMarginalLogLikelihood(gp.likelihood, gp)
+        params = [p for p in gp.covar_module.parameters()]
+        optimizer = torch.optim.LBFGS(params, lr=1.0, max_iter=self.optimizer_iterations, line_search_fn="strong_wolfe")
+        x_train = gp.train_inputs[0]
+        y_train = gp.train_targets
+        best = {"loss": math.inf, "state": None}
+
+        def closure():
+            optimizer.zero_grad()
+            with gpytorch.settings.max_cholesky_size(100_000), gpytorch.settings.min_fixed_noise(
+                float_value=1e-10, double_value=1e-14, half_value=1e-4
+            ):
+                loss = -mll(gp(x_train), y_train).sum()
+            if torch.isfinite(loss):
+                if loss.item() < best["loss"]:
+                    best["loss"] = loss.item()
+                    best["state"] = {k: v.detach().clone() for k, v in gp.covar_module.state_dict().items()}
+                loss.backward()
+            return loss
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                optimizer.step(closure)
+            except Exception as error:  # a failed line search keeps the best point seen so far
+                logger.warning("marginal-likelihood refinement stopped early: %s", error)
+        if best["state"] is not None:
+            gp.covar_module.load_state_dict(best["state"])
+        # keep hyperparameters in a numerically sane range
+        refined = TimeKernel.from_gpytorch(gp.covar_module, spec, center)
+        duration = float(t[-1] - t[0]) if n > 1 else 1.0
+        dt_min = float((t[1:] - t[:-1]).min()) if n > 1 else 1.0
+        lengthscale = refined.lengthscale.clamp(min=max(dt_min, 1e-6 * duration), max=100 * duration)
+        outputscale = refined.outputscale.clamp(min=1e-6, max=1e6)
+        return TimeKernel(spec, outputscale, lengthscale, refined.linear_variance if linear else None, center)
+
+
+def _make_gpytorch_model(kernel: TimeKernel, t: torch.Tensor, y: torch.Tensor, noise: torch.Tensor):
+    """GPyTorch ``ExactGP`` with ``batch_shape = [D]`` and ``FixedNoiseGaussianLikelihood``."""
+    import gpytorch
+
+    d = y.shape[0]
+    batch = torch.Size([d])
+    x = (t - kernel.center).reshape(1, -1, 1).expand(d, -1, 1).contiguous()
+    with warnings.catch_warnings(), gpytorch.settings.min_fixed_noise(float_value=1e-10, double_value=1e-14, half_value=1e-4):
+        warnings.simplefilter("ignore")
+        likelihood = gpytorch.likelihoods.FixedNoiseGaussianLikelihood(noise=noise, batch_shape=batch)
+
+    class BatchExactGP(gpytorch.models.ExactGP):
+        def __init__(self):
+            super().__init__(x, y, likelihood)
+            self.mean_module = gpytorch.means.ZeroMean(batch_shape=batch)
+            self.covar_module = kernel.to_gpytorch()
+
+        def forward(self, inputs):
+            return gpytorch.distributions.MultivariateNormal(self.mean_module(inputs), self.covar_module(inputs))
+
+    return BatchExactGP().to(dtype=t.dtype, device=t.device)
