@@ -248,7 +248,7 @@ def build_observations(model, vias: ViaPoints, *, speed_factor: float = 2.0, ext
     if vias.y is not None:
         y = vias.y.to(dt)
         add(0, y, ~torch.isnan(y), None if vias.noise is None else vias.noise.to(dt))
-    derivative_rows = None
+    accel_active = None  # (*B, M, D): where the acceleration is fixed to zero
     if vias.direction is not None:
         direction = vias.direction.to(dt)
         rows = ~torch.isnan(direction[..., :1])
@@ -259,28 +259,29 @@ def build_observations(model, vias: ViaPoints, *, speed_factor: float = 2.0, ext
             speed = speed_factor * model.mean_speed_
         velocity = unit * speed
         act = rows.expand_as(direction)
+        if vias.zero_acceleration in (None, True):
+            accel_active = act
         if vias.velocity is not None:
-            vrows = ~torch.isnan(vias.velocity[..., :1])
-            velocity = torch.where(vrows, vias.velocity.to(dt), velocity)
-            act = act | vrows.expand_as(direction)
+            given = ~torch.isnan(vias.velocity)
+            velocity = torch.where(given, vias.velocity.to(dt), velocity)
+            if vias.zero_acceleration:
+                accel_active = act | given
+            act = act | given
         add(1, torch.nan_to_num(velocity), act, None)
-        derivative_rows = rows if vias.zero_acceleration in (None, True) else None
-        if vias.velocity is not None and vias.zero_acceleration:
-            derivative_rows = act[..., :1]
     elif vias.velocity is not None:
         velocity = vias.velocity.to(dt)
         act = ~torch.isnan(velocity)
         add(1, torch.nan_to_num(velocity), act, None)
         if vias.zero_acceleration:
-            derivative_rows = act[..., :1]
-    if derivative_rows is not None and bool(derivative_rows.any()):
+            accel_active = act
+    if accel_active is not None and bool(accel_active.any()):
         if model.kernel_.max_order < 2:
             raise ValueError(
                 f"a direction constraint fixes the acceleration, which kernel {model.kernel_.spec!r} cannot; "
                 "fit with kernel='rbf' or 'matern52', or pass velocity= with zero_acceleration=False"
             )
         zeros = torch.zeros((*batch, m, d), dtype=dt, device=dev)
-        add(2, zeros, derivative_rows.expand(*batch, m, d), None)
+        add(2, zeros, accel_active, None)
 
     obs = Observations(
         times=torch.cat(times, dim=-1),
@@ -380,7 +381,9 @@ class AdaptedPrimitive(nn.Module):
             prior_obs = self._prior_mean_at(obs)
         else:
             self.paths = _PosteriorPaths(model, n_samples, n_features, generator)
-            prior_obs = self.paths.at_observations(obs)  # (S, *B?, D, K)
+            prior_obs = self.paths.at_observations(obs)  # (S, *Bt, D, K)
+            while prior_obs.dim() < len(self.batch_shape) + 3:
+                prior_obs = prior_obs.unsqueeze(1)
         residual = obs.targets - prior_obs if residual_fn is None else residual_fn(obs, prior_obs)
         self.residual = residual
         self.weights, self._chol = _solve_weights(self.kc, obs, residual, self.jitter)
@@ -410,21 +413,29 @@ class AdaptedPrimitive(nn.Module):
         cross = self._cross_covariance(ts)
         return (cross @ self.weights.unsqueeze(-1)).squeeze(-1)
 
-    def forward(self, t: Any) -> torch.Tensor:
-        """Adapted trajectory at times ``t (T,)``: `(*B, T, D)` or `(S, *B, T, D)`."""
+    def prior(self, t: Any) -> torch.Tensor:
+        """The prior being corrected, in data units: `(T, D)` (mean) or `(S, 1.., T, D)` (paths)."""
         model = self.model
-        t_in = model._as_times(t, "t")
-        ts = t_in.to(model.train_t.dtype)
-        cross = self._cross_covariance(ts)  # (*Bt, D, T, K)
-        scale, offset = model.y_scale, model.y_offset
+        ts = model._as_times(t, "t").to(model.train_t.dtype)
         if self.paths is None:
             prior = model._mean_on_grid(ts)  # (D, T)
         else:
             prior = self.paths(ts, 0)  # (S, D, T)
             prior = prior.reshape(prior.shape[0], *([1] * len(self.batch_shape)), *prior.shape[1:])
-        out = torch.einsum("...dtk,...dk->...td", cross, self.weights * scale[:, None])
-        out = out + (prior * scale[:, None] + offset[:, None]).transpose(-1, -2)
-        return out.to(t_in.dtype if t_in.dtype in (torch.float32, torch.float64) else self.out_dtype)
+        return (prior * model.y_scale[:, None] + model.y_offset[:, None]).transpose(-1, -2)
+
+    def correction_data(self, t: Any) -> torch.Tensor:
+        """The correction in data units: `(*B, T, D)` or `(S, *B, T, D)`."""
+        model = self.model
+        ts = model._as_times(t, "t").to(model.train_t.dtype)
+        cross = self._cross_covariance(ts)  # (*Bt, D, T, K)
+        return torch.einsum("...dtk,...dk->...td", cross, self.weights * model.y_scale[:, None])
+
+    def forward(self, t: Any) -> torch.Tensor:
+        """Adapted trajectory at times ``t (T,)``: `(*B, T, D)` or `(S, *B, T, D)`."""
+        t_in = self.model._as_times(t, "t")
+        out = self.correction_data(t_in) + self.prior(t_in)
+        return out.to(t_in.dtype)
 
     def derivative(self, t: Any, order: int = 1) -> torch.Tensor:
         """``d^order/dt^order`` of the adapted trajectory, same shapes as :meth:`forward`."""

@@ -27,7 +27,7 @@ class ViaPoints:
             The velocity there becomes ``speed * direction / |direction|`` and the acceleration
             zero, so the path runs straight along it for a while. NaN rows: no constraint.
         velocity: `(*B, M, D)` prescribed velocity (units of ``y`` per second), acceleration left
-            free unless ``zero_acceleration=True``. NaN rows: no constraint. A via-point may not
+            free unless ``zero_acceleration=True``. NaN entries: that coordinate's velocity is free. A via-point may not
             carry both a direction and a velocity.
         speed: speed along ``direction``: a float or `(*B, M)`; ``None`` lets the primitive choose
             a multiple (``speed_factor``, default 2) of its mean speed over the demonstration.
@@ -101,20 +101,18 @@ class ViaPoints:
                 t = t.expand(*batch_shape, m)
         t = t.detach().clone()
 
-        for name in ("direction", "velocity"):
-            value = fields[name]
-            if value is None:
-                continue
+        if fields["direction"] is not None:
+            value = fields["direction"]
             partial = torch.isnan(value).any(-1) & ~torch.isnan(value).all(-1)
             if partial.any():
-                raise ValueError(f"{name} rows must be all finite or all NaN; got a partly NaN row")
+                raise ValueError("direction rows must be all finite or all NaN; got a partly NaN row")
         if fields["direction"] is not None:
             norm = fields["direction"].norm(dim=-1)
             zero = (norm <= torch.finfo(norm.dtype).eps) & ~torch.isnan(norm)
             if zero.any():
                 raise ValueError("direction has a zero-length row; give a non-zero direction or NaN for none")
         if fields["direction"] is not None and fields["velocity"] is not None:
-            both = ~torch.isnan(fields["direction"][..., 0]) & ~torch.isnan(fields["velocity"][..., 0])
+            both = ~torch.isnan(fields["direction"][..., 0]) & ~torch.isnan(fields["velocity"]).all(-1)
             if both.any():
                 raise ValueError("a via-point may carry a direction or a velocity, not both")
 

@@ -1,0 +1,387 @@
+"""Full-pose primitives: position and orientation, corrected on the rotation manifold.
+
+Orientation (quaternions **xyzw**, see :mod:`torchpwlfd.orientation`) is learned in the tangent
+space of a reference orientation ``q_ref`` (the chordal mean of the demonstrations):
+``r(t) = log(q_ref^-1 q(t))`` are three more GP outputs beside the three positions. To adapt, the
+residual rotations at the via times ``e_m = log(q_prior(t_m)^-1 q_m)`` are corrected pathwise
+with zero prior, and composed back:
+
+    q_post(t) = q_prior(t) exp(delta(t)),   delta(t) = k_c(t, t_o) [k_c(t_o, t_o) + Sigma]^-1 e
+
+so every output is a unit quaternion, via orientations are met exactly (``delta(t_m) = e_m``),
+and the result is sign-continuous. ``orientation="quaternion"`` is the paper's variant instead:
+the four quaternion components are GP outputs, corrected like positions and renormalised; its
+unit-norm violation before renormalisation is reported by
+:meth:`AdaptedPosePrimitive.norm_violation`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import torch
+from torch import nn
+
+from torchpwlfd._validation import as_float_tensor
+from torchpwlfd.data.demonstration import Demonstration, PoseDemonstration
+from torchpwlfd.orientation import (
+    compose_rotation_vector,
+    make_sign_continuous,
+    quaternion_exp,
+    quaternion_inverse,
+    quaternion_multiply,
+    relative_rotation_vector,
+)
+from torchpwlfd.primitive import GPMovementPrimitive
+from torchpwlfd.viapoints import ViaPoints
+
+__all__ = ["PoseViaPoints", "PoseMovementPrimitive", "AdaptedPosePrimitive", "chordal_mean"]
+
+
+def chordal_mean(q: torch.Tensor) -> torch.Tensor:
+    """The chordal L2 mean rotation of unit quaternions `(N, 4)` xyzw (sign-blind): `(4,)`.
+
+    The eigenvector of ``sum q q^T`` with the largest eigenvalue (Markley et al., 2007).
+    """
+    _, vectors = torch.linalg.eigh(q.T @ q)
+    mean = vectors[:, -1]
+    return mean if mean[3] >= 0 else -mean
+
+
+@dataclass(frozen=True, eq=False)
+class PoseViaPoints:
+    """`B` sets of `M` via-poses.
+
+    Args:
+        t: `(M,)` or `(*B, M)` times (seconds).
+        position: `(*B, M, 3)` metres; NaN = that coordinate is free.
+        quaternion: `(*B, M, 4)` unit xyzw; an all-NaN row = orientation free at that via-point.
+        direction: `(*B, M, 3)` direction of travel of the position (NaN rows: none).
+        speed: speed along ``direction`` (m/s), float or `(*B, M)`; default ``speed_factor`` times
+            the primitive's mean speed.
+        position_noise: variance (m^2), float or `(*B, M, 3)`; default 0 (exact).
+        orientation_noise: variance (rad^2) of each rotation-vector component, float or `(*B, M)`.
+
+    Raises:
+        ValueError: non-unit or zero quaternions, partly NaN quaternion rows, shapes that disagree,
+            Inf anywhere, nothing given.
+    """
+
+    t: torch.Tensor
+    position: torch.Tensor | None = None
+    quaternion: torch.Tensor | None = None
+    direction: torch.Tensor | None = None
+    speed: Any = None
+    position_noise: Any = None
+    orientation_noise: Any = None
+
+    def __init__(self, t: Any, position: Any = None, quaternion: Any = None, direction: Any = None,
+                 speed: Any = None, position_noise: Any = None, orientation_noise: Any = None):
+        if position is None and quaternion is None and direction is None:
+            raise ValueError("PoseViaPoints needs a position, a quaternion or a direction")
+        tensors = {}
+        ref = None
+        for name, value, last in (("position", position, 3), ("quaternion", quaternion, 4), ("direction", direction, 3)):
+            if value is None:
+                tensors[name] = None
+                continue
+            kw = {} if ref is None else dict(dtype=ref.dtype, device=ref.device)
+            x = as_float_tensor(value, name, allow_nan=True, **kw)
+            if x.dim() < 2 or x.shape[-1] != last:
+                raise ValueError(f"{name} must have shape (*B, M, {last}), got {tuple(x.shape)}")
+            if ref is not None and x.shape[:-1] != ref.shape[:-1]:
+                raise ValueError(
+                    f"{name} has batch/points {tuple(x.shape[:-1])} but the other fields have {tuple(ref.shape[:-1])}"
+                )
+            ref = x if ref is None else ref
+            tensors[name] = x.detach().clone()
+        q = tensors["quaternion"]
+        if q is not None:
+            nan_rows = torch.isnan(q).all(-1)
+            if (torch.isnan(q).any(-1) & ~nan_rows).any():
+                raise ValueError("quaternion rows must be all finite or all NaN (free orientation)")
+            norm = q.norm(dim=-1)
+            bad = ((norm - 1).abs() > 1e-3) & ~nan_rows
+            if bad.any():
+                index = tuple(int(i) for i in torch.nonzero(bad)[0])
+                raise ValueError(f"quaternion must hold unit quaternions (xyzw); entry {index} has norm {float(norm[index]):.6g}")
+            tensors["quaternion"] = q / torch.where(nan_rows, torch.ones_like(norm), norm).unsqueeze(-1)
+        t = as_float_tensor(t, "t", dtype=ref.dtype, device=ref.device)
+        if t.dim() == 0:
+            t = t.reshape(1)
+        if t.shape[-1] != ref.shape[-2]:
+            raise ValueError(f"t has {t.shape[-1]} times but the via-poses have M = {ref.shape[-2]}")
+        object.__setattr__(self, "t", t.detach().clone())
+        object.__setattr__(self, "position", tensors["position"])
+        object.__setattr__(self, "quaternion", tensors["quaternion"])
+        object.__setattr__(self, "direction", tensors["direction"])
+        object.__setattr__(self, "speed", speed)
+        object.__setattr__(self, "position_noise", position_noise)
+        object.__setattr__(self, "orientation_noise", orientation_noise)
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        ref = next(x for x in (self.position, self.quaternion, self.direction) if x is not None)
+        return ref.shape[:-2]
+
+    @property
+    def n_points(self) -> int:
+        ref = next(x for x in (self.position, self.quaternion, self.direction) if x is not None)
+        return int(ref.shape[-2])
+
+    @property
+    def dtype(self) -> torch.dtype:
+        ref = next(x for x in (self.position, self.quaternion, self.direction) if x is not None)
+        return ref.dtype
+
+    def __repr__(self) -> str:
+        given = [n for n in ("position", "quaternion", "direction") if getattr(self, n) is not None]
+        return f"PoseViaPoints(B={tuple(self.batch_shape)}, M={self.n_points}, {', '.join(given)})"
+
+
+def _as_pose_demonstrations(demos: Any) -> list[PoseDemonstration]:
+    if isinstance(demos, PoseDemonstration):
+        return [demos]
+    if not isinstance(demos, (list, tuple)) or len(demos) == 0:
+        raise ValueError("demos must be a PoseDemonstration or a non-empty list of them")
+    for i, d in enumerate(demos):
+        if not isinstance(d, PoseDemonstration):
+            raise TypeError(f"demos[{i}] must be a PoseDemonstration, got {type(d).__name__}")
+    return list(demos)
+
+
+class PoseMovementPrimitive(nn.Module):
+    """A movement primitive over end-effector poses (position + unit quaternion, xyzw).
+
+    Args:
+        orientation: ``"tangent"`` (rotation vectors about a reference, corrected on the manifold;
+            default) or ``"quaternion"`` (the paper's four components, renormalised).
+        **gp_options: passed to :class:`GPMovementPrimitive` (``kernel``, ``noise_floor``, ...).
+    """
+
+    def __init__(self, orientation: str = "tangent", **gp_options: Any):
+        super().__init__()
+        if orientation not in ("tangent", "quaternion"):
+            raise ValueError(f"orientation must be 'tangent' or 'quaternion', got {orientation!r}")
+        self.orientation = orientation
+        self.gp = GPMovementPrimitive(**gp_options)
+        self.register_buffer("q_ref", torch.empty(0, dtype=self.gp.dtype))
+        self.register_buffer("position_speed_", torch.empty(0, dtype=self.gp.dtype))
+
+    @property
+    def is_fitted(self) -> bool:
+        return self.gp.is_fitted
+
+    def _check_fitted(self) -> None:
+        if not self.gp.is_fitted:
+            raise ValueError("this PoseMovementPrimitive is not fitted yet: call fit(demos) first")
+
+    def _encode(self, quaternion: torch.Tensor) -> torch.Tensor:
+        """Unit quaternions `(..., 4)` -> the GP's orientation outputs."""
+        if self.orientation == "tangent":
+            return relative_rotation_vector(self.q_ref.expand_as(quaternion), quaternion)
+        sign = torch.where((quaternion * self.q_ref).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(quaternion.dtype)
+        return quaternion * sign
+
+    def _decode(self, values: torch.Tensor) -> torch.Tensor:
+        if self.orientation == "tangent":
+            return compose_rotation_vector(self.q_ref.expand(*values.shape[:-1], 4), values)
+        return values / values.norm(dim=-1, keepdim=True)
+
+    def fit(self, demos: PoseDemonstration | Sequence[PoseDemonstration], via_points: PoseViaPoints | None = None,
+            extrapolate: bool = False) -> "PoseMovementPrimitive":
+        """Learn position and orientation; ``via_points`` (one set, `(M,)` times) are passed exactly."""
+        demos = [d.to(dtype=self.gp.dtype) for d in _as_pose_demonstrations(demos)]
+        q_all = torch.cat([d.quaternion for d in demos])
+        previous = self.q_ref
+        self.q_ref = chordal_mean(q_all)
+        try:
+            converted = [Demonstration(d.t, torch.cat([d.position, self._encode(d.quaternion)], -1)) for d in demos]
+            vias = None
+            if via_points is not None:
+                vias = self._to_fit_vias(via_points)
+            self.gp.fit(converted, via_points=vias, extrapolate=extrapolate)
+        except Exception:
+            self.q_ref = previous
+            raise
+        grid = torch.linspace(*self.gp.time_range, 512, dtype=self.gp.dtype, device=self.q_ref.device)
+        self.position_speed_ = self.gp.predict_derivative(grid, 1)[:, :3].norm(dim=-1).mean()
+        return self
+
+    def _to_fit_vias(self, vias: PoseViaPoints) -> ViaPoints:
+        if not isinstance(vias, PoseViaPoints):
+            raise TypeError(f"via_points must be PoseViaPoints, got {type(vias).__name__}")
+        if len(vias.batch_shape):
+            raise ValueError("via_points in fit must be one set (M,)")
+        if vias.direction is not None:
+            raise ValueError("via_points in fit give poses only; directions belong in adapt()")
+        m = vias.n_points
+        nan3 = torch.full((m, 3), float("nan"), dtype=self.gp.dtype)
+        pos = nan3 if vias.position is None else vias.position.to(self.gp.dtype)
+        if vias.quaternion is None:
+            rot = torch.full((m, 3 if self.orientation == "tangent" else 4), float("nan"), dtype=self.gp.dtype)
+        else:
+            q = vias.quaternion.to(self.gp.dtype)
+            free = torch.isnan(q).all(-1, keepdim=True)
+            rot = self._encode(torch.nan_to_num(q, nan=0.0) + free * torch.tensor([0.0, 0, 0, 1], dtype=q.dtype))
+            rot = torch.where(free, torch.full_like(rot, float("nan")), rot)
+        return ViaPoints(t=vias.t, y=torch.cat([pos, rot], -1))
+
+    def predict(self, t: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        """Learned mean pose: position `(T, 3)` and unit quaternion `(T, 4)` xyzw."""
+        self._check_fitted()
+        t_in = as_float_tensor(t, "t")
+        mean, _ = self.gp.predict(t_in.to(self.gp.dtype))
+        return mean[:, :3].to(t_in.dtype), self._decode(mean[:, 3:]).to(t_in.dtype)
+
+    def predict_variance(self, t: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posterior variance of the position `(T, 3)` and of the orientation outputs `(T, 3 or 4)`."""
+        self._check_fitted()
+        _, var = self.gp.predict(t)
+        return var[:, :3], var[:, 3:]
+
+    def adapt(self, via_points: PoseViaPoints, n_samples: int | None = None, generator: torch.Generator | None = None,
+              kernel: Any = "learned", *, extrapolate: bool = False, speed_factor: float = 2.0,
+              jitter: float | None = None) -> "AdaptedPosePrimitive":
+        """Adapt to new via-poses (see the module docstring); returns a new module."""
+        self._check_fitted()
+        return AdaptedPosePrimitive(self, via_points, n_samples=n_samples, generator=generator, kernel=kernel,
+                                    extrapolate=extrapolate, speed_factor=speed_factor, jitter=jitter)
+
+    def save(self, path: Any) -> None:
+        self._check_fitted()
+        torch.save(self.state_dict(), path)
+
+    @classmethod
+    def load(cls, path: Any, map_location: Any = None) -> "PoseMovementPrimitive":
+        """Load a model saved by :meth:`save` (``weights_only=True``: no code is unpickled)."""
+        state = torch.load(path, map_location=map_location, weights_only=True)
+        extra = state.get("_extra_state")
+        if not isinstance(extra, dict) or extra.get("class") != "PoseMovementPrimitive":
+            raise ValueError("the file does not hold a PoseMovementPrimitive state")
+        model = cls(orientation=extra["orientation"])
+        model.load_state_dict(state)
+        return model
+
+    def get_extra_state(self) -> dict[str, Any]:
+        return {"class": "PoseMovementPrimitive", "orientation": self.orientation}
+
+    def set_extra_state(self, state: Any) -> None:
+        if not isinstance(state, dict) or state.get("class") != "PoseMovementPrimitive":
+            raise ValueError("state_dict is not from a PoseMovementPrimitive")
+        self.orientation = state["orientation"]
+
+    def load_state_dict(self, state_dict: dict[str, Any], strict: bool = True, assign: bool = False):
+        extra = state_dict.get("_extra_state")
+        if not isinstance(extra, dict) or extra.get("class") != "PoseMovementPrimitive":
+            raise ValueError("state_dict is not from a PoseMovementPrimitive (missing or foreign '_extra_state')")
+        gp_state = {k[len("gp."):]: v for k, v in state_dict.items() if k.startswith("gp.")}
+        for key in ("q_ref", "position_speed_"):
+            if key not in state_dict:
+                raise ValueError(f"state_dict lacks {key!r}")
+        if tuple(state_dict["q_ref"].shape) != (4,):
+            raise ValueError(f"state_dict['q_ref'] must have shape (4,), got {tuple(state_dict['q_ref'].shape)}")
+        gp = GPMovementPrimitive()
+        gp.load_state_dict(gp_state)
+        expected_d = 6 if extra["orientation"] == "tangent" else 7
+        if gp.n_dims != expected_d:
+            raise ValueError(f"state_dict holds a D = {gp.n_dims} GP; a {extra['orientation']!r} pose model needs {expected_d}")
+        self.gp = gp
+        self.orientation = extra["orientation"]
+        self.q_ref = state_dict["q_ref"].clone()
+        self.position_speed_ = state_dict["position_speed_"].clone()
+        return torch.nn.modules.module._IncompatibleKeys([], [])
+
+
+class AdaptedPosePrimitive(nn.Module):
+    """A pose primitive adapted to via-poses; ``adapted(t)`` -> position `(*B, T, 3)`, quaternion
+    `(*B, T, 4)` (with ``n_samples``: `(S, *B, T, 3)`, `(S, *B, T, 4)`)."""
+
+    def __init__(self, pose_model: PoseMovementPrimitive, via_points: PoseViaPoints, *, n_samples=None,
+                 generator=None, kernel="learned", extrapolate=False, speed_factor=2.0, jitter=None):
+        super().__init__()
+        from torchpwlfd.pathwise import AdaptedPrimitive
+
+        if not isinstance(via_points, PoseViaPoints):
+            raise TypeError(f"via_points must be PoseViaPoints, got {type(via_points).__name__}")
+        object.__setattr__(self, "pose_model", pose_model)
+        gp = pose_model.gp
+        dt = gp.train_t.dtype
+        self.tangent = pose_model.orientation == "tangent"
+        batch, m = via_points.batch_shape, via_points.n_points
+        kw = dict(dtype=dt, device=gp.train_t.device)
+        n_rot = 3 if self.tangent else 4
+        pos = via_points.position.to(dt) if via_points.position is not None else torch.full((*batch, m, 3), float("nan"), **kw)
+        q = via_points.quaternion.to(dt) if via_points.quaternion is not None else None
+        q_free = torch.isnan(q).all(-1, keepdim=True) if q is not None else torch.ones((*batch, m, 1), dtype=torch.bool, device=kw["device"])
+        rot = torch.where(q_free, torch.full((*batch, m, n_rot), float("nan"), **kw), torch.zeros((*batch, m, n_rot), **kw))
+        y = torch.cat([pos, rot], -1)
+        velocity = None
+        if via_points.direction is not None:
+            direction = via_points.direction.to(dt)
+            rows = ~torch.isnan(direction).all(-1, keepdim=True)
+            if (direction.norm(dim=-1) <= 0).any():
+                raise ValueError("direction has a zero-length row")
+            speed = speed_factor * pose_model.position_speed_ if via_points.speed is None else \
+                as_float_tensor(via_points.speed, "speed", dtype=dt, device=kw["device"]).expand(*batch, m).unsqueeze(-1)
+            v = direction / direction.norm(dim=-1, keepdim=True) * speed
+            velocity = torch.cat([torch.where(rows, v, torch.full_like(v, float("nan"))),
+                                  torch.full((*batch, m, n_rot), float("nan"), **kw)], -1)
+        noise = None
+        if via_points.position_noise is not None or via_points.orientation_noise is not None:
+            pn = torch.zeros((*batch, m, 3), **kw) if via_points.position_noise is None else \
+                as_float_tensor(via_points.position_noise, "position_noise", dtype=dt).expand(*batch, m, 3)
+            on = torch.zeros((*batch, m, n_rot), **kw) if via_points.orientation_noise is None else \
+                as_float_tensor(via_points.orientation_noise, "orientation_noise", dtype=dt).expand(*batch, m).unsqueeze(-1).expand(*batch, m, n_rot)
+            noise = torch.cat([pn, on], -1)
+        vias = ViaPoints(t=via_points.t, y=y, velocity=velocity, noise=noise,
+                         zero_acceleration=True if velocity is not None else None)
+
+        q_target = None if q is None else torch.where(q_free, torch.zeros_like(q), q)
+
+        def residual_fn(obs, prior_obs):
+            # positions (and the quaternion variant): target - prior; tangent orientation: e = log(q_prior^-1 q_v)
+            residual = obs.targets - prior_obs
+            if q_target is None:
+                return residual
+            values = obs.orders == 0
+            k_idx = torch.nonzero(values).reshape(-1)  # the M value observations, in via order
+            prior_rot = prior_obs[..., 3:, :][..., k_idx] * gp.y_scale[3:, None] + gp.y_offset[3:, None]  # (..., n_rot, M)
+            q_prior = pose_model._decode(prior_rot.transpose(-1, -2))  # (..., M, 4)
+            if self.tangent:
+                e = relative_rotation_vector(*torch.broadcast_tensors(q_prior, q_target))
+            else:
+                q_prior, q_t = torch.broadcast_tensors(q_prior, q_target)
+                sign = torch.where((q_t * q_prior).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(dt)
+                e = q_t * sign - prior_rot.transpose(-1, -2)
+            e = (e / gp.y_scale[3:]).transpose(-1, -2)  # (..., n_rot, M) standardised
+            shape = torch.broadcast_shapes(residual.shape[:-2], e.shape[:-2])
+            residual = residual.expand(*shape, *residual.shape[-2:]).clone()
+            residual[..., 3:, k_idx] = e.expand(*shape, *e.shape[-2:])
+            return residual
+
+        self.adapted = AdaptedPrimitive(gp, vias, n_samples=n_samples, generator=generator, kernel=kernel,
+                                        extrapolate=extrapolate, speed_factor=speed_factor, jitter=jitter,
+                                        residual_fn=residual_fn)
+
+    def forward(self, t: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        t_in = as_float_tensor(t, "t")
+        t = t_in.to(self.pose_model.gp.dtype)
+        prior = self.adapted.prior(t)
+        corr = self.adapted.correction_data(t)
+        position = prior[..., :3] + corr[..., :3]
+        if self.tangent:
+            q_prior = self.pose_model._decode(prior[..., 3:])
+            quaternion = compose_rotation_vector(q_prior.expand(*corr.shape[:-1], 4), corr[..., 3:])
+        else:
+            quaternion = self.pose_model._decode(prior[..., 3:] + corr[..., 3:])
+        return position.to(t_in.dtype), make_sign_continuous(quaternion, dim=-2).to(t_in.dtype)
+
+    def norm_violation(self, t: Any) -> torch.Tensor:
+        """``| |q| - 1 |`` before renormalisation, `(*B, T)` (0 for the tangent-space variant)."""
+        if self.tangent:
+            prior = self.adapted.prior(t)
+            return torch.zeros(self.adapted.correction_data(t).shape[:-1], dtype=prior.dtype)
+        raw = self.adapted.prior(t)[..., 3:] + self.adapted.correction_data(t)[..., 3:]
+        return (raw.norm(dim=-1) - 1).abs()
