@@ -52,7 +52,7 @@ def as_float_tensor(
             raise TypeError(f"{name} must be numeric array-like, got {type(value).__name__}") from error
         if array.dtype == object or array.dtype.kind not in "biuf":
             raise TypeError(f"{name} must be a real numeric array, got dtype {array.dtype}")
-        tensor = torch.from_numpy(np.ascontiguousarray(array))
+        tensor = torch.from_numpy(array if array.flags.c_contiguous else np.ascontiguousarray(array)).reshape(array.shape)
     if tensor.is_complex():
         raise TypeError(f"{name} must be real, got dtype {tensor.dtype}")
     if dtype is None:

@@ -64,7 +64,7 @@ def parse_spec(spec: str) -> tuple[str, bool]:
 
 def _profile(family: str, r: torch.Tensor, lengthscale: torch.Tensor, n: int) -> torch.Tensor:
     """``g^(n)(r)`` for one derivative order ``n`` (unit output scale)."""
-    if n == 0:
+    if n == 0 and not (torch.is_grad_enabled() and (r.requires_grad or lengthscale.requires_grad)):
         # the plain covariance is the costly case (N x N per dimension): fewer passes, in place
         if family == "rbf":
             return torch.exp(torch.square(r / lengthscale).mul_(-0.5))
@@ -78,6 +78,8 @@ def _profile(family: str, r: torch.Tensor, lengthscale: torch.Tensor, n: int) ->
         x = r / lengthscale
         x2 = x * x
         e = torch.exp(-0.5 * x2)
+        if n == 0:
+            return e
         # d^n/dx^n exp(-x^2/2) = (-1)^n He_n(x) exp(-x^2/2), He the probabilists' Hermite polynomials
         he = (None, x, x2 - 1, x * (x2 - 3), x2 * x2 - 6 * x2 + 3)[n]
         return ((-1.0) ** n / lengthscale**n) * he * e
@@ -202,7 +204,8 @@ class TimeKernel(nn.Module):
             if n > FAMILIES[self.family]:
                 raise ValueError(self._order_message(n))
             sign2 = -1.0 if o2 % 2 else 1.0
-            k = _stationary_derivative(self.family, r, ls, n).mul_(s if o2 % 2 == 0 else -s)
+            k = _stationary_derivative(self.family, r, ls, n)
+            k = k * (s if o2 % 2 == 0 else -s) if k.requires_grad else k.mul_(s if o2 % 2 == 0 else -s)
             if self.linear:
                 k = k + self.linear_variance[:, None, None] * self._linear_factor(t1, o1, -1) * self._linear_factor(t2, o2, -2)
             return k
