@@ -1,0 +1,752 @@
+"""Check joint targets in PyBullet: replay, tracking error, joint limits, collisions, via-points.
+
+PyBullet runs in DIRECT mode (no GUI) on the same URDF as :class:`torchpwlfd.robots.IIWA`, with
+the robot's base pose and tool offset, gravity on, physics at 240 Hz. The targets are replayed
+on the trajectory's own clock: at every physics step the joint target is the linear interpolation
+of the targets at that time.
+
+**Controller.** Each joint is driven by PyBullet's ``POSITION_CONTROL`` motor with
+``positionGain = velocityGain = 1`` and the URDF effort limit as the maximal force. Bullet's motor
+asks for the joint velocity ``kp (q_target - q) / dt + (1 - kd) qdot + kd qdot_target``; with
+``kp = kd = 1`` and ``qdot_target = 0`` that is exactly the velocity that reaches the next target
+in one physics step, a stiff position servo like the iiwa's own. PyBullet's defaults
+(``positionGain = 0.1``) lag by about 30 mrad on a 0.75 rad/s motion; feeding the target velocity
+forward with ``kd = 1`` leads by ``qdot dt``. What remains as tracking error is what the effort
+limits, the simulated joint limits and contacts do not allow. The joints are reset to the first
+target (zero velocity) before the replay.
+
+**Collisions** are geometric queries (``getClosestPoints`` with distance 0) at every physics step:
+between non-adjacent links of the robot (links ``i``, ``j`` with ``|i - j| >= 2``, the base
+counting as link -1; adjacent links touch by construction), and between every link and each
+obstacle. Obstacles also collide physically, so a collision shows up in the tracking error too;
+self-collisions do not act physically (PyBullet's default), they are only reported.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from torchpwlfd._validation import as_float_tensor, check_last_dim, check_times, check_unit_quaternion
+
+__all__ = [
+    "check_in_pybullet",
+    "SimulationReport",
+    "BatchSimulationReport",
+    "Collision",
+    "JointLimitViolation",
+    "PHYSICS_HZ",
+]
+
+PHYSICS_HZ = 240.0
+DEFAULT_SAMPLE_PERIOD = 0.01  # s, used when no times are given
+
+
+def _pybullet():
+    try:
+        import pybullet
+    except ImportError as error:  # pragma: no cover - depends on the environment
+        raise ImportError("the simulation check needs pybullet: pip install 'torchpwlfd[sim]'") from error
+    return pybullet
+
+
+@dataclass(frozen=True)
+class Collision:
+    """A pair of bodies in contact (or penetrating) during the replay, aggregated over time.
+
+    Attributes:
+        kind: ``"self"`` (two links of the robot) or ``"obstacle"``.
+        link: the robot link's name.
+        other: ``"robot"`` for a self-collision, else the obstacle's name (``"box0"``, a URDF file name).
+        other_link: the other link's name (``"base"`` for an obstacle's base).
+        first_time: s, first physics step in contact.
+        last_time: s, last physics step in contact.
+        n_steps: physics steps in contact.
+        min_distance: m, the smallest signed distance seen (negative: penetration depth).
+    """
+
+    kind: str
+    link: str
+    other: str
+    other_link: str
+    first_time: float
+    last_time: float
+    n_steps: int
+    min_distance: float
+
+
+@dataclass(frozen=True)
+class JointLimitViolation:
+    """A joint outside its URDF limits, aggregated over the trajectory.
+
+    Attributes:
+        source: ``"target"`` (the given joint targets) or ``"simulated"`` (the replayed joints).
+        joint: joint index 0..6.
+        joint_name: URDF joint name.
+        first_time: s, first sample (target) or physics step (simulated) outside the limits.
+        n_samples: how many samples / physics steps were outside.
+        worst_value: rad, the value furthest outside.
+        limit: rad, the limit it crossed.
+        excess: rad, ``|worst_value - limit|``.
+    """
+
+    source: str
+    joint: int
+    joint_name: str
+    first_time: float
+    n_samples: int
+    worst_value: float
+    limit: float
+    excess: float
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationReport:
+    """What the PyBullet replay of one joint trajectory showed.
+
+    Attributes:
+        times: `(T,)` s, the trajectory's sample times.
+        target_q: `(T, 7)` the joint targets as given (rad).
+        simulated_q: `(T, 7)` simulated joint positions at the sample times (rad).
+        simulated_position: `(T, 3)` simulated tool position (m, world frame).
+        simulated_quaternion: `(T, 4)` simulated tool orientation (unit xyzw).
+        commanded_position: `(T, 3)` the poses the tracking error is measured against (the given
+            ``position``, else forward kinematics of the targets).
+        commanded_quaternion: `(T, 4)` unit xyzw.
+        position_error: `(T,)` m, ``|simulated - commanded|``.
+        orientation_error: `(T,)` rad, geodesic angle between simulated and commanded orientation.
+        joint_limit_violations: one entry per (source, joint) outside its limits.
+        collisions: one entry per colliding pair.
+        via_points_reached: `(M,)` bool, each via-point reached within ``tolerance``.
+        via_point_position_error: `(M,)` m at the via-point times (NaN where the position is free).
+        via_point_orientation_error: `(M,)` rad (NaN where the orientation is free).
+        tolerance: (m, rad) for via-points and for :attr:`ok`'s tracking check.
+    """
+
+    times: torch.Tensor
+    target_q: torch.Tensor
+    simulated_q: torch.Tensor
+    simulated_position: torch.Tensor
+    simulated_quaternion: torch.Tensor
+    commanded_position: torch.Tensor
+    commanded_quaternion: torch.Tensor
+    position_error: torch.Tensor
+    orientation_error: torch.Tensor
+    joint_limit_violations: list[JointLimitViolation]
+    collisions: list[Collision]
+    via_points_reached: torch.Tensor
+    via_point_position_error: torch.Tensor
+    via_point_orientation_error: torch.Tensor
+    tolerance: tuple[float, float]
+
+    @property
+    def max_position_error_m(self) -> float:
+        return float(self.position_error.max())
+
+    @property
+    def max_orientation_error_rad(self) -> float:
+        return float(self.orientation_error.max())
+
+    @property
+    def rms_position_error_m(self) -> float:
+        return float(self.position_error.square().mean().sqrt())
+
+    @property
+    def rms_orientation_error_rad(self) -> float:
+        return float(self.orientation_error.square().mean().sqrt())
+
+    @property
+    def self_collisions(self) -> list[Collision]:
+        return [c for c in self.collisions if c.kind == "self"]
+
+    @property
+    def obstacle_collisions(self) -> list[Collision]:
+        return [c for c in self.collisions if c.kind == "obstacle"]
+
+    @property
+    def ok(self) -> bool:
+        """Tracking within ``tolerance``, no joint-limit violation, no collision, every via-point reached."""
+        return (
+            self.max_position_error_m <= self.tolerance[0]
+            and self.max_orientation_error_rad <= self.tolerance[1]
+            and not self.joint_limit_violations
+            and not self.collisions
+            and bool(self.via_points_reached.all())
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"SimulationReport(T={self.times.numel()}, ok={self.ok}, "
+            f"max_position_error={self.max_position_error_m:.3g} m, "
+            f"max_orientation_error={self.max_orientation_error_rad:.3g} rad, "
+            f"joint_limit_violations={len(self.joint_limit_violations)}, collisions={len(self.collisions)}, "
+            f"via_points_reached={int(self.via_points_reached.sum())}/{self.via_points_reached.numel()})"
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class BatchSimulationReport:
+    """Reports of a batch `*B` of trajectories (each replayed on its own).
+
+    Attributes:
+        reports: the per-trajectory :class:`SimulationReport`, flattened in row-major order of `*B`.
+        batch_shape: `*B`.
+
+    The aggregate properties take the worst case over the batch; the stacked tensors have `*B` in front.
+    """
+
+    reports: list[SimulationReport]
+    batch_shape: tuple[int, ...]
+
+    def __len__(self) -> int:
+        return len(self.reports)
+
+    def __getitem__(self, index: int) -> SimulationReport:
+        return self.reports[index]
+
+    def __iter__(self):
+        return iter(self.reports)
+
+    def _stack(self, name: str) -> torch.Tensor:
+        values = torch.stack([getattr(r, name) for r in self.reports])
+        return values.reshape(*self.batch_shape, *values.shape[1:])
+
+    @property
+    def max_position_error_m(self) -> float:
+        return max(r.max_position_error_m for r in self.reports)
+
+    @property
+    def max_orientation_error_rad(self) -> float:
+        return max(r.max_orientation_error_rad for r in self.reports)
+
+    @property
+    def rms_position_error_m(self) -> torch.Tensor:
+        """`(*B,)` per trajectory."""
+        return torch.tensor([r.rms_position_error_m for r in self.reports], dtype=torch.float64).reshape(
+            self.batch_shape
+        )
+
+    @property
+    def rms_orientation_error_rad(self) -> torch.Tensor:
+        """`(*B,)` per trajectory."""
+        return torch.tensor([r.rms_orientation_error_rad for r in self.reports], dtype=torch.float64).reshape(
+            self.batch_shape
+        )
+
+    @property
+    def joint_limit_violations(self) -> list[tuple[int, JointLimitViolation]]:
+        """(flat batch index, violation) pairs."""
+        return [(i, v) for i, r in enumerate(self.reports) for v in r.joint_limit_violations]
+
+    @property
+    def collisions(self) -> list[tuple[int, Collision]]:
+        """(flat batch index, collision) pairs."""
+        return [(i, c) for i, r in enumerate(self.reports) for c in r.collisions]
+
+    @property
+    def via_points_reached(self) -> torch.Tensor:
+        """`(*B, M)` bool."""
+        return self._stack("via_points_reached")
+
+    @property
+    def simulated_position(self) -> torch.Tensor:
+        """`(*B, T, 3)`."""
+        return self._stack("simulated_position")
+
+    @property
+    def simulated_quaternion(self) -> torch.Tensor:
+        """`(*B, T, 4)`."""
+        return self._stack("simulated_quaternion")
+
+    @property
+    def simulated_q(self) -> torch.Tensor:
+        """`(*B, T, 7)`."""
+        return self._stack("simulated_q")
+
+    @property
+    def ok(self) -> bool:
+        return all(r.ok for r in self.reports)
+
+    def __repr__(self) -> str:
+        n_ok = sum(r.ok for r in self.reports)
+        return (
+            f"BatchSimulationReport(batch_shape={self.batch_shape}, ok={n_ok}/{len(self.reports)}, "
+            f"max_position_error={self.max_position_error_m:.3g} m, "
+            f"max_orientation_error={self.max_orientation_error_rad:.3g} rad)"
+        )
+
+
+# ---------------------------------------------------------------------------------------- world
+@dataclass
+class _Obstacle:
+    body: int
+    name: str
+    link_names: dict[int, str] = field(default_factory=dict)
+
+
+class _World:
+    """A PyBullet DIRECT client holding the robot (and obstacles); a context manager."""
+
+    def __init__(self, robot: Any, obstacles: Sequence[Any] = (), physics_hz: float = PHYSICS_HZ):
+        self.p = _pybullet()
+        self.robot = robot
+        self.physics_hz = float(physics_hz)
+        self.obstacle_specs = list(obstacles)
+        self.client = -1
+
+    def __enter__(self) -> "_World":
+        p = self.p
+        self.client = p.connect(p.DIRECT)
+        try:
+            self._setup()
+        except Exception:
+            p.disconnect(physicsClientId=self.client)
+            raise
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.p.disconnect(physicsClientId=self.client)
+
+    def _setup(self) -> None:
+        p, c, robot = self.p, self.client, self.robot
+        p.setGravity(0, 0, -9.81, physicsClientId=c)
+        p.setTimeStep(1.0 / self.physics_hz, physicsClientId=c)
+        self.body = p.loadURDF(
+            robot.urdf_path,
+            basePosition=robot.base_position.tolist(),
+            baseOrientation=robot.base_quaternion.tolist(),
+            useFixedBase=True,
+            physicsClientId=c,
+        )
+        names = {}
+        self.joints = []
+        self.link_names = {-1: p.getBodyInfo(self.body, physicsClientId=c)[0].decode()}
+        for j in range(p.getNumJoints(self.body, physicsClientId=c)):
+            info = p.getJointInfo(self.body, j, physicsClientId=c)
+            names[info[1].decode()] = j
+            self.link_names[j] = info[12].decode()
+        missing = [name for name in robot.joint_names if name not in names]
+        if missing:
+            raise ValueError(f"robot: PyBullet's model of {robot.urdf_path} lacks the joints {missing}")
+        self.joints = [names[name] for name in robot.joint_names]
+        ee = [j for j, name in self.link_names.items() if name == robot.end_effector_link]
+        if not ee:
+            raise ValueError(f"robot: PyBullet's model lacks the link {robot.end_effector_link}")
+        self.ee_link = ee[0]
+        for j in range(p.getNumJoints(self.body, physicsClientId=c)):
+            # Bullet's default velocity motors would fight the position motors set later.
+            p.setJointMotorControl2(self.body, j, p.VELOCITY_CONTROL, force=0, physicsClientId=c)
+        links = sorted(self.link_names)
+        self.self_pairs = [(a, b) for a in links for b in links if b - a >= 2]
+        self.obstacles = [self._load_obstacle(spec, i) for i, spec in enumerate(self.obstacle_specs)]
+        self.effort = robot.effort_limit.tolist()
+
+    def _load_obstacle(self, spec: Any, index: int) -> _Obstacle:
+        p, c = self.p, self.client
+        if isinstance(spec, (str, os.PathLike)):
+            spec = (spec,)
+        if isinstance(spec, tuple) and spec and isinstance(spec[0], (str, os.PathLike)):
+            path = os.fspath(spec[0])
+            if not os.path.isfile(path):
+                raise ValueError(f"obstacles[{index}]: URDF file {path!r} not found")
+            position = _pose_part(spec[1] if len(spec) > 1 else None, 3, f"obstacles[{index}] position")
+            quaternion = _pose_part(spec[2] if len(spec) > 2 else None, 4, f"obstacles[{index}] quaternion")
+            body = p.loadURDF(path, basePosition=position, baseOrientation=quaternion, useFixedBase=True, physicsClientId=c)
+            obstacle = _Obstacle(body, os.path.basename(path))
+            obstacle.link_names[-1] = "base"
+            for j in range(p.getNumJoints(body, physicsClientId=c)):
+                obstacle.link_names[j] = p.getJointInfo(body, j, physicsClientId=c)[12].decode()
+            return obstacle
+        if not isinstance(spec, (tuple, list)) or len(spec) != 3:
+            raise TypeError(
+                f"obstacles[{index}] must be a box (half_extents, position, quaternion) or a URDF path "
+                f"(or (path, position, quaternion)), got {type(spec).__name__}"
+            )
+        half_extents = _pose_part(spec[0], 3, f"obstacles[{index}] half_extents")
+        if min(half_extents) <= 0:
+            raise ValueError(f"obstacles[{index}] half_extents must be positive, got {half_extents}")
+        position = _pose_part(spec[1], 3, f"obstacles[{index}] position")
+        quaternion = _pose_part(spec[2], 4, f"obstacles[{index}] quaternion")
+        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half_extents, physicsClientId=c)
+        body = p.createMultiBody(
+            baseMass=0,
+            baseCollisionShapeIndex=shape,
+            basePosition=position,
+            baseOrientation=quaternion,
+            physicsClientId=c,
+        )
+        return _Obstacle(body, f"box{index}", {-1: "base"})
+
+    # ---------------------------------------------------------------- state
+    def reset(self, q: np.ndarray) -> None:
+        for joint, value in zip(self.joints, q):
+            self.p.resetJointState(self.body, joint, float(value), targetVelocity=0.0, physicsClientId=self.client)
+
+    def command(self, q: np.ndarray, position_gain: float, velocity_gain: float) -> None:
+        self.p.setJointMotorControlArray(
+            self.body,
+            self.joints,
+            self.p.POSITION_CONTROL,
+            targetPositions=[float(v) for v in q],
+            targetVelocities=[0.0] * len(self.joints),
+            forces=self.effort,
+            positionGains=[position_gain] * len(self.joints),
+            velocityGains=[velocity_gain] * len(self.joints),
+            physicsClientId=self.client,
+        )
+
+    def step(self) -> None:
+        self.p.stepSimulation(physicsClientId=self.client)
+
+    def joint_positions(self) -> list[float]:
+        states = self.p.getJointStates(self.body, self.joints, physicsClientId=self.client)
+        return [s[0] for s in states]
+
+    def tool_pose(self) -> tuple[list[float], list[float]]:
+        """World pose of the tool frame: the link frame (not the inertial frame) times the tool offset."""
+        p = self.p
+        state = p.getLinkState(self.body, self.ee_link, computeForwardKinematics=True, physicsClientId=self.client)
+        position, quaternion = state[4], state[5]  # worldLinkFramePosition / Orientation
+        position, quaternion = p.multiplyTransforms(
+            position, quaternion, self.robot.tool_position.tolist(), self.robot.tool_quaternion.tolist()
+        )
+        return list(position), list(quaternion)
+
+    def contacts(self) -> list[tuple[str, str, str, str, float]]:
+        """(kind, link, other, other_link, distance) for every pair at distance <= 0 now."""
+        p, c, found = self.p, self.client, []
+        for a, b in self.self_pairs:
+            points = p.getClosestPoints(self.body, self.body, 0.0, linkIndexA=a, linkIndexB=b, physicsClientId=c)
+            if points:
+                distance = min(point[8] for point in points)
+                found.append(("self", self.link_names[a], "robot", self.link_names[b], distance))
+        for obstacle in self.obstacles:
+            for point in p.getClosestPoints(self.body, obstacle.body, 0.0, physicsClientId=c):
+                found.append(
+                    (
+                        "obstacle",
+                        self.link_names[point[3]],
+                        obstacle.name,
+                        obstacle.link_names.get(point[4], str(point[4])),
+                        point[8],
+                    )
+                )
+        return found
+
+
+def _pose_part(value: Any, size: int, name: str) -> list[float]:
+    if value is None:
+        return [0.0, 0.0, 0.0, 1.0] if size == 4 else [0.0] * size
+    tensor = as_float_tensor(value, name, dtype=torch.float64)
+    if tuple(tensor.shape) != (size,):
+        raise ValueError(f"{name} must have shape ({size},), got {tuple(tensor.shape)}")
+    if size == 4:
+        tensor = check_unit_quaternion(tensor, name)
+    return tensor.tolist()
+
+
+# ------------------------------------------------------------------------------------ replay
+def _interpolate_rows(times: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Linear interpolation of rows ``values (N, D)`` sampled at ``times (N,)`` to ``at (K,)``."""
+    index = np.clip(np.searchsorted(times, at, side="right") - 1, 0, len(times) - 2)
+    span = times[index + 1] - times[index]
+    weight = np.clip((at - times[index]) / span, 0.0, 1.0)[:, None]
+    return values[index] * (1 - weight) + values[index + 1] * weight
+
+
+def _interpolate_quaternions(times: np.ndarray, quaternions: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Normalised linear interpolation of sign-continuous unit quaternions; between 240 Hz
+    physics steps it differs from slerp by far less than 1e-9 rad."""
+    q = quaternions.copy()
+    flips = np.cumsum((np.einsum("ij,ij->i", q[1:], q[:-1]) < 0).astype(int)) % 2
+    q[1:] *= (1 - 2 * flips)[:, None]
+    out = _interpolate_rows(times, q, at)
+    return out / np.linalg.norm(out, axis=-1, keepdims=True)
+
+
+def _geodesic(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    dot = np.abs(np.einsum("...i,...i->...", q1, q2))
+    return 2 * np.arccos(np.clip(dot, 0.0, 1.0))
+
+
+def _aggregate_collisions(events: list[tuple[float, tuple]]) -> list[Collision]:
+    pairs: dict[tuple[str, str, str, str], list] = {}
+    for time, (kind, link, other, other_link, distance) in events:
+        key = (kind, link, other, other_link)
+        if key not in pairs:
+            pairs[key] = [time, time, 0, math.inf]
+        entry = pairs[key]
+        entry[1], entry[2], entry[3] = time, entry[2] + 1, min(entry[3], distance)
+    return [Collision(*key, *value) for key, value in pairs.items()]
+
+
+def _limit_violations(
+    source: str, times: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray, names: list[str], atol: float
+) -> list[JointLimitViolation]:
+    violations = []
+    for j in range(q.shape[1]):
+        below = q[:, j] < lower[j] - atol
+        above = q[:, j] > upper[j] + atol
+        outside = below | above
+        if not outside.any():
+            continue
+        excess = np.where(below, lower[j] - q[:, j], np.where(above, q[:, j] - upper[j], 0.0))
+        worst = int(np.argmax(excess))
+        limit = lower[j] if below[worst] else upper[j]
+        violations.append(
+            JointLimitViolation(
+                source,
+                j,
+                names[j],
+                float(times[int(np.argmax(outside))]),
+                int(outside.sum()),
+                float(q[worst, j]),
+                float(limit),
+                float(excess[worst]),
+            )
+        )
+    return violations
+
+
+def _replay(
+    world: _World,
+    q: np.ndarray,
+    times: np.ndarray,
+    position_gain: float,
+    velocity_gain: float,
+) -> dict[str, np.ndarray | list]:
+    """Run the replay; return the physics-step records."""
+    hz = world.physics_hz
+    n_steps = int(math.ceil((times[-1] - times[0]) * hz - 1e-9))
+    step_times = times[0] + np.arange(n_steps + 1) / hz
+    targets = _interpolate_rows(times, q, np.minimum(step_times, times[-1]))
+    world.reset(q[0])
+    joints, positions, quaternions, events = [], [], [], []
+
+    def record(time: float) -> None:
+        joints.append(world.joint_positions())
+        position, quaternion = world.tool_pose()
+        positions.append(position)
+        quaternions.append(quaternion)
+        events.extend((time, contact) for contact in world.contacts())
+
+    record(float(step_times[0]))
+    for k in range(1, n_steps + 1):
+        world.command(targets[k], position_gain, velocity_gain)
+        world.step()
+        record(float(step_times[k]))
+    return {
+        "step_times": step_times,
+        "q": np.asarray(joints),
+        "position": np.asarray(positions),
+        "quaternion": np.asarray(quaternions),
+        "events": events,
+    }
+
+
+def _via_point_arrays(via_points: Any, batch: tuple[int, ...]):
+    """Normalise ``via_points`` to ``t (n, M)``, ``position (n, M, 3)``, ``quaternion (n, M, 4)``
+    numpy arrays (NaN = that part is free), ``n = prod(batch)``."""
+    n = math.prod(batch)
+    if via_points is None:
+        return np.zeros((n, 0)), np.zeros((n, 0, 3)), np.zeros((n, 0, 4))
+    if all(hasattr(via_points, name) for name in ("t", "position", "quaternion")):
+        t, position, quaternion = via_points.t, via_points.position, via_points.quaternion
+    else:
+        try:
+            rows = list(via_points)
+            t = [row[0] for row in rows]
+            position = [row[1] for row in rows]
+            quaternion = [row[2] for row in rows]
+        except (TypeError, IndexError) as error:
+            raise TypeError(
+                "via_points must have .t, .position, .quaternion (e.g. tp.PoseViaPoints) or be a sequence of "
+                "(time, position, quaternion)"
+            ) from error
+        if not rows:
+            return np.zeros((n, 0)), np.zeros((n, 0, 3)), np.zeros((n, 0, 4))
+    t = as_float_tensor(t, "via_points.t", dtype=torch.float64)
+    position = as_float_tensor(position, "via_points.position", dtype=torch.float64, allow_nan=True)
+    quaternion = as_float_tensor(quaternion, "via_points.quaternion", dtype=torch.float64, allow_nan=True)
+    check_last_dim(position, "via_points.position", 3)
+    check_last_dim(quaternion, "via_points.quaternion", 4)
+    quaternion = check_unit_quaternion(quaternion, "via_points.quaternion", allow_nan=True)
+    M = t.shape[-1] if t.dim() else 0
+    try:
+        t = torch.broadcast_to(t, batch + (M,))
+        position = torch.broadcast_to(position, batch + (M, 3))
+        quaternion = torch.broadcast_to(quaternion, batch + (M, 4))
+    except RuntimeError as error:
+        raise ValueError(
+            f"via_points must have t (M,) or (*B, M), position (*B, M, 3), quaternion (*B, M, 4) with "
+            f"*B = {batch}; got {tuple(t.shape)}, {tuple(position.shape)}, {tuple(quaternion.shape)}"
+        ) from error
+    return (
+        t.reshape(n, M).numpy().copy(),
+        position.reshape(n, M, 3).numpy().copy(),
+        quaternion.reshape(n, M, 4).numpy().copy(),
+    )
+
+
+def check_in_pybullet(
+    robot: Any,
+    q: Any,
+    position: Any = None,
+    quaternion: Any = None,
+    times: Any = None,
+    obstacles: Sequence[Any] = (),
+    via_points: Any = None,
+    tolerance: tuple[float, float] = (5e-3, 0.05),
+    *,
+    joint_limit_tolerance: float = 1e-6,
+    position_gain: float = 1.0,
+    velocity_gain: float = 1.0,
+    physics_hz: float = PHYSICS_HZ,
+) -> SimulationReport | BatchSimulationReport:
+    """Replay joint targets in PyBullet and report tracking error, limits, collisions and via-points.
+
+    Args:
+        robot: a :class:`torchpwlfd.robots.IIWA` (its URDF, base pose, tool offset and limits are used).
+        q: `(T, 7)` or `(*B, T, 7)` joint targets (rad). Targets outside the joint limits are
+            reported in ``joint_limit_violations`` (source ``"target"``), not clamped here.
+        position: `(*B, T, 3)` commanded tool positions (m, world frame), e.g. the adapted
+            trajectory the targets came from; default forward kinematics of ``q``.
+        quaternion: `(*B, T, 4)` commanded unit xyzw orientations; default from ``q``.
+            Give both or neither.
+        times: `(T,)` or `(*B, T)` strictly increasing sample times (s); default
+            ``0.01 * arange(T)``. The replay follows this clock; targets between samples are
+            interpolated linearly.
+        obstacles: boxes ``(half_extents (3,), position (3,), quaternion (4,))`` (m, xyzw) and/or
+            URDF paths (or ``(path, position, quaternion)``), all fixed in the world.
+        via_points: an object with ``.t (M,)|(*B, M)``, ``.position (*B, M, 3)``,
+            ``.quaternion (*B, M, 4)`` (e.g. ``tp.PoseViaPoints``; NaN = that part free) or a
+            sequence of ``(time, position, quaternion)``; each is checked against the simulated
+            pose at its time.
+        tolerance: (position m, orientation rad) for via-points and for ``report.ok``'s tracking check.
+        joint_limit_tolerance: rad; values beyond a limit by more than this are violations.
+        position_gain, velocity_gain: PyBullet motor gains (see the module docstring).
+        physics_hz: physics rate (Hz).
+
+    Returns:
+        A :class:`SimulationReport` for `(T, 7)` input, a :class:`BatchSimulationReport` for a batch.
+        Tensors are in ``q``'s dtype (CPU).
+
+    Raises:
+        ValueError: shapes that do not agree, T < 2, NaN/Inf, non-unit quaternions, bad times,
+            via-point times outside the trajectory's time range, bad obstacles, non-positive tolerances.
+        TypeError: non-numeric input, malformed obstacles or via-points.
+        ImportError: pybullet is not installed.
+    """
+    q = as_float_tensor(q, "q")
+    out_dtype = q.dtype
+    if q.dim() < 2 or q.shape[-1] != 7:
+        raise ValueError(f"q must have shape (*B, T, 7), got {tuple(q.shape)}")
+    batch, T = tuple(q.shape[:-2]), q.shape[-2]
+    if T < 2:
+        raise ValueError(f"q must hold at least 2 samples (T >= 2), got {T}")
+    if not (tolerance[0] > 0 and tolerance[1] > 0):
+        raise ValueError(f"tolerance must be positive (m, rad), got {tolerance}")
+    if physics_hz <= 0:
+        raise ValueError(f"physics_hz must be positive, got {physics_hz}")
+    q64 = q.detach().to(device="cpu", dtype=torch.float64)
+    if (position is None) != (quaternion is None):
+        raise ValueError("position and quaternion must be given together (or neither)")
+    if position is None:
+        commanded_p, commanded_q = robot.forward_kinematics(q64)
+    else:
+        commanded_p = as_float_tensor(position, "position", dtype=torch.float64, device="cpu")
+        commanded_q = as_float_tensor(quaternion, "quaternion", dtype=torch.float64, device="cpu")
+        if tuple(commanded_p.shape) != batch + (T, 3):
+            raise ValueError(f"position must have shape {batch + (T, 3)} to match q, got {tuple(commanded_p.shape)}")
+        if tuple(commanded_q.shape) != batch + (T, 4):
+            raise ValueError(f"quaternion must have shape {batch + (T, 4)} to match q, got {tuple(commanded_q.shape)}")
+        commanded_q = check_unit_quaternion(commanded_q, "quaternion")
+    if times is None:
+        times_t = DEFAULT_SAMPLE_PERIOD * torch.arange(T, dtype=torch.float64)
+    else:
+        times_t = as_float_tensor(times, "times", dtype=torch.float64, device="cpu")
+    if times_t.dim() == 1:
+        if times_t.shape[0] != T:
+            raise ValueError(f"times must have shape (T,) = ({T},) or (*B, T), got {tuple(times_t.shape)}")
+        check_times(times_t, "times")
+        times_t = times_t.expand(*batch, T)
+    elif tuple(times_t.shape) == batch + (T,):
+        for row in times_t.reshape(-1, T):
+            check_times(row, "times")
+    else:
+        raise ValueError(f"times must have shape (T,) or (*B, T) = {batch + (T,)}, got {tuple(times_t.shape)}")
+    via_t, via_p, via_q = _via_point_arrays(via_points, batch)
+
+    n = math.prod(batch)
+    q_np = q64.reshape(n, T, 7).numpy()
+    times_np = times_t.reshape(n, T).numpy()
+    for i in range(n):
+        if via_t.shape[1] and (via_t[i].min() < times_np[i, 0] - 1e-9 or via_t[i].max() > times_np[i, -1] + 1e-9):
+            raise ValueError(
+                f"via_points.t must lie in the trajectory's time range [{times_np[i, 0]}, {times_np[i, -1]}] s, "
+                f"got {via_t[i].tolist()}"
+            )
+    cp_np = commanded_p.reshape(n, T, 3).numpy()
+    cq_np = commanded_q.reshape(n, T, 4).numpy()
+    lower, upper = robot.joint_lower.double().cpu().numpy(), robot.joint_upper.double().cpu().numpy()
+
+    reports = []
+    with _World(robot, obstacles, physics_hz) as world:
+        for i in range(n):
+            record = _replay(world, q_np[i], times_np[i], position_gain, velocity_gain)
+            step_times = record["step_times"]
+            sim_q = _interpolate_rows(step_times, record["q"], times_np[i])
+            sim_p = _interpolate_rows(step_times, record["position"], times_np[i])
+            sim_quat = _interpolate_quaternions(step_times, record["quaternion"], times_np[i])
+            position_error = np.linalg.norm(sim_p - cp_np[i], axis=-1)
+            orientation_error = _geodesic(sim_quat, cq_np[i])
+            violations = _limit_violations(
+                "target", times_np[i], q_np[i], lower, upper, robot.joint_names, joint_limit_tolerance
+            ) + _limit_violations(
+                "simulated", step_times, record["q"], lower, upper, robot.joint_names, joint_limit_tolerance
+            )
+            # Via-points: simulated pose at each via time.
+            vt = via_t[i]
+            if vt.size:
+                vp = _interpolate_rows(step_times, record["position"], vt)
+                vq = _interpolate_quaternions(step_times, record["quaternion"], vt)
+                via_position_error = np.linalg.norm(vp - via_p[i], axis=-1)  # NaN where free
+                free_q = np.isnan(via_q[i]).any(-1)
+                via_orientation_error = np.where(free_q, np.nan, _geodesic(vq, np.nan_to_num(via_q[i])))
+                reached = (np.isnan(via_position_error) | (via_position_error <= tolerance[0])) & (
+                    np.isnan(via_orientation_error) | (via_orientation_error <= tolerance[1])
+                )
+            else:
+                via_position_error = via_orientation_error = np.zeros(0)
+                reached = np.zeros(0, dtype=bool)
+
+            def tensor(array: np.ndarray) -> torch.Tensor:
+                return torch.from_numpy(np.ascontiguousarray(array)).to(out_dtype)
+
+            reports.append(
+                SimulationReport(
+                    times=tensor(times_np[i]),
+                    target_q=tensor(q_np[i]),
+                    simulated_q=tensor(sim_q),
+                    simulated_position=tensor(sim_p),
+                    simulated_quaternion=tensor(sim_quat),
+                    commanded_position=tensor(cp_np[i]),
+                    commanded_quaternion=tensor(cq_np[i]),
+                    position_error=tensor(position_error),
+                    orientation_error=tensor(orientation_error),
+                    joint_limit_violations=violations,
+                    collisions=_aggregate_collisions(record["events"]),
+                    via_points_reached=torch.from_numpy(reached.copy()),
+                    via_point_position_error=tensor(via_position_error),
+                    via_point_orientation_error=tensor(via_orientation_error),
+                    tolerance=(float(tolerance[0]), float(tolerance[1])),
+                )
+            )
+    if not batch:
+        return reports[0]
+    return BatchSimulationReport(reports, batch)
