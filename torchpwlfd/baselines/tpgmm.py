@@ -1,7 +1,7 @@
 """Task-parameterized Gaussian mixture model with Gaussian mixture regression (TP-GMM + GMR).
 
 The standard formulation of Calinon, "A tutorial on task-parameterized movement learning and
-retrieval" (Intelligent Service Robotics, 2016), Sections 3-4:
+retrieval" (Intelligent Service Robotics, 2016):
 
 1. Each demonstration `k` is observed in `P` frames ``(A_j, b_j)``; datapoint ``(t, x)`` is
    expressed in every frame as ``X^(j) = (t, A_j^-1 (x - b_j))`` (time is not transformed).
@@ -115,7 +115,7 @@ def fit_task_parameterized_gmm(
     max_iter: int = 300,
     tol: float = 1e-6,
 ) -> dict[str, Any]:
-    """Expectation-maximisation of a mixture shared by `P` frames (Calinon 2016, Eq. 6-9).
+    """Expectation-maximisation of a mixture shared by `P` frames (Calinon 2016).
 
     E-step ``h_c,n = pi_c prod_j N(X_n^(j)|mu_c^(j),Sigma_c^(j)) / sum_i (...)``; M-step
     ``pi_c = sum_n h_c,n / N``, ``mu_c^(j) = sum_n h_c,n X_n^(j) / sum_n h_c,n``,

@@ -2,7 +2,7 @@
 
 The formulation implemented is "Gaussian process regression used for task adaptation" of Calinon,
 "A tutorial on task-parameterized movement learning and retrieval" (Intelligent Service Robotics,
-2016, Section 6, Eq. 46, the nonparametric task-adaptive baseline of that tutorial):
+2016, Eq. 46, the nonparametric task-adaptive baseline of that tutorial):
 
 1. Trajectory models: the `K` demonstrations are encoded at once by one GMM of `C` components over
    the stacked data ``(t, x_1(t), ..., x_K(t))`` (time-based initialisation, EM), so every
@@ -27,7 +27,6 @@ it. Neither can adapt: the method needs demonstrations that span the task parame
 
 from __future__ import annotations
 
-from typing import Any
 
 import torch
 

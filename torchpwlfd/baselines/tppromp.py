@@ -9,7 +9,7 @@ demonstration's weights ``w = (w_1, ..., w_D)`` (dimension-major) are a ridge re
 weight distribution ``N(mu_w, Sigma_w)`` is their mean and maximum-likelihood covariance plus a
 small diagonal regularisation.
 
-Task parameterisation (as in Calinon's tutorial, Intelligent Service Robotics 2016, Section 7,
+Task parameterisation (the TP-GMM recipe of Calinon's tutorial, Intelligent Service Robotics 2016,
 applied to ProMP): one weight distribution per frame `j`, learned from the demonstrations in that
 frame's local coordinates. For new frames ``(A_j, b_j)`` each is mapped to the world — because the
 normalised basis sums to one, ``y = A u + b`` is exactly ``w = (A ⊗ I_B) w_local + b ⊗ 1_B`` — and
