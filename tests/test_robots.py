@@ -241,6 +241,11 @@ def test_ik_velocity_report(robot):
     assert fast.velocity_violations.shape == (49,)
     assert torch.equal(fast.velocity_violations, (fast.joint_velocity.abs() > 10.0).any(-1))
     assert robot.inverse_kinematics(position, quaternion).velocity_ok is None
+    # a user's (stricter) velocity limits replace the URDF's
+    strict = tp.robots.IIWA(velocity_limit=[1e-3] * 7)
+    assert strict.inverse_kinematics(position, quaternion, times=slow).velocity_ok is False
+    with pytest.raises(ValueError, match="velocity_limit"):
+        tp.robots.IIWA(velocity_limit=[1.0] * 6 + [0.0])
 
 
 def test_ik_does_not_modify_inputs(robot):

@@ -139,12 +139,14 @@ class IIWA(torch.nn.Module):
         tool_position: `(3,)` position (m) of the tool frame in the ``lbr_iiwa_link_7`` frame;
             default zero (the flange).
         tool_quaternion: `(4,)` xyzw orientation of the tool frame in the link-7 frame; default identity.
+        velocity_limit: `(7,)` joint velocity limits (rad/s) replacing the URDF's, which are
+            10 rad/s for every joint in pybullet_data's model (a real iiwa 7 allows 1.7-3.1 rad/s).
         urdf_path: the URDF to load; default :func:`default_urdf_path`. It must contain the link
             ``lbr_iiwa_link_7`` with seven revolute joints before it.
         dtype: dtype of the buffers (default float64).
 
     Buffers (``.to()`` moves them): ``joint_lower``, ``joint_upper`` `(7,)` rad and
-    ``velocity_limit``, ``effort_limit`` `(7,)` (rad/s, N m), all read from the URDF;
+    ``velocity_limit``, ``effort_limit`` `(7,)` (rad/s, N m), read from the URDF;
     ``base_position``, ``base_quaternion``, ``tool_position``, ``tool_quaternion``.
 
     Raises:
@@ -170,6 +172,7 @@ class IIWA(torch.nn.Module):
         tool_position: Any = None,
         tool_quaternion: Any = None,
         *,
+        velocity_limit: Any = None,
         urdf_path: str | os.PathLike | None = None,
         dtype: torch.dtype = torch.float64,
     ):
@@ -186,7 +189,13 @@ class IIWA(torch.nn.Module):
         _, effort = chain.get_joint_effort_limits()
         self.register_buffer("joint_lower", torch.tensor(lower, dtype=dtype))
         self.register_buffer("joint_upper", torch.tensor(upper, dtype=dtype))
-        self.register_buffer("velocity_limit", torch.tensor(velocity, dtype=dtype))
+        if velocity_limit is None:
+            velocity_limit = torch.tensor(velocity, dtype=dtype)
+        else:
+            velocity_limit = self._vector(velocity_limit, "velocity_limit", N_JOINTS, dtype)
+            if not bool((velocity_limit > 0).all()):
+                raise ValueError(f"velocity_limit must be positive, got {velocity_limit.tolist()}")
+        self.register_buffer("velocity_limit", velocity_limit)
         self.register_buffer("effort_limit", torch.tensor(effort, dtype=dtype))
         self.register_buffer("base_position", self._vector(base_position, "base_position", 3, dtype))
         self.register_buffer("base_quaternion", self._unit_quaternion(base_quaternion, "base_quaternion", dtype))
