@@ -543,16 +543,19 @@ class IIWA(torch.nn.Module):
            ``q`` is the closest in-limit configuration found, and the trajectory may jump where
            it leaves or re-enters the reachable set.
 
-        Measured on 32 smooth trajectories x 200 poses (one CPU thread): chunks of 1 / 10 / 25
-        samples took 1.3 / 0.6 / 0.6 s with equal accuracy; chunks of 25 with one tracking
-        iteration produced a branch jump (1.07 rad), chunks of 10 with 2 iterations none (largest
-        joint step 0.013 rad for a source trajectory with 0.009 rad), hence the defaults.
+        Measured with :func:`torchpwlfd.benchmarks.ik.run_ik_benchmark`'s 32 trajectories x 200
+        poses (one CPU thread, shared machine): chunks of 1 / 5 / 10 / 25 samples took
+        3.7 / 1.6 / 1.0 / 0.8 s, equally accurate; chunks of 25 and 50 produced branch jumps
+        (0.26-1.7 rad between neighbouring samples), chunks of 10 or fewer none (largest joint
+        step 0.037 rad, the same as solving sample by sample), hence the default of 10.
 
-        Stages 2 and 3 are a hand-written DLS on pk's Jacobian rather than ``PseudoInverseIK``:
-        pk's solver keeps, per problem, the first retry that enters the tolerance and has no
-        notion of "start this problem from the neighbouring time step's answer", which is what
-        keeps the trajectory on one branch; its limit handling (clamp, then re-solve) also stalls
-        at a limit. The DLS step here treats the joint limits as an active set (see
+        Stages 2 and 3 are a hand-written DLS on pk's Jacobian rather than ``PseudoInverseIK``
+        (pytorch-kinematics 0.10, read from its source): its ``solve`` does take per-problem
+        initial configurations (stage 1 sets them after construction, since the constructor only
+        validates one shared set), but it keeps, per problem, the first iterate that enters the
+        tolerance ("sticky" convergence, not refined further), iterates all problems in lockstep,
+        and handles limits by clamping and re-solving, which stalls when a joint sits at its limit. The DLS here freezes each problem once converged, refines to
+        ``1e-3 x`` the tolerances, and treats the joint limits as an active set (see
         ``_dls_step``), so joint targets are always inside the limits. Near a singularity
         (joints 2, 4 or 6 close to 0) the solution stays continuous in the pose but joints may
         move fast; ``max_joint_step`` and, with ``times``, ``velocity_violations`` show it.
