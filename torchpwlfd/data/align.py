@@ -13,19 +13,22 @@ instead of by tslearn, because tslearn's numba functions are compiled on every f
 (``@njit`` without ``cache=True``) and ``import tslearn`` alone loads numba and scikit-learn.
 ``backend="tslearn"`` calls tslearn instead (``pip install tslearn``), e.g. to cross-check.
 
-Measured on the 2-core development machine (other jobs running), 7 LASA ``heee`` demonstrations
-x 1000 samples x 2 dimensions, medoid reference (21 DTW distances + 6 DTW paths), with::
+Measured on the 2-core development machine while other jobs ran (load average 3-4), 7 LASA
+``heee`` demonstrations x 1000 samples x 2 dimensions, medoid reference (21 DTW distances, then
+6 DTW paths), with::
 
     python -c "import time, torchpwlfd as tp; d = tp.data.load_lasa('heee'); \\
-    t0 = time.perf_counter(); tp.data.align(d); t1 = time.perf_counter(); tp.data.align(d); \\
-    print(t1 - t0, time.perf_counter() - t1)"
+    w0, c0 = time.perf_counter(), time.process_time(); tp.data.align(d); \\
+    w1, c1 = time.perf_counter(), time.process_time(); tp.data.align(d); \\
+    print(w1 - w0, c1 - c0, time.perf_counter() - w1, time.process_time() - c1)"
 
-- numpy backend (default): first call in a fresh process 0.40 s, warm call 0.37 s; importing
-  this module costs nothing beyond numpy and torch.
-- tslearn 0.10 (numba 0.68): ``from tslearn.metrics import dtw_path`` 2.7-3.0 s, first
-  ``dtw_path`` call on two `(1000, 2)` series 6.2-6.7 s (JIT compilation), warm 8 ms per pair
-  (``python -c "import time; t=time.perf_counter(); from tslearn.metrics import dtw_path; ..."``).
-  That is 9-10 s before the first alignment, against a 2 s budget for a whole fit.
+- numpy backend (default): first call in a fresh process (this module's import included)
+  0.27-0.63 s wall, 0.27-0.43 s CPU; warm call the same, 0.30-0.69 s wall, 0.27-0.44 s CPU:
+  there is nothing to compile.
+- tslearn 0.10 (numba 0.68), same machine: ``from tslearn.metrics import dtw_path`` 2.7-3.0 s,
+  the first ``dtw_path`` call on two `(1000, 2)` series 6.2-6.7 s (JIT compilation), then 8 ms per
+  pair. ``align(d, backend="tslearn")`` (the command above with that argument): first call
+  8.2 s, warm 0.22 s. Seconds of compilation per process, against a 2 s budget for a whole fit.
 """
 
 from __future__ import annotations
