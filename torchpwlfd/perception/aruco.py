@@ -238,6 +238,9 @@ class MarkerDetector:
         marker_length: side of a marker's black square, metres (all markers the same size).
         dictionary: name of an OpenCV predefined dictionary.
         corner_refinement_window: half size in pixels of the sub-pixel corner search window.
+        max_reprojection_error: markers whose best pose reprojects their corners worse than
+            this (RMS, pixels) are dropped (a partly hidden marker gives a non-square quad);
+            ``None`` keeps all.
 
     Raises:
         ValueError / TypeError: bad intrinsics, marker length or dictionary (naming the argument).
@@ -251,12 +254,16 @@ class MarkerDetector:
         dictionary: str = "DICT_4X4_50",
         *,
         corner_refinement_window: int = 5,
+        max_reprojection_error: float | None = 1.5,
     ):
         cv2 = _cv2()
         self.camera_matrix, self.dist_coeffs = check_camera(camera_matrix, dist_coeffs)
         self.marker_length = check_marker_length(marker_length)
         if isinstance(corner_refinement_window, bool) or not isinstance(corner_refinement_window, int) or corner_refinement_window < 1:
             raise ValueError(f"corner_refinement_window must be a positive int (pixels), got {corner_refinement_window!r}")
+        if max_reprojection_error is not None and not (float(max_reprojection_error) > 0):
+            raise ValueError(f"max_reprojection_error must be positive (pixels) or None, got {max_reprojection_error!r}")
+        self.max_reprojection_error = None if max_reprojection_error is None else float(max_reprojection_error)
         self.dictionary = dictionary
         parameters = cv2.aruco.DetectorParameters()
         parameters.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
@@ -308,6 +315,9 @@ class MarkerDetector:
                 continue
             errors = np.asarray(errors, dtype=np.float64).reshape(-1)
             best = int(np.argmin(errors))
+            if self.max_reprojection_error is not None and errors[best] > self.max_reprojection_error:
+                logger.debug("marker %d dropped: reprojection error %.2f px", int(marker_id), errors[best])
+                continue
             rotation, _ = cv2.Rodrigues(rvecs[best])
             position = torch.from_numpy(np.asarray(tvecs[best], dtype=np.float64).reshape(3).copy())
             quaternion = matrix_to_quaternion(torch.from_numpy(rotation.copy()))

@@ -1,0 +1,339 @@
+"""Benchmark of the real-time loop: markers that move while the robot moves, seen by a camera.
+
+A pose primitive is learned from the shipped iiwa recording (``torchpwlfd/assets``). ArUco
+markers give the via-points; they move (translation and a turn about the vertical) while the
+robot executes, each settling before its via time. Every control tick renders a camera image of
+the markers at their true poses (:func:`~torchpwlfd.perception.render_markers`, with sensor
+noise), and :class:`~torchpwlfd.online.OnlineAdaptationLoop` detects them, re-adapts the
+primitive and re-solves the IK of the remaining horizon. Along the way one marker is hidden for a
+while (dropped detections) and another shows up across the workspace for two frames (a glitch
+the loop must reject). The executed joint targets are finally replayed in PyBullet
+(:func:`~torchpwlfd.sim.check_in_pybullet`) and the simulated tool is checked against the
+markers' final poses at the via times.
+
+The tick time counts detection, adaptation and IK; rendering the simulated camera image is the
+camera's work and is reported apart. The robot is kinematic during the run (it reaches each
+target), so the replay is what measures the dynamics.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import Counter
+from typing import Any
+
+import numpy as np
+import torch
+
+from torchpwlfd.orientation import quaternion_exp, quaternion_inverse, quaternion_log, quaternion_multiply
+
+__all__ = ["run_online_benchmark", "moving_marker_scene"]
+
+logger = logging.getLogger(__name__)
+
+_CAMERA_HEIGHT = 1.35  # m above the robot base
+_MARKER_IDS = (3, 8, 12, 21, 30)
+_MARKER_SIDE_OFFSET = 0.15  # m, markers beside the path
+_MIN_MARKER_DISTANCE = 0.26  # m between marker centres, so quiet zones never overlap in the image
+_SCENE_ATTEMPTS = 20
+# Elbow up, tool down, in front of the robot (the shipped recording starts here).
+_HOME = (0.0, 0.55, 0.0, -1.45, 0.0, 1.15, 0.0)
+
+
+def _minimum_jerk(s: float) -> float:
+    s = min(max(s, 0.0), 1.0)
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+def moving_marker_scene(
+    primitive: Any,
+    via_times: torch.Tensor,
+    *,
+    max_offset: float = 0.04,
+    max_yaw: float = math.radians(15),
+    settle_before: float = 0.5,
+    start_moving: float = 0.2,
+    generator: torch.Generator | None = None,
+):
+    """Initial and final via poses near the learned mean, and the markers' motion between them.
+
+    Each via pose starts at the primitive's mean pose at its time moved by a random offset (up to
+    ``max_offset`` m per axis) and turned about the vertical (up to ``max_yaw`` rad), and ends at
+    another such pose. It moves with a minimum-jerk profile from ``start_moving`` until
+    ``settle_before`` s before its via time.
+
+    Returns:
+        ``(via_pose_at, final_position (M, 3), final_quaternion (M, 4))`` with ``via_pose_at(t)``
+        -> ``(position (M, 3), quaternion (M, 4))`` the via poses at time ``t`` (base frame).
+    """
+    m = via_times.numel()
+    mean_p, mean_q = primitive.predict(via_times)
+
+    def random_pose():
+        offset = (2 * torch.rand(m, 3, generator=generator, dtype=torch.float64) - 1) * max_offset
+        yaw = (2 * torch.rand(m, generator=generator, dtype=torch.float64) - 1) * max_yaw
+        turn = quaternion_exp(torch.stack([torch.zeros(m), torch.zeros(m), yaw], -1).to(torch.float64))
+        return mean_p + offset, quaternion_multiply(turn, mean_q)
+
+    start_p, start_q = random_pose()
+    final_p, final_q = random_pose()
+    # rotation vector (world frame) from start to final orientation of each via
+
+    rotation = quaternion_log(quaternion_multiply(final_q, quaternion_inverse(start_q)))
+    ends = via_times - settle_before
+
+    def via_pose_at(t: float) -> tuple[torch.Tensor, torch.Tensor]:
+        s = torch.tensor(
+            [_minimum_jerk((t - start_moving) / max(float(end) - start_moving, 1e-6)) for end in ends],
+            dtype=torch.float64,
+        ).unsqueeze(-1)
+        position = start_p + s * (final_p - start_p)
+        quaternion = quaternion_multiply(quaternion_exp(s * rotation), start_q)
+        return position, quaternion
+
+    return via_pose_at, final_p, final_q
+
+
+def _free_spot(marker_p: torch.Tensor, K: torch.Tensor, image_size: tuple[int, int], marker_length: float) -> torch.Tensor:
+    """The point in view, at the markers' mean depth, farthest from every marker (camera frame)."""
+    width, height = image_size
+    depth = float(marker_p[:, 2].mean())
+    margin = 1.2 * marker_length
+    half_w = depth * (width / 2) / float(K[0, 0]) - margin
+    half_h = depth * (height / 2) / float(K[1, 1]) - margin
+    xs = torch.linspace(-half_w, half_w, 9, dtype=torch.float64)
+    ys = torch.linspace(-half_h, half_h, 7, dtype=torch.float64)
+    grid = torch.stack(torch.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
+    distance = torch.cdist(grid, marker_p[:, :2]).min(-1).values
+    best = grid[int(distance.argmax())]
+    return torch.stack([best[0], best[1], torch.tensor(depth, dtype=torch.float64)])
+
+
+def _scene_is_usable(primitive, robot, mapper, K, image_size, marker_length, t_start, t_end, via_poses) -> bool:
+    """Markers apart and inside the view, and the adapted motion reachable, at the start and end poses."""
+    from torchpwlfd.pose import PoseViaPoints
+
+    width, height = image_size
+    grid = torch.linspace(t_start, t_end, 40, dtype=torch.float64)
+    for position, quaternion in via_poses:
+        marker_p, _ = mapper.marker_poses_in_camera(position, quaternion)
+        if marker_p.shape[0] > 1 and torch.pdist(marker_p[:, :2]).min() < _MIN_MARKER_DISTANCE:
+            return False
+        # the quiet zone's outer corners, roughly, must project inside the image
+        half = marker_length * 0.8
+        for dx in (-half, half):
+            for dy in (-half, half):
+                corner = marker_p + torch.tensor([dx, dy, 0.0], dtype=torch.float64)
+                u = K[0, 0] * corner[:, 0] / corner[:, 2] + K[0, 2]
+                v = K[1, 1] * corner[:, 1] / corner[:, 2] + K[1, 2]
+                if (u < 2).any() or (u > width - 3).any() or (v < 2).any() or (v > height - 3).any():
+                    return False
+        adapted_p, adapted_q = primitive.adapt(PoseViaPoints(t=mapper.t, position=position, quaternion=quaternion))(grid)
+        if not robot.inverse_kinematics(adapted_p, adapted_q).all_reachable:
+            return False
+    return True
+
+
+def run_online_benchmark(
+    *,
+    demonstration: Any = None,
+    n_markers: int = 3,
+    control_hz: float = 30.0,
+    duration: float | None = None,
+    image_size: tuple[int, int] = (640, 480),
+    horizontal_fov: float = math.radians(60),
+    marker_length: float = 0.15,
+    noise_std: float = 3.0,
+    hide_marker: tuple[int, float, float] | None = (0, 0.6, 1.0),
+    glitch: tuple[int, float, int] | None = (1, 1.5, 2),
+    horizon_points: int = 10,
+    ik_iterations: int = 4,
+    replay: bool = True,
+    num_threads: int | None = 1,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Run the simulated camera-in-the-loop scenario and report tick times and accuracy.
+
+    Args:
+        demonstration: a :class:`~torchpwlfd.PoseDemonstration` to learn from; default the
+            shipped iiwa recording (4.2 s).
+        n_markers: via-points (markers), spread over the interior of the motion (1-5).
+        control_hz: tick rate (trajectory time between ticks is ``1 / control_hz``).
+        duration: stop after this much trajectory time, s (default: the whole motion).
+        image_size: ``(width, height)`` of the simulated camera, pixels.
+        horizontal_fov: camera field of view, rad.
+        marker_length: marker side, m.
+        noise_std: image noise, grey levels.
+        hide_marker: ``(marker index, from s, to s)``: that marker is not rendered (occluded) then.
+        glitch: ``(marker index, at s, ticks)``: that marker appears at the free spot of the
+            view farthest from every marker for ``ticks`` frames.
+        horizon_points: coarse horizon samples per tick (see the loop).
+        ik_iterations: most DLS steps per tick.
+        replay: replay the executed targets in PyBullet (needs pybullet).
+        num_threads: torch threads during the run (restored afterwards); ``None`` leaves them.
+        seed: seed of the marker motion and the image noise.
+
+    Returns:
+        A JSON-ready dict: ``tick_ms`` (p50/p90/p99/max over the ticks after the cold start),
+        ``detection_ms``, ``adaptation_ms``, ``ik_ms`` (p50/p99), ``render_ms_p50``,
+        ``cold_start_ms``, ``meets_30hz`` (p99 tick <= 1000/30 ms), ``events`` (counts by kind),
+        ``ik_failures``, ``kinematic_via_error_m`` (forward kinematics of the executed targets
+        vs. the markers' final via poses, per via), and with ``replay`` ``replay`` (PyBullet:
+        ``via_position_error_m``, ``max_tracking_error_m``, joint-limit violations, collisions)
+        and ``passes_final_markers_within_1cm``.
+    """
+    import torchpwlfd as tp
+    from torchpwlfd.online import OnlineAdaptationLoop, interpolate_joints
+    from torchpwlfd.perception import (
+        MarkerDetector,
+        MarkerViaPointMapper,
+        camera_matrix_from_fov,
+        render_markers,
+    )
+
+    if not 1 <= n_markers <= len(_MARKER_IDS):
+        raise ValueError(f"n_markers must be in [1, {len(_MARKER_IDS)}], got {n_markers}")
+    previous_threads = torch.get_num_threads()
+    if num_threads is not None:
+        torch.set_num_threads(num_threads)
+    try:
+        generator = torch.Generator().manual_seed(seed)
+        if demonstration is None:
+            from torchpwlfd.sim import DEFAULT_DEMONSTRATION_CSV
+
+            demonstration = tp.data.load_pose_csv(DEFAULT_DEMONSTRATION_CSV)
+        start = time.perf_counter()
+        primitive = tp.PoseMovementPrimitive().fit([demonstration])
+        fit_s = time.perf_counter() - start
+        t_start, t_end = float(demonstration.t[0]), float(demonstration.t[-1])
+        span = t_end - t_start
+        via_times = t_start + span * torch.linspace(0.3, 0.8, n_markers, dtype=torch.float64)
+        if n_markers == 1:
+            via_times = torch.tensor([t_start + 0.6 * span], dtype=torch.float64)
+        robot = tp.robots.IIWA()
+        ids = list(_MARKER_IDS[:n_markers])
+        # The tool's z axis points into the marker: the via frame is the marker frame turned by
+        # pi about x. The markers sit beside the path, alternately to either side (along the
+        # marker's x axis), so that their images do not overlap.
+        side = torch.tensor([(-1.0) ** i * _MARKER_SIDE_OFFSET for i in range(n_markers)], dtype=torch.float64)
+        marker_to_via = torch.eye(4, dtype=torch.float64).repeat(n_markers, 1, 1)
+        marker_to_via[:, :3, :3] = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=torch.float64))
+        marker_to_via[:, 0, 3] = side
+        K = camera_matrix_from_fov(image_size, horizontal_fov)
+        for attempt in range(_SCENE_ATTEMPTS):
+            via_pose_at, final_p, final_q = moving_marker_scene(primitive, via_times, generator=generator)
+            start_p, start_q = via_pose_at(t_start)
+            # Camera above the markers looking straight down: x_cam = -y_base, y_cam = -x_base.
+            marker_centres = torch.cat([start_p, final_p]).mean(0)
+            camera_pose = torch.eye(4, dtype=torch.float64)
+            camera_pose[:3, :3] = torch.tensor([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]], dtype=torch.float64)
+            camera_pose[:3, 3] = torch.stack([marker_centres[0], marker_centres[1], torch.tensor(_CAMERA_HEIGHT, dtype=torch.float64)])
+            mapper = MarkerViaPointMapper(ids, via_times, camera_pose, marker_to_via)
+            if _scene_is_usable(primitive, robot, mapper, K, image_size, marker_length, t_start, t_end,
+                                [(start_p, start_q), (final_p, final_q)]):
+                break
+            logger.debug("scene %d rejected (markers overlap, leave the view or vias unreachable)", attempt)
+        else:
+            raise RuntimeError(f"no usable marker scene in {_SCENE_ATTEMPTS} draws; change seed or offsets")
+        detector = MarkerDetector(K, None, marker_length)
+        loop = OnlineAdaptationLoop(
+            primitive, robot, detector=detector, mapper=mapper, time_range=(t_start, t_end),
+            control_period=1.0 / control_hz, horizon_points=horizon_points, ik_iterations=ik_iterations,
+        )
+
+        dt = 1.0 / control_hz
+        stop = t_end if duration is None else min(t_end, t_start + float(duration))
+        n_ticks = int(math.floor((stop - t_start) / dt + 1e-9)) + 1
+        reports, render_s = [], []
+        exec_t: list[float] = []
+        exec_q: list[torch.Tensor] = []
+        joints = torch.tensor(_HOME, dtype=torch.float64)  # the robot waits at home before the start
+        for k in range(n_ticks):
+            t = t_start + k * dt
+            via_p, via_q = via_pose_at(t)
+            marker_p, marker_q = mapper.marker_poses_in_camera(via_p, via_q)
+            visible = torch.ones(n_markers, dtype=torch.bool)
+            if hide_marker is not None and hide_marker[0] < n_markers and hide_marker[1] <= t - t_start < hide_marker[2]:
+                visible[hide_marker[0]] = False
+            if glitch is not None and glitch[0] < n_markers:
+                first = int(round(glitch[1] * control_hz))
+                if first <= k < first + glitch[2]:
+                    # The marker shows up elsewhere (a second print of it held into the view).
+                    marker_p = marker_p.clone()
+                    marker_p[glitch[0]] = _free_spot(marker_p, K, image_size, marker_length)
+            start = time.perf_counter()
+            image = render_markers(
+                (marker_p[visible], marker_q[visible]), K, image_size, marker_length,
+                [i for i, v in zip(ids, visible.tolist()) if v], noise_std=noise_std, generator=generator,
+            )
+            render_s.append(time.perf_counter() - start)
+            tick = loop.step(t, image=image, current_joints=joints)
+            reports.append(tick.report)
+            if tick.report.events and logger.isEnabledFor(logging.DEBUG):
+                logger.debug("t=%.3f s %s", t, [(e.kind, e.via_index, e.message) for e in tick.report.events])
+            # The executed path of this tick: the plan from now to the next tick, with the via
+            # times in between (the plan's knots there are solved exactly).
+            inside = (tick.horizon_t >= t - 1e-9) & (tick.horizon_t < tick.t_next - 1e-9)
+            for time_knot, q_knot in zip(tick.horizon_t[inside].tolist(), tick.horizon_q[inside]):
+                if not exec_t or time_knot > exec_t[-1] + 1e-9:
+                    exec_t.append(time_knot)
+                    exec_q.append(q_knot.clone())
+            joints = tick.q_next
+        if exec_t[-1] < tick.t_next - 1e-9:
+            exec_t.append(tick.t_next)
+            exec_q.append(tick.q_next.clone())
+        times = torch.tensor(exec_t, dtype=torch.float64)
+        q = torch.stack(exec_q)
+
+        timed = reports[1:] if len(reports) > 1 else reports
+
+        def stats(values, quantiles=(50, 99)) -> dict[str, float]:
+            array = 1e3 * np.asarray(values, dtype=np.float64)
+            result = {f"p{p}": float(np.percentile(array, p)) for p in quantiles}
+            result["max"] = float(array.max())
+            return result
+
+        events = Counter(event.kind for report in reports for event in report.events)
+        passed = via_times <= times[-1] + 1e-9
+        q_at_vias = interpolate_joints(times, q, via_times[passed])
+        fk_p, _ = robot.forward_kinematics(q_at_vias)
+        kinematic_error = (fk_p - final_p[passed]).norm(dim=-1)
+        result: dict[str, Any] = {
+            "device": "cpu",
+            "torch_threads": torch.get_num_threads(),
+            "ticks": len(reports),
+            "control_hz": control_hz,
+            "fit_s": fit_s,
+            "cold_start_ms": 1e3 * reports[0].total_s,
+            "tick_ms": stats([r.total_s for r in timed], (50, 90, 99)),
+            "detection_ms": stats([r.detection_s for r in timed]),
+            "adaptation_ms": stats([r.adaptation_s for r in timed]),
+            "ik_ms": stats([r.ik_s for r in timed]),
+            "render_ms_p50": float(1e3 * np.median(render_s)),
+            "events": dict(events),
+            "ik_failures": int(sum(not r.ik_ok for r in reports)),
+            "jump_rejections": int(events.get("jump_rejected", 0)),
+            "kinematic_via_error_m": kinematic_error.tolist(),
+            "max_joint_step_rad": float((q[1:] - q[:-1]).abs().max()) if q.shape[0] > 1 else 0.0,
+            "targets_within_limits": bool(robot.within_limits(q).all()),
+        }
+        result["meets_30hz"] = result["tick_ms"]["p99"] <= 1000.0 / 30.0
+        if replay and q.shape[0] >= 2:
+            from torchpwlfd.sim import check_in_pybullet
+
+            vias = [(float(t_v), p_v, q_v) for t_v, p_v, q_v, ok in zip(via_times, final_p, final_q, passed) if ok]
+            report = check_in_pybullet(robot, q, times=times, via_points=vias or None, tolerance=(0.01, 0.05))
+            errors = report.via_point_position_error.tolist() if vias else []
+            result["replay"] = {
+                "via_position_error_m": errors,
+                "via_orientation_error_rad": report.via_point_orientation_error.tolist() if vias else [],
+                "max_tracking_error_m": report.max_position_error_m,
+                "joint_limit_violations": len(report.joint_limit_violations),
+                "collisions": len(report.collisions),
+            }
+            result["passes_final_markers_within_1cm"] = bool(errors) and max(errors) <= 0.01
+        return result
+    finally:
+        torch.set_num_threads(previous_threads)

@@ -1,0 +1,593 @@
+"""The real-time loop: newest via-points in, next joint targets out, every control tick.
+
+Each tick (:meth:`OnlineAdaptationLoop.step`):
+
+1. **Via-points**: from an image (ArUco detection + :class:`~torchpwlfd.perception.MarkerViaPointMapper`)
+   or given directly. Per via-point, the newest observation replaces the last accepted value
+   unless it is missing or holds NaN (the last value is kept), or it moved by more than
+   ``max_position_jump`` / ``max_rotation_jump`` since the last accepted value (rejected and
+   reported; accepted only if it stays at its new place, consistently, for ``confirm_ticks``
+   ticks). A via-point never seen is left free.
+2. **Adaptation** (pathwise, ``primitive.adapt``): the via-points still ahead plus an *anchor* at
+   the current time, the robot's measured pose when given (the "robot was pushed" case: the plan
+   restarts from where the robot is), else the previous plan's pose there, so a re-plan never
+   makes the targets jump. The adapted poses are evaluated on a coarse horizon: the current
+   time, the next control time, ``horizon_points`` samples up to the end and every via time ahead.
+3. **Inverse kinematics** of that horizon, warm-started from the previous tick's solution
+   (linearly interpolated in time) and refined by a few damped-least-squares steps clamped to
+   the joint limits. If a horizon pose is not reached within the tolerances, the last safe plan
+   is kept (the failed attempt still warm-starts the next tick) and the tick is flagged.
+
+Targets are always inside the joint limits. Only the first segment of each plan is executed
+before the next tick re-plans, so the coarse far horizon only serves warm starts and the
+feasibility check; the executed path is solved exactly at every tick and every via time.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+
+from torchpwlfd._validation import as_float_tensor, check_last_dim
+from torchpwlfd.orientation import geodesic_distance, quaternion_inverse, quaternion_log, quaternion_multiply
+
+__all__ = ["OnlineAdaptationLoop", "TickResult", "TickReport", "LoopEvent", "interpolate_joints"]
+
+logger = logging.getLogger(__name__)
+
+EVENT_KINDS = (
+    "cold_start",
+    "missing",
+    "nan_observation",
+    "jump_rejected",
+    "jump_accepted",
+    "pushed",
+    "ik_failed",
+    "finished",
+)
+
+
+@dataclass(frozen=True)
+class LoopEvent:
+    """Something the loop did not take at face value.
+
+    Kinds (``EVENT_KINDS``):
+
+    - ``"cold_start"``: first plan, solved by the robot's full IK (with restarts).
+    - ``"missing"``: a via-point not observed this tick; its last accepted value is kept (or it
+      stays free if it was never seen).
+    - ``"nan_observation"``: an observation, the current pose or the current joints held NaN;
+      not used.
+    - ``"jump_rejected"``: a via-point moved more than the limits in one tick; not used.
+    - ``"jump_accepted"``: a rejected jump stayed consistent for ``confirm_ticks`` ticks; used.
+    - ``"pushed"``: the measured pose is more than ``push_threshold`` off the plan; re-anchored.
+    - ``"ik_failed"``: some horizon pose was not reached; the last safe plan is kept.
+    - ``"finished"``: the current time is at or past the end; the final targets are held.
+
+    Attributes:
+        kind: one of ``EVENT_KINDS``.
+        via_index: the via-point concerned, or ``None``.
+        message: a human-readable detail.
+    """
+
+    kind: str
+    via_index: int | None = None
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class TickReport:
+    """Timing and events of one tick.
+
+    Attributes:
+        t: the tick's trajectory time, s.
+        detection_s: wall time of marker detection and mapping (0 without an image), s.
+        adaptation_s: wall time of the pathwise adaptation and its evaluation on the horizon, s.
+        ik_s: wall time of the inverse kinematics of the horizon, s.
+        total_s: wall time of the whole tick, s.
+        events: what was rejected, kept or flagged.
+        ik_ok: the new plan was reached within the tolerances and is the one executed.
+        via_mask: `(M,)` bool, via-points with an accepted value (the others are free).
+        max_position_error: largest IK position error over the new horizon, m.
+    """
+
+    t: float
+    detection_s: float
+    adaptation_s: float
+    ik_s: float
+    total_s: float
+    events: list[LoopEvent] = field(default_factory=list)
+    ik_ok: bool = True
+    via_mask: torch.Tensor | None = None
+    max_position_error: float = 0.0
+
+    def has(self, kind: str) -> bool:
+        """Whether an event of ``kind`` happened this tick."""
+        return any(event.kind == kind for event in self.events)
+
+
+@dataclass(frozen=True, eq=False)
+class TickResult:
+    """What a tick hands to the robot: the next joint targets and the plan they come from.
+
+    Attributes:
+        q_next: `(7,)` joint targets at ``t_next`` (rad), inside the joint limits.
+        t_next: the next control time, s.
+        horizon_t: `(K,)` knot times of the executed plan, from the current time to the end, s.
+        horizon_q: `(K, 7)` joint positions at the knots (rad).
+        horizon_position: `(K, 3)` planned tool positions at the knots, m.
+        horizon_quaternion: `(K, 4)` planned tool orientations at the knots, xyzw.
+        report: :class:`TickReport`.
+    """
+
+    q_next: torch.Tensor
+    t_next: float
+    horizon_t: torch.Tensor
+    horizon_q: torch.Tensor
+    horizon_position: torch.Tensor
+    horizon_quaternion: torch.Tensor
+    report: TickReport
+
+    def joint_targets(self, t: Any) -> torch.Tensor:
+        """Joint targets `(..., 7)` at times ``t`` `(...)` s, interpolated linearly between knots."""
+        return interpolate_joints(self.horizon_t, self.horizon_q, t)
+
+
+@dataclass(frozen=True, eq=False)
+class _Plan:
+    """Knot times `(K,)`, joints `(K, 7)` and planned tool poses `(K, 3)`, `(K, 4)` of one plan."""
+
+    t: torch.Tensor
+    q: torch.Tensor
+    position: torch.Tensor
+    quaternion: torch.Tensor
+
+
+def interpolate_joints(knots_t: torch.Tensor, knots_q: torch.Tensor, t: Any) -> torch.Tensor:
+    """Piecewise-linear interpolation of ``knots_q (K, J)`` at ``knots_t (K,)``, held at both ends.
+
+    Args:
+        knots_t: `(K,)` increasing times, s.
+        knots_q: `(K, J)` values at the knots.
+        t: `(...)` query times, s.
+
+    Returns:
+        `(..., J)` interpolated values (a new tensor).
+    """
+    t = as_float_tensor(t, "t", dtype=knots_q.dtype)
+    if knots_t.numel() == 1:
+        return knots_q[0].expand(*t.shape, knots_q.shape[-1]).clone()
+    tc = t.clamp(float(knots_t[0]), float(knots_t[-1]))
+    upper = torch.searchsorted(knots_t, tc.reshape(-1).contiguous(), right=False).clamp(1, knots_t.numel() - 1)
+    lower = upper - 1
+    t0, t1 = knots_t[lower], knots_t[upper]
+    weight = ((tc.reshape(-1) - t0) / (t1 - t0)).unsqueeze(-1)
+    values = knots_q[lower] + weight * (knots_q[upper] - knots_q[lower])
+    return values.reshape(*t.shape, knots_q.shape[-1])
+
+
+class OnlineAdaptationLoop:
+    """Re-adapt a pose primitive to moving via-points and re-solve IK, once per control tick.
+
+    Args:
+        primitive: a fitted :class:`~torchpwlfd.PoseMovementPrimitive` (anything with
+            ``adapt(PoseViaPoints) -> callable t -> (position (T, 3), quaternion (T, 4))``).
+        robot: a :class:`~torchpwlfd.robots.IIWA` (``forward_kinematics``, ``jacobian``,
+            ``inverse_kinematics``, ``joint_lower``, ``joint_upper``). Poses are in the frame its
+            IK takes (its world frame; the robot base frame for the default robot).
+        via_times: `(M,)` times of the via-points the observations give, s; default the mapper's.
+        detector: a :class:`~torchpwlfd.perception.MarkerDetector`, needed to pass images.
+        mapper: a :class:`~torchpwlfd.perception.MarkerViaPointMapper`, needed to pass images.
+        time_range: ``(t_start, t_end)`` of the trajectory, s; default the primitive's.
+        control_period: time between ticks, s (the next targets are for ``t + control_period``).
+        horizon_points: coarse samples of the remaining horizon solved by IK each tick.
+        max_position_jump: largest accepted change of a via position between ticks, m.
+        max_rotation_jump: largest accepted change of a via orientation between ticks, rad.
+        confirm_ticks: a rejected jump is accepted after this many consecutive consistent
+            observations at the new place; ``None``: never.
+        push_threshold: a measured pose this far from the plan (m) is reported as a push.
+        ik_iterations: most damped-least-squares steps per tick.
+        position_tolerance: IK position tolerance, m.
+        orientation_tolerance: IK orientation tolerance, rad.
+        damping: DLS damping (m^2); ``lm_damping * |e|^2`` is added (Levenberg-Marquardt).
+
+    Raises:
+        ValueError / TypeError: bad times, limits or tolerances, or no time range to be found.
+    """
+
+    def __init__(
+        self,
+        primitive: Any,
+        robot: Any,
+        via_times: Any = None,
+        *,
+        detector: Any = None,
+        mapper: Any = None,
+        time_range: tuple[float, float] | None = None,
+        control_period: float = 1 / 30,
+        horizon_points: int = 10,
+        max_position_jump: float = 0.1,
+        max_rotation_jump: float = 0.5,
+        confirm_ticks: int | None = 15,
+        push_threshold: float = 0.01,
+        ik_iterations: int = 4,
+        position_tolerance: float = 2e-3,
+        orientation_tolerance: float = 2e-2,
+        damping: float = 1e-6,
+        lm_damping: float = 0.1,
+    ):
+        self.primitive = primitive
+        self.robot = robot
+        self.detector = detector
+        self.mapper = mapper
+        if via_times is None:
+            if mapper is None:
+                raise ValueError("via_times must be given when no mapper is")
+            via_times = mapper.t
+        self.via_times = as_float_tensor(via_times, "via_times", dtype=torch.float64).reshape(-1).clone()
+        if time_range is None:
+            time_range = getattr(primitive, "time_range", None)
+            if time_range is None and hasattr(primitive, "gp"):
+                time_range = primitive.gp.time_range
+            if time_range is None:
+                raise ValueError("time_range must be given: the primitive does not expose one")
+        self.t_start, self.t_end = (float(v) for v in time_range)
+        if not self.t_end > self.t_start:
+            raise ValueError(f"time_range must be increasing, got {time_range}")
+        for name, value in (
+            ("control_period", control_period),
+            ("max_position_jump", max_position_jump),
+            ("max_rotation_jump", max_rotation_jump),
+            ("push_threshold", push_threshold),
+            ("position_tolerance", position_tolerance),
+            ("orientation_tolerance", orientation_tolerance),
+        ):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        for name, value in (("horizon_points", horizon_points), ("ik_iterations", ik_iterations)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        if confirm_ticks is not None and (isinstance(confirm_ticks, bool) or not isinstance(confirm_ticks, int) or confirm_ticks < 1):
+            raise ValueError(f"confirm_ticks must be a positive int or None, got {confirm_ticks!r}")
+        self.control_period = float(control_period)
+        self.horizon_points = horizon_points
+        self.max_position_jump = float(max_position_jump)
+        self.max_rotation_jump = float(max_rotation_jump)
+        self.confirm_ticks = confirm_ticks
+        self.push_threshold = float(push_threshold)
+        self.ik_iterations = ik_iterations
+        self.position_tolerance = float(position_tolerance)
+        self.orientation_tolerance = float(orientation_tolerance)
+        self.damping = float(damping)
+        self.lm_damping = float(lm_damping)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    @property
+    def n_via_points(self) -> int:
+        return int(self.via_times.numel())
+
+    def reset(self) -> None:
+        """Forget every via-point and plan (the next tick cold-starts)."""
+        m = self.n_via_points
+        nan = float("nan")
+        self.via_position = torch.full((m, 3), nan, dtype=torch.float64)
+        self.via_quaternion = torch.full((m, 4), nan, dtype=torch.float64)
+        self._candidate_position = torch.full((m, 3), nan, dtype=torch.float64)
+        self._candidate_quaternion = torch.full((m, 4), nan, dtype=torch.float64)
+        self._candidate_count = [0] * m
+        self._safe: _Plan | None = None  # the plan being executed
+        self._warm: tuple[torch.Tensor, torch.Tensor] | None = None  # (t, q) of the latest IK attempt
+
+
+    # ------------------------------------------------------------------ via-points
+    def _read_observation(self, via_points: Any, events: list[LoopEvent]) -> tuple[torch.Tensor, torch.Tensor]:
+        """`(M, 3)`, `(M, 4)` observed via poses, NaN rows where missing."""
+        m = self.n_via_points
+        position = as_float_tensor(via_points.position, "via_points.position", dtype=torch.float64, allow_nan=True)
+        quaternion = as_float_tensor(via_points.quaternion, "via_points.quaternion", dtype=torch.float64, allow_nan=True)
+        if position.shape != (m, 3) or quaternion.shape != (m, 4):
+            raise ValueError(
+                f"via_points must hold position (M, 3) and quaternion (M, 4) with M = {m}, "
+                f"got {tuple(position.shape)} and {tuple(quaternion.shape)}"
+            )
+        t = getattr(via_points, "t", None)
+        if t is not None:
+            t = as_float_tensor(t, "via_points.t", dtype=torch.float64).reshape(-1)
+            if t.shape != self.via_times.shape or not torch.allclose(t, self.via_times):
+                raise ValueError(f"via_points.t {t.tolist()} differs from the loop's via_times {self.via_times.tolist()}")
+        mask = getattr(via_points, "mask", None)
+        position, quaternion = position.clone(), quaternion.clone()
+        partial = (torch.isnan(position).any(-1) | torch.isnan(quaternion).any(-1)) & ~(
+            torch.isnan(position).all(-1) & torch.isnan(quaternion).all(-1)
+        )
+        for i in torch.nonzero(partial).reshape(-1).tolist():
+            events.append(LoopEvent("nan_observation", i, "observation holds NaN: not used"))
+        unseen = torch.isnan(position).any(-1) | torch.isnan(quaternion).any(-1)
+        if mask is not None:
+            unseen = unseen | ~torch.as_tensor(mask, dtype=torch.bool).reshape(-1)
+        norm = quaternion.norm(dim=-1, keepdim=True)
+        quaternion = quaternion / torch.where(unseen.unsqueeze(-1), torch.ones_like(norm), norm)
+        position[unseen] = float("nan")
+        quaternion[unseen] = float("nan")
+        return position, quaternion
+
+    def _update_via_points(self, position: torch.Tensor, quaternion: torch.Tensor, events: list[LoopEvent]) -> None:
+        for i in range(self.n_via_points):
+            p, q = position[i], quaternion[i]
+            if torch.isnan(p).any():
+                known = not torch.isnan(self.via_position[i]).any()
+                events.append(LoopEvent("missing", i, "last value kept" if known else "never seen: left free"))
+                continue
+            if torch.isnan(self.via_position[i]).any():
+                self.via_position[i], self.via_quaternion[i] = p, q
+                continue
+            if float((q * self.via_quaternion[i]).sum()) < 0:
+                q = -q
+            jump = float((p - self.via_position[i]).norm())
+            turn = float(geodesic_distance(q, self.via_quaternion[i]))
+            if jump <= self.max_position_jump and turn <= self.max_rotation_jump:
+                self.via_position[i], self.via_quaternion[i] = p, q
+                self._candidate_count[i] = 0
+                continue
+            events.append(LoopEvent("jump_rejected", i, f"moved {jump:.3f} m / {turn:.3f} rad in one tick"))
+            if self.confirm_ticks is None:
+                continue
+            consistent = self._candidate_count[i] > 0 and (
+                float((p - self._candidate_position[i]).norm()) <= self.max_position_jump
+                and float(geodesic_distance(q, self._candidate_quaternion[i])) <= self.max_rotation_jump
+            )
+            self._candidate_count[i] = self._candidate_count[i] + 1 if consistent else 1
+            self._candidate_position[i], self._candidate_quaternion[i] = p, q
+            if self._candidate_count[i] >= self.confirm_ticks:
+                self.via_position[i], self.via_quaternion[i] = p, q
+                self._candidate_count[i] = 0
+                events.append(LoopEvent("jump_accepted", i, f"new place confirmed over {self.confirm_ticks} ticks"))
+
+    # ------------------------------------------------------------------ the tick
+    def step(
+        self,
+        t: float,
+        via_points: Any = None,
+        *,
+        image: Any = None,
+        current_pose: tuple[Any, Any] | None = None,
+        current_joints: Any = None,
+    ) -> TickResult:
+        """One control tick.
+
+        Args:
+            t: the robot's current time along the trajectory, s.
+            via_points: the newest observations, `(M,)` rows in ``via_times`` order: an object
+                with ``position (M, 3)`` and ``quaternion (M, 4)`` (NaN rows = not seen) and
+                optionally ``t (M,)`` and ``mask (M,)`` (a
+                :class:`~torchpwlfd.perception.MarkerViaPoints` or a ``PoseViaPoints``);
+                ``None``: nothing new this tick.
+            image: a camera image to detect the markers in (needs ``detector`` and ``mapper``);
+                used instead of ``via_points``.
+            current_pose: the measured tool pose ``(position (3,) m, quaternion (4,) xyzw)``; it
+                becomes the via-point at ``t`` (NaN: ignored and reported).
+            current_joints: `(7,)` measured joints (rad), warm start of the first plan.
+
+        Returns:
+            :class:`TickResult` with the next joint targets and the tick's report.
+
+        Raises:
+            ValueError / TypeError: malformed inputs (not NaN: NaN is reported, never used).
+        """
+        tick_start = time.perf_counter()
+        events: list[LoopEvent] = []
+        t = float(t)
+        if not math.isfinite(t):
+            raise ValueError(f"t must be a finite time, got {t}")
+
+        detection_s = 0.0
+        if image is not None:
+            if self.detector is None or self.mapper is None:
+                raise ValueError("image needs the loop's detector and mapper")
+            start = time.perf_counter()
+            via_points = self.mapper(self.detector(image))
+            detection_s = time.perf_counter() - start
+        if via_points is not None:
+            position, quaternion = self._read_observation(via_points, events)
+            self._update_via_points(position, quaternion, events)
+
+        anchor = self._read_current_pose(current_pose, events)
+        joints = self._read_current_joints(current_joints, events)
+
+        if t >= self.t_end and self._safe is not None:
+            events.append(LoopEvent("finished", None, "at or past the end: holding the final targets"))
+            return self._hold(t, events, detection_s, tick_start)
+
+        t_now = min(max(t, self.t_start), self.t_end)
+        t_next = min(t_now + self.control_period, self.t_end)
+        if anchor is None and self._safe is not None:
+            anchor = self._planned_pose(t_now)
+        elif anchor is not None and self._safe is not None:
+            planned = self._planned_pose(t_now)
+            offset = float((anchor[0] - planned[0]).norm())
+            if offset > self.push_threshold:
+                events.append(LoopEvent("pushed", None, f"measured pose {offset:.3f} m off the plan: re-anchored"))
+
+        start = time.perf_counter()
+        horizon = self._horizon_times(t_now, t_next)
+        position, quaternion = self._adapt(t_now, anchor, horizon)
+        adaptation_s = time.perf_counter() - start
+
+        start = time.perf_counter()
+        cold = self._warm is None
+        if cold:
+            events.append(LoopEvent("cold_start", None, "first plan: full inverse kinematics"))
+            q0 = joints if joints is not None else None
+            result = self.robot.inverse_kinematics(position, quaternion, q0=q0)
+            q = result.q
+            position_error, orientation_error = result.position_error, result.orientation_error
+        else:
+            q_init = interpolate_joints(*self._warm, horizon)
+            if joints is not None:
+                q_init[0] = joints
+            q, position_error, orientation_error = self._track(q_init, position, quaternion)
+        q = torch.maximum(torch.minimum(q, self.robot.joint_upper.to(q)), self.robot.joint_lower.to(q))
+        ik_s = time.perf_counter() - start
+        reached = bool(
+            ((position_error <= self.position_tolerance) & (orientation_error <= self.orientation_tolerance)).all()
+        )
+        self._warm = (horizon, q)
+        plan = _Plan(horizon, q, position, quaternion)
+        if reached:
+            self._safe = plan
+        elif self._safe is None and joints is not None:
+            events.append(LoopEvent("ik_failed", None, "first plan not reached: holding the current joints"))
+            held_p, held_q = self.robot.forward_kinematics(joints.unsqueeze(0))
+            self._safe = _Plan(torch.tensor([t_now], dtype=torch.float64), joints.unsqueeze(0), held_p, held_q)
+        elif self._safe is None:
+            events.append(LoopEvent("ik_failed", None, "first plan not reached and no current joints: closest in-limit solution"))
+            self._safe = plan
+        else:
+            worst = float(position_error.max())
+            events.append(LoopEvent("ik_failed", None, f"horizon not reached (position error {worst:.4f} m): last safe plan kept"))
+        report = TickReport(
+            t=t,
+            detection_s=detection_s,
+            adaptation_s=adaptation_s,
+            ik_s=ik_s,
+            total_s=time.perf_counter() - tick_start,
+            events=events,
+            ik_ok=reached,
+            via_mask=~torch.isnan(self.via_position).any(-1),
+            max_position_error=float(position_error.max()),
+        )
+        for event in events:
+            if event.kind in ("jump_rejected", "ik_failed", "nan_observation"):
+                logger.info("t=%.3f s %s (via %s): %s", t, event.kind, event.via_index, event.message)
+        return self._result(interpolate_joints(self._safe.t, self._safe.q, t_next), t_next, report)
+
+    def _result(self, q_next: torch.Tensor, t_next: float, report: TickReport) -> TickResult:
+        safe = self._safe
+        return TickResult(
+            q_next=q_next,
+            t_next=t_next,
+            horizon_t=safe.t.clone(),
+            horizon_q=safe.q.clone(),
+            horizon_position=safe.position.clone(),
+            horizon_quaternion=safe.quaternion.clone(),
+            report=report,
+        )
+
+    # ------------------------------------------------------------------ pieces of the tick
+    def _read_current_pose(self, current_pose: Any, events: list[LoopEvent]):
+        if current_pose is None:
+            return None
+        if not isinstance(current_pose, (tuple, list)) or len(current_pose) != 2:
+            raise TypeError("current_pose must be a (position (3,), quaternion (4,)) pair")
+        p = as_float_tensor(current_pose[0], "current_pose[0]", dtype=torch.float64, allow_nan=True).reshape(-1)
+        q = as_float_tensor(current_pose[1], "current_pose[1]", dtype=torch.float64, allow_nan=True).reshape(-1)
+        if p.numel() != 3 or q.numel() != 4:
+            raise ValueError("current_pose must be a (position (3,), quaternion (4,)) pair")
+        if torch.isnan(p).any() or torch.isnan(q).any():
+            events.append(LoopEvent("nan_observation", None, "current pose holds NaN: not used"))
+            return None
+        norm = float(q.norm())
+        if abs(norm - 1) > 1e-3:
+            raise ValueError(f"current_pose[1] must be a unit quaternion (xyzw), norm {norm:.6g}")
+        return p, q / norm
+
+    def _read_current_joints(self, current_joints: Any, events: list[LoopEvent]):
+        if current_joints is None:
+            return None
+        q = as_float_tensor(current_joints, "current_joints", dtype=torch.float64, allow_nan=True).reshape(-1)
+        check_last_dim(q, "current_joints", 7)
+        if torch.isnan(q).any():
+            events.append(LoopEvent("nan_observation", None, "current joints hold NaN: not used"))
+            return None
+        lower, upper = self.robot.joint_lower.to(q), self.robot.joint_upper.to(q)
+        return torch.maximum(torch.minimum(q, upper), lower)
+
+    def _planned_pose(self, t: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """The executed plan's pose at ``t``: forward kinematics of its interpolated joints."""
+        q = interpolate_joints(self._safe.t, self._safe.q, torch.tensor([t], dtype=torch.float64))
+        position, quaternion = self.robot.forward_kinematics(q)
+        return position[0], quaternion[0]
+
+    def _horizon_times(self, t_now: float, t_next: float) -> torch.Tensor:
+        ahead = self.via_times[(self.via_times > t_next) & (self.via_times < self.t_end)]
+        grid = torch.linspace(t_next, self.t_end, self.horizon_points, dtype=torch.float64)
+        knots = torch.cat([torch.tensor([t_now, t_next], dtype=torch.float64), grid, ahead])
+        knots = torch.unique(knots)  # sorted
+        # Knots closer than a microsecond would make interpolation weights blow up.
+        keep = torch.cat([torch.tensor([True]), knots[1:] - knots[:-1] > 1e-6])
+        return knots[keep]
+
+    def _adapt(self, t_now: float, anchor, horizon: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Adapted poses on ``horizon``: the via-points ahead (with a value) plus the anchor at ``t_now``."""
+        from torchpwlfd.pose import PoseViaPoints
+
+        min_gap = 0.5 * self.control_period
+        seen = ~torch.isnan(self.via_position).any(-1)
+        ahead = seen & (self.via_times > t_now + min_gap) & (self.via_times <= self.t_end)
+        t_v = [self.via_times[ahead]]
+        p_v = [self.via_position[ahead]]
+        q_v = [self.via_quaternion[ahead]]
+        if anchor is not None:
+            t_v.insert(0, torch.tensor([t_now], dtype=torch.float64))
+            p_v.insert(0, anchor[0].reshape(1, 3))
+            q_v.insert(0, anchor[1].reshape(1, 4))
+        t_v, p_v, q_v = torch.cat(t_v), torch.cat(p_v), torch.cat(q_v)
+        if t_v.numel() == 0:
+            return self.primitive.predict(horizon)
+        adapted = self.primitive.adapt(PoseViaPoints(t=t_v, position=p_v, quaternion=q_v))
+        return adapted(horizon)
+
+    def _track(
+        self, q: torch.Tensor, target_p: torch.Tensor, target_q: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Warm-started damped least squares on all horizon poses at once, inside the limits.
+
+            dq = J^T (J J^T + (damping + lm_damping |e|^2) I)^-1 e,   e = (p* - p, log(q* q^-1))
+
+        (the step of :class:`~torchpwlfd.robots.IIWA`'s own IK, with the joint limits as an active
+        set; here a fixed small number of steps from the previous tick's solution).
+
+        Returns the joints and the final position (m) and orientation (rad) errors `(K,)`.
+        """
+        robot = self.robot
+        lower, upper = robot.joint_lower.to(q), robot.joint_upper.to(q)
+        eye = torch.eye(6, dtype=q.dtype)
+        with torch.no_grad():
+            for iteration in range(self.ik_iterations + 1):
+                p, quat = robot.forward_kinematics(q)
+                e = torch.cat([target_p - p, quaternion_log(quaternion_multiply(target_q, quaternion_inverse(quat)))], -1)
+                position_error, orientation_error = e[:, :3].norm(dim=-1), e[:, 3:].norm(dim=-1)
+                converged = (position_error <= 0.1 * self.position_tolerance) & (
+                    orientation_error <= 0.1 * self.orientation_tolerance
+                )
+                if bool(converged.all()) or iteration == self.ik_iterations:
+                    break
+                J = robot.jacobian(q)
+                mu = (self.damping + self.lm_damping * (e * e).sum(-1)).reshape(-1, 1, 1)
+
+                def solve(Jm: torch.Tensor) -> torch.Tensor:
+                    A = Jm @ Jm.transpose(-1, -2) + mu * eye
+                    return (Jm.transpose(-1, -2) @ torch.linalg.solve(A, e.unsqueeze(-1))).squeeze(-1)
+
+                step = solve(J)
+                # Joints at a limit that the step pushes further are taken out (active set), so
+                # the other joints take over instead of the step stalling against the clamp.
+                blocked = ((q <= lower) & (step < 0)) | ((q >= upper) & (step > 0))
+                if bool(blocked.any()):
+                    step = solve(J * (~blocked).unsqueeze(-2).to(J.dtype))
+                scale = (0.5 / step.abs().amax(-1, keepdim=True).clamp_min(1e-300)).clamp(max=1.0)
+                q = torch.maximum(torch.minimum(q + scale * step, upper), lower)
+        return q, position_error, orientation_error
+
+    def _hold(self, t: float, events: list[LoopEvent], detection_s: float, tick_start: float) -> TickResult:
+        report = TickReport(
+            t=t, detection_s=detection_s, adaptation_s=0.0, ik_s=0.0, total_s=time.perf_counter() - tick_start,
+            events=events, ik_ok=True, via_mask=~torch.isnan(self.via_position).any(-1),
+        )
+        return self._result(self._safe.q[-1].clone(), self.t_end, report)
