@@ -54,7 +54,7 @@ def pathwise_update(
     cross_covariance: torch.Tensor,
     gram: torch.Tensor,
     noise: torch.Tensor | None = None,
-    jitter: float = 1e-10,
+    jitter: float = 0.0,
 ) -> torch.Tensor:
     """The Matheron update, as a tensor function.
 
@@ -67,7 +67,8 @@ def pathwise_update(
         cross_covariance: `(*batch, T, M)` ``k_c(t, t_o)``.
         gram: `(*batch, M, M)` ``k_c(t_o, t_o)``.
         noise: `(*batch, M)` observation noise variances (default 0).
-        jitter: added to the diagonal relative to its mean, for a stable Cholesky.
+        jitter: added to the diagonal relative to its mean; by default none, and a factorisation
+            that fails gets adaptive jitter (``psd_safe_cholesky``).
 
     Returns:
         `(*batch, T)` the corrected values.
@@ -160,11 +161,53 @@ class GPyTorchCorrectionKernel:
                     continue
             k = self._pairs(t1, t2, a, b)
             out = torch.where(sel, k, torch.zeros_like(k)) if out is None else torch.where(sel, k, out)
+        if not bool(torch.isfinite(out).all()):
+            raise ValueError(
+                "the GPyTorch correction kernel has no finite derivative here (autograd through its distance "
+                "computation); use an RBF/Matern kernel, kernel='learned', or value-only via-points"
+            )
         return out / self.model.y_scale.pow(2)[:, None, None]
 
     def diag(self, t, order=0):
         k = self(t.unsqueeze(-1), t.unsqueeze(-1), order, order)
         return k.squeeze(-1).squeeze(-1) if k.shape[-1] == 1 else k[..., 0, 0]
+
+
+def _closed_form_kernel(kernel, model):
+    """A GPyTorch RBF/Matern kernel (scaled, optionally plus a linear kernel) as a TimeKernel in
+    standardised units, so its derivatives are exact closed forms; None for other structures."""
+    import gpytorch
+    from torchpwlfd.kernels import TimeKernel
+
+    d = model.n_dims
+    kw = dict(dtype=model.train_t.dtype, device=model.train_t.device)
+    parts = list(kernel.kernels) if isinstance(kernel, gpytorch.kernels.AdditiveKernel) else [kernel]
+    stationary = [p for p in parts if not isinstance(p, gpytorch.kernels.LinearKernel)]
+    linear = [p for p in parts if isinstance(p, gpytorch.kernels.LinearKernel)]
+    if len(stationary) != 1 or len(linear) > 1:
+        return None
+    part = stationary[0]
+    scale = torch.ones((), **kw)
+    if isinstance(part, gpytorch.kernels.ScaleKernel):
+        scale = part.outputscale.detach().to(**kw)
+        part = part.base_kernel
+    if isinstance(part, gpytorch.kernels.RBFKernel):
+        family = "rbf"
+    elif isinstance(part, gpytorch.kernels.MaternKernel) and part.nu in (0.5, 1.5, 2.5):
+        family = {0.5: "matern12", 1.5: "matern32", 2.5: "matern52"}[part.nu]
+    else:
+        return None
+    if part.ard_num_dims not in (None, 1) or part.active_dims is not None:
+        return None
+    try:
+        ls = part.lengthscale.detach().to(**kw).reshape(-1).expand(d)
+        out = scale.reshape(-1).expand(d) / model.y_scale.pow(2)
+        lin = None
+        if linear:
+            lin = linear[0].variance.detach().to(**kw).reshape(-1).expand(d) / model.y_scale.pow(2)
+    except RuntimeError:
+        return None  # batch shapes that are not one kernel per output dimension
+    return TimeKernel(family + ("+linear" if linear else ""), out.clone(), ls.clone(), None if lin is None else lin.clone(), 0.0)
 
 
 def _correction_kernel(model, kernel: Any):
@@ -177,7 +220,8 @@ def _correction_kernel(model, kernel: Any):
     import gpytorch
 
     if isinstance(kernel, gpytorch.kernels.Kernel):
-        return GPyTorchCorrectionKernel(kernel, model)
+        closed = _closed_form_kernel(kernel, model)
+        return closed if closed is not None else GPyTorchCorrectionKernel(kernel, model)
     raise TypeError(f"kernel must be 'learned', 'posterior' or a gpytorch.kernels.Kernel, got {type(kernel).__name__}")
 
 
@@ -369,7 +413,9 @@ class AdaptedPrimitive(nn.Module):
         self.kc = _correction_kernel(model, kernel)
         self.kernel_name = kernel if isinstance(kernel, str) else type(kernel).__name__
         dt = model.train_t.dtype
-        self.jitter = (1e-10 if dt == torch.float64 else 1e-6) if jitter is None else float(jitter)
+        # a fixed relative jitter perturbs the solution by ~jitter x cond(G); only failed
+        # factorisations get jitter (adaptively, linear_operator's psd_safe_cholesky)
+        self.jitter = 0.0 if jitter is None else float(jitter)
         self.via_points = via_points
         obs = build_observations(model, via_points, speed_factor=speed_factor, extrapolate=extrapolate)
         self.obs = obs
@@ -389,6 +435,12 @@ class AdaptedPrimitive(nn.Module):
         self.weights, self._chol = _solve_weights(self.kc, obs, residual, self.jitter)
         self._grid: torch.Tensor | None = None
         self._cross: torch.Tensor | None = None
+
+    def condition_number(self) -> torch.Tensor:
+        """2-norm condition number of each masked Gram matrix ``k_c(t_o, t_o) + Sigma``: `(*B, D)`
+        (or `(S, *B, D)`). The via-point values are met to about ``cond x 1e-16`` relative in
+        float64 (``cond x 6e-8`` in float32)."""
+        return torch.linalg.cond(self._chol).pow(2)
 
     # prior ------------------------------------------------------------------------------
     def _prior_mean_at(self, obs: Observations) -> torch.Tensor:
@@ -565,7 +617,8 @@ class Adapter:
         # W in data units: the scale cancels for every observation order
         self._weights = (cross @ inv).contiguous()  # (D, T, K)
         self._prior_grid = (model._mean_on_grid(self.t) * model.y_scale[:, None] + model.y_offset[:, None]).T.contiguous()
-        self._prior_obs_data = (self._prior_obs * model.y_scale[:, None]).T.contiguous()  # (K, D)
+        offset = torch.where(obs.orders == 0, 1.0, 0.0).to(dt) * model.y_offset[:, None]  # values only
+        self._prior_obs_data = (self._prior_obs * model.y_scale[:, None] + offset).T.contiguous()  # (K, D)
         self._m = m
         self._speed = speed_factor * model.mean_speed_
         self._template = template
