@@ -1,0 +1,175 @@
+"""tests for torchpwlfd/demo.py: the main job end to end (smoke sizes), its files, metrics and errors."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from torchpwlfd import demo
+
+pytest.importorskip("pybullet")
+pytest.importorskip("rerun")
+pytest.importorskip("matplotlib")
+
+FIGURES = ("lasa_learning", "lasa_dimensions", "lasa_adapted", "lasa_samples", "iiwa_path", "iiwa_dimensions")
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    """One smoke run for the whole module (about 15 s on two shared cores)."""
+    out = tmp_path_factory.mktemp("demo")
+    lines: list[str] = []
+    metrics = demo.run_demo(out, smoke=True, progress=lines.append)
+    return out, metrics, lines
+
+
+def _numbers(value, path="metrics"):
+    """Every number in a JSON tree, with its path."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            yield from _numbers(item, f"{path}.{key}")
+    elif isinstance(value, list):
+        for index, item in enumerate(value):
+            yield from _numbers(item, f"{path}[{index}]")
+    elif isinstance(value, (int, float)) and not isinstance(value, bool):
+        yield path, value
+
+
+def test_files_written(smoke_run):
+    out, metrics, _ = smoke_run
+    for name in FIGURES:
+        assert metrics["files"][name] == f"{name}.png"
+    for name in ("metrics.json", "recording.rrd", "lasa.rrd", *(f"{n}.png" for n in FIGURES)):
+        assert (out / name).is_file(), name
+    assert set(metrics["files"].values()) == {p.name for p in out.iterdir()}
+
+
+def test_figures_are_not_blank(smoke_run):
+    import matplotlib.image
+
+    out, _, _ = smoke_run
+    for name in FIGURES:
+        path = out / f"{name}.png"
+        assert path.stat().st_size > 20_000, name
+        image = matplotlib.image.imread(path)
+        assert image.shape[0] >= 400 and image.shape[1] >= 400, (name, image.shape)
+        rgb = image[..., :3].reshape(-1, 3)
+        # a drawn figure: mostly white background, but a few per cent of clearly coloured pixels
+        coloured = (rgb.max(-1) - rgb.min(-1)) > 0.3
+        assert 0.005 < float(coloured.mean()) < 0.5, (name, float(coloured.mean()))
+
+
+def test_recordings_hold_the_pipeline(smoke_run):
+    from torchpwlfd.viz.rerun import read_rrd
+
+    out, metrics, _ = smoke_run
+    n_sets = metrics["sizes"]["n_iiwa_sets"]
+    robot = read_rrd(out / "recording.rrd")
+    for entity in ("world/demos/0", "world/prior", "world/via/new/0", "plots/x/mean", "plots/z/upper"):
+        assert entity in robot, entity
+    for b in range(n_sets):
+        assert f"world/adapted/{b}" in robot and f"world/simulated/{b}" in robot
+        assert robot[f"robot/joint_targets/{b}/joint_7"].n_times() == metrics["sizes"]["iiwa_grid"]
+    lasa = read_rrd(out / "lasa.rrd")
+    for b in range(len(demo.LASA_SCENARIOS)):
+        assert f"world/adapted/{b}" in lasa and f"world/via/new/{b}/direction" in lasa
+    assert sum(e.startswith("world/samples/") for e in lasa) == metrics["sizes"]["n_samples"]
+
+
+def test_metrics_json_matches_the_return_value_and_is_finite(smoke_run):
+    out, metrics, _ = smoke_run
+    on_disk = json.loads((out / "metrics.json").read_text())
+    assert on_disk["passed"] is True and on_disk["smoke"] is True
+    assert on_disk["checks"] == metrics["checks"] and on_disk["lasa"] == metrics["lasa"]
+    numbers = list(_numbers(on_disk))
+    assert len(numbers) > 80
+    for path, value in numbers:
+        assert math.isfinite(value), path
+
+
+def test_targets_met(smoke_run):
+    _, metrics, _ = smoke_run
+    lasa, iiwa = metrics["lasa"], metrics["iiwa"]
+    assert set(metrics["checks"]) == set(demo.TARGETS)
+    assert all(check["passed"] for check in metrics["checks"].values())
+    # LASA: via-points are exact observations (values, headings), for the mean and every sample path
+    assert lasa["via_error_mm"] < 1e-3 and lasa["sample_paths"]["via_error_mm"] < 1e-3
+    assert lasa["direction_error_rad"] < 1e-4
+    assert len(lasa["scenarios"]) == len(demo.LASA_SCENARIOS)
+    for scenario in lasa["scenarios"]:
+        assert scenario["start_cos"] > 0.99 and scenario["end_cos"] > 0.99
+        assert scenario["end_dist_mm"] < 1e-4 * lasa["extent_mm"]
+    # iiwa: via-poses met, every pose reachable, PyBullet tracks within 5 mm / 0.05 rad, no violations
+    assert iiwa["via_position_error_m"] < 1e-6 and iiwa["via_orientation_error_rad"] < 1e-6
+    assert iiwa["ik_reachable_fraction"] == 1.0
+    assert iiwa["tracking_max_position_error_m"] <= 5e-3
+    assert iiwa["tracking_max_orientation_error_rad"] <= 0.05
+    assert iiwa["joint_limit_violations"] == 0 and iiwa["collisions"] == 0
+    assert len(iiwa["scenarios"]) == metrics["sizes"]["n_iiwa_sets"]
+    for scenario in iiwa["scenarios"]:
+        assert scenario["sim_via_points_reached"] == scenario["sim_via_points"] == 3
+    # the learned mean reproduces the recorded demonstration (a single one: the noise floor only)
+    assert iiwa["mean_position_error_m"] < 2e-3
+
+
+def test_kernels_and_timings_reported(smoke_run):
+    _, metrics, _ = smoke_run
+    one = metrics["lasa"]["one_demo"]
+    assert one["kernel"] in demo._HEADING_CANDIDATES
+    assert set(one["kernel_probabilities"]) == set(demo._HEADING_CANDIDATES)
+    assert abs(sum(one["kernel_probabilities"].values()) - 1.0) < 1e-9
+    assert one["kernel_selection"].startswith("kernel selection (ABC)")
+    assert metrics["lasa"]["all_demos"]["kernel"] == "matern52"  # smoke fixes the larger fits' kernel
+    assert metrics["iiwa"]["kernel"] == "matern52"
+    timings = metrics["timings_s"]
+    assert len(timings) == 13 and all(v >= 0 for v in timings.values())
+    assert 0 < sum(timings.values()) <= metrics["wall_time_s"] + 1e-6 < 120
+
+
+def test_progress_lines(smoke_run):
+    _, _, lines = smoke_run
+    assert lines[0].startswith("torchpwlfd ") and "(smoke)" in lines[0]
+    assert sum(line.endswith(" ...") for line in lines) == 13
+    assert sum(" done in " in line for line in lines) == 13
+    assert lines[-1].startswith("demo passed in ")
+
+
+def test_failed_step_raises_demo_error(tmp_path):
+    lines: list[str] = []
+    with pytest.raises(demo.DemoError, match=r"\[1/13\] LASA NoSuchShape.*ValueError.*not a LASA shape") as info:
+        demo.run_demo(tmp_path, shape="NoSuchShape", progress=lines.append)
+    assert isinstance(info.value.__cause__, ValueError)
+    assert lines[-1].endswith(" ...")  # the step was announced, never finished
+
+
+def test_missed_target_raises_after_writing_metrics(tmp_path, monkeypatch):
+    """A result off target: the outputs are written first, then DemoError names the check."""
+    def lasa_part(tp, out, sizes, shape, steps, files):
+        return {"via_error_mm": 0.5, "direction_error_rad": 0.0, "sample_paths": {"via_error_mm": 0.0},
+                "min_cos": 1.0, "max_end_dist_mm": 0.0, "extent_mm": 100.0}
+
+    def iiwa_part(tp, out, sizes, steps, files):
+        return {"via_position_error_m": 0.0, "via_orientation_error_rad": 0.0, "ik_reachable_fraction": 1.0,
+                "tracking_max_position_error_m": 1e-3, "tracking_max_orientation_error_rad": float("nan"),
+                "joint_limit_violations": 0, "collisions": 0}
+
+    monkeypatch.setattr(demo, "_lasa_part", lasa_part)
+    monkeypatch.setattr(demo, "_iiwa_part", iiwa_part)
+    with pytest.raises(demo.DemoError, match="lasa_via_error_mm = 0.5 .*iiwa_tracking_orientation_error_rad = nan"):
+        demo.run_demo(tmp_path, progress=False)
+    written = json.loads((tmp_path / "metrics.json").read_text())
+    assert written["passed"] is False
+    assert written["checks"]["lasa_via_error_mm"] == {"value": 0.5, "limit": 1e-3, "comparison": "<=", "passed": False}
+    assert written["checks"]["iiwa_tracking_orientation_error_rad"]["value"] is None  # NaN is not JSON
+    assert written["checks"]["iiwa_tracking_position_error_m"]["passed"] is True
+
+
+def test_bad_arguments(tmp_path):
+    with pytest.raises(TypeError, match="progress"):
+        demo.run_demo(tmp_path, progress="yes")
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.raises(demo.DemoError, match="output folder"):
+        demo.run_demo(blocker / "out", progress=False)
