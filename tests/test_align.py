@@ -18,6 +18,7 @@ resample = tp.data.resample
 resample_pose = tp.data.resample_pose
 from torchpwlfd.data.align import DTWAlignment, dtw_distances, dtw_path  # noqa: E402
 from torchpwlfd.orientation import geodesic_distance, quaternion_exp  # noqa: E402
+from conftest import cuda_or_skip  # noqa: E402
 
 
 def _reference_dtw(x: np.ndarray, y: np.ndarray, radius: int | None = None) -> float:
@@ -349,3 +350,19 @@ def test_align_dtype_and_errors():
         align([d32, d32], backend="torch")
     with pytest.raises(ValueError, match=r"demos\[0\] has 1 sample"):
         align([tp.Demonstration([0.0], [[1.0, 2.0]])])
+
+
+def test_align_on_cuda_follows_the_device():
+    device = cuda_or_skip()
+    demos = [d.to(device) for d in tp.data.load_lasa("heee", n_demos=3)]
+    aligned = align(demos)
+    cpu = align([d.to("cpu") for d in demos])
+    for a, b in zip(aligned, cpu):
+        assert a.y.device.type == "cuda" and a.t.device.type == "cuda"
+        torch.testing.assert_close(a.y.cpu(), b.y, rtol=0, atol=1e-9)
+    out = resample_pose(
+        tp.PoseDemonstration(demos[0].t, torch.zeros(1000, 3, device=device, dtype=torch.float64),
+                             torch.tensor([0.0, 0.0, 0.0, 1.0], device=device, dtype=torch.float64).repeat(1000, 1)),
+        demos[0].t[:10],
+    )
+    assert out.quaternion.device.type == "cuda"

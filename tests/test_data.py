@@ -36,7 +36,8 @@ def _pose_rows(n: int = 5) -> list[list[float]]:
     rows = []
     for j in range(n):
         angle = 0.2 * j
-        rows.append([0.1 * j, 0.2, -0.05 * j, 0.0, 0.0, float(np.sin(angle / 2)), float(np.cos(angle / 2)), 0.5 + 0.1 * j])
+        qz, qw = float(np.sin(angle / 2)), float(np.cos(angle / 2))
+        rows.append([0.1 * j, 0.2, -0.05 * j, 0.0, 0.0, qz, qw, 0.5 + 0.1 * j])
     return rows
 
 

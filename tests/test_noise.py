@@ -9,6 +9,7 @@ import pytest
 import torch
 
 import torchpwlfd as tp
+from conftest import cuda_or_skip
 from torchpwlfd.noise import (
     ABSOLUTE_NOISE_FLOOR,
     MAD_TO_STD,
@@ -312,3 +313,13 @@ def test_lasa_heee_statistics():
     assert bool(torch.isfinite(noise).all()) and bool((noise > 0).all())
     # all demonstrations end at the origin: the spread shrinks towards the end
     assert float(stats.std[-50:].mean()) < 0.2 * float(stats.std[:500].mean())
+
+
+def test_statistics_on_cuda_follow_the_device():
+    device = cuda_or_skip()
+    y, _ = _demos_with_spread(13, outlier=True)
+    stats = local_statistics(_as_demos(y.to(device), torch.linspace(0, 2, N, dtype=torch.float64, device=device)))
+    reference = local_statistics(_as_demos(y))
+    assert stats.mean.device.type == "cuda" and stats.inliers.device.type == "cuda"
+    assert torch.equal(stats.inliers.cpu(), reference.inliers)
+    torch.testing.assert_close(heteroscedastic_noise(stats).cpu(), heteroscedastic_noise(reference))

@@ -283,9 +283,8 @@ def _dtw_pairs(
         distances, paths = [], []
         for x, y, r in zip(xs, ys, radii):
             # An int radius of max(n, m) is no band at all; one signature means one JIT compile.
-            path, distance = tslearn_dtw_path(
-                x, y, global_constraint="sakoe_chiba", sakoe_chiba_radius=max(x.shape[0], y.shape[0]) if r is None else r
-            )
+            radius = max(x.shape[0], y.shape[0]) if r is None else r
+            path, distance = tslearn_dtw_path(x, y, global_constraint="sakoe_chiba", sakoe_chiba_radius=radius)
             distances.append(float(distance))
             paths.append(np.asarray(path, dtype=np.int64).reshape(-1, 2))
         return np.array(distances), (paths if with_paths else None)
@@ -438,7 +437,8 @@ def _check_demos(demos: Any) -> list[Demonstration]:
     for k, demo in enumerate(demos):
         if isinstance(demo, PoseDemonstration):
             raise TypeError(
-                f"demos[{k}] is a PoseDemonstration; align its positions (demo.positions()) or pass Demonstration objects"
+                f"demos[{k}] is a PoseDemonstration; align its positions (demo.positions()) "
+                "or pass Demonstration objects"
             )
         if not isinstance(demo, Demonstration):
             raise TypeError(f"demos[{k}] must be a Demonstration, got {type(demo).__name__}")
@@ -548,7 +548,8 @@ def align(
             warped = y
         else:
             path = torch.from_numpy(paths[k]).to(device)
-            total = torch.zeros(n_ref, demo.dim, dtype=dtype, device=device).index_add_(0, path[:, 0], y[path[:, 1]])
+            total = torch.zeros(n_ref, demo.dim, dtype=dtype, device=device)
+            total.index_add_(0, path[:, 0], y[path[:, 1]])
             matches = torch.bincount(path[:, 0], minlength=n_ref).to(dtype)
             warped = total / matches.unsqueeze(-1)
         aligned.append(Demonstration(grid, _interpolate(warped, index, weight)))
