@@ -1,7 +1,7 @@
 """Demonstrations, loaders (LASA, pose CSV), resampling and DTW alignment onto a common clock.
 
-The loaders and the alignment are imported on first use, so ``import torchpwlfd`` stays light
-(alignment needs tslearn, which compiles with numba).
+The loaders are imported on first use. DTW is our exact numpy implementation (tslearn's is the
+optional ``backend="tslearn"``, imported only then).
 """
 
 from __future__ import annotations
@@ -11,17 +11,18 @@ from typing import Any
 
 from torchpwlfd.data.demonstration import Demonstration, PoseDemonstration
 
+# imported eagerly (numpy and torch only) so the function ``align`` is never shadowed by the
+# sub-module of the same name once something imports ``torchpwlfd.data.align`` directly
+from torchpwlfd.data.align import align, resample, resample_pose
+
 _LAZY = {
     "lasa_shapes": "loaders",
     "load_lasa": "loaders",
     "load_pose_csv": "loaders",
     "save_pose_csv": "loaders",
-    "align": "align",
-    "resample": "align",
-    "resample_pose": "align",
 }
 
-__all__ = ["Demonstration", "PoseDemonstration", *_LAZY]
+__all__ = ["Demonstration", "PoseDemonstration", "align", "resample", "resample_pose", *_LAZY]
 
 
 def __getattr__(name: str) -> Any:
