@@ -107,6 +107,20 @@ def test_refined_corners_match_the_projected_true_corners():
     assert corner_error.max() < 0.35  # pixels; cornerSubPix rounds a corner inwards by ~0.15 px
 
 
+def test_partly_hidden_marker_is_dropped_by_its_reprojection_error():
+    # marker 12's corner is covered by the white quiet zone of marker 8 in front of it
+    position = torch.tensor([[-0.0665, -0.0744, 0.9342], [-0.2177, 0.0924, 0.9475]], dtype=torch.float64)
+    quaternion = torch.tensor([[0.7555, 0.6549, 0.0037, 0.0149], [0.7518, 0.6593, 0.0023, 0.0140]], dtype=torch.float64)
+    quaternion = quaternion / quaternion.norm(dim=-1, keepdim=True)
+    image = render_markers((position, quaternion), K, IMAGE_SIZE, LENGTH, [8, 12])
+    kept = {obs.id: obs for obs in MarkerDetector(K, None, LENGTH, max_reprojection_error=None)(image)}
+    assert sorted(kept) == [8, 12]
+    assert kept[12].reprojection_error > 1.5 and float((kept[12].position - position[1]).norm()) > 0.005
+    assert [obs.id for obs in MarkerDetector(K, None, LENGTH)(image)] == [8]
+    with pytest.raises(ValueError, match="max_reprojection_error"):
+        MarkerDetector(K, None, LENGTH, max_reprojection_error=0.0)
+
+
 def test_observation_unpacks_as_id_position_quaternion():
     position = torch.tensor([0.0, 0.0, 0.8], dtype=torch.float64)
     image = render_markers((position[None], FACING[None]), K, IMAGE_SIZE, LENGTH, [9])

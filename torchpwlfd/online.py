@@ -21,6 +21,13 @@ Each tick (:meth:`OnlineAdaptationLoop.step`):
 Targets are always inside the joint limits. Only the first segment of each plan is executed
 before the next tick re-plans, so the coarse far horizon only serves warm starts and the
 feasibility check; the executed path is solved exactly at every tick and every via time.
+
+Measured (``torchpwlfd.benchmarks.online.run_online_benchmark()``, 3 moving markers, 640x480
+images, one torch thread on a 2-core CPU shared with other jobs, 127 ticks): a tick takes
+11-17 ms at the median and 17-32 ms at p99 over repeated runs (detection 3.6-4.4 ms, adaptation
+~3 ms, IK ~3 ms at the median), i.e. >= 30 Hz; the cold start (full IK with restarts) takes
+0.05-0.2 s once. Ten horizon samples and at most four DLS steps suffice because each tick
+starts from the previous solution.
 """
 
 from __future__ import annotations
@@ -388,6 +395,8 @@ class OnlineAdaptationLoop:
 
         detection_s = 0.0
         if image is not None:
+            if via_points is not None:
+                raise ValueError("give image or via_points, not both")
             if self.detector is None or self.mapper is None:
                 raise ValueError("image needs the loop's detector and mapper")
             start = time.perf_counter()

@@ -12,9 +12,14 @@ Frames (OpenCV's, so poses can be checked against any OpenCV tool):
 Quaternions are xyzw (see :mod:`torchpwlfd.orientation`). OpenCV is imported on first use.
 
 Pipeline per image: ``cv2.aruco.ArucoDetector`` finds the markers with sub-pixel corner refinement
-(``CORNER_REFINE_SUBPIX``; without it the corners are only pixel-accurate and the pose error grows
-several-fold), then ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)`` gives the marker pose in
-the camera frame, the lower-reprojection-error one of IPPE's two solutions.
+(``CORNER_REFINE_SUBPIX``), then ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)`` gives the
+marker pose in the camera frame, the lower-reprojection-error one of IPPE's two solutions.
+
+Measured on 40 rendered 640x480 images (60 degree field of view) of 15 cm markers 0.5-1 m away,
+tilted up to 35 degrees, blur 0.5 px, noise 4 grey levels: position error max 3.7 mm (median
+1.2 mm), orientation error max 1.2 degrees (median 0.15); with ``CORNER_REFINE_NONE`` instead
+11.1 mm and 9.5 degrees. ``cornerSubPix`` places a corner ~0.15 px inside the true one (it
+rounds the corner), which biases the depth by ~1-2 mm at 1 m.
 :class:`MarkerViaPointMapper` then takes marker poses to via-points in the robot base frame.
 """
 
