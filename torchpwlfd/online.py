@@ -291,7 +291,6 @@ class OnlineAdaptationLoop:
         self._safe: _Plan | None = None  # the plan being executed
         self._warm: tuple[torch.Tensor, torch.Tensor] | None = None  # (t, q) of the latest IK attempt
 
-
     # ------------------------------------------------------------------ via-points
     def _read_observation(self, via_points: Any, events: list[LoopEvent]) -> tuple[torch.Tensor, torch.Tensor]:
         """`(M, 3)`, `(M, 4)` observed via poses, NaN rows where missing."""
@@ -379,7 +378,8 @@ class OnlineAdaptationLoop:
                 used instead of ``via_points``.
             current_pose: the measured tool pose ``(position (3,) m, quaternion (4,) xyzw)``; it
                 becomes the via-point at ``t`` (NaN: ignored and reported).
-            current_joints: `(7,)` measured joints (rad), warm start of the first plan.
+            current_joints: `(7,)` measured joints (rad): the IK's start at the current time
+                (and the reference of the cold start); NaN: ignored and reported.
 
         Returns:
             :class:`TickResult` with the next joint targets and the tick's report.
@@ -429,11 +429,9 @@ class OnlineAdaptationLoop:
         adaptation_s = time.perf_counter() - start
 
         start = time.perf_counter()
-        cold = self._warm is None
-        if cold:
+        if self._warm is None:
             events.append(LoopEvent("cold_start", None, "first plan: full inverse kinematics"))
-            q0 = joints if joints is not None else None
-            result = self.robot.inverse_kinematics(position, quaternion, q0=q0)
+            result = self.robot.inverse_kinematics(position, quaternion, q0=joints)
             q = result.q
             position_error, orientation_error = result.position_error, result.orientation_error
         else:
