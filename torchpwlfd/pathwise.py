@@ -245,10 +245,37 @@ class Observations:
     active: torch.Tensor
     noise: torch.Tensor
     via_index: torch.Tensor
+    blocks: tuple[tuple[int, int, int], ...] = ()  # (order, start, stop): observations come in blocks
+    all_active: bool = False
+    any_noise: bool = True
 
     @property
     def n_orders(self) -> list[int]:
-        return sorted(set(int(o) for o in self.orders.unique()))
+        return [b[0] for b in self.blocks]
+
+    def block_times(self, i: int) -> torch.Tensor:
+        _, start, stop = self.blocks[i]
+        return self.times[..., start:stop]
+
+
+def block_kernel(kc, t1: torch.Tensor, blocks1, t2: torch.Tensor, blocks2) -> torch.Tensor:
+    """``kc`` between two observation layouts, block by block with integer orders (no masks).
+
+    ``blocks`` is a sequence of (order, start, stop), or an int order for the whole of ``t``.
+    """
+    if isinstance(blocks1, int):
+        blocks1 = ((blocks1, 0, t1.shape[-1]),)
+    if isinstance(blocks2, int):
+        blocks2 = ((blocks2, 0, t2.shape[-1]),)
+    def part(t, start, stop):
+        return t if (start, stop) == (0, t.shape[-1]) else t[..., start:stop]
+
+    rows = []
+    for o1, a1, b1 in blocks1:
+        x1 = part(t1, a1, b1)
+        cols = [kc(x1, part(t2, a2, b2), o1, o2) for o2, a2, b2 in blocks2]
+        rows.append(cols[0] if len(cols) == 1 else torch.cat(cols, dim=-1))
+    return rows[0] if len(rows) == 1 else torch.cat(rows, dim=-2)
 
 
 def build_observations(model, vias: ViaPoints, *, speed_factor: float = 2.0, extrapolate: bool = False,
@@ -264,10 +291,10 @@ def build_observations(model, vias: ViaPoints, *, speed_factor: float = 2.0, ext
         raise ValueError(f"via_points are on {vias.device} but the model is on {dev}; move one with .to()")
     t = vias.t.to(dt)
     if not extrapolate:
-        lo, hi = model.t_range_[0], model.t_range_[1]
-        outside = (t < lo) | (t > hi)
-        if bool(outside.any()):
-            bad = float(t[outside][0])
+        lo, hi = model.time_range
+        t_lo, t_hi = torch.aminmax(t)
+        if float(t_lo) < lo or float(t_hi) > hi:
+            bad = float(t_lo) if float(t_lo) < lo else float(t_hi)
             raise ValueError(
                 f"via_points time {bad:.6g} s lies outside the demonstrated range [{float(lo):.6g}, {float(hi):.6g}] s; "
                 "pass extrapolate=True to allow it"
@@ -275,10 +302,11 @@ def build_observations(model, vias: ViaPoints, *, speed_factor: float = 2.0, ext
     m = vias.n_points
     batch = vias.batch_shape
     scale = model.y_scale
-    times, orders, targets, active, noise, index = [], [], [], [], [], []
+    times, orders, targets, active, noise, index, block_orders = [], [], [], [], [], [], []
     arange = torch.arange(m, device=dev)
 
     def add(order: int, value: torch.Tensor, act: torch.Tensor, var: torch.Tensor | None):
+        block_orders.append(order)
         # value (*B, M, D) data units -> (*B, D, M) standardised
         times.append(t)
         orders.append(torch.full((m,), order, dtype=torch.long, device=dev))
@@ -327,16 +355,21 @@ def build_observations(model, vias: ViaPoints, *, speed_factor: float = 2.0, ext
         zeros = torch.zeros((*batch, m, d), dtype=dt, device=dev)
         add(2, zeros, accel_active, None)
 
+    cat = (lambda xs, dim=-1: xs[0] if len(xs) == 1 else torch.cat(xs, dim=dim))
     obs = Observations(
-        times=torch.cat(times, dim=-1),
-        orders=torch.cat(orders),
-        targets=torch.cat(targets, dim=-1),
-        active=torch.cat(active, dim=-1),
-        noise=torch.cat(noise, dim=-1),
-        via_index=torch.cat(index),
+        times=cat(times),
+        orders=cat(orders, 0),
+        targets=cat(targets),
+        active=cat(active),
+        noise=cat(noise),
+        via_index=cat(index, 0),
+        blocks=tuple((order, i * m, (i + 1) * m) for i, order in enumerate(block_orders)),
     )
-    if int(obs.orders.max()) > 0 and model.kernel_.max_order < int(obs.orders.max()):
-        raise ValueError(model.kernel_._order_message(2 * int(obs.orders.max())))
+    obs.all_active = bool(obs.active.all())
+    obs.any_noise = vias.noise is not None and bool((obs.noise > 0).any())
+    top = max(block_orders)
+    if top > 0 and model.kernel_.max_order < top:
+        raise ValueError(model.kernel_._order_message(2 * top))
     if check_resolution and m > 1:
         _merge_close(obs, model.kernel_.lengthscale)
     return obs
@@ -345,6 +378,9 @@ def build_observations(model, vias: ViaPoints, *, speed_factor: float = 2.0, ext
 def _merge_close(obs: Observations, lengthscale: torch.Tensor) -> None:
     """Merge agreeing, reject contradicting observations closer than the kernel resolves."""
     t = obs.times
+    first = obs.block_times(0).sort(dim=-1).values
+    if float((first[..., 1:] - first[..., :-1]).min()) >= _RESOLUTION * float(lengthscale.max()):
+        return
     same_order = obs.orders[:, None] == obs.orders[None, :]
     gap = (t.unsqueeze(-1) - t.unsqueeze(-2)).abs().unsqueeze(-3)  # (*Bt, 1, K, K)
     close = gap < _RESOLUTION * lengthscale[:, None, None]
@@ -368,6 +404,7 @@ def _merge_close(obs: Observations, lengthscale: torch.Tensor) -> None:
     # agreeing duplicates: keep the first of each pair
     drop = pairs.any(-2)
     obs.active = obs.active & ~drop
+    obs.all_active = False
     obs.targets = torch.where(obs.active, obs.targets, torch.zeros_like(obs.targets))
 
 
@@ -378,7 +415,12 @@ def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float)
     """
     from torchpwlfd.primitive import _cholesky
 
-    gram = kc(obs.times, obs.times, obs.orders, obs.orders)  # (*Bt, D, K, K)
+    gram = block_kernel(kc, obs.times, obs.blocks, obs.times, obs.blocks)  # (*Bt, D, K, K)
+    if obs.all_active and jitter == 0.0:
+        if obs.any_noise:
+            gram = gram + torch.diag_embed(obs.noise)
+        chol = _cholesky(gram)
+        return torch.cholesky_solve(residual.unsqueeze(-1), chol).squeeze(-1), chol
     act = obs.active
     both = act.unsqueeze(-1) & act.unsqueeze(-2)
     gram = torch.where(both, gram, torch.zeros((), dtype=gram.dtype, device=gram.device))
@@ -409,85 +451,87 @@ class AdaptedPrimitive(nn.Module):
             raise ValueError(f"n_samples must be a positive int or None, got {n_samples!r}")
         if speed_factor <= 0:
             raise ValueError(f"speed_factor must be positive, got {speed_factor}")
-        object.__setattr__(self, "model", model)  # shared, not a registered child: adapt never copies it
-        self.kc = _correction_kernel(model, kernel)
-        self.kernel_name = kernel if isinstance(kernel, str) else type(kernel).__name__
-        dt = model.train_t.dtype
+        # plain attributes (not nn.Module registrations): adapt() sits on the real-time path
+        put = self.__dict__.update
+        put(model=model)  # shared, not a registered child: adapt never copies it
+        put(kc=_correction_kernel(model, kernel), kernel_name=kernel if isinstance(kernel, str) else type(kernel).__name__)
         # a fixed relative jitter perturbs the solution by ~jitter x cond(G); only failed
         # factorisations get jitter (adaptively, linear_operator's psd_safe_cholesky)
-        self.jitter = 0.0 if jitter is None else float(jitter)
-        self.via_points = via_points
+        put(jitter=0.0 if jitter is None else float(jitter))
         obs = build_observations(model, via_points, speed_factor=speed_factor, extrapolate=extrapolate)
-        self.obs = obs
-        self.n_samples = n_samples
-        self.batch_shape = via_points.batch_shape
-        self.out_dtype = via_points.dtype
+        put(via_points=via_points, obs=obs, n_samples=n_samples, batch_shape=via_points.batch_shape,
+            out_dtype=via_points.dtype)
         if n_samples is None:
-            self.paths = None
+            put(paths=None)
             prior_obs = self._prior_mean_at(obs)
         else:
-            self.paths = _PosteriorPaths(model, n_samples, n_features, generator)
+            put(paths=_PosteriorPaths(model, n_samples, n_features, generator))
             prior_obs = self.paths.at_observations(obs)  # (S, *Bt, D, K)
             while prior_obs.dim() < len(self.batch_shape) + 3:
                 prior_obs = prior_obs.unsqueeze(1)
         residual = obs.targets - prior_obs if residual_fn is None else residual_fn(obs, prior_obs)
-        self.residual = residual
-        self.weights, self._chol = _solve_weights(self.kc, obs, residual, self.jitter)
-        self._grid: torch.Tensor | None = None
-        self._cross: torch.Tensor | None = None
+        weights, chol = _solve_weights(self.kc, obs, residual, self.jitter)
+        put(residual=residual, weights=weights, _chol=chol, _weights_data=weights * model.y_scale[:, None],
+            _grid=None, _cross=None, _prior_data=None)
 
     def condition_number(self) -> torch.Tensor:
         """2-norm condition number of each masked Gram matrix ``k_c(t_o, t_o) + Sigma``: `(*B, D)`
         (or `(S, *B, D)`). The via-point values are met to about ``cond x 1e-16`` relative in
         float64 (``cond x 6e-8`` in float32)."""
-        return torch.linalg.cond(self._chol).pow(2)
+        return torch.linalg.cond(self._chol).pow(2).expand(self.weights.shape[:-1])
 
     # prior ------------------------------------------------------------------------------
     def _prior_mean_at(self, obs: Observations) -> torch.Tensor:
         model = self.model
-        out = None
-        for order in obs.n_orders:
-            sel = obs.orders == order
-            value = model._mean_standardized(obs.times, order)  # (*Bt, D, K)
-            out = value if out is None else torch.where(sel, value, out)
-        return out
+        parts = [model._mean_standardized(obs.block_times(i), order) for i, (order, _, _) in enumerate(obs.blocks)]
+        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)  # (*Bt, D, K)
+
+    def _on_grid(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Cross-covariance `(*Bt, D, T, K)` and prior in data units for grid ``t``, cached per grid."""
+        if self._grid is not None and self._grid.shape == t.shape and torch.equal(self._grid, t):
+            return self._cross, self._prior_data
+        model = self.model
+        cross = block_kernel(self.kc, t, 0, self.obs.times, self.obs.blocks)
+        if self.paths is None:
+            prior = model._mean_on_grid(t)  # (D, T)
+        else:
+            prior = self.paths(t, 0)  # (S, D, T)
+            prior = prior.reshape(prior.shape[0], *([1] * len(self.batch_shape)), *prior.shape[1:])
+        prior = (prior * model.y_scale[:, None] + model.y_offset[:, None]).transpose(-1, -2)
+        self.__dict__.update(_grid=t.clone(), _cross=cross, _prior_data=prior)
+        return cross, prior
 
     def _cross_covariance(self, t: torch.Tensor) -> torch.Tensor:
-        if self._grid is not None and self._grid.shape == t.shape and torch.equal(self._grid, t):
-            return self._cross
-        cross = self.kc(t, self.obs.times, 0, self.obs.orders)  # (*Bt, D, T, K)
-        self._grid, self._cross = t.clone(), cross
-        return cross
+        return self._on_grid(t)[0]
+
+    def _times(self, t: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        t_in = self.model._as_times(t, "t")
+        return t_in, t_in.to(self.model.train_t.dtype)
 
     def correction(self, t: Any) -> torch.Tensor:
         """The correction alone, standardised: `(*B, D, T)` or `(S, *B, D, T)`."""
-        ts = self.model._as_times(t, "t").to(self.model.train_t.dtype)
-        cross = self._cross_covariance(ts)
+        cross = self._on_grid(self._times(t)[1])[0]
         return (cross @ self.weights.unsqueeze(-1)).squeeze(-1)
 
     def prior(self, t: Any) -> torch.Tensor:
         """The prior being corrected, in data units: `(T, D)` (mean) or `(S, 1.., T, D)` (paths)."""
-        model = self.model
-        ts = model._as_times(t, "t").to(model.train_t.dtype)
-        if self.paths is None:
-            prior = model._mean_on_grid(ts)  # (D, T)
-        else:
-            prior = self.paths(ts, 0)  # (S, D, T)
-            prior = prior.reshape(prior.shape[0], *([1] * len(self.batch_shape)), *prior.shape[1:])
-        return (prior * model.y_scale[:, None] + model.y_offset[:, None]).transpose(-1, -2)
+        return self._on_grid(self._times(t)[1])[1]
 
     def correction_data(self, t: Any) -> torch.Tensor:
         """The correction in data units: `(*B, T, D)` or `(S, *B, T, D)`."""
-        model = self.model
-        ts = model._as_times(t, "t").to(model.train_t.dtype)
-        cross = self._cross_covariance(ts)  # (*Bt, D, T, K)
-        return torch.einsum("...dtk,...dk->...td", cross, self.weights * model.y_scale[:, None])
+        cross = self._on_grid(self._times(t)[1])[0]
+        return torch.einsum("...dtk,...dk->...td", cross, self._weights_data)
 
     def forward(self, t: Any) -> torch.Tensor:
-        """Adapted trajectory at times ``t (T,)``: `(*B, T, D)` or `(S, *B, T, D)`."""
-        t_in = self.model._as_times(t, "t")
-        out = self.correction_data(t_in) + self.prior(t_in)
-        return out.to(t_in.dtype)
+        """Adapted trajectory at times ``t (T,)``: `(*B, T, D)` or `(S, *B, T, D)`.
+
+        ``h_post(t) = h_prior(t) + k_c(t, t_o) w``, ``w = [k_c(t_o, t_o) + Sigma]^-1 (y_o - h_prior(t_o))``
+        """
+        t_in, ts = self._times(t)
+        cross, prior = self._on_grid(ts)
+        out = torch.einsum("...dtk,...dk->...td", cross, self._weights_data)
+        out = out.add_(prior) if out.shape == torch.broadcast_shapes(out.shape, prior.shape) else out + prior
+        return out if out.dtype == t_in.dtype else out.to(t_in.dtype)
 
     def derivative(self, t: Any, order: int = 1) -> torch.Tensor:
         """``d^order/dt^order`` of the adapted trajectory, same shapes as :meth:`forward`."""
@@ -496,7 +540,7 @@ class AdaptedPrimitive(nn.Module):
         ts = t_in.to(model.train_t.dtype)
         if order > self.kc.max_order if hasattr(self.kc, "max_order") else False:
             raise ValueError(f"order {order} exceeds what the correction kernel supports")
-        cross = self.kc(ts, self.obs.times, order, self.obs.orders)
+        cross = block_kernel(self.kc, ts, order, self.obs.times, self.obs.blocks)
         corr = torch.einsum("...dtk,...dk->...td", cross, self.weights * model.y_scale[:, None])
         if self.paths is None:
             prior = model._mean_standardized(ts, order)
@@ -556,16 +600,12 @@ class _PosteriorPaths:
 
     def at_observations(self, obs: Observations) -> torch.Tensor:
         """Path values/derivatives at the observations: `(S, *Bt, D, K)`."""
-        flat = obs.times.reshape(-1)
-        k = obs.times.shape[-1]
         bt = obs.times.shape[:-1]
-        out = None
-        for order in obs.n_orders:
-            v = self(flat, order)  # (S, D, prod(Bt) * K)
-            v = v.reshape(v.shape[0], v.shape[1], *bt, k).movedim(1, -2)  # (S, *Bt, D, K)
-            sel = obs.orders == order
-            out = v if out is None else torch.where(sel, v, out)
-        return out
+        parts = []
+        for i, (order, start, stop) in enumerate(obs.blocks):
+            v = self(obs.block_times(i).reshape(-1), order)  # (S, D, prod(Bt) * m)
+            parts.append(v.reshape(v.shape[0], v.shape[1], *bt, stop - start).movedim(1, -2))  # (S, *Bt, D, m)
+        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
 
 
 class Adapter:

@@ -97,8 +97,8 @@ class GPMovementPrimitive(nn.Module):
         envelope_k: float = 3.0,
         envelope: str = "mad",
         align: bool = True,
-        max_hyperparameter_points: int = 200,
-        optimizer_iterations: int = 60,
+        max_hyperparameter_points: int = 128,
+        optimizer_iterations: int = 30,
         seed: int = 0,
         dtype: torch.dtype = torch.float64,
     ):
@@ -147,7 +147,11 @@ class GPMovementPrimitive(nn.Module):
     def time_range(self) -> tuple[float, float]:
         """The demonstrated time range `(t_min, t_max)` in seconds."""
         self._check_fitted()
-        return float(self.t_range_[0]), float(self.t_range_[1])
+        cached = self.__dict__.get("_time_range")
+        if cached is None:
+            cached = (float(self.t_range_[0]), float(self.t_range_[1]))
+            self.__dict__["_time_range"] = cached
+        return cached
 
     def fit(self, demos: Demonstration | Sequence[Demonstration], via_points: ViaPoints | None = None,
             extrapolate: bool = False) -> "GPMovementPrimitive":
@@ -262,6 +266,7 @@ class GPMovementPrimitive(nn.Module):
         self.demo_t = t
         self.t_range_ = torch.tensor([t_min, t_max], dtype=self.dtype, device=device)
         self._grid_cache = []
+        self.__dict__["_time_range"] = None
         grid = torch.linspace(t_min, t_max, 512, dtype=self.dtype, device=device)
         velocity = self._mean_standardized(grid, 1).T * scale
         self.mean_speed_ = velocity.norm(dim=-1).mean()
@@ -415,6 +420,7 @@ class GPMovementPrimitive(nn.Module):
                      "mean_speed_", "t_range_"):
             setattr(self, name, state_dict[name].clone())
         self._grid_cache = []
+        self.__dict__["_time_range"] = None
         return torch.nn.modules.module._IncompatibleKeys([], [])
 
     def _apply(self, fn, recurse=True):
@@ -472,7 +478,9 @@ class GPMovementPrimitive(nn.Module):
         gp.likelihood.train()
         mll = gpytorch.mlls.ExactMarginalLogLikelihood(gp.likelihood, gp)
         params = [p for p in gp.covar_module.parameters()]
-        optimizer = torch.optim.LBFGS(params, lr=1.0, max_iter=self.optimizer_iterations, line_search_fn="strong_wolfe")
+        optimizer = torch.optim.LBFGS(params, lr=1.0, max_iter=self.optimizer_iterations,
+                                      max_eval=self.optimizer_iterations + 10, tolerance_change=1e-7,
+                                      line_search_fn="strong_wolfe")
         x_train = gp.train_inputs[0]
         y_train = gp.train_targets
         best = {"loss": math.inf, "state": None}
