@@ -106,19 +106,47 @@ def _profile(family: str, r: torch.Tensor, lengthscale: torch.Tensor, n: int) ->
     return out * torch.sign(r) if n % 2 else out
 
 
-def _stationary_derivative(family: str, r: torch.Tensor, lengthscale: torch.Tensor, n: torch.Tensor | int) -> torch.Tensor:
+def _stationary_derivative(family: str, r: torch.Tensor, lengthscale: torch.Tensor, n: torch.Tensor | int,
+                           n_max: int | None = None) -> torch.Tensor:
     """``g^(n)(r)``: the n-th derivative in ``r`` of the stationary profile (unit output scale).
 
-    ``n`` is an int or an integer tensor broadcasting against ``r`` (mixed orders in one matrix).
+    ``n`` is an int or an integer tensor broadcasting against ``r`` (mixed orders in one matrix,
+    evaluated in one pass: all polynomials up to ``n_max`` are stacked and gathered).
     """
     if isinstance(n, int):
         return _profile(family, r, lengthscale, n)
-    if n.dim() == 0:
-        return _profile(family, r, lengthscale, int(n))
-    present = [int(v) for v in torch.unique(n)]
-    out = _profile(family, r, lengthscale, present[0])
-    for order in present[1:]:
-        out = torch.where(n == order, _profile(family, r, lengthscale, order), out)
+    if n_max is None:
+        n_max = int(n.max())
+    if family == "matern12":
+        return torch.exp(-r.abs() / lengthscale)
+    if family == "rbf":
+        inv = 1.0 / lengthscale
+        x = r * inv
+        x2 = x * x
+        e = torch.exp(-0.5 * x2)
+        # d^n/dx^n exp(-x^2/2) = (-1)^n He_n(x) exp(-x^2/2), chain rule: l^-n
+        polys = [lambda: e, lambda: x, lambda: x2 - 1, lambda: x * (x2 - 3), lambda: x2 * x2 - 6 * x2 + 3]
+        out = e
+        for k in range(1, n_max + 1):
+            out = torch.where(n == k, polys[k]() * e * ((-1.0) ** k * inv**k), out)
+        return out
+    if family == "matern52":
+        scale = _SQRT5 / lengthscale
+        u = scale * r.abs()
+        u2 = u * u
+        polys = [lambda: 1 + u + u2 / 3, lambda: -(u + u2) / 3, lambda: (u2 - u - 1) / 3, lambda: (3 * u - u2) / 3,
+                 lambda: (u2 - 5 * u + 3) / 3]
+    else:  # matern32
+        scale = _SQRT3 / lengthscale
+        u = scale * r.abs()
+        polys = [lambda: 1 + u, lambda: -u, lambda: u - 1]
+    e = torch.exp(-u)
+    sign = torch.sign(r)
+    out = polys[0]() * e
+    for k in range(1, n_max + 1):
+        # odd derivatives of a function of |r| carry sign(r)
+        term = polys[k]() * e * scale**k
+        out = torch.where(n == k, term * sign if k % 2 else term, out)
     return out
 
 
@@ -209,15 +237,12 @@ class TimeKernel(nn.Module):
             if self.linear:
                 k = k + self.linear_variance[:, None, None] * self._linear_factor(t1, o1, -1) * self._linear_factor(t2, o2, -2)
             return k
-        else:
-            n = torch.as_tensor(o1, device=r.device) + torch.as_tensor(o2, device=r.device)
-            if int(n.max()) > FAMILIES[self.family]:
-                raise ValueError(self._order_message(int(n.max())))
-            sign2 = 1 - 2 * (torch.as_tensor(o2, device=r.device) % 2).to(r.dtype)
-            r, n = torch.broadcast_tensors(r, n)
-            if not isinstance(sign2, float):
-                sign2 = sign2.expand_as(r)
-        k = s * sign2 * _stationary_derivative(self.family, r, ls, n)
+        n = torch.as_tensor(o1, device=r.device) + torch.as_tensor(o2, device=r.device)
+        n_max = int(n.max())
+        if n_max > FAMILIES[self.family]:
+            raise ValueError(self._order_message(n_max))
+        sign2 = 1 - 2 * (torch.as_tensor(o2, device=r.device) % 2).to(r.dtype)
+        k = (s * sign2) * _stationary_derivative(self.family, r, ls, n, n_max)
         if self.linear:
             k = k + self.linear_variance[:, None, None] * self._linear_factor(t1, o1, -1) * self._linear_factor(t2, o2, -2)
         return k

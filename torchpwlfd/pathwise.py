@@ -253,6 +253,11 @@ class Observations:
     def n_orders(self) -> list[int]:
         return [b[0] for b in self.blocks]
 
+    @property
+    def order_arg(self) -> torch.Tensor | int:
+        """The derivative orders as kernels take them: an int when all observations share one."""
+        return self.blocks[0][0] if len(self.blocks) == 1 else self.orders
+
     def block_times(self, i: int) -> torch.Tensor:
         _, start, stop = self.blocks[i]
         return self.times[..., start:stop]
@@ -415,7 +420,7 @@ def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float)
     """
     from torchpwlfd.primitive import _cholesky
 
-    gram = block_kernel(kc, obs.times, obs.blocks, obs.times, obs.blocks)  # (*Bt, D, K, K)
+    gram = kc(obs.times, obs.times, obs.order_arg, obs.order_arg)  # (*Bt, D, K, K)
     if obs.all_active and jitter == 0.0:
         if obs.any_noise:
             gram = gram + torch.diag_embed(obs.noise)
@@ -431,6 +436,25 @@ def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float)
     r = torch.where(act, residual, torch.zeros_like(residual))
     weights = torch.cholesky_solve(r.unsqueeze(-1), chol).squeeze(-1)
     return weights, chol
+
+
+_FACTOR_CACHE_SIZE = 8
+
+
+def _factor_entry(model, kernel: Any, obs: Observations, jitter: float) -> dict | None:
+    """The model's cache entry for this layout of via times (None where caching does not apply:
+    user kernels, masked or noisy observations, per-set times)."""
+    if not isinstance(kernel, str) or not obs.all_active or obs.any_noise or obs.times.dim() != 1 or jitter != 0.0:
+        return None
+    key = (kernel, obs.blocks, tuple(obs.times.tolist()))
+    cache = model.__dict__.setdefault("_factor_cache", {})
+    entry = cache.pop(key, None)
+    if entry is None:
+        entry = {}
+        while len(cache) >= _FACTOR_CACHE_SIZE:
+            cache.pop(next(iter(cache)))
+    cache[key] = entry  # most recently used last
+    return entry
 
 
 class AdaptedPrimitive(nn.Module):
@@ -461,16 +485,32 @@ class AdaptedPrimitive(nn.Module):
         obs = build_observations(model, via_points, speed_factor=speed_factor, extrapolate=extrapolate)
         put(via_points=via_points, obs=obs, n_samples=n_samples, batch_shape=via_points.batch_shape,
             out_dtype=via_points.dtype)
+        # Factors that depend only on the via *times* (Gram Cholesky, the learned mean there, the
+        # cross-covariance on a grid) are kept by the model for the last few time layouts, so a
+        # loop that moves via-point values at fixed times pays only for the small solve.
+        entry = _factor_entry(model, kernel, obs, self.jitter)
+        put(_entry=entry)
         if n_samples is None:
             put(paths=None)
-            prior_obs = self._prior_mean_at(obs)
+            if entry is not None and "prior_obs" in entry:
+                prior_obs = entry["prior_obs"]
+            else:
+                prior_obs = self._prior_mean_at(obs)
+                if entry is not None:
+                    entry["prior_obs"] = prior_obs
         else:
             put(paths=_PosteriorPaths(model, n_samples, n_features, generator))
             prior_obs = self.paths.at_observations(obs)  # (S, *Bt, D, K)
             while prior_obs.dim() < len(self.batch_shape) + 3:
                 prior_obs = prior_obs.unsqueeze(1)
         residual = obs.targets - prior_obs if residual_fn is None else residual_fn(obs, prior_obs)
-        weights, chol = _solve_weights(self.kc, obs, residual, self.jitter)
+        if entry is not None and "chol" in entry:
+            chol = entry["chol"]
+            weights = torch.cholesky_solve(residual.unsqueeze(-1), chol).squeeze(-1)
+        else:
+            weights, chol = _solve_weights(self.kc, obs, residual, self.jitter)
+            if entry is not None:
+                entry["chol"] = chol
         put(residual=residual, weights=weights, _chol=chol, _weights_data=weights * model.y_scale[:, None],
             _grid=None, _cross=None, _prior_data=None)
 
@@ -483,15 +523,23 @@ class AdaptedPrimitive(nn.Module):
     # prior ------------------------------------------------------------------------------
     def _prior_mean_at(self, obs: Observations) -> torch.Tensor:
         model = self.model
-        parts = [model._mean_standardized(obs.block_times(i), order) for i, (order, _, _) in enumerate(obs.blocks)]
-        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)  # (*Bt, D, K)
+        return model._mean_standardized(obs.times, obs.order_arg)  # (*Bt, D, K)
 
     def _on_grid(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Cross-covariance `(*Bt, D, T, K)` and prior in data units for grid ``t``, cached per grid."""
         if self._grid is not None and self._grid.shape == t.shape and torch.equal(self._grid, t):
             return self._cross, self._prior_data
         model = self.model
-        cross = block_kernel(self.kc, t, 0, self.obs.times, self.obs.blocks)
+        cross = None
+        entry = self._entry
+        if entry is not None:
+            grid, cached = entry.get("cross", (None, None))
+            if grid is not None and grid.shape == t.shape and torch.equal(grid, t):
+                cross = cached
+        if cross is None:
+            cross = self.kc(t, self.obs.times, 0, self.obs.order_arg)  # (*Bt, D, T, K)
+            if entry is not None:
+                entry["cross"] = (t.clone(), cross)
         if self.paths is None:
             prior = model._mean_on_grid(t)  # (D, T)
         else:
@@ -540,7 +588,7 @@ class AdaptedPrimitive(nn.Module):
         ts = t_in.to(model.train_t.dtype)
         if order > self.kc.max_order if hasattr(self.kc, "max_order") else False:
             raise ValueError(f"order {order} exceeds what the correction kernel supports")
-        cross = block_kernel(self.kc, ts, order, self.obs.times, self.obs.blocks)
+        cross = self.kc(ts, self.obs.times, order, self.obs.order_arg)
         corr = torch.einsum("...dtk,...dk->...td", cross, self.weights * model.y_scale[:, None])
         if self.paths is None:
             prior = model._mean_standardized(ts, order)

@@ -267,6 +267,7 @@ class GPMovementPrimitive(nn.Module):
         self.t_range_ = torch.tensor([t_min, t_max], dtype=self.dtype, device=device)
         self._grid_cache = []
         self.__dict__["_time_range"] = None
+        self.__dict__["_factor_cache"] = {}
         grid = torch.linspace(t_min, t_max, 512, dtype=self.dtype, device=device)
         velocity = self._mean_standardized(grid, 1).T * scale
         self.mean_speed_ = velocity.norm(dim=-1).mean()
@@ -421,10 +422,12 @@ class GPMovementPrimitive(nn.Module):
             setattr(self, name, state_dict[name].clone())
         self._grid_cache = []
         self.__dict__["_time_range"] = None
+        self.__dict__["_factor_cache"] = {}
         return torch.nn.modules.module._IncompatibleKeys([], [])
 
     def _apply(self, fn, recurse=True):
         self._grid_cache = []
+        self.__dict__["_factor_cache"] = {}
         result = super()._apply(fn, recurse)
         if self.train_t.numel():
             self.dtype = self.train_t.dtype
