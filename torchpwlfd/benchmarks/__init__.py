@@ -1,0 +1,1 @@
+"""Benchmarks behind `torchpwlfd bench` and `torchpwlfd table1`: they measure, tests assert."""
