@@ -429,35 +429,62 @@ class OnlineAdaptationLoop:
         adaptation_s = time.perf_counter() - start
 
         start = time.perf_counter()
-        if self._warm is None:
-            events.append(LoopEvent("cold_start", None, "first plan: full inverse kinematics"))
-            result = self.robot.inverse_kinematics(position, quaternion, q0=joints)
-            q = result.q
-            position_error, orientation_error = result.position_error, result.orientation_error
-        else:
-            q_init = interpolate_joints(*self._warm, horizon)
-            if joints is not None:
-                q_init[0] = joints
-            q, position_error, orientation_error = self._track(q_init, position, quaternion)
+        lower, upper = self.robot.joint_lower.to(torch.float64), self.robot.joint_upper.to(torch.float64)
+        fallback = interpolate_joints(*self._warm, horizon) if self._warm is not None else (
+            (0.5 * (lower + upper)).expand(horizon.numel(), -1)
+        )
+        fault = ""
+        try:
+            if self._warm is None:
+                events.append(LoopEvent("cold_start", None, "first plan: full inverse kinematics"))
+                result = self.robot.inverse_kinematics(position, quaternion, q0=joints)
+                q = result.q
+                position_error, orientation_error = result.position_error, result.orientation_error
+            else:
+                q_init = interpolate_joints(*self._warm, horizon)
+                if joints is not None:
+                    q_init[0] = joints
+                q, position_error, orientation_error = self._track(q_init, position, quaternion)
+                if self._warm[1] is not self._safe.q and not self._within(position_error, orientation_error):
+                    # The last attempt failed too, so its joints may sit in a stretched or flipped
+                    # configuration (a via that was out of reach and came back): also try from the
+                    # executed plan and keep whichever gets closer.
+                    q_safe = interpolate_joints(self._safe.t, self._safe.q, horizon)
+                    if joints is not None:
+                        q_safe[0] = joints
+                    retry = self._track(q_safe, position, quaternion)
+                    if self._badness(*retry[1:]) < self._badness(position_error, orientation_error):
+                        q, position_error, orientation_error = retry
+        except (RuntimeError, ValueError, ArithmeticError) as error:
+            # A numerical fault inside the IK (a NaN Jacobian, a singular solve, NaN poses) must
+            # not stop the loop: the tick counts as not reached and the last safe plan is kept.
+            fault = f" (IK raised {type(error).__name__}: {error})"
+            q = fallback
+            position_error = orientation_error = torch.full((horizon.numel(),), math.inf, dtype=torch.float64)
+        # Non-finite joints are never planned, warm-started from or commanded.
+        finite = torch.isfinite(q).all(-1) & torch.isfinite(position_error) & torch.isfinite(orientation_error)
+        if not bool(finite.all()):
+            fault = fault or " (IK returned non-finite values)"
+            q = torch.where(finite.unsqueeze(-1), q, fallback.to(q))
+            position_error = torch.where(finite, position_error, torch.full_like(position_error, math.inf))
         q = torch.maximum(torch.minimum(q, self.robot.joint_upper.to(q)), self.robot.joint_lower.to(q))
         ik_s = time.perf_counter() - start
-        reached = bool(
-            ((position_error <= self.position_tolerance) & (orientation_error <= self.orientation_tolerance)).all()
-        )
-        self._warm = (horizon, q)
+        reached = self._within(position_error, orientation_error)
+        if not (fault and self._warm is None):  # a cold start that faulted is retried next tick
+            self._warm = (horizon, q)
         plan = _Plan(horizon, q, position, quaternion)
         if reached:
             self._safe = plan
         elif self._safe is None and joints is not None:
-            events.append(LoopEvent("ik_failed", None, "first plan not reached: holding the current joints"))
+            events.append(LoopEvent("ik_failed", None, f"first plan not reached{fault}: holding the current joints"))
             held_p, held_q = self.robot.forward_kinematics(joints.unsqueeze(0))
             self._safe = _Plan(torch.tensor([t_now], dtype=torch.float64), joints.unsqueeze(0), held_p, held_q)
         elif self._safe is None:
-            events.append(LoopEvent("ik_failed", None, "first plan not reached and no current joints: closest in-limit solution"))
+            events.append(LoopEvent("ik_failed", None, f"first plan not reached{fault} and no current joints: closest in-limit solution"))
             self._safe = plan
         else:
             worst = float(position_error.max())
-            events.append(LoopEvent("ik_failed", None, f"horizon not reached (position error {worst:.4f} m): last safe plan kept"))
+            events.append(LoopEvent("ik_failed", None, f"horizon not reached (position error {worst:.4f} m){fault}: last safe plan kept"))
         report = TickReport(
             t=t,
             detection_s=detection_s,
@@ -473,6 +500,13 @@ class OnlineAdaptationLoop:
             if event.kind in ("jump_rejected", "ik_failed", "nan_observation"):
                 logger.info("t=%.3f s %s (via %s): %s", t, event.kind, event.via_index, event.message)
         return self._result(interpolate_joints(self._safe.t, self._safe.q, t_next), t_next, report)
+
+    def _within(self, position_error: torch.Tensor, orientation_error: torch.Tensor) -> bool:
+        return bool(((position_error <= self.position_tolerance) & (orientation_error <= self.orientation_tolerance)).all())
+
+    def _badness(self, position_error: torch.Tensor, orientation_error: torch.Tensor) -> float:
+        """Worst pose error over the horizon in units of the tolerances."""
+        return float(torch.maximum(position_error / self.position_tolerance, orientation_error / self.orientation_tolerance).max())
 
     def _result(self, q_next: torch.Tensor, t_next: float, report: TickReport) -> TickResult:
         safe = self._safe
