@@ -1,0 +1,347 @@
+"""Faults in the real-time loop: dropped detections, late and out-of-order ticks, markers jumping
+across the workspace, IK faults mid-trajectory and unreachable via-poses.
+
+In every case the loop keeps running, flags what happened in the tick's report, and every joint
+target it hands out is finite and inside the joint limits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import pytest
+import torch
+
+import torchpwlfd as tp
+from torchpwlfd.online import OnlineAdaptationLoop, interpolate_joints
+from torchpwlfd.orientation import geodesic_distance, quaternion_exp, quaternion_multiply
+
+DURATION = 3.0
+PERIOD = 1 / 30
+TOOL_DOWN = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=torch.float64)
+VIA_TIMES = torch.tensor([1.2, 2.1], dtype=torch.float64)
+
+
+def reach_demonstration() -> tp.PoseDemonstration:
+    """A minimum-jerk reach in front of the iiwa, tool pointing down and turning 30 degrees."""
+    t = torch.linspace(0.0, DURATION, 121, dtype=torch.float64)
+    s = t / DURATION
+    profile = (10 * s**3 - 15 * s**4 + 6 * s**5).unsqueeze(-1)
+    start = torch.tensor([0.55, -0.2, 0.45], dtype=torch.float64)
+    end = torch.tensor([0.5, 0.3, 0.38], dtype=torch.float64)
+    position = start + profile * (end - start)
+    position[:, 2] += 0.05 * torch.sin(math.pi * s)
+    yaw = torch.zeros(121, 3, dtype=torch.float64)
+    yaw[:, 2] = math.radians(30) * profile[:, 0]
+    quaternion = quaternion_multiply(quaternion_exp(yaw), TOOL_DOWN.expand(121, 4))
+    return tp.PoseDemonstration(t, position, quaternion)
+
+
+@pytest.fixture(scope="module")
+def primitive():
+    return tp.PoseMovementPrimitive().fit([reach_demonstration()])
+
+
+@pytest.fixture(scope="module")
+def robot():
+    pytest.importorskip("pybullet_data")
+    return tp.robots.IIWA()
+
+
+@dataclass
+class Observation:
+    position: torch.Tensor
+    quaternion: torch.Tensor
+    mask: torch.Tensor | None = None
+
+
+def nominal_vias(primitive, shift=(0.03, -0.02, -0.02)):
+    p, q = primitive.predict(VIA_TIMES)
+    return p + torch.tensor(shift, dtype=torch.float64), q
+
+
+def planned_position_at(tick, t: float) -> torch.Tensor:
+    index = int(torch.nonzero((tick.horizon_t - t).abs() < 1e-9)[0])
+    return tick.horizon_position[index]
+
+
+def assert_safe(robot, tick) -> None:
+    """Finite joint targets inside the limits, for the next target and the whole executed plan."""
+    for q in (tick.q_next, tick.horizon_q):
+        assert bool(torch.isfinite(q).all())
+        assert bool(((q >= robot.joint_lower) & (q <= robot.joint_upper)).all())
+
+
+def kinds(tick) -> list[str]:
+    return [event.kind for event in tick.report.events]
+
+
+# ------------------------------------------------------------------ dropped detections
+def test_every_marker_dropped_for_many_ticks_keeps_the_last_values(primitive, robot):
+    loop = OnlineAdaptationLoop(primitive, robot, VIA_TIMES)
+    p, q = nominal_vias(primitive)
+    first = loop.step(0.0, Observation(p, q))
+    assert_safe(robot, first)
+    nan_p, nan_q = torch.full_like(p, float("nan")), torch.full_like(q, float("nan"))
+    previous = first
+    for k in range(1, 11):
+        # alternate the two ways a detection goes missing: NaN rows and a False mask
+        obs = Observation(nan_p, nan_q) if k % 2 else Observation(p + 1.0, q, mask=torch.tensor([False, False]))
+        tick = loop.step(k * PERIOD, obs, current_joints=previous.q_next)
+        assert [(e.kind, e.via_index) for e in tick.report.events] == [("missing", 0), ("missing", 1)]
+        assert tick.report.ik_ok and bool(tick.report.via_mask.all())
+        assert torch.equal(loop.via_position, p)  # the last accepted values, untouched
+        for i, t_v in enumerate(VIA_TIMES.tolist()):
+            assert float((planned_position_at(tick, t_v) - p[i]).norm()) < 1e-6
+        assert_safe(robot, tick)
+        assert float((tick.q_next - previous.q_next).abs().max()) < 0.05  # rad per tick: smooth
+        previous = tick
+
+
+def test_markers_never_seen_leave_the_learned_motion(primitive, robot):
+    loop = OnlineAdaptationLoop(primitive, robot, VIA_TIMES)
+    nan_p = torch.full((2, 3), float("nan"), dtype=torch.float64)
+    nan_q = torch.full((2, 4), float("nan"), dtype=torch.float64)
+    tick = loop.step(0.0, Observation(nan_p, nan_q))
+    assert kinds(tick) == ["missing", "missing", "cold_start"]
+    assert not bool(tick.report.via_mask.any()) and tick.report.ik_ok
+    learned, _ = primitive.predict(tick.horizon_t)
+    assert float((tick.horizon_position - learned).norm(dim=-1).max()) < 1e-9
+    assert_safe(robot, tick)
+
+
+# ------------------------------------------------------------------ late, repeated, out-of-order ticks
+def test_late_repeated_and_out_of_order_ticks(primitive, robot):
+    loop = OnlineAdaptationLoop(primitive, robot, VIA_TIMES)
+    p, q = nominal_vias(primitive)
+    ticks = [loop.step(0.0, Observation(p, q))]
+    # a 1.5 s stall (45 periods, past the first via time), the same time twice, a tick from the past,
+    # a tick before the start, then on to and past the end
+    times = [1.5, 1.5, 1.5 + PERIOD, 1.0, -0.5, 2.5, DURATION - 1e-3, DURATION, DURATION + 10.0]
+    for t in times:
+        before = ticks[-1]
+        tick = loop.step(t, None, current_joints=before.q_next)
+        assert_safe(robot, tick)
+        t_now = min(max(t, 0.0), DURATION)
+        if tick.report.ik_ok and not tick.report.has("finished"):
+            # the re-plan starts where the executed plan was: no jump in the commanded pose
+            planned = interpolate_joints(before.horizon_t, before.horizon_q, torch.tensor([t_now], dtype=torch.float64))
+            start = robot.forward_kinematics(planned)[0][0]
+            assert float((tick.horizon_position[0] - start).norm()) < 2e-3
+            assert float(tick.horizon_t[0]) == pytest.approx(t_now)
+        ticks.append(tick)
+    late = ticks[1]
+    assert late.report.ik_ok and late.t_next == pytest.approx(1.5 + PERIOD)
+    # the via at 1.2 s has passed; the one at 2.1 s is still met
+    assert float((planned_position_at(late, 2.1) - p[1]).norm()) < 1e-6
+    assert torch.equal(ticks[2].q_next, ticks[1].q_next) or float((ticks[2].q_next - ticks[1].q_next).abs().max()) < 1e-6
+    assert ticks[-2].report.has("finished") and ticks[-1].report.has("finished")
+    assert torch.equal(ticks[-1].q_next, ticks[-1].horizon_q[-1])
+    assert sum(t.report.has("cold_start") for t in ticks) == 1
+
+
+# ------------------------------------------------------------------ a marker jumping across the workspace
+def test_a_marker_teleporting_out_of_reach_and_back(primitive, robot):
+    loop = OnlineAdaptationLoop(primitive, robot, VIA_TIMES, confirm_ticks=4)
+    p, q = nominal_vias(primitive)
+    first = loop.step(0.0, Observation(p, q))
+    far = p.clone()
+    far[1] = torch.tensor([-1.5, 1.5, 1.5], dtype=torch.float64)  # 2.4 m away, beyond the arm's reach
+    flipped = q.clone()
+    flipped[0] = quaternion_multiply(quaternion_exp(torch.tensor([math.pi, 0.0, 0.0], dtype=torch.float64)), q[0])
+    previous = first
+    rejected = []
+    for k in range(1, 4):  # three ticks at the new place: rejected each time, plan unchanged
+        tick = loop.step(k * PERIOD, Observation(far, flipped), current_joints=previous.q_next)
+        rejected.append(sorted(e.via_index for e in tick.report.events if e.kind == "jump_rejected"))
+        assert tick.report.ik_ok and not tick.report.has("jump_accepted")
+        assert float((planned_position_at(tick, 2.1) - p[1]).norm()) < 1e-6
+        assert_safe(robot, tick)
+        previous = tick
+    assert rejected == [[0, 1]] * 3  # via 0 turned by pi, via 1 moved 2.4 m
+    assert torch.equal(loop.via_position, p) and torch.equal(loop.via_quaternion, q)
+    # the fourth consistent tick confirms the jump: via 1 is now out of reach
+    tick = loop.step(4 * PERIOD, Observation(far, flipped), current_joints=previous.q_next)
+    assert tick.report.has("jump_accepted") and tick.report.has("ik_failed") and not tick.report.ik_ok
+    assert torch.equal(tick.horizon_q, previous.horizon_q)  # the last safe plan is kept
+    expected = interpolate_joints(previous.horizon_t, previous.horizon_q, torch.tensor(tick.t_next))
+    assert torch.allclose(tick.q_next, expected)
+    assert_safe(robot, tick)
+    # it comes back: a jump again, rejected, then accepted; the loop recovers a reachable plan
+    back = [tick]
+    for k in range(12):
+        back.append(loop.step((5 + k) * PERIOD, Observation(p, q), current_joints=back[-1].q_next))
+        assert_safe(robot, back[-1])
+    back = back[1:]
+    assert back[0].report.has("jump_rejected") and back[3].report.has("jump_accepted")
+    recovered = [k for k, b in enumerate(back) if b.report.ik_ok]
+    assert recovered and recovered[0] <= 8, f"recovered at tick {recovered[:1]} after the return"
+    assert all(b.report.ik_ok for b in back[recovered[0]:])
+    assert float((planned_position_at(back[-1], 2.1) - p[1]).norm()) < 1e-6
+    assert float(geodesic_distance(loop.via_quaternion[0], q[0])) < 1e-9
+
+
+# ------------------------------------------------------------------ IK faults mid-trajectory
+def _run_until(loop, robot, t0: float, n: int, p, q, previous):
+    ticks = []
+    for k in range(n):
+        tick = loop.step(t0 + k * PERIOD, Observation(p, q), current_joints=previous.q_next)
+        assert_safe(robot, tick)
+        ticks.append(tick)
+        previous = tick
+    return ticks
+
+
+@pytest.mark.parametrize("fault", ["nan_jacobian", "raising_jacobian", "zero_jacobian", "nan_kinematics"])
+def test_ik_fault_mid_trajectory_keeps_the_safe_plan_and_recovers(primitive, robot, monkeypatch, fault):
+    loop = OnlineAdaptationLoop(primitive, robot, VIA_TIMES)
+    p, q = nominal_vias(primitive)
+    ticks = [loop.step(0.0, Observation(p, q))]
+    ticks += _run_until(loop, robot, PERIOD, 20, p, q, ticks[-1])  # well into the motion
+    assert all(t.report.ik_ok for t in ticks)
+    safe = ticks[-1]
+    moved = p + torch.tensor([0.0, 0.02, 0.0], dtype=torch.float64)  # a re-plan is needed
+
+    jacobian, forward = robot.jacobian, robot.forward_kinematics
+    if fault == "nan_jacobian":
+        monkeypatch.setattr(robot, "jacobian", lambda qq: jacobian(qq) * float("nan"))
+    elif fault == "raising_jacobian":
+        def singular(qq):
+            raise torch.linalg.LinAlgError("linalg.solve: the solver failed (singular)")
+        monkeypatch.setattr(robot, "jacobian", singular)
+    elif fault == "zero_jacobian":
+        monkeypatch.setattr(robot, "jacobian", lambda qq: torch.zeros(*qq.shape[:-1], 6, 7, dtype=qq.dtype))
+    else:
+        monkeypatch.setattr(robot, "forward_kinematics", lambda qq: tuple(x * float("nan") for x in forward(qq)))
+    faulty = _run_until(loop, robot, 21 * PERIOD, 3, moved, q, safe)
+    for tick in faulty:
+        assert tick.report.has("ik_failed") and not tick.report.ik_ok
+        assert torch.equal(tick.horizon_q, safe.horizon_q)  # still executing the last safe plan
+        expected = interpolate_joints(safe.horizon_t, safe.horizon_q, torch.tensor(tick.t_next))
+        assert torch.allclose(tick.q_next, expected)
+    message = next(e.message for e in faulty[0].report.events if e.kind == "ik_failed")
+    if fault in ("nan_jacobian", "raising_jacobian", "nan_kinematics"):
+        assert "IK raised" in message or "non-finite" in message
+    monkeypatch.undo()
+    recovered = _run_until(loop, robot, 24 * PERIOD, 4, moved, q, faulty[-1])
+    assert recovered[-1].report.ik_ok
+    assert float((planned_position_at(recovered[-1], 2.1) - moved[1]).norm()) < 1e-6
+    # the recovery does not jump: the targets move continuously from the safe plan's
+    assert float((recovered[0].q_next - faulty[-1].q_next).abs().max()) < 0.1
+
+
+def test_cold_start_ik_fault_is_flagged_and_retried(primitive, robot, monkeypatch):
+    p, q = nominal_vias(primitive)
+    inverse_kinematics = robot.inverse_kinematics
+
+    def failing(*args, **kwargs):
+        raise RuntimeError("IK solver crashed")
+
+    # with measured joints: they are held
+    loop = OnlineAdaptationLoop(primitive, robot, VIA_TIMES)
+    monkeypatch.setattr(robot, "inverse_kinematics", failing)
+    joints = 0.5 * (robot.joint_lower + robot.joint_upper) + 0.3
+    held = loop.step(0.0, Observation(p, q), current_joints=joints)
+    assert held.report.has("cold_start") and held.report.has("ik_failed")
+    assert "IK raised RuntimeError" in next(e.message for e in held.report.events if e.kind == "ik_failed")
+    assert torch.allclose(held.q_next, joints)
+    assert_safe(robot, held)
+    # without: an in-limit configuration, flagged; the next tick cold-starts again and succeeds
+    loop = OnlineAdaptationLoop(primitive, robot, VIA_TIMES)
+    blind = loop.step(0.0, Observation(p, q))
+    assert blind.report.has("ik_failed") and not blind.report.ik_ok
+    assert_safe(robot, blind)
+    monkeypatch.setattr(robot, "inverse_kinematics", inverse_kinematics)
+    retry = loop.step(PERIOD, Observation(p, q))
+    assert retry.report.has("cold_start") and retry.report.ik_ok
+    assert_safe(robot, retry)
+
+
+def test_nan_plan_from_the_primitive_is_never_commanded(primitive, robot):
+    class Faulty:
+        """The primitive, but one adaptation returns NaN poses (a numerical fault upstream)."""
+
+        def __init__(self):
+            self.time_range, self.broken = primitive.gp.time_range, False
+
+        def predict(self, t):
+            return primitive.predict(t)
+
+        def adapt(self, vias):
+            adapted = primitive.adapt(vias)
+            if not self.broken:
+                return adapted
+            return lambda t: tuple(x * float("nan") for x in adapted(t))
+
+    faulty = Faulty()
+    loop = OnlineAdaptationLoop(faulty, robot, VIA_TIMES)
+    p, q = nominal_vias(primitive)
+    safe = loop.step(0.0, Observation(p, q))
+    faulty.broken = True
+    tick = loop.step(PERIOD, Observation(p, q), current_joints=safe.q_next)
+    assert tick.report.has("ik_failed") and not tick.report.ik_ok
+    assert torch.equal(tick.horizon_q, safe.horizon_q)
+    assert_safe(robot, tick)
+    faulty.broken = False
+    again = loop.step(2 * PERIOD, Observation(p, q), current_joints=tick.q_next)
+    assert again.report.ik_ok
+    assert_safe(robot, again)
+
+
+def test_a_marker_walking_out_of_reach_mid_trajectory(primitive, robot):
+    """Moved a little every tick (never a rejected jump), via 1 leaves the arm's reach and returns."""
+    loop = OnlineAdaptationLoop(primitive, robot, VIA_TIMES)
+    p, q = nominal_vias(primitive)
+    previous = loop.step(0.0, Observation(p, q))
+    step = torch.tensor([0.03, 0.0, 0.0], dtype=torch.float64)  # under max_position_jump = 0.1 m
+    outward = []
+    for k in range(1, 13):
+        walked = p.clone()
+        walked[1] = p[1] + k * step  # up to 0.36 m further out: beyond the reach
+        tick = loop.step(k * PERIOD, Observation(walked, q), current_joints=previous.q_next)
+        assert not tick.report.has("jump_rejected")
+        assert_safe(robot, tick)
+        outward.append(tick)
+        previous = tick
+    failed = [t for t in outward if not t.report.ik_ok]
+    assert len(failed) >= 1 and all(t.report.has("ik_failed") for t in failed)
+    assert not outward[-1].report.ik_ok
+    last_ok = max(i for i, t in enumerate(outward) if t.report.ik_ok)
+    assert torch.equal(outward[-1].horizon_q, outward[last_ok].horizon_q)  # the last reached plan
+    for k in range(1, 13):  # walk back
+        walked = p.clone()
+        walked[1] = p[1] + (12 - k) * step
+        previous = loop.step((12 + k) * PERIOD, Observation(walked, q), current_joints=previous.q_next)
+        assert_safe(robot, previous)
+    assert previous.report.ik_ok
+    assert float((planned_position_at(previous, 2.1) - p[1]).norm()) < 1e-6
+
+
+def test_random_fault_storm_never_leaves_the_limits(primitive, robot):
+    """60 ticks of random drops, NaNs, jumps, lateness and pushes: always safe, finite targets."""
+    generator = torch.Generator().manual_seed(7)
+    loop = OnlineAdaptationLoop(primitive, robot, VIA_TIMES, confirm_ticks=3)
+    p, q = nominal_vias(primitive)
+    previous = loop.step(0.0, Observation(p, q))
+    t = 0.0
+    counts: dict[str, int] = {}
+    for _ in range(60):
+        t += PERIOD * float(torch.randint(1, 4, (1,), generator=generator))  # 1-3 periods late
+        obs_p, obs_q = p.clone(), q.clone()
+        u = torch.rand(4, generator=generator)
+        if u[0] < 0.3:
+            obs_p[int(u[1] * 2)] = float("nan")
+        if u[2] < 0.2:
+            obs_p[int(u[3] * 2)] += torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64) * float(u[1] + 0.5)
+        pose = None
+        if u[1] < 0.2:
+            planned, planned_q = robot.forward_kinematics(previous.q_next)
+            pose = (planned + torch.tensor([0.02, 0.0, 0.0], dtype=torch.float64), planned_q)
+        tick = loop.step(t, Observation(obs_p, obs_q), current_pose=pose, current_joints=previous.q_next)
+        assert_safe(robot, tick)
+        for kind in kinds(tick):
+            counts[kind] = counts.get(kind, 0) + 1
+        previous = tick
+    assert counts.get("missing", 0) >= 5 and counts.get("jump_rejected", 0) >= 3
+    assert counts.get("finished", 0) >= 1
