@@ -97,8 +97,8 @@ class GPMovementPrimitive(nn.Module):
         envelope_k: float = 3.0,
         envelope: str = "mad",
         align: bool = True,
-        max_hyperparameter_points: int = 128,
-        optimizer_iterations: int = 30,
+        max_hyperparameter_points: int = 100,
+        optimizer_iterations: int = 20,
         seed: int = 0,
         dtype: torch.dtype = torch.float64,
     ):
@@ -482,7 +482,7 @@ class GPMovementPrimitive(nn.Module):
         mll = gpytorch.mlls.ExactMarginalLogLikelihood(gp.likelihood, gp)
         params = [p for p in gp.covar_module.parameters()]
         optimizer = torch.optim.LBFGS(params, lr=1.0, max_iter=self.optimizer_iterations,
-                                      max_eval=self.optimizer_iterations + 10, tolerance_change=1e-7,
+                                      max_eval=self.optimizer_iterations + 5, tolerance_change=1e-7,
                                       line_search_fn="strong_wolfe")
         x_train = gp.train_inputs[0]
         y_train = gp.train_targets

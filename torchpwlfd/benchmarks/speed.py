@@ -1,0 +1,359 @@
+"""Speed benchmark behind ``torchpwlfd bench``: learning and adaptation, medians of repetitions.
+
+Sections (each returns a JSON-serialisable dict):
+
+- ``fit``: :meth:`GPMovementPrimitive.fit` on one 500-sample, 7-dimensional pose demonstration
+  (position + quaternion components as 7 outputs; ``../shared/data/iiwa/obstacle_1.csv`` resampled
+  where present, else the recording shipped in ``torchpwlfd/assets``) and on 7 LASA ``heee``
+  demonstrations x 1000 samples x 2 dimensions, DTW alignment included.
+- ``adapt``: one via-point set, 2D, `T = 1000`, `M = 3`: the real-time :class:`Adapter`, a
+  repeated via-time layout (the model's factor cache), new via times on every call (everything
+  from scratch), the first call in a fresh process, and in the same run two references on the same
+  data and via-points: an exact re-fit of the GP posterior on demonstrations + via-points (same
+  hyperparameters, one Cholesky of `N + M`) and ProMP via-point conditioning from the
+  ``movement-primitives`` package (optional; skipped when it is not installed).
+- ``batched``: `B = 4096` sets x `T = 500` x `D = 7`, `M = 3`: time, throughput and, as the
+  memory floor, the time of writing an output tensor of that size.
+- ``scaling``: from-scratch adaptation over `T`, `B`, `M`, `S`, float64 and float32.
+
+Latency sections run with ``torch.set_num_threads(1)`` (a control loop's own thread; on two
+cores intra-op threads cost more than they bring for `M x T` work); ``batched`` and ``fit`` use
+torch's default threads. Both counts are in the output.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import statistics
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Callable
+
+import torch
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["run_speed_benchmark", "bench_fit", "bench_adapt", "bench_batched", "bench_scaling", "format_speed"]
+
+SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+
+
+@contextmanager
+def _threads(n: int | None):
+    before = torch.get_num_threads()
+    if n is not None:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _median(call: Callable[[], Any], repeats: int, warmup: int = 2) -> tuple[float, float]:
+    """(median, 99th percentile) wall seconds of ``call``."""
+    for _ in range(warmup):
+        call()
+    times = []
+    for _ in range(repeats):
+        begin = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - begin)
+    times.sort()
+    return float(statistics.median(times)), float(times[min(len(times) - 1, int(0.99 * len(times)))])
+
+
+def pose_demonstration_7d(n_samples: int = 500):
+    """One pose demonstration as a 7-output :class:`Demonstration` (position + xyzw), resampled."""
+    import torchpwlfd as tp
+
+    path = SHARED_DATA / "iiwa" / "obstacle_1.csv"
+    source = str(path) if path.is_file() else "shipped recording"
+    if path.is_file():
+        pose = tp.data.load_pose_csv(path)
+    else:
+        from torchpwlfd.sim.recorder import DEFAULT_DEMONSTRATION_CSV
+
+        pose = tp.data.load_pose_csv(DEFAULT_DEMONSTRATION_CSV)
+    t = torch.linspace(float(pose.t[0]), float(pose.t[-1]), n_samples, dtype=torch.float64)
+    pose = tp.data.resample_pose(pose, t)
+    return tp.Demonstration(pose.t, torch.cat([pose.position, pose.quaternion], -1)), source
+
+
+def bench_fit(repeats: int = 5) -> dict[str, Any]:
+    """Median ``fit`` times (seconds) of the two reference learning problems."""
+    import torchpwlfd as tp
+
+    demo7, source = pose_demonstration_7d(500)
+    lasa = tp.data.load_lasa("heee")
+    model = tp.GPMovementPrimitive()
+    pose_median, _ = _median(lambda: tp.GPMovementPrimitive().fit([demo7]), repeats, warmup=1)
+    lasa_median, _ = _median(lambda: tp.GPMovementPrimitive().fit(lasa), repeats, warmup=1)
+    align_median, _ = _median(lambda: tp.data.align(lasa), repeats, warmup=0)
+    model.fit([demo7])
+    lasa_model = tp.GPMovementPrimitive().fit(lasa)
+    return {
+        "torch_threads": torch.get_num_threads(),
+        "pose_500x7_s": pose_median,
+        "pose_source": source,
+        "pose_kernel": model.kernel_.spec,
+        "lasa_7x1000x2_s": lasa_median,
+        "lasa_dtw_align_s": align_median,
+        "lasa_kernel": lasa_model.kernel_.spec,
+        "targets": {"pose_500x7_s": 0.45, "lasa_7x1000x2_s": 2.0},
+    }
+
+
+_FRESH = r"""
+import time, torch
+torch.set_num_threads(1)
+import torchpwlfd as tp
+demo = tp.data.load_lasa("heee", n_demos=1)[0]
+model = tp.GPMovementPrimitive().fit([demo])
+t = demo.t
+vias = tp.ViaPoints(t=t[[0, 500, -1]], y=demo.y[[0, 500, -1]] + 5.0)
+begin = time.perf_counter()
+out = model.adapt(vias)(t)
+print(time.perf_counter() - begin)
+"""
+
+
+def _refit_posterior_mean(model, t_via: torch.Tensor, y_via: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+    """Exact GP posterior mean given demonstrations + via-points, same hyperparameters (a reference)."""
+    k = model.kernel_
+    x = torch.cat([model.train_t, t_via])
+    yv = ((y_via - model.y_offset) / model.y_scale).T
+    y = torch.cat([model.train_y, yv], -1)
+    noise = torch.cat([model.train_noise, torch.full_like(yv, 1e-10)], -1)
+    chol = torch.linalg.cholesky(k(x, x) + torch.diag_embed(noise))
+    alpha = torch.cholesky_solve(y.unsqueeze(-1), chol)
+    return (k(grid, x) @ alpha).squeeze(-1).T * model.y_scale + model.y_offset
+
+
+def bench_adapt(repeats: int = 300, fresh_process: bool = True) -> dict[str, Any]:
+    """Latency of adapting one 2D primitive (`T = 1000`, `M = 3`) and of two references."""
+    import torchpwlfd as tp
+
+    out: dict[str, Any] = {}
+    with _threads(1):
+        demo = tp.data.load_lasa("heee", n_demos=1)[0]
+        model = tp.GPMovementPrimitive().fit([demo])
+        t = demo.t
+        idx = [0, 500, len(t) - 1]
+        t_via = t[idx].clone()
+        y_via = demo.y[idx] + torch.tensor([[5.0, -3.0], [4.0, 6.0], [-6.0, 2.0]], dtype=torch.float64)
+        g = torch.Generator().manual_seed(0)
+        moves = [y_via + torch.randn(3, 2, generator=g, dtype=torch.float64) for _ in range(16)]
+        counter = {"i": 0}
+
+        def next_values():
+            counter["i"] += 1
+            return moves[counter["i"] % len(moves)]
+
+        adapter = model.adapter(t_via, t)
+        out["cached_adapter_p50_s"], out["cached_adapter_p99_s"] = _median(lambda: adapter.update(next_values()), repeats)
+        out["repeated_times_p50_s"], out["repeated_times_p99_s"] = _median(
+            lambda: model.adapt(tp.ViaPoints(t=t_via, y=next_values()))(t), repeats)
+        lo, hi = float(t[0]), float(t[-1])
+        new_times = [torch.sort(lo + (hi - lo) * torch.rand(3, generator=g, dtype=torch.float64)).values for _ in range(64)]
+
+        def scratch():
+            counter["i"] += 1
+            return model.adapt(tp.ViaPoints(t=new_times[counter["i"] % 64], y=next_values()))(t)
+
+        out["from_scratch_p50_s"], out["from_scratch_p99_s"] = _median(scratch, repeats)
+        # the same via-points with two references
+        out["exact_refit_p50_s"], _ = _median(lambda: _refit_posterior_mean(model, t_via, next_values(), t), max(10, repeats // 10))
+        # the re-fit equals our update with the posterior kernel (Matheron's rule)
+        ours = model.adapt(tp.ViaPoints(t=t_via, y=y_via, noise=1e-10 * model.y_scale**2), kernel="posterior")(t)
+        out["refit_max_difference"] = float((ours - _refit_posterior_mean(model, t_via, y_via, t)).abs().max())
+        out.update(_promp_reference(demo, t_via, y_via, repeats))
+        with_dir = tp.ViaPoints(t=t_via[[0, 2]], y=y_via[[0, 2]], direction=torch.tensor([[1.0, 0.0], [0.0, 1.0]], dtype=torch.float64))
+        out["direction_repeated_times_p50_s"], _ = _median(lambda: model.adapt(with_dir)(t), repeats)
+    if fresh_process:
+        runs = []
+        for _ in range(3):
+            done = subprocess.run([sys.executable, "-c", _FRESH], capture_output=True, text=True, timeout=300)
+            if done.returncode != 0:
+                raise RuntimeError(f"fresh-process benchmark failed: {done.stderr[-2000:]}")
+            runs.append(float(done.stdout.strip().splitlines()[-1]))
+        out["first_call_fresh_process_s"] = float(statistics.median(runs))
+    ref = out.get("promp_p50_s")
+    base = out["from_scratch_p50_s"]
+    out["ratios"] = {
+        "exact_refit_over_ours_from_scratch": out["exact_refit_p50_s"] / base,
+        "promp_over_ours_from_scratch": (ref / base) if ref else None,
+        "from_scratch_over_cached": base / out["cached_adapter_p50_s"],
+    }
+    out["torch_threads"] = 1
+    out["targets"] = {"cached_adapter_p50_s": 1e-4, "from_scratch_p50_s": 5e-4, "first_call_fresh_process_s": 0.02}
+    return out
+
+
+def _promp_reference(demo, t_via: torch.Tensor, y_via: torch.Tensor, repeats: int) -> dict[str, Any]:
+    try:
+        from movement_primitives.promp import ProMP
+    except ImportError:
+        return {"promp_p50_s": None, "promp_note": "movement-primitives not installed"}
+    import numpy as np
+
+    t = demo.t.numpy()
+    y = demo.y.numpy()
+    promp = ProMP(n_dims=2, n_weights_per_dim=30)
+    promp.imitate([t.copy(), t.copy()], [y, y + 1e-3])  # two copies: ProMP needs a weight covariance
+    t_v = t_via.numpy()
+    y_v = y_via.numpy()
+
+    def condition():
+        p = promp
+        for m in range(len(t_v)):
+            p = p.condition_position(y_v[m], y_cov=np.eye(2) * 1e-6, t=float(t_v[m]), t_max=float(t[-1]))
+        return p.mean_trajectory(t.copy())
+
+    p50, _ = _median(condition, repeats)
+    return {"promp_p50_s": p50}
+
+
+def bench_batched(B: int = 4096, T: int = 500, M: int = 3, repeats: int = 5) -> dict[str, Any]:
+    """Adapting `B` via-point sets of a 7-output primitive on a `T` grid at once."""
+    import torchpwlfd as tp
+
+    demo7, _ = pose_demonstration_7d(500)
+    model = tp.GPMovementPrimitive(kernel="matern52").fit([demo7])
+    lo, hi = model.time_range
+    t = torch.linspace(lo, hi, T, dtype=torch.float64)
+    t_via = torch.linspace(lo, hi, M + 2, dtype=torch.float64)[1:-1]
+    base = model.predict(t_via)[0]
+    g = torch.Generator().manual_seed(1)
+    y = base + 0.02 * torch.randn(B, M, 7, generator=g, dtype=torch.float64)
+    vias = tp.ViaPoints(t=t_via, y=y)
+    adapted_median, _ = _median(lambda: model.adapt(vias)(t), repeats, warmup=1)
+    adapter = model.adapter(t_via, t)
+    adapter_median, _ = _median(lambda: adapter.update(y), repeats, warmup=1)
+    prior = model.predict(t)[0]
+    out_buffer = torch.empty(B, T, 7, dtype=torch.float64)
+    floor, _ = _median(lambda: out_buffer.copy_(prior.expand(B, T, 7)), repeats, warmup=1)
+    return {
+        "torch_threads": torch.get_num_threads(),
+        "B": B, "T": T, "D": 7, "M": M,
+        "adapt_s": adapted_median,
+        "adapter_update_s": adapter_median,
+        "adaptations_per_s": B / min(adapted_median, adapter_median),
+        "output_write_floor_s": floor,
+        "output_megabytes": B * T * 7 * 8 / 1e6,
+        "target_s": 0.1,
+    }
+
+
+def bench_scaling(repeats: int = 20) -> list[dict[str, Any]]:
+    """From-scratch adaptation time over grid size, batch, via-points and samples; both dtypes."""
+    import torchpwlfd as tp
+
+    rows = []
+    demo = tp.data.load_lasa("heee", n_demos=1)[0]
+    model64 = tp.GPMovementPrimitive().fit([demo])
+    model32 = tp.GPMovementPrimitive().fit([demo]).to(torch.float32)
+    lo, hi = model64.time_range
+    cases = [dict(T=T, B=1, M=3, S=0) for T in (100, 1000, 10000)]
+    cases += [dict(T=1000, B=B, M=3, S=0) for B in (64, 1024)]
+    cases += [dict(T=1000, B=1, M=M, S=0) for M in (1, 10, 30)]
+    cases += [dict(T=1000, B=1, M=3, S=S) for S in (16, 128)]
+    g = torch.Generator().manual_seed(2)
+    with _threads(1):
+        for case in cases:
+            for dtype, model in ((torch.float64, model64), (torch.float32, model32)):
+                t = torch.linspace(lo, hi, case["T"], dtype=dtype)
+                t_via = torch.linspace(lo, hi, case["M"] + 2, dtype=dtype)[1:-1]
+                y = model64.predict(t_via.double())[0].to(dtype) + torch.randn(
+                    case["B"], case["M"], 2, generator=g).to(dtype)
+                vias = tp.ViaPoints(t=t_via, y=y if case["B"] > 1 else y[0])
+                if case["S"]:
+                    call = lambda: model.adapt(vias, n_samples=case["S"], generator=torch.Generator().manual_seed(0), n_features=256)(t)
+                else:
+                    call = lambda: model.adapt(vias)(t)
+                median, _ = _median(call, max(3, repeats // (4 if case["S"] else 1)), warmup=1)
+                rows.append({**case, "dtype": str(dtype).replace("torch.", ""), "p50_s": median})
+    return rows
+
+
+def run_speed_benchmark(sections: tuple[str, ...] = ("fit", "adapt", "batched", "scaling"), quick: bool = False) -> dict[str, Any]:
+    """Run the named sections; ``quick`` shrinks repetitions and sizes (for smoke runs)."""
+    out: dict[str, Any] = {"torch": torch.__version__, "cpu_threads_default": torch.get_num_threads()}
+    for name in sections:
+        begin = time.perf_counter()
+        if name == "fit":
+            with _threads(1):
+                out["fit"] = bench_fit(repeats=2 if quick else 5)
+            out["fit_default_threads"] = bench_fit(repeats=2 if quick else 5)
+        elif name == "adapt":
+            out["adapt"] = bench_adapt(repeats=30 if quick else 300, fresh_process=not quick)
+        elif name == "batched":
+            out["batched"] = bench_batched(B=256 if quick else 4096, repeats=2 if quick else 5)
+        elif name == "scaling":
+            out["scaling"] = bench_scaling(repeats=3 if quick else 20)
+        elif name == "ik":
+            from torchpwlfd.benchmarks.ik import run_ik_benchmark
+
+            with _threads(1):
+                out["ik"] = run_ik_benchmark(B=4 if quick else 32, T=50 if quick else 200, repeats=1 if quick else 3)
+        elif name == "online":
+            from torchpwlfd.benchmarks.online import run_online_benchmark
+
+            with _threads(1):
+                out["online"] = run_online_benchmark()
+        else:
+            raise ValueError(f"unknown benchmark section {name!r}; choose from fit, adapt, batched, scaling, ik, online")
+        logger.info("benchmark section %s took %.1f s", name, time.perf_counter() - begin)
+    return out
+
+
+def _ms(x: float | None) -> str:
+    return "n/a" if x is None else f"{1e3 * x:.3f} ms"
+
+
+def format_speed(result: dict[str, Any]) -> str:
+    """A readable report of :func:`run_speed_benchmark`'s result."""
+    lines = [f"torch {result['torch']}, default threads {result['cpu_threads_default']}"]
+    if "fit" in result:
+        f = result["fit"]
+        lines += ["", f"fit (median, {f['torch_threads']} thread):",
+                  f"  pose 500 x 7 ({f['pose_kernel']}): {f['pose_500x7_s']:.3f} s   (target <= 0.45 s)",
+                  f"  LASA heee 7 x 1000 x 2, DTW included ({f['lasa_kernel']}): {f['lasa_7x1000x2_s']:.3f} s   (target <= 2 s;"
+                  f" DTW alone {f['lasa_dtw_align_s']:.3f} s)"]
+    if "fit_default_threads" in result:
+        f = result["fit_default_threads"]
+        lines += [f"  with {f['torch_threads']} threads: pose {f['pose_500x7_s']:.3f} s, LASA {f['lasa_7x1000x2_s']:.3f} s"]
+    if "adapt" in result:
+        a = result["adapt"]
+        lines += ["", "adapt, 2D, T = 1000, M = 3, one thread (p50 / p99):",
+                  f"  Adapter.update (cached weights): {_ms(a['cached_adapter_p50_s'])} / {_ms(a['cached_adapter_p99_s'])}   (target <= 0.1 ms)",
+                  f"  adapt, repeated via times:       {_ms(a['repeated_times_p50_s'])} / {_ms(a['repeated_times_p99_s'])}",
+                  f"  adapt, new via times (scratch):  {_ms(a['from_scratch_p50_s'])} / {_ms(a['from_scratch_p99_s'])}   (target <= 0.5 ms)",
+                  f"  with 2 headings, repeated times: {_ms(a['direction_repeated_times_p50_s'])}",
+                  f"  exact GP re-fit (reference):     {_ms(a['exact_refit_p50_s'])}   (max difference {a['refit_max_difference']:.2e})",
+                  f"  ProMP conditioning (reference):  {_ms(a.get('promp_p50_s'))}"]
+        if "first_call_fresh_process_s" in a:
+            lines.append(f"  first call, fresh process:       {_ms(a['first_call_fresh_process_s'])}   (target <= 20 ms)")
+        r = a["ratios"]
+        lines.append("  ratios vs ours from scratch: re-fit x{:.1f}, ProMP {}".format(
+            r["exact_refit_over_ours_from_scratch"],
+            "n/a" if r["promp_over_ours_from_scratch"] is None else f"x{r['promp_over_ours_from_scratch']:.1f}"))
+    if "batched" in result:
+        b = result["batched"]
+        lines += ["", f"batched: B = {b['B']} x T = {b['T']} x D = 7, M = {b['M']} ({b['torch_threads']} threads):",
+                  f"  adapt: {b['adapt_s'] * 1e3:.1f} ms, Adapter.update: {b['adapter_update_s'] * 1e3:.1f} ms"
+                  f"   ({b['adaptations_per_s']:.0f} adaptations/s; target <= 100 ms)",
+                  f"  writing the {b['output_megabytes']:.0f} MB output alone: {b['output_write_floor_s'] * 1e3:.1f} ms"]
+    if "scaling" in result:
+        lines += ["", "scaling (from scratch, one thread, p50):", "  T      B     M   S    float64      float32"]
+        rows = result["scaling"]
+        for i in range(0, len(rows), 2):
+            a, b = rows[i], rows[i + 1]
+            lines.append(f"  {a['T']:<6} {a['B']:<5} {a['M']:<3} {a['S']:<4} {_ms(a['p50_s']):>11}  {_ms(b['p50_s']):>11}")
+    for name in ("ik", "online"):
+        if name in result:
+            lines += ["", f"{name}:", "  " + json.dumps(result[name], default=str)[:2000]]
+    return "\n".join(lines)
