@@ -55,6 +55,8 @@ def as_float_tensor(
         tensor = torch.from_numpy(array if array.flags.c_contiguous else np.ascontiguousarray(array)).reshape(array.shape)
     if tensor.is_complex():
         raise TypeError(f"{name} must be real, got dtype {tensor.dtype}")
+    if tensor.device.type == "meta" or (device is not None and torch.device(device).type == "meta"):
+        raise ValueError(f"{name} is on the 'meta' device, which holds no data; pass it on the model's device")
     if dtype is None:
         if tensor.dtype in _FLOAT_DTYPES:
             dtype = tensor.dtype
