@@ -84,6 +84,8 @@ class ViaPoints:
         batch_shape, m, d = shape[:-2], shape[-2], shape[-1]
         if d == 0:
             raise ValueError("via-points must have at least one output dimension (D >= 1)")
+        if m == 0:
+            raise ValueError("y/direction/velocity hold no via-points (M = 0); give at least one, or NaN rows for none")
 
         t = as_float_tensor(t, "t", **kw)
         if t.dim() == 0:
@@ -92,7 +94,8 @@ class ViaPoints:
             raise ValueError(f"t has {t.shape[-1]} via-point times but y/direction/velocity have M = {m}")
         if t.dim() > 1:
             try:
-                torch.broadcast_shapes(t.shape[:-1], batch_shape)
+                if torch.broadcast_shapes(t.shape[:-1], batch_shape) != batch_shape:
+                    raise RuntimeError("t has batch dimensions the via-point fields lack")
             except RuntimeError:
                 raise ValueError(
                     f"t with shape {tuple(t.shape)} does not broadcast against the via-point batch {tuple(batch_shape)}"
