@@ -107,6 +107,15 @@ class PoseViaPoints:
                 index = tuple(int(i) for i in torch.nonzero(bad)[0])
                 raise ValueError(f"quaternion must hold unit quaternions (xyzw); entry {index} has norm {float(norm[index]):.6g}")
             tensors["quaternion"] = q / torch.where(nan_rows, torch.ones_like(norm), norm).unsqueeze(-1)
+        direction = tensors["direction"]
+        if direction is not None:
+            free = torch.isnan(direction).all(-1)
+            if (torch.isnan(direction).any(-1) & ~free).any():
+                raise ValueError("direction rows must be all finite or all NaN (no constraint); got a partly NaN row")
+            if ((direction.norm(dim=-1) <= torch.finfo(direction.dtype).eps) & ~free).any():
+                raise ValueError("direction has a zero-length row; give a non-zero direction or NaN for none")
+        if speed is not None and direction is None:
+            raise ValueError("speed is given but no direction is")
         t = as_float_tensor(t, "t", dtype=ref.dtype, device=ref.device)
         if t.dim() == 0:
             t = t.reshape(1)
