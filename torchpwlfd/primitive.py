@@ -378,7 +378,7 @@ class GPMovementPrimitive(nn.Module):
 
     def load_state_dict(self, state_dict: dict[str, Any], strict: bool = True, assign: bool = False):
         """Load a state saved from a fitted :class:`GPMovementPrimitive` (checked before any change)."""
-        extra = state_dict.get("_extra_state")
+        extra = state_dict.get("_extra_state") if isinstance(state_dict, dict) else None
         if not isinstance(extra, dict) or extra.get("class") != "GPMovementPrimitive":
             raise ValueError("state_dict is not from a GPMovementPrimitive (missing or foreign '_extra_state')")
         if extra.get("version") != _STATE_VERSION:
@@ -399,6 +399,10 @@ class GPMovementPrimitive(nn.Module):
         for key, shape in shapes.items():
             if tuple(state_dict[key].shape) != shape:
                 raise ValueError(f"state_dict[{key!r}] has shape {tuple(state_dict[key].shape)}, expected {shape}")
+        for key in sorted(expected - {"_extra_state"}):  # a corrupted file must not give NaN predictions
+            value = state_dict[key]
+            if value.dtype != state_dict["train_t"].dtype or not bool(torch.isfinite(value).all()):
+                raise ValueError(f"state_dict[{key!r}] must be finite with the dtype of train_t, got {value.dtype}")
         config = extra["config"]
         self.kernel_spec = config["kernel"]
         self.candidates = tuple(config["candidates"])
