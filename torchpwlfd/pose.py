@@ -266,7 +266,7 @@ class PoseMovementPrimitive(nn.Module):
     def load(cls, path: Any, map_location: Any = None) -> "PoseMovementPrimitive":
         """Load a model saved by :meth:`save` (``weights_only=True``: no code is unpickled)."""
         state = torch.load(path, map_location=map_location, weights_only=True)
-        extra = state.get("_extra_state")
+        extra = state.get("_extra_state") if isinstance(state, dict) else None
         if not isinstance(extra, dict) or extra.get("class") != "PoseMovementPrimitive":
             raise ValueError("the file does not hold a PoseMovementPrimitive state")
         model = cls(orientation=extra["orientation"])
@@ -282,7 +282,7 @@ class PoseMovementPrimitive(nn.Module):
         self.orientation = state["orientation"]
 
     def load_state_dict(self, state_dict: dict[str, Any], strict: bool = True, assign: bool = False):
-        extra = state_dict.get("_extra_state")
+        extra = state_dict.get("_extra_state") if isinstance(state_dict, dict) else None
         if not isinstance(extra, dict) or extra.get("class") != "PoseMovementPrimitive":
             raise ValueError("state_dict is not from a PoseMovementPrimitive (missing or foreign '_extra_state')")
         gp_state = {k[len("gp."):]: v for k, v in state_dict.items() if k.startswith("gp.")}
