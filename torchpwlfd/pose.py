@@ -116,6 +116,17 @@ class PoseViaPoints:
                 raise ValueError("direction has a zero-length row; give a non-zero direction or NaN for none")
         if speed is not None and direction is None:
             raise ValueError("speed is given but no direction is")
+        for name, value, shape in (("speed", speed, ref.shape[:-1]), ("position_noise", position_noise, (*ref.shape[:-1], 3)),
+                                   ("orientation_noise", orientation_noise, ref.shape[:-1])):
+            if value is None:
+                continue
+            value = as_float_tensor(value, name, dtype=ref.dtype, device=ref.device)
+            if (value < 0).any() or (name == "speed" and (value == 0).any()):
+                raise ValueError(f"{name} must be {'positive' if name == 'speed' else 'non-negative (a variance)'}")
+            try:
+                torch.broadcast_to(value, shape)
+            except RuntimeError:
+                raise ValueError(f"{name} must broadcast to {tuple(shape)}, got shape {tuple(value.shape)}") from None
         t = as_float_tensor(t, "t", dtype=ref.dtype, device=ref.device)
         if t.dim() == 0:
             t = t.reshape(1)
