@@ -109,8 +109,8 @@ class GPMovementPrimitive(nn.Module):
             parse_spec(c)
         if via_noise < 0 or not math.isfinite(via_noise):
             raise ValueError(f"via_noise must be a finite non-negative variance, got {via_noise}")
-        if envelope_k <= 0:
-            raise ValueError(f"envelope_k must be positive, got {envelope_k}")
+        if not envelope_k > 0 or not math.isfinite(envelope_k):
+            raise ValueError(f"envelope_k must be positive and finite, got {envelope_k}")
         if dtype not in (torch.float64, torch.float32):
             raise TypeError(f"dtype must be torch.float64 or torch.float32, got {dtype}")
         self.kernel_spec = kernel
@@ -346,6 +346,11 @@ class GPMovementPrimitive(nn.Module):
     @classmethod
     def load(cls, path: Any, map_location: Any = None) -> "GPMovementPrimitive":
         """Load a model saved by :meth:`save`; never unpickles code (``weights_only=True``)."""
+        if isinstance(map_location, str):
+            try:
+                torch.device(map_location)
+            except RuntimeError:
+                raise ValueError(f"map_location {map_location!r} is not a device such as 'cpu' or 'cuda:0'") from None
         state = torch.load(path, map_location=map_location, weights_only=True)
         model = cls()
         model.load_state_dict(state)
