@@ -436,6 +436,7 @@ class GPMovementPrimitive(nn.Module):
 
     def _apply(self, fn, recurse=True):
         self._grid_cache = []
+        self.__dict__["_time_range"] = None  # .to(float32) rounds the range: re-read it
         self.__dict__["_factor_cache"] = {}
         result = super()._apply(fn, recurse)
         if self.train_t.numel():
