@@ -6,6 +6,7 @@ import json
 import math
 
 import pytest
+import torch
 
 from torchpwlfd import demo
 
@@ -21,7 +22,9 @@ def smoke_run(tmp_path_factory):
     """One smoke run for the whole module (about 15 s on two shared cores)."""
     out = tmp_path_factory.mktemp("demo")
     lines: list[str] = []
+    threads = torch.get_num_threads()
     metrics = demo.run_demo(out, smoke=True, progress=lines.append)
+    assert torch.get_num_threads() == threads  # restored after the run (one thread during it)
     return out, metrics, lines
 
 
@@ -126,6 +129,7 @@ def test_kernels_and_timings_reported(smoke_run):
     timings = metrics["timings_s"]
     assert len(timings) == 13 and all(v >= 0 for v in timings.values())
     assert 0 < sum(timings.values()) <= metrics["wall_time_s"] + 1e-6 < 120
+    assert metrics["torch_threads"] == 1
 
 
 def test_progress_lines(smoke_run):
@@ -169,6 +173,9 @@ def test_missed_target_raises_after_writing_metrics(tmp_path, monkeypatch):
 def test_bad_arguments(tmp_path):
     with pytest.raises(TypeError, match="progress"):
         demo.run_demo(tmp_path, progress="yes")
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="num_threads"):
+            demo.run_demo(tmp_path, progress=False, num_threads=bad)
     blocker = tmp_path / "file"
     blocker.write_text("")
     with pytest.raises(demo.DemoError, match="output folder"):

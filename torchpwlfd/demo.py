@@ -159,6 +159,7 @@ def run_demo(
     smoke: bool = False,
     progress: bool | ProgressCallback = True,
     shape: str = DEFAULT_SHAPE,
+    num_threads: int | None = 1,
 ) -> dict[str, Any]:
     """Run the demo end to end and write its recording, figures and metrics to ``out_dir``.
 
@@ -169,6 +170,11 @@ def run_demo(
         progress: ``True`` writes one line per step to stderr, ``False`` is silent (the steps are
             still logged at INFO on ``torchpwlfd.demo``), a callable receives each line instead.
         shape: the LASA shape (one of :func:`torchpwlfd.data.lasa_shapes`).
+        num_threads: torch intra-op threads during the run (restored afterwards); ``None`` leaves
+            the setting alone. The GPs here are small (at most 1000 points): one thread is as
+            fast as two on an idle machine, and on a busy one two OpenMP threads made the same
+            fit 10-40x slower (0.6-1.8 s with one thread against 14-46 s with two, iiwa pose fit,
+            2 shared cores).
 
     Returns:
         The metrics written to ``out_dir/metrics.json`` (plain JSON types): ``passed``,
@@ -180,14 +186,26 @@ def run_demo(
             a result missed its target in :data:`TARGETS` (the message lists them; the outputs are
             written first).
         TypeError: ``progress`` is neither a bool nor a callable.
+        ValueError: ``num_threads`` is not a positive int or None.
     """
     if not (isinstance(progress, bool) or callable(progress)):
         raise TypeError(f"progress must be a bool or a callable taking one str, got {type(progress).__name__}")
+    if num_threads is not None and (isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1):
+        raise ValueError(f"num_threads must be a positive int or None, got {num_threads!r}")
+    previous_threads = torch.get_num_threads()
+    if num_threads is not None:
+        torch.set_num_threads(num_threads)
+    try:
+        return _run(Path(out_dir), smoke, progress, shape)
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _run(out: Path, smoke: bool, progress: bool | ProgressCallback, shape: str) -> dict[str, Any]:
     import torchpwlfd as tp
 
     start = time.perf_counter()
     sizes = _SMOKE if smoke else _FULL
-    out = Path(out_dir)
     steps = _Steps(total=13, progress=progress)
     try:
         out.mkdir(parents=True, exist_ok=True)
