@@ -283,6 +283,19 @@ def block_kernel(kc, t1: torch.Tensor, blocks1, t2: torch.Tensor, blocks2) -> to
     return rows[0] if len(rows) == 1 else torch.cat(rows, dim=-2)
 
 
+_LAYOUTS: dict = {}
+
+
+def _layout(m: int, block_orders: tuple[int, ...], device) -> tuple[torch.Tensor, torch.Tensor]:
+    """Cached ``orders`` and ``via_index`` vectors `(K,)` of a block layout."""
+    key = (m, block_orders, str(device))
+    if key not in _LAYOUTS:
+        orders = torch.tensor([o for o in block_orders for _ in range(m)], dtype=torch.long, device=device)
+        index = torch.arange(m, device=device).repeat(len(block_orders))
+        _LAYOUTS[key] = (orders, index)
+    return _LAYOUTS[key]
+
+
 def build_observations(model, vias: ViaPoints, *, speed_factor: float = 2.0, extrapolate: bool = False,
                        check_resolution: bool = True) -> Observations:
     """Turn via-points into standardised scalar observations for ``model`` (validated)."""
@@ -307,20 +320,20 @@ def build_observations(model, vias: ViaPoints, *, speed_factor: float = 2.0, ext
     m = vias.n_points
     batch = vias.batch_shape
     scale = model.y_scale
-    times, orders, targets, active, noise, index, block_orders = [], [], [], [], [], [], []
-    arange = torch.arange(m, device=dev)
+    targets, active, noise, block_orders = [], [], [], []
+    zero = torch.zeros((), dtype=dt, device=dev)
 
-    def add(order: int, value: torch.Tensor, act: torch.Tensor, var: torch.Tensor | None):
+    def add(order: int, value: torch.Tensor | None, act: torch.Tensor, var: torch.Tensor | None):
+        """value `(*B, M, D)` data units (None: zeros) -> `(*B, D, M)` standardised, 0 where inactive."""
         block_orders.append(order)
-        # value (*B, M, D) data units -> (*B, D, M) standardised
-        times.append(t)
-        orders.append(torch.full((m,), order, dtype=torch.long, device=dev))
-        v = ((value - model.y_offset if order == 0 else value) / scale).transpose(-1, -2)
         a = act.transpose(-1, -2)
-        targets.append(torch.where(a, v, torch.zeros_like(v)))
+        if value is None:
+            targets.append(zero.expand(a.shape))
+        else:
+            v = ((value - model.y_offset if order == 0 else value) / scale).transpose(-1, -2)
+            targets.append(torch.nan_to_num(v) if order == 0 else v)
         active.append(a)
-        noise.append(torch.zeros_like(v) if var is None else (var / scale.pow(2)).transpose(-1, -2))
-        index.append(arange)
+        noise.append(zero.expand(a.shape) if var is None else (var / scale.pow(2)).transpose(-1, -2))
 
     if vias.y is not None:
         y = vias.y.to(dt)
@@ -357,17 +370,17 @@ def build_observations(model, vias: ViaPoints, *, speed_factor: float = 2.0, ext
                 f"a direction constraint fixes the acceleration, which kernel {model.kernel_.spec!r} cannot; "
                 "fit with kernel='rbf' or 'matern52', or pass velocity= with zero_acceleration=False"
             )
-        zeros = torch.zeros((*batch, m, d), dtype=dt, device=dev)
-        add(2, zeros, accel_active, None)
+        add(2, None, accel_active.expand(*batch, m, d), None)
 
     cat = (lambda xs, dim=-1: xs[0] if len(xs) == 1 else torch.cat(xs, dim=dim))
+    orders, via_index = _layout(m, tuple(block_orders), dev)
     obs = Observations(
-        times=cat(times),
-        orders=cat(orders, 0),
+        times=t if len(block_orders) == 1 else t.repeat(*([1] * (t.dim() - 1)), len(block_orders)),
+        orders=orders,
         targets=cat(targets),
         active=cat(active),
         noise=cat(noise),
-        via_index=cat(index, 0),
+        via_index=via_index,
         blocks=tuple((order, i * m, (i + 1) * m) for i, order in enumerate(block_orders)),
     )
     obs.all_active = bool(obs.active.all())
@@ -578,7 +591,7 @@ class AdaptedPrimitive(nn.Module):
         t_in, ts = self._times(t)
         cross, prior = self._on_grid(ts)
         out = torch.einsum("...dtk,...dk->...td", cross, self._weights_data)
-        out = out.add_(prior) if out.shape == torch.broadcast_shapes(out.shape, prior.shape) else out + prior
+        out = out.add_(prior)  # out has every batch dimension; the prior broadcasts into it
         return out if out.dtype == t_in.dtype else out.to(t_in.dtype)
 
     def derivative(self, t: Any, order: int = 1) -> torch.Tensor:

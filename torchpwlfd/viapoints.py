@@ -60,10 +60,7 @@ class ViaPoints:
     ):
         if y is None and direction is None and velocity is None:
             raise ValueError("ViaPoints needs at least one of y, direction or velocity")
-        first = next(v for v in (y, direction, velocity) if v is not None)
-        ref = as_float_tensor(first, "y" if y is not None else ("direction" if direction is not None else "velocity"), allow_nan=True)
-        kw = dict(dtype=ref.dtype, device=ref.device)
-
+        kw: dict = {}
         fields: dict[str, torch.Tensor | None] = {}
         shape = None
         for name, value in (("y", y), ("direction", direction), ("velocity", velocity)):
@@ -71,6 +68,7 @@ class ViaPoints:
                 fields[name] = None
                 continue
             tensor = as_float_tensor(value, name, allow_nan=True, **kw)
+            kw = dict(dtype=tensor.dtype, device=tensor.device)  # the first field sets dtype and device
             if tensor.dim() < 2:
                 raise ValueError(f"{name} must have shape (*B, M, D), got {tuple(tensor.shape)}")
             if shape is None:
@@ -106,13 +104,12 @@ class ViaPoints:
 
         if fields["direction"] is not None:
             value = fields["direction"]
-            partial = torch.isnan(value).any(-1) & ~torch.isnan(value).all(-1)
-            if partial.any():
-                raise ValueError("direction rows must be all finite or all NaN; got a partly NaN row")
-        if fields["direction"] is not None:
-            norm = fields["direction"].norm(dim=-1)
-            zero = (norm <= torch.finfo(norm.dtype).eps) & ~torch.isnan(norm)
-            if zero.any():
+            nan = torch.isnan(value)
+            if bool(nan.any()):
+                if bool((nan.any(-1) & ~nan.all(-1)).any()):
+                    raise ValueError("direction rows must be all finite or all NaN; got a partly NaN row")
+            # NaN rows have a NaN norm, which fails no comparison
+            if bool((value.norm(dim=-1) <= torch.finfo(value.dtype).eps).any()):
                 raise ValueError("direction has a zero-length row; give a non-zero direction or NaN for none")
         if fields["direction"] is not None and fields["velocity"] is not None:
             both = ~torch.isnan(fields["direction"][..., 0]) & ~torch.isnan(fields["velocity"]).all(-1)
