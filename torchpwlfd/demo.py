@@ -127,8 +127,10 @@ class _Steps:
             self._emit = None
 
     def emit(self, message: str) -> None:
-        logger.info(message)
-        if self._emit is not None:
+        if self._emit is None:
+            logger.info(message)
+        else:  # shown already: log it below INFO so that a CLI with -v does not print it twice
+            logger.debug(message)
             self._emit(message)
 
     @contextmanager
@@ -167,8 +169,9 @@ def run_demo(
         out_dir: folder for the outputs (created; existing files of the same names are replaced).
         smoke: shrink every size (3 LASA demonstrations, coarser grids, 2 via-pose sets, fixed
             kernel for the larger fits) for a quick check; the pipeline and the targets are the same.
-        progress: ``True`` writes one line per step to stderr, ``False`` is silent (the steps are
-            still logged at INFO on ``torchpwlfd.demo``), a callable receives each line instead.
+        progress: ``True`` writes one line per step to stderr, a callable receives each line
+            instead, ``False`` shows nothing (the lines are always logged on ``torchpwlfd.demo``:
+            at INFO when nothing shows them, else at DEBUG).
         shape: the LASA shape (one of :func:`torchpwlfd.data.lasa_shapes`).
         num_threads: torch intra-op threads during the run (restored afterwards); ``None`` leaves
             the setting alone. The GPs here are small (at most 1000 points): one thread is as
