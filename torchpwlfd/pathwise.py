@@ -31,6 +31,7 @@ observations per dimension.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -426,6 +427,27 @@ def _merge_close(obs: Observations, lengthscale: torch.Tensor) -> None:
     obs.targets = torch.where(obs.active, obs.targets, torch.zeros_like(obs.targets))
 
 
+def _warn_if_inaccurate(gram: torch.Tensor, weights: torch.Tensor, residual: torch.Tensor, active: torch.Tensor) -> None:
+    """Warn when the solved weights do not reproduce the via-point residuals in this dtype.
+
+    ``G w - r`` on the active observations is exactly how far the adapted path misses its
+    via-points (standardised units: a fraction of the data's standard deviation), whether from
+    ill-conditioning, the jitter a failed factorisation needed, or float32. O(K^2) per set.
+    """
+    misfit = torch.where(active, (gram @ weights.unsqueeze(-1)).squeeze(-1) - residual, 0.0).abs()
+    scale = max(1.0, float(torch.where(active, residual, 0.0).abs().amax())) if residual.numel() else 1.0
+    worst = float(misfit.amax()) / scale if misfit.numel() else 0.0
+    if not worst <= 1e-3:
+        hint = "; adapt in float64" if weights.dtype != torch.float64 else ""
+        warnings.warn(
+            f"via-points are met only to {worst:.2g} of the data's standard deviation in {weights.dtype}: the "
+            f"via-point Gram matrix is ill-conditioned; space them further apart or give them noise{hint} "
+            "(see condition_number())",
+            UserWarning,
+            stacklevel=5,
+        )
+
+
 def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float):
     """``[k_c(t_o, t_o) + Sigma]^-1 residual`` with inactive observations masked out.
 
@@ -438,7 +460,9 @@ def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float)
         if obs.any_noise:
             gram = gram + torch.diag_embed(obs.noise)
         chol = _cholesky(gram)
-        return torch.cholesky_solve(residual.unsqueeze(-1), chol).squeeze(-1), chol
+        weights = torch.cholesky_solve(residual.unsqueeze(-1), chol).squeeze(-1)
+        _warn_if_inaccurate(gram, weights, residual, obs.active)
+        return weights, chol
     act = obs.active
     both = act.unsqueeze(-1) & act.unsqueeze(-2)
     gram = torch.where(both, gram, torch.zeros((), dtype=gram.dtype, device=gram.device))
@@ -448,6 +472,7 @@ def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float)
     chol = _cholesky(gram)
     r = torch.where(act, residual, torch.zeros_like(residual))
     weights = torch.cholesky_solve(r.unsqueeze(-1), chol).squeeze(-1)
+    _warn_if_inaccurate(gram, weights, r, act)
     return weights, chol
 
 
