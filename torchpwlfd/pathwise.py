@@ -76,15 +76,45 @@ def pathwise_update(
     """
     from torchpwlfd.primitive import _cholesky
 
-    m = gram.shape[-1]
+    named = {"prior": prior, "prior_at_observations": prior_at_observations, "observations": observations,
+             "cross_covariance": cross_covariance, "gram": gram, **({} if noise is None else {"noise": noise})}
+    named = {k: as_float_tensor(v, k) for k, v in named.items()}
+    dtype = torch.promote_types(named["prior"].dtype, named["gram"].dtype)
+    device = named["gram"].device
+    for k, v in named.items():
+        if v.device != device:
+            raise ValueError(f"{k} is on {v.device} but gram is on {device}")
+        if v.dim() < (2 if k in ("gram", "cross_covariance") else 1):
+            raise ValueError(f"{k} has too few dimensions: shape {tuple(v.shape)}")
+    prior, prior_at_observations, observations, cross_covariance, gram = (
+        named[k].to(dtype) for k in ("prior", "prior_at_observations", "observations", "cross_covariance", "gram"))
+    m, t = gram.shape[-1], prior.shape[-1]
+    expect = {"prior_at_observations": m, "observations": m, "noise": m}
+    for k, size in expect.items():
+        if k in named and named[k].shape[-1] != size:
+            raise ValueError(f"{k} must have last dimension M = {size} (gram is {m} x {m}), got shape {tuple(named[k].shape)}")
+    if gram.shape[-2] != m or cross_covariance.shape[-2:] != (t, m):
+        raise ValueError(f"gram must be (*batch, M, M) and cross_covariance (*batch, T, M) = (..., {t}, {m}), got "
+                         f"{tuple(gram.shape)} and {tuple(cross_covariance.shape)}")
+    if noise is not None:
+        noise = named["noise"].to(dtype)
+        if (noise < 0).any():
+            raise ValueError("noise must be non-negative (variances)")
+    if not (math.isfinite(jitter) and jitter >= 0):
+        raise ValueError(f"jitter must be a finite non-negative number, got {jitter}")
     diag = gram.diagonal(dim1=-2, dim2=-1)
     extra = jitter * diag.mean(-1, keepdim=True).expand_as(diag)
     if noise is not None:
         extra = extra + noise
-    chol = _cholesky(gram + torch.diag_embed(extra))
+    system = gram + torch.diag_embed(extra)
+    try:
+        chol = _cholesky(system)
+    except RuntimeError as error:  # linear_operator's NotPSDError
+        raise ValueError(f"gram (+ noise) must be symmetric positive definite: {error}") from None
     residual = (observations - prior_at_observations).unsqueeze(-1)
     weights = torch.cholesky_solve(residual, chol)
     assert weights.shape[-2] == m
+    _warn_if_inaccurate(system, weights.squeeze(-1), residual.squeeze(-1), torch.ones_like(residual.squeeze(-1), dtype=torch.bool))
     return prior + (cross_covariance @ weights).squeeze(-1)
 
 
@@ -509,10 +539,16 @@ class AdaptedPrimitive(nn.Module):
                  speed_factor: float = 2.0, jitter: float | None = None, n_features: int = 1024,
                  residual_fn=None):
         super().__init__()
-        if n_samples is not None and (not isinstance(n_samples, int) or n_samples < 1):
+        if n_samples is not None and (isinstance(n_samples, bool) or not isinstance(n_samples, int) or n_samples < 1):
             raise ValueError(f"n_samples must be a positive int or None, got {n_samples!r}")
-        if speed_factor <= 0:
-            raise ValueError(f"speed_factor must be positive, got {speed_factor}")
+        if not (isinstance(speed_factor, (int, float)) and math.isfinite(speed_factor) and speed_factor > 0):
+            raise ValueError(f"speed_factor must be a finite positive number, got {speed_factor}")
+        if jitter is not None and not (math.isfinite(jitter) and jitter >= 0):
+            raise ValueError(f"jitter must be a finite non-negative number or None, got {jitter}")
+        if n_samples is not None and (isinstance(n_features, bool) or not isinstance(n_features, int) or n_features < 1):
+            raise ValueError(f"n_features must be a positive int, got {n_features!r}")
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise TypeError(f"generator must be a torch.Generator or None, got {type(generator).__name__}")
         # plain attributes (not nn.Module registrations): adapt() sits on the real-time path
         put = self.__dict__.update
         put(model=model)  # shared, not a registered child: adapt never copies it
@@ -624,6 +660,8 @@ class AdaptedPrimitive(nn.Module):
         model = self.model
         t_in = model._as_times(t, "t")
         ts = t_in.to(model.train_t.dtype)
+        if isinstance(order, bool) or order not in (0, 1, 2):
+            raise ValueError(f"order must be 0, 1 or 2, got {order!r}")
         if order > self.kc.max_order if hasattr(self.kc, "max_order") else False:
             raise ValueError(f"order {order} exceeds what the correction kernel supports")
         cross = self.kc(ts, self.obs.times, order, self.obs.order_arg)
@@ -768,7 +806,10 @@ class Adapter:
             return AdaptedPrimitive(self.model, vias, kernel=self.kernel, extrapolate=self.extrapolate,
                                     speed_factor=self.speed_factor, jitter=self.jitter)(self.t)
         if self.direction:
-            unit = direction / direction.norm(dim=-1, keepdim=True)
+            norm = direction.norm(dim=-1, keepdim=True)
+            if (norm <= torch.finfo(norm.dtype).eps).any():
+                raise ValueError("direction has a zero-length row; give a non-zero direction or NaN for none")
+            unit = direction / norm
             target = torch.cat([y, unit * self._speed, torch.zeros_like(y)], dim=-2)
         else:
             target = y
