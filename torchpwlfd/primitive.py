@@ -113,6 +113,9 @@ class GPMovementPrimitive(nn.Module):
             raise ValueError(f"envelope_k must be positive and finite, got {envelope_k}")
         if dtype not in (torch.float64, torch.float32):
             raise TypeError(f"dtype must be torch.float64 or torch.float32, got {dtype}")
+        if isinstance(max_hyperparameter_points, bool) or not isinstance(max_hyperparameter_points, int) \
+                or max_hyperparameter_points < 4:  # 1-3 points fit a lengthscale to nothing (measured: 0.37 error)
+            raise ValueError(f"max_hyperparameter_points must be an int >= 4, got {max_hyperparameter_points!r}")
         self.kernel_spec = kernel
         self.candidates = tuple(candidates)
         self.noise_floor = noise_floor
