@@ -246,6 +246,14 @@ class OnlineAdaptationLoop:
         self.t_start, self.t_end = (float(v) for v in time_range)
         if not self.t_end > self.t_start:
             raise ValueError(f"time_range must be increasing, got {time_range}")
+        if bool(((self.via_times < self.t_start) | (self.via_times > self.t_end)).any()):
+            raise ValueError(f"via_times {self.via_times.tolist()} must lie in the time range [{self.t_start}, {self.t_end}] s")
+        if self.via_times.numel() > 1 and float(torch.diff(self.via_times.sort().values).min()) <= 1e-6:
+            # two markers at one time would make every adaptation with different poses fail
+            raise ValueError(f"via_times must be distinct (more than 1 us apart), got {self.via_times.tolist()}")
+        for name, value in (("damping", damping), ("lm_damping", lm_damping)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
         for name, value in (
             ("control_period", control_period),
             ("max_position_jump", max_position_jump),
