@@ -222,9 +222,17 @@ class TimeKernel(nn.Module):
         Returns:
             `(*batch, D, n1, n2)`.
         """
-        s = self.outputscale[:, None, None]
-        ls = self.lengthscale[:, None, None]
-        r = t1.unsqueeze(-2).unsqueeze(-1) - t2.unsqueeze(-2).unsqueeze(-2)
+        s, ls, lv = self._views()
+        r = t1[..., None, :, None] - t2[..., None, None, :]
+        if isinstance(order1, int) and isinstance(order2, int) and order1 + order2 <= FAMILIES[self.family]:
+            # the common case (values, one order per side): fewest tensor operations
+            k = _stationary_derivative(self.family, r, ls, order1 + order2)
+            k = k * (s if order2 % 2 == 0 else -s) if k.requires_grad else k.mul_(s if order2 % 2 == 0 else -s)
+            if self.linear and order1 < 2 and order2 < 2:
+                f1 = t1 - self.center if order1 == 0 else torch.ones_like(t1)
+                f2 = t2 - self.center if order2 == 0 else torch.ones_like(t2)
+                k = k + lv * (f1[..., None, :, None] * f2[..., None, None, :])
+            return k
         o1 = order1 if isinstance(order1, int) else order1.unsqueeze(-2).unsqueeze(-1)
         o2 = order2 if isinstance(order2, int) else order2.unsqueeze(-2).unsqueeze(-2)
         if isinstance(o1, int) and isinstance(o2, int):
@@ -235,7 +243,7 @@ class TimeKernel(nn.Module):
             k = _stationary_derivative(self.family, r, ls, n)
             k = k * (s if o2 % 2 == 0 else -s) if k.requires_grad else k.mul_(s if o2 % 2 == 0 else -s)
             if self.linear:
-                k = k + self.linear_variance[:, None, None] * self._linear_factor(t1, o1, -1) * self._linear_factor(t2, o2, -2)
+                k = k + lv * self._linear_factor(t1, o1, -1) * self._linear_factor(t2, o2, -2)
             return k
         n = torch.as_tensor(o1, device=r.device) + torch.as_tensor(o2, device=r.device)
         n_max = int(n.max())
@@ -244,8 +252,18 @@ class TimeKernel(nn.Module):
         sign2 = 1 - 2 * (torch.as_tensor(o2, device=r.device) % 2).to(r.dtype)
         k = (s * sign2) * _stationary_derivative(self.family, r, ls, n, n_max)
         if self.linear:
-            k = k + self.linear_variance[:, None, None] * self._linear_factor(t1, o1, -1) * self._linear_factor(t2, o2, -2)
+            k = k + lv * self._linear_factor(t1, o1, -1) * self._linear_factor(t2, o2, -2)
         return k
+
+    def _views(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(D, 1, 1)`` views of the hyperparameters, rebuilt when a buffer is replaced (``.to()``)."""
+        cached = self.__dict__.get("_view_cache")
+        if cached is None or cached[0] is not self.outputscale or cached[1] is not self.lengthscale \
+                or cached[2] is not self.linear_variance:
+            cached = (self.outputscale, self.lengthscale, self.linear_variance,
+                      self.outputscale[:, None, None], self.lengthscale[:, None, None], self.linear_variance[:, None, None])
+            self.__dict__["_view_cache"] = cached
+        return cached[3], cached[4], cached[5]
 
     def _linear_factor(self, t: torch.Tensor, order, unsqueeze_at: int) -> torch.Tensor:
         x = (t - self.center).unsqueeze(-2).unsqueeze(unsqueeze_at)

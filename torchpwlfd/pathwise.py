@@ -507,6 +507,35 @@ def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float)
 
 
 _FACTOR_CACHE_SIZE = 8
+_BLOCK_LIMIT = 1 << 23  # elements of the block-diagonal cross-covariance kept for one GEMM
+
+
+def _block_diagonal(cross: torch.Tensor) -> torch.Tensor | None:
+    """``cross (D, T, K)`` -> `(D K, T D)` with ``[(d, k), (t, d')] = cross[d, t, k] delta_dd'``.
+
+    One GEMM against it writes `(B, T, D)` trajectories in their final layout (no permuted copy of
+    the large output); None where it would be large (then einsum is used).
+    """
+    d, t, k = cross.shape
+    if d * k * t * d > _BLOCK_LIMIT:
+        return None
+    out = cross.new_zeros(d, k, t, d)
+    index = torch.arange(d, device=cross.device)
+    out[index, :, :, index] = cross.transpose(-1, -2)
+    return out.reshape(d * k, t * d)
+
+
+def _apply_correction(cross: torch.Tensor, weights: torch.Tensor, prior: torch.Tensor, blocks: torch.Tensor | None) -> torch.Tensor:
+    """``prior + sum_k cross[..., d, t, k] weights[..., d, k]`` as `(..., T, D)`."""
+    if weights.dim() == 2 and cross.dim() == 3 and prior.dim() == 2:  # one set: (D, T, K) x (D, K)
+        return torch.baddbmm(prior.T.unsqueeze(-1), cross, weights.unsqueeze(-1)).squeeze(-1).T
+    if blocks is not None and cross.dim() == 3 and prior.dim() == 2:
+        d, t, k = cross.shape
+        batch = weights.shape[:-2]
+        flat = weights.reshape(-1, d * k)
+        return torch.addmm(prior.reshape(-1), flat, blocks).view(*batch, t, d)
+    out = torch.einsum("...dtk,...dk->...td", cross, weights)
+    return out.add_(prior)  # out has every batch dimension; the prior broadcasts into it
 
 
 def _factor_entry(model, kernel: Any, obs: Observations, jitter: float) -> dict | None:
@@ -586,7 +615,7 @@ class AdaptedPrimitive(nn.Module):
             if entry is not None:
                 entry["chol"] = chol
         put(residual=residual, weights=weights, _chol=chol, _weights_data=weights * model.y_scale[:, None],
-            _grid=None, _cross=None, _prior_data=None)
+            _grid=None, _cross=None, _prior_data=None, _blocks=None)
 
     def condition_number(self) -> torch.Tensor:
         """2-norm condition number of each masked Gram matrix ``k_c(t_o, t_o) + Sigma``: `(*B, D)`
@@ -610,17 +639,25 @@ class AdaptedPrimitive(nn.Module):
             grid, cached = entry.get("cross", (None, None))
             if grid is not None and grid.shape == t.shape and torch.equal(grid, t):
                 cross = cached
-        if cross is None:
+        blocks = None
+        if cross is not None:
+            blocks = entry.get("blocks")
+            if blocks is None and cross.dim() == 3 and self.weights.dim() > 2:
+                blocks = entry["blocks"] = _block_diagonal(cross)
+        else:
             cross = self.kc(t, self.obs.times, 0, self.obs.order_arg)  # (*Bt, D, T, K)
+            if cross.dim() == 3 and self.weights.dim() > 2:
+                blocks = _block_diagonal(cross)
             if entry is not None:
                 entry["cross"] = (t.clone(), cross)
+                entry["blocks"] = blocks
         if self.paths is None:
             prior = model._mean_on_grid(t)  # (D, T)
         else:
             prior = self.paths(t, 0)  # (S, D, T)
             prior = prior.reshape(prior.shape[0], *([1] * len(self.batch_shape)), *prior.shape[1:])
         prior = (prior * model.y_scale[:, None] + model.y_offset[:, None]).transpose(-1, -2)
-        self.__dict__.update(_grid=t.clone(), _cross=cross, _prior_data=prior)
+        self.__dict__.update(_grid=t.clone(), _cross=cross, _prior_data=prior, _blocks=blocks)
         return cross, prior
 
     def _cross_covariance(self, t: torch.Tensor) -> torch.Tensor:
@@ -651,8 +688,7 @@ class AdaptedPrimitive(nn.Module):
         """
         t_in, ts = self._times(t)
         cross, prior = self._on_grid(ts)
-        out = torch.einsum("...dtk,...dk->...td", cross, self._weights_data)
-        out = out.add_(prior)  # out has every batch dimension; the prior broadcasts into it
+        out = _apply_correction(cross, self._weights_data, prior, self._blocks)
         return out if out.dtype == t_in.dtype else out.to(t_in.dtype)
 
     def derivative(self, t: Any, order: int = 1) -> torch.Tensor:
@@ -780,6 +816,7 @@ class Adapter:
         inv = torch.cholesky_solve(eye, chol)  # (D, K, K)
         # W in data units: the scale cancels for every observation order
         self._weights = (cross @ inv).contiguous()  # (D, T, K)
+        self._blocks = _block_diagonal(self._weights)
         self._prior_grid = (model._mean_on_grid(self.t) * model.y_scale[:, None] + model.y_offset[:, None]).T.contiguous()
         offset = torch.where(obs.orders == 0, 1.0, 0.0).to(dt) * model.y_offset[:, None]  # values only
         self._prior_obs_data = (self._prior_obs * model.y_scale[:, None] + offset).T.contiguous()  # (K, D)
@@ -813,5 +850,5 @@ class Adapter:
             target = torch.cat([y, unit * self._speed, torch.zeros_like(y)], dim=-2)
         else:
             target = y
-        residual = target - self._prior_obs_data  # (*B, K, D)
-        return self._prior_grid + torch.einsum("dtk,...kd->...td", self._weights, residual)
+        residual = (target - self._prior_obs_data).transpose(-1, -2)  # (*B, D, K)
+        return _apply_correction(self._weights, residual, self._prior_grid, self._blocks)

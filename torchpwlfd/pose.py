@@ -193,6 +193,12 @@ class PoseMovementPrimitive(nn.Module):
     def is_fitted(self) -> bool:
         return self.gp.is_fitted
 
+    @property
+    def time_range(self) -> tuple[float, float]:
+        """The demonstrated time range `(t_min, t_max)` in seconds."""
+        self._check_fitted()
+        return self.gp.time_range
+
     def _check_fitted(self) -> None:
         if not self.gp.is_fitted:
             raise ValueError("this PoseMovementPrimitive is not fitted yet: call fit(demos) first")
