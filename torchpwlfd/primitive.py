@@ -271,6 +271,12 @@ class GPMovementPrimitive(nn.Module):
         self._grid_cache = []
         self.__dict__["_time_range"] = None
         self.__dict__["_factor_cache"] = {}
+        # the learned mean on the demonstration's own clock, the grid adapt() is most often asked
+        # for: at the training inputs it is free, K alpha = y - R alpha
+        if t_all.shape == t.shape:
+            self._grid_cache = [(t.clone(), ys - rs * alpha)]
+        else:
+            self._grid_cache = [(t.clone(), self._mean_standardized(t, 0))]
         grid = torch.linspace(t_min, t_max, 512, dtype=self.dtype, device=device)
         velocity = self._mean_standardized(grid, 1).T * scale
         self.mean_speed_ = velocity.norm(dim=-1).mean()
@@ -552,3 +558,7 @@ def _make_gpytorch_model(kernel: TimeKernel, t: torch.Tensor, y: torch.Tensor, n
             return gpytorch.distributions.MultivariateNormal(self.mean_module(inputs), self.covar_module(inputs))
 
     return BatchExactGP().to(dtype=t.dtype, device=t.device)
+
+
+# adapt() is on the real-time path: its module is loaded with the primitive, not on first use
+from torchpwlfd import pathwise as _pathwise  # noqa: E402,F401
