@@ -478,7 +478,7 @@ def _warn_if_inaccurate(gram: torch.Tensor, weights: torch.Tensor, residual: tor
         )
 
 
-def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float):
+def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float, entry: dict | None = None):
     """``[k_c(t_o, t_o) + Sigma]^-1 residual`` with inactive observations masked out.
 
     Returns the weights `(*, D, K)` and the masked Cholesky factor `(*, D, K, K)`.
@@ -492,6 +492,8 @@ def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float)
         chol = _cholesky(gram)
         weights = torch.cholesky_solve(residual.unsqueeze(-1), chol).squeeze(-1)
         _warn_if_inaccurate(gram, weights, residual, obs.active)
+        if entry is not None:
+            entry["gram"] = gram  # so a cached factor still checks how well new values are met
         return weights, chol
     act = obs.active
     both = act.unsqueeze(-1) & act.unsqueeze(-2)
@@ -610,8 +612,10 @@ class AdaptedPrimitive(nn.Module):
         if entry is not None and "chol" in entry:
             chol = entry["chol"]
             weights = torch.cholesky_solve(residual.unsqueeze(-1), chol).squeeze(-1)
+            if "gram" in entry:
+                _warn_if_inaccurate(entry["gram"], weights, residual, obs.active)
         else:
-            weights, chol = _solve_weights(self.kc, obs, residual, self.jitter)
+            weights, chol = _solve_weights(self.kc, obs, residual, self.jitter, entry)
             if entry is not None:
                 entry["chol"] = chol
         put(residual=residual, weights=weights, _chol=chol, _weights_data=weights * model.y_scale[:, None],
