@@ -85,6 +85,10 @@ class GPMovementPrimitive(nn.Module):
         optimizer_iterations: L-BFGS iterations for the marginal likelihood.
         seed: seed of the kernel selection's random draws (reproducible fits).
         dtype: numerics dtype, float64 by default.
+        num_threads: torch intra-op threads while fitting (restored afterwards); ``None`` leaves
+            torch's setting alone. Default 1: fitting is many small factorisations, and on a
+            2-core machine two threads made ``fit`` 4-13x slower (measured by ``torchpwlfd bench``,
+            section ``fit``). The setting is process-wide while ``fit`` runs.
     """
 
     def __init__(
@@ -101,8 +105,12 @@ class GPMovementPrimitive(nn.Module):
         optimizer_iterations: int = 20,
         seed: int = 0,
         dtype: torch.dtype = torch.float64,
+        num_threads: int | None = 1,
     ):
         super().__init__()
+        if num_threads is not None and (not isinstance(num_threads, int) or num_threads < 1):
+            raise ValueError(f"num_threads must be a positive int or None, got {num_threads!r}")
+        self.num_threads = num_threads
         if kernel != "auto":
             parse_spec(kernel)
         for c in candidates:
@@ -170,6 +178,16 @@ class GPMovementPrimitive(nn.Module):
             ValueError / TypeError: bad demonstrations or via-points (named in the message). The
                 model is left as it was before the call.
         """
+        if self.num_threads is None:
+            return self._fit(demos, via_points, extrapolate)
+        before = torch.get_num_threads()
+        torch.set_num_threads(self.num_threads)
+        try:
+            return self._fit(demos, via_points, extrapolate)
+        finally:
+            torch.set_num_threads(before)
+
+    def _fit(self, demos, via_points, extrapolate) -> "GPMovementPrimitive":
         from torchpwlfd import noise as noise_model
 
         demos = [d.to(dtype=self.dtype) for d in _as_demonstrations(demos)]

@@ -83,20 +83,24 @@ def pose_demonstration_7d(n_samples: int = 500):
     return tp.Demonstration(pose.t, torch.cat([pose.position, pose.quaternion], -1)), source
 
 
-def bench_fit(repeats: int = 5) -> dict[str, Any]:
-    """Median ``fit`` times (seconds) of the two reference learning problems."""
+def bench_fit(repeats: int = 5, num_threads: int | None = 1) -> dict[str, Any]:
+    """Median ``fit`` times (seconds) of the two reference learning problems.
+
+    ``num_threads`` is the primitive's option (1 by default; None: torch's current setting).
+    """
     import torchpwlfd as tp
 
     demo7, source = pose_demonstration_7d(500)
     lasa = tp.data.load_lasa("heee")
-    model = tp.GPMovementPrimitive()
-    pose_median, _ = _median(lambda: tp.GPMovementPrimitive().fit([demo7]), repeats, warmup=1)
-    lasa_median, _ = _median(lambda: tp.GPMovementPrimitive().fit(lasa), repeats, warmup=1)
+    make = lambda: tp.GPMovementPrimitive(num_threads=num_threads)  # noqa: E731
+    model = make()
+    pose_median, _ = _median(lambda: make().fit([demo7]), repeats, warmup=1)
+    lasa_median, _ = _median(lambda: make().fit(lasa), repeats, warmup=1)
     align_median, _ = _median(lambda: tp.data.align(lasa), repeats, warmup=0)
     model.fit([demo7])
-    lasa_model = tp.GPMovementPrimitive().fit(lasa)
+    lasa_model = make().fit(lasa)
     return {
-        "torch_threads": torch.get_num_threads(),
+        "torch_threads": num_threads or torch.get_num_threads(),
         "pose_500x7_s": pose_median,
         "pose_source": source,
         "pose_kernel": model.kernel_.spec,
@@ -285,9 +289,8 @@ def run_speed_benchmark(sections: tuple[str, ...] = ("fit", "adapt", "batched", 
     for name in sections:
         begin = time.perf_counter()
         if name == "fit":
-            with _threads(1):
-                out["fit"] = bench_fit(repeats=2 if quick else 5)
-            out["fit_default_threads"] = bench_fit(repeats=2 if quick else 5)
+            out["fit"] = bench_fit(repeats=2 if quick else 5)
+            out["fit_default_threads"] = bench_fit(repeats=2 if quick else 5, num_threads=None)
         elif name == "adapt":
             out["adapt"] = bench_adapt(repeats=30 if quick else 300, fresh_process=not quick)
         elif name == "batched":
