@@ -250,12 +250,19 @@ def test_nan_coordinate_is_left_free(model):
 
 def test_per_set_times_equal_a_loop_over_sets(model):
     g = torch.Generator().manual_seed(7)
-    t_via = 0.2 + 1.6 * torch.rand(2, 3, 2, generator=g, dtype=torch.float64)
+    # one time in each half, so every set is well posed (a value, a velocity and a zero acceleration
+    # at two nearby times would contradict each other: ill-conditioned, and the library warns)
+    t_via = torch.stack([0.2 + 0.5 * torch.rand(2, 3, generator=g, dtype=torch.float64),
+                         1.3 + 0.5 * torch.rand(2, 3, generator=g, dtype=torch.float64)], -1)
     y = torch.randn(2, 3, 2, 2, generator=g, dtype=torch.float64)
     direction = torch.randn(2, 3, 2, 2, generator=g, dtype=torch.float64)
     grid = torch.linspace(0, 2, 97, dtype=torch.float64)
-    batched = model.adapt(tp.ViaPoints(t=t_via, y=y, direction=direction))(grid)
+    adapted = model.adapt(tp.ViaPoints(t=t_via, y=y, direction=direction))
+    batched = adapted(grid)
     assert batched.shape == (2, 3, 97, 2)
+    assert float(adapted.condition_number().max()) < 1e8
+    met = torch.stack([adapted(t_via[i, j])[i, j] for i in range(2) for j in range(3)]).reshape(2, 3, 2, 2)
+    torch.testing.assert_close(met, y, rtol=0, atol=1e-7)
     for i in range(2):
         for j in range(3):
             single = model.adapt(tp.ViaPoints(t=t_via[i, j], y=y[i, j], direction=direction[i, j]))(grid)
