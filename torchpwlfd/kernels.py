@@ -377,11 +377,14 @@ class PriorPaths:
     def __call__(self, t: torch.Tensor, order: int = 0) -> torch.Tensor:
         """Evaluate the paths (or their ``order``-th time derivative) at ``t (T,)``: `(S, D, T)`."""
         k = self.kernel
-        arg = self.omega.unsqueeze(-1) * t + self.phase.unsqueeze(-1)  # (S, D, L, T)
-        trig = {0: torch.cos, 1: lambda a: -torch.sin(a), 2: lambda a: -torch.cos(a)}[order](arg)
-        amp = self.weight.unsqueeze(-1) * self.omega.unsqueeze(-1) ** order
-        n_features = self.omega.shape[-1]
-        f = (amp * trig).sum(-2) * torch.sqrt(2 * k.outputscale / n_features)[:, None]
+        s, d, n_features = self.omega.shape
+        # arg = omega t + phase, one fused op; then the feature sum as a batched matrix product
+        omega = self.omega.reshape(s * d, n_features, 1)
+        arg = torch.baddbmm(self.phase.reshape(s * d, n_features, 1), omega, t.reshape(1, 1, -1).expand(s * d, 1, -1))
+        trig = arg.cos_() if order != 1 else arg.sin_()
+        amp = self.weight * self.omega**order * (-1.0 if order else 1.0)  # d/dt cos = -w sin, d2 = -w^2 cos
+        f = torch.bmm(amp.reshape(s * d, 1, n_features), trig).reshape(s, d, -1)
+        f = f * torch.sqrt(2 * k.outputscale / n_features)[:, None]
         if k.linear:
             lin = torch.sqrt(k.linear_variance)[:, None] * self.linear_weight.unsqueeze(-1)
             if order == 0:
