@@ -1181,3 +1181,108 @@ def test_caller_tensors_are_never_mutated(ctx, name, call):
         assert tensor._version == version, f"argument {i} was written in place"
         assert torch.equal(tensor, before) or (torch.isnan(before).any() and torch.equal(tensor.nan_to_num(7.0), before.nan_to_num(7.0)))
     ctx.assert_unchanged()
+
+
+# ------------------------------------------------------------------ numerical stress: conditioning and float32
+def test_condition_numbers_are_reported_and_grow_as_vias_crowd(ctx):
+    """``condition_number()`` is the 2-norm condition number of the (masked) Gram matrix, and the
+    via-points are met to about ``cond x eps`` (float64, rbf, lengthscales 0.38 / 0.57 s here)."""
+    conds, errors = [], []
+    for spacing in (0.3, 0.1, 0.03, 0.01):
+        times = 0.5 + spacing * torch.arange(-1, 2, dtype=F64)
+        y = _y_at(ctx, times, shift=0.3)
+        adapted = ctx.model.adapt(tp.ViaPoints(t=times, y=y))
+        gram = ctx.model.kernel_(times, times)
+        assert torch.allclose(adapted.condition_number(), torch.linalg.cond(gram), rtol=1e-3)
+        conds.append(float(adapted.condition_number().max()))
+        errors.append(float(((adapted(times) - y) / ctx.model.y_scale).abs().max()))
+    assert conds == sorted(conds) and conds[0] >= 1.0 and conds[-1] > 1e7
+    for cond, error in zip(conds, errors):
+        assert error <= 10 * cond * torch.finfo(F64).eps + 1e-15
+
+
+def _float32_copy(model):
+    import copy
+
+    return copy.deepcopy(model).to(torch.float32)
+
+
+def test_float32_accuracy_against_float64_on_lasa():
+    """Measured (GShape, one demonstration, matern52; errors in units of the data's standard
+    deviation, ~12 mm): a float64 model converted with ``.to(torch.float32)`` predicts the mean to
+    4e-4, meets value via-points to 1e-7 and value + direction via-points to 1e-4, and the adapted
+    trajectory on a grid differs from float64's by 5e-4; a model fitted in float32 (its own
+    hyperparameters, 4 % off) differs by 1.3e-3. Over GShape/Angle/Sshape/heee with 1 and 3
+    demonstrations the grid differences stay below 2e-3 (0.03 mm): float32 is good enough there,
+    and no warning is emitted."""
+    demos = tp.data.load_lasa("GShape", n_demos=1)
+    m64 = tp.GPMovementPrimitive(kernel="matern52").fit(demos)
+    m32 = _float32_copy(m64)
+    lo, hi = m64.time_range
+    grid = torch.linspace(lo, hi, 300, dtype=F64)
+    std = m64.y_scale
+    mean_error = float(((m32.predict(grid.float())[0].double() - m64.predict(grid)[0]) / std).abs().max())
+    tv = torch.tensor([lo, lo + 0.5 * (hi - lo), hi], dtype=F64)
+    yv = m64.predict(tv)[0] + torch.tensor([[5.0, -3.0], [4.0, 6.0], [-2.0, 3.0]], dtype=F64)
+    direction = torch.tensor([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]], dtype=F64)
+    errors = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)  # float32 is accurate enough here: no warning
+        for name, vias in (("values", tp.ViaPoints(t=tv, y=yv)), ("directions", tp.ViaPoints(t=tv, y=yv, direction=direction))):
+            a64, a32 = m64.adapt(vias), m32.adapt(vias.to(torch.float32))
+            errors[name] = (
+                float(((a32(tv.float()).double() - yv) / std).abs().max()),
+                float(((a32(grid.float()).double() - a64(grid)) / std).abs().max()),
+                float(((a64(tv) - yv) / std).abs().max()),
+            )
+    assert mean_error < 2e-3
+    assert errors["values"][0] < 1e-5 and errors["directions"][0] < 1e-3
+    assert errors["values"][1] < 3e-3 and errors["directions"][1] < 3e-3
+    assert errors["values"][2] < 1e-12 and errors["directions"][2] < 1e-10
+    fitted32 = tp.GPMovementPrimitive(kernel="matern52", dtype=torch.float32).fit([d.to(torch.float32) for d in demos])
+    fit_error = float(((fitted32.predict(grid.float())[0].double() - m64.predict(grid)[0]) / std).abs().max())
+    assert fit_error < 5e-3
+    warnings.warn(
+        "float32 vs float64 (GShape, std units): mean %.1e, fitted in float32 %.1e; value vias met to %.1e "
+        "(grid %.1e), direction vias met to %.1e (grid %.1e)" % (
+            mean_error, fit_error, errors["values"][0], errors["values"][1], errors["directions"][0], errors["directions"][1]),
+        UserWarning,
+    )
+
+
+@pytest.mark.parametrize("n_vias", [3, 4, 5])
+def test_float32_warns_where_it_is_not_good_enough(ctx, n_vias):
+    """Via-points 0.05 s apart (rbf, lengthscales 0.38 / 0.57 s; cond 1.6e5, 3e7, 4e9 for 3, 4, 5
+    of them): float64 meets them to < 1e-6 of the data's std without a warning. float32 meets 3 to
+    3e-5 (no warning: good enough), but misses 4 or 5 by > 1e-3 and says so."""
+    times = 0.3 + 0.05 * torch.arange(n_vias, dtype=F64)
+    y = _y_at(ctx, times) + 0.1 * torch.randn(n_vias, 2, dtype=F64, generator=torch.Generator().manual_seed(n_vias))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        a64 = ctx.model.adapt(tp.ViaPoints(t=times, y=y))
+    assert float(((a64(times) - y) / ctx.model.y_scale).abs().max()) < 1e-6
+    m32 = _float32_copy(ctx.model)
+    if n_vias == 3:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", UserWarning)
+            a32 = m32.adapt(tp.ViaPoints(t=times.float(), y=y.float()))
+        assert float(((a32(times.float()).double() - y) / ctx.model.y_scale).abs().max()) < 1e-4
+        return
+    with pytest.warns(UserWarning, match=r"via-points are met only to .* in torch.float32.*adapt in float64"):
+        a32 = m32.adapt(tp.ViaPoints(t=times.float(), y=y.float()))
+    assert float(((a32(times.float()).double() - y) / ctx.model.y_scale).abs().max()) > 1e-3
+    assert float(a32.condition_number().max()) * torch.finfo(torch.float32).eps > 1e-3
+
+
+def test_float64_warns_too_when_the_vias_are_beyond_its_precision(ctx):
+    times = 0.3 + 0.05 * torch.arange(8, dtype=F64)
+    y = _y_at(ctx, times) + 0.1 * torch.randn(8, 2, dtype=F64, generator=torch.Generator().manual_seed(8))
+    with pytest.warns(UserWarning, match=r"via-points are met only to .* in torch.float64"):
+        adapted = ctx.model.adapt(tp.ViaPoints(t=times, y=y))
+    assert bool(torch.isfinite(adapted(ctx.grid)).all())
+    assert float(((adapted(times) - y) / ctx.model.y_scale).abs().max()) > 1e-3  # the warning was due
+    # noise on the via-points is the remedy the warning names: no warning, finite, close
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        noisy = ctx.model.adapt(tp.ViaPoints(t=times, y=y, noise=1e-4))
+    assert bool(torch.isfinite(noisy(ctx.grid)).all())
