@@ -457,16 +457,23 @@ def _merge_close(obs: Observations, lengthscale: torch.Tensor) -> None:
     obs.targets = torch.where(obs.active, obs.targets, torch.zeros_like(obs.targets))
 
 
-def _warn_if_inaccurate(gram: torch.Tensor, weights: torch.Tensor, residual: torch.Tensor, active: torch.Tensor) -> None:
+def _warn_if_inaccurate(gram: torch.Tensor, weights: torch.Tensor, residual: torch.Tensor, active: torch.Tensor) -> float:
     """Warn when the solved weights do not reproduce the via-point residuals in this dtype.
 
     ``G w - r`` on the active observations is exactly how far the adapted path misses its
     via-points (standardised units: a fraction of the data's standard deviation), whether from
     ill-conditioning, the jitter a failed factorisation needed, or float32. O(K^2) per set.
     """
-    misfit = torch.where(active, (gram @ weights.unsqueeze(-1)).squeeze(-1) - residual, 0.0).abs()
-    scale = max(1.0, float(torch.where(active, residual, 0.0).abs().amax())) if residual.numel() else 1.0
-    worst = float(misfit.amax()) / scale if misfit.numel() else 0.0
+    if residual.numel() == 0:
+        return 0.0
+    misfit = torch.baddbmm(residual.unsqueeze(-1), gram.expand(*weights.shape[:-1], *gram.shape[-2:]),
+                           weights.unsqueeze(-1), beta=-1).squeeze(-1) if gram.dim() == 3 and weights.dim() == 2 \
+        else (gram @ weights.unsqueeze(-1)).squeeze(-1) - residual
+    if active is not None:  # None: every observation is active
+        misfit = torch.where(active, misfit, 0.0)
+        residual = torch.where(active, residual, 0.0)
+    both = torch.stack([misfit.abs().amax(), residual.abs().amax()]).tolist()
+    worst = both[0] / max(1.0, both[1])
     if not worst <= 1e-3:
         hint = "; adapt in float64" if weights.dtype != torch.float64 else ""
         warnings.warn(
@@ -476,6 +483,7 @@ def _warn_if_inaccurate(gram: torch.Tensor, weights: torch.Tensor, residual: tor
             UserWarning,
             stacklevel=5,
         )
+    return worst
 
 
 def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float, entry: dict | None = None):
@@ -491,7 +499,7 @@ def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float,
             gram = gram + torch.diag_embed(obs.noise)
         chol = _cholesky(gram)
         weights = torch.cholesky_solve(residual.unsqueeze(-1), chol).squeeze(-1)
-        _warn_if_inaccurate(gram, weights, residual, obs.active)
+        _warn_if_inaccurate(gram, weights, residual, None)
         if entry is not None:
             entry["gram"] = gram  # so a cached factor still checks how well new values are met
         return weights, chol
@@ -613,7 +621,7 @@ class AdaptedPrimitive(nn.Module):
             chol = entry["chol"]
             weights = torch.cholesky_solve(residual.unsqueeze(-1), chol).squeeze(-1)
             if "gram" in entry:
-                _warn_if_inaccurate(entry["gram"], weights, residual, obs.active)
+                _warn_if_inaccurate(entry["gram"], weights, residual, None)
         else:
             weights, chol = _solve_weights(self.kc, obs, residual, self.jitter, entry)
             if entry is not None:
