@@ -112,7 +112,7 @@ def bench_fit(repeats: int = 5, num_threads: int | None = 1) -> dict[str, Any]:
 
 
 _FRESH = r"""
-import time, torch
+import sys, time, torch
 torch.set_num_threads(1)
 import torchpwlfd as tp
 demo = tp.data.load_lasa("heee", n_demos=1)[0]
@@ -121,7 +121,8 @@ t = demo.t
 vias = tp.ViaPoints(t=t[[0, 500, -1]], y=demo.y[[0, 500, -1]] + 5.0)
 begin = time.perf_counter()
 out = model.adapt(vias)(t)
-print(time.perf_counter() - begin)
+elapsed = time.perf_counter() - begin
+sys.stdout.write(repr(elapsed))
 """
 
 

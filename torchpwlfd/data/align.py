@@ -20,7 +20,7 @@ Measured on the 2-core development machine while other jobs ran (load average 3-
     python -c "import time, torchpwlfd as tp; d = tp.data.load_lasa('heee'); \\
     w0, c0 = time.perf_counter(), time.process_time(); tp.data.align(d); \\
     w1, c1 = time.perf_counter(), time.process_time(); tp.data.align(d); \\
-    print(w1 - w0, c1 - c0, time.perf_counter() - w1, time.process_time() - c1)"
+    w2, c2 = time.perf_counter(), time.process_time(); print(w1 - w0, c1 - c0, w2 - w1, c2 - c1)"
 
 - numpy backend (default): first call in a fresh process (this module's import included)
   0.27-0.63 s wall, 0.27-0.43 s CPU; warm call the same, 0.30-0.69 s wall, 0.27-0.44 s CPU:
