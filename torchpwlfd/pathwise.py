@@ -826,6 +826,18 @@ class Adapter:
         eye = torch.eye(obs.times.shape[-1], dtype=dt, device=t_via.device).expand(d, -1, -1)
         chol = adapted._chol
         inv = torch.cholesky_solve(eye, chol)  # (D, K, K)
+        # every update misses its via-points by (G G^-1 - I) r: checked once, here (each observation
+        # in units of its prior standard deviation, so values and derivatives compare)
+        gram = adapted.kc(obs.times, obs.times, obs.order_arg, obs.order_arg)
+        sd = gram.diagonal(dim1=-2, dim2=-1).sqrt()
+        miss = float(((gram @ inv - eye) * sd.unsqueeze(-2) / sd.unsqueeze(-1)).abs().sum(-1).amax())
+        if not miss <= 1e-3:
+            warnings.warn(
+                f"the via times of this Adapter are ill-conditioned for {dt}: updates may miss the via-points by up to "
+                f"{miss:.2g} x their residual; space them further apart{'; use float64' if dt != torch.float64 else ''}",
+                UserWarning,
+                stacklevel=3,
+            )
         # W in data units: the scale cancels for every observation order
         self._weights = (cross @ inv).contiguous()  # (D, T, K)
         self._blocks = _block_diagonal(self._weights)
