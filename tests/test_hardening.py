@@ -1286,3 +1286,22 @@ def test_float64_warns_too_when_the_vias_are_beyond_its_precision(ctx):
         warnings.simplefilter("error", UserWarning)
         noisy = ctx.model.adapt(tp.ViaPoints(t=times, y=y, noise=1e-4))
     assert bool(torch.isfinite(noisy(ctx.grid)).all())
+
+
+def test_adapter_warns_once_where_its_updates_would_miss(ctx):
+    """The real-time Adapter precomputes ``G^-1``; where that is inaccurate for the dtype it says so at
+    construction (measured on this model: float32 with directions at 0.1 / 0.5 / 0.9 s missed the
+    via-points by 0.85 std; float64 there, and float32 without directions, by < 1e-6)."""
+    times = torch.tensor([0.1, 0.5, 0.9], dtype=F64)
+    m32 = _float32_copy(ctx.model)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        for model, dt, direction in ((ctx.model, F64, False), (ctx.model, F64, True), (m32, torch.float32, False)):
+            adapter = model.adapter(times.to(dt), times.to(dt), direction=direction)
+            y = _y_at(ctx, times).to(dt)
+            out = adapter.update(y, direction=torch.ones_like(y) if direction else None)
+            assert float(((out.double() - y.double()) / ctx.model.y_scale).abs().max()) < 1e-5
+    with pytest.warns(UserWarning, match="via times of this Adapter are ill-conditioned for torch.float32.*use float64"):
+        m32.adapter(times.float(), times.float(), direction=True)
+    with pytest.warns(UserWarning, match="via times of this Adapter are ill-conditioned for torch.float64"):
+        ctx.model.adapter(0.3 + 0.05 * torch.arange(8, dtype=F64), ctx.grid)
