@@ -279,6 +279,7 @@ class Observations:
     blocks: tuple[tuple[int, int, int], ...] = ()  # (order, start, stop): observations come in blocks
     all_active: bool = False
     any_noise: bool = True
+    time_key: tuple | None = None  # the via times as floats (one set of times shared by all sets)
 
     @property
     def n_orders(self) -> list[int]:
@@ -339,11 +340,15 @@ def build_observations(model, vias: ViaPoints, *, speed_factor: float = 2.0, ext
     if vias.device != dev:
         raise ValueError(f"via_points are on {vias.device} but the model is on {dev}; move one with .to()")
     t = vias.t.to(dt)
+    time_list = t.tolist() if t.dim() == 1 else None  # one transfer: range check and cache key
     if not extrapolate:
         lo, hi = model.time_range
-        t_lo, t_hi = torch.aminmax(t)
-        if float(t_lo) < lo or float(t_hi) > hi:
-            bad = float(t_lo) if float(t_lo) < lo else float(t_hi)
+        if time_list is not None:
+            t_lo, t_hi = min(time_list), max(time_list)
+        else:
+            t_lo, t_hi = (float(v) for v in torch.aminmax(t))
+        if t_lo < lo or t_hi > hi:
+            bad = t_lo if t_lo < lo else t_hi
             raise ValueError(
                 f"via_points time {bad:.6g} s lies outside the demonstrated range [{float(lo):.6g}, {float(hi):.6g}] s; "
                 "pass extrapolate=True to allow it"
@@ -415,6 +420,7 @@ def build_observations(model, vias: ViaPoints, *, speed_factor: float = 2.0, ext
         blocks=tuple((order, i * m, (i + 1) * m) for i, order in enumerate(block_orders)),
     )
     obs.all_active = bool(obs.active.all())
+    obs.time_key = None if time_list is None else tuple(time_list)
     obs.any_noise = vias.noise is not None and bool((obs.noise > 0).any())
     top = max(block_orders)
     if top > 0 and model.kernel_.max_order < top:
@@ -486,6 +492,14 @@ def _warn_if_inaccurate(gram: torch.Tensor, weights: torch.Tensor, residual: tor
     return worst
 
 
+def _well_conditioned(gram: torch.Tensor) -> bool:
+    """``cond(G) x eps < 1e-9`` for every matrix (then any values are met to better than 1e-9 of
+    their size and a cached factor need not be re-checked); small Grams only (one SVD each)."""
+    if gram.shape[-1] > 64:
+        return False
+    return float(torch.linalg.cond(gram).max()) * torch.finfo(gram.dtype).eps < 1e-9
+
+
 def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float, entry: dict | None = None):
     """``[k_c(t_o, t_o) + Sigma]^-1 residual`` with inactive observations masked out.
 
@@ -553,7 +567,7 @@ def _factor_entry(model, kernel: Any, obs: Observations, jitter: float) -> dict 
     user kernels, masked or noisy observations, per-set times)."""
     if not isinstance(kernel, str) or not obs.all_active or obs.any_noise or obs.times.dim() != 1 or jitter != 0.0:
         return None
-    key = (kernel, obs.blocks, tuple(obs.times.tolist()))
+    key = (kernel, obs.blocks, obs.time_key)
     cache = model.__dict__.setdefault("_factor_cache", {})
     entry = cache.pop(key, None)
     if entry is None:
@@ -595,13 +609,22 @@ class AdaptedPrimitive(nn.Module):
         # a fixed relative jitter perturbs the solution by ~jitter x cond(G); only failed
         # factorisations get jitter (adaptively, linear_operator's psd_safe_cholesky)
         put(jitter=0.0 if jitter is None else float(jitter))
-        obs = build_observations(model, via_points, speed_factor=speed_factor, extrapolate=extrapolate)
+        obs = build_observations(model, via_points, speed_factor=speed_factor, extrapolate=extrapolate,
+                                 check_resolution=False)
         put(via_points=via_points, obs=obs, n_samples=n_samples, batch_shape=via_points.batch_shape,
             out_dtype=via_points.dtype)
         # Factors that depend only on the via *times* (Gram Cholesky, the learned mean there, the
         # cross-covariance on a grid) are kept by the model for the last few time layouts, so a
         # loop that moves via-point values at fixed times pays only for the small solve.
         entry = _factor_entry(model, kernel, obs, self.jitter)
+        if entry is None or not entry.get("separated"):
+            # via-points closer than the kernel resolves: merged when they agree, else an error
+            if via_points.n_points > 1:
+                _merge_close(obs, model.kernel_.lengthscale)
+            if not obs.all_active:
+                entry = None  # a merge changed the layout
+            elif entry is not None:
+                entry["separated"] = True  # depends on the times only
         put(_entry=entry)
         if n_samples is None:
             put(paths=None)
@@ -621,7 +644,10 @@ class AdaptedPrimitive(nn.Module):
             chol = entry["chol"]
             weights = torch.cholesky_solve(residual.unsqueeze(-1), chol).squeeze(-1)
             if "gram" in entry:
-                _warn_if_inaccurate(entry["gram"], weights, residual, None)
+                if "safe" not in entry:  # decided once, on the first reuse of the factor
+                    entry["safe"] = _well_conditioned(entry["gram"])
+                if not entry["safe"]:
+                    _warn_if_inaccurate(entry["gram"], weights, residual, None)
         else:
             weights, chol = _solve_weights(self.kc, obs, residual, self.jitter, entry)
             if entry is not None:
