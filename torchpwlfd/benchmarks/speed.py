@@ -29,6 +29,7 @@ import statistics
 import subprocess
 import sys
 import time
+import warnings
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable
@@ -267,7 +268,9 @@ def bench_scaling(repeats: int = 20) -> list[dict[str, Any]]:
     cases += [dict(T=1000, B=1, M=M, S=0) for M in (1, 10, 30)]
     cases += [dict(T=1000, B=1, M=3, S=S) for S in (16, 128)]
     g = torch.Generator().manual_seed(2)
-    with _threads(1):
+    # timings only: float32 with many via-points warns that it misses them (tested elsewhere)
+    with _threads(1), warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
         for case in cases:
             for dtype, model in ((torch.float64, model64), (torch.float32, model32)):
                 t = torch.linspace(lo, hi, case["T"], dtype=dtype)
@@ -275,10 +278,11 @@ def bench_scaling(repeats: int = 20) -> list[dict[str, Any]]:
                 y = model64.predict(t_via.double())[0].to(dtype) + torch.randn(
                     case["B"], case["M"], 2, generator=g).to(dtype)
                 vias = tp.ViaPoints(t=t_via, y=y if case["B"] > 1 else y[0])
-                if case["S"]:
-                    call = lambda: model.adapt(vias, n_samples=case["S"], generator=torch.Generator().manual_seed(0), n_features=256)(t)
-                else:
-                    call = lambda: model.adapt(vias)(t)
+                def call(model=model, vias=vias, t=t, s=case["S"]):
+                    model.__dict__["_factor_cache"] = {}  # from scratch: no factors kept from the last call
+                    if s:
+                        return model.adapt(vias, n_samples=s, generator=torch.Generator().manual_seed(0), n_features=256)(t)
+                    return model.adapt(vias)(t)
                 median, _ = _median(call, max(3, repeats // (4 if case["S"] else 1)), warmup=1)
                 rows.append({**case, "dtype": str(dtype).replace("torch.", ""), "p50_s": median})
     return rows
@@ -352,7 +356,7 @@ def format_speed(result: dict[str, Any]) -> str:
                   f"   ({b['adaptations_per_s']:.0f} adaptations/s; target <= 100 ms)",
                   f"  writing the {b['output_megabytes']:.0f} MB output alone: {b['output_write_floor_s'] * 1e3:.1f} ms"]
     if "scaling" in result:
-        lines += ["", "scaling (from scratch, one thread, p50):", "  T      B     M   S    float64      float32"]
+        lines += ["", "scaling (from scratch: new factors every call; one thread, p50):", "  T      B     M   S    float64      float32"]
         rows = result["scaling"]
         for i in range(0, len(rows), 2):
             a, b = rows[i], rows[i + 1]
