@@ -500,14 +500,17 @@ def _well_conditioned(gram: torch.Tensor) -> bool:
     return float(torch.linalg.cond(gram).max()) * torch.finfo(gram.dtype).eps < 1e-9
 
 
-def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float, entry: dict | None = None):
+def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float, entry: dict | None = None,
+                   gram: torch.Tensor | None = None):
     """``[k_c(t_o, t_o) + Sigma]^-1 residual`` with inactive observations masked out.
 
-    Returns the weights `(*, D, K)` and the masked Cholesky factor `(*, D, K, K)`.
+    Returns the weights `(*, D, K)` and the masked Cholesky factor `(*, D, K, K)`. ``gram`` is
+    ``k_c(t_o, t_o)`` when the caller computed it already.
     """
     from torchpwlfd.primitive import _cholesky
 
-    gram = kc(obs.times, obs.times, obs.order_arg, obs.order_arg)  # (*Bt, D, K, K)
+    if gram is None:
+        gram = kc(obs.times, obs.times, obs.order_arg, obs.order_arg)  # (*Bt, D, K, K)
     if obs.all_active and jitter == 0.0:
         if obs.any_noise:
             gram = gram + torch.diag_embed(obs.noise)
@@ -626,12 +629,18 @@ class AdaptedPrimitive(nn.Module):
             elif entry is not None:
                 entry["separated"] = True  # depends on the times only
         put(_entry=entry)
+        gram = None
         if n_samples is None:
             put(paths=None)
             if entry is not None and "prior_obs" in entry:
                 prior_obs = entry["prior_obs"]
             else:
-                prior_obs = self._prior_mean_at(obs)
+                if self.kc is model.kernel_ and obs.times.dim() == 1:
+                    # one kernel evaluation for the Gram matrix and the learned mean at the via
+                    # times: k(t_o, [t_o, X]) (the mean needs k(t_o, X) alpha)
+                    gram, prior_obs = self._gram_and_prior(obs)
+                else:
+                    prior_obs = self._prior_mean_at(obs)
                 if entry is not None:
                     entry["prior_obs"] = prior_obs
         else:
@@ -649,7 +658,7 @@ class AdaptedPrimitive(nn.Module):
                 if not entry["safe"]:
                     _warn_if_inaccurate(entry["gram"], weights, residual, None)
         else:
-            weights, chol = _solve_weights(self.kc, obs, residual, self.jitter, entry)
+            weights, chol = _solve_weights(self.kc, obs, residual, self.jitter, entry, gram)
             if entry is not None:
                 entry["chol"] = chol
         put(residual=residual, weights=weights, _chol=chol, _weights_data=weights * model.y_scale[:, None],
@@ -662,6 +671,21 @@ class AdaptedPrimitive(nn.Module):
         return torch.linalg.cond(self._chol).pow(2).expand(self.weights.shape[:-1])
 
     # prior ------------------------------------------------------------------------------
+    def _gram_and_prior(self, obs: Observations) -> tuple[torch.Tensor, torch.Tensor]:
+        """``k(t_o, t_o)`` `(D, K, K)` and the learned mean (and derivatives) at ``t_o`` `(D, K)`,
+        from one kernel evaluation ``k(t_o, [t_o, X])``."""
+        model = self.model
+        k = obs.times.shape[-1]
+        both = torch.cat([obs.times, model.train_t])
+        if isinstance(obs.order_arg, int) and obs.order_arg == 0:
+            joint = model.kernel_(obs.times, both, 0, 0)
+        else:
+            order2 = torch.cat([obs.orders, torch.zeros(model.train_t.shape, dtype=torch.long, device=both.device)])
+            joint = model.kernel_(obs.times, both, obs.orders, order2)
+        gram = joint[..., :k]
+        prior = (joint[..., k:] @ model.alpha.unsqueeze(-1)).squeeze(-1)
+        return gram, prior
+
     def _prior_mean_at(self, obs: Observations) -> torch.Tensor:
         model = self.model
         return model._mean_standardized(obs.times, obs.order_arg)  # (*Bt, D, K)
