@@ -477,11 +477,18 @@ class GPMovementPrimitive(nn.Module):
             raise ValueError("this GPMovementPrimitive is not fitted yet: call fit(demos) first")
 
     def _as_times(self, t: Any, name: str) -> torch.Tensor:
+        # a control loop evaluates on the same grid tensor again and again: a tensor validated
+        # before and not written to since (same in-place version counter) is not checked again
+        seen = self.__dict__.get("_validated_grid")
+        if seen is not None and seen[0] is t and seen[1] == t._version:
+            return t
         t = as_float_tensor(t, name)
         if t.dim() != 1:
             raise ValueError(f"{name} must be 1-D (T,), got shape {tuple(t.shape)}")
         if t.device != self.train_t.device:
             raise ValueError(f"{name} is on {t.device} but the model is on {self.train_t.device}; move one with .to()")
+        if t.is_floating_point() and not t.requires_grad:
+            self.__dict__["_validated_grid"] = (t, t._version)
         return t
 
     def _mean_standardized(self, t: torch.Tensor, order: int = 0) -> torch.Tensor:
