@@ -702,6 +702,7 @@ class AdaptedPrimitive(nn.Module):
             if grid is not None and grid.shape == t.shape and torch.equal(grid, t):
                 cross = cached
         blocks = None
+        grid = t.clone()  # one private copy of the grid for every cache below
         if cross is not None:
             blocks = entry.get("blocks")
             if blocks is None and cross.dim() == 3 and self.weights.dim() > 2:
@@ -711,15 +712,15 @@ class AdaptedPrimitive(nn.Module):
             if cross.dim() == 3 and self.weights.dim() > 2:
                 blocks = _block_diagonal(cross)
             if entry is not None:
-                entry["cross"] = (t.clone(), cross)
+                entry["cross"] = (grid, cross)
                 entry["blocks"] = blocks
         if self.paths is None:
-            prior = model._mean_on_grid(t)  # (D, T)
+            prior = model._mean_on_grid(t, data_units=True)  # (T, D)
         else:
             prior = self.paths(t, 0)  # (S, D, T)
             prior = prior.reshape(prior.shape[0], *([1] * len(self.batch_shape)), *prior.shape[1:])
-        prior = (prior * model.y_scale[:, None] + model.y_offset[:, None]).transpose(-1, -2)
-        self.__dict__.update(_grid=t.clone(), _cross=cross, _prior_data=prior, _blocks=blocks)
+            prior = (prior * model.y_scale[:, None] + model.y_offset[:, None]).transpose(-1, -2)
+        self.__dict__.update(_grid=grid, _cross=cross, _prior_data=prior, _blocks=blocks)
         return cross, prior
 
     def _cross_covariance(self, t: torch.Tensor) -> torch.Tensor:

@@ -141,7 +141,7 @@ class GPMovementPrimitive(nn.Module):
         for name in ("train_t", "train_y", "train_noise", "y_offset", "y_scale", "chol", "alpha", "noise_",
                      "demo_t", "mean_speed_", "t_range_"):
             self.register_buffer(name, torch.empty(0, dtype=dtype))
-        self._grid_cache: list[tuple[torch.Tensor, torch.Tensor]] = []
+        self._grid_cache: list[list] = []  # [grid, standardised mean (D, T), mean in data units (T, D) or None]
 
     # --- public ---------------------------------------------------------------------------
 
@@ -292,9 +292,9 @@ class GPMovementPrimitive(nn.Module):
         # the learned mean on the demonstration's own clock, the grid adapt() is most often asked
         # for: at the training inputs it is free, K alpha = y - R alpha
         if t_all.shape == t.shape:
-            self._grid_cache = [(t.clone(), ys - rs * alpha)]
+            self._grid_cache = [[t.clone(), ys - rs * alpha, None]]
         else:
-            self._grid_cache = [(t.clone(), self._mean_standardized(t, 0))]
+            self._grid_cache = [[t.clone(), self._mean_standardized(t, 0), None]]
         grid = torch.linspace(t_min, t_max, 512, dtype=self.dtype, device=device)
         velocity = self._mean_standardized(grid, 1).T * scale
         self.mean_speed_ = velocity.norm(dim=-1).mean()
@@ -496,14 +496,21 @@ class GPMovementPrimitive(nn.Module):
         k = self.kernel_(t, self.train_t, order, 0)  # (D, T, N)
         return (k @ self.alpha.unsqueeze(-1)).squeeze(-1)
 
-    def _mean_on_grid(self, t: torch.Tensor) -> torch.Tensor:
-        """Standardised mean `(D, T)`, reused for a grid seen before (the last 4 grids are kept)."""
-        for grid, mean in self._grid_cache:
+    def _mean_on_grid(self, t: torch.Tensor, data_units: bool = False) -> torch.Tensor:
+        """Standardised mean `(D, T)` (or, with ``data_units``, the mean `(T, D)` in data units),
+        reused for a grid seen before (the last 4 grids are kept)."""
+        for item in self._grid_cache:
+            grid = item[0]
             if grid.shape == t.shape and grid.device == t.device and torch.equal(grid, t):
-                return mean
-        mean = self._mean_standardized(t, 0)
-        self._grid_cache = [(t.clone(), mean)] + self._grid_cache[:3]
-        return mean
+                break
+        else:
+            item = [t.clone(), self._mean_standardized(t, 0), None]
+            self._grid_cache = [item] + self._grid_cache[:3]
+        if not data_units:
+            return item[1]
+        if item[2] is None:
+            item[2] = (item[1] * self.y_scale[:, None] + self.y_offset[:, None]).T.contiguous()
+        return item[2]
 
     def _refine(self, spec: str, start: dict[str, torch.Tensor], t: torch.Tensor, y: torch.Tensor,
                 noise: torch.Tensor) -> TimeKernel:
