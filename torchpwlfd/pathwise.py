@@ -295,26 +295,6 @@ class Observations:
         return self.times[..., start:stop]
 
 
-def block_kernel(kc, t1: torch.Tensor, blocks1, t2: torch.Tensor, blocks2) -> torch.Tensor:
-    """``kc`` between two observation layouts, block by block with integer orders (no masks).
-
-    ``blocks`` is a sequence of (order, start, stop), or an int order for the whole of ``t``.
-    """
-    if isinstance(blocks1, int):
-        blocks1 = ((blocks1, 0, t1.shape[-1]),)
-    if isinstance(blocks2, int):
-        blocks2 = ((blocks2, 0, t2.shape[-1]),)
-    def part(t, start, stop):
-        return t if (start, stop) == (0, t.shape[-1]) else t[..., start:stop]
-
-    rows = []
-    for o1, a1, b1 in blocks1:
-        x1 = part(t1, a1, b1)
-        cols = [kc(x1, part(t2, a2, b2), o1, o2) for o2, a2, b2 in blocks2]
-        rows.append(cols[0] if len(cols) == 1 else torch.cat(cols, dim=-1))
-    return rows[0] if len(rows) == 1 else torch.cat(rows, dim=-2)
-
-
 _LAYOUTS: dict = {}
 
 

@@ -28,9 +28,6 @@ from torchpwlfd.data.demonstration import Demonstration, PoseDemonstration
 from torchpwlfd.orientation import (
     compose_rotation_vector,
     make_sign_continuous,
-    quaternion_exp,
-    quaternion_inverse,
-    quaternion_multiply,
     relative_rotation_vector,
 )
 from torchpwlfd.primitive import GPMovementPrimitive

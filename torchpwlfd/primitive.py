@@ -358,8 +358,6 @@ class GPMovementPrimitive(nn.Module):
         """The fitted GP as a GPyTorch ``ExactGP`` on all training points (eval mode): for users
         who want GPyTorch's own predictive distributions; the library uses the same numbers."""
         self._check_fitted()
-        import gpytorch
-
         gp = _make_gpytorch_model(self.kernel_, self.train_t, self.train_y, self.train_noise)
         gp.eval()
         gp.likelihood.eval()

@@ -25,7 +25,6 @@ import torch
 
 from torchpwlfd._validation import as_float_tensor, check_last_dim, check_times, check_unit_quaternion
 from torchpwlfd.orientation import (
-    geodesic_distance,
     matrix_to_quaternion,
     quaternion_inverse,
     quaternion_log,
