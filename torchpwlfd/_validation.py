@@ -8,7 +8,8 @@ into what these functions return without cloning first).
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from contextlib import contextmanager
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -120,3 +121,23 @@ def check_unit_quaternion(q: torch.Tensor, name: str, *, atol: float = 1e-3, all
 
 def shape_str(shape: Sequence[int]) -> str:
     return "(" + ", ".join(str(s) for s in shape) + ")"
+
+
+def check_num_threads(value: Any, name: str = "num_threads") -> int | None:
+    """A positive int (torch intra-op threads) or None (leave torch's setting alone)."""
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+        raise ValueError(f"{name} must be a positive int or None, got {value!r}")
+    return value
+
+
+@contextmanager
+def torch_threads(n: int | None) -> Iterator[None]:
+    """Run the block with ``n`` torch intra-op threads and restore the previous count afterwards
+    (``None``: change nothing). The setting is process-wide while the block runs."""
+    before = torch.get_num_threads()
+    if n is not None:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

@@ -46,6 +46,8 @@ from typing import Any, Callable, Iterator
 
 import torch
 
+from torchpwlfd._validation import check_num_threads, torch_threads
+
 __all__ = ["run_demo", "DemoError", "DEFAULT_SHAPE", "LASA_SCENARIOS", "IIWA_SCENARIOS", "TARGETS"]
 
 logger = logging.getLogger(__name__)
@@ -193,15 +195,9 @@ def run_demo(
     """
     if not (isinstance(progress, bool) or callable(progress)):
         raise TypeError(f"progress must be a bool or a callable taking one str, got {type(progress).__name__}")
-    if num_threads is not None and (isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1):
-        raise ValueError(f"num_threads must be a positive int or None, got {num_threads!r}")
-    previous_threads = torch.get_num_threads()
-    if num_threads is not None:
-        torch.set_num_threads(num_threads)
-    try:
+    check_num_threads(num_threads)
+    with torch_threads(num_threads):
         return _run(Path(out_dir), smoke, progress, shape)
-    finally:
-        torch.set_num_threads(previous_threads)
 
 
 def _run(out: Path, smoke: bool, progress: bool | ProgressCallback, shape: str) -> dict[str, Any]:

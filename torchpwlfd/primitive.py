@@ -30,7 +30,7 @@ from typing import Any, Sequence
 import torch
 from torch import nn
 
-from torchpwlfd._validation import as_float_tensor
+from torchpwlfd._validation import as_float_tensor, check_num_threads, torch_threads
 from torchpwlfd.data.demonstration import Demonstration
 from torchpwlfd.kernels import CANDIDATES, KernelSelection, TimeKernel, initial_hyperparameters, parse_spec, select_kernel
 from torchpwlfd.viapoints import ViaPoints
@@ -108,9 +108,7 @@ class GPMovementPrimitive(nn.Module):
         num_threads: int | None = 1,
     ):
         super().__init__()
-        if num_threads is not None and (not isinstance(num_threads, int) or num_threads < 1):
-            raise ValueError(f"num_threads must be a positive int or None, got {num_threads!r}")
-        self.num_threads = num_threads
+        self.num_threads = check_num_threads(num_threads)
         if kernel != "auto":
             parse_spec(kernel)
         for c in candidates:
@@ -178,14 +176,8 @@ class GPMovementPrimitive(nn.Module):
             ValueError / TypeError: bad demonstrations or via-points (named in the message). The
                 model is left as it was before the call.
         """
-        if self.num_threads is None:
+        with torch_threads(self.num_threads):
             return self._fit(demos, via_points, extrapolate)
-        before = torch.get_num_threads()
-        torch.set_num_threads(self.num_threads)
-        try:
-            return self._fit(demos, via_points, extrapolate)
-        finally:
-            torch.set_num_threads(before)
 
     def _fit(self, demos, via_points, extrapolate) -> "GPMovementPrimitive":
         from torchpwlfd import noise as noise_model

@@ -30,28 +30,18 @@ import subprocess
 import sys
 import time
 import warnings
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable
 
 import torch
+
+from torchpwlfd._validation import torch_threads
 
 logger = logging.getLogger(__name__)
 
 __all__ = ["run_speed_benchmark", "bench_fit", "bench_adapt", "bench_batched", "bench_scaling", "format_speed"]
 
 SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
-
-
-@contextmanager
-def _threads(n: int | None):
-    before = torch.get_num_threads()
-    if n is not None:
-        torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
 
 
 def _median(call: Callable[[], Any], repeats: int, warmup: int = 2) -> tuple[float, float]:
@@ -144,7 +134,7 @@ def bench_adapt(repeats: int = 300, fresh_process: bool = True) -> dict[str, Any
     import torchpwlfd as tp
 
     out: dict[str, Any] = {}
-    with _threads(1):
+    with torch_threads(1):
         demo = tp.data.load_lasa("heee", n_demos=1)[0]
         model = tp.GPMovementPrimitive().fit([demo])
         t = demo.t
@@ -269,7 +259,7 @@ def bench_scaling(repeats: int = 20) -> list[dict[str, Any]]:
     cases += [dict(T=1000, B=1, M=3, S=S) for S in (16, 128)]
     g = torch.Generator().manual_seed(2)
     # timings only: float32 with many via-points warns that it misses them (tested elsewhere)
-    with _threads(1), warnings.catch_warnings():
+    with torch_threads(1), warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         for case in cases:
             for dtype, model in ((torch.float64, model64), (torch.float32, model32)):
@@ -305,12 +295,12 @@ def run_speed_benchmark(sections: tuple[str, ...] = ("fit", "adapt", "batched", 
         elif name == "ik":
             from torchpwlfd.benchmarks.ik import run_ik_benchmark
 
-            with _threads(1):
+            with torch_threads(1):
                 out["ik"] = run_ik_benchmark(B=4 if quick else 32, T=50 if quick else 200, repeats=1 if quick else 3)
         elif name == "online":
             from torchpwlfd.benchmarks.online import run_online_benchmark
 
-            with _threads(1):
+            with torch_threads(1):
                 out["online"] = run_online_benchmark()
         else:
             raise ValueError(f"unknown benchmark section {name!r}; choose from fit, adapt, batched, scaling, ik, online")

@@ -52,6 +52,7 @@ from typing import Any, Callable, Iterable, Sequence
 import torch
 
 from torchpwlfd import metrics
+from torchpwlfd._validation import check_num_threads, torch_threads
 from torchpwlfd.baselines import (
     Frame,
     SyntheticTaskParameterizedGMM,
@@ -314,19 +315,12 @@ def run_table1(
             raise TypeError(f"{name} must be an int, got {type(value).__name__}")
         if value < low:
             raise ValueError(f"{name} must be >= {low}, got {value}")
-    if num_threads is not None and (isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1):
-        raise ValueError(f"num_threads must be a positive int or None, got {num_threads!r}")
-
-    previous_threads = torch.get_num_threads()
-    if num_threads is not None:
-        torch.set_num_threads(num_threads)
-    try:
+    check_num_threads(num_threads)
+    with torch_threads(num_threads):
         rows: list[dict[str, Any]] = []
         for shape in shape_list:
             rows.extend(_run_shape(shape, method_list, scenarios, repeats, seed, n_points, n_eval))
         return rows
-    finally:
-        torch.set_num_threads(previous_threads)
 
 
 def _run_shape(
