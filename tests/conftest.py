@@ -28,6 +28,16 @@ def _deterministic():
     yield
 
 
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Small batched linear algebra on a shared 2-core machine: extra threads only contend.
+    Use with ``pytestmark = pytest.mark.usefixtures("one_torch_thread")``."""
+    from torchpwlfd._validation import torch_threads
+
+    with torch_threads(1):
+        yield
+
+
 def cuda_or_skip() -> torch.device:
     if not torch.cuda.is_available():
         pytest.skip("CUDA is not available")

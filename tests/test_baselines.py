@@ -31,13 +31,7 @@ from torchpwlfd.baselines.tpgmm import fit_task_parameterized_gmm, time_based_in
 F64 = torch.float64
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # Small linear algebra on a shared machine: threads only contend.
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 # --- a task-parameterized data set: one curve carried by varied start/end frames --------------

@@ -13,40 +13,14 @@ from dataclasses import dataclass
 import pytest
 import torch
 
-import torchpwlfd as tp
 from torchpwlfd.online import OnlineAdaptationLoop, interpolate_joints
 from torchpwlfd.orientation import geodesic_distance, quaternion_exp, quaternion_multiply
 
-DURATION = 3.0
+# the demonstration and the fixtures are the ones of the loop's own tests
+from test_online import DURATION, primitive, robot  # noqa: F401,E402  (fixtures)
+
 PERIOD = 1 / 30
-TOOL_DOWN = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=torch.float64)
 VIA_TIMES = torch.tensor([1.2, 2.1], dtype=torch.float64)
-
-
-def reach_demonstration() -> tp.PoseDemonstration:
-    """A minimum-jerk reach in front of the iiwa, tool pointing down and turning 30 degrees."""
-    t = torch.linspace(0.0, DURATION, 121, dtype=torch.float64)
-    s = t / DURATION
-    profile = (10 * s**3 - 15 * s**4 + 6 * s**5).unsqueeze(-1)
-    start = torch.tensor([0.55, -0.2, 0.45], dtype=torch.float64)
-    end = torch.tensor([0.5, 0.3, 0.38], dtype=torch.float64)
-    position = start + profile * (end - start)
-    position[:, 2] += 0.05 * torch.sin(math.pi * s)
-    yaw = torch.zeros(121, 3, dtype=torch.float64)
-    yaw[:, 2] = math.radians(30) * profile[:, 0]
-    quaternion = quaternion_multiply(quaternion_exp(yaw), TOOL_DOWN.expand(121, 4))
-    return tp.PoseDemonstration(t, position, quaternion)
-
-
-@pytest.fixture(scope="module")
-def primitive():
-    return tp.PoseMovementPrimitive().fit([reach_demonstration()])
-
-
-@pytest.fixture(scope="module")
-def robot():
-    pytest.importorskip("pybullet_data")
-    return tp.robots.IIWA()
 
 
 @dataclass

@@ -22,12 +22,7 @@ SHOULDER_HEIGHT_M = 0.36
 FLANGE_TO_WRIST_M = 0.081
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def wrist_distance_from_shoulder(demo, base_position):

@@ -14,13 +14,7 @@ from torchpwlfd.orientation import geodesic_distance, quaternion_multiply
 pybullet = pytest.importorskip("pybullet")
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # Small batched kernels: extra threads only add contention on a shared machine.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 BASE_POSITION = (0.3, -0.2, 0.1)

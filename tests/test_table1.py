@@ -17,12 +17,7 @@ from torchpwlfd.benchmarks import table1
 METRIC_KEYS = ("start_cos", "end_cos", "end_dist", "extent")
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
