@@ -222,6 +222,8 @@ class TimeKernel(nn.Module):
         Returns:
             `(*batch, D, n1, n2)`.
         """
+        if type(order1) is int and type(order2) is int and order1 == 0 == order2 and not (torch.is_grad_enabled() and self._needs_grad(t1, t2)):
+            return self._values(t1, t2)
         s, ls, lv = self._views()
         r = t1[..., None, :, None] - t2[..., None, None, :]
         if isinstance(order1, int) and isinstance(order2, int) and order1 + order2 <= FAMILIES[self.family]:
@@ -255,15 +257,36 @@ class TimeKernel(nn.Module):
             k = k + lv * self._linear_factor(t1, o1, -1) * self._linear_factor(t2, o2, -2)
         return k
 
+    def _needs_grad(self, t1: torch.Tensor, t2: torch.Tensor) -> bool:
+        return t1.requires_grad or t2.requires_grad or self.outputscale.requires_grad \
+            or self.lengthscale.requires_grad or self.linear_variance.requires_grad or self.center.requires_grad
+
     def _views(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(D, 1, 1)`` views of the hyperparameters, rebuilt when a buffer is replaced (``.to()``)."""
-        cached = self.__dict__.get("_view_cache")
-        if cached is None or cached[0] is not self.outputscale or cached[1] is not self.lengthscale \
-                or cached[2] is not self.linear_variance:
-            cached = (self.outputscale, self.lengthscale, self.linear_variance,
-                      self.outputscale[:, None, None], self.lengthscale[:, None, None], self.linear_variance[:, None, None])
-            self.__dict__["_view_cache"] = cached
-        return cached[3], cached[4], cached[5]
+        return self._view_cache()[:3]
+
+    def _view_cache(self) -> tuple:
+        """``(s, l, v, c_neg, one, l_max, center, family, linear)``: `(D, 1, 1)` views of
+        outputscale, lengthscale, linear variance, the negative inverse-lengthscale factor of
+        :func:`_value_kernel`, a 0-dim one, the largest lengthscale as a float, the center and the
+        kernel's form, kept until a buffer is replaced (``.to()``, ``load_state_dict``)."""
+        b = self._buffers
+        cached = self.__dict__.get("_views_cache")
+        if cached is None or cached[0] is not b["outputscale"] or cached[1] is not b["lengthscale"] \
+                or cached[2] is not b["linear_variance"] or cached[3] is not b["center"]:
+            ls = self.lengthscale[:, None, None]
+            factor = {"rbf": -0.5 / ls.square(), "matern52": -_SQRT5 / ls, "matern32": -_SQRT3 / ls,
+                      "matern12": -1.0 / ls}[self.family]
+            views = (self.outputscale[:, None, None], ls, self.linear_variance[:, None, None], factor,
+                     torch.ones((), dtype=ls.dtype, device=ls.device), float(self.lengthscale.max()), self.center,
+                     self.family, self.linear)
+            cached = (b["outputscale"], b["lengthscale"], b["linear_variance"], b["center"], views)
+            self.__dict__["_views_cache"] = cached
+        return cached[4]
+
+    def _values(self, t1: torch.Tensor, t2: torch.Tensor) -> torch.Tensor:
+        """``k_d(t1_i, t2_j)`` `(*batch, D, n1, n2)`, no autograd: see :func:`_value_kernel`."""
+        return _value_kernel(self._view_cache(), t1, t2)
 
     def _linear_factor(self, t: torch.Tensor, order, unsqueeze_at: int) -> torch.Tensor:
         x = (t - self.center).unsqueeze(-2).unsqueeze(unsqueeze_at)
@@ -334,6 +357,38 @@ class TimeKernel(nn.Module):
     ) -> "PriorPaths":
         """Draw ``n_paths`` random-feature prior paths per output dimension (see :class:`PriorPaths`)."""
         return PriorPaths.draw(self, n_paths, n_features, generator)
+
+
+def _value_kernel(views: tuple, t1: torch.Tensor, t2: torch.Tensor) -> torch.Tensor:
+    """``k_d(t1_i, t2_j)`` `(*batch, D, n1, n2)` with the fewest tensor passes (no autograd).
+
+    The hot path of adaptation (the Gram matrix, the learned mean at the via times and the
+    cross-covariance on the grid are plain values): the profile works on ``|r|``, shared by every
+    dimension, and on ``c_d |r|`` in place, 4-7 passes where the derivative code takes 9-11; the
+    values agree with :func:`_profile` to rounding (tested). ``views`` is
+    :meth:`TimeKernel._view_cache`.
+    """
+    s, _, lv, factor, one, _, center, family, linear = views
+    r = t1.unsqueeze(-1) - t2.unsqueeze(-2)  # (*batch, n1, n2)
+    if r.dim() > 2:
+        r = r.unsqueeze(-3)  # (*batch, 1, n1, n2): dimensions broadcast in
+    if family == "rbf":
+        k = torch.mul(r.square_(), factor).exp_()  # exp(-r^2 / 2l^2)
+    else:
+        nu = torch.mul(r.abs_(), factor)  # -u, u = sqrt(2 nu) |r| / l
+        if family == "matern52":
+            k = torch.addcmul(one, nu, nu - 3.0, value=1.0 / 3.0).mul_(nu.exp())  # (1 + u + u^2/3) e^-u
+        elif family == "matern32":
+            k = torch.rsub(nu, 1.0).mul_(nu.exp())  # (1 + u) e^-u
+        else:
+            k = nu.exp_()
+    k = k.mul_(s)
+    if linear:
+        if t1.dim() == 1 and t2.dim() == 1:
+            k = k.addcmul_(lv * (t1 - center).unsqueeze(-1), t2 - center)
+        else:
+            k = k + lv * ((t1 - center)[..., None, :, None] * (t2 - center)[..., None, None, :])
+    return k
 
 
 @dataclass
