@@ -8,6 +8,7 @@ into what these functions return without cloning first).
 
 from __future__ import annotations
 
+import math
 from contextlib import contextmanager
 from typing import Any, Iterator, Sequence
 
@@ -24,6 +25,7 @@ def as_float_tensor(
     dtype: torch.dtype | None = None,
     device: torch.device | str | None = None,
     allow_nan: bool = False,
+    check: bool = True,
 ) -> torch.Tensor:
     """Convert ``value`` to a floating tensor and check it is finite.
 
@@ -36,6 +38,7 @@ def as_float_tensor(
         dtype: target dtype; default keeps float64/float32 and promotes the rest to float64.
         device: target device; default keeps the tensor's device (CPU for non-tensors).
         allow_nan: NaN entries are allowed (they mean "free" in via-points); Inf never is.
+        check: False converts only: the caller checks the values itself.
 
     Returns:
         A floating tensor (possibly sharing memory with ``value``; never write into it).
@@ -44,7 +47,13 @@ def as_float_tensor(
         TypeError: ``value`` is not numeric (complex, strings, objects).
         ValueError: ``value`` holds Inf, or NaN while ``allow_nan`` is False.
     """
-    if isinstance(value, torch.Tensor):
+    if type(value) is torch.Tensor and value.dtype in _FLOAT_DTYPES and dtype in (None, value.dtype) \
+            and not value.is_meta and (device is None or (isinstance(device, torch.device) and device == value.device)):
+        # the common case, a float tensor kept as it is: no conversion to decide
+        if not check or all_finite(value):
+            return value
+        tensor = value
+    elif isinstance(value, torch.Tensor):
         tensor = value
     else:
         try:
@@ -66,12 +75,26 @@ def as_float_tensor(
         else:
             dtype = torch.float64
     tensor = tensor.to(device=device if device is not None else tensor.device, dtype=dtype)
+    if not check or all_finite(tensor):
+        return tensor
     if allow_nan:
         if torch.isinf(tensor).any():
             raise ValueError(f"{name} contains Inf values")
     elif not torch.isfinite(tensor).all():
         raise ValueError(f"{name} contains NaN or Inf values")
     return tensor
+
+
+def all_finite(tensor: torch.Tensor) -> bool:
+    """True when every entry is finite (no NaN, no Inf).
+
+    A finite sum proves it in one reduction (any NaN or Inf makes the sum NaN or Inf), which is
+    what the latency-critical entry points need; only a sum that overflowed, or real NaN/Inf, pays
+    for the element-wise test.
+    """
+    if tensor.requires_grad:
+        tensor = tensor.detach()
+    return math.isfinite(tensor.sum().item()) or bool(torch.isfinite(tensor).all())
 
 
 def check_times(t: torch.Tensor, name: str, *, min_length: int = 1) -> torch.Tensor:

@@ -13,7 +13,7 @@ from typing import Any
 
 import torch
 
-from torchpwlfd._validation import as_float_tensor
+from torchpwlfd._validation import all_finite, as_float_tensor
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,11 +63,16 @@ class ViaPoints:
         kw: dict = {}
         fields: dict[str, torch.Tensor | None] = {}
         shape = None
+        complete = True
         for name, value in (("y", y), ("direction", direction), ("velocity", velocity)):
             if value is None:
                 fields[name] = None
                 continue
-            tensor = as_float_tensor(value, name, allow_nan=True, **kw)
+            tensor = as_float_tensor(value, name, check=False, **kw)
+            if not all_finite(tensor):
+                if bool(torch.isinf(tensor).any()):
+                    raise ValueError(f"{name} contains Inf values")
+                complete = False  # NaN: something is left free
             kw = dict(dtype=tensor.dtype, device=tensor.device)  # the first field sets dtype and device
             if tensor.dim() < 2:
                 raise ValueError(f"{name} must have shape (*B, M, D), got {tuple(tensor.shape)}")
@@ -77,7 +82,7 @@ class ViaPoints:
                 raise ValueError(
                     f"{name} has shape {tuple(tensor.shape)} but the other via-point fields have {tuple(shape)}"
                 )
-            fields[name] = tensor.detach().clone()
+            fields[name] = (tensor.detach() if tensor.requires_grad else tensor).clone()
         assert shape is not None
         batch_shape, m, d = shape[:-2], shape[-2], shape[-1]
         if d == 0:
@@ -100,7 +105,7 @@ class ViaPoints:
                 ) from None
             if t.shape[:-1] != batch_shape:
                 t = t.expand(*batch_shape, m)
-        t = t.detach().clone()
+        t = (t.detach() if t.requires_grad else t).clone()
 
         if fields["direction"] is not None:
             value = fields["direction"]
@@ -142,6 +147,8 @@ class ViaPoints:
         object.__setattr__(self, "speed", speed)
         object.__setattr__(self, "noise", noise)
         object.__setattr__(self, "zero_acceleration", zero_acceleration)
+        # the fast path of adaptation needs to know, without another pass, that no value is free
+        object.__setattr__(self, "_complete", complete)
 
     @property
     def batch_shape(self) -> torch.Size:
