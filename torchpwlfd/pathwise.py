@@ -39,6 +39,7 @@ import torch
 from torch import nn
 
 from torchpwlfd._validation import as_float_tensor
+from torchpwlfd.kernels import _value_kernel
 from torchpwlfd.viapoints import ViaPoints
 
 __all__ = ["pathwise_update", "AdaptedPrimitive", "Adapter", "Observations", "PosteriorKernel"]
@@ -443,7 +444,8 @@ def _merge_close(obs: Observations, lengthscale: torch.Tensor) -> None:
     obs.targets = torch.where(obs.active, obs.targets, torch.zeros_like(obs.targets))
 
 
-def _warn_if_inaccurate(gram: torch.Tensor, weights: torch.Tensor, residual: torch.Tensor, active: torch.Tensor) -> float:
+def _warn_if_inaccurate(gram: torch.Tensor, weights: torch.Tensor, residual: torch.Tensor, active: torch.Tensor,
+                        stacklevel: int = 5) -> float:
     """Warn when the solved weights do not reproduce the via-point residuals in this dtype.
 
     ``G w - r`` on the active observations is exactly how far the adapted path misses its
@@ -467,9 +469,20 @@ def _warn_if_inaccurate(gram: torch.Tensor, weights: torch.Tensor, residual: tor
             f"via-point Gram matrix is ill-conditioned; space them further apart or give them noise{hint} "
             "(see condition_number())",
             UserWarning,
-            stacklevel=5,
+            stacklevel=stacklevel,
         )
     return worst
+
+
+def _check_misfit(gram: torch.Tensor, weights: torch.Tensor, residual: torch.Tensor) -> None:
+    """:func:`_warn_if_inaccurate` for complete observations, ``weights (*, D, K, 1)``."""
+    if weights.dim() == 3:  # one set: one fused product
+        misfit = torch.baddbmm(residual.unsqueeze(-1), gram, weights, beta=-1)
+    else:
+        misfit = torch.matmul(gram, weights).sub_(residual.unsqueeze(-1))
+    worst = torch.linalg.vector_norm(misfit, float("inf")).item()
+    if not worst <= 1e-3 and not worst / max(1.0, torch.linalg.vector_norm(residual, float("inf")).item()) <= 1e-3:
+        _warn_if_inaccurate(gram, weights.squeeze(-1), residual, None, stacklevel=6)
 
 
 def _well_conditioned(gram: torch.Tensor) -> bool:
@@ -514,6 +527,7 @@ def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float,
 
 
 _FACTOR_CACHE_SIZE = 8
+_SPARE_GRID_LIMIT = 8192  # longest grid an adaptation prepares before it is asked for
 _BLOCK_LIMIT = 1 << 23  # elements of the block-diagonal cross-covariance kept for one GEMM
 
 
@@ -550,7 +564,10 @@ def _factor_entry(model, kernel: Any, obs: Observations, jitter: float) -> dict 
     user kernels, masked or noisy observations, per-set times)."""
     if not isinstance(kernel, str) or not obs.all_active or obs.any_noise or obs.times.dim() != 1 or jitter != 0.0:
         return None
-    key = (kernel, obs.blocks, obs.time_key)
+    return _cache_entry(model, (kernel, obs.blocks, obs.time_key))
+
+
+def _cache_entry(model, key: tuple) -> dict:
     cache = model.__dict__.setdefault("_factor_cache", {})
     entry = cache.pop(key, None)
     if entry is None:
@@ -559,6 +576,51 @@ def _factor_entry(model, kernel: Any, obs: Observations, jitter: float) -> dict 
             cache.pop(next(iter(cache)))
     cache[key] = entry  # most recently used last
     return entry
+
+
+class _Hot:
+    """What the fast path reads from a fitted model on every call, fetched once per fitted state
+    (buffers live behind ``nn.Module.__getattr__``, about a microsecond per read)."""
+
+    __slots__ = ("key", "held", "kernel", "train_t", "alpha", "inv_scale", "shift", "scale", "views", "dtype", "device",
+                 "n_dims", "t_lo", "t_hi", "min_gap", "zeros", "train_mean")
+
+    def __init__(self, model, key: tuple):
+        kernel = model.kernel_
+        self.key = key
+        self.kernel = kernel
+        self.train_mean = None  # the learned mean on train_t in data units: ((D, N), (N, D)), on first use
+        self.held = (model.alpha, model.train_t, model.y_scale, model.y_offset, model.t_range_, kernel.outputscale,
+                     kernel.lengthscale, kernel.linear_variance, kernel.center)  # keeps the ids in key unique
+        self.train_t = model.train_t
+        self.alpha = model.alpha.unsqueeze(-1)  # (D, N, 1)
+        self.inv_scale = 1.0 / model.y_scale
+        self.shift = -model.y_offset / model.y_scale  # standardised = y * inv_scale + shift
+        self.scale = model.y_scale[:, None]  # (D, 1)
+        self.views = kernel._view_cache()
+        self.dtype, self.device, self.n_dims = self.train_t.dtype, self.train_t.device, int(model.alpha.shape[0])
+        self.t_lo, self.t_hi = model.time_range
+        self.min_gap = _RESOLUTION * self.views[5]  # via times closer than this go to the merging path
+        self.zeros = {}  # placeholders (active, noise) per observation shape
+
+
+def _hot_state(model) -> _Hot:
+    """The model's :class:`_Hot`, rebuilt whenever a buffer it reads was replaced (``fit``,
+    ``load_state_dict``, ``.to()``): found by identity, a few dict reads."""
+    b, kb = model._buffers, model._modules["kernel_"]._buffers
+    # ids of live objects are unique, and the entry holds the objects it was built from
+    key = (id(b["alpha"]), id(b["train_t"]), id(b["y_scale"]), id(b["y_offset"]), id(b["t_range_"]),
+           id(kb["outputscale"]), id(kb["lengthscale"]), id(kb["linear_variance"]), id(kb["center"]))
+    hot = model.__dict__.get("_hot_state")
+    if hot is None or hot.key != key:
+        hot = _Hot(model, key)
+        model.__dict__["_hot_state"] = hot
+    return hot
+
+
+def _is_training_grid(model, t: torch.Tensor) -> bool:
+    train_t = model._buffers["train_t"]
+    return t is train_t or (t.shape == train_t.shape and torch.equal(t, train_t))
 
 
 class AdaptedPrimitive(nn.Module):
@@ -587,11 +649,13 @@ class AdaptedPrimitive(nn.Module):
             raise TypeError(f"generator must be a torch.Generator or None, got {type(generator).__name__}")
         # plain attributes (not nn.Module registrations): adapt() sits on the real-time path
         put = self.__dict__.update
-        put(model=model)  # shared, not a registered child: adapt never copies it
-        put(kc=_correction_kernel(model, kernel), kernel_name=kernel if isinstance(kernel, str) else type(kernel).__name__)
         # a fixed relative jitter perturbs the solution by ~jitter x cond(G); only failed
         # factorisations get jitter (adaptively, linear_operator's psd_safe_cholesky)
-        put(jitter=0.0 if jitter is None else float(jitter))
+        put(model=model, jitter=0.0 if jitter is None else float(jitter))  # the model is shared, not a child
+        if n_samples is None and residual_fn is None and jitter is None and type(kernel) is str \
+                and kernel == "learned" and self._adapt_values(model, via_points, extrapolate):
+            return
+        put(kc=_correction_kernel(model, kernel), kernel_name=kernel if isinstance(kernel, str) else type(kernel).__name__)
         obs = build_observations(model, via_points, speed_factor=speed_factor, extrapolate=extrapolate,
                                  check_resolution=False)
         put(via_points=via_points, obs=obs, n_samples=n_samples, batch_shape=via_points.batch_shape,
@@ -642,7 +706,88 @@ class AdaptedPrimitive(nn.Module):
             if entry is not None:
                 entry["chol"] = chol
         put(residual=residual, weights=weights, _chol=chol, _weights_data=weights * model.y_scale[:, None],
-            _grid=None, _cross=None, _prior_data=None, _blocks=None)
+            _grid=None, _cross_t=None, _prior_data=None, _blocks=None, _joint=None, _hot=None, _spare=None)
+
+    def _adapt_values(self, model, vias: ViaPoints, extrapolate: bool) -> bool:
+        """The common case in few tensor operations: the mean prior, the learned kernel, one set
+        of via times shared by every set, values only, exact and complete (no NaN).
+
+        The same update as the general path (tested against it), arranged for latency: one
+        kernel evaluation ``k(t_v, [t_v, X])`` gives the Gram matrix and the learned mean at the
+        via times (and, for a grid equal to the training times, the cross-covariance too); the
+        checks run on Python floats; one host transfer decides whether the solve met its
+        via-points. Returns False (nothing changed) for anything else, or for via times that need
+        the general path's merging, jitter or error messages.
+        """
+        if type(vias) is not ViaPoints:
+            return False  # build_observations says what it should be
+        y, t = vias.y, vias.t
+        if y is None or vias.direction is not None or vias.velocity is not None or vias.noise is not None \
+                or not vias._complete or t.dim() != 1:
+            return False
+        hot = _hot_state(model)
+        if y.dtype != hot.dtype or y.shape[-1] != hot.n_dims or y.device != hot.device:
+            return False
+        times = t.tolist()
+        m = len(times)
+        if not extrapolate and (min(times) < hot.t_lo or max(times) > hot.t_hi):
+            return False  # the general path says which via-point and by how much
+        if m > 1:
+            ordered = sorted(times)
+            if min(map(float.__sub__, ordered[1:], ordered[:-1])) < hot.min_gap:
+                return False  # merged or rejected by the general path
+        blocks = ((0, 0, m),)
+        time_key = tuple(times)
+        cache = model.__dict__.setdefault("_factor_cache", {})
+        key = ("learned", blocks, time_key)
+        entry = cache.pop(key, None)
+        joint = None
+        if entry is not None and "gram" in entry and "prior_obs" in entry and "chol" in entry:
+            chol, prior_obs, gram = entry["chol"], entry["prior_obs"], entry["gram"]
+            if "safe" not in entry:  # decided once, on the first reuse of the factor
+                entry["safe"] = _well_conditioned(gram)
+            check = not entry["safe"]
+        else:
+            # the grid this model's adaptations were last evaluated on (other than the training
+            # inputs) joins the same kernel call: a control loop evaluates the same grid every tick
+            spare = model.__dict__.get("_last_grid")
+            n = hot.train_t.shape[0]
+            joint = _value_kernel(hot.views, t, torch.cat([t, hot.train_t] if spare is None else [t, hot.train_t, spare]))
+            gram = joint.narrow(-1, 0, m)  # (D, M, M)
+            # k(t_o, X) alpha, as _mean_standardized computes the mean on a grid: the same rounding,
+            # so a grid through the via times meets them to the last digit in float32 too
+            prior_obs = torch.matmul(joint.narrow(-1, m, n), hot.alpha).squeeze(-1)  # (D, M)
+            try:
+                chol = torch.linalg.cholesky(gram)
+            except torch.linalg.LinAlgError:
+                return False  # not numerically positive definite: the general path adds jitter
+            entry = {"separated": True, "chol": chol, "prior_obs": prior_obs, "gram": gram}
+            check = True
+        while len(cache) >= _FACTOR_CACHE_SIZE:
+            cache.pop(next(iter(cache)))
+        cache[key] = entry  # most recently used last
+        targets = torch.addcmul(hot.shift, y, hot.inv_scale).transpose(-1, -2)  # (*B, D, M) standardised
+        residual = targets - prior_obs
+        weights = torch.cholesky_solve(residual.unsqueeze(-1), chol)
+        if check:
+            _check_misfit(gram, weights, residual)
+        weights = weights.squeeze(-1)
+        placeholders = hot.zeros.get(targets.shape)
+        if placeholders is None:
+            orders, via_index = _layout(m, (0,), t.device)
+            placeholders = hot.zeros[targets.shape] = (
+                orders, via_index, torch.ones((), dtype=torch.bool, device=t.device).expand(targets.shape),
+                torch.zeros((), dtype=t.dtype, device=t.device).expand(targets.shape))
+        orders, via_index, active, noise = placeholders
+        obs = Observations(times=t, orders=orders, targets=targets, active=active, noise=noise, via_index=via_index,
+                           blocks=blocks, all_active=True, any_noise=False, time_key=time_key)
+        self.__dict__.update(
+            kc=hot.kernel, kernel_name="learned",
+            via_points=vias, obs=obs, n_samples=None, batch_shape=y.shape[:-2], out_dtype=y.dtype, _entry=entry,
+            paths=None, residual=residual, weights=weights, _chol=chol, _weights_data=weights * hot.scale,
+            _grid=None, _cross_t=None, _prior_data=None, _blocks=None, _joint=joint, _hot=hot,
+            _spare=None if joint is None else spare)
+        return True
 
     def condition_number(self) -> torch.Tensor:
         """2-norm condition number of each masked Gram matrix ``k_c(t_o, t_o) + Sigma``: `(*B, D)`
@@ -671,40 +816,68 @@ class AdaptedPrimitive(nn.Module):
         return model._mean_standardized(obs.times, obs.order_arg)  # (*Bt, D, K)
 
     def _on_grid(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Cross-covariance `(*Bt, D, T, K)` and prior in data units for grid ``t``, cached per grid."""
-        if self._grid is not None and self._grid.shape == t.shape and torch.equal(self._grid, t):
-            return self._cross, self._prior_data
+        """``k_c(t_o, t)`` `(*Bt, D, K, T)` and the prior in data units on grid ``t``, cached per grid.
+
+        The cross-covariance is kept as ``k_c(t_o, t)``, the transpose of ``k_c(t, t_o)``: the
+        layout in which one set's correction ``w^T k_c(t_o, t)`` is a fast product. The prior is
+        `(D, T)` for the mean of one set, `(T, D)` for the mean of a batch, `(S, 1.., T, D)` for
+        paths."""
+        grid = self._grid
+        if grid is not None and (grid is t or (grid.shape == t.shape and torch.equal(grid, t))):
+            return self._cross_t, self._prior_data
         model = self.model
-        cross = None
+        cross_t = None
         entry = self._entry
         if entry is not None:
             grid, cached = entry.get("cross", (None, None))
             if grid is not None and grid.shape == t.shape and torch.equal(grid, t):
-                cross = cached
+                cross_t = cached
         blocks = None
-        grid = t.clone()  # one private copy of the grid for every cache below
-        if cross is not None:
+        one_mean = self.paths is None and self.weights.dim() == 2
+        if cross_t is not None:
             blocks = entry.get("blocks")
-            if blocks is None and cross.dim() == 3 and self.weights.dim() > 2:
-                blocks = entry["blocks"] = _block_diagonal(cross)
+            if blocks is None and cross_t.dim() == 3 and not one_mean:
+                blocks = entry["blocks"] = _block_diagonal(cross_t.transpose(-1, -2))
         else:
-            cross = self.kc(t, self.obs.times, 0, self.obs.order_arg)  # (*Bt, D, T, K)
-            if cross.dim() == 3 and self.weights.dim() > 2:
-                blocks = _block_diagonal(cross)
+            joint, spare = self._joint, self._spare
+            if joint is not None and _is_training_grid(model, t):
+                # the grid is the training inputs: k(t_o, t) is a part of the joint evaluation
+                n = model._buffers["train_t"].shape[0]
+                cross_t = joint.narrow(-1, self.obs.times.shape[-1], n)
+                grid = model._buffers["train_t"]  # the model's own, never written to: no private copy
+                model.__dict__["_last_grid"] = None  # the next adaptation prepares no other grid
+            elif joint is not None and spare is not None and spare.shape == t.shape and torch.equal(spare, t):
+                cross_t = joint.narrow(-1, joint.shape[-1] - spare.shape[0], spare.shape[0])  # prepared at adapt
+                grid = spare
+            else:
+                cross_t = self.kc(self.obs.times, t, self.obs.order_arg, 0)  # (*Bt, D, K, T)
+                grid = t.clone()  # one private copy of the grid for every cache below
+                if self._hot is not None and t.dim() == 1 and t.shape[0] <= _SPARE_GRID_LIMIT:
+                    model.__dict__["_last_grid"] = grid  # the next adaptation prepares it too
+            if cross_t.dim() == 3 and not one_mean:
+                blocks = _block_diagonal(cross_t.transpose(-1, -2))
             if entry is not None:
-                entry["cross"] = (grid, cross)
+                entry["cross"] = (grid, cross_t)
                 entry["blocks"] = blocks
         if self.paths is None:
-            prior = model._mean_on_grid(t, data_units=True)  # (T, D)
+            hot = self._hot
+            if hot is not None and grid is model._buffers["train_t"]:
+                if hot.train_mean is None:
+                    hot.train_mean = (model._mean_on_grid(grid, data_units=True, dims_first=True),
+                                      model._mean_on_grid(grid, data_units=True))
+                prior = hot.train_mean[0 if one_mean else 1]
+            else:
+                prior = model._mean_on_grid(t, data_units=True, dims_first=one_mean)  # (D, T) / (T, D)
         else:
             prior = self.paths(t, 0)  # (S, D, T)
             prior = prior.reshape(prior.shape[0], *([1] * len(self.batch_shape)), *prior.shape[1:])
             prior = (prior * model.y_scale[:, None] + model.y_offset[:, None]).transpose(-1, -2)
-        self.__dict__.update(_grid=grid, _cross=cross, _prior_data=prior, _blocks=blocks)
-        return cross, prior
+        self.__dict__.update(_grid=grid, _cross_t=cross_t, _prior_data=prior, _blocks=blocks)
+        return cross_t, prior
 
     def _cross_covariance(self, t: torch.Tensor) -> torch.Tensor:
-        return self._on_grid(t)[0]
+        """``k_c(t, t_o)`` `(*Bt, D, T, K)` (a transposed view)."""
+        return self._on_grid(t)[0].transpose(-1, -2)
 
     def _times(self, t: Any) -> tuple[torch.Tensor, torch.Tensor]:
         t_in = self.model._as_times(t, "t")
@@ -712,26 +885,35 @@ class AdaptedPrimitive(nn.Module):
 
     def correction(self, t: Any) -> torch.Tensor:
         """The correction alone, standardised: `(*B, D, T)` or `(S, *B, D, T)`."""
-        cross = self._on_grid(self._times(t)[1])[0]
-        return (cross @ self.weights.unsqueeze(-1)).squeeze(-1)
+        return (self.weights.unsqueeze(-2) @ self._on_grid(self._times(t)[1])[0]).squeeze(-2)
 
     def prior(self, t: Any) -> torch.Tensor:
         """The prior being corrected, in data units: `(T, D)` (mean) or `(S, 1.., T, D)` (paths)."""
-        return self._on_grid(self._times(t)[1])[1]
+        ts = self._times(t)[1]
+        if self.paths is None:
+            return self.model._mean_on_grid(ts, data_units=True)
+        return self._on_grid(ts)[1]
 
     def correction_data(self, t: Any) -> torch.Tensor:
         """The correction in data units: `(*B, T, D)` or `(S, *B, T, D)`."""
-        cross = self._on_grid(self._times(t)[1])[0]
-        return torch.einsum("...dtk,...dk->...td", cross, self._weights_data)
+        cross_t = self._on_grid(self._times(t)[1])[0]
+        return torch.einsum("...dkt,...dk->...td", cross_t, self._weights_data)
 
     def forward(self, t: Any) -> torch.Tensor:
         """Adapted trajectory at times ``t (T,)``: `(*B, T, D)` or `(S, *B, T, D)`.
 
         ``h_post(t) = h_prior(t) + k_c(t, t_o) w``, ``w = [k_c(t_o, t_o) + Sigma]^-1 (y_o - h_prior(t_o))``
         """
-        t_in, ts = self._times(t)
-        cross, prior = self._on_grid(ts)
-        out = _apply_correction(cross, self._weights_data, prior, self._blocks)
+        t_in = self.model._as_times(t, "t")
+        dtype = self.obs.times.dtype
+        ts = t_in if t_in.dtype == dtype else t_in.to(dtype)
+        cross_t, prior = self._on_grid(ts)
+        w = self._weights_data
+        if prior.dim() == 2 and w.dim() == 2 and cross_t.dim() == 3:
+            # one set, mean prior: (D, 1, K) x (D, K, T) on top of the mean (D, T), returned as (T, D)
+            out = torch.baddbmm(prior.unsqueeze(1), w.unsqueeze(1), cross_t).squeeze(1).transpose(0, 1)
+        else:
+            out = _apply_correction(cross_t.transpose(-1, -2), w, prior, self._blocks)
         return out if out.dtype == t_in.dtype else out.to(t_in.dtype)
 
     def derivative(self, t: Any, order: int = 1) -> torch.Tensor:

@@ -51,6 +51,20 @@ def _cholesky(matrix: torch.Tensor) -> torch.Tensor:
         return psd_safe_cholesky(matrix, max_tries=6)
 
 
+def _adapted_primitive():
+    """:class:`torchpwlfd.pathwise.AdaptedPrimitive`, imported once (an import statement inside
+    ``adapt`` costs microseconds on every call)."""
+    global _ADAPTED
+    if _ADAPTED is None:
+        from torchpwlfd.pathwise import AdaptedPrimitive
+
+        _ADAPTED = AdaptedPrimitive
+    return _ADAPTED
+
+
+_ADAPTED = None
+
+
 def _as_demonstrations(demos: Any) -> list[Demonstration]:
     if isinstance(demos, Demonstration):
         return [demos]
@@ -139,7 +153,7 @@ class GPMovementPrimitive(nn.Module):
         for name in ("train_t", "train_y", "train_noise", "y_offset", "y_scale", "chol", "alpha", "noise_",
                      "demo_t", "mean_speed_", "t_range_"):
             self.register_buffer(name, torch.empty(0, dtype=dtype))
-        self._grid_cache: list[list] = []  # [grid, standardised mean (D, T), mean in data units (T, D) or None]
+        self._grid_cache: list[list] = []  # [grid, standardised mean (D, T), mean in data units (T, D) and (D, T) or None]
 
     # --- public ---------------------------------------------------------------------------
 
@@ -281,12 +295,13 @@ class GPMovementPrimitive(nn.Module):
         self._grid_cache = []
         self.__dict__["_time_range"] = None
         self.__dict__["_factor_cache"] = {}
+        self.__dict__["_last_grid"] = None
         # the learned mean on the demonstration's own clock, the grid adapt() is most often asked
         # for: at the training inputs it is free, K alpha = y - R alpha
         if t_all.shape == t.shape:
-            self._grid_cache = [[t.clone(), ys - rs * alpha, None]]
+            self._grid_cache = [[t.clone(), ys - rs * alpha, None, None]]
         else:
-            self._grid_cache = [[t.clone(), self._mean_standardized(t, 0), None]]
+            self._grid_cache = [[t.clone(), self._mean_standardized(t, 0), None, None]]
         grid = torch.linspace(t_min, t_max, 512, dtype=self.dtype, device=device)
         velocity = self._mean_standardized(grid, 1).T * scale
         self.mean_speed_ = velocity.norm(dim=-1).mean()
@@ -332,10 +347,9 @@ class GPMovementPrimitive(nn.Module):
 
         Returns a new :class:`torchpwlfd.pathwise.AdaptedPrimitive`; this model is not changed.
         """
-        from torchpwlfd.pathwise import AdaptedPrimitive
-
-        self._check_fitted()
-        return AdaptedPrimitive(self, via_points, n_samples=n_samples, generator=generator, kernel=kernel,
+        if self._modules.get("kernel_") is None:
+            self._check_fitted()
+        return _adapted_primitive()(self, via_points, n_samples=n_samples, generator=generator, kernel=kernel,
                                 extrapolate=extrapolate, speed_factor=speed_factor, jitter=jitter,
                                 n_features=n_features)
 
@@ -449,12 +463,14 @@ class GPMovementPrimitive(nn.Module):
         self._grid_cache = []
         self.__dict__["_time_range"] = None
         self.__dict__["_factor_cache"] = {}
+        self.__dict__["_last_grid"] = None
         return torch.nn.modules.module._IncompatibleKeys([], [])
 
     def _apply(self, fn, recurse=True):
         self._grid_cache = []
         self.__dict__["_time_range"] = None  # .to(float32) rounds the range: re-read it
         self.__dict__["_factor_cache"] = {}
+        self.__dict__["_last_grid"] = None
         result = super()._apply(fn, recurse)
         if self.train_t.numel():
             self.dtype = self.train_t.dtype
@@ -486,21 +502,22 @@ class GPMovementPrimitive(nn.Module):
         k = self.kernel_(t, self.train_t, order, 0)  # (D, T, N)
         return (k @ self.alpha.unsqueeze(-1)).squeeze(-1)
 
-    def _mean_on_grid(self, t: torch.Tensor, data_units: bool = False) -> torch.Tensor:
-        """Standardised mean `(D, T)` (or, with ``data_units``, the mean `(T, D)` in data units),
-        reused for a grid seen before (the last 4 grids are kept)."""
+    def _mean_on_grid(self, t: torch.Tensor, data_units: bool = False, dims_first: bool = False) -> torch.Tensor:
+        """Standardised mean `(D, T)` (or, with ``data_units``, the mean `(T, D)` in data units;
+        `(D, T)` with ``dims_first`` too), reused for a grid seen before (the last 4 grids are kept)."""
         for item in self._grid_cache:
             grid = item[0]
             if grid.shape == t.shape and grid.device == t.device and torch.equal(grid, t):
                 break
         else:
-            item = [t.clone(), self._mean_standardized(t, 0), None]
+            item = [t.clone(), self._mean_standardized(t, 0), None, None]
             self._grid_cache = [item] + self._grid_cache[:3]
         if not data_units:
             return item[1]
-        if item[2] is None:
-            item[2] = (item[1] * self.y_scale[:, None] + self.y_offset[:, None]).T.contiguous()
-        return item[2]
+        if item[3] is None:
+            item[3] = torch.addcmul(self.y_offset[:, None], item[1], self.y_scale[:, None])  # (D, T)
+            item[2] = item[3].T.contiguous()
+        return item[3] if dims_first else item[2]
 
     def _refine(self, spec: str, start: dict[str, torch.Tensor], t: torch.Tensor, y: torch.Tensor,
                 noise: torch.Tensor) -> TimeKernel:

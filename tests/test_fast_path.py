@@ -1,0 +1,163 @@
+"""The latency path of adaptation (values only, exact, complete, shared times) against the general one.
+
+``adapt(vias)`` takes the fast path for the common case; ``adapt(vias, jitter=0.0)`` asks for the
+same update through the general masked solve. Both must agree to rounding on every grid the fast
+path treats specially (the training inputs, the grid prepared from the last evaluation, any other
+grid), batched or not, and fall back wherever the general path has something to say.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+import torch
+
+import torchpwlfd as tp
+from torchpwlfd.kernels import FAMILIES, TimeKernel, _value_kernel
+
+F64 = torch.float64
+
+
+def curve(t: torch.Tensor) -> torch.Tensor:
+    return torch.stack([torch.sin(3 * t) + 0.3 * t, torch.cos(2.3 * t) - 0.2 * t * t], -1)
+
+
+@pytest.fixture(scope="module", params=["matern52+linear", "rbf"])
+def model(request):
+    t = torch.linspace(0, 3, 200, dtype=F64)
+    return tp.GPMovementPrimitive(kernel=request.param, noise_floor=1e-3).fit([tp.Demonstration(t, curve(t))])
+
+
+T_VIA = torch.tensor([0.3, 1.4, 2.7], dtype=F64)
+Y_VIA = torch.tensor([[0.9, 0.5], [0.2, -0.4], [1.0, -1.9]], dtype=F64)
+
+
+def _general(model, vias, grid):
+    return model.adapt(vias, jitter=0.0)(grid)  # jitter given: the general path, same update
+
+
+@pytest.mark.parametrize("spec", [f + lin for f in FAMILIES for lin in ("", "+linear")])
+@pytest.mark.parametrize("batched", [False, True])
+def test_value_kernel_equals_the_derivative_code(spec, batched):
+    g = torch.Generator().manual_seed(3)
+    d = 3
+    kernel = TimeKernel(spec, torch.rand(d, generator=g, dtype=F64) + 0.5, torch.rand(d, generator=g, dtype=F64) + 0.2,
+                        torch.rand(d, generator=g, dtype=F64) if "linear" in spec else None, center=0.7)
+    shape = (4,) if batched else ()
+    t1 = torch.rand(*shape, 7, generator=g, dtype=F64) * 3
+    t2 = torch.rand(*shape, 9, generator=g, dtype=F64) * 3
+    fast = _value_kernel(kernel._view_cache(), t1, t2)
+    # the mixed-order code path (tensor orders) evaluates the same covariance independently
+    slow = kernel(t1, t2, torch.zeros(t1.shape, dtype=torch.long), torch.zeros(t2.shape, dtype=torch.long))
+    assert fast.shape == slow.shape == (*shape, d, 7, 9)
+    torch.testing.assert_close(fast, slow, rtol=1e-13, atol=1e-14)
+
+
+def test_fast_path_is_taken_and_equals_the_general_path(model):
+    vias = tp.ViaPoints(t=T_VIA, y=Y_VIA)
+    fast = model.adapt(vias)
+    general = model.adapt(vias, jitter=0.0)
+    assert fast._hot is not None and general._hot is None  # the two paths really differ
+    train = model.train_t.clone()
+    other = torch.linspace(-0.2, 3.1, 257, dtype=F64)
+    for grid in (train, other, T_VIA):
+        torch.testing.assert_close(fast(grid), general(grid), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(fast.weights, general.weights, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(fast.variance(other), general.variance(other), rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(fast.derivative(other, 1), general.derivative(other, 1), rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(fast.correction(other), general.correction(other), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(fast.prior(other), general.prior(other))
+    torch.testing.assert_close(fast.condition_number(), general.condition_number(), rtol=1e-6, atol=0)
+    # exact via-points: met to 1e-9 relative
+    assert float(((fast(T_VIA) - Y_VIA) / model.y_scale).abs().max()) < 1e-9
+
+
+def test_the_grid_prepared_from_the_last_evaluation(model):
+    """An adaptation prepares the grid the last one was evaluated on in its own kernel call; the
+    answer on it, and on any other grid after it, is the general path's."""
+    grid = torch.linspace(0.1, 2.9, 333, dtype=F64)
+    model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA))(grid)  # remembered
+    g = torch.Generator().manual_seed(1)
+    for _ in range(3):
+        t_via = torch.sort(torch.rand(3, generator=g, dtype=F64) * 3).values
+        vias = tp.ViaPoints(t=t_via, y=torch.randn(3, 2, generator=g, dtype=F64))
+        adapted = model.adapt(vias)
+        assert adapted._spare is not None and torch.equal(adapted._spare, grid)
+        torch.testing.assert_close(adapted(grid), _general(model, vias, grid), rtol=1e-12, atol=1e-12)
+    other = torch.linspace(0.0, 3.0, 101, dtype=F64)  # prepared for nothing: computed on demand
+    torch.testing.assert_close(adapted(other), _general(model, vias, other), rtol=1e-12, atol=1e-12)
+    # a grid written to in place after it was remembered is not mistaken for the old one
+    mine = torch.linspace(0.0, 3.0, 50, dtype=F64)
+    model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA))(mine)
+    mine.add_(0.01)
+    vias = tp.ViaPoints(t=T_VIA, y=Y_VIA)
+    torch.testing.assert_close(model.adapt(vias)(mine), _general(model, vias, mine), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("batch", [(), (5,), (2, 3)])
+def test_fast_batch_equals_loop_and_general(model, batch):
+    g = torch.Generator().manual_seed(7)
+    y = Y_VIA + 0.3 * torch.randn(*batch, 3, 2, generator=g, dtype=F64)
+    grid = torch.linspace(0, 3, 120, dtype=F64)
+    out = model.adapt(tp.ViaPoints(t=T_VIA, y=y))(grid)
+    assert out.shape == (*batch, 120, 2)
+    torch.testing.assert_close(out, _general(model, tp.ViaPoints(t=T_VIA, y=y), grid), rtol=1e-12, atol=1e-12)
+    flat = y.reshape(-1, 3, 2)
+    loop = torch.stack([model.adapt(tp.ViaPoints(t=T_VIA, y=flat[i]))(grid) for i in range(flat.shape[0])])
+    torch.testing.assert_close(out.reshape(-1, 120, 2), loop, rtol=1e-12, atol=1e-12)
+
+
+def test_repeated_times_reuse_the_factor_and_stay_exact(model):
+    g = torch.Generator().manual_seed(2)
+    grid = model.train_t.clone()
+    for _ in range(4):
+        y = Y_VIA + torch.randn(3, 2, generator=g, dtype=F64)
+        vias = tp.ViaPoints(t=T_VIA, y=y)
+        torch.testing.assert_close(model.adapt(vias)(grid), _general(model, vias, grid), rtol=1e-12, atol=1e-12)
+        assert float(((model.adapt(vias)(T_VIA) - y) / model.y_scale).abs().max()) < 1e-9
+
+
+def test_what_the_fast_path_leaves_to_the_general_one(model):
+    """NaN, noise, directions, per-set times, a float32 set for a float64 model, via-points closer
+    than the kernel resolves, times outside the range: the general path's answers and errors."""
+    grid = torch.linspace(0, 3, 60, dtype=F64)
+    y_nan = Y_VIA.clone()
+    y_nan[1, 0] = float("nan")
+    for vias in (tp.ViaPoints(t=T_VIA, y=y_nan), tp.ViaPoints(t=T_VIA, y=Y_VIA, noise=1e-3),
+                 tp.ViaPoints(t=T_VIA, y=Y_VIA, direction=torch.ones(3, 2, dtype=F64)),
+                 tp.ViaPoints(t=T_VIA.expand(2, 3), y=Y_VIA.expand(2, 3, 2)),
+                 tp.ViaPoints(t=T_VIA.float(), y=Y_VIA.float())):
+        adapted = model.adapt(vias)
+        assert adapted._hot is None
+        torch.testing.assert_close(adapted(grid), _general(model, vias, grid), rtol=1e-12, atol=1e-12)
+    twin = tp.ViaPoints(t=torch.tensor([0.5, 0.5 + 1e-9, 2.0], dtype=F64), y=Y_VIA[[0, 0, 2]])
+    assert model.adapt(twin)._hot is None  # merged by the general path
+    with pytest.raises(ValueError, match="closer than the kernel resolves"):
+        model.adapt(tp.ViaPoints(t=torch.tensor([0.5, 0.5 + 1e-9], dtype=F64), y=Y_VIA[:2]))
+    with pytest.raises(ValueError, match="outside the demonstrated range"):
+        model.adapt(tp.ViaPoints(t=torch.tensor([0.5, 3.5], dtype=F64), y=Y_VIA[:2]))
+
+
+def test_state_changes_are_seen(model):
+    """The fast path keeps what it reads from the model per fitted state: a converted, re-loaded
+    or re-fitted model adapts as a fresh one does."""
+    import copy
+
+    vias = tp.ViaPoints(t=T_VIA, y=Y_VIA)
+    grid = torch.linspace(0, 3, 80, dtype=F64)
+    clone = copy.deepcopy(model)
+    clone.adapt(vias)(grid)  # warm its caches (hot state, factors, last grid) in float64
+    clone.to(torch.float32)
+    out32 = clone.adapt(vias.to(torch.float32))(grid.float())
+    assert out32.dtype == torch.float32
+    fresh = copy.deepcopy(model).to(torch.float32)  # converted without any cache warmed
+    torch.testing.assert_close(out32, fresh.adapt(vias.to(torch.float32))(grid.float()), rtol=0, atol=0)
+    clone.load_state_dict(model.state_dict())
+    torch.testing.assert_close(clone.adapt(vias)(grid), model.adapt(vias)(grid), rtol=1e-12, atol=1e-12)
+    t = torch.linspace(0, 3, 200, dtype=F64)
+    clone.fit([tp.Demonstration(t, curve(t) + 0.5)])  # shifted demonstration: shifted prior
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        refit = clone.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA + 0.5))(grid)
+    torch.testing.assert_close(refit, model.adapt(vias)(grid) + 0.5, rtol=1e-6, atol=1e-6)
