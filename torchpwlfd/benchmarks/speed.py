@@ -8,7 +8,9 @@ Sections (each returns a JSON-serialisable dict):
   demonstrations x 1000 samples x 2 dimensions, DTW alignment included.
 - ``adapt``: one via-point set, 2D, `T = 1000`, `M = 3`: the real-time :class:`Adapter`, a
   repeated via-time layout (the model's factor cache), new via times on every call (everything
-  from scratch), the first call in a fresh process, and in the same run two references on the same
+  from scratch) on the demonstration's clock, on another fixed grid and on a new grid every call
+  (ProMP in alternating blocks with these), the first call in a fresh process, and in the same
+  run two references on the same
   data and via-points: an exact re-fit of the GP posterior on demonstrations + via-points (same
   hyperparameters, one Cholesky of `N + M`) and ProMP via-point conditioning from the
   ``movement-primitives`` package (optional; skipped when it is not installed).
@@ -55,6 +57,29 @@ def _median(call: Callable[[], Any], repeats: int, warmup: int = 2) -> tuple[flo
         times.append(time.perf_counter() - begin)
     times.sort()
     return float(statistics.median(times)), float(times[min(len(times) - 1, int(0.99 * len(times)))])
+
+
+def _interleaved(calls: dict[str, Callable[[], Any]], repeats: int, block: int = 20) -> dict[str, tuple[float, float]]:
+    """(median, 99th percentile) wall seconds of each call, measured in alternating blocks of
+    ``block`` calls so that every contender sees the same phases of a noisy shared machine (a
+    ratio of two medians taken minutes apart says more about the machine than the code)."""
+    times: dict[str, list[float]] = {name: [] for name in calls}
+    for call in calls.values():
+        call(), call()  # warm-up
+    done = 0
+    while done < repeats:
+        n = min(block, repeats - done)
+        for name, call in calls.items():
+            for _ in range(n):
+                begin = time.perf_counter()
+                call()
+                times[name].append(time.perf_counter() - begin)
+        done += n
+    out = {}
+    for name, values in times.items():
+        values.sort()
+        out[name] = (float(statistics.median(values)), float(values[min(len(values) - 1, int(0.99 * len(values)))]))
+    return out
 
 
 def pose_demonstration_7d(n_samples: int = 500):
@@ -156,17 +181,38 @@ def bench_adapt(repeats: int = 300, fresh_process: bool = True) -> dict[str, Any
         lo, hi = float(t[0]), float(t[-1])
         new_times = [torch.sort(lo + (hi - lo) * torch.rand(3, generator=g, dtype=torch.float64)).values for _ in range(64)]
 
-        def scratch():
-            counter["i"] += 1
-            return model.adapt(tp.ViaPoints(t=new_times[counter["i"] % 64], y=next_values()))(t)
+        # grids: the demonstration's clock (the training inputs: the cross-covariance comes with the
+        # kernel call that gives the mean at the via times), one other fixed grid (prepared from the
+        # last evaluation, as in a control loop), and a new grid on every call (nothing prepared)
+        step = (hi - lo) / (len(t) - 1)
+        other = torch.linspace(lo + 0.37 * step, hi - 0.37 * step, len(t), dtype=torch.float64)
+        fresh_grids = [torch.linspace(lo, hi - (k + 1) * 1e-3 * step, len(t), dtype=torch.float64) for k in range(64)]
 
-        out["from_scratch_p50_s"], out["from_scratch_p99_s"] = _median(scratch, repeats)
+        def scratch(grid=None):
+            counter["i"] += 1
+            if grid is None:
+                grid = fresh_grids[counter["i"] % 64]
+            return model.adapt(tp.ViaPoints(t=new_times[counter["i"] % 64], y=next_values()))(grid)
+
+        contenders = {"from_scratch": lambda: scratch(t), "from_scratch_other_grid": lambda: scratch(other)}
+        promp = _promp_condition(demo, t_via, y_via)
+        if promp is not None:
+            contenders["promp"] = promp
+        for name, (p50, p99) in _interleaved(contenders, repeats).items():
+            out[f"{name}_p50_s"], out[f"{name}_p99_s"] = p50, p99
+        # apart from the others (it would push their grids out of the model's cache of 4): the
+        # learned mean on a grid never seen before costs T x N kernel evaluations per dimension
+        out["from_scratch_new_grid_p50_s"], out["from_scratch_new_grid_p99_s"] = _median(
+            lambda: scratch(None), max(10, repeats // 10))
+        fresh = fresh_grids[0] - 0.5e-3 * step
+        out["learned_mean_new_grid_s"], _ = _median(lambda: model._mean_standardized(fresh), max(10, repeats // 10))
+        if promp is None:
+            out["promp_p50_s"], out["promp_note"] = None, "movement-primitives not installed"
         # the same via-points with two references
         out["exact_refit_p50_s"], _ = _median(lambda: _refit_posterior_mean(model, t_via, next_values(), t), max(10, repeats // 10))
         # the re-fit equals our update with the posterior kernel (Matheron's rule)
         ours = model.adapt(tp.ViaPoints(t=t_via, y=y_via, noise=1e-10 * model.y_scale**2), kernel="posterior")(t)
         out["refit_max_difference"] = float((ours - _refit_posterior_mean(model, t_via, y_via, t)).abs().max())
-        out.update(_promp_reference(demo, t_via, y_via, repeats))
         with_dir = tp.ViaPoints(t=t_via[[0, 2]], y=y_via[[0, 2]], direction=torch.tensor([[1.0, 0.0], [0.0, 1.0]], dtype=torch.float64))
         out["direction_repeated_times_p50_s"], _ = _median(lambda: model.adapt(with_dir)(t), repeats)
     if fresh_process:
@@ -182,6 +228,7 @@ def bench_adapt(repeats: int = 300, fresh_process: bool = True) -> dict[str, Any
     out["ratios"] = {
         "exact_refit_over_ours_from_scratch": out["exact_refit_p50_s"] / base,
         "promp_over_ours_from_scratch": (ref / base) if ref else None,
+        "promp_over_ours_from_scratch_other_grid": (ref / out["from_scratch_other_grid_p50_s"]) if ref else None,
         "from_scratch_over_cached": base / out["cached_adapter_p50_s"],
     }
     out["torch_threads"] = 1
@@ -189,11 +236,13 @@ def bench_adapt(repeats: int = 300, fresh_process: bool = True) -> dict[str, Any
     return out
 
 
-def _promp_reference(demo, t_via: torch.Tensor, y_via: torch.Tensor, repeats: int) -> dict[str, Any]:
+def _promp_condition(demo, t_via: torch.Tensor, y_via: torch.Tensor) -> Callable[[], Any] | None:
+    """ProMP via-point conditioning (movement-primitives) on the same data, as a callable; None
+    when the package is not installed."""
     try:
         from movement_primitives.promp import ProMP
     except ImportError:
-        return {"promp_p50_s": None, "promp_note": "movement-primitives not installed"}
+        return None
     import numpy as np
 
     t = demo.t.numpy()
@@ -207,10 +256,9 @@ def _promp_reference(demo, t_via: torch.Tensor, y_via: torch.Tensor, repeats: in
         p = promp
         for m in range(len(t_v)):
             p = p.condition_position(y_v[m], y_cov=np.eye(2) * 1e-6, t=float(t_v[m]), t_max=float(t[-1]))
-        return p.mean_trajectory(t.copy())
+        return p.mean_trajectory(t.copy())  # a copy: it normalises time arrays in place
 
-    p50, _ = _median(condition, repeats)
-    return {"promp_p50_s": p50}
+    return condition
 
 
 def bench_batched(B: int = 4096, T: int = 500, M: int = 3, repeats: int = 5) -> dict[str, Any]:
@@ -329,16 +377,23 @@ def format_speed(result: dict[str, Any]) -> str:
         lines += ["", "adapt, 2D, T = 1000, M = 3, one thread (p50 / p99):",
                   f"  Adapter.update (cached weights): {_ms(a['cached_adapter_p50_s'])} / {_ms(a['cached_adapter_p99_s'])}   (target <= 0.1 ms)",
                   f"  adapt, repeated via times:       {_ms(a['repeated_times_p50_s'])} / {_ms(a['repeated_times_p99_s'])}",
-                  f"  adapt, new via times (scratch):  {_ms(a['from_scratch_p50_s'])} / {_ms(a['from_scratch_p99_s'])}   (target <= 0.5 ms)",
+                  f"  adapt, new via times (scratch):  {_ms(a['from_scratch_p50_s'])} / {_ms(a['from_scratch_p99_s'])}   (target <= 0.5 ms;"
+                  " grid = the demonstration's clock)",
+                  f"    on another fixed grid:         {_ms(a['from_scratch_other_grid_p50_s'])} / {_ms(a['from_scratch_other_grid_p99_s'])}",
+                  f"    on a new grid every call:      {_ms(a['from_scratch_new_grid_p50_s'])} / {_ms(a['from_scratch_new_grid_p99_s'])}"
+                  f"   (the learned mean on a new grid alone: {_ms(a['learned_mean_new_grid_s'])})",
                   f"  with 2 headings, repeated times: {_ms(a['direction_repeated_times_p50_s'])}",
                   f"  exact GP re-fit (reference):     {_ms(a['exact_refit_p50_s'])}   (max difference {a['refit_max_difference']:.2e})",
                   f"  ProMP conditioning (reference):  {_ms(a.get('promp_p50_s'))}"]
         if "first_call_fresh_process_s" in a:
             lines.append(f"  first call, fresh process:       {_ms(a['first_call_fresh_process_s'])}   (target <= 20 ms)")
         r = a["ratios"]
-        lines.append("  ratios vs ours from scratch: re-fit x{:.1f}, ProMP {}".format(
+        lines.append("  ratios vs ours from scratch: re-fit x{:.1f}, ProMP {} (other fixed grid: {})".format(
             r["exact_refit_over_ours_from_scratch"],
-            "n/a" if r["promp_over_ours_from_scratch"] is None else f"x{r['promp_over_ours_from_scratch']:.1f}"))
+            "n/a" if r["promp_over_ours_from_scratch"] is None else f"x{r['promp_over_ours_from_scratch']:.2f}",
+            "n/a" if r["promp_over_ours_from_scratch_other_grid"] is None
+            else f"x{r['promp_over_ours_from_scratch_other_grid']:.2f}"))
+        lines.append("  (ours on both grids and ProMP measured in alternating blocks of 20 calls, same via-points)")
     if "batched" in result:
         b = result["batched"]
         lines += ["", f"batched: B = {b['B']} x T = {b['T']} x D = 7, M = {b['M']} ({b['torch_threads']} threads):",
