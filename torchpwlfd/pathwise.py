@@ -961,13 +961,14 @@ class _PosteriorPaths:
     def __init__(self, model, n_samples: int, n_features: int, generator):
         self.model = model
         self.prior = model.kernel_.sample_paths(n_samples, n_features, generator)
-        eps = torch.randn(model.train_y.shape, generator=generator, dtype=model.train_t.dtype,
-                          device=model.train_t.device) if n_samples == 0 else torch.randn(
-            (n_samples, *model.train_y.shape), generator=generator, dtype=model.train_t.dtype, device=model.train_t.device)
+        eps = torch.randn((n_samples, *model.train_y.shape), generator=generator, dtype=model.train_t.dtype,
+                          device=model.train_t.device)
         eps = eps * model.train_noise.sqrt()
         g_x = self._prior(model.train_t, 0)  # (S, D, N)
-        rhs = (model.train_y - g_x - eps).unsqueeze(-1)
-        self.beta = torch.cholesky_solve(rhs, model.chol.expand(n_samples, *model.chol.shape)).squeeze(-1)  # (S, D, N)
+        # one solve per dimension with the S paths as right-hand sides (an expanded (S, D, N, N)
+        # factor would be copied S times)
+        rhs = (model.train_y - g_x - eps).permute(1, 2, 0)  # (D, N, S)
+        self.beta = torch.cholesky_solve(rhs, model.chol).permute(2, 0, 1)  # (S, D, N)
 
     def _prior(self, t: torch.Tensor, order: int) -> torch.Tensor:
         # chunk over time so that S x D x L x chunk stays small
