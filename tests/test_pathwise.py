@@ -249,6 +249,32 @@ def test_adapter_matches_adapt(model):
                                model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA, direction=d))(GRID), rtol=1e-8, atol=1e-8)
 
 
+def test_adapter_with_sample_paths_matches_adapt(model):
+    """An Adapter with ``n_samples`` corrects the same paths on every update: each equals
+    ``adapt`` with those paths (same seed), for values, batches, NaN fallbacks and directions."""
+    def paths_adapt(vias, seed):
+        return model.adapt(vias, n_samples=4, generator=torch.Generator().manual_seed(seed), n_features=64)(GRID)
+
+    adapter = model.adapter(T_VIA, GRID, n_samples=4, generator=torch.Generator().manual_seed(11), n_features=64)
+    g = torch.Generator().manual_seed(5)
+    for _ in range(3):
+        y = Y_VIA + 0.2 * torch.randn(3, 2, generator=g, dtype=torch.float64)
+        out = adapter.update(y)
+        assert out.shape == (4, 301, 2)
+        torch.testing.assert_close(out, paths_adapt(tp.ViaPoints(t=T_VIA, y=y), 11), rtol=1e-8, atol=1e-8)
+    assert float((out[0] - out[1]).abs().max()) > 1e-3  # distinct paths
+    batch = Y_VIA + 0.1 * torch.randn(5, 3, 2, generator=g, dtype=torch.float64)
+    torch.testing.assert_close(adapter.update(batch), paths_adapt(tp.ViaPoints(t=T_VIA, y=batch), 11), rtol=1e-8, atol=1e-8)
+    y = Y_VIA.clone()
+    y[1, 0] = float("nan")  # the fallback keeps the adapter's paths
+    torch.testing.assert_close(adapter.update(y), paths_adapt(tp.ViaPoints(t=T_VIA, y=y), 11), rtol=1e-8, atol=1e-8)
+    d = torch.tensor([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]], dtype=torch.float64)
+    with_dir = model.adapter(T_VIA, GRID, direction=True, n_samples=4, generator=torch.Generator().manual_seed(3),
+                             n_features=64)
+    torch.testing.assert_close(with_dir.update(Y_VIA, direction=d),
+                               paths_adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA, direction=d), 3), rtol=1e-7, atol=1e-7)
+
+
 def test_learned_mean_on_a_seen_grid_is_reused(model):
     adapted = model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA))
     adapted(GRID)

@@ -635,7 +635,7 @@ class AdaptedPrimitive(nn.Module):
     def __init__(self, model, via_points: ViaPoints, *, n_samples: int | None = None,
                  generator: torch.Generator | None = None, kernel: Any = "learned", extrapolate: bool = False,
                  speed_factor: float = 2.0, jitter: float | None = None, n_features: int = 1024,
-                 residual_fn=None):
+                 residual_fn=None, paths: "_PosteriorPaths | None" = None):
         super().__init__()
         if n_samples is not None and (isinstance(n_samples, bool) or not isinstance(n_samples, int) or n_samples < 1):
             raise ValueError(f"n_samples must be a positive int or None, got {n_samples!r}")
@@ -688,7 +688,8 @@ class AdaptedPrimitive(nn.Module):
                 if entry is not None:
                     entry["prior_obs"] = prior_obs
         else:
-            put(paths=_PosteriorPaths(model, n_samples, n_features, generator))
+            # paths= : sample paths drawn before (an Adapter's), corrected again
+            put(paths=paths if paths is not None else _PosteriorPaths(model, n_samples, n_features, generator))
             prior_obs = self.paths.at_observations(obs)  # (S, *Bt, D, K)
             while prior_obs.dim() < len(self.batch_shape) + 3:
                 prior_obs = prior_obs.unsqueeze(1)
@@ -971,9 +972,10 @@ class _PosteriorPaths:
         self.beta = torch.cholesky_solve(rhs, model.chol).permute(2, 0, 1)  # (S, D, N)
 
     def _prior(self, t: torch.Tensor, order: int) -> torch.Tensor:
-        # chunk over time so that S x D x L x chunk stays small
+        # chunk over time so that S x D x L x chunk stays in cache (2**20 elements: on this
+        # project's CPU twice as fast as 2**22)
         s, d, l = self.prior.omega.shape
-        chunk = max(1, (1 << 22) // max(1, s * d * l))
+        chunk = max(1, (1 << 20) // max(1, s * d * l))
         if t.numel() <= chunk:
             return self.prior(t, order)
         return torch.cat([self.prior(t[i:i + chunk], order) for i in range(0, t.numel(), chunk)], dim=-1)
@@ -1009,13 +1011,19 @@ class Adapter:
         direction: also constrain a direction of travel at every via-point (velocity + zero
             acceleration); then :meth:`update` takes ``direction=``.
         kernel: correction kernel, as in :meth:`GPMovementPrimitive.adapt`.
+        n_samples, generator, n_features: ``S`` posterior sample paths of the learned GP, drawn
+            once here (as in :meth:`GPMovementPrimitive.adapt`) and corrected by every update:
+            :meth:`update` then returns `(S, *B, T, D)`, the same paths moved to each new set of
+            values, so a control loop can carry the primitive's uncertainty at loop rate.
 
     A via-point set with NaN (a missing detection) falls back to the general masked solve for that
-    call, so the answer is always the exact update for the coordinates given.
+    call (with the same sample paths), so the answer is always the exact update for the
+    coordinates given.
     """
 
     def __init__(self, model, t_via: Any, t: Any, *, direction: bool = False, kernel: Any = "learned",
-                 speed_factor: float = 2.0, jitter: float | None = None, extrapolate: bool = False):
+                 speed_factor: float = 2.0, jitter: float | None = None, extrapolate: bool = False,
+                 n_samples: int | None = None, generator: torch.Generator | None = None, n_features: int = 1024):
         self.model = model
         dt = model.train_t.dtype
         t_via = as_float_tensor(t_via, "t_via", dtype=dt, device=model.train_t.device)
@@ -1032,11 +1040,13 @@ class Adapter:
         zeros = torch.zeros((m, d), dtype=dt, device=t_via.device)
         template = ViaPoints(t=t_via, y=zeros, direction=torch.ones_like(zeros) if direction else None)
         adapted = AdaptedPrimitive(model, template, kernel=kernel, extrapolate=extrapolate,
-                                   speed_factor=speed_factor, jitter=jitter)
+                                   speed_factor=speed_factor, jitter=jitter, n_samples=n_samples,
+                                   generator=generator, n_features=n_features)
         obs = adapted.obs
         self._obs = obs
+        self._paths = adapted.paths  # None for the mean
         self._prior_obs = adapted._prior_mean_at(obs)  # (D, K) standardised
-        cross = adapted._cross_covariance(self.t)  # (D, T, K)
+        cross = adapted.kc(obs.times, self.t, obs.order_arg, 0).transpose(-1, -2)  # (D, T, K)
         eye = torch.eye(obs.times.shape[-1], dtype=dt, device=t_via.device).expand(d, -1, -1)
         chol = adapted._chol
         inv = torch.cholesky_solve(eye, chol)  # (D, K, K)
@@ -1055,9 +1065,16 @@ class Adapter:
         # W in data units: the scale cancels for every observation order
         self._weights = (cross @ inv).contiguous()  # (D, T, K)
         self._blocks = _block_diagonal(self._weights)
-        self._prior_grid = (model._mean_on_grid(self.t) * model.y_scale[:, None] + model.y_offset[:, None]).T.contiguous()
         offset = torch.where(obs.orders == 0, 1.0, 0.0).to(dt) * model.y_offset[:, None]  # values only
-        self._prior_obs_data = (self._prior_obs * model.y_scale[:, None] + offset).T.contiguous()  # (K, D)
+        if self._paths is None:
+            self._prior_grid = (model._mean_on_grid(self.t) * model.y_scale[:, None] + model.y_offset[:, None]).T.contiguous()
+            self._prior_obs_data = (self._prior_obs * model.y_scale[:, None] + offset).T.contiguous()  # (K, D)
+        else:  # the paths: (S, T, D) on the grid and (S, K, D) at the observations, data units
+            on_grid = self._paths(self.t, 0) * model.y_scale[:, None] + model.y_offset[:, None]
+            self._prior_grid = on_grid.transpose(-1, -2).contiguous()
+            at_obs = self._paths.at_observations(obs) * model.y_scale[:, None] + offset
+            self._prior_obs_data = at_obs.transpose(-1, -2).contiguous()
+        self._n_samples = n_samples
         self._m = m
         self._speed = speed_factor * model.mean_speed_
         self._template = template
@@ -1079,7 +1096,8 @@ class Adapter:
         if nan:
             vias = ViaPoints(t=self.t_via, y=y, direction=direction if self.direction else None)
             return AdaptedPrimitive(self.model, vias, kernel=self.kernel, extrapolate=self.extrapolate,
-                                    speed_factor=self.speed_factor, jitter=self.jitter)(self.t)
+                                    speed_factor=self.speed_factor, jitter=self.jitter, n_samples=self._n_samples,
+                                    paths=self._paths)(self.t)
         if self.direction:
             norm = direction.norm(dim=-1, keepdim=True)
             if (norm <= torch.finfo(norm.dtype).eps).any():
@@ -1088,5 +1106,12 @@ class Adapter:
             target = torch.cat([y, unit * self._speed, torch.zeros_like(y)], dim=-2)
         else:
             target = y
-        residual = (target - self._prior_obs_data).transpose(-1, -2)  # (*B, D, K)
-        return _apply_correction(self._weights, residual, self._prior_grid, self._blocks)
+        if self._paths is None:
+            residual = (target - self._prior_obs_data).transpose(-1, -2)  # (*B, D, K)
+            return _apply_correction(self._weights, residual, self._prior_grid, self._blocks)
+        batch = target.dim() - 2
+        s = self._prior_grid.shape[0]
+        prior_obs = self._prior_obs_data.reshape(s, *([1] * batch), *self._prior_obs_data.shape[1:])
+        residual = (target - prior_obs).transpose(-1, -2)  # (S, *B, D, K)
+        prior = self._prior_grid.reshape(s, *([1] * batch), *self._prior_grid.shape[1:])
+        return _apply_correction(self._weights, residual, prior, None)

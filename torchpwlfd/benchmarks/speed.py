@@ -176,6 +176,10 @@ def bench_adapt(repeats: int = 300, fresh_process: bool = True) -> dict[str, Any
 
         adapter = model.adapter(t_via, t)
         out["cached_adapter_p50_s"], out["cached_adapter_p99_s"] = _median(lambda: adapter.update(next_values()), repeats)
+        begin = time.perf_counter()
+        sampled = model.adapter(t_via, t, n_samples=16, generator=torch.Generator().manual_seed(0))
+        out["sampled_adapter_setup_s"] = time.perf_counter() - begin
+        out["sampled_adapter_p50_s"], out["sampled_adapter_p99_s"] = _median(lambda: sampled.update(next_values()), repeats)
         out["repeated_times_p50_s"], out["repeated_times_p99_s"] = _median(
             lambda: model.adapt(tp.ViaPoints(t=t_via, y=next_values()))(t), repeats)
         lo, hi = float(t[0]), float(t[-1])
@@ -376,6 +380,8 @@ def format_speed(result: dict[str, Any]) -> str:
         a = result["adapt"]
         lines += ["", "adapt, 2D, T = 1000, M = 3, one thread (p50 / p99):",
                   f"  Adapter.update (cached weights): {_ms(a['cached_adapter_p50_s'])} / {_ms(a['cached_adapter_p99_s'])}   (target <= 0.1 ms)",
+                  f"    with 16 sample paths:          {_ms(a['sampled_adapter_p50_s'])} / {_ms(a['sampled_adapter_p99_s'])}"
+                  f"   (paths drawn once: {_ms(a['sampled_adapter_setup_s'])})",
                   f"  adapt, repeated via times:       {_ms(a['repeated_times_p50_s'])} / {_ms(a['repeated_times_p99_s'])}",
                   f"  adapt, new via times (scratch):  {_ms(a['from_scratch_p50_s'])} / {_ms(a['from_scratch_p99_s'])}   (target <= 0.5 ms;"
                   " grid = the demonstration's clock)",
