@@ -131,6 +131,29 @@ def test_random_feature_path_derivatives_are_derivatives():
     torch.testing.assert_close(paths(t, 2), fd2, rtol=1e-3, atol=1e-3)
 
 
+@pytest.mark.parametrize("spec", ["rbf+linear", "matern52", "matern32+linear"])
+@pytest.mark.parametrize("n", [256, 1000, 1031])
+def test_random_feature_paths_on_a_uniform_grid_equal_the_direct_sum(spec, n):
+    """On a linspace grid the paths are summed by angle addition: the same values (and
+    derivatives) as the direct feature sum, to rounding; a jittered grid takes the direct sum."""
+    from torchpwlfd.kernels import _uniform_step
+
+    k = make_kernel(spec)
+    paths = k.sample_paths(3, n_features=128, generator=torch.Generator().manual_seed(2))
+    t = torch.linspace(-0.3, 7.9, n, dtype=torch.float64)
+    assert _uniform_step(t) is not None
+    for order in range(FAMILIES[k.family] // 2 + 1):
+        direct = torch.cat([paths._features(t[i:i + 50], order) for i in range(0, n, 50)], -1)
+        block = paths._uniform(t, _uniform_step(t), order)
+        assert block.shape == direct.shape == (3, 2, n)
+        torch.testing.assert_close(block, direct, rtol=1e-11, atol=1e-11 * float(direct.abs().max()))
+    jitter = t + 1e-6 * torch.rand(n, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    assert _uniform_step(jitter) is None and _uniform_step(t[:100]) is None and _uniform_step(t.flip(0)) is None
+    # the public call agrees on both kinds of grid
+    torch.testing.assert_close(paths(t), torch.cat([paths(t[i:i + 100]) for i in range(0, n, 100)], -1),
+                               rtol=1e-11, atol=1e-11)
+
+
 def test_selection_is_a_distribution_and_reproducible():
     g = torch.Generator().manual_seed(5)
     t = torch.linspace(0, 4, 300, dtype=torch.float64)

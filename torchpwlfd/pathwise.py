@@ -972,13 +972,7 @@ class _PosteriorPaths:
         self.beta = torch.cholesky_solve(rhs, model.chol).permute(2, 0, 1)  # (S, D, N)
 
     def _prior(self, t: torch.Tensor, order: int) -> torch.Tensor:
-        # chunk over time so that S x D x L x chunk stays in cache (2**20 elements: on this
-        # project's CPU twice as fast as 2**22)
-        s, d, l = self.prior.omega.shape
-        chunk = max(1, (1 << 20) // max(1, s * d * l))
-        if t.numel() <= chunk:
-            return self.prior(t, order)
-        return torch.cat([self.prior(t[i:i + chunk], order) for i in range(0, t.numel(), chunk)], dim=-1)
+        return self.prior(t, order)
 
     def __call__(self, t: torch.Tensor, order: int = 0) -> torch.Tensor:
         """`(S, D, T)` for ``t (T,)``."""
