@@ -26,6 +26,14 @@ path of the learned GP) is corrected so that it meets new via-point observations
 Everything is batched: via-point sets `*B`, sample paths `S`, dimensions `D`. Cost: one
 `(M' x M')` Cholesky per set and dimension and one `(T x M')` product, `M'` the number of scalar
 observations per dimension.
+
+Latency: with 3 via-points the update is a few microseconds of arithmetic and a few hundred of
+tensor-operation overhead, so the common case (mean prior, learned kernel, exact and complete
+value via-points at times shared by every set) takes a path arranged for few operations
+(:meth:`AdaptedPrimitive._adapt_values`; the same answer as the general path, tested); factors
+that depend only on the via *times* are kept per model for the last 8 layouts, the learned mean
+for the last 4 grids; :class:`Adapter` precomputes everything but the values (mean or sample
+paths).
 """
 
 from __future__ import annotations
