@@ -161,3 +161,39 @@ def test_state_changes_are_seen(model):
         warnings.simplefilter("error", UserWarning)
         refit = clone.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA + 0.5))(grid)
     torch.testing.assert_close(refit, model.adapt(vias)(grid) + 0.5, rtol=1e-6, atol=1e-6)
+
+
+def test_fast_path_and_uniform_paths_on_gpu(model):
+    """Where CUDA is present: the latency path, the prepared grid, the sampled Adapter and the
+    angle-addition paths give the CPU's answers on the GPU."""
+    from conftest import cuda_or_skip
+
+    device = cuda_or_skip()
+    gpu = tp.GPMovementPrimitive(kernel=model.kernel_.spec, noise_floor=1e-3)
+    gpu.load_state_dict(model.state_dict())
+    gpu = gpu.to(device)
+    grid = torch.linspace(0, 3, 400, dtype=F64)
+    vias = tp.ViaPoints(t=T_VIA, y=Y_VIA)
+    for _ in range(2):  # the second call prepares the grid in the joint kernel call
+        adapted = gpu.adapt(vias.to(device))
+        assert adapted._hot is not None
+        out = adapted(grid.to(device))
+        assert out.device.type == "cuda"
+        torch.testing.assert_close(out.cpu(), model.adapt(vias)(grid), rtol=1e-9, atol=1e-9)
+    on_train = gpu.adapt(vias.to(device))(gpu.train_t)
+    torch.testing.assert_close(on_train.cpu(), model.adapt(vias)(model.train_t), rtol=1e-9, atol=1e-9)
+    seed = 4
+    cpu_paths = model.adapter(T_VIA, grid, n_samples=3, generator=torch.Generator().manual_seed(seed), n_features=64)
+    gpu_paths = gpu.adapter(T_VIA.to(device), grid.to(device), n_samples=3,
+                            generator=torch.Generator(device=device).manual_seed(seed), n_features=64)
+    out = gpu_paths.update(Y_VIA.to(device))
+    assert out.shape == cpu_paths.update(Y_VIA).shape == (3, 400, 2) and out.device.type == "cuda"
+    # the two devices' generators draw different paths: each meets the via-points exactly
+    at_vias = gpu.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA).to(device), n_samples=3,
+                        generator=torch.Generator(device=device).manual_seed(seed), n_features=64)(T_VIA.to(device))
+    assert float(((at_vias.cpu() - Y_VIA) / model.y_scale).abs().max()) < 1e-9
+    prior = gpu.kernel_.sample_paths(3, 64, torch.Generator(device=device).manual_seed(seed))
+    g = grid.to(device)
+    from torchpwlfd.kernels import _uniform_step
+
+    torch.testing.assert_close(prior._uniform(g, _uniform_step(g), 0), prior._features(g, 0), rtol=1e-11, atol=1e-11)

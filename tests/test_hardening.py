@@ -552,6 +552,12 @@ bad("adapter-update-shape", VE, r"y must have shape \(\*B, 2, 2\)", lambda c: c.
 bad("adapter-update-inf", VE, "y contains Inf", lambda c: c.model.adapter([0.3, 0.6], c.grid).update(torch.full((2, 2), INF)))
 bad("adapter-update-meta", VE, "y is on the 'meta' device", lambda c: c.model.adapter([0.3], c.grid).update(torch.zeros(1, 2, device="meta")))
 bad("adapter-direction-missing", VE, "pass direction=", lambda c: c.model.adapter([0.3], c.grid, direction=True).update(torch.zeros(1, 2)))
+bad("adapter-n-samples-zero", VE, "n_samples must be a positive int", lambda c: c.model.adapter([0.3], c.grid, n_samples=0))
+bad("adapter-n-samples-bool", VE, "n_samples must be a positive int", lambda c: c.model.adapter([0.3], c.grid, n_samples=True))
+bad("adapter-n-features-zero", VE, "n_features must be a positive int",
+    lambda c: c.model.adapter([0.3], c.grid, n_samples=2, n_features=0))
+bad("adapter-generator-type", TypeError, "generator must be a torch.Generator",
+    lambda c: c.model.adapter([0.3], c.grid, n_samples=2, generator=0))
 bad("adapter-zero-direction", VE, "direction has a zero-length row",
     lambda c: c.model.adapter([0.3], c.grid, direction=True).update(torch.zeros(1, 2), direction=torch.zeros(1, 2)))
 
