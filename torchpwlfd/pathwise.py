@@ -783,6 +783,8 @@ class AdaptedPrimitive(nn.Module):
         weights = weights.squeeze(-1)
         placeholders = hot.zeros.get(targets.shape)
         if placeholders is None:
+            if len(hot.zeros) >= 64:  # many batch shapes: keep the memo small
+                hot.zeros.clear()
             orders, via_index = _layout(m, (0,), t.device)
             placeholders = hot.zeros[targets.shape] = (
                 orders, via_index, torch.ones((), dtype=torch.bool, device=t.device).expand(targets.shape),
