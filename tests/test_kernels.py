@@ -69,17 +69,26 @@ def test_derivative_diagonal_at_zero_lag(spec):
         torch.testing.assert_close(k.diag(t, 1)[:, 0], k.outputscale / k.lengthscale**2)
 
 
-def test_mixed_orders_equal_blocks():
-    k = make_kernel("matern52+linear")
-    t1 = torch.tensor([0.1, 0.9, 2.0], dtype=torch.float64)
-    o1 = torch.tensor([0, 1, 2])
-    t2 = torch.tensor([0.3, 1.7], dtype=torch.float64)
-    o2 = torch.tensor([2, 1])
-    mixed = k(t1, t2, o1, o2)
-    for i in range(3):
-        for j in range(2):
-            block = k(t1[i:i + 1], t2[j:j + 1], int(o1[i]), int(o2[j]))
-            torch.testing.assert_close(mixed[:, i, j], block[:, 0, 0])
+@pytest.mark.parametrize("spec", ["matern52+linear", "rbf", "rbf+linear", "matern52", "matern32", "matern32+linear"])
+def test_mixed_orders_equal_blocks(spec):
+    """One mixed-order matrix (orders per entry, polynomials gathered from a table) equals the
+    int-order blocks (checked against autograd above), every pair of orders, either side an int."""
+    k = make_kernel(spec)
+    top = k.max_order
+    t1 = torch.tensor([0.1, 0.9, 2.0, 0.9, 1.1], dtype=torch.float64)
+    o1 = torch.tensor([0, 1, 2, 0, 1]).clamp_max(top)
+    t2 = torch.tensor([0.3, 1.7, 0.9, 2.6], dtype=torch.float64)  # 0.9 twice: r = 0 entries
+    o2 = torch.tensor([2, 1, 1, 0]).clamp_max(top)
+    for right in (o2, 0, top):
+        mixed = k(t1, t2, o1, right)
+        for i in range(len(t1)):
+            for j in range(len(t2)):
+                b = right if isinstance(right, int) else int(right[j])
+                block = k(t1[i:i + 1], t2[j:j + 1], int(o1[i]), b)
+                torch.testing.assert_close(mixed[:, i, j], block[:, 0, 0], rtol=1e-12, atol=1e-13)
+    left_int = k(t1, t2, top, o2)
+    for j in range(len(t2)):
+        torch.testing.assert_close(left_int[:, :, j], k(t1, t2[j:j + 1], top, int(o2[j]))[:, :, 0], rtol=1e-12, atol=1e-13)
 
 
 def test_batched_times_equal_loop():

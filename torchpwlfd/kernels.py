@@ -110,44 +110,56 @@ def _stationary_derivative(family: str, r: torch.Tensor, lengthscale: torch.Tens
                            n_max: int | None = None) -> torch.Tensor:
     """``g^(n)(r)``: the n-th derivative in ``r`` of the stationary profile (unit output scale).
 
-    ``n`` is an int or an integer tensor broadcasting against ``r`` (mixed orders in one matrix,
-    evaluated in one pass: all polynomials up to ``n_max`` are stacked and gathered).
+    ``n`` is an int or an integer tensor of ``r``'s shape (mixed orders in one matrix, evaluated
+    in one pass: each entry's polynomial is gathered from a table). ``n_max`` (the caller's check
+    of the largest order) is not needed here.
     """
     if isinstance(n, int):
         return _profile(family, r, lengthscale, n)
-    if n_max is None:
-        n_max = int(n.max())
     if family == "matern12":
         return torch.exp(-r.abs() / lengthscale)
+    # g^(n) = P_n(z) e^(-q(z)) F^n [sign(r) for odd n]: P_n from a small table gathered by n,
+    # F^n e^(-q) as one exponential, so that every order costs the same few passes (the mixed
+    # Gram matrices of direction constraints)
+    table = _derivative_table(family, r.dtype, r.device)
+    degree = table.shape[0]
+    coefficients = table.index_select(1, n.reshape(-1)).view(degree, *n.shape).unbind(0)
+    n_float = n.to(r.dtype)
     if family == "rbf":
         inv = 1.0 / lengthscale
-        x = r * inv
-        x2 = x * x
-        e = torch.exp(-0.5 * x2)
-        # d^n/dx^n exp(-x^2/2) = (-1)^n He_n(x) exp(-x^2/2), chain rule: l^-n
-        polys = [lambda: e, lambda: x, lambda: x2 - 1, lambda: x * (x2 - 3), lambda: x2 * x2 - 6 * x2 + 3]
-        out = e
-        for k in range(1, n_max + 1):
-            out = torch.where(n == k, polys[k]() * e * ((-1.0) ** k * inv**k), out)
-        return out
-    if family == "matern52":
-        scale = _SQRT5 / lengthscale
-        u = scale * r.abs()
-        u2 = u * u
-        polys = [lambda: 1 + u + u2 / 3, lambda: -(u + u2) / 3, lambda: (u2 - u - 1) / 3, lambda: (3 * u - u2) / 3,
-                 lambda: (u2 - 5 * u + 3) / 3]
-    else:  # matern32
-        scale = _SQRT3 / lengthscale
-        u = scale * r.abs()
-        polys = [lambda: 1 + u, lambda: -u, lambda: u - 1]
-    e = torch.exp(-u)
-    sign = torch.sign(r)
-    out = polys[0]() * e
-    for k in range(1, n_max + 1):
-        # odd derivatives of a function of |r| carry sign(r)
-        term = polys[k]() * e * scale**k
-        out = torch.where(n == k, term * sign if k % 2 else term, out)
-    return out
+        z = r * inv
+        exponent = torch.addcmul(n_float * inv.log(), z, z, value=-0.5)  # n log(1/l) - x^2 / 2
+        sign = None  # (-1)^n is in the table: d^n/dr^n exp(-x^2/2) = (-1/l)^n He_n(x) exp(-x^2/2)
+    else:
+        factor = (_SQRT5 if family == "matern52" else _SQRT3) / lengthscale
+        z = factor * r.abs()
+        exponent = torch.sub(n_float * factor.log(), z)  # n log F - u (n broadcasts: it may be per row)
+        odd = (n % 2).bool()
+        sign = torch.where(odd, torch.sign(r), torch.ones((), dtype=r.dtype, device=r.device))  # d/dr |r| = sign(r)
+    poly = coefficients[-1]
+    for j in range(degree - 2, -1, -1):  # Horner
+        poly = torch.addcmul(coefficients[j], poly, z)
+    out = poly * torch.exp(exponent)
+    return out if sign is None else out * sign
+
+
+_TABLES: dict = {}
+
+
+def _derivative_table(family: str, dtype: torch.dtype, device) -> torch.Tensor:
+    """Polynomial coefficients of the derivatives: row j, column n = coefficient of ``z^j`` in
+    ``P_n`` (``(-1)^n`` times the probabilists' Hermite polynomial for rbf, ``z = r / l``; for
+    Matern ``z = u``, the n-th derivative in ``u`` of ``(1 + u + u^2/3) e^-u`` or ``(1 + u) e^-u``
+    over ``e^-u``)."""
+    key = (family, dtype, str(device))
+    if key not in _TABLES:
+        columns = {  # rbf: (-1)^n He_n, the sign of (-1/l)^n
+            "rbf": [[1, 0, 0, 0, 0], [0, -1, 0, 0, 0], [-1, 0, 1, 0, 0], [0, 3, 0, -1, 0], [3, 0, -6, 0, 1]],
+            "matern52": [[1, 1, 1 / 3], [0, -1 / 3, -1 / 3], [-1 / 3, -1 / 3, 1 / 3], [0, 1, -1 / 3], [1, -5 / 3, 1 / 3]],
+            "matern32": [[1, 1], [0, -1], [-1, 1]],
+        }[family]
+        _TABLES[key] = torch.tensor(columns, dtype=dtype, device=device).T.contiguous()
+    return _TABLES[key]
 
 
 class TimeKernel(nn.Module):
