@@ -106,13 +106,12 @@ def _profile(family: str, r: torch.Tensor, lengthscale: torch.Tensor, n: int) ->
     return out * torch.sign(r) if n % 2 else out
 
 
-def _stationary_derivative(family: str, r: torch.Tensor, lengthscale: torch.Tensor, n: torch.Tensor | int,
-                           n_max: int | None = None) -> torch.Tensor:
+def _stationary_derivative(family: str, r: torch.Tensor, lengthscale: torch.Tensor, n: torch.Tensor | int) -> torch.Tensor:
     """``g^(n)(r)``: the n-th derivative in ``r`` of the stationary profile (unit output scale).
 
-    ``n`` is an int or an integer tensor of ``r``'s shape (mixed orders in one matrix, evaluated
-    in one pass: each entry's polynomial is gathered from a table). ``n_max`` (the caller's check
-    of the largest order) is not needed here.
+    ``n`` is an int or an integer tensor broadcasting against ``r`` (mixed orders in one matrix,
+    evaluated in one pass: each entry's polynomial is gathered from a table); the caller checks
+    the largest order.
     """
     if isinstance(n, int):
         return _profile(family, r, lengthscale, n)
@@ -264,7 +263,7 @@ class TimeKernel(nn.Module):
         if n_max > FAMILIES[self.family]:
             raise ValueError(self._order_message(n_max))
         sign2 = 1 - 2 * (torch.as_tensor(o2, device=r.device) % 2).to(r.dtype)
-        k = (s * sign2) * _stationary_derivative(self.family, r, ls, n, n_max)
+        k = (s * sign2) * _stationary_derivative(self.family, r, ls, n)
         if self.linear:
             k = k + lv * self._linear_factor(t1, o1, -1) * self._linear_factor(t2, o2, -2)
         return k

@@ -483,7 +483,8 @@ def _warn_if_inaccurate(gram: torch.Tensor, weights: torch.Tensor, residual: tor
 
 
 def _check_misfit(gram: torch.Tensor, weights: torch.Tensor, residual: torch.Tensor) -> None:
-    """:func:`_warn_if_inaccurate` for complete observations, ``weights (*, D, K, 1)``."""
+    """:func:`_warn_if_inaccurate` for complete observations, ``weights (*, D, K, 1)``, with the
+    cheap test first (two levels below ``adapt``: the warning points at the caller's line)."""
     if weights.dim() == 3:  # one set: one fused product
         misfit = torch.baddbmm(residual.unsqueeze(-1), gram, weights, beta=-1)
     else:
@@ -516,8 +517,9 @@ def _solve_weights(kc, obs: Observations, residual: torch.Tensor, jitter: float,
         if obs.any_noise:
             gram = gram + torch.diag_embed(obs.noise)
         chol = _cholesky(gram)
-        weights = torch.cholesky_solve(residual.unsqueeze(-1), chol).squeeze(-1)
-        _warn_if_inaccurate(gram, weights, residual, None)
+        weights = torch.cholesky_solve(residual.unsqueeze(-1), chol)
+        _check_misfit(gram, weights, residual)
+        weights = weights.squeeze(-1)
         if entry is not None:
             entry["gram"] = gram  # so a cached factor still checks how well new values are met
         return weights, chol
@@ -576,6 +578,8 @@ def _factor_entry(model, kernel: Any, obs: Observations, jitter: float) -> dict 
 
 
 def _cache_entry(model, key: tuple) -> dict:
+    """The model's factor-cache entry for ``key`` (a new empty one if absent), moved to the most
+    recently used end; the oldest are dropped beyond ``_FACTOR_CACHE_SIZE``."""
     cache = model.__dict__.setdefault("_factor_cache", {})
     entry = cache.pop(key, None)
     if entry is None:
@@ -591,7 +595,7 @@ class _Hot:
     (buffers live behind ``nn.Module.__getattr__``, about a microsecond per read)."""
 
     __slots__ = ("key", "held", "kernel", "train_t", "alpha", "inv_scale", "shift", "scale", "views", "dtype", "device",
-                 "n_dims", "t_lo", "t_hi", "min_gap", "zeros", "train_mean")
+                 "n_dims", "t_lo", "t_hi", "min_gap", "layouts", "train_mean")
 
     def __init__(self, model, key: tuple):
         kernel = model.kernel_
@@ -609,7 +613,7 @@ class _Hot:
         self.dtype, self.device, self.n_dims = self.train_t.dtype, self.train_t.device, int(model.alpha.shape[0])
         self.t_lo, self.t_hi = model.time_range
         self.min_gap = _RESOLUTION * self.views[5]  # via times closer than this go to the merging path
-        self.zeros = {}  # placeholders (active, noise) per observation shape
+        self.layouts = {}  # (orders, via_index, active, noise) of complete exact observations, per shape
 
 
 def _hot_state(model) -> _Hot:
@@ -747,11 +751,9 @@ class AdaptedPrimitive(nn.Module):
                 return False  # merged or rejected by the general path
         blocks = ((0, 0, m),)
         time_key = tuple(times)
-        cache = model.__dict__.setdefault("_factor_cache", {})
-        key = ("learned", blocks, time_key)
-        entry = cache.pop(key, None)
+        entry = _cache_entry(model, ("learned", blocks, time_key))  # the general path's key for this layout
         joint = None
-        if entry is not None and "gram" in entry and "prior_obs" in entry and "chol" in entry:
+        if "gram" in entry and "prior_obs" in entry and "chol" in entry:
             chol, prior_obs, gram = entry["chol"], entry["prior_obs"], entry["gram"]
             if "safe" not in entry:  # decided once, on the first reuse of the factor
                 entry["safe"] = _well_conditioned(gram)
@@ -770,26 +772,23 @@ class AdaptedPrimitive(nn.Module):
                 chol = torch.linalg.cholesky(gram)
             except torch.linalg.LinAlgError:
                 return False  # not numerically positive definite: the general path adds jitter
-            entry = {"separated": True, "chol": chol, "prior_obs": prior_obs, "gram": gram}
+            entry.update(separated=True, chol=chol, prior_obs=prior_obs, gram=gram)
             check = True
-        while len(cache) >= _FACTOR_CACHE_SIZE:
-            cache.pop(next(iter(cache)))
-        cache[key] = entry  # most recently used last
         targets = torch.addcmul(hot.shift, y, hot.inv_scale).transpose(-1, -2)  # (*B, D, M) standardised
         residual = targets - prior_obs
         weights = torch.cholesky_solve(residual.unsqueeze(-1), chol)
         if check:
             _check_misfit(gram, weights, residual)
         weights = weights.squeeze(-1)
-        placeholders = hot.zeros.get(targets.shape)
-        if placeholders is None:
-            if len(hot.zeros) >= 64:  # many batch shapes: keep the memo small
-                hot.zeros.clear()
+        layout = hot.layouts.get(targets.shape)
+        if layout is None:
+            if len(hot.layouts) >= 64:  # many batch shapes: keep the memo small
+                hot.layouts.clear()
             orders, via_index = _layout(m, (0,), t.device)
-            placeholders = hot.zeros[targets.shape] = (
+            layout = hot.layouts[targets.shape] = (
                 orders, via_index, torch.ones((), dtype=torch.bool, device=t.device).expand(targets.shape),
                 torch.zeros((), dtype=t.dtype, device=t.device).expand(targets.shape))
-        orders, via_index, active, noise = placeholders
+        orders, via_index, active, noise = layout
         obs = Observations(times=t, orders=orders, targets=targets, active=active, noise=noise, via_index=via_index,
                            blocks=blocks, all_active=True, any_noise=False, time_key=time_key)
         self.__dict__.update(
@@ -975,20 +974,17 @@ class _PosteriorPaths:
         eps = torch.randn((n_samples, *model.train_y.shape), generator=generator, dtype=model.train_t.dtype,
                           device=model.train_t.device)
         eps = eps * model.train_noise.sqrt()
-        g_x = self._prior(model.train_t, 0)  # (S, D, N)
+        g_x = self.prior(model.train_t, 0)  # (S, D, N)
         # one solve per dimension with the S paths as right-hand sides (an expanded (S, D, N, N)
         # factor would be copied S times)
         rhs = (model.train_y - g_x - eps).permute(1, 2, 0)  # (D, N, S)
         self.beta = torch.cholesky_solve(rhs, model.chol).permute(2, 0, 1)  # (S, D, N)
 
-    def _prior(self, t: torch.Tensor, order: int) -> torch.Tensor:
-        return self.prior(t, order)
-
     def __call__(self, t: torch.Tensor, order: int = 0) -> torch.Tensor:
         """`(S, D, T)` for ``t (T,)``."""
         k = self.model.kernel_(t, self.model.train_t, order, 0)  # (D, T, N)
         update = torch.einsum("dtn,sdn->sdt", k, self.beta)
-        return self._prior(t, order) + update
+        return self.prior(t, order) + update
 
     def at_observations(self, obs: Observations) -> torch.Tensor:
         """Path values/derivatives at the observations: `(S, *Bt, D, K)`."""
