@@ -8,7 +8,6 @@ target it hands out is finite and inside the joint limits.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import pytest
 import torch
@@ -17,22 +16,9 @@ from torchpwlfd.online import OnlineAdaptationLoop, interpolate_joints
 from torchpwlfd.orientation import geodesic_distance, quaternion_exp, quaternion_multiply
 
 # the demonstration and the fixtures are the ones of the loop's own tests
-from test_online import DURATION, primitive, robot  # noqa: F401,E402  (fixtures)
+from test_online import DURATION, VIA_TIMES, Observation, nominal_vias, primitive, robot  # noqa: F401,E402
 
 PERIOD = 1 / 30
-VIA_TIMES = torch.tensor([1.2, 2.1], dtype=torch.float64)
-
-
-@dataclass
-class Observation:
-    position: torch.Tensor
-    quaternion: torch.Tensor
-    mask: torch.Tensor | None = None
-
-
-def nominal_vias(primitive, shift=(0.03, -0.02, -0.02)):
-    p, q = primitive.predict(VIA_TIMES)
-    return p + torch.tensor(shift, dtype=torch.float64), q
 
 
 def planned_position_at(tick, t: float) -> torch.Tensor:
