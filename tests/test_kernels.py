@@ -145,7 +145,7 @@ def test_random_feature_path_derivatives_are_derivatives():
 def test_random_feature_paths_on_a_uniform_grid_equal_the_direct_sum(spec, n):
     """On a linspace grid the paths are summed by angle addition: the same values (and
     derivatives) as the direct feature sum, to rounding; a jittered grid takes the direct sum."""
-    from torchpwlfd.kernels import _uniform_step
+    from torchpwlfd.kernels import uniform_step as _uniform_step
 
     k = make_kernel(spec)
     paths = k.sample_paths(3, n_features=128, generator=torch.Generator().manual_seed(2))

@@ -278,8 +278,9 @@ def test_adapter_with_sample_paths_matches_adapt(model):
 def test_learned_mean_on_a_seen_grid_is_reused(model):
     adapted = model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA))
     adapted(GRID)
-    cached = model._mean_on_grid(GRID)
-    assert model._mean_on_grid(GRID.clone()) is cached
+    state = model.posterior_state()
+    cached = state.mean_on_grid(GRID)
+    assert state.mean_on_grid(GRID.clone()) is cached
 
 
 def test_user_gpytorch_kernel(rbf_model):

@@ -9,6 +9,9 @@ into what these functions return without cloning first).
 from __future__ import annotations
 
 import math
+import os
+import sys
+import warnings
 from contextlib import contextmanager
 from typing import Any, Iterator, Sequence
 
@@ -164,3 +167,17 @@ def torch_threads(n: int | None) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(before)
+
+
+_PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__)) + os.sep
+_TORCH_DIR = os.path.dirname(os.path.abspath(torch.__file__)) + os.sep
+
+
+def warn_at_caller(message: str, category: type[Warning] = UserWarning) -> None:
+    """``warnings.warn`` attributed to the first frame outside this package (and outside torch,
+    whose ``nn.Module.__call__`` sits between a user and ``forward``): the user's own line, however
+    deep the call that warns, so Python's once-per-location filter works per user call site."""
+    frame, level = sys._getframe(1), 2
+    while frame is not None and frame.f_code.co_filename.startswith((_PACKAGE_DIR, _TORCH_DIR)):
+        frame, level = frame.f_back, level + 1
+    warnings.warn(message, category, stacklevel=level)

@@ -30,6 +30,7 @@ from torchpwlfd.orientation import (
     make_sign_continuous,
     relative_rotation_vector,
 )
+from torchpwlfd.pathwise import AdaptedPrimitive
 from torchpwlfd.primitive import GPMovementPrimitive
 from torchpwlfd.viapoints import ViaPoints
 
@@ -324,8 +325,6 @@ class AdaptedPosePrimitive(nn.Module):
     def __init__(self, pose_model: PoseMovementPrimitive, via_points: PoseViaPoints, *, n_samples=None,
                  generator=None, kernel="learned", extrapolate=False, speed_factor=2.0, jitter=None):
         super().__init__()
-        from torchpwlfd.pathwise import AdaptedPrimitive
-
         if not isinstance(via_points, PoseViaPoints):
             raise TypeError(f"via_points must be PoseViaPoints, got {type(via_points).__name__}")
         object.__setattr__(self, "pose_model", pose_model)
@@ -405,6 +404,6 @@ class AdaptedPosePrimitive(nn.Module):
         """``| |q| - 1 |`` before renormalisation, `(*B, T)` (0 for the tangent-space variant)."""
         if self.tangent:
             prior = self.adapted.prior(t)
-            return torch.zeros(self.adapted.correction_data(t).shape[:-1], dtype=prior.dtype)
+            return prior.new_zeros(self.adapted.correction_data(t).shape[:-1])
         raw = self.adapted.prior(t)[..., 3:] + self.adapted.correction_data(t)[..., 3:]
         return (raw.norm(dim=-1) - 1).abs()

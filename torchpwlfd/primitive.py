@@ -33,6 +33,9 @@ from torch import nn
 from torchpwlfd._validation import as_float_tensor, check_num_threads, torch_threads
 from torchpwlfd.data.demonstration import Demonstration
 from torchpwlfd.kernels import CANDIDATES, KernelSelection, TimeKernel, initial_hyperparameters, parse_spec, select_kernel
+from torchpwlfd.pathwise import AdaptedPrimitive, Adapter
+from torchpwlfd.pathwise.solve import cholesky as _cholesky
+from torchpwlfd.posterior import PosteriorState
 from torchpwlfd.viapoints import ViaPoints
 
 logger = logging.getLogger(__name__)
@@ -40,29 +43,6 @@ logger = logging.getLogger(__name__)
 __all__ = ["GPMovementPrimitive"]
 
 _STATE_VERSION = 1
-
-
-def _cholesky(matrix: torch.Tensor) -> torch.Tensor:
-    """Cholesky with adaptive jitter (linear_operator's ``psd_safe_cholesky``)."""
-    from linear_operator.utils.cholesky import psd_safe_cholesky
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return psd_safe_cholesky(matrix, max_tries=6)
-
-
-def _adapted_primitive():
-    """:class:`torchpwlfd.pathwise.AdaptedPrimitive`, imported once (an import statement inside
-    ``adapt`` costs microseconds on every call)."""
-    global _ADAPTED
-    if _ADAPTED is None:
-        from torchpwlfd.pathwise import AdaptedPrimitive
-
-        _ADAPTED = AdaptedPrimitive
-    return _ADAPTED
-
-
-_ADAPTED = None
 
 
 def _as_demonstrations(demos: Any) -> list[Demonstration]:
@@ -152,8 +132,8 @@ class GPMovementPrimitive(nn.Module):
         self.selection_summary_: dict[str, Any] = {}
         for name in ("train_t", "train_y", "train_noise", "y_offset", "y_scale", "chol", "alpha", "noise_",
                      "demo_t", "mean_speed_", "t_range_"):
-            self.register_buffer(name, torch.empty(0, dtype=dtype))
-        self._grid_cache: list[list] = []  # [grid, standardised mean (D, T), mean in data units (T, D) and (D, T) or None]
+            self.register_buffer(name, torch.empty(0, dtype=dtype, device="cpu"))
+        self._reset_state()
 
     # --- public ---------------------------------------------------------------------------
 
@@ -169,12 +149,36 @@ class GPMovementPrimitive(nn.Module):
     @property
     def time_range(self) -> tuple[float, float]:
         """The demonstrated time range `(t_min, t_max)` in seconds."""
+        return self.posterior_state().time_range
+
+    def posterior_state(self) -> PosteriorState:
+        """The fitted posterior as adaptation reads it (:class:`~torchpwlfd.posterior.PosteriorState`):
+        kernel, training data, weights, factor, standardisation, time range, the learned mean, and
+        every cache. Built once per fitted state; a buffer replaced behind the model's back (``fit``,
+        ``load_state_dict``, ``.to()``, or by hand) gives a new one."""
+        state = self.__dict__.get("_state")
+        b = self._buffers
+        if state is not None and state.key[0] is b["alpha"] and state.key[1] is b["train_t"] \
+                and state.key[2] is b["y_scale"] and state.key[3] is self._modules.get("kernel_"):
+            return state
         self._check_fitted()
-        cached = self.__dict__.get("_time_range")
-        if cached is None:
-            cached = (float(self.t_range_[0]), float(self.t_range_[1]))
-            self.__dict__["_time_range"] = cached
-        return cached
+        return self._build_state(None)
+
+    def _build_state(self, train_mean: torch.Tensor | None) -> PosteriorState:
+        b, kernel = self._buffers, self.kernel_
+        kb = kernel._buffers
+        # the state holds what its key names, so the ids cannot be reused while it lives
+        key = (b["alpha"], b["train_t"], b["y_scale"], kernel, b["y_offset"], b["chol"], kb["outputscale"],
+               kb["lengthscale"], kb["linear_variance"], kb["center"])
+        lo, hi = self.t_range_.tolist()
+        state = PosteriorState(kernel, self.train_t, self.train_y, self.train_noise, self.alpha, self.chol,
+                               self.y_offset, self.y_scale, self.mean_speed_, (lo, hi), key=key, train_mean=train_mean)
+        self.__dict__["_state"] = state
+        return state
+
+    def _reset_state(self) -> None:
+        """Drop the posterior state and with it every cache (the one place they are cleared)."""
+        self.__dict__["_state"] = None
 
     def fit(self, demos: Demonstration | Sequence[Demonstration], via_points: ViaPoints | None = None,
             extrapolate: bool = False) -> "GPMovementPrimitive":
@@ -292,27 +296,24 @@ class GPMovementPrimitive(nn.Module):
         self.noise_ = per_sample_noise
         self.demo_t = t
         self.t_range_ = torch.tensor([t_min, t_max], dtype=self.dtype, device=device)
-        self._grid_cache = []
-        self.__dict__["_time_range"] = None
-        self.__dict__["_factor_cache"] = {}
-        self.__dict__["_last_grid"] = None
-        # the learned mean on the demonstration's own clock, the grid adapt() is most often asked
-        # for: at the training inputs it is free, K alpha = y - R alpha
-        if t_all.shape == t.shape:
-            self._grid_cache = [[t.clone(), ys - rs * alpha, None, None]]
-        else:
-            self._grid_cache = [[t.clone(), self._mean_standardized(t, 0), None, None]]
+        self.mean_speed_ = torch.zeros((), dtype=self.dtype, device=device)
+        # the learned mean on the training inputs, the grid adapt() is most often asked for
+        # (the demonstration's own clock): there it is free, K alpha = y - R alpha
+        state = self._build_state(ys - rs * alpha)
         grid = torch.linspace(t_min, t_max, 512, dtype=self.dtype, device=device)
-        velocity = self._mean_standardized(grid, 1).T * scale
+        velocity = state.mean(grid, 1).T * scale
         self.mean_speed_ = velocity.norm(dim=-1).mean()
+        state.mean_speed = self.mean_speed_
         logger.info("fitted %s on %d points (D=%d)", spec, t_all.numel(), d_out)
         return self
 
-    def predict(self, t: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    def predict(self, t: Any, *, extrapolate: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         """Posterior mean and variance of each output dimension.
 
         Args:
-            t: `(T,)` times in seconds (any times, not only training times).
+            t: `(T,)` times in seconds.
+            extrapolate: allow times outside the demonstrated range without a warning (there the
+                primitive drifts back to its prior).
 
         Returns:
             mean `(T, D)` and variance `(T, D)` in data units, dtype/device of ``t``.
@@ -320,45 +321,94 @@ class GPMovementPrimitive(nn.Module):
         Raises:
             ValueError: before ``fit``, or ``t`` not a finite 1-D tensor.
         """
-        self._check_fitted()
-        t_in = self._as_times(t, "t")
-        ts = t_in.to(self.dtype)
-        mean = self._mean_standardized(ts, 0).T * self.y_scale + self.y_offset
-        kxt = self.kernel_(self.train_t, ts)  # (D, N, T)
-        v = torch.linalg.solve_triangular(self.chol, kxt, upper=False)
-        var = (self.kernel_.diag(ts) - v.pow(2).sum(-2)).clamp_min(0).T * self.y_scale.pow(2)
+        state = self.posterior_state()
+        t_in = state.as_times(t, "t", extrapolate=extrapolate)
+        ts = t_in.to(state.dtype)
+        mean = state.to_data(state.mean(ts, 0))
+        kxt = state.kernel(state.train_t, ts)  # (D, N, T)
+        v = torch.linalg.solve_triangular(state.factor, kxt, upper=False)
+        var = (state.kernel.diag(ts) - v.pow(2).sum(-2)).clamp_min(0).T * state.scale.pow(2)
         return mean.to(t_in.dtype), var.to(t_in.dtype)
 
-    def predict_derivative(self, t: Any, order: int = 1) -> torch.Tensor:
+    def predict_derivative(self, t: Any, order: int = 1, *, extrapolate: bool = False) -> torch.Tensor:
         """Time derivative of the posterior mean, `(T, D)` (units of y per second^order)."""
-        self._check_fitted()
-        if order not in (0, 1, 2):
+        state = self.posterior_state()
+        if isinstance(order, bool) or order not in (0, 1, 2):
             raise ValueError(f"order must be 0, 1 or 2, got {order}")
-        t_in = self._as_times(t, "t")
-        m = self._mean_standardized(t_in.to(self.dtype), order).T * self.y_scale
-        if order == 0:
-            m = m + self.y_offset
-        return m.to(t_in.dtype)
+        t_in = state.as_times(t, "t", extrapolate=extrapolate)
+        return state.to_data(state.mean(t_in.to(state.dtype), order), order).to(t_in.dtype)
 
     def adapt(self, via_points: ViaPoints, n_samples: int | None = None, generator: torch.Generator | None = None,
               kernel: Any = "learned", *, extrapolate: bool = False, speed_factor: float = 2.0,
-              jitter: float | None = None, n_features: int = 1024):
-        """Zero-shot adaptation to new via-points by pathwise conditioning (see :mod:`torchpwlfd.pathwise`).
+              jitter: float | None = None, n_features: int = 1024) -> AdaptedPrimitive:
+        """Zero-shot adaptation to new via-points by pathwise (Matheron) conditioning.
 
-        Returns a new :class:`torchpwlfd.pathwise.AdaptedPrimitive`; this model is not changed.
+        ``h_post(t) = h_prior(t) + k_c(t, t_o) [k_c(t_o, t_o) + Sigma]^-1 (y_o - h_prior(t_o))``
+        per output dimension (see :mod:`torchpwlfd.pathwise`). This model is not changed, and
+        several threads may adapt it at once.
+
+        Args:
+            via_points: :class:`ViaPoints`: times `(M,)` or `(*B, M)`, values `(*B, M, D)` (NaN:
+                free), optional directions / velocities `(*B, M, D)`, noise variances.
+            n_samples: ``S``: correct ``S`` posterior sample paths of the learned GP instead of its
+                mean; the result then returns `(S, *B, T, D)`.
+            generator: a ``torch.Generator`` for the sample paths (reproducible draws).
+            kernel: the correction kernel ``k_c``: ``"learned"`` (the fitted kernel, the paper's
+                choice: the correction spreads as far as the demonstrations correlate),
+                ``"posterior"`` (the GP's posterior kernel given the demonstrations: with sample
+                paths this is Matheron's rule and the corrected paths are exact posterior samples
+                given demonstrations and via-points; it corrects little where the demonstrations
+                are confident), or any ``gpytorch.kernels.Kernel`` on raw times (RBF / Matern
+                kernels get closed-form derivatives, others autograd).
+            extrapolate: allow via times (and later evaluation times) outside the demonstrated
+                time range; otherwise they raise (via times) or warn (evaluation).
+            speed_factor: the speed of a direction via-point, as a multiple of the learned mean
+                speed (``ViaPoints(speed=...)`` overrides it).
+            jitter: relative diagonal jitter of the via-point Gram matrix; by default none, and a
+                factorisation that fails gets adaptive jitter.
+            n_features: random features per sample path (with ``n_samples``).
+
+        Returns:
+            an :class:`~torchpwlfd.pathwise.AdaptedPrimitive`: ``adapted(t)`` `(*B, T, D)`, also
+            ``derivative(t, order)``, ``variance(t)``, ``condition_number()``.
+
+        Raises:
+            ValueError / TypeError: bad via-points or options, named in the message.
+
+        Example::
+
+            vias = tp.ViaPoints(t=torch.tensor([0.0, 2.0]), y=torch.tensor([[0.0, 0.0], [10.0, 5.0]]))
+            traj = model.adapt(vias)(torch.linspace(0, 2, 100))      # (100, 2)
         """
-        if self._modules.get("kernel_") is None:
-            self._check_fitted()
-        return _adapted_primitive()(self, via_points, n_samples=n_samples, generator=generator, kernel=kernel,
+        return AdaptedPrimitive(self, via_points, n_samples=n_samples, generator=generator, kernel=kernel,
                                 extrapolate=extrapolate, speed_factor=speed_factor, jitter=jitter,
                                 n_features=n_features)
 
-    def adapter(self, t_via: Any, t: Any, **kwargs: Any):
-        """A real-time :class:`torchpwlfd.pathwise.Adapter` for fixed via times ``t_via`` on grid ``t``."""
-        from torchpwlfd.pathwise import Adapter
+    def adapter(self, t_via: Any, t: Any, *, direction: bool = False, kernel: Any = "learned",
+                speed_factor: float = 2.0, jitter: float | None = None, extrapolate: bool = False,
+                n_samples: int | None = None, generator: torch.Generator | None = None,
+                n_features: int = 1024) -> Adapter:
+        """A real-time :class:`~torchpwlfd.pathwise.Adapter` for fixed via times on a fixed grid.
 
-        self._check_fitted()
-        return Adapter(self, t_via, t, **kwargs)
+        Everything but the via values is computed here, so each ``adapter.update(y)`` is one small
+        product (about 0.05 ms for 3 via-points on 1000 points).
+
+        Args:
+            t_via: `(M,)` the via-point times.
+            t: `(T,)` the grid the trajectory is wanted on.
+            direction: also constrain a direction of travel at every via-point; ``update`` then
+                takes ``direction=`` `(*B, M, D)`.
+            kernel, speed_factor, jitter, extrapolate, n_samples, generator, n_features: as in
+                :meth:`adapt`; with ``n_samples`` the paths are drawn once here and every update
+                moves the same paths.
+
+        Example::
+
+            adapter = model.adapter(torch.tensor([0.0, 2.0]), torch.linspace(0, 2, 100))
+            traj = adapter.update(torch.tensor([[0.0, 0.0], [10.0, 5.0]]))   # (100, 2)
+        """
+        return Adapter(self, t_via, t, direction=direction, kernel=kernel, speed_factor=speed_factor, jitter=jitter,
+                       extrapolate=extrapolate, n_samples=n_samples, generator=generator, n_features=n_features)
 
     def gpytorch_model(self):
         """The fitted GP as a GPyTorch ``ExactGP`` on all training points (eval mode): for users
@@ -460,17 +510,11 @@ class GPMovementPrimitive(nn.Module):
         for name in ("train_t", "train_y", "train_noise", "y_offset", "y_scale", "chol", "alpha", "noise_", "demo_t",
                      "mean_speed_", "t_range_"):
             setattr(self, name, state_dict[name].clone())
-        self._grid_cache = []
-        self.__dict__["_time_range"] = None
-        self.__dict__["_factor_cache"] = {}
-        self.__dict__["_last_grid"] = None
+        self._reset_state()
         return torch.nn.modules.module._IncompatibleKeys([], [])
 
     def _apply(self, fn, recurse=True):
-        self._grid_cache = []
-        self.__dict__["_time_range"] = None  # .to(float32) rounds the range: re-read it
-        self.__dict__["_factor_cache"] = {}
-        self.__dict__["_last_grid"] = None
+        self._reset_state()  # .to(float32) rounds the range and every cached factor: rebuilt on use
         result = super()._apply(fn, recurse)
         if self.train_t.numel():
             self.dtype = self.train_t.dtype
@@ -481,51 +525,6 @@ class GPMovementPrimitive(nn.Module):
     def _check_fitted(self) -> None:
         if self.kernel_ is None:
             raise ValueError("this GPMovementPrimitive is not fitted yet: call fit(demos) first")
-
-    def _as_times(self, t: Any, name: str) -> torch.Tensor:
-        # a control loop evaluates on the same grid tensor again and again: a tensor validated
-        # before and not written to since (same in-place version counter) is not checked again
-        seen = self.__dict__.get("_validated_grid")
-        if seen is not None and seen[0] is t and seen[1] == t._version:
-            return t
-        t = as_float_tensor(t, name)
-        if t.dim() != 1:
-            raise ValueError(f"{name} must be 1-D (T,), got shape {tuple(t.shape)}")
-        if t.device != self.train_t.device:
-            raise ValueError(f"{name} is on {t.device} but the model is on {self.train_t.device}; move one with .to()")
-        if t.is_floating_point() and not t.requires_grad:
-            self.__dict__["_validated_grid"] = (t, t._version)
-        return t
-
-    def _mean_standardized(self, t: torch.Tensor, order: int = 0) -> torch.Tensor:
-        """``d^order/dt^order`` of the standardised posterior mean: `(D, T)` for ``t (T,)``.
-
-        ``k(t, X) alpha`` in row chunks of about 2**17 kernel values per dimension on long 1-D
-        grids (cache-sized: 1.5x faster for 1000 x 1000 here than one `(D, T, N)` tensor)."""
-        n = self.train_t.shape[0]
-        rows = max(1, (1 << 17) // max(1, n))
-        alpha = self.alpha.unsqueeze(-1)
-        if t.dim() != 1 or t.shape[0] <= 2 * rows:
-            return (self.kernel_(t, self.train_t, order, 0) @ alpha).squeeze(-1)
-        return torch.cat([(self.kernel_(t[i:i + rows], self.train_t, order, 0) @ alpha).squeeze(-1)
-                          for i in range(0, t.shape[0], rows)], dim=-1)
-
-    def _mean_on_grid(self, t: torch.Tensor, data_units: bool = False, dims_first: bool = False) -> torch.Tensor:
-        """Standardised mean `(D, T)` (or, with ``data_units``, the mean `(T, D)` in data units;
-        `(D, T)` with ``dims_first`` too), reused for a grid seen before (the last 4 grids are kept)."""
-        for item in self._grid_cache:
-            grid = item[0]
-            if grid.shape == t.shape and grid.device == t.device and torch.equal(grid, t):
-                break
-        else:
-            item = [t.clone(), self._mean_standardized(t, 0), None, None]
-            self._grid_cache = [item] + self._grid_cache[:3]
-        if not data_units:
-            return item[1]
-        if item[3] is None:
-            item[3] = torch.addcmul(self.y_offset[:, None], item[1], self.y_scale[:, None])  # (D, T)
-            item[2] = item[3].T.contiguous()
-        return item[3] if dims_first else item[2]
 
     def _refine(self, spec: str, start: dict[str, torch.Tensor], t: torch.Tensor, y: torch.Tensor,
                 noise: torch.Tensor) -> TimeKernel:
@@ -605,7 +604,3 @@ def _make_gpytorch_model(kernel: TimeKernel, t: torch.Tensor, y: torch.Tensor, n
             return gpytorch.distributions.MultivariateNormal(self.mean_module(inputs), self.covar_module(inputs))
 
     return BatchExactGP().to(dtype=t.dtype, device=t.device)
-
-
-# adapt() is on the real-time path: its module is loaded with the primitive, not on first use
-from torchpwlfd import pathwise as _pathwise  # noqa: E402,F401

@@ -209,7 +209,7 @@ def bench_adapt(repeats: int = 300, fresh_process: bool = True) -> dict[str, Any
         out["from_scratch_new_grid_p50_s"], out["from_scratch_new_grid_p99_s"] = _median(
             lambda: scratch(None), max(10, repeats // 10))
         fresh = fresh_grids[0] - 0.5e-3 * step
-        out["learned_mean_new_grid_s"], _ = _median(lambda: model._mean_standardized(fresh), max(10, repeats // 10))
+        out["learned_mean_new_grid_s"], _ = _median(lambda: model.posterior_state().mean(fresh), max(10, repeats // 10))
         if promp is None:
             out["promp_p50_s"], out["promp_note"] = None, "movement-primitives not installed"
         # the same via-points with two references
@@ -321,7 +321,7 @@ def bench_scaling(repeats: int = 20) -> list[dict[str, Any]]:
                     case["B"], case["M"], 2, generator=g).to(dtype)
                 vias = tp.ViaPoints(t=t_via, y=y if case["B"] > 1 else y[0])
                 def call(model=model, vias=vias, t=t, s=case["S"]):
-                    model.__dict__["_factor_cache"] = {}  # from scratch: no factors kept from the last call
+                    model.posterior_state().clear_caches()  # from scratch: no factors kept from the last call
                     if s:
                         return model.adapt(vias, n_samples=s, generator=torch.Generator().manual_seed(0), n_features=256)(t)
                     return model.adapt(vias)(t)
