@@ -149,6 +149,7 @@ class ViaPoints:
         object.__setattr__(self, "zero_acceleration", zero_acceleration)
         # the fast path of adaptation needs to know, without another pass, that no value is free
         object.__setattr__(self, "_complete", complete)
+        object.__setattr__(self, "_first", next(v for v in (self.y, self.direction, self.velocity) if v is not None))
 
     @property
     def batch_shape(self) -> torch.Size:
@@ -172,7 +173,7 @@ class ViaPoints:
 
     @property
     def _field(self) -> torch.Tensor:
-        return next(v for v in (self.y, self.direction, self.velocity) if v is not None)
+        return self._first  # the first given of y, direction, velocity (set once, at construction)
 
     def to(self, *args: Any, **kwargs: Any) -> "ViaPoints":
         def move(x):

@@ -127,7 +127,7 @@ class AdaptedPrimitive(nn.Module):
         if _same_grid(self._grid, t):
             return self._cross_t, self._prior_data
         state, entry = self.state, self._entry
-        one_mean = self.paths is None and self.weights.dim() == 2
+        one_mean = self.paths is None and self._buffers["weights"].dim() == 2
         grid, cross_t = self._cached_cross(t)
         blocks = None
         if cross_t is not None and entry is not None and entry.get("cross", (None,))[0] is grid:

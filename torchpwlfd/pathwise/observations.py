@@ -76,7 +76,7 @@ def _layout(m: int, block_orders: tuple[int, ...], device) -> tuple[torch.Tensor
 def check_time_range(state: PosteriorState, times: list[float] | torch.Tensor) -> None:
     """Via times must lie in the demonstrated range (``times``: floats, or a tensor)."""
     lo, hi = state.time_range
-    if isinstance(times, list):
+    if isinstance(times, (list, tuple)):
         t_lo, t_hi = min(times), max(times)
     else:
         t_lo, t_hi = (float(v) for v in torch.aminmax(times))
@@ -88,9 +88,9 @@ def check_time_range(state: PosteriorState, times: list[float] | torch.Tensor) -
         )
 
 
-def needs_merge(state: PosteriorState, times: list[float] | torch.Tensor) -> bool:
+def needs_merge(state: PosteriorState, times: list[float] | tuple[float, ...] | torch.Tensor) -> bool:
     """Whether two via times lie closer than the kernel resolves (then :func:`merge_close`)."""
-    if isinstance(times, list):
+    if isinstance(times, (list, tuple)):
         if len(times) < 2:
             return False
         ordered = sorted(times)
@@ -202,12 +202,14 @@ def build_observations(state: PosteriorState, vias: ViaPoints, *, speed_factor: 
     via times merged or rejected."""
     if not isinstance(state, PosteriorState):
         state = state.posterior_state()  # a fitted GPMovementPrimitive
-    _check_vias(state, vias)
-    t = vias.t.to(state.dtype)
+    values = complete_values(state, vias)  # implies what _check_vias checks
+    if not values:
+        _check_vias(state, vias)
+    t = vias.t if values else vias.t.to(state.dtype)
     time_list = t.tolist() if t.dim() == 1 else None  # one transfer: range check and cache key
     if not extrapolate:
         check_time_range(state, time_list if time_list is not None else t)
-    if complete_values(state, vias):
+    if values:
         obs = value_observations(state, vias, time_list)
     else:
         obs = _general_observations(state, vias, t, time_list, speed_factor)

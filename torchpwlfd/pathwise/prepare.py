@@ -18,6 +18,7 @@ from typing import Any, Callable
 
 import torch
 
+from torchpwlfd.kernels import value_kernel
 from torchpwlfd.pathwise.correction_kernels import correction_kernel
 from torchpwlfd.pathwise.observations import Observations, build_observations, merge_close, needs_merge
 from torchpwlfd.pathwise.paths import PosteriorPaths
@@ -30,7 +31,7 @@ __all__ = ["AdaptOptions", "Preparation", "check_options", "prepare"]
 SPARE_GRID_LIMIT = 8192  # longest grid an adaptation prepares before it is asked for
 
 
-@dataclass
+@dataclass(frozen=True)
 class AdaptOptions:
     """The validated options of an adaptation (see :meth:`GPMovementPrimitive.adapt`)."""
 
@@ -61,6 +62,10 @@ def check_options(n_samples: int | None = None, generator: torch.Generator | Non
                   n_features: int = 1024, residual_fn: Callable | None = None,
                   paths: PosteriorPaths | None = None) -> AdaptOptions:
     """Validate adaptation options (named in every error)."""
+    if n_samples is None and generator is None and jitter is None and residual_fn is None and paths is None \
+            and speed_factor == 2.0 and type(speed_factor) is float and type(extrapolate) is bool:
+        return _DEFAULTS[extrapolate] if type(kernel) is str and kernel == "learned" else \
+            AdaptOptions(kernel=kernel, extrapolate=extrapolate)  # the defaults: nothing to check
     _positive_int(n_samples, "n_samples", allow_none=True)
     if isinstance(speed_factor, bool) or not (isinstance(speed_factor, (int, float)) and math.isfinite(speed_factor)
                                               and speed_factor > 0):
@@ -75,6 +80,9 @@ def check_options(n_samples: int | None = None, generator: torch.Generator | Non
         raise TypeError(f"extrapolate must be True or False, got {extrapolate!r}")
     return AdaptOptions(n_samples, generator, kernel, extrapolate, float(speed_factor),
                         0.0 if jitter is None else float(jitter), n_features, residual_fn, paths)
+
+
+_DEFAULTS = {False: AdaptOptions(), True: AdaptOptions(extrapolate=True)}
 
 
 @dataclass
@@ -115,8 +123,7 @@ def _resolve_close(state: PosteriorState, obs: Observations, entry: dict | None)
     once per cached layout (it depends on the times only)."""
     if entry is not None and entry.get("separated"):
         return entry
-    times = list(obs.time_key) if obs.time_key is not None else obs.block_times(0)
-    if needs_merge(state, times):
+    if needs_merge(state, obs.time_key if obs.time_key is not None else obs.block_times(0)):
         merge_close(obs, state.kernel.lengthscale)
         if not obs.all_active:
             return None  # a merge changed the layout
@@ -129,8 +136,8 @@ def _joint_kernel(state: PosteriorState, obs: Observations, spare: torch.Tensor 
     """``k(t_o, [t_o, X, spare])`` `(D, K, K + N [+ T])` in one kernel call."""
     parts = [obs.times, state.train_t] if spare is None else [obs.times, state.train_t, spare]
     both = torch.cat(parts)
-    if isinstance(obs.order_arg, int) and obs.order_arg == 0:
-        return state.kernel(obs.times, both)
+    if len(obs.blocks) == 1 and obs.blocks[0][0] == 0:
+        return value_kernel(state.views, obs.times, both)  # plain values: no module call, no autograd
     zeros = torch.zeros(both.shape[0] - obs.times.shape[0], dtype=torch.long, device=both.device)
     return state.kernel(obs.times, both, obs.orders, torch.cat([obs.orders, zeros]))
 
