@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import json
 import math
+import re
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -14,7 +18,9 @@ pytest.importorskip("pybullet")
 pytest.importorskip("rerun")
 pytest.importorskip("matplotlib")
 
-FIGURES = ("lasa_learning", "lasa_dimensions", "lasa_adapted", "lasa_samples", "iiwa_path", "iiwa_dimensions")
+FIGURES = ("demo_lasa", "demo_lasa_learning", "demo_lasa_dimensions", "demo_lasa_samples", "demo_iiwa",
+           "demo_iiwa_dimensions")
+README = Path(__file__).resolve().parents[1] / "README.md"
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +53,14 @@ def test_files_written(smoke_run):
     for name in ("metrics.json", "recording.rrd", "lasa.rrd", *(f"{n}.png" for n in FIGURES)):
         assert (out / name).is_file(), name
     assert set(metrics["files"].values()) == {p.name for p in out.iterdir()}
+
+
+def test_figure_names_match_the_readme():
+    """The README shows copies of the demo's figures under the names the demo writes them."""
+    shown = re.findall(r"\(assets/(demo_[a-z_]+)\.png\)", README.read_text())
+    assert shown and set(shown) <= set(FIGURES), shown
+    for name in shown:
+        assert (README.parent / "assets" / f"{name}.png").is_file(), name
 
 
 def test_figures_are_not_blank(smoke_run):
@@ -133,11 +147,48 @@ def test_kernels_and_timings_reported(smoke_run):
 
 
 def test_progress_lines(smoke_run):
+    """One line per step, when it ends: a header, 13 steps in order, the verdict; nothing twice."""
     _, _, lines = smoke_run
     assert lines[0].startswith("torchpwlfd ") and "(smoke)" in lines[0]
-    assert sum(line.endswith(" ...") for line in lines) == 13
-    assert sum(" done in " in line for line in lines) == 13
+    assert len(lines) == 15 and len(set(lines)) == 15
+    for k, line in enumerate(lines[1:-1], start=1):
+        assert re.fullmatch(rf"\[{k}/13\] .+: done in \d+\.\d\d s", line), line
     assert lines[-1].startswith("demo passed in ")
+
+
+def test_progress_is_shown_once_even_with_debug_logging(tmp_path, caplog, monkeypatch):
+    """With progress shown, the logger carries only the DEBUG 'started' notes, never the same line."""
+    monkeypatch.setattr(demo, "_iiwa_part", lambda tp, out, sizes, steps, files: {})
+    monkeypatch.setattr(demo, "_lasa_part", _failing_lasa_part)
+    lines: list[str] = []
+    with caplog.at_level("DEBUG", logger="torchpwlfd.demo"), pytest.raises(demo.DemoError, match="boom"):
+        demo.run_demo(tmp_path, progress=lines.append)
+    logged = [record.getMessage() for record in caplog.records if record.name == "torchpwlfd.demo"]
+    assert not set(lines) & set(logged)
+    assert logged == ["[1/13] LASA: a step: started"]
+    assert lines[-1].startswith("[1/13] LASA: a step: failed after ")
+
+
+def _failing_lasa_part(tp, out, sizes, shape, steps, files):
+    with steps("lasa_load", "LASA: a step"):
+        raise RuntimeError("boom")
+
+
+def test_import_pybullet_quietly_silences_only_the_banner():
+    """In a fresh process: no banner on either stream, and both streams work again afterwards."""
+    pytest.importorskip("pybullet")
+    code = ("import sys, os\n"
+            "from torchpwlfd.demo import _import_pybullet_quietly\n"
+            "_import_pybullet_quietly()\n"
+            "assert 'pybullet' in sys.modules\n"
+            "import pybullet\n"  # cached: silent as well
+            "print('out after'); print('err after', file=sys.stderr)\n"
+            "os.write(1, b'fd1 after\\n'); os.write(2, b'fd2 after\\n')\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                            cwd=Path(__file__).resolve().parents[1])
+    assert result.returncode == 0, result.stderr
+    assert result.stdout == "out after\nfd1 after\n"
+    assert result.stderr == "err after\nfd2 after\n"
 
 
 def test_failed_step_raises_demo_error(tmp_path):
@@ -145,7 +196,7 @@ def test_failed_step_raises_demo_error(tmp_path):
     with pytest.raises(demo.DemoError, match=r"\[1/13\] LASA NoSuchShape.*ValueError.*not a LASA shape") as info:
         demo.run_demo(tmp_path, shape="NoSuchShape", progress=lines.append)
     assert isinstance(info.value.__cause__, ValueError)
-    assert lines[-1].endswith(" ...")  # the step was announced, never finished
+    assert re.fullmatch(r"\[1/13\] LASA NoSuchShape: .+: failed after \d+\.\d\d s", lines[-1]), lines[-1]
 
 
 def test_missed_target_raises_after_writing_metrics(tmp_path, monkeypatch):

@@ -9,15 +9,38 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import sys
+import textwrap
 import time
 from pathlib import Path
 from typing import Sequence
 
+from torchpwlfd._version import __version__
 
-def _progress(step: str, fraction: float | None = None, *args, **kwargs) -> None:
-    text = step if fraction is None else f"[{100 * fraction:5.1f} %] {step}"
-    print(f"torchpwlfd: {text}", file=sys.stderr, flush=True)
+#: What ``torchpwlfd --help`` says (plain text: argparse shows it as written, so no RST markup).
+DESCRIPTION = (
+    "torchpwlfd: learn movement primitives from demonstrations with exact Gaussian processes and "
+    "adapt them zero-shot to new via-points by pathwise (Matheron) conditioning."
+)
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows ``(default: X)`` after an option's help, except where there is nothing to show.
+
+    argparse's own formatter also writes ``(default: False)`` after every flag and
+    ``(default: None)`` after options whose absence means "all"; those say nothing. A help text
+    that states its default itself is left as written.
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.default is None or action.default is False or "(default" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
+
+    def _split_lines(self, text: str, width: int) -> list[str]:
+        # argparse breaks lines inside hyphenated names ("tp-" / "promp"); method names stay whole
+        return textwrap.wrap(re.sub(r"\s+", " ", text).strip(), width, break_on_hyphens=False)
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -64,31 +87,44 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="torchpwlfd", description=__doc__.splitlines()[0])
+    """The console script's parser: ``torchpwlfd [-v] {demo,table1,bench} ...`` (and ``--version``)."""
+    # the method names come from the benchmark itself (16 ms on top of the package's torch import)
+    from torchpwlfd.benchmarks.table1 import METHODS
+
+    parser = argparse.ArgumentParser(prog="torchpwlfd", description=DESCRIPTION, formatter_class=_HelpFormatter)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress and diagnostics")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    demo = sub.add_parser("demo", help="the main job end to end: learn, adapt, IK, PyBullet check, Rerun, figures")
+    def add(name: str, help: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=help, description=help, formatter_class=_HelpFormatter)
+
+    demo = add("demo", "the main job end to end: learn, adapt, IK, PyBullet check, Rerun, figures")
     demo.add_argument("--out", required=True, help="output folder (recording.rrd, PNG figures, metrics.json)")
     demo.add_argument("--smoke", action="store_true", help="shrink sizes for a quick check")
     demo.add_argument("--quiet", action="store_true", help="no progress display")
     demo.add_argument("--json", action="store_true", help="also print the metrics as JSON")
     demo.set_defaults(run=_demo)
 
-    table = sub.add_parser("table1", help="the paper's comparison table, all four scenarios")
+    table = add("table1", "the paper's comparison table, all four scenarios")
     table.add_argument("--json", action="store_true", help="print rows as JSON")
-    table.add_argument("--shapes", nargs="+", default=["Sshape"], help="LASA shapes, or 'all' (default Sshape)")
-    table.add_argument("--methods", nargs="+", default=None, help="subset of methods (default all)")
-    table.add_argument("--repeats", type=int, default=5, help="timed adaptations per row (median)")
-    table.add_argument("--seed", type=int, default=0)
-    table.add_argument("--threads", type=int, default=1, help="torch threads during the run (default 1)")
+    table.add_argument("--shapes", nargs="+", default=["Sshape"], metavar="SHAPE",
+                       help="LASA shapes, or 'all' for all 30 (default: Sshape)")
+    table.add_argument("--methods", nargs="+", default=None, choices=METHODS, metavar="METHOD",
+                       help=f"methods to run, any of: {', '.join(METHODS)} (default: all)")
+    table.add_argument("--repeats", type=int, default=5, help="timed adaptations per row (the median is reported)")
+    table.add_argument("--seed", type=int, default=0,
+                       help="seeds every random choice (synthetic demonstrations, kernel selection): "
+                            "the metrics are identical for a fixed seed, only the times vary")
+    table.add_argument("--threads", type=int, default=1, help="torch threads during the run")
     table.add_argument("--strict", action="store_true", help="exit 1 if ours misses a target")
     table.set_defaults(run=_table1)
 
-    bench = sub.add_parser("bench", help="the speed benchmark")
+    bench = add("bench", "the speed benchmark")
     bench.add_argument("--json", action="store_true", help="print the result as JSON")
     bench.add_argument("--quick", action="store_true", help="fewer repetitions and smaller sizes")
-    bench.add_argument("--only", default=None, help="comma-separated sections: fit,adapt,batched,scaling,ik,online")
+    bench.add_argument("--only", default=None, help="comma-separated sections out of fit,adapt,batched,scaling,ik,online "
+                       "(default: fit,adapt,batched,scaling)")
     bench.set_defaults(run=_bench)
     return parser
 

@@ -22,10 +22,11 @@ Written to ``out_dir``:
 - ``recording.rrd``: the robot pipeline in Rerun (demonstration, learned mean and variance,
   via-poses with axes, prior and adapted trajectories, joint targets, simulated end-effector
   path, tracking error); ``lasa.rrd``: the 2-D part (open either with ``rerun FILE``);
-- PNG figures: ``lasa_learning.png`` (one vs seven demonstrations), ``lasa_dimensions.png``
-  (prior / correction / corrected per dimension), ``lasa_adapted.png`` (the four scenarios with
-  their U-shaped frames), ``lasa_samples.png``, ``iiwa_path.png`` (3-D paths with orientation
-  axes), ``iiwa_dimensions.png``.
+- PNG figures, named as their copies in the repository's ``assets/`` that the README shows:
+  ``demo_lasa.png`` (the four scenarios with their U-shaped frames), ``demo_lasa_learning.png``
+  (one vs seven demonstrations), ``demo_lasa_dimensions.png`` (prior / correction / corrected per
+  dimension), ``demo_lasa_samples.png``, ``demo_iiwa.png`` (3-D paths with orientation axes),
+  ``demo_iiwa_dimensions.png``.
 
 :func:`run_demo` raises :class:`DemoError` when a step fails or a result misses its target (after
 writing everything it could, so the files show what went wrong).
@@ -36,6 +37,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import platform
 import sys
 import time
@@ -115,7 +117,13 @@ ProgressCallback = Callable[[str], None]
 
 
 class _Steps:
-    """Numbered steps: progress lines, timings, and failures turned into :class:`DemoError`."""
+    """Numbered steps: one progress line per step, timings, and failures turned into :class:`DemoError`.
+
+    A step is reported once, when it ends (``[3/13] LASA: DTW-aligning 3 demonstrations: done in
+    0.11 s``, or ``...: failed after 0.02 s``); its start is logged at DEBUG only. Each line goes
+    to exactly one place: the progress display if there is one, else the ``torchpwlfd.demo``
+    logger at INFO.
+    """
 
     def __init__(self, total: int, progress: bool | ProgressCallback):
         self.total = total
@@ -131,21 +139,21 @@ class _Steps:
     def emit(self, message: str) -> None:
         if self._emit is None:
             logger.info(message)
-        else:  # shown already: log it below INFO so that a CLI with -v does not print it twice
-            logger.debug(message)
+        else:
             self._emit(message)
 
     @contextmanager
     def __call__(self, key: str, message: str) -> Iterator[None]:
         self.index += 1
         label = f"[{self.index}/{self.total}] {message}"
-        self.emit(label + " ...")
+        logger.debug("%s: started", label)
         start = time.perf_counter()
         try:
             yield
-        except DemoError:
-            raise
         except Exception as error:
+            self.emit(f"{label}: failed after {time.perf_counter() - start:.2f} s")
+            if isinstance(error, DemoError):
+                raise
             raise DemoError(f"demo step {label!r} failed: {type(error).__name__}: {error}") from error
         elapsed = time.perf_counter() - start
         self.timings[key] = elapsed
@@ -155,6 +163,57 @@ class _Steps:
 def _stderr_line(message: str) -> None:
     sys.stderr.write(message + "\n")
     sys.stderr.flush()
+
+
+def _import_pybullet_quietly() -> None:
+    """Import pybullet with the ``pybullet build time: ...`` banner its C module prints discarded.
+
+    The banner is written by C code while the extension initialises (``stderr`` in the 3.2 wheels;
+    ``stdout`` in some builds), past Python's ``sys.stdout`` / ``sys.stderr``, so only redirecting
+    file descriptors 1 and 2 to ``os.devnull`` for the duration of the import silences it. Once
+    imported, ``torchpwlfd.sim``'s own ``import pybullet`` finds the module in ``sys.modules`` and
+    prints nothing. Without pybullet this returns quietly and the simulation step raises the
+    install hint of ``torchpwlfd.sim``.
+    """
+    if "pybullet" in sys.modules:
+        return
+    for stream in (sys.stdout, sys.stderr):
+        if stream is not None:
+            stream.flush()
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+    except OSError:  # no devnull (a sandbox): the banner shows, nothing else changes
+        devnull = None
+    saved: list[tuple[int, int]] = []
+    try:
+        if devnull is not None:
+            for fd in (1, 2):
+                try:
+                    saved.append((fd, os.dup(fd)))
+                except OSError:  # this descriptor is closed: nothing to silence or restore
+                    continue
+                os.dup2(devnull, fd)
+        try:
+            import pybullet  # noqa: F401  (cached in sys.modules for torchpwlfd.sim)
+        except ImportError:
+            logger.debug("pybullet is not installed; the simulation step will say so")
+        _flush_c_stdio()  # a banner still in C's stdout buffer goes to devnull, not to the restored fd
+    finally:
+        for fd, copy in saved:
+            os.dup2(copy, fd)
+            os.close(copy)
+        if devnull is not None:
+            os.close(devnull)
+
+
+def _flush_c_stdio() -> None:
+    """``fflush(NULL)`` of the C library (where there is one to load; elsewhere nothing to flush)."""
+    import ctypes
+
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError, TypeError):  # Windows has no CDLL(None): its CRT buffers per DLL
+        logger.debug("C stdio not flushed: no C library handle on this platform")
 
 
 def run_demo(
@@ -171,9 +230,10 @@ def run_demo(
         out_dir: folder for the outputs (created; existing files of the same names are replaced).
         smoke: shrink every size (3 LASA demonstrations, coarser grids, 2 via-pose sets, fixed
             kernel for the larger fits) for a quick check; the pipeline and the targets are the same.
-        progress: ``True`` writes one line per step to stderr, a callable receives each line
-            instead, ``False`` shows nothing (the lines are always logged on ``torchpwlfd.demo``:
-            at INFO when nothing shows them, else at DEBUG).
+        progress: ``True`` writes one line per step to stderr when the step ends (``[k/13] what:
+            done in 0.40 s`` or ``...: failed after ...``), a callable receives each line instead,
+            ``False`` shows nothing and logs the lines on ``torchpwlfd.demo`` at INFO instead (each
+            line goes to one place only, so a CLI with ``-v`` does not print it twice).
         shape: the LASA shape (one of :func:`torchpwlfd.data.lasa_shapes`).
         num_threads: torch intra-op threads during the run (restored afterwards); ``None`` leaves
             the setting alone. The GPs here are small (at most 1000 points): one thread is as
@@ -384,18 +444,18 @@ def _lasa_part(tp, out: Path, sizes: _Sizes, shape: str, steps: _Steps, files: d
             title=f"{sizes.n_samples} adapted sample paths ({LASA_SCENARIOS[sample_set][0]})")
         _one_legend_entry(samples_fig, sizes.n_samples)
         figures = {
-            "lasa_learning": plots.plot_trajectory_2d(
+            "demo_lasa_learning": plots.plot_trajectory_2d(
                 {"one demonstration": mean_one_grid, f"{len(demos)} aligned demonstrations": mean},
                 demos=aligned, title=f"LASA {shape}: learned means (kernels {result['one_demo']['kernel']}, "
                                      f"{result['all_demos']['kernel']})"),
-            "lasa_dimensions": plots.plot_dimensions(
+            "demo_lasa_dimensions": plots.plot_dimensions(
                 t, mean, var, adapted, t_via, y_via, demos=aligned, dim_names=["x [mm]", "y [mm]"]),
-            "lasa_adapted": plots.plot_trajectory_2d(
+            "demo_lasa": plots.plot_trajectory_2d(
                 adapted_sets, via_points=y_via, frames=frames, demos=aligned[:1],
                 title=f"LASA {shape}: {len(LASA_SCENARIOS)} via-point sets with headings, one batched update"),
-            "lasa_samples": samples_fig,
+            "demo_lasa_samples": samples_fig,
         }
-        for fig in (figures["lasa_learning"], figures["lasa_adapted"], samples_fig):
+        for fig in (figures["demo_lasa_learning"], figures["demo_lasa"], samples_fig):
             fig.axes[0].set_xlabel("x [mm]")
             fig.axes[0].set_ylabel("y [mm]")
         for name, fig in figures.items():
@@ -496,6 +556,7 @@ def _iiwa_part(tp, out: Path, sizes: _Sizes, steps: _Steps, files: dict[str, str
         ik_time = time.perf_counter() - start
 
     with steps("iiwa_pybullet", f"iiwa: replaying {len(scenarios)} joint trajectories in PyBullet"):
+        _import_pybullet_quietly()
         start = time.perf_counter()
         report = tp.sim.check_in_pybullet(robot, ik.q, position=adapted_p, quaternion=adapted_q, times=t,
                                           via_points=vias)
@@ -538,15 +599,15 @@ def _iiwa_part(tp, out: Path, sizes: _Sizes, steps: _Steps, files: dict[str, str
     names = [s[0] for s in scenarios]
     with steps("iiwa_figures", "iiwa: figures"):
         figures = {
-            "iiwa_path": plots.plot_path_3d(
+            "demo_iiwa": plots.plot_path_3d(
                 torch.cat([prior_p[None], adapted_p]), torch.cat([prior_q[None], adapted_q]),
                 via_points=vias.position, labels=["learned mean", *names], axes_every=max(1, sizes.iiwa_grid // 6),
                 title="iiwa: learned and adapted tool poses"),
-            "iiwa_dimensions": plots.plot_dimensions(
+            "demo_iiwa_dimensions": plots.plot_dimensions(
                 t, prior_p, prior_var, adapted_p, t_via, vias.position, demos=[(demo.t, demo.position)],
                 dim_names=["x [m]", "y [m]", "z [m]"]),
         }
-        figures["iiwa_path"].axes[0].view_init(elev=20, azim=-30)
+        figures["demo_iiwa"].axes[0].view_init(elev=20, azim=-30)
         for name, fig in figures.items():
             plots.save_figure(fig, out / f"{name}.png", dpi=110)
             files[name] = f"{name}.png"
