@@ -130,6 +130,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the console script: ``torchpwlfd demo --out DIR``, ``table1 ...``, ``bench ...``.
+
+    Args:
+        argv: the arguments after the program name (default: ``sys.argv[1:]``).
+
+    Returns:
+        The exit status: 0 on success, 1 when the command failed (one line on stderr; ``-v`` adds
+        the traceback) or ``table1 --strict`` missed a target, 130 on Ctrl-C. ``--help``,
+        ``--version`` and bad arguments exit through ``SystemExit`` (status 0 / 0 / 2) as argparse does.
+    """
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
                         format="%(levelname)s %(name)s: %(message)s")
