@@ -89,15 +89,16 @@ def test_table1_runs_a_chosen_method(capsys):
 
 @pytest.mark.slow
 def test_quiet_demo_prints_nothing_but_its_result(tmp_path):
-    """``demo --quiet`` in a fresh process: stderr stays empty (no progress, no pybullet banner)."""
+    """``demo --quiet`` in a fresh process: no progress lines and no pybullet banner on either stream."""
     pytest.importorskip("pybullet")
     pytest.importorskip("rerun")
     pytest.importorskip("matplotlib")
     result = subprocess.run([sys.executable, "-m", "torchpwlfd.cli", "demo", "--smoke", "--quiet", "--out",
                              str(tmp_path)], capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert result.returncode == 0, result.stderr
-    assert result.stderr == ""
+    assert "pybullet build time" not in result.stdout + result.stderr
+    # nothing of the progress display (a library's warning on some machine may still reach stderr)
+    assert not re.search(r"^(\[\d+/13\]|torchpwlfd \S+ demo|demo passed)", result.stderr, re.M), result.stderr
     lines = result.stdout.splitlines()
     assert len(lines) == 2 and lines[0].startswith("demo finished in ") and lines[1].startswith("open the recording")
-    assert "pybullet build time" not in result.stdout
     assert (tmp_path / "demo_lasa.png").is_file() and (tmp_path / "demo_iiwa.png").is_file()

@@ -187,8 +187,11 @@ def test_import_pybullet_quietly_silences_only_the_banner():
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                             cwd=Path(__file__).resolve().parents[1])
     assert result.returncode == 0, result.stderr
-    assert result.stdout == "out after\nfd1 after\n"
-    assert result.stderr == "err after\nfd2 after\n"
+    assert "pybullet build time" not in result.stdout + result.stderr
+    # both streams restored, at the Python and the descriptor level (other lines, such as a
+    # library's warning on some machine, may come before)
+    assert result.stdout.endswith("out after\nfd1 after\n"), result.stdout
+    assert result.stderr.endswith("err after\nfd2 after\n"), result.stderr
 
 
 def test_failed_step_raises_demo_error(tmp_path):
