@@ -1,6 +1,8 @@
-"""Demonstrations, loaders (LASA, pose CSV), resampling and DTW alignment onto a common clock.
+"""Demonstrations, loaders (LASA, pose and joint CSV, ROS bags), export for a robot, resampling
+and DTW alignment onto a common clock.
 
-The loaders are imported on first use. DTW is our exact numpy implementation (tslearn's is the
+The loaders are imported on first use (``rosbags`` only inside the bag functions); ``dir()``
+lists them all, so tab completion finds them before they are loaded. DTW is our exact numpy implementation (tslearn's is the
 optional ``backend="tslearn"``, imported only then).
 """
 
@@ -18,8 +20,12 @@ from torchpwlfd.data.align import align, resample, resample_pose
 _LAZY = {
     "lasa_shapes": "loaders",
     "load_lasa": "loaders",
-    "load_pose_csv": "loaders",
-    "save_pose_csv": "loaders",
+    "load_pose_csv": "csv_files",
+    "save_pose_csv": "csv_files",
+    "load_joint_csv": "csv_files",
+    "load_rosbag": "rosbag",
+    "save_joint_csv": "export",
+    "save_joint_trajectory_bag": "export",
 }
 
 __all__ = ["Demonstration", "PoseDemonstration", "align", "resample", "resample_pose", *_LAZY]
@@ -31,3 +37,7 @@ def __getattr__(name: str) -> Any:
         globals()[name] = value
         return value
     raise AttributeError(f"module 'torchpwlfd.data' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

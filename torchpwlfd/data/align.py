@@ -105,7 +105,7 @@ def resample(demo: Demonstration, t_new: Any) -> Demonstration:
         raise TypeError(f"demo must be a Demonstration, got {type(demo).__name__}")
     t_new = _check_new_times(t_new, demo.t)
     index, weight = _intervals(demo.t, t_new)
-    return Demonstration(t_new, _interpolate(demo.y, index, weight))
+    return Demonstration(t_new, _interpolate(demo.y, index, weight), names=demo.names)
 
 
 def resample_pose(demo: PoseDemonstration, t_new: Any) -> PoseDemonstration:
@@ -552,7 +552,7 @@ def align(
             total.index_add_(0, path[:, 0], y[path[:, 1]])
             matches = torch.bincount(path[:, 0], minlength=n_ref).to(dtype)
             warped = total / matches.unsqueeze(-1)
-        aligned.append(Demonstration(grid, _interpolate(warped, index, weight)))
+        aligned.append(Demonstration(grid, _interpolate(warped, index, weight), names=demo.names))
     if not return_alignment:
         return aligned
     alignment = DTWAlignment(

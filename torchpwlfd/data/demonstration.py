@@ -22,16 +22,21 @@ class Demonstration:
     Args:
         t: `(N,)` times in seconds, strictly increasing, finite.
         y: `(N, D)` samples (a `(N,)` vector is read as `D = 1`).
+        names: optional names of the `D` output dimensions (e.g. the joint names of a joint-space
+            recording, in the order of ``y``'s columns); kept as a tuple of strings, ``None``
+            when the data has none.
 
     Raises:
-        ValueError: NaN/Inf, unsorted or duplicate times, empty data, or ``len(t) != len(y)``.
-        TypeError: non-numeric input.
+        ValueError: NaN/Inf, unsorted or duplicate times, empty data, ``len(t) != len(y)``, or
+            ``names`` whose length is not `D` or which repeat a name.
+        TypeError: non-numeric input, or ``names`` that are not strings.
     """
 
     t: torch.Tensor
     y: torch.Tensor
+    names: tuple[str, ...] | None = None
 
-    def __init__(self, t: Any, y: Any):
+    def __init__(self, t: Any, y: Any, names: Any = None):
         y = as_float_tensor(y, "y")
         t = as_float_tensor(t, "t", dtype=y.dtype, device=y.device)
         check_times(t, "t")
@@ -45,6 +50,7 @@ class Demonstration:
             raise ValueError("y must have at least one output dimension (D >= 1)")
         object.__setattr__(self, "t", t.detach().clone())
         object.__setattr__(self, "y", y.detach().clone())
+        object.__setattr__(self, "names", _check_names(names, int(y.shape[1])))
 
     @property
     def n_samples(self) -> int:
@@ -59,13 +65,30 @@ class Demonstration:
         return float(self.t[-1] - self.t[0])
 
     def to(self, *args: Any, **kwargs: Any) -> "Demonstration":
-        return Demonstration(self.t.to(*args, **kwargs), self.y.to(*args, **kwargs))
+        return Demonstration(self.t.to(*args, **kwargs), self.y.to(*args, **kwargs), names=self.names)
 
     def __repr__(self) -> str:
+        named = "" if self.names is None else f", names={list(self.names)}"
         return (
             f"Demonstration(N={self.n_samples}, D={self.dim}, "
-            f"t=[{float(self.t[0]):.3f}, {float(self.t[-1]):.3f}] s, dtype={self.y.dtype})"
+            f"t=[{float(self.t[0]):.3f}, {float(self.t[-1]):.3f}] s, dtype={self.y.dtype}{named})"
         )
+
+
+def _check_names(names: Any, dim: int) -> tuple[str, ...] | None:
+    if names is None:
+        return None
+    if isinstance(names, str) or not hasattr(names, "__iter__"):
+        raise TypeError(f"names must be a sequence of strings (one per output dimension), got {names!r}")
+    names = tuple(names)
+    if not all(isinstance(name, str) for name in names):
+        raise TypeError(f"names must be strings, got {names!r}")
+    if len(names) != dim:
+        raise ValueError(f"names must hold one name per output dimension (D = {dim}), got {len(names)}: {list(names)}")
+    repeated = sorted({name for name in names if names.count(name) > 1})
+    if repeated:
+        raise ValueError(f"names repeats {', '.join(repr(n) for n in repeated)}")
+    return names
 
 
 @dataclass(frozen=True, eq=False)
