@@ -1,0 +1,457 @@
+"""Demonstrations from ROS bags: ROS 1 ``.bag`` files and ROS 2 bags (sqlite3 or mcap storage).
+
+Read with the pure-Python ``rosbags`` library (no ROS installation), imported inside the functions.
+What a topic holds decides what comes back:
+
+- a pose (``geometry_msgs/PoseStamped``, ``PoseWithCovarianceStamped``, ``TransformStamped``,
+  ``nav_msgs/Odometry``, or anything whose message holds a ``pose`` / ``transform`` of the usual
+  fields) -> :class:`~torchpwlfd.data.PoseDemonstration`;
+- ``tf2_msgs/TFMessage`` (``/tf``, together with ``/tf_static``) with ``parent=`` and ``child=``
+  frames -> the pose of ``child`` in ``parent``, chained through the frames between them;
+- ``sensor_msgs/JointState`` -> a joint :class:`~torchpwlfd.data.Demonstration` with ``names``;
+- ``trajectory_msgs/JointTrajectory`` -> one joint demonstration per message (what
+  :func:`~torchpwlfd.data.save_joint_trajectory_bag` writes).
+
+Times are integer nanoseconds in the bag; they are turned into seconds only after subtracting the
+demonstration's first stamp, so a stamp is kept to well below a nanosecond for recordings shorter
+than a few weeks (float64 has 15-16 significant digits).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import numpy as np
+import torch
+
+from torchpwlfd.data.demonstration import Demonstration, PoseDemonstration
+
+__all__ = ["load_rosbag"]
+
+logger = logging.getLogger(__name__)
+
+_STAMPS = ("header", "receive")
+_SUPPORTED = (
+    "a pose (geometry_msgs/PoseStamped, PoseWithCovarianceStamped, TransformStamped, Pose, Transform, "
+    "nav_msgs/Odometry), tf2_msgs/TFMessage (with parent= and child=), sensor_msgs/JointState or "
+    "trajectory_msgs/JointTrajectory"
+)
+
+
+@dataclass(frozen=True)
+class _Samples:
+    """What one topic gave: stamps in integer nanoseconds and the values at them."""
+
+    stamps: np.ndarray  # (N,) int64 ns
+    values: np.ndarray  # (N, K) float64: position + quaternion xyzw, or joint values
+    names: tuple[str, ...] | None = None
+
+
+def _open_reader(path: str | os.PathLike):
+    """An opened ``AnyReader`` for a ROS 1 ``.bag`` file or a ROS 2 bag folder.
+
+    A ROS 2 storage file (``.db3`` / ``.mcap``) given directly is read through its folder's
+    ``metadata.yaml``.
+    """
+    from rosbags.highlevel import AnyReader, AnyReaderError
+    from rosbags.typesys import Stores, get_typestore
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"path {str(path)!r} does not exist")
+    if path.is_file() and path.suffix != ".bag" and (path.parent / "metadata.yaml").is_file():
+        path = path.parent
+    if path.is_file() and path.suffix != ".bag":
+        raise ValueError(
+            f"path {str(path)!r} is neither a ROS 1 .bag file nor a ROS 2 bag folder (with metadata.yaml)"
+        )
+    # ROS 2 bags before Iron carry no message definitions: the standard ones come from rosbags'
+    # own store (the messages read here are the same in every ROS 2 distribution).
+    reader = AnyReader([path], default_typestore=get_typestore(Stores.LATEST))
+    try:
+        reader.open()
+    except (AnyReaderError, FileNotFoundError) as error:
+        raise ValueError(f"path {str(path)!r} is not a readable ROS bag: {error}") from None
+    return reader
+
+
+def _connections(reader: Any, topic: str, path: Path) -> list:
+    """The connections of ``topic``, with clear errors for a missing or empty topic."""
+    if not isinstance(topic, str):
+        raise TypeError(f"topic must be a string such as '/tool_pose', got {type(topic).__name__}")
+    topics = reader.topics
+    if topic not in topics:
+        listing = ", ".join(f"{name} ({info.msgtype})" for name, info in sorted(topics.items())) or "none"
+        raise ValueError(f"topic {topic!r} is not in the bag {str(path)!r}; its topics are: {listing}")
+    connections = [c for c in reader.connections if c.topic == topic]
+    types = sorted({c.msgtype for c in connections})
+    if len(types) > 1:
+        raise ValueError(f"topic {topic!r} carries several message types ({', '.join(types)}); load_rosbag reads one")
+    return connections
+
+
+def _messages(reader: Any, connections: list) -> Iterator[tuple[int, Any]]:
+    """``(receive stamp ns, message)`` in bag order."""
+    for connection, receive, raw in reader.messages(connections=connections):
+        yield int(receive), reader.deserialize(raw, connection.msgtype)
+
+
+def _stamp_ns(time: Any) -> int:
+    return int(time.sec) * 1_000_000_000 + int(time.nanosec)
+
+
+def _header_stamp(message: Any, receive: int, stamp: str, topic: str) -> int:
+    if stamp == "receive":
+        return receive
+    header = getattr(message, "header", None)
+    if header is None:
+        raise ValueError(
+            f"topic {topic!r} carries {type(message).__msgtype__}, which has no header stamp: "
+            "pass stamp='receive' to use the time the bag received each message"
+        )
+    return _stamp_ns(header.stamp)
+
+
+def _pose_fields(message: Any) -> tuple[list[float], list[float]] | None:
+    """``(position, quaternion xyzw)`` of a pose-like message, or ``None`` if it holds none.
+
+    Walks down ``pose`` / ``transform`` fields (Odometry: ``pose.pose``; TransformStamped:
+    ``transform``) until a Pose (``position``, ``orientation``) or Transform (``translation``,
+    ``rotation``) is found.
+    """
+    node = message
+    for _ in range(4):
+        if hasattr(node, "position") and hasattr(node, "orientation"):
+            point, rotation = node.position, node.orientation
+            break
+        if hasattr(node, "translation") and hasattr(node, "rotation"):
+            point, rotation = node.translation, node.rotation
+            break
+        node = getattr(node, "pose", None) or getattr(node, "transform", None)
+        if node is None:
+            return None
+    else:
+        return None
+    return [point.x, point.y, point.z], [rotation.x, rotation.y, rotation.z, rotation.w]
+
+
+def _read_poses(reader: Any, connections: list, topic: str, stamp: str) -> _Samples:
+    stamps, values = [], []
+    for receive, message in _messages(reader, connections):
+        fields = _pose_fields(message)
+        if fields is None:
+            raise ValueError(
+                f"topic {topic!r} carries {connections[0].msgtype}, which load_rosbag cannot read: "
+                f"expected {_SUPPORTED}"
+            )
+        stamps.append(_header_stamp(message, receive, stamp, topic))
+        values.append(fields[0] + fields[1])
+    return _Samples(np.asarray(stamps, dtype=np.int64), np.asarray(values, dtype=np.float64).reshape(-1, 7))
+
+
+def _select_joints(names: Sequence[str], joints: Sequence[str] | None) -> list[int] | None:
+    if joints is None:
+        return list(range(len(names)))
+    where = {name: j for j, name in enumerate(names)}
+    if not all(joint in where for joint in joints):
+        return None
+    return [where[joint] for joint in joints]
+
+
+def _read_joint_states(reader: Any, connections: list, topic: str, stamp: str, joints: Sequence[str] | None) -> _Samples:
+    """Joint values by name; messages without the requested joints (another publisher on the
+    same topic, e.g. a gripper's) are skipped, with a warning when they held only some of them."""
+    stamps, values, seen, partial = [], [], set(), 0
+    first_names = None
+    for receive, message in _messages(reader, connections):
+        names = list(message.name)
+        seen.update(names)
+        if joints is None:
+            if first_names is None:
+                first_names = names
+            elif names != first_names:
+                raise ValueError(
+                    f"topic {topic!r}: the messages name different joints ({first_names} then {names}); "
+                    "pass joints=[...] to choose and order them"
+                )
+        index = _select_joints(names, joints)
+        if index is None:
+            partial += any(joint in names for joint in joints)
+            continue
+        position = np.asarray(message.position, dtype=np.float64)
+        if position.shape[0] != len(names):
+            raise ValueError(f"topic {topic!r}: a JointState names {len(names)} joints but holds {position.shape[0]} positions")
+        stamps.append(_header_stamp(message, receive, stamp, topic))
+        values.append(position[index])
+    if not stamps:
+        raise ValueError(
+            f"topic {topic!r}: no message holds every joint of joints={list(joints)}; the joints there are: "
+            f"{', '.join(sorted(seen)) or 'none'}"
+        )
+    if partial:
+        logger.warning("topic %s: skipped %d message(s) holding only some of the joints %s", topic, partial, list(joints))
+    chosen = tuple(joints) if joints is not None else tuple(first_names)
+    return _Samples(np.asarray(stamps, dtype=np.int64), np.stack(values), chosen)
+
+
+def _read_joint_trajectories(reader: Any, connections: list, topic: str, joints: Sequence[str] | None, dtype: torch.dtype) -> list[Demonstration]:
+    demos = []
+    for number, (_, message) in enumerate(_messages(reader, connections)):
+        names = list(message.joint_names)
+        index = _select_joints(names, joints)
+        if index is None:
+            raise ValueError(f"topic {topic!r}, message {number}: joints {list(joints)} are not all in its joint_names {names}")
+        if not message.points:
+            raise ValueError(f"topic {topic!r}, message {number}: the JointTrajectory holds no points")
+        stamps = np.asarray([_stamp_ns(point.time_from_start) for point in message.points], dtype=np.int64)
+        _check_order(stamps, topic, sort=False, what=f"message {number}'s time_from_start")
+        position = np.stack([np.asarray(point.positions, dtype=np.float64)[index] for point in message.points])
+        t = torch.from_numpy(stamps.astype(np.float64) / 1e9).to(dtype)
+        chosen = joints if joints is not None else names
+        demos.append(Demonstration(t, torch.from_numpy(position).to(dtype), names=chosen))
+    return demos
+
+
+def _frame(name: str) -> str:
+    return name.lstrip("/")  # ROS 1 tf frames may carry a leading slash, tf2 drops it
+
+
+def _transforms(reader: Any, connections: list, stamp: str) -> Iterator[tuple[tuple[str, str], int, list[float]]]:
+    """``((parent, child), stamp ns, [x, y, z, qx, qy, qz, qw])`` of every transform, in bag order."""
+    for receive, message in _messages(reader, connections):
+        for transform in message.transforms:
+            edge = (_frame(transform.header.frame_id), _frame(transform.child_frame_id))
+            ns = receive if stamp == "receive" else _stamp_ns(transform.header.stamp)
+            moved, turned = transform.transform.translation, transform.transform.rotation
+            yield edge, ns, [moved.x, moved.y, moved.z, turned.x, turned.y, turned.z, turned.w]
+
+
+def _read_tf(reader: Any, connections: list, static_connections: list, parent: str, child: str, *, stamp: str, topic: str, sort: bool) -> _Samples:
+    """The pose of ``child`` in ``parent`` from the dynamic ``topic`` and the static transforms."""
+    from torchpwlfd.data.tf_chain import chain_poses
+
+    recorded: dict[tuple[str, str], tuple[list[int], list[list[float]]]] = {}
+    for edge, ns, values in _transforms(reader, connections, stamp):
+        stamps, rows = recorded.setdefault(edge, ([], []))
+        stamps.append(ns)
+        rows.append(values)
+    # a static transform holds for all time; a later one replaces an earlier one, as in tf2
+    static = {edge: values for edge, _, values in _transforms(reader, static_connections, "receive")}
+    dynamic = {}
+    for edge, (stamps, rows) in recorded.items():
+        stamps = np.asarray(stamps, dtype=np.int64)
+        rows = np.asarray(rows, dtype=np.float64)
+        order = _check_order(stamps, topic, sort=sort, what=f"the stamps of transform {edge[0]} -> {edge[1]}")
+        dynamic[edge] = (stamps, rows) if order is None else (stamps[order], rows[order])
+    stamps, values, dropped = chain_poses(dynamic, static, parent, child)
+    if dropped:
+        logger.info("%s: %d stamp(s) outside the span of another dynamic transform of the chain dropped", topic, dropped)
+    if stamps.size == 0:
+        raise ValueError(f"topic {topic!r}: the dynamic transforms between {parent!r} and {child!r} never overlap in time")
+    return _Samples(stamps, values)
+
+
+def _check_order(stamps: np.ndarray, topic: str, *, sort: bool, what: str = "stamps") -> np.ndarray | None:
+    """The order that sorts ``stamps`` (``None`` when already strictly increasing)."""
+    steps = np.diff(stamps)
+    if stamps.size and np.all(steps > 0):
+        return None
+    order = np.argsort(stamps, kind="stable") if sort else None
+    checked = stamps[order] if sort else stamps
+    bad = np.nonzero(np.diff(checked) <= 0)[0]
+    if bad.size:
+        j = int(bad[0])
+        what_happens = "repeats" if checked[j + 1] == checked[j] else "is earlier than"
+        hint = "" if sort or checked[j + 1] == checked[j] else " (sort=True sorts the messages by stamp)"
+        raise ValueError(
+            f"topic {topic!r}: {what} must be strictly increasing, but message {j + 1}'s "
+            f"{int(checked[j + 1])} ns {what_happens} message {j}'s {int(checked[j])} ns{hint}"
+        )
+    return order
+
+
+def _windows_ns(windows: Any, first: int) -> list[tuple[int, int]]:
+    """Windows in seconds from the topic's first stamp -> absolute integer nanoseconds."""
+    if isinstance(windows, (str, bytes)) or not hasattr(windows, "__iter__"):
+        raise TypeError(f"windows must be a list of (start, stop) pairs in seconds, got {windows!r}")
+    out = []
+    for k, window in enumerate(windows):
+        try:
+            start, stop = (float(v) for v in window)
+        except (TypeError, ValueError):
+            raise TypeError(f"windows[{k}] must be a (start, stop) pair of numbers, got {window!r}") from None
+        if not (math.isfinite(start) and math.isfinite(stop) and start < stop):
+            raise ValueError(f"windows[{k}] must be finite with start < stop, got {window!r}")
+        out.append((first + round(start * 1e9), first + round(stop * 1e9)))
+    if not out:
+        raise ValueError("windows is empty: give at least one (start, stop) pair")
+    return out
+
+
+def _segments(stamps: np.ndarray, split_gap: float | None, windows: Any) -> list[np.ndarray]:
+    """Index arrays of the demonstrations: inside each window, split where the gap exceeds ``split_gap``."""
+    pieces = [np.arange(stamps.size)]
+    if windows is not None:
+        spans = _windows_ns(windows, int(stamps[0]))
+        pieces = []
+        for k, (start, stop) in enumerate(spans):
+            inside = np.nonzero((stamps >= start) & (stamps <= stop))[0]
+            if inside.size == 0:
+                raise ValueError(
+                    f"windows[{k}] holds no sample: the topic spans 0 to {(stamps[-1] - stamps[0]) / 1e9:.9g} s "
+                    "(windows are in seconds from its first stamp)"
+                )
+            pieces.append(inside)
+    if split_gap is None:
+        return pieces
+    gap_ns = float(split_gap) * 1e9
+    out = []
+    for piece in pieces:
+        cuts = np.nonzero(np.diff(stamps[piece]) > gap_ns)[0] + 1
+        out.extend(np.split(piece, cuts))
+    return out
+
+
+def _check_options(stamp: Any, split_gap: Any, dtype: Any, joints: Any, parent: Any, child: Any) -> None:
+    if stamp not in _STAMPS:
+        raise ValueError(f"stamp must be 'header' (the message's own stamp) or 'receive' (the bag's), got {stamp!r}")
+    if split_gap is not None:
+        if isinstance(split_gap, bool) or not isinstance(split_gap, (int, float)):
+            raise TypeError(f"split_gap must be a number of seconds, got {type(split_gap).__name__}")
+        if not (math.isfinite(split_gap) and split_gap > 0):
+            raise ValueError(f"split_gap must be positive and finite (seconds), got {split_gap!r}")
+    if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+        raise TypeError(f"dtype must be a floating torch.dtype, got {dtype!r}")
+    if joints is not None and (isinstance(joints, str) or not all(isinstance(j, str) for j in joints) or not joints):
+        raise TypeError(f"joints must be a non-empty list of joint names, got {joints!r}")
+    if joints is not None and len(set(joints)) != len(joints):
+        raise ValueError(f"joints repeats a name: {list(joints)}")
+    for name, frame in (("parent", parent), ("child", child)):
+        if frame is not None and not isinstance(frame, str):
+            raise TypeError(f"{name} must be a frame name (str), got {type(frame).__name__}")
+
+
+def _kind(msgtype: str, topic: str, parent: Any, child: Any, joints: Any) -> str:
+    base = msgtype.rsplit("/", 1)[-1]
+    kind = {"TFMessage": "tf", "tfMessage": "tf", "JointState": "joint_state", "JointTrajectory": "joint_trajectory"}.get(base, "pose")
+    if kind == "tf" and (parent is None or child is None):
+        raise ValueError(f"topic {topic!r} carries transforms ({msgtype}): pass parent= and child= frames")
+    if kind != "tf" and (parent is not None or child is not None):
+        raise ValueError(f"parent= and child= apply to a tf topic, but {topic!r} carries {msgtype}")
+    if joints is not None and kind not in ("joint_state", "joint_trajectory"):
+        raise ValueError(f"joints= applies to JointState or JointTrajectory topics, but {topic!r} carries {msgtype}")
+    return kind
+
+
+def _to_demonstrations(samples: _Samples, kind: str, index_sets: list[np.ndarray], shift_time: bool, dtype: torch.dtype) -> list:
+    demos = []
+    for index in index_sets:
+        stamps = samples.stamps[index]
+        origin = int(stamps[0]) if shift_time else 0
+        # exact integer difference first, then one correctly rounded division
+        t = torch.from_numpy((stamps - origin).astype(np.float64) / 1e9).to(dtype)
+        values = torch.from_numpy(samples.values[index]).to(dtype)
+        if kind == "joint_state":
+            demos.append(Demonstration(t, values, names=samples.names))
+        else:
+            demos.append(PoseDemonstration(t, values[:, :3], values[:, 3:7]))
+    return demos
+
+
+def load_rosbag(
+    path: str | os.PathLike,
+    topic: str,
+    *,
+    parent: str | None = None,
+    child: str | None = None,
+    joints: Sequence[str] | None = None,
+    stamp: str = "header",
+    split_gap: float | None = None,
+    windows: Sequence[tuple[float, float]] | None = None,
+    static_topic: str = "/tf_static",
+    sort: bool = False,
+    shift_time: bool = True,
+    dtype: torch.dtype = torch.float64,
+) -> list[PoseDemonstration] | list[Demonstration]:
+    """Read demonstrations from one topic of a ROS 1 or ROS 2 bag.
+
+    Example (a bag recorded with ``rosbag record /tool_pose /joint_states /tf /tf_static``)::
+
+        poses = tp.data.load_rosbag("demo.bag", topic="/tool_pose", split_gap=1.0)
+        tool = tp.data.load_rosbag("demo.bag", topic="/tf", parent="world", child="tool0")
+        arm = tp.data.load_rosbag("demo.bag", topic="/joint_states", joints=arm.joint_names)
+
+    Args:
+        path: a ROS 1 ``.bag`` file, or a ROS 2 bag folder (``metadata.yaml`` with sqlite3
+            ``.db3`` or ``.mcap`` storage; the storage file itself is accepted too).
+        topic: the topic to read (see the module docstring for the message types).
+        parent: for a tf topic: the frame the poses are expressed in (e.g. ``"world"``).
+        child: for a tf topic: the frame whose pose is read (e.g. the tool frame). The chain
+            ``parent -> ... -> child`` may pass through any frames of the tf tree, up and down,
+            and mixes dynamic transforms (``topic``) with static ones (``static_topic``). It is
+            sampled at the stamps of the dynamic transform nearest ``child``; other dynamic
+            transforms of the chain are interpolated there as tf2 does (linearly in translation,
+            slerp in rotation), and stamps outside their recorded span are dropped (logged).
+        joints: for JointState / JointTrajectory topics: the joints to keep, in this order
+            (e.g. ``arm.joint_names``). ``None``: every joint, in the messages' order.
+        stamp: ``"header"`` (the message's ``header.stamp``, set where it was measured) or
+            ``"receive"`` (when the bag recorded it, which adds transport delay; for messages
+            without a header).
+        split_gap: split into several demonstrations wherever consecutive stamps are more than
+            this many seconds apart (pauses between repetitions). ``None``: no split.
+        windows: ``[(start, stop), ...]`` seconds from the topic's first stamp (both included):
+            one demonstration per window, each split further by ``split_gap`` if given.
+        static_topic: where static transforms are read for a tf chain (ignored when absent).
+        sort: sort messages by stamp first, for recorders that write them out of order. Off by
+            default: out-of-order stamps are then an error.
+        shift_time: each demonstration's time starts at 0 (else seconds since the epoch, float64,
+            about 0.2 us resolution at today's dates).
+        dtype: floating dtype of the returned tensors.
+
+    Returns:
+        A list of demonstrations in time order: :class:`~torchpwlfd.data.PoseDemonstration`
+        (``t (N,)`` s, ``position (N, 3)`` m, ``quaternion (N, 4)`` unit xyzw, sign-continuous)
+        for pose and tf topics, :class:`~torchpwlfd.data.Demonstration` (``t (N,)``,
+        ``y (N, J)``, ``names``) for joint topics. A JointTrajectory topic gives one
+        demonstration per message, timed by ``time_from_start`` (not shifted, not split).
+
+    Raises:
+        ValueError: a missing topic (the message lists the topics there are), a message type it
+            cannot read, an empty topic, stamps that are not strictly increasing, a frame not in
+            the tf tree or not connected to the other, joints not in the messages, a window
+            without samples, a file that is not a bag.
+        TypeError: arguments of the wrong type.
+        FileNotFoundError: ``path`` does not exist.
+    """
+    _check_options(stamp, split_gap, dtype, joints, parent, child)
+    path = Path(path)
+    reader = _open_reader(path)
+    try:
+        connections = _connections(reader, topic, path)
+        kind = _kind(connections[0].msgtype, topic, parent, child, joints)
+        if sum(c.msgcount for c in connections) == 0 and kind != "tf":
+            raise ValueError(f"topic {topic!r} of the bag {str(path)!r} holds no messages")
+        if kind == "joint_trajectory":
+            if split_gap is not None or windows is not None:
+                raise ValueError("split_gap and windows do not apply to a JointTrajectory topic (one message, one trajectory)")
+            return _read_joint_trajectories(reader, connections, topic, joints, dtype)
+        if kind == "tf":
+            static = [c for c in reader.connections if c.topic == static_topic and static_topic != topic]
+            samples = _read_tf(reader, connections, static, parent, child, stamp=stamp, topic=topic, sort=sort)
+        elif kind == "joint_state":
+            samples = _read_joint_states(reader, connections, topic, stamp, joints)
+        else:
+            samples = _read_poses(reader, connections, topic, stamp)
+    finally:
+        reader.close()
+    if samples.stamps.size == 0:
+        raise ValueError(f"topic {topic!r} of the bag {str(path)!r} holds no messages")
+    order = _check_order(samples.stamps, topic, sort=sort)
+    if order is not None:
+        samples = _Samples(samples.stamps[order], samples.values[order], samples.names)
+    return _to_demonstrations(samples, kind, _segments(samples.stamps, split_gap, windows), shift_time, dtype)
