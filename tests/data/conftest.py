@@ -115,6 +115,13 @@ def bag_types(request) -> BagTypes:
 
 
 @pytest.fixture
+def make_bag_types() -> Callable[[str], BagTypes]:
+    """``make_bag_types("mcap")``: the constructors of one format, for tests that need only one."""
+    pytest.importorskip("rosbags")
+    return BagTypes
+
+
+@pytest.fixture
 def bag_writer(tmp_path) -> Callable[..., Path]:
     """``bag_writer(types, topics, name="demo")`` -> the path of a new bag in ``tmp_path``."""
 

@@ -97,6 +97,8 @@ def _connections(reader: Any, topic: str, path: Path) -> list:
 
 def _messages(reader: Any, connections: list) -> Iterator[tuple[int, Any]]:
     """``(receive stamp ns, message)`` in bag order."""
+    if not connections:  # rosbags reads every topic for an empty filter
+        return
     for connection, receive, raw in reader.messages(connections=connections):
         yield int(receive), reader.deserialize(raw, connection.msgtype)
 
