@@ -125,3 +125,15 @@ def test_export_errors(tmp_path):
         tp.data.load_rosbag(tmp_path / "f.bag", topic="/joint_trajectory", split_gap=1.0)
     with pytest.raises(ValueError, match=r"joints \['c'\] are not all in its joint_names"):
         tp.data.load_rosbag(tmp_path / "f.bag", topic="/joint_trajectory", joints=["c"])
+
+
+def test_missing_rosbags_is_a_clear_import_error(monkeypatch, tmp_path):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "rosbags" else real(name, *a))
+    t = torch.linspace(0.0, 1.0, 3, dtype=torch.float64)
+    with pytest.raises(ImportError, match=r"torchpwlfd\[ros\]"):
+        tp.data.save_joint_trajectory_bag(tmp_path / "a.bag", t, torch.zeros(3, 1, dtype=torch.float64), ["a"])
+    with pytest.raises(ImportError, match=r"load_rosbag needs the rosbags package"):
+        tp.data.load_rosbag(tmp_path / "a.bag", topic="/x")

@@ -10,6 +10,7 @@ function): a ROS 1 ``.bag`` file or a ROS 2 bag folder (sqlite3 or mcap storage)
 
 from __future__ import annotations
 
+import importlib.util
 import os
 from pathlib import Path
 from typing import Any, Sequence
@@ -172,6 +173,8 @@ def save_joint_trajectory_bag(
     if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)) or stamp_ns < 0:
         raise ValueError(f"stamp_ns must be a non-negative integer (nanoseconds), got {stamp_ns!r}")
     ros_version = _bag_format(path, ros_version, storage)
+    if importlib.util.find_spec("rosbags") is None:
+        raise ImportError("save_joint_trajectory_bag needs the rosbags package: pip install 'torchpwlfd[ros]'")
 
     from rosbags.typesys import Stores, get_typestore
 

@@ -52,12 +52,21 @@ class _Samples:
     names: tuple[str, ...] | None = None
 
 
+def require_rosbags(caller: str) -> None:
+    """Raise a clear ImportError when the optional ``rosbags`` package is missing."""
+    import importlib.util
+
+    if importlib.util.find_spec("rosbags") is None:
+        raise ImportError(f"{caller} needs the rosbags package: pip install 'torchpwlfd[ros]' (or pip install rosbags)")
+
+
 def _open_reader(path: str | os.PathLike):
     """An opened ``AnyReader`` for a ROS 1 ``.bag`` file or a ROS 2 bag folder.
 
     A ROS 2 storage file (``.db3`` / ``.mcap``) given directly is read through its folder's
     ``metadata.yaml``.
     """
+    require_rosbags("load_rosbag")
     from rosbags.highlevel import AnyReader, AnyReaderError
     from rosbags.typesys import Stores, get_typestore
 
