@@ -382,3 +382,19 @@ def test_tf_chain_errors(bag_types, bag_writer):
     # without the static transforms the tool frame is not there at all
     with pytest.raises(ValueError, match="child frame 'tool' is not in the tf data"):
         tp.data.load_rosbag(path, topic="/tf", parent="base", child="tool", static_topic="/none")
+
+
+def test_tf_other_frames_do_not_disturb_the_chain(make_bag_types, bag_writer):
+    """A frame outside the chain republished with repeated stamps is not this chain's concern."""
+    types = make_bag_types("ros1")
+    identity = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+    messages = []
+    for k in range(4):
+        arm = types.transform(EPOCH_NS + k * 10**7, "base", "tool", [0.1 * k, 0, 0, 0, 0, 0, 1])
+        fixed = types.transform(EPOCH_NS, "base", "camera", identity)  # the same stamp every time
+        messages.append((EPOCH_NS + k * 10**7, types.tf([arm, fixed])))
+    path = bag_writer(types, {"/tf": ("tf2_msgs/msg/TFMessage", messages)})
+    (back,) = tp.data.load_rosbag(path, topic="/tf", parent="base", child="tool")
+    np.testing.assert_array_equal(back.position[:, 0].numpy(), 0.1 * np.arange(4))
+    with pytest.raises(ValueError, match=r"transform base -> camera must be strictly increasing.*repeats"):
+        tp.data.load_rosbag(path, topic="/tf", parent="base", child="camera")

@@ -177,7 +177,7 @@ def _transforms(reader: Any, connections: list, stamp: str) -> Iterator[tuple[tu
 
 def read_tf(reader: Any, connections: list, static_connections: list, parent: str, child: str, *, stamp: str, topic: str, sort: bool) -> Samples:
     """The pose of ``child`` in ``parent`` from the dynamic ``topic`` and the static transforms."""
-    from torchpwlfd.data.tf_chain import chain_poses
+    from torchpwlfd.data.tf_chain import chain_edges, chain_poses
 
     recorded: dict[tuple[str, str], tuple[list[int], list[list[float]]]] = {}
     for edge, ns, values in _transforms(reader, connections, stamp):
@@ -187,7 +187,10 @@ def read_tf(reader: Any, connections: list, static_connections: list, parent: st
     # a static transform holds for all time; a later one replaces an earlier one, as in tf2
     static = {edge: values for edge, _, values in _transforms(reader, static_connections, "receive")}
     dynamic = {}
+    used = set(chain_edges(recorded, static, parent, child))
     for edge, (stamps, rows) in recorded.items():
+        if edge not in used:  # other frames' stamps are not this chain's concern
+            continue
         stamps = np.asarray(stamps, dtype=np.int64)
         rows = np.asarray(rows, dtype=np.float64)
         order = check_order(stamps, topic, sort=sort, what=f"the stamps of transform {edge[0]} -> {edge[1]}")

@@ -27,7 +27,7 @@ from torchpwlfd.orientation import (
     relative_rotation_vector,
 )
 
-__all__ = ["chain_poses"]
+__all__ = ["chain_edges", "chain_poses"]
 
 Edge = tuple[str, str]  # (parent frame, child frame)
 
@@ -101,6 +101,17 @@ def _invert(a: torch.Tensor) -> torch.Tensor:
     inverse = quaternion_inverse(a[:, 3:])
     position = -(quaternion_to_matrix(inverse) @ a[:, :3].unsqueeze(-1)).squeeze(-1)
     return torch.cat([position, inverse], dim=-1)
+
+
+def chain_edges(dynamic: Mapping[Edge, object], static: Mapping[Edge, object], parent: str, child: str) -> list[Edge]:
+    """The edges of the tf tree between ``parent`` and ``child`` (dynamic and static).
+
+    Raises:
+        ValueError: as :func:`chain_poses` for unknown, unconnected or twice-parented frames.
+    """
+    static = {edge: value for edge, value in static.items() if edge not in dynamic}
+    to_parent, to_child = _chain(parent, child, _parents(dynamic, static))
+    return [*to_parent, *to_child]
 
 
 def chain_poses(
