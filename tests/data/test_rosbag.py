@@ -307,6 +307,8 @@ def test_bad_bags_give_clear_errors(bag_types, bag_writer, tmp_path):
     repeated = _short_poses(bag_types)
     repeated[3] = (repeated[3][0], repeated[2][1])
     pose = bag_types.pose([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+    mixed = _short_poses(bag_types)
+    mixed[4] = (mixed[4][0], bag_types.pose_stamped(mixed[4][0], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], frame="camera"))
     path = bag_writer(
         bag_types,
         {
@@ -316,6 +318,7 @@ def test_bad_bags_give_clear_errors(bag_types, bag_writer, tmp_path):
             "/unsorted": ("geometry_msgs/msg/PoseStamped", unsorted),
             "/repeated": ("geometry_msgs/msg/PoseStamped", repeated),
             "/bare_pose": ("geometry_msgs/msg/Pose", [(EPOCH_NS + k, pose) for k in range(3)]),
+            "/mixed": ("geometry_msgs/msg/PoseStamped", mixed),
         },
     )
     with pytest.raises(ValueError, match=r"topic '/nope' is not in the bag.*/imu \(sensor_msgs/msg/Imu\).*/tool_pose"):
@@ -330,6 +333,8 @@ def test_bad_bags_give_clear_errors(bag_types, bag_writer, tmp_path):
     np.testing.assert_array_equal(sorted_back.position[:, 0].numpy(), 0.1 * np.arange(5))
     with pytest.raises(ValueError, match=r"message 3.*repeats message 2"):
         tp.data.load_rosbag(path, topic="/repeated")
+    with pytest.raises(ValueError, match=r"'/mixed' holds poses in several frames \('camera', 'world'\)"):
+        tp.data.load_rosbag(path, topic="/mixed")
     with pytest.raises(ValueError, match="no header stamp.*stamp='receive'"):
         tp.data.load_rosbag(path, topic="/bare_pose")
     (bare,) = tp.data.load_rosbag(path, topic="/bare_pose", stamp="receive")

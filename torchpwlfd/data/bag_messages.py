@@ -85,8 +85,16 @@ def _pose_fields(message: Any) -> tuple[list[float], list[float]] | None:
 
 
 def read_poses(reader: Any, connections: list, topic: str, stamp: str) -> Samples:
-    stamps, values = [], []
+    stamps, values, frames = [], [], set()
     for receive, message in messages(reader, connections):
+        header = getattr(message, "header", None)
+        if header is not None:
+            frames.add(header.frame_id)
+        if len(frames) > 1:
+            raise ValueError(
+                f"topic {topic!r} holds poses in several frames ({', '.join(sorted(map(repr, frames)))}); "
+                "a demonstration needs one frame"
+            )
         fields = _pose_fields(message)
         if fields is None:
             raise ValueError(
