@@ -403,3 +403,21 @@ def test_tf_other_frames_do_not_disturb_the_chain(make_bag_types, bag_writer):
     np.testing.assert_array_equal(back.position[:, 0].numpy(), 0.1 * np.arange(4))
     with pytest.raises(ValueError, match=r"transform base -> camera must be strictly increasing.*repeats"):
         tp.data.load_rosbag(path, topic="/tf", parent="base", child="camera")
+
+
+def test_reading_works_under_a_meta_default_device(make_bag_types, bag_writer):
+    """Loaders build their tensors from the file's numbers on the CPU, whatever the default device."""
+    types = make_bag_types("mcap")
+    identity = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+    static = types.tf([types.transform(0, "world", "base", [0.5, 0, 0, 0, 0, 0, 1])])
+    moving = [(EPOCH_NS + k, types.tf([types.transform(EPOCH_NS + k, "base", "tool", identity)])) for k in range(3)]
+    path = bag_writer(types, {"/tf": ("tf2_msgs/msg/TFMessage", moving), "/tf_static": ("tf2_msgs/msg/TFMessage", [(EPOCH_NS, static)])})
+    torch.set_default_device("meta")
+    try:
+        (back,) = tp.data.load_rosbag(path, topic="/tf", parent="world", child="tool")
+        (up,) = tp.data.load_rosbag(path, topic="/tf", parent="tool", child="base")
+    finally:
+        torch.set_default_device("cpu")
+    assert back.position.device.type == "cpu"
+    np.testing.assert_array_equal(back.position.numpy(), np.tile([0.5, 0.0, 0.0], (3, 1)))
+    np.testing.assert_array_equal(up.position.numpy(), np.zeros((3, 3)))

@@ -258,7 +258,7 @@ def load_pose_csv(
     rate_hz = check_rate(rate_hz)
     table = read_table(path, delimiter=delimiter, header=header, expected=",".join(POSE_CSV_COLUMNS))
     indices, time_index = _pose_indices(table, columns, time_column, rate_hz, quaternion_order, position_only)
-    if rate_hz is not None and table.header is not None and time_column_index(table, None) is not None:
+    if rate_hz is not None and _detected_time(table) is not None:
         logger.info("%s: rate_hz=%g given, so the file's time column is not used", table.path, rate_hz)
     t, values = _times_and_values(
         table,
@@ -298,6 +298,14 @@ def save_pose_csv(demo: PoseDemonstration, path: str | os.PathLike) -> None:
     text = [",".join(POSE_CSV_COLUMNS)]
     text.extend(",".join(repr(v) for v in row) for row in table)
     Path(path).write_text("\n".join(text) + "\n")
+
+
+def _detected_time(table: Table) -> int | None:
+    """The time column a file has by name, or ``None`` (also when the names are ambiguous)."""
+    try:
+        return time_column_index(table, None)
+    except ValueError:
+        return None
 
 
 def _joint_indices(table: Table, columns: Sequence[str | int] | None, time_index: int | None) -> list[int]:
@@ -370,7 +378,7 @@ def load_joint_csv(
     if rate_hz is not None and time_column is not None:
         raise ValueError("rate_hz and time_column exclude each other: pass one of them")
     table = read_table(path, delimiter=delimiter, header=header, expected="joint_0,joint_1,...")
-    detected = time_column_index(table, time_column)
+    detected = _detected_time(table) if rate_hz is not None else time_column_index(table, time_column)
     time_index = None if rate_hz is not None else detected
     if time_index is None and rate_hz is None:
         found = ",".join(table.header) if table.header is not None else f"{table.width} unnamed columns"

@@ -155,13 +155,13 @@ def chain_poses(
 
     def transform(edge: Edge) -> torch.Tensor:
         if edge in static:
-            return torch.as_tensor(np.asarray(static[edge], dtype=np.float64)).reshape(1, 7).expand(t.size, 7)
+            return torch.from_numpy(np.asarray(static[edge], dtype=np.float64).reshape(1, 7)).expand(t.size, 7)
         stamps, values = dynamic[edge]
-        return _interpolate(stamps, torch.as_tensor(np.asarray(values, dtype=np.float64)), t)
+        return _interpolate(stamps, torch.from_numpy(np.asarray(values, dtype=np.float64)), t)
 
     def along(edges: list[Edge]) -> torch.Tensor:
         if not edges:  # the frame is the common ancestor itself
-            return torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]], dtype=torch.float64).expand(t.size, 7)
+            return torch.from_numpy(np.array([[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]])).expand(t.size, 7)
         total = transform(edges[0])
         for edge in edges[1:]:
             total = _compose(total, transform(edge))
