@@ -147,8 +147,9 @@ def save_joint_trajectory_bag(
     ``load_rosbag(path, topic=topic)`` (one :class:`~torchpwlfd.data.Demonstration` per message).
 
     Args:
-        path: ``*.bag`` for ROS 1; otherwise a new folder for a ROS 2 bag (format version 8,
-            readable by ROS 2 Iron and later, rosbags and the mcap tools).
+        path: ``*.bag`` for ROS 1; otherwise a new folder for a ROS 2 bag in format version 8
+            (the oldest rosbags writes; ROS 2 Jazzy's). rosbag2 reads older formats but not newer
+            ones: on Humble, delete the folder's ``metadata.yaml`` and run ``ros2 bag reindex``.
         t: `(T,)` seconds from the start of the motion, strictly increasing, ``t[0] >= 0``.
         q: `(T, J)` joint positions (radians or metres).
         names: `J` joint names, as the robot's controller knows them (e.g. ``arm.joint_names``).
