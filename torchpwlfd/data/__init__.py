@@ -20,9 +20,9 @@ from torchpwlfd.data.align import align, resample, resample_pose
 _LAZY = {
     "lasa_shapes": "loaders",
     "load_lasa": "loaders",
-    "load_pose_csv": "csv_files",
-    "save_pose_csv": "csv_files",
-    "load_joint_csv": "csv_files",
+    "load_pose_csv": "pose_csv",
+    "save_pose_csv": "pose_csv",
+    "load_joint_csv": "joint_csv",
     "load_rosbag": "rosbag",
     "save_joint_csv": "export",
     "save_joint_trajectory_bag": "export",

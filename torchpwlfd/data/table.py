@@ -11,23 +11,28 @@ accept a per-file delimiter guess limited to the few a recorder uses.
 from __future__ import annotations
 
 import csv
+import logging
 import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
+import torch
 
 __all__ = [
     "TIME_NAMES",
     "TIME_UNITS",
     "Table",
+    "check_dtype_and_unit",
     "check_rate",
     "column_index",
+    "detected_time_column",
     "drop_repeated_rows",
     "parse_columns",
     "read_table",
+    "read_times_and_values",
     "sample_times",
     "time_column_index",
 ]
@@ -39,6 +44,8 @@ TIME_NAMES = ("time", "t", "timestamp", "stamp")
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 
 _WHITESPACE = "whitespace"
+
+_logger = logging.getLogger("torchpwlfd.data")
 
 
 @dataclass(frozen=True)
@@ -287,3 +294,42 @@ def drop_repeated_rows(values: np.ndarray, lines: np.ndarray, path: Path, logger
         keep = np.concatenate([[True], ~repeated])
         values, lines = values[keep], lines[keep]
     return values, lines
+
+
+def check_dtype_and_unit(dtype: Any, time_unit: Any) -> None:
+    """Raise for a non-floating ``dtype`` or an unknown ``time_unit``."""
+    if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+        raise TypeError(f"dtype must be a floating torch.dtype, got {dtype!r}")
+    if time_unit not in TIME_UNITS:
+        raise ValueError(f"time_unit must be one of {', '.join(TIME_UNITS)}, got {time_unit!r}")
+
+
+def read_times_and_values(
+    table: Table,
+    indices: list[int],
+    time_index: int | None,
+    *,
+    rate_hz: float | None,
+    time_unit: str,
+    decimal: str,
+    shift_time: bool,
+    drop_duplicates: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Parse ``indices`` (and the time column), drop repeated rows if asked, and give
+    ``(t (N,) seconds strictly increasing, values (N, len(indices)))``."""
+    if drop_duplicates and time_index is None:
+        raise ValueError("drop_duplicates needs a time column: without one every row is its own tick at rate_hz")
+    values, lines = parse_columns(table, indices + ([] if time_index is None else [time_index]), decimal=decimal)
+    if drop_duplicates:
+        values, lines = drop_repeated_rows(values, lines, table.path, _logger)
+    time = None if time_index is None else values[:, -1]
+    t = sample_times(table, time, lines, rate_hz=rate_hz, time_unit=time_unit, shift_time=shift_time)
+    return t, values[:, : len(indices)]
+
+
+def detected_time_column(table: Table) -> int | None:
+    """The time column a file has by name, or ``None`` (also when the names are ambiguous)."""
+    try:
+        return time_column_index(table, None)
+    except ValueError:
+        return None

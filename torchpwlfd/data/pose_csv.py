@@ -1,9 +1,8 @@
-"""Pose and joint demonstrations in CSV files, as robots and spreadsheets write them.
+"""Pose demonstrations in CSV files, as robots and spreadsheets write them.
 
-Pose CSV: one row per sample, columns ``x,y,z`` (metres), ``qx,qy,qz,qw`` (unit quaternion,
-**xyzw**) and a time column (seconds), in any order, names compared case-insensitively; other
-columns are ignored. Joint CSV: one column per joint (radians or metres) and optionally a time
-column. Either may instead lack a header (columns by position), use ``;``, tab or spaces as
+One row per sample, columns ``x,y,z`` (metres), ``qx,qy,qz,qw`` (unit quaternion, **xyzw**) and
+a time column (seconds), in any order, names compared case-insensitively; other columns are
+ignored. A file may instead lack a header (columns by position), use ``;``, tab or spaces as
 delimiter, a decimal comma, a time column called ``t``, ``timestamp`` or ``stamp`` (or any name
 given), or no time column at all (``rate_hz=`` then gives the clock).
 """
@@ -15,24 +14,22 @@ import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-import numpy as np
 import torch
 
 from torchpwlfd.data.demonstration import Demonstration, PoseDemonstration
 from torchpwlfd.data.table import (
     TIME_NAMES,
-    TIME_UNITS,
     Table,
+    check_dtype_and_unit,
     check_rate,
     column_index,
-    drop_repeated_rows,
-    parse_columns,
+    detected_time_column,
     read_table,
-    sample_times,
+    read_times_and_values,
     time_column_index,
 )
 
-__all__ = ["POSE_CSV_COLUMNS", "load_joint_csv", "load_pose_csv", "save_pose_csv"]
+__all__ = ["POSE_CSV_COLUMNS", "load_pose_csv", "save_pose_csv"]
 
 logger = logging.getLogger(__name__)
 
@@ -42,13 +39,6 @@ POSE_CSV_COLUMNS = ("x", "y", "z", "qx", "qy", "qz", "qw", "time")
 _POSITION = ("x", "y", "z")
 _QUATERNION = ("qx", "qy", "qz", "qw")
 _ORDERS = {"xyzw": ("qx", "qy", "qz", "qw"), "wxyz": ("qw", "qx", "qy", "qz")}
-
-
-def _check_common(dtype: Any, time_unit: Any) -> None:
-    if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
-        raise TypeError(f"dtype must be a floating torch.dtype, got {dtype!r}")
-    if time_unit not in TIME_UNITS:
-        raise ValueError(f"time_unit must be one of {', '.join(TIME_UNITS)}, got {time_unit!r}")
 
 
 def _expand_pose_columns(columns: Mapping[str, Any] | None, quaternion_order: str) -> dict[str, Any]:
@@ -160,28 +150,6 @@ def _missing_message(table: Table, missing: list[str], position_only: bool) -> s
     return message + ("; " + "; ".join(hints) if hints else "")
 
 
-def _times_and_values(
-    table: Table,
-    indices: list[int],
-    time_index: int | None,
-    *,
-    rate_hz: float | None,
-    time_unit: str,
-    decimal: str,
-    shift_time: bool,
-    drop_duplicates: bool,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Parse the columns, drop repeated rows if asked, and give the strictly increasing times."""
-    if drop_duplicates and time_index is None:
-        raise ValueError("drop_duplicates needs a time column: without one every row is its own tick at rate_hz")
-    values, lines = parse_columns(table, indices + ([] if time_index is None else [time_index]), decimal=decimal)
-    if drop_duplicates:
-        values, lines = drop_repeated_rows(values, lines, table.path, logger)
-    time = None if time_index is None else values[:, -1]
-    t = sample_times(table, time, lines, rate_hz=rate_hz, time_unit=time_unit, shift_time=shift_time)
-    return t, values[:, : len(indices)]
-
-
 def load_pose_csv(
     path: str | os.PathLike,
     *,
@@ -252,15 +220,15 @@ def load_pose_csv(
         TypeError: ``dtype`` is not a floating dtype, ``columns`` is not a mapping.
         FileNotFoundError: ``path`` does not exist.
     """
-    _check_common(dtype, time_unit)
+    check_dtype_and_unit(dtype, time_unit)
     if quaternion_order not in _ORDERS:
         raise ValueError(f"quaternion_order must be 'xyzw' or 'wxyz', got {quaternion_order!r}")
     rate_hz = check_rate(rate_hz)
     table = read_table(path, delimiter=delimiter, header=header, expected=",".join(POSE_CSV_COLUMNS))
     indices, time_index = _pose_indices(table, columns, time_column, rate_hz, quaternion_order, position_only)
-    if rate_hz is not None and _detected_time(table) is not None:
+    if rate_hz is not None and detected_time_column(table) is not None:
         logger.info("%s: rate_hz=%g given, so the file's time column is not used", table.path, rate_hz)
-    t, values = _times_and_values(
+    t, values = read_times_and_values(
         table,
         indices,
         time_index,
@@ -298,105 +266,3 @@ def save_pose_csv(demo: PoseDemonstration, path: str | os.PathLike) -> None:
     text = [",".join(POSE_CSV_COLUMNS)]
     text.extend(",".join(repr(v) for v in row) for row in table)
     Path(path).write_text("\n".join(text) + "\n")
-
-
-def _detected_time(table: Table) -> int | None:
-    """The time column a file has by name, or ``None`` (also when the names are ambiguous)."""
-    try:
-        return time_column_index(table, None)
-    except ValueError:
-        return None
-
-
-def _joint_indices(table: Table, columns: Sequence[str | int] | None, time_index: int | None) -> list[int]:
-    if columns is None:
-        indices = [j for j in range(table.width) if j != time_index]
-        if not indices:
-            raise ValueError(f"{table.where()} holds only a time column, no joint columns")
-        return indices
-    if isinstance(columns, (str, int)) or not isinstance(columns, Sequence) or not columns:
-        raise TypeError(f"columns must be a non-empty list of joint column names or positions, got {columns!r}")
-    indices = [column_index(table, column, "columns") for column in columns]
-    if len(set(indices)) != len(indices) or time_index in indices:
-        raise ValueError(f"columns: {table.where()}: a column is used twice (or is the time column): {list(columns)}")
-    return indices
-
-
-def load_joint_csv(
-    path: str | os.PathLike,
-    rate_hz: float | None = None,
-    time_column: str | int | None = None,
-    columns: Sequence[str | int] | None = None,
-    *,
-    names: Sequence[str] | None = None,
-    delimiter: str | None = None,
-    header: bool = True,
-    time_unit: str = "s",
-    decimal: str = ".",
-    shift_time: bool = True,
-    drop_duplicates: bool = False,
-    dtype: torch.dtype = torch.float64,
-) -> Demonstration:
-    """Load one joint-space demonstration from a CSV file.
-
-    Example: the iiwa recordings in ``../shared/data/joint/iiwa`` have the header
-    ``joint_0,...,joint_6`` and no time column; ``load_joint_csv(path, rate_hz=100.0)`` gives
-    ``t (N,)`` 0, 0.01, ... s and ``y (N, 7)`` radians.
-
-    Args:
-        path: the CSV file.
-        rate_hz: the sampling rate, for a file without a time column: row ``j`` is at
-            ``j / rate_hz`` seconds. Excludes ``time_column`` (a time column present is ignored).
-        time_column: the name or position of the time column, when it is not ``time``, ``t``,
-            ``timestamp`` or ``stamp`` (any case).
-        columns: the joint columns, by header name or 0-based position, in the order wanted;
-            ``None``: every column except the time column, in file order.
-        names: the joint names to store (e.g. the URDF's, ``arm.joint_names``); ``None``: the
-            header names of the chosen columns (none for a file without header).
-        delimiter: ``","``, ``";"``, ``"\\t"``, ``" "``; ``None`` detects it from the first line.
-        header: ``False`` for a file without a header (``columns`` then gives positions).
-        time_unit: the unit of the time column: ``"s"``, ``"ms"``, ``"us"`` or ``"ns"``.
-        decimal: the decimal mark, ``"."`` or ``","``.
-        shift_time: subtract the first timestamp, so ``t[0] == 0``.
-        drop_duplicates: drop a row that repeats the previous row exactly (time included).
-            Needs a time column.
-        dtype: floating dtype of the returned tensors.
-
-    Returns:
-        A :class:`~torchpwlfd.data.Demonstration` with ``t (N,)`` s, ``y (N, J)`` joint values
-        and ``names`` (`J` joint names, or ``None``).
-
-    Raises:
-        ValueError: neither a time column nor ``rate_hz`` (the message lists the columns
-            found), an unknown column, an empty file, a bad row (its line is named), repeated or
-            decreasing times, both ``rate_hz`` and ``time_column``.
-        TypeError: bad ``columns``, ``names`` or ``dtype``.
-        FileNotFoundError: ``path`` does not exist.
-    """
-    _check_common(dtype, time_unit)
-    rate_hz = check_rate(rate_hz)
-    if rate_hz is not None and time_column is not None:
-        raise ValueError("rate_hz and time_column exclude each other: pass one of them")
-    table = read_table(path, delimiter=delimiter, header=header, expected="joint_0,joint_1,...")
-    detected = _detected_time(table) if rate_hz is not None else time_column_index(table, time_column)
-    time_index = None if rate_hz is not None else detected
-    if time_index is None and rate_hz is None:
-        found = ",".join(table.header) if table.header is not None else f"{table.width} unnamed columns"
-        raise ValueError(
-            f"{table.where()} has no time column (looked for {', '.join(TIME_NAMES)} in any case; found "
-            f"{found}): pass rate_hz= (the rate it was recorded at, in Hz) or time_column="
-        )
-    indices = _joint_indices(table, columns, detected)
-    t, values = _times_and_values(
-        table,
-        indices,
-        time_index,
-        rate_hz=rate_hz,
-        time_unit=time_unit,
-        decimal=decimal,
-        shift_time=shift_time,
-        drop_duplicates=drop_duplicates,
-    )
-    if names is None and table.header is not None:
-        names = [table.header[j] for j in indices]
-    return Demonstration(torch.from_numpy(t.copy()).to(dtype), torch.from_numpy(values.copy()).to(dtype), names=names)
