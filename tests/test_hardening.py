@@ -733,15 +733,19 @@ bad("state-pose-not-a-dict", VE, "not from a PoseMovementPrimitive", lambda c: t
 bad("state-version", VE, "state_dict has version 99", lambda c: c.model.load_state_dict(_gp_state(c, _extra_state=_extra(c, version=99))))
 bad("state-unfitted", VE, "state_dict is from an unfitted model",
     lambda c: c.model.load_state_dict(tp.GPMovementPrimitive().state_dict()))
-bad("state-nan-tensor", VE, r"state_dict\['alpha'\] must be finite",
-    lambda c: c.model.load_state_dict(_gp_state(c, alpha=c.model.alpha * NAN)))
+bad("state-nan-tensor", VE, r"state_dict\['train_y'\] must be finite",
+    lambda c: c.model.load_state_dict(_gp_state(c, train_y=c.model.train_y * NAN)))
 bad("state-inf-lengthscale", VE, r"state_dict\['kernel_.lengthscale'\] must be finite",
     lambda c: c.model.load_state_dict(_gp_state(c, **{"kernel_.lengthscale": c.model.kernel_.lengthscale * INF})))
 bad("state-mixed-dtype", VE, "must be finite with the dtype of train_t",
-    lambda c: c.model.load_state_dict(_gp_state(c, chol=c.model.chol.float())))
-bad("state-shape", VE, r"state_dict\['chol'\] has shape \(1, 60, 60\)",
-    lambda c: c.model.load_state_dict(_gp_state(c, chol=c.model.chol[:1])))
-bad("state-missing-key", VE, r"missing \['alpha'\]", lambda c: c.model.load_state_dict(_gp_state(c, alpha=None)))
+    lambda c: c.model.load_state_dict(_gp_state(c, train_noise=c.model.train_noise.float())))
+bad("state-shape", VE, r"state_dict\['train_noise'\] has shape \(1, 60\)",
+    lambda c: c.model.load_state_dict(_gp_state(c, train_noise=c.model.train_noise[:1])))
+bad("state-missing-key", VE, r"missing \['train_noise'\]", lambda c: c.model.load_state_dict(_gp_state(c, train_noise=None)))
+bad("state-negative-noise", VE, r"train_noise'\] must be positive",
+    lambda c: c.model.load_state_dict(_gp_state(c, train_noise=-c.model.train_noise)))
+bad("state-newer-version", VE, r"saved by torchpwlfd 9.0.*reads versions 1, 2",
+    lambda c: c.model.load_state_dict(_gp_state(c, _extra_state={**_extra(c, version=3), "library_version": "9.0"})))
 bad("state-unexpected-key", VE, r"unexpected \['extra_tensor'\]",
     lambda c: c.model.load_state_dict(_gp_state(c, extra_tensor=torch.zeros(1))))
 bad("state-negative-lengthscale", VE, "lengthscale must be positive",

@@ -17,13 +17,14 @@ unit-norm violation before renormalisation is reported by
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
 import torch
 from torch import nn
 
-from torchpwlfd._validation import as_float_tensor
+from torchpwlfd._validation import as_float_tensor, warn_at_caller
 from torchpwlfd.data.demonstration import Demonstration, PoseDemonstration
 from torchpwlfd.orientation import (
     compose_rotation_vector,
@@ -185,11 +186,24 @@ class PoseMovementPrimitive(nn.Module):
         self.orientation = orientation
         self.gp = GPMovementPrimitive(**gp_options)
         self.register_buffer("q_ref", torch.empty(0, dtype=self.gp.dtype))
-        self.register_buffer("position_speed_", torch.empty(0, dtype=self.gp.dtype))
+        self.register_buffer("position_speed_", torch.empty(0, dtype=self.gp.dtype, device="cpu"))
 
     @property
     def is_fitted(self) -> bool:
         return self.gp.is_fitted
+
+    @property
+    def position_extent_(self) -> float:
+        """Diagonal of the learned positions' bounding box (metres), the scale implausibility is
+        judged by; read once per fitted GP."""
+        gp = self.gp
+        cached = self.__dict__.get("_extent")
+        if cached is None or cached[0] is not gp.posterior_state():
+            state = gp.posterior_state()
+            pos = state.train_y[:3] * state.scale[:3, None] + state.offset[:3, None]
+            extent = float((pos.amax(-1) - pos.amin(-1)).norm().clamp_min(1e-9))
+            cached = self.__dict__["_extent"] = (state, extent)
+        return cached[1]
 
     @property
     def time_range(self) -> tuple[float, float]:
@@ -274,6 +288,8 @@ class PoseMovementPrimitive(nn.Module):
                                     extrapolate=extrapolate, speed_factor=speed_factor, jitter=jitter)
 
     def save(self, path: Any) -> None:
+        """Save the fitted pose model with ``torch.save``: tensors and plain metadata only (the
+        GP's training data, noise and hyperparameters; its factor is recomputed on :meth:`load`)."""
         self._check_fitted()
         torch.save(self.state_dict(), path)
 
@@ -316,6 +332,41 @@ class PoseMovementPrimitive(nn.Module):
         self.q_ref = state_dict["q_ref"].clone()
         self.position_speed_ = state_dict["position_speed_"].clone()
         return torch.nn.modules.module._IncompatibleKeys([], [])
+
+
+# via-poses further than this from the learned positions (in units of the demonstrated extent)
+# or whose every orientation is further than this from the learned one look like a mistake
+_IMPLAUSIBLE_DISTANCE = 100.0
+_IMPLAUSIBLE_ANGLE = math.radians(150.0)
+
+
+def _angle(q_prior: torch.Tensor, q_target: torch.Tensor, q_free: torch.Tensor) -> torch.Tensor:
+    """Rotation angle `(*B, M)` between prior and target orientations (NaN where free)."""
+    dot = (q_prior * q_target).sum(-1).abs().clamp(max=1.0)
+    return torch.where(q_free.squeeze(-1), torch.nan, 2 * torch.acos(dot))
+
+
+def _warn_if_implausible(pose_model: "PoseMovementPrimitive", position_residual: torch.Tensor,
+                         angle: torch.Tensor | None) -> None:
+    """Warn (once per call, at the user's line) where via-poses look like a unit or convention
+    mistake: positions ``> 100x`` the demonstrated extent from the learned motion (millimetres for
+    a model in metres), or every orientation ``> 150 deg`` from the learned one (a wxyz quaternion
+    given as xyzw). One host transfer."""
+    gp = pose_model.gp
+    extent = pose_model.position_extent_
+    distance = (position_residual * gp.y_scale[:3, None]).nan_to_num().norm(dim=-2)  # (*B, M) metres
+    checks = [distance.amax()]
+    if angle is not None:
+        checks.append(angle.nan_to_num(-1.0).amin() if bool(torch.isfinite(angle).any()) else angle.new_tensor(-1.0))
+    worst = torch.stack(checks).tolist()
+    if worst[0] > _IMPLAUSIBLE_DISTANCE * extent:
+        warn_at_caller(
+            f"a via-pose lies {worst[0]:.3g} m from the learned motion, {worst[0] / extent:.0f}x the demonstrated "
+            f"extent ({extent:.3g} m): are the via-point positions in the model's units (metres, not millimetres)?")
+    if len(worst) > 1 and worst[1] > _IMPLAUSIBLE_ANGLE:
+        warn_at_caller(
+            f"every via orientation is more than {math.degrees(worst[1]):.0f} deg from the learned one: are the "
+            "quaternions in xyzw order (a wxyz quaternion given as xyzw turns them this far)?")
 
 
 class AdaptedPosePrimitive(nn.Module):
@@ -366,6 +417,7 @@ class AdaptedPosePrimitive(nn.Module):
             # positions (and the quaternion variant): target - prior; tangent orientation: e = log(q_prior^-1 q_v)
             residual = obs.targets - prior_obs
             if q_target is None:
+                _warn_if_implausible(pose_model, residual, None)
                 return residual
             values = obs.orders == 0
             k_idx = torch.nonzero(values).reshape(-1)  # the M value observations, in via order
@@ -381,6 +433,7 @@ class AdaptedPosePrimitive(nn.Module):
             shape = torch.broadcast_shapes(residual.shape[:-2], e.shape[:-2])
             residual = residual.expand(*shape, *residual.shape[-2:]).clone()
             residual[..., 3:, k_idx] = e.expand(*shape, *e.shape[-2:])
+            _warn_if_implausible(pose_model, residual[..., :3, k_idx], _angle(q_prior, q_target, q_free))
             return residual
 
         self.adapted = AdaptedPrimitive(gp, vias, n_samples=n_samples, generator=generator, kernel=kernel,

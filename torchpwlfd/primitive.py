@@ -30,6 +30,7 @@ from typing import Any, Sequence
 import torch
 from torch import nn
 
+from torchpwlfd._version import __version__
 from torchpwlfd._validation import as_float_tensor, check_num_threads, torch_threads
 from torchpwlfd.data.demonstration import Demonstration
 from torchpwlfd.kernels import CANDIDATES, KernelSelection, TimeKernel, initial_hyperparameters, parse_spec, select_kernel
@@ -42,7 +43,22 @@ logger = logging.getLogger(__name__)
 
 __all__ = ["GPMovementPrimitive"]
 
-_STATE_VERSION = 1
+# Saved-state format: 2 stores what defines the model (training data, noise, hyperparameters,
+# kernel choice, selection summary) and recomputes the factor on load; 1 also stored the N x N
+# factor and the weights (86 MB for a 1338-sample pose model), which loading now recomputes.
+_STATE_VERSION = 2
+_READABLE_VERSIONS = (1, 2)
+_PERSISTENT = ("train_t", "train_y", "train_noise", "y_offset", "y_scale", "noise_", "demo_t", "mean_speed_", "t_range_")
+_DERIVED = ("chol", "alpha")  # recomputed from the persistent state: not saved
+
+
+def _factorize(kernel: TimeKernel, t: torch.Tensor, y: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The exact posterior's factor ``chol(K_XX + R)`` `(D, N, N)` and weights ``(K_XX + R)^-1 y``
+    `(D, N)`: one computation for ``fit`` and for loading, so a loaded model predicts what the
+    saved one did, to the last digit on the same machine."""
+    chol = _cholesky(kernel(t, t) + torch.diag_embed(noise))
+    return chol, torch.cholesky_solve(y.unsqueeze(-1), chol).squeeze(-1)
+
 
 
 def _as_demonstrations(demos: Any) -> list[Demonstration]:
@@ -130,9 +146,8 @@ class GPMovementPrimitive(nn.Module):
         self.kernel_: TimeKernel | None = None
         self.selection_: KernelSelection | None = None
         self.selection_summary_: dict[str, Any] = {}
-        for name in ("train_t", "train_y", "train_noise", "y_offset", "y_scale", "chol", "alpha", "noise_",
-                     "demo_t", "mean_speed_", "t_range_"):
-            self.register_buffer(name, torch.empty(0, dtype=dtype, device="cpu"))
+        for name in _PERSISTENT + _DERIVED:
+            self.register_buffer(name, torch.empty(0, dtype=dtype, device="cpu"), persistent=name in _PERSISTENT)
         self._reset_state()
 
     # --- public ---------------------------------------------------------------------------
@@ -275,9 +290,7 @@ class GPMovementPrimitive(nn.Module):
             start = initial_hyperparameters(t_all, ys, spec)
         kernel = self._refine(spec, start, t_all, ys, rs)
 
-        kxx = kernel(t_all, t_all) + torch.diag_embed(rs)
-        chol = _cholesky(kxx)
-        alpha = torch.cholesky_solve(ys.unsqueeze(-1), chol).squeeze(-1)
+        chol, alpha = _factorize(kernel, t_all, ys, rs)
 
         # commit: nothing above touched the model
         self.kernel_ = kernel
@@ -442,6 +455,7 @@ class GPMovementPrimitive(nn.Module):
     def get_extra_state(self) -> dict[str, Any]:
         return {
             "version": _STATE_VERSION,
+            "library_version": __version__,
             "class": type(self).__name__,
             "fitted": self.is_fitted,
             "kernel_spec": self.kernel_.spec if self.kernel_ is not None else None,
@@ -467,21 +481,23 @@ class GPMovementPrimitive(nn.Module):
         extra = state_dict.get("_extra_state") if isinstance(state_dict, dict) else None
         if not isinstance(extra, dict) or extra.get("class") != "GPMovementPrimitive":
             raise ValueError("state_dict is not from a GPMovementPrimitive (missing or foreign '_extra_state')")
-        if extra.get("version") != _STATE_VERSION:
-            raise ValueError(f"state_dict has version {extra.get('version')}, expected {_STATE_VERSION}")
+        if extra.get("version") not in _READABLE_VERSIONS:
+            raise ValueError(
+                f"state_dict has version {extra.get('version')} (saved by torchpwlfd {extra.get('library_version', 'unknown')}); "
+                f"this torchpwlfd {__version__} reads versions {', '.join(map(str, _READABLE_VERSIONS))}: "
+                "load it with the version that saved it, or re-fit")
         if not extra.get("fitted"):
             raise ValueError("state_dict is from an unfitted model")
-        expected = {"train_t", "train_y", "train_noise", "y_offset", "y_scale", "chol", "alpha", "noise_", "demo_t",
-                    "mean_speed_", "t_range_", "kernel_.outputscale", "kernel_.lengthscale",
-                    "kernel_.linear_variance", "kernel_.center", "_extra_state"}
+        expected = {*_PERSISTENT, "kernel_.outputscale", "kernel_.lengthscale", "kernel_.linear_variance",
+                    "kernel_.center", "_extra_state"}
         missing = expected - set(state_dict)
-        unexpected = set(state_dict) - expected
+        unexpected = set(state_dict) - expected - (set(_DERIVED) if extra["version"] == 1 else set())
         if missing or (strict and unexpected):
             raise ValueError(f"state_dict does not match GPMovementPrimitive: missing {sorted(missing)}, unexpected {sorted(unexpected)}")
         n = state_dict["train_t"].shape[0]
         d = state_dict["train_y"].shape[0]
-        shapes = {"train_y": (d, n), "train_noise": (d, n), "chol": (d, n, n), "alpha": (d, n), "y_offset": (d,),
-                  "y_scale": (d,), "kernel_.outputscale": (d,), "kernel_.lengthscale": (d,)}
+        shapes = {"train_y": (d, n), "train_noise": (d, n), "y_offset": (d,), "y_scale": (d,),
+                  "kernel_.outputscale": (d,), "kernel_.lengthscale": (d,)}
         for key, shape in shapes.items():
             if tuple(state_dict[key].shape) != shape:
                 raise ValueError(f"state_dict[{key!r}] has shape {tuple(state_dict[key].shape)}, expected {shape}")
@@ -489,6 +505,14 @@ class GPMovementPrimitive(nn.Module):
             value = state_dict[key]
             if value.dtype != state_dict["train_t"].dtype or not bool(torch.isfinite(value).all()):
                 raise ValueError(f"state_dict[{key!r}] must be finite with the dtype of train_t, got {value.dtype}")
+        if not bool((state_dict["train_noise"] > 0).all()):
+            raise ValueError("state_dict['train_noise'] must be positive (noise variances)")
+        kernel = TimeKernel(
+            extra["kernel_spec"], state_dict["kernel_.outputscale"], state_dict["kernel_.lengthscale"],
+            state_dict["kernel_.linear_variance"], state_dict["kernel_.center"],
+        )
+        chol, alpha = _factorize(kernel, state_dict["train_t"], state_dict["train_y"], state_dict["train_noise"])
+        # commit: nothing above touched the model
         config = extra["config"]
         self.kernel_spec = config["kernel"]
         self.candidates = tuple(config["candidates"])
@@ -503,13 +527,10 @@ class GPMovementPrimitive(nn.Module):
         self.selection_ = None
         dtype = state_dict["train_t"].dtype
         self.dtype = dtype
-        self.kernel_ = TimeKernel(
-            extra["kernel_spec"], state_dict["kernel_.outputscale"], state_dict["kernel_.lengthscale"],
-            state_dict["kernel_.linear_variance"], state_dict["kernel_.center"],
-        )
-        for name in ("train_t", "train_y", "train_noise", "y_offset", "y_scale", "chol", "alpha", "noise_", "demo_t",
-                     "mean_speed_", "t_range_"):
+        self.kernel_ = kernel
+        for name in _PERSISTENT:
             setattr(self, name, state_dict[name].clone())
+        self.chol, self.alpha = chol, alpha
         self._reset_state()
         return torch.nn.modules.module._IncompatibleKeys([], [])
 
