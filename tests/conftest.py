@@ -45,3 +45,50 @@ def cuda_or_skip() -> torch.device:
 
 
 IN_CI = "CI" in os.environ
+
+
+# Tolerances ----------------------------------------------------------------------------------
+# Every numerical tolerance of the suite comes from these two bounds (Higham, "Accuracy and
+# Stability of Numerical Algorithms", 2nd ed.): an n-term sum or dot product in floating point is
+# off by at most n * eps * sum(|terms|) (Sec. 3.1), and a backward-stable solve (Cholesky, LU with
+# pivoting) has a forward error of at most c * n * eps * cond * |x| (Thm. 7.2 with Thm. 10.3/10.4).
+# Comparing two computed results (fast vs general, batch vs loop, ours vs a reference) relies on
+# the sum of both error bounds: ``paths=2``. ``factor`` is the small constant c; the default 4
+# covers the few extra roundings (kernel evaluation, scaling to data units) around the core step.
+# A tolerance built from these stays far below any modelling error (a wrong jitter, a missing
+# term moves results by >= 1e-6 of their scale), so the tests still catch real bugs.
+
+
+def eps(dtype: torch.dtype = torch.float64) -> float:
+    """Machine epsilon of ``dtype`` (2.2e-16 in float64, 1.2e-7 in float32)."""
+    return float(torch.finfo(dtype).eps)
+
+
+def _as_float(value) -> float:
+    """The largest element of a tensor (or a plain number), as a float."""
+    return float(value.abs().max()) if isinstance(value, torch.Tensor) else abs(float(value))
+
+
+def solve_tol(cond, scale=1.0, dtype: torch.dtype = torch.float64, n: int = 1, paths: int = 1,
+              factor: float = 4.0) -> float:
+    """Forward-error bound of a backward-stable solve: ``paths * factor * n * eps(dtype) * cond * scale``.
+
+    Args:
+        cond: 2-norm condition number of the matrix solved (a tensor: its largest element), e.g.
+            ``AdaptedPrimitive.condition_number()`` or ``torch.linalg.cond(gram)``.
+        scale: magnitude of the result compared (a tensor: its largest absolute element), in the
+            units the comparison is made in.
+        dtype: the dtype the computation ran in.
+        n: size of the system (the number of terms rounding accumulates over).
+        paths: how many computed results the comparison involves (2: two code paths).
+        factor: the small constant of the bound.
+    """
+    return paths * factor * max(n, 1) * eps(dtype) * max(_as_float(cond), 1.0) * _as_float(scale)
+
+
+def rounding_tol(scale=1.0, dtype: torch.dtype = torch.float64, n: int = 1, paths: int = 1,
+                 factor: float = 4.0) -> float:
+    """Rounding bound of a well-conditioned computation of ``n`` terms (no solve, cond = 1):
+    ``paths * factor * n * eps(dtype) * scale`` with ``scale`` the sum (or largest) of the terms'
+    magnitudes."""
+    return solve_tol(1.0, scale, dtype, n, paths, factor)

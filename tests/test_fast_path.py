@@ -16,6 +16,8 @@ import torch
 import torchpwlfd as tp
 from torchpwlfd.kernels import FAMILIES, TimeKernel, _value_kernel
 
+from conftest import eps, rounding_tol, solve_tol
+
 F64 = torch.float64
 
 
@@ -37,6 +39,18 @@ def _general(model, vias, grid):
     return model.adapt(vias, jitter=0.0)(grid)  # jitter given: the general path, same update
 
 
+def _paths_tol(adapted, reference: torch.Tensor) -> float:
+    """Fast vs general path: both evaluate the same learned mean and solve the same via-point Gram
+    (size M, condition number ``adapted.condition_number()``) in different orders of operations,
+    so each is off by at most c * M * eps * cond * |result|; their difference by the sum of both."""
+    return solve_tol(adapted.condition_number(), reference, reference.dtype, n=adapted.weights.shape[-1], paths=2)
+
+
+def _assert_matches_general(adapted, model, vias, grid) -> None:
+    reference = _general(model, vias, grid)
+    torch.testing.assert_close(adapted(grid), reference, rtol=0, atol=_paths_tol(adapted, reference))
+
+
 @pytest.mark.parametrize("spec", [f + lin for f in FAMILIES for lin in ("", "+linear")])
 @pytest.mark.parametrize("batched", [False, True])
 def test_value_kernel_equals_the_derivative_code(spec, batched):
@@ -51,7 +65,8 @@ def test_value_kernel_equals_the_derivative_code(spec, batched):
     # the mixed-order code path (tensor orders) evaluates the same covariance independently
     slow = kernel(t1, t2, torch.zeros(t1.shape, dtype=torch.long), torch.zeros(t2.shape, dtype=torch.long))
     assert fast.shape == slow.shape == (*shape, d, 7, 9)
-    torch.testing.assert_close(fast, slow, rtol=1e-13, atol=1e-14)
+    # closed-form kernel values, no solve: a few roundings of each value's magnitude, twice
+    torch.testing.assert_close(fast, slow, rtol=rounding_tol(n=8, paths=2), atol=rounding_tol(slow, n=8, paths=2))
 
 
 def test_fast_path_is_taken_and_equals_the_general_path(model):
@@ -62,15 +77,22 @@ def test_fast_path_is_taken_and_equals_the_general_path(model):
     train = model.train_t.clone()
     other = torch.linspace(-0.2, 3.1, 257, dtype=F64)
     for grid in (train, other, T_VIA):
-        torch.testing.assert_close(fast(grid), general(grid), rtol=1e-12, atol=1e-12)
-    torch.testing.assert_close(fast.weights, general.weights, rtol=1e-12, atol=1e-12)
-    torch.testing.assert_close(fast.variance(other), general.variance(other), rtol=1e-9, atol=1e-12)
-    torch.testing.assert_close(fast.derivative(other, 1), general.derivative(other, 1), rtol=1e-10, atol=1e-10)
-    torch.testing.assert_close(fast.correction(other), general.correction(other), rtol=1e-12, atol=1e-12)
+        reference = general(grid)
+        torch.testing.assert_close(fast(grid), reference, rtol=0, atol=_paths_tol(general, reference))
+    for name in ("weights", "correction"):  # the solve's result itself, and it times k(t, t_v)
+        reference = general.weights if name == "weights" else general.correction(other)
+        ours = fast.weights if name == "weights" else fast.correction(other)
+        torch.testing.assert_close(ours, reference, rtol=0, atol=_paths_tol(general, reference))
+    # the variance k(t, t) - k K^-1 k cancels down from the prior variance: the bound scales with that
+    prior_variance = model.predict(other)[1]  # the model's variance, what the correction subtracts from
+    torch.testing.assert_close(fast.variance(other), general.variance(other), rtol=0, atol=_paths_tol(general, prior_variance))
+    velocity = general.derivative(other, 1)
+    torch.testing.assert_close(fast.derivative(other, 1), velocity, rtol=0, atol=_paths_tol(general, velocity))
     torch.testing.assert_close(fast.prior(other), general.prior(other))
-    torch.testing.assert_close(fast.condition_number(), general.condition_number(), rtol=1e-6, atol=0)
-    # exact via-points: met to 1e-9 relative
-    assert float(((fast(T_VIA) - Y_VIA) / model.y_scale).abs().max()) < 1e-9
+    # cond from two factors of the same Gram: cond's own relative error is ~ eps * cond
+    torch.testing.assert_close(fast.condition_number(), general.condition_number(), rtol=solve_tol(general.condition_number(), paths=2), atol=0)
+    # exact via-points: the residual at them is the solve's forward error, eps * cond * M of the data's scale
+    assert float(((fast(T_VIA) - Y_VIA) / model.y_scale).abs().max()) < solve_tol(fast.condition_number(), Y_VIA / model.y_scale, n=3)
 
 
 def test_the_grid_prepared_from_the_last_evaluation(model):
@@ -84,15 +106,15 @@ def test_the_grid_prepared_from_the_last_evaluation(model):
         vias = tp.ViaPoints(t=t_via, y=torch.randn(3, 2, generator=g, dtype=F64))
         adapted = model.adapt(vias)
         assert adapted._spare is not None and torch.equal(adapted._spare, grid)
-        torch.testing.assert_close(adapted(grid), _general(model, vias, grid), rtol=1e-12, atol=1e-12)
+        _assert_matches_general(adapted, model, vias, grid)
     other = torch.linspace(0.0, 3.0, 101, dtype=F64)  # prepared for nothing: computed on demand
-    torch.testing.assert_close(adapted(other), _general(model, vias, other), rtol=1e-12, atol=1e-12)
+    _assert_matches_general(adapted, model, vias, other)
     # a grid written to in place after it was remembered is not mistaken for the old one
     mine = torch.linspace(0.0, 3.0, 50, dtype=F64)
     model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA))(mine)
     mine.add_(0.01)
     vias = tp.ViaPoints(t=T_VIA, y=Y_VIA)
-    torch.testing.assert_close(model.adapt(vias)(mine), _general(model, vias, mine), rtol=1e-12, atol=1e-12)
+    _assert_matches_general(model.adapt(vias), model, vias, mine)
 
 
 @pytest.mark.parametrize("batch", [(), (5,), (2, 3)])
@@ -100,12 +122,14 @@ def test_fast_batch_equals_loop_and_general(model, batch):
     g = torch.Generator().manual_seed(7)
     y = Y_VIA + 0.3 * torch.randn(*batch, 3, 2, generator=g, dtype=F64)
     grid = torch.linspace(0, 3, 120, dtype=F64)
-    out = model.adapt(tp.ViaPoints(t=T_VIA, y=y))(grid)
+    adapted = model.adapt(tp.ViaPoints(t=T_VIA, y=y))
+    out = adapted(grid)
     assert out.shape == (*batch, 120, 2)
-    torch.testing.assert_close(out, _general(model, tp.ViaPoints(t=T_VIA, y=y), grid), rtol=1e-12, atol=1e-12)
+    _assert_matches_general(adapted, model, tp.ViaPoints(t=T_VIA, y=y), grid)
     flat = y.reshape(-1, 3, 2)
     loop = torch.stack([model.adapt(tp.ViaPoints(t=T_VIA, y=flat[i]))(grid) for i in range(flat.shape[0])])
-    torch.testing.assert_close(out.reshape(-1, 120, 2), loop, rtol=1e-12, atol=1e-12)
+    # batch vs loop: the same solve per set, batched or not; each within the solve's bound
+    torch.testing.assert_close(out.reshape(-1, 120, 2), loop, rtol=0, atol=_paths_tol(adapted, loop))
 
 
 def test_repeated_times_reuse_the_factor_and_stay_exact(model):
@@ -114,8 +138,10 @@ def test_repeated_times_reuse_the_factor_and_stay_exact(model):
     for _ in range(4):
         y = Y_VIA + torch.randn(3, 2, generator=g, dtype=F64)
         vias = tp.ViaPoints(t=T_VIA, y=y)
-        torch.testing.assert_close(model.adapt(vias)(grid), _general(model, vias, grid), rtol=1e-12, atol=1e-12)
-        assert float(((model.adapt(vias)(T_VIA) - y) / model.y_scale).abs().max()) < 1e-9
+        adapted = model.adapt(vias)
+        _assert_matches_general(adapted, model, vias, grid)
+        # exact via-points: the residual is the solve's forward error, eps * cond * M of the data's scale
+        assert float(((adapted(T_VIA) - y) / model.y_scale).abs().max()) < solve_tol(adapted.condition_number(), y / model.y_scale, n=3)
 
 
 def test_what_the_fast_path_leaves_to_the_general_one(model):
@@ -130,7 +156,7 @@ def test_what_the_fast_path_leaves_to_the_general_one(model):
                  tp.ViaPoints(t=T_VIA.float(), y=Y_VIA.float())):
         adapted = model.adapt(vias)
         assert adapted._hot is None
-        torch.testing.assert_close(adapted(grid), _general(model, vias, grid), rtol=1e-12, atol=1e-12)
+        _assert_matches_general(adapted, model, vias, grid)
     twin = tp.ViaPoints(t=torch.tensor([0.5, 0.5 + 1e-9, 2.0], dtype=F64), y=Y_VIA[[0, 0, 2]])
     assert model.adapt(twin)._hot is None  # merged by the general path
     with pytest.raises(ValueError, match="closer than the kernel resolves"):
@@ -154,12 +180,15 @@ def test_state_changes_are_seen(model):
     fresh = copy.deepcopy(model).to(torch.float32)  # converted without any cache warmed
     torch.testing.assert_close(out32, fresh.adapt(vias.to(torch.float32))(grid.float()), rtol=0, atol=0)
     clone.load_state_dict(model.state_dict())
-    torch.testing.assert_close(clone.adapt(vias)(grid), model.adapt(vias)(grid), rtol=1e-12, atol=1e-12)
+    reloaded, reference = clone.adapt(vias), model.adapt(vias)(grid)
+    torch.testing.assert_close(reloaded(grid), reference, rtol=0, atol=_paths_tol(reloaded, reference))  # same solve, fresh caches
     t = torch.linspace(0, 3, 200, dtype=F64)
     clone.fit([tp.Demonstration(t, curve(t) + 0.5)])  # shifted demonstration: shifted prior
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)
         refit = clone.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA + 0.5))(grid)
+    # standardisation removes the shift up to rounding, which L-BFGS's stopping test (tolerance_change 1e-7)
+    # may turn into slightly different hyperparameters: 1e-6, far below a wrong prior (0.5)
     torch.testing.assert_close(refit, model.adapt(vias)(grid) + 0.5, rtol=1e-6, atol=1e-6)
 
 
@@ -179,9 +208,11 @@ def test_fast_path_and_uniform_paths_on_gpu(model):
         assert adapted._hot is not None
         out = adapted(grid.to(device))
         assert out.device.type == "cuda"
-        torch.testing.assert_close(out.cpu(), model.adapt(vias)(grid), rtol=1e-9, atol=1e-9)
+        reference = model.adapt(vias)(grid)  # the GPU's kernels round differently: the two-path solve bound
+        torch.testing.assert_close(out.cpu(), reference, rtol=0, atol=_paths_tol(adapted, reference))
     on_train = gpu.adapt(vias.to(device))(gpu.train_t)
-    torch.testing.assert_close(on_train.cpu(), model.adapt(vias)(model.train_t), rtol=1e-9, atol=1e-9)
+    reference = model.adapt(vias)(model.train_t)
+    torch.testing.assert_close(on_train.cpu(), reference, rtol=0, atol=_paths_tol(adapted, reference))
     seed = 4
     cpu_paths = model.adapter(T_VIA, grid, n_samples=3, generator=torch.Generator().manual_seed(seed), n_features=64)
     gpu_paths = gpu.adapter(T_VIA.to(device), grid.to(device), n_samples=3,
@@ -191,9 +222,12 @@ def test_fast_path_and_uniform_paths_on_gpu(model):
     # the two devices' generators draw different paths: each meets the via-points exactly
     at_vias = gpu.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA).to(device), n_samples=3,
                         generator=torch.Generator(device=device).manual_seed(seed), n_features=64)(T_VIA.to(device))
-    assert float(((at_vias.cpu() - Y_VIA) / model.y_scale).abs().max()) < 1e-9
+    exact = model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA))  # its Gram, the samples' too (same kernel, same times)
+    assert float(((at_vias.cpu() - Y_VIA) / model.y_scale).abs().max()) < solve_tol(exact.condition_number(), Y_VIA / model.y_scale, n=3)
     prior = gpu.kernel_.sample_paths(3, 64, torch.Generator(device=device).manual_seed(seed))
     g = grid.to(device)
     from torchpwlfd.kernels import _uniform_step
 
-    torch.testing.assert_close(prior._uniform(g, _uniform_step(g), 0), prior._features(g, 0), rtol=1e-11, atol=1e-11)
+    direct = prior._features(g, 0)
+    # angle addition accumulates one rounding of the features' magnitude per grid step
+    torch.testing.assert_close(prior._uniform(g, _uniform_step(g), 0), direct, rtol=0, atol=rounding_tol(direct, n=g.shape[0], paths=2))
