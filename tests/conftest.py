@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -87,8 +88,34 @@ def solve_tol(cond, scale=1.0, dtype: torch.dtype = torch.float64, n: int = 1, p
 
 
 def rounding_tol(scale=1.0, dtype: torch.dtype = torch.float64, n: int = 1, paths: int = 1,
-                 factor: float = 4.0) -> float:
+                 factor: float = 4.0, probabilistic: bool = False) -> float:
     """Rounding bound of a well-conditioned computation of ``n`` terms (no solve, cond = 1):
     ``paths * factor * n * eps(dtype) * scale`` with ``scale`` the sum (or largest) of the terms'
-    magnitudes."""
-    return solve_tol(1.0, scale, dtype, n, paths, factor)
+    magnitudes. ``probabilistic``: ``sqrt(n)`` instead of ``n``, the bound that holds with
+    probability ~1 for independent roundings (Higham & Mary, SIAM J. Sci. Comput. 41(5), 2019);
+    used for long sums whose worst case would hide every real bug."""
+    return solve_tol(1.0, scale, dtype, math.ceil(math.sqrt(n)) if probabilistic else n, paths, factor)
+
+
+def learned_mean_tol(model, t: torch.Tensor, order: int = 0, lebesgue=1.0, paths: int = 2) -> float:
+    """Rounding of the learned mean ``k(t, X) alpha`` (order ``order`` in t) where two computations
+    evaluate it differently (a joint kernel call vs a cached grid, a fast vs a general path): the N
+    terms ``|k(t, x_i)| |alpha_i|`` (up to ~1e5 here: alpha of a Gram with cond ~1e10) cancel to
+    O(1), so each evaluation is off by ``c sqrt(N) eps sum_i |k(t, x_i)| |alpha_i|`` (probabilistic
+    bound), in data units. Where that error sits in a via-point residual it reaches a grid through
+    the correction's interpolation weights: pass their ``lebesgue`` constant (:func:`lebesgue_constant`).
+
+    The only place the tests read the model's posterior weights (``alpha``), for the refactor to
+    re-point."""
+    kernel, train_t, alpha = model.kernel_, model.train_t, model.alpha
+    terms = (kernel(t, train_t, order, 0).abs() @ alpha.abs().unsqueeze(-1)).squeeze(-1)  # (D, T)
+    magnitude = (terms * model.y_scale[:, None]).max()
+    return rounding_tol(magnitude * _as_float(lebesgue), t.dtype, n=train_t.shape[0], paths=paths, probabilistic=True)
+
+
+def lebesgue_constant(model, t_via: torch.Tensor, grid: torch.Tensor) -> float:
+    """``max_t sum_j |(k(t_v, t_v)^-1 k(t_v, t))_j|`` of the learned kernel: how much an error in
+    the via-point residuals can grow in the (value-only) correction on ``grid``."""
+    kernel = model.kernel_
+    weights = torch.linalg.solve(kernel(t_via, t_via), kernel(grid, t_via).mT)  # (D, M, T)
+    return float(weights.abs().sum(-2).max())

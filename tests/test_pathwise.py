@@ -10,7 +10,7 @@ import torch
 import torchpwlfd as tp
 from torchpwlfd.pathwise import build_observations, pathwise_update
 
-from conftest import cuda_or_skip
+from conftest import cuda_or_skip, learned_mean_tol, lebesgue_constant, rounding_tol, solve_tol
 
 
 def curve(t: torch.Tensor) -> torch.Tensor:
@@ -51,14 +51,30 @@ def closed_form(model, t, t_via, y_via, noise=0.0):
     return torch.stack(out, -1)
 
 
+def _solved(adapted, reference, paths: int = 2, mean_at=None) -> float:
+    """Ours against an independent solve of the same via-point Gram (size M, condition number
+    ``adapted.condition_number()``): each is off by c * M * eps * cond * |result|, together by the sum.
+    ``mean_at``: ``(model, t_via, grid, order)`` where the two also evaluate the learned mean at the
+    via-points in different ways, whose rounding the correction carries to the grid."""
+    dtype = reference.dtype if isinstance(reference, torch.Tensor) else torch.float64
+    tol = solve_tol(adapted.condition_number(), reference, dtype, n=adapted.weights.shape[-1], paths=paths)
+    if mean_at is not None:
+        model, t_via, grid, order = mean_at
+        spread = 1.0 if grid is None else lebesgue_constant(model, t_via, grid)
+        tol += learned_mean_tol(model, t_via, order, spread, paths=2)
+    return tol
+
+
 def test_matches_closed_form(model):
     adapted = model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA))
-    torch.testing.assert_close(adapted(GRID), closed_form(model, GRID, T_VIA, Y_VIA), rtol=1e-9, atol=1e-9)
+    reference = closed_form(model, GRID, T_VIA, Y_VIA)
+    torch.testing.assert_close(adapted(GRID), reference, rtol=0, atol=_solved(adapted, reference))
 
 
 def test_noisy_via_points_match_closed_form(model):
     adapted = model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA, noise=0.01))
-    torch.testing.assert_close(adapted(GRID), closed_form(model, GRID, T_VIA, Y_VIA, noise=0.01), rtol=1e-9, atol=1e-9)
+    reference = closed_form(model, GRID, T_VIA, Y_VIA, noise=0.01)
+    torch.testing.assert_close(adapted(GRID), reference, rtol=0, atol=_solved(adapted, reference))
     # noisy via-points are *not* met exactly
     assert (adapted(T_VIA) - Y_VIA).abs().max() > 1e-4
 
@@ -77,7 +93,8 @@ def test_matches_botorch_gaussian_update(rbf_model):
     path = _gaussian_update_exact(gk, x, target, sample, noise_covariance=None)
     xg = (GRID - model.kernel_.center).reshape(1, -1, 1).expand(2, -1, -1)
     theirs = path(xg).T * model.y_scale  # (T, D) data units
-    torch.testing.assert_close(ours, theirs, rtol=1e-7, atol=1e-8)
+    adapted = model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA))  # BoTorch solves the same Gram
+    torch.testing.assert_close(ours, theirs, rtol=0, atol=_solved(adapted, theirs))
 
 
 def test_posterior_kernel_mean_equals_refitted_gp(rbf_model):
@@ -92,13 +109,21 @@ def test_posterior_kernel_mean_equals_refitted_gp(rbf_model):
     kxx = k(x, x) + torch.diag_embed(noise)
     alpha = torch.cholesky_solve(y.unsqueeze(-1), torch.linalg.cholesky(kxx))
     refit = (k(GRID, x) @ alpha).squeeze(-1).T * model.y_scale + model.y_offset
-    torch.testing.assert_close(adapted(GRID), refit, rtol=1e-6, atol=1e-7)
-    # and its variance is the re-fitted GP's variance, ~0 at the via-points
+    # both means are N-term sums k(t, x) alpha whose terms (|k| |alpha| ~ 1e9: alpha of a Gram with
+    # cond ~ 1e10) cancel to O(1); backward stability (Higham Thm. 10.4) bounds each path's error by
+    # c * N * eps * sum |k| |alpha|, in practice c * sqrt(N) * eps * ... (Higham & Mary 2019)
+    magnitude = ((k(GRID, x).abs() @ alpha.abs()).squeeze(-1).T * model.y_scale).max()
+    torch.testing.assert_close(adapted(GRID), refit, rtol=0, atol=rounding_tol(magnitude, n=x.shape[0], paths=2,
+                                                                                probabilistic=True))
+    # and its variance is the re-fitted GP's variance, ~0 at the via-points: k(t, t) - v^T v cancels
+    # from the prior variance (|v|^2 <= k(t, t)), an N-term sum rounded to c * N * eps of it
+    prior_variance = (k.diag(GRID).T * model.y_scale**2).max()
     exact = model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA), kernel="posterior")
-    assert exact.variance(T_VIA).max() < 1e-8 * model.y_scale.pow(2).min()
+    assert exact.variance(T_VIA).max() < rounding_tol(prior_variance, n=x.shape[0])
     v = torch.linalg.solve_triangular(torch.linalg.cholesky(kxx), k(x, GRID), upper=False)
     refit_var = (k.diag(GRID) - v.pow(2).sum(-2)).T * model.y_scale**2
-    torch.testing.assert_close(adapted.variance(GRID), refit_var.clamp_min(0), rtol=1e-5, atol=1e-8)
+    torch.testing.assert_close(adapted.variance(GRID), refit_var.clamp_min(0), rtol=0,
+                               atol=rounding_tol(prior_variance, n=x.shape[0], paths=2))
 
 
 def test_monte_carlo_moments_match_exact_posterior(rbf_model):
@@ -114,7 +139,8 @@ def test_monte_carlo_moments_match_exact_posterior(rbf_model):
     mean = exact(t)
     var = exact.variance(t)
     se_mean = (var / s).sqrt()
-    assert torch.all((paths.mean(0) - mean).abs() < 5 * se_mean + 1e-12)
+    # 5 standard errors; plus rounding of the prior variance where the exact variance rounds to ~0
+    assert torch.all((paths.mean(0) - mean).abs() < 5 * se_mean + rounding_tol(model.predict(t)[1], n=model.train_t.shape[0] + 3))
     # sample covariance between grid points vs exact posterior covariance, per dimension
     k = model.kernel_
     x = torch.cat([model.train_t, T_VIA])
@@ -126,19 +152,23 @@ def test_monte_carlo_moments_match_exact_posterior(rbf_model):
     sample_cov = torch.einsum("sid,sjd->dij", centred, centred) / (s - 1)
     dvar = cov.diagonal(dim1=-2, dim2=-1)
     se_cov = ((dvar.unsqueeze(-1) * dvar.unsqueeze(-2) + cov**2) / s).sqrt()
-    assert torch.all((sample_cov - cov).abs() < 5 * se_cov + 1e-12)
+    assert torch.all((sample_cov - cov).abs() < 5 * se_cov + rounding_tol(model.predict(t)[1], n=x.shape[0]))  # as above
 
 
 def test_every_sample_path_meets_exact_via_points(model):
-    """1e-9 relative with the learned kernel. The posterior kernel's Gram is a Schur complement
-    (prior variance minus what the dense demonstrations explain, ~1e-6 of it here), whose
-    cancellation error bounds its accuracy at ~1e-8..1e-7: asserted at 1e-6."""
+    """Met to the solve's forward error, eps * cond * M of the residual's scale. The posterior
+    kernel's Gram is a Schur complement (prior variance minus what the N dense demonstrations
+    explain, ~1e-7 of it here): rounded to ~ sqrt(N) * eps of the prior variance, i.e. relative to
+    itself by that over the posterior variance, which multiplies its condition number."""
     vias = tp.ViaPoints(t=T_VIA, y=Y_VIA)
-    for kernel, tol in (("learned", 1e-9), ("posterior", 1e-6)):
-        paths = model.adapt(vias, n_samples=16, generator=torch.Generator().manual_seed(1), kernel=kernel)(T_VIA)
+    n = model.train_t.shape[0]
+    prior_over_posterior = float((model.kernel_.diag(T_VIA).T * model.y_scale**2 / model.predict(T_VIA)[1]).max())
+    for kernel, amplification in (("learned", 1.0), ("posterior", prior_over_posterior * n ** 0.5)):
+        adapted = model.adapt(vias, n_samples=16, generator=torch.Generator().manual_seed(1), kernel=kernel)
+        paths = adapted(T_VIA)
         assert paths.shape == (16, 3, 2)
-        rel = (paths - Y_VIA).abs().max() / (Y_VIA.abs().max())
-        assert rel < tol
+        residual = (Y_VIA - adapted.prior(T_VIA)).abs().max()  # what the correction has to move
+        assert (paths - Y_VIA).abs().max() < solve_tol(adapted.condition_number() * amplification, residual, n=3)
 
 
 def test_exact_via_points_and_far_field(model):
@@ -146,13 +176,14 @@ def test_exact_via_points_and_far_field(model):
     vias = tp.ViaPoints(t=torch.tensor([0.5], dtype=torch.float64), y=torch.tensor([[2.0, 1.0]], dtype=torch.float64))
     adapted = model.adapt(vias)
     residual = (vias.y - model.predict(vias.t)[0]).abs().max()
-    assert ((adapted(vias.t) - vias.y).abs().max() / residual) < 1e-9
-    # beyond a few lengthscales the correction vanishes
+    assert (adapted(vias.t) - vias.y).abs().max() < solve_tol(adapted.condition_number(), residual)  # one via-point
+    # beyond a few lengthscales the correction vanishes: with one via-point it is k(t, v) / k(v, v) x residual
     ls = float(model.kernel_.lengthscale.max())
     far = t[(t - 0.5).abs() > 6 * ls]
     if far.numel():
         corr = adapted.correction_data(far).abs().max()
-        assert corr < 1e-6 * residual
+        decay = (model.kernel_(far, vias.t) / model.kernel_(vias.t, vias.t)).abs().max()
+        assert corr <= decay * residual * (1 + solve_tol(adapted.condition_number()))
 
 
 def test_fixed_points_keep_the_prior(model):
@@ -162,8 +193,9 @@ def test_fixed_points_keep_the_prior(model):
     t_v = torch.tensor([0.0, 3.0], dtype=torch.float64)
     y_v = torch.cat([torch.tensor([[1.5, -1.0]], dtype=torch.float64), goal])
     out = model.adapt(tp.ViaPoints(t=t_v, y=y_v))(t_v)
-    torch.testing.assert_close(out[1], goal[0], rtol=0, atol=1e-9)
-    torch.testing.assert_close(out[0], y_v[0], rtol=0, atol=1e-9)
+    adapted = model.adapt(tp.ViaPoints(t=t_v, y=y_v))
+    torch.testing.assert_close(out[1], goal[0], rtol=0, atol=_solved(adapted, y_v, paths=1))  # the solve's residual
+    torch.testing.assert_close(out[0], y_v[0], rtol=0, atol=_solved(adapted, y_v, paths=1))
 
 
 def test_nan_coordinate_is_free(model):
@@ -172,8 +204,11 @@ def test_nan_coordinate_is_free(model):
     out = model.adapt(tp.ViaPoints(t=T_VIA, y=y_v))
     full_other = model.adapt(tp.ViaPoints(t=T_VIA[[0, 2]], y=Y_VIA[[0, 2]]))
     # dimension 0 is constrained only by via-points 0 and 2
-    torch.testing.assert_close(out(GRID)[:, 0], full_other(GRID)[:, 0], rtol=1e-9, atol=1e-9)
-    torch.testing.assert_close(out(T_VIA)[1, 1], Y_VIA[1, 1], rtol=0, atol=1e-9)
+    # a masked 3-point solve (general path) vs a 2-point one (fast path, its own mean at the via-points)
+    reference = full_other(GRID)[:, 0]
+    torch.testing.assert_close(out(GRID)[:, 0], reference, rtol=0, atol=_solved(out, reference, mean_at=(model, T_VIA, GRID, 0)))
+    torch.testing.assert_close(out(T_VIA)[1, 1], Y_VIA[1, 1], rtol=0,
+                               atol=_solved(out, Y_VIA, paths=1, mean_at=(model, T_VIA, None, 0)))
 
 
 def test_direction_constraint_gives_velocity_and_zero_acceleration(model):
@@ -183,17 +218,19 @@ def test_direction_constraint_gives_velocity_and_zero_acceleration(model):
     acc = adapted.derivative(T_VIA, 2)
     speed = 2.0 * model.mean_speed_
     unit = d_v / d_v.norm(dim=-1, keepdim=True)
-    torch.testing.assert_close(vel[[0, 2]], speed * unit[[0, 2]], rtol=1e-7, atol=1e-7)
-    assert acc[[0, 2]].abs().max() < 1e-6 * speed
-    torch.testing.assert_close(adapted(T_VIA), Y_VIA, rtol=0, atol=1e-8)
+    # value, velocity and acceleration observations are met to the solve's forward error, each on its
+    # own scale (the acceleration's is speed / lengthscale), plus the rounding of the learned mean's derivative
+    torch.testing.assert_close(vel[[0, 2]], speed * unit[[0, 2]], rtol=0, atol=_solved(adapted, speed, paths=1, mean_at=(model, T_VIA, None, 1)))
+    assert acc[[0, 2]].abs().max() < _solved(adapted, speed / model.kernel_.lengthscale.min(), paths=1, mean_at=(model, T_VIA, None, 2))
+    torch.testing.assert_close(adapted(T_VIA), Y_VIA, rtol=0, atol=_solved(adapted, Y_VIA, paths=1))
     # explicit speed and a full velocity
     fast = model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA, direction=d_v, speed=3.0))
-    torch.testing.assert_close(fast.derivative(T_VIA[:1], 1), 3.0 * unit[:1], rtol=1e-7, atol=1e-7)
+    torch.testing.assert_close(fast.derivative(T_VIA[:1], 1), 3.0 * unit[:1], rtol=0, atol=_solved(fast, 3.0, paths=1, mean_at=(model, T_VIA, None, 1)))
     v_v = torch.tensor([[0.5, -0.2], [float("nan"), 0.3], [0.0, 0.0]], dtype=torch.float64)
     given = model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA, velocity=v_v))
     vel = given.derivative(T_VIA, 1)
     mask = ~torch.isnan(v_v)
-    torch.testing.assert_close(vel[mask], v_v[mask], rtol=1e-7, atol=1e-7)
+    torch.testing.assert_close(vel[mask], v_v[mask], rtol=0, atol=_solved(given, vel, paths=1, mean_at=(model, T_VIA, None, 1)))
 
 
 def test_direction_only_via_point(model):
@@ -202,7 +239,9 @@ def test_direction_only_via_point(model):
     d_v = torch.tensor([[0.0, 1.0]], dtype=torch.float64)
     adapted = model.adapt(tp.ViaPoints(t=torch.tensor([1.5], dtype=torch.float64), y=y_v, direction=d_v))
     vel = adapted.derivative(torch.tensor([1.5], dtype=torch.float64), 1)
-    assert abs(float(vel[0, 0])) < 1e-7 and float(vel[0, 1]) > 0
+    # met to the solve's error plus the rounding of the learned mean's velocity there
+    tol = solve_tol(adapted.condition_number(), vel, n=3) + learned_mean_tol(model, torch.tensor([1.5], dtype=torch.float64), 1)
+    assert abs(float(vel[0, 0])) < tol and float(vel[0, 1]) > 0
 
 
 @pytest.mark.parametrize("batch", [(), (4,), (2, 3)])
@@ -218,7 +257,9 @@ def test_batch_equals_loop(model, batch):
     flat_y, flat_d = y.reshape(-1, 3, 2), d.reshape(-1, 3, 2)
     loop = torch.stack([model.adapt(tp.ViaPoints(t=T_VIA, y=flat_y[i], direction=flat_d[i]))(GRID)
                         for i in range(flat_y.shape[0])])
-    torch.testing.assert_close(batched.reshape(-1, 301, 2), loop, rtol=1e-9, atol=1e-9)
+    # the same solves batched or one by one: each within c * K * eps * cond of its result
+    adapted = model.adapt(tp.ViaPoints(t=T_VIA, y=y, direction=d))
+    torch.testing.assert_close(batched.reshape(-1, 301, 2), loop, rtol=0, atol=_solved(adapted, loop))
 
 
 def test_per_set_times_and_samples_batch_equals_loop(model):
@@ -229,7 +270,8 @@ def test_per_set_times_and_samples_batch_equals_loop(model):
     assert batched.shape == (4, 5, 301, 2)
     for i in range(5):
         single = model.adapt(tp.ViaPoints(t=t_v[i], y=y_v[i]), n_samples=4, generator=torch.Generator().manual_seed(9))(GRID)
-        torch.testing.assert_close(batched[:, i], single, rtol=1e-9, atol=1e-9)
+        adapted = model.adapt(tp.ViaPoints(t=t_v[i], y=y_v[i]))  # the same Gram, the samples' too
+        torch.testing.assert_close(batched[:, i], single, rtol=0, atol=_solved(adapted, single))
 
 
 def test_adapter_matches_adapt(model):
@@ -237,16 +279,19 @@ def test_adapter_matches_adapt(model):
     g = torch.Generator().manual_seed(5)
     for _ in range(3):
         y = Y_VIA + 0.2 * torch.randn(3, 2, generator=g, dtype=torch.float64)
-        torch.testing.assert_close(adapter.update(y), model.adapt(tp.ViaPoints(t=T_VIA, y=y))(GRID), rtol=1e-9, atol=1e-9)
+        expected = model.adapt(tp.ViaPoints(t=T_VIA, y=y))  # the same Gram, factored once by the Adapter
+        torch.testing.assert_close(adapter.update(y), expected(GRID), rtol=0, atol=_solved(expected, expected(GRID)))
     y = Y_VIA.clone()
     y[0, 1] = float("nan")  # a missing detection falls back to the exact masked update
-    torch.testing.assert_close(adapter.update(y), model.adapt(tp.ViaPoints(t=T_VIA, y=y))(GRID), rtol=1e-9, atol=1e-9)
+    expected = model.adapt(tp.ViaPoints(t=T_VIA, y=y))
+    torch.testing.assert_close(adapter.update(y), expected(GRID), rtol=0, atol=_solved(expected, expected(GRID)))
     batch = Y_VIA.expand(6, 3, 2)
     assert adapter.update(batch).shape == (6, 301, 2)
     with_dir = model.adapter(T_VIA, GRID, direction=True)
     d = torch.tensor([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]], dtype=torch.float64)
-    torch.testing.assert_close(with_dir.update(Y_VIA, direction=d),
-                               model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA, direction=d))(GRID), rtol=1e-8, atol=1e-8)
+    expected = model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA, direction=d))
+    torch.testing.assert_close(with_dir.update(Y_VIA, direction=d), expected(GRID), rtol=0,
+                               atol=_solved(expected, expected(GRID)))
 
 
 def test_adapter_with_sample_paths_matches_adapt(model):
@@ -255,24 +300,27 @@ def test_adapter_with_sample_paths_matches_adapt(model):
     def paths_adapt(vias, seed):
         return model.adapt(vias, n_samples=4, generator=torch.Generator().manual_seed(seed), n_features=64)(GRID)
 
+    def agree(ours, vias, seed):  # the same paths and the same Gram: the two solves' bounds
+        reference = paths_adapt(vias, seed)
+        torch.testing.assert_close(ours, reference, rtol=0, atol=_solved(model.adapt(vias), reference))
+
     adapter = model.adapter(T_VIA, GRID, n_samples=4, generator=torch.Generator().manual_seed(11), n_features=64)
     g = torch.Generator().manual_seed(5)
     for _ in range(3):
         y = Y_VIA + 0.2 * torch.randn(3, 2, generator=g, dtype=torch.float64)
         out = adapter.update(y)
         assert out.shape == (4, 301, 2)
-        torch.testing.assert_close(out, paths_adapt(tp.ViaPoints(t=T_VIA, y=y), 11), rtol=1e-8, atol=1e-8)
+        agree(out, tp.ViaPoints(t=T_VIA, y=y), 11)
     assert float((out[0] - out[1]).abs().max()) > 1e-3  # distinct paths
     batch = Y_VIA + 0.1 * torch.randn(5, 3, 2, generator=g, dtype=torch.float64)
-    torch.testing.assert_close(adapter.update(batch), paths_adapt(tp.ViaPoints(t=T_VIA, y=batch), 11), rtol=1e-8, atol=1e-8)
+    agree(adapter.update(batch), tp.ViaPoints(t=T_VIA, y=batch), 11)
     y = Y_VIA.clone()
     y[1, 0] = float("nan")  # the fallback keeps the adapter's paths
-    torch.testing.assert_close(adapter.update(y), paths_adapt(tp.ViaPoints(t=T_VIA, y=y), 11), rtol=1e-8, atol=1e-8)
+    agree(adapter.update(y), tp.ViaPoints(t=T_VIA, y=y), 11)
     d = torch.tensor([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]], dtype=torch.float64)
     with_dir = model.adapter(T_VIA, GRID, direction=True, n_samples=4, generator=torch.Generator().manual_seed(3),
                              n_features=64)
-    torch.testing.assert_close(with_dir.update(Y_VIA, direction=d),
-                               paths_adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA, direction=d), 3), rtol=1e-7, atol=1e-7)
+    agree(with_dir.update(Y_VIA, direction=d), tp.ViaPoints(t=T_VIA, y=Y_VIA, direction=d), 3)
 
 
 def test_learned_mean_on_a_seen_grid_is_reused(model):
@@ -291,20 +339,26 @@ def test_user_gpytorch_kernel(rbf_model):
     user.outputscale = 2.0
     adapted = model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA), kernel=user)
     # the same kernel written as a TimeKernel gives the closed form
-    tk = tp.kernels.TimeKernel("rbf", torch.full((2,), 2.0, dtype=torch.float64), torch.full((2,), 0.3, dtype=torch.float64))
+    # (with the hyperparameters GPyTorch really holds: 0.3 was stored through float32, 4e-8 off)
+    outputscale, lengthscale = (float(p.detach()) for p in (user.outputscale, user.base_kernel.lengthscale))
+    tk = tp.kernels.TimeKernel("rbf", torch.full((2,), outputscale, dtype=torch.float64),
+                               torch.full((2,), lengthscale, dtype=torch.float64))
     mean_grid, _ = model.predict(GRID)
     mean_via, _ = model.predict(T_VIA)
     expected = []
     for d in range(2):
-        kvv = tk(T_VIA, T_VIA)[d] + 1e-10 * 2.0 / model.y_scale[d] ** 2 * torch.eye(3, dtype=torch.float64) * model.y_scale[d] ** 2
-        w = torch.linalg.solve(kvv, Y_VIA[:, d] - mean_via[:, d])
+        w = torch.linalg.solve(tk(T_VIA, T_VIA)[d], Y_VIA[:, d] - mean_via[:, d])
         expected.append(mean_grid[:, d] + tk(GRID, T_VIA)[d] @ w)
-    torch.testing.assert_close(adapted(GRID), torch.stack(expected, -1), rtol=1e-7, atol=1e-7)
+    expected = torch.stack(expected, -1)
+    # GPyTorch's squared distances round to eps * |t|^2 / lengthscale^2 of k: a few ulps at these times
+    torch.testing.assert_close(adapted(GRID), expected, rtol=0, atol=_solved(adapted, expected) + rounding_tol(
+        expected, n=int(float(GRID.abs().max()) ** 2 / lengthscale**2), paths=2))
     # derivative observations through autograd match the closed-form derivative kernel
     d_v = torch.tensor([[1.0, 0.0], [float("nan")] * 2, [0.0, 1.0]], dtype=torch.float64)
     a = model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA, direction=d_v), kernel=user)
     vel = a.derivative(T_VIA, 1)
-    torch.testing.assert_close(vel[[0, 2]], 2 * model.mean_speed_ * d_v[[0, 2]], rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(vel[[0, 2]], 2 * model.mean_speed_ * d_v[[0, 2]], rtol=0,  # met: as with our kernels
+                               atol=_solved(a, vel, paths=1, mean_at=(model, T_VIA, None, 1)))
 
 
 def test_pathwise_update_function_closed_form():
@@ -316,8 +370,10 @@ def test_pathwise_update_function_closed_form():
     prior_obs = torch.randn(2, generator=g, dtype=torch.float64)
     obs = torch.randn(2, generator=g, dtype=torch.float64)
     out = pathwise_update(prior, prior_obs, obs, cross, gram, noise=torch.full((2,), 0.1, dtype=torch.float64), jitter=0.0)
-    expected = prior + cross @ torch.linalg.solve(gram + 0.1 * torch.eye(2, dtype=torch.float64), obs - prior_obs)
-    torch.testing.assert_close(out, expected)
+    noisy = gram + 0.1 * torch.eye(2, dtype=torch.float64)
+    expected = prior + cross @ torch.linalg.solve(noisy, obs - prior_obs)
+    # Cholesky vs LU of the same 2 x 2 system: both solves' forward-error bounds
+    torch.testing.assert_close(out, expected, rtol=0, atol=solve_tol(torch.linalg.cond(noisy), expected, n=2, paths=2))
 
 
 def test_adapt_does_not_change_the_model(model):
@@ -334,8 +390,11 @@ def test_adapt_does_not_change_the_model(model):
 def test_close_via_points_merge_or_raise(model):
     t_v = torch.tensor([1.0, 1.0 + 1e-12], dtype=torch.float64)
     same = torch.tensor([[0.5, 0.5], [0.5, 0.5]], dtype=torch.float64)
-    out = model.adapt(tp.ViaPoints(t=t_v, y=same))(t_v)
-    torch.testing.assert_close(out, same, rtol=0, atol=1e-9)
+    adapted = model.adapt(tp.ViaPoints(t=t_v, y=same))
+    out = adapted(t_v)
+    # merged into one via-point: met there to the solve's error, 1e-12 s away off by the slope x 1e-12
+    slope = float(adapted.derivative(t_v, 1).abs().max())
+    torch.testing.assert_close(out, same, rtol=0, atol=_solved(adapted, same, paths=1, mean_at=(model, t_v, None, 0)) + slope * 2e-12)
     different = torch.tensor([[0.5, 0.5], [0.9, 0.5]], dtype=torch.float64)
     with pytest.raises(ValueError, match="closer than the kernel resolves"):
         model.adapt(tp.ViaPoints(t=t_v, y=different))
@@ -368,15 +427,22 @@ def test_matern32_cannot_take_direction_constraints():
         m.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA, direction=torch.ones(3, 2)))
     v = torch.full((3, 2), float("nan"))
     v[0] = torch.tensor([0.1, 0.2])
-    out = m.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA, velocity=v)).derivative(T_VIA[:1], 1)
-    torch.testing.assert_close(out[0], v[0].double(), rtol=1e-6, atol=1e-6)
+    given = m.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA, velocity=v))
+    out = given.derivative(T_VIA[:1], 1)
+    torch.testing.assert_close(out[0], v[0].double(), rtol=0,  # met to the solve's and the mean's rounding
+                               atol=_solved(given, v[0].double(), paths=1, mean_at=(m, T_VIA[:1], None, 1)))
 
 
 def test_float32_in_float32_out(model):
     adapted = model.adapt(tp.ViaPoints(t=T_VIA.float(), y=Y_VIA.float()))
     out = adapted(GRID.float())
     assert out.dtype == torch.float32
-    torch.testing.assert_close(out.double(), adapted(GRID), rtol=1e-5, atol=1e-5)
+    # computed in the model's float64 from float32 times: off by the times' rounding (slope x eps32 x |t|)
+    # and the result's own (eps32 x |y|)
+    exact = adapted(GRID)
+    slope = adapted.derivative(GRID, 1).abs().max()
+    f32 = torch.float32
+    torch.testing.assert_close(out.double(), exact, rtol=0, atol=rounding_tol(exact, f32) + rounding_tol(slope * GRID.abs().max(), f32))
 
 
 def test_observation_layout(model):
@@ -392,7 +458,8 @@ def test_gpu_matches_cpu(model):
     gpu = gpu.to(device)
     out = gpu.adapt(tp.ViaPoints(t=T_VIA.to(device), y=Y_VIA.to(device)))(GRID.to(device))
     assert out.device.type == "cuda"
-    torch.testing.assert_close(out.cpu(), model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA))(GRID), rtol=1e-9, atol=1e-9)
+    expected = model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA))  # another device's rounding: both solves' bounds
+    torch.testing.assert_close(out.cpu(), expected(GRID), rtol=0, atol=_solved(expected, expected(GRID)))
     assert math.isfinite(float(out.sum()))
 
 
@@ -401,4 +468,5 @@ def test_condition_number_is_reported(model):
     cond = adapted.condition_number()
     assert cond.shape == (4, 2)
     k = model.kernel_(T_VIA, T_VIA)
-    torch.testing.assert_close(cond[0], torch.linalg.cond(k), rtol=1e-6, atol=0)
+    # the smallest singular value, computed two ways, is relatively accurate to ~ eps * cond
+    torch.testing.assert_close(cond[0], torch.linalg.cond(k), rtol=solve_tol(cond, n=3, paths=2), atol=0)
