@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 import torchpwlfd as tp  # noqa: E402
+from conftest import eps, learned_mean_tol, lebesgue_constant, rounding_tol, solve_tol  # noqa: E402
 from torchpwlfd.kernels import TimeKernel  # noqa: E402
 from torchpwlfd.orientation import (  # noqa: E402
     compose_rotation_vector,
@@ -75,13 +76,14 @@ def test_pathwise_update_meets_observations_with_random_kernels(data):
     gram = kernel(t_o, t_o)  # (D, M, M)
     out = tp.pathwise_update(prior, _prior(t_o, d, seed), y_o, kernel(t_all, t_o), gram)
     assert out.shape == (d, t_all.numel()) and bool(torch.isfinite(out).all())
-    cond = float(torch.linalg.cond(gram).max())
-    scale = float((y_o - _prior(t_o, d, seed)).abs().max()) + 1.0
-    assert float((out[:, -m:] - y_o).abs().max()) <= 1e-13 * cond * scale + 1e-9
-    # closed form, independently: h = prior + K_to (K_oo)^-1 (y - prior(t_o))
+    cond = torch.linalg.cond(gram)
+    scale = float((y_o - _prior(t_o, d, seed)).abs().max()) + float(prior.abs().max())  # residual and prior
+    # the observations are met to the solve's forward error (backward-stable Cholesky)
+    assert float((out[:, -m:] - y_o).abs().max()) <= solve_tol(cond, scale, n=m)
+    # closed form, independently: h = prior + K_to (K_oo)^-1 (y - prior(t_o)); LU vs Cholesky: both bounds
     weights = torch.linalg.solve(gram, (y_o - _prior(t_o, d, seed)).unsqueeze(-1))
     expected = prior + (kernel(t_all, t_o) @ weights).squeeze(-1)
-    assert torch.allclose(out, expected, atol=1e-12 * cond * scale + 1e-9)
+    assert torch.allclose(out, expected, rtol=0, atol=solve_tol(cond, scale, n=m, paths=2))
 
 
 @SETTINGS
@@ -98,7 +100,9 @@ def test_pathwise_update_with_noise_is_the_gp_posterior_mean(data):
     out = tp.pathwise_update(zero_prior, torch.zeros(d, m, dtype=F64), y_o, kernel(grid, t_o), kernel(t_o, t_o), noise=noise)
     system = kernel(t_o, t_o) + torch.diag_embed(noise)
     expected = (kernel(grid, t_o) @ torch.linalg.solve(system, y_o.unsqueeze(-1))).squeeze(-1)
-    assert bool(torch.isfinite(out).all()) and torch.allclose(out, expected, atol=1e-9)
+    # the noisy system's solve, ours (Cholesky) and LU: both forward-error bounds
+    tol = solve_tol(torch.linalg.cond(system), y_o.abs().max(), n=m, paths=2)
+    assert bool(torch.isfinite(out).all()) and torch.allclose(out, expected, rtol=0, atol=tol)
 
 
 @SETTINGS
@@ -121,9 +125,13 @@ def test_pathwise_update_batch_equals_loop_and_vanishes_far_away(data):
                                kernel(t_o, t_o))
     for b in range(n_sets):
         one = tp.pathwise_update(prior[b], torch.zeros(d, m, dtype=F64), y[b], kernel(grid, t_o[b]), kernel(t_o[b], t_o[b]))
-        assert torch.allclose(batch[b], one, rtol=1e-10, atol=1e-10)
+        # the same solve batched and alone: each within c * M * eps * cond * |y|
+        tol = solve_tol(torch.linalg.cond(kernel(t_o[b], t_o[b])), y[b].abs().max(), n=m, paths=2)
+        assert torch.allclose(batch[b], one, rtol=0, atol=tol)
     weights = torch.linalg.solve(kernel(t_o, t_o), y.unsqueeze(-1)).abs().sum()
-    assert float(batch[..., -1].abs().max()) <= 1e-12 * (1.0 + float(weights))  # no correction far from every via
+    # far from every via-point the correction k(far, t_o) w is at most max|k(far, .)| x sum|w| (~0)
+    reach = float(kernel(torch.tensor([far], dtype=F64), t_o.reshape(-1)).abs().max())
+    assert float(batch[..., -1].abs().max()) <= reach * float(weights) * (1 + solve_tol(1.0, n=m))
 
 
 # ------------------------------------------------------------------ a small fitted model
@@ -168,17 +176,23 @@ def test_adapted_primitive_meets_random_vias_and_directions(models, family, data
     out = adapted(GRID)
     assert out.shape == (33, 2) and bool(torch.isfinite(out).all())
     at_vias = adapted(t_v)
-    # documented: met to about cond x 1e-16 relative (values, velocities and accelerations at
-    # nearby times make cond reach ~1e9 here)
-    tol = 1e-14 * float(adapted.condition_number().max()) + 1e-10
+    # met to the solve's forward error, c * K * eps * cond of the residual (values, velocities and
+    # accelerations at nearby times make cond reach ~1e9 here), plus the learned mean's rounding
+    cond, k = adapted.condition_number(), adapted.weights.shape[-1]
+    residual = ((y - adapted.prior(t_v)) / model.y_scale).abs().max()
+    tol = solve_tol(cond, residual, n=k) + learned_mean_tol(model, t_v, 0, paths=1) / float(model.y_scale.min())
     assert float(((at_vias - y) / model.y_scale).abs().max()) < tol
     if with_direction:
         velocity = adapted.derivative(t_v, 1)
-        unit = velocity / velocity.norm(dim=-1, keepdim=True)
-        assert float((unit * direction).sum(-1).min()) > 1 - 1e-7
         speed = 2.0 * float(model.mean_speed_)
-        assert torch.allclose(velocity.norm(dim=-1), torch.full_like(velocity[:, 0], speed), rtol=1e-6)
-        assert float((adapted.derivative(t_v, 2) / model.y_scale).abs().max()) < 1e-4 * (1 + speed)
+        # the velocity observations (speed x direction) are met like the values, in data units
+        vel_tol = solve_tol(cond, speed, n=k) + learned_mean_tol(model, t_v, 1, paths=1)
+        unit = velocity / velocity.norm(dim=-1, keepdim=True)
+        assert float((unit * direction).sum(-1).min()) > 1 - 2 * vel_tol / speed  # |delta unit| <= 2 |delta v| / speed
+        assert torch.allclose(velocity.norm(dim=-1), torch.full_like(velocity[:, 0], speed), rtol=0, atol=vel_tol)
+        # zero acceleration, on the scale speed / lengthscale
+        acc_tol = solve_tol(cond, speed / float(model.kernel_.lengthscale.min()), n=k) + learned_mean_tol(model, t_v, 2, paths=1)
+        assert float(adapted.derivative(t_v, 2).abs().max()) < acc_tol
 
 
 @pytest.mark.parametrize("family", ["rbf", "matern52"])
@@ -197,11 +211,17 @@ def test_adapted_primitive_batch_equals_loop(models, family, data):
     assert batch.shape == (n_sets, 33, 2) and bool(torch.isfinite(batch).all())
     for b in range(n_sets):
         keep = ~torch.isnan(y[b]).all(-1)
-        one = model.adapt(tp.ViaPoints(t=t_v[keep], y=y[b, keep]))(GRID)
-        assert torch.allclose(batch[b], one, rtol=1e-9, atol=1e-9 * float(model.y_scale.max()))
-    # one row of times per set gives the same as the shared times
+        alone = model.adapt(tp.ViaPoints(t=t_v[keep], y=y[b, keep]))
+        one = alone(GRID)
+        # masked (general path) vs reduced (fast path): both solves' bounds, and the learned mean at the
+        # via-points evaluated two ways, carried to the grid by the correction's weights
+        tol = solve_tol(alone.condition_number(), one, n=t_v.numel(), paths=2) + learned_mean_tol(
+            model, t_v, 0, lebesgue_constant(model, t_v, GRID))
+        assert torch.allclose(batch[b], one, rtol=0, atol=tol)
+    # one row of times per set gives the same as the shared times (the same solves: both bounds)
     per_set = model.adapt(tp.ViaPoints(t=t_v.expand(n_sets, -1).clone(), y=y))(GRID)
-    assert torch.allclose(per_set, batch, rtol=1e-9, atol=1e-9 * float(model.y_scale.max()))
+    tol = solve_tol(model.adapt(tp.ViaPoints(t=t_v, y=y)).condition_number(), batch, n=t_v.numel(), paths=2)
+    assert torch.allclose(per_set, batch, rtol=0, atol=tol + learned_mean_tol(model, t_v, 0, lebesgue_constant(model, t_v, GRID)))
 
 
 # ------------------------------------------------------------------ pose composition
@@ -227,12 +247,14 @@ def test_compose_and_relative_rotation_are_inverse(data):
     q = data.draw(unit_quaternions(n))
     r = data.draw(rotation_vectors(n))
     composed = compose_rotation_vector(q, r)
-    assert torch.allclose(composed.norm(dim=-1), torch.ones(n, dtype=F64), atol=1e-12)
-    assert torch.allclose(relative_rotation_vector(q, composed), r, atol=1e-8)
-    assert torch.allclose(geodesic_distance(q, composed), r.norm(dim=-1), atol=1e-8)
+    # a product of unit quaternions: a few roundings of 1 per component
+    assert torch.allclose(composed.norm(dim=-1), torch.ones(n, dtype=F64), rtol=0, atol=rounding_tol(1.0, n=8))
+    # log near the angle pi and acos near 1 lose half the digits: sqrt(eps) ~ 1.5e-8
+    assert torch.allclose(relative_rotation_vector(q, composed), r, rtol=0, atol=10 * eps() ** 0.5)
+    assert torch.allclose(geodesic_distance(q, composed), r.norm(dim=-1), rtol=0, atol=10 * eps() ** 0.5)
     # composing twice = composing the sum for parallel rotation vectors
     half = compose_rotation_vector(compose_rotation_vector(q, r / 2), r / 2)
-    assert torch.allclose(geodesic_distance(half, composed), torch.zeros(n, dtype=F64), atol=1e-7)
+    assert torch.allclose(geodesic_distance(half, composed), torch.zeros(n, dtype=F64), rtol=0, atol=10 * eps() ** 0.5)  # acos at 1
 
 
 @SETTINGS
@@ -248,8 +270,9 @@ def test_sign_continuity_keeps_rotations_and_removes_jumps(data):
     flipped = q * flips.unsqueeze(-1)
     continuous = make_sign_continuous(flipped)
     assert float((continuous[1:] * continuous[:-1]).sum(-1).min()) >= 0
-    assert torch.allclose(continuous * continuous[:1, 3:].sign(), q * q[:1, 3:].sign() * flips[0], atol=1e-12) or torch.allclose(
-        geodesic_distance(continuous, q), torch.zeros(n, dtype=F64), atol=1e-7)
+    # sign flips are exact (|x| kept); else the same rotations, to acos's sqrt(eps) at 1
+    assert torch.allclose(continuous * continuous[:1, 3:].sign(), q * q[:1, 3:].sign() * flips[0], rtol=0, atol=0) or torch.allclose(
+        geodesic_distance(continuous, q), torch.zeros(n, dtype=F64), rtol=0, atol=10 * eps() ** 0.5)
     assert torch.allclose(continuous[0], flipped[0])
 
 
@@ -294,7 +317,7 @@ def test_pose_adaptation_meets_via_poses_with_unit_quaternions(pose_models, orie
     adapted = model.adapt(tp.PoseViaPoints(t=t, position=p[0], quaternion=q[0]))
     position, quaternion = adapted(POSE_GRID)
     assert bool(torch.isfinite(position).all()) and bool(torch.isfinite(quaternion).all())
-    assert torch.allclose(quaternion.norm(dim=-1), torch.ones(41, dtype=F64), atol=1e-12)
+    assert torch.allclose(quaternion.norm(dim=-1), torch.ones(41, dtype=F64), rtol=0, atol=rounding_tol(1.0, n=8))  # normalised
     assert float((quaternion[1:] * quaternion[:-1]).sum(-1).min()) >= 0  # sign-continuous
     at_p, at_q = adapted(t)
     assert float((at_p - p[0]).abs().max()) < 1e-8
@@ -311,5 +334,9 @@ def test_pose_adaptation_batch_equals_loop(pose_models, data):
     assert batch_p.shape == (n_sets, 41, 3) and batch_q.shape == (n_sets, 41, 4)
     for b in range(n_sets):
         one_p, one_q = model.adapt(tp.PoseViaPoints(t=t, position=p[b], quaternion=q[b]))(POSE_GRID)
-        assert torch.allclose(batch_p[b], one_p, atol=1e-10)
+        # the same via-point solve (cond of the learned kernel's Gram) batched and alone: both bounds
+        gp = model.gp
+        tol = solve_tol(torch.linalg.cond(gp.kernel_(t, t)), one_p, n=3 * t.numel(), paths=2) + learned_mean_tol(
+            gp, t, 0, lebesgue_constant(gp, t, POSE_GRID))
+        assert torch.allclose(batch_p[b], one_p, rtol=0, atol=tol)
         assert float(geodesic_distance(batch_q[b], one_q).max()) < 1e-8
