@@ -26,6 +26,8 @@ import torch
 import torchpwlfd as tp
 from torchpwlfd.orientation import geodesic_distance, quaternion_exp, quaternion_multiply
 
+from conftest import learned_mean_tol, lebesgue_constant, rounding_tol, solve_tol
+
 F64 = torch.float64
 NAN = float("nan")
 INF = float("inf")
@@ -244,7 +246,7 @@ def _(c):
     q = c.quaternion.clone()
     q[10:20] *= -1
     d = tp.PoseDemonstration(c.pose_t, c.position, q * (1 + 5e-4))  # rounding-size norm error: renormalised
-    assert torch.allclose(d.quaternion, c.quaternion, atol=1e-12)
+    assert torch.allclose(d.quaternion, c.quaternion, rtol=0, atol=rounding_tol(1.0, n=8))  # q / |q|: a few roundings of 1
 
 
 # --- GPMovementPrimitive construction and fit (on the shared model: a failed fit changes nothing)
@@ -349,7 +351,9 @@ def _(c):
 @good("predict-unsorted-t-permutes")
 def _(c):
     perm = torch.randperm(c.grid.numel(), generator=torch.Generator().manual_seed(0))
-    assert torch.allclose(c.model.predict(c.grid[perm])[0], c.model.predict(c.grid)[0][perm], atol=1e-12)
+    # the learned mean at the same times in another order: each k(t, X) alpha rounded its own way
+    assert torch.allclose(c.model.predict(c.grid[perm])[0], c.model.predict(c.grid)[0][perm], rtol=0,
+                          atol=learned_mean_tol(c.model, c.grid))
 
 
 @good("predict-outside-range-finite")
@@ -423,6 +427,14 @@ bad("adapted-derivative-order-float", VE, "order must be 0, 1 or 2", lambda c: c
 bad("adapted-variance-meta-t", VE, "t is on the 'meta' device", lambda c: c.model.adapt(c.vias()).variance(c.grid.to("meta")))
 
 
+def _same_solve(c, adapted, times, reference) -> float:
+    """Two evaluations of one adaptation (reordered, batched, through the Adapter): both solves'
+    bounds (c * M * eps * cond * |result|) and the learned mean at the via-points rounded two ways."""
+    times = torch.as_tensor(times, dtype=F64)
+    return solve_tol(adapted.condition_number(), reference, n=times.numel(), paths=2) + learned_mean_tol(
+        c.model, times, 0, lebesgue_constant(c.model, times, c.grid))
+
+
 def _met(c, adapted, times, targets, tol=1e-8):
     out = adapted(torch.as_tensor(times, dtype=F64))
     _finite(out)
@@ -438,7 +450,7 @@ def _(c):
     out = c.model.adapt(tp.ViaPoints(t=times, y=y))(c.grid)
     order = [1, 2, 0]
     ref = c.model.adapt(tp.ViaPoints(t=[times[i] for i in order], y=y[order]))(c.grid)
-    assert torch.allclose(out, ref, atol=1e-10)
+    assert torch.allclose(out, ref, rtol=0, atol=_same_solve(c, c.model.adapt(tp.ViaPoints(t=times, y=y)), times, ref))
     _met(c, c.model.adapt(tp.ViaPoints(t=times, y=y)), times, y)
 
 
@@ -522,13 +534,15 @@ def _(c):
     ref = c.model.adapt(tp.ViaPoints(t=times, y=y))(c.grid)
     assert torch.equal(c.model.adapt(tp.ViaPoints(t=times, y=wide[:, ::2]))(c.grid), ref)
     batch = c.model.adapt(tp.ViaPoints(t=times, y=y.expand(3, 2, 2)))(c.grid)  # expanded batch
-    assert batch.shape == (3, 37, 2) and torch.allclose(batch, ref.expand(3, 37, 2), atol=1e-12)
+    tol = _same_solve(c, c.model.adapt(tp.ViaPoints(t=times, y=y)), times, ref)
+    assert batch.shape == (3, 37, 2) and torch.allclose(batch, ref.expand(3, 37, 2), rtol=0, atol=tol)
 
 
 @good("adapt-all-nan-via-is-free")
 def _(c):
     adapted = c.model.adapt(tp.ViaPoints(t=[0.5], y=[[NAN, NAN]]))
-    assert torch.allclose(adapted(c.grid), c.model.predict(c.grid)[0], atol=1e-12)
+    # no correction at all: the learned mean, evaluated twice
+    assert torch.allclose(adapted(c.grid), c.model.predict(c.grid)[0], rtol=0, atol=learned_mean_tol(c.model, c.grid))
 
 
 @good("adapt-partly-nan-via")
@@ -536,7 +550,8 @@ def _(c):
     adapted = c.model.adapt(tp.ViaPoints(t=[0.5], y=[[2.0, NAN]]))
     out = adapted(torch.tensor([0.5], dtype=F64))
     assert abs(float(out[0, 0]) - 2.0) < 1e-8
-    assert torch.allclose(adapted(c.grid)[:, 1], c.model.predict(c.grid)[0][:, 1], atol=1e-12)
+    assert torch.allclose(adapted(c.grid)[:, 1], c.model.predict(c.grid)[0][:, 1], rtol=0,
+                          atol=learned_mean_tol(c.model, c.grid))  # the free dimension keeps the mean
 
 
 @good("adapt-leaves-model-unchanged")
@@ -566,7 +581,8 @@ bad("adapter-zero-direction", VE, "direction has a zero-length row",
 def _(c):
     y = torch.tensor([[NAN, 0.4], [0.1, 0.2]], dtype=F64)
     out = c.model.adapter([0.3, 0.6], c.grid).update(y)
-    assert torch.allclose(out, c.model.adapt(tp.ViaPoints(t=[0.3, 0.6], y=y))(c.grid), atol=1e-10)
+    masked = c.model.adapt(tp.ViaPoints(t=[0.3, 0.6], y=y))
+    assert torch.allclose(out, masked(c.grid), rtol=0, atol=_same_solve(c, masked, [0.3, 0.6], masked(c.grid)))
 
 
 # --- pathwise_update -------------------------------------------------------------------------
@@ -650,7 +666,7 @@ bad("pose-fit-via-batch", VE, "via_points in fit must be one set",
 def _pose_met(c, adapted, tv, p, q, tol_p=1e-8, tol_q=1e-8):
     position, quaternion = adapted(tv)
     _finite(position, quaternion)
-    assert torch.allclose(quaternion.norm(dim=-1), torch.ones((), dtype=F64), atol=1e-12)
+    assert torch.allclose(quaternion.norm(dim=-1), torch.ones((), dtype=F64), rtol=0, atol=rounding_tol(1.0, n=8))  # normalised
     assert float((position - p).abs().max()) < tol_p
     assert float(geodesic_distance(quaternion, q).max()) < tol_q
 
@@ -666,7 +682,10 @@ def _(c):
     tv, p, q = c.pose_vias()
     a = c.pose_model.adapt(tp.PoseViaPoints(t=tv, position=p, quaternion=q))(c.pose_grid)
     b = c.pose_model.adapt(tp.PoseViaPoints(t=tv, position=p, quaternion=-q))(c.pose_grid)
-    assert torch.allclose(a[0], b[0], atol=1e-10)
+    gp = c.pose_model.gp  # positions do not see the quaternion's sign: the same position solve twice
+    tol = solve_tol(torch.linalg.cond(gp.kernel_(tv, tv)), a[0], n=tv.numel(), paths=2) + learned_mean_tol(
+        gp, tv, 0, lebesgue_constant(gp, tv, c.pose_grid))
+    assert torch.allclose(a[0], b[0], rtol=0, atol=tol)
     assert float(geodesic_distance(a[1], b[1]).max()) < 1e-6
 
 
@@ -1193,18 +1212,24 @@ def test_caller_tensors_are_never_mutated(ctx, name, call):
 def test_condition_numbers_are_reported_and_grow_as_vias_crowd(ctx):
     """``condition_number()`` is the 2-norm condition number of the (masked) Gram matrix, and the
     via-points are met to about ``cond x eps`` (float64, rbf, lengthscales 0.38 / 0.57 s here)."""
-    conds, errors = [], []
+    conds, errors, tols = [], [], []
     for spacing in (0.3, 0.1, 0.03, 0.01):
         times = 0.5 + spacing * torch.arange(-1, 2, dtype=F64)
         y = _y_at(ctx, times, shift=0.3)
         adapted = ctx.model.adapt(tp.ViaPoints(t=times, y=y))
         gram = ctx.model.kernel_(times, times)
-        assert torch.allclose(adapted.condition_number(), torch.linalg.cond(gram), rtol=1e-3)
-        conds.append(float(adapted.condition_number().max()))
+        # cond from the factor vs from an SVD of the Gram: the smallest singular value is accurate
+        # to ~ eps * cond relative (cond ~1e8 at the tightest spacing)
+        cond = adapted.condition_number()
+        assert torch.allclose(cond, torch.linalg.cond(gram), rtol=solve_tol(cond, n=3, paths=2), atol=0)
+        conds.append(float(cond.max()))
+        residual = ((y - adapted.prior(times)) / ctx.model.y_scale).abs().max()
+        # met to the solve's forward error plus the learned mean's rounding at the via-points
+        tols.append(solve_tol(cond, residual, n=3) + learned_mean_tol(ctx.model, times, paths=1) / float(ctx.model.y_scale.min()))
         errors.append(float(((adapted(times) - y) / ctx.model.y_scale).abs().max()))
     assert conds == sorted(conds) and conds[0] >= 1.0 and conds[-1] > 1e7
-    for cond, error in zip(conds, errors):
-        assert error <= 10 * cond * torch.finfo(F64).eps + 1e-15
+    for tol, error in zip(tols, errors):
+        assert error <= tol
 
 
 def _float32_copy(model):
@@ -1231,7 +1256,7 @@ def test_float32_accuracy_against_float64_on_lasa():
     tv = torch.tensor([lo, lo + 0.5 * (hi - lo), hi], dtype=F64)
     yv = m64.predict(tv)[0] + torch.tensor([[5.0, -3.0], [4.0, 6.0], [-2.0, 3.0]], dtype=F64)
     direction = torch.tensor([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]], dtype=F64)
-    errors = {}
+    errors, bounds = {}, {}
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)  # float32 is accurate enough here: no warning
         for name, vias in (("values", tp.ViaPoints(t=tv, y=yv)), ("directions", tp.ViaPoints(t=tv, y=yv, direction=direction))):
@@ -1241,10 +1266,13 @@ def test_float32_accuracy_against_float64_on_lasa():
                 float(((a32(grid.float()).double() - a64(grid)) / std).abs().max()),
                 float(((a64(tv) - yv) / std).abs().max()),
             )
+            # float64 meets them to the solve's forward error plus the learned mean's rounding
+            bounds[name] = solve_tol(a64.condition_number(), (yv - a64.prior(tv)) / std, n=a64.weights.shape[-1]) \
+                + learned_mean_tol(m64, tv, 0, paths=1) / float(std.min())
     assert mean_error < 2e-3
     assert errors["values"][0] < 1e-5 and errors["directions"][0] < 1e-3
     assert errors["values"][1] < 3e-3 and errors["directions"][1] < 3e-3
-    assert errors["values"][2] < 1e-12 and errors["directions"][2] < 1e-10
+    assert errors["values"][2] < bounds["values"] and errors["directions"][2] < bounds["directions"]
     fitted32 = tp.GPMovementPrimitive(kernel="matern52", dtype=torch.float32).fit([d.to(torch.float32) for d in demos])
     fit_error = float(((fitted32.predict(grid.float())[0].double() - m64.predict(grid)[0]) / std).abs().max())
     assert fit_error < 5e-3
