@@ -13,6 +13,8 @@ import torch
 
 import torchpwlfd as tp
 
+from conftest import learned_mean_tol, rounding_tol
+
 F64 = torch.float64
 
 
@@ -141,10 +143,12 @@ def test_posterior_matches_explicit_cholesky_closed_form(heee, one_demo_model):
     mean = m.y_offset + m.y_scale * (kxs @ torch.cholesky_solve(y.unsqueeze(-1), chol)).squeeze(-1).T
     var = m.y_scale.pow(2) * (k.diag(t) - (kxs * torch.cholesky_solve(kxs.mT, chol).mT).sum(-1)).T
     ours_mean, ours_var = m.predict(t)
-    data_range = heee[0].y.amax(0) - heee[0].y.amin(0)
-    assert float(((ours_mean - mean).abs() / data_range).max()) < 1e-9  # measured 5e-13
+    # two Cholesky solves of one Gram, each backward stable: the means k(t, X) alpha differ by the
+    # rounding of sums of |k| |alpha| (which cancel to the data's size)
+    assert float((ours_mean - mean).abs().max()) < learned_mean_tol(m, t)
     prior = m.y_scale.pow(2) * k.diag(t).T  # the cancellation k(t,t) - v'v loses digits relative to this
-    assert float(((ours_var - var).abs() / prior).max()) < 1e-12  # measured 1e-14
+    # an N-term sum bounded by the prior variance (|v|^2 <= k(t, t)), rounded twice
+    assert float(((ours_var - var).abs() / prior).max()) < rounding_tol(n=x.shape[0], paths=2)
 
 
 def test_posterior_matches_gpytorch(heee, one_demo_model):
@@ -162,10 +166,10 @@ def test_posterior_matches_gpytorch(heee, one_demo_model):
     mean = posterior.mean.T * m.y_scale + m.y_offset
     var = posterior.variance.T * m.y_scale.pow(2)
     ours_mean, ours_var = m.predict(t)
-    data_range = heee[0].y.amax(0) - heee[0].y.amin(0)
-    assert float(((ours_mean - mean).abs() / data_range).max()) < 1e-9  # measured 8e-13
+    # GPyTorch's own Cholesky solve of the same Gram: as against the closed form above
+    assert float((ours_mean - mean).abs().max()) < learned_mean_tol(m, t)
     prior = m.y_scale.pow(2) * m.kernel_.diag(t).T
-    assert float(((ours_var - var).abs() / prior).max()) < 1e-12
+    assert float(((ours_var - var).abs() / prior).max()) < rounding_tol(n=m.train_t.shape[0], paths=2)
 
 
 # --- batch of D against a loop over dimensions --------------------------------------------------------
@@ -181,9 +185,12 @@ def test_batch_of_dimensions_equals_loop_without_refinement(spec):
     for d in range(3):
         alone = tp.GPMovementPrimitive(kernel=spec, optimizer_iterations=0).fit([tp.Demonstration(t, y[:, d:d + 1])])
         m1, v1 = alone.predict(tq)
-        torch.testing.assert_close(alone.kernel_.lengthscale[0], batch.kernel_.lengthscale[d], rtol=1e-14, atol=0)
-        torch.testing.assert_close(m1[:, 0], mean[:, d], rtol=0, atol=1e-11 * float(y[:, d].max() - y[:, d].min()))
-        torch.testing.assert_close(v1[:, 0], var[:, d], rtol=0, atol=1e-9 * float(var[:, d].max()))
+        # the starting lengthscale is a statistic of the N samples per dimension: an N-term reduction
+        torch.testing.assert_close(alone.kernel_.lengthscale[0], batch.kernel_.lengthscale[d], rtol=rounding_tol(n=t.numel(), paths=2), atol=0)
+        # batched vs single Cholesky of the same Gram: the mean's and the variance's rounding, as above
+        torch.testing.assert_close(m1[:, 0], mean[:, d], rtol=0, atol=learned_mean_tol(alone, tq))
+        prior = float((batch.kernel_.diag(tq)[d] * batch.y_scale[d] ** 2).max())
+        torch.testing.assert_close(v1[:, 0], var[:, d], rtol=0, atol=rounding_tol(prior, n=t.numel(), paths=2))
 
 
 def test_batch_of_dimensions_equals_loop_with_refinement():
@@ -418,7 +425,7 @@ def test_auto_kernel_selection_is_reported_and_reproducible():
     first = tp.GPMovementPrimitive(seed=3).fit([demo])
     second = tp.GPMovementPrimitive(seed=3).fit([demo])
     selection = first.selection_
-    assert abs(sum(selection.probabilities.values()) - 1) < 1e-12
+    assert abs(sum(selection.probabilities.values()) - 1) < rounding_tol(n=len(selection.probabilities))  # normalised
     assert set(selection.probabilities) == set(first.candidates)
     assert selection.chosen == first.kernel_.spec == first.selection_summary_["kernel"]
     assert selection.chosen not in selection.discarded
@@ -446,6 +453,8 @@ def test_float32_demonstrations():
     assert mean.dtype == torch.float32 and var.dtype == torch.float32
     mean64, _ = model.predict(grid.double())
     assert mean64.dtype == F64
+    # float32 output of the float64 computation on the same times: eps32 x |y| (~1e-7), with a margin
     torch.testing.assert_close(mean, mean64.float(), rtol=0, atol=1e-5)
+    # float32 demonstrations: their rounding (eps32) moves the 5-step fit's hyperparameters and the mean
     torch.testing.assert_close(mean64, reference.predict(grid.double())[0], rtol=0, atol=1e-5)
     assert model.adapt(tp.ViaPoints(t=[1.0], y=[[0.0, 0.0]]))(grid).dtype == torch.float32
