@@ -9,7 +9,22 @@ import torch
 
 from torchpwlfd.kernels import CANDIDATES, FAMILIES, TimeKernel, select_kernel
 
+from conftest import rounding_tol
+
 SPECS = ["rbf", "matern52", "matern32", "matern12", "rbf+linear", "matern52+linear"]
+
+
+def _kernel_tol(k: TimeKernel, span: float, orders: int = 0) -> float:
+    """Two evaluations of a closed-form kernel (or its derivative of total order ``orders``): the
+    squared distance r^2 = (span / lengthscale)^2 is rounded to ~ eps (1 + r^2) (GPyTorch forms it
+    as x^2 + x'^2 - 2 x x'), which exp / the polynomial carry to k; each further derivative adds a
+    factor 1 / lengthscale and a polynomial term. Both evaluations' errors, on the largest value."""
+    ls = float(k.lengthscale.min())
+    reach = 1.0 + (span / ls) ** 2
+    scale = float(k.outputscale.max()) * max(1.0, ls ** -orders)
+    if k.linear_variance is not None:  # the linear part: variance x (t - c)(t' - c)
+        scale += float(k.linear_variance.max()) * span**2
+    return rounding_tol(scale, n=math.ceil(reach * (orders + 1)), paths=2)
 
 
 def make_kernel(spec: str) -> TimeKernel:
@@ -27,10 +42,11 @@ def test_kernel_matches_gpytorch(spec):
     ref = k.to_gpytorch()(
         (t1 - 1.0).reshape(1, -1, 1).expand(2, -1, -1), (t2 - 1.0).reshape(1, -1, 1).expand(2, -1, -1)
     ).to_dense()
-    torch.testing.assert_close(k(t1, t2), ref, rtol=1e-12, atol=1e-14)
-    torch.testing.assert_close(k.diag(t1), k(t1, t1).diagonal(dim1=-2, dim2=-1), rtol=1e-12, atol=1e-14)
+    tol = _kernel_tol(k, 3.0)  # times in [0, 3]
+    torch.testing.assert_close(k(t1, t2), ref, rtol=0, atol=tol)
+    torch.testing.assert_close(k.diag(t1), k(t1, t1).diagonal(dim1=-2, dim2=-1), rtol=0, atol=tol)
     back = TimeKernel.from_gpytorch(k.to_gpytorch(), spec, 1.0)
-    torch.testing.assert_close(back(t1, t2), k(t1, t2), rtol=1e-12, atol=1e-14)
+    torch.testing.assert_close(back(t1, t2), k(t1, t2), rtol=0, atol=tol)
 
 
 @pytest.mark.parametrize("spec", SPECS)
@@ -54,7 +70,7 @@ def test_derivatives_match_autograd(spec):
                         for _ in range(b):
                             (y,) = torch.autograd.grad(y, x2, create_graph=True)
                         y = float(y.detach())
-                        assert abs(y - float(closed[d, i, j])) <= 1e-10 * max(1.0, abs(y))
+                        assert abs(y - float(closed[d, i, j])) <= _kernel_tol(k, 3.0, a + b)  # autograd's chain rule vs closed form
 
 
 @pytest.mark.parametrize("spec", ["rbf", "matern52", "matern32"])
@@ -64,7 +80,7 @@ def test_derivative_diagonal_at_zero_lag(spec):
     t = torch.tensor([0.5, 1.5], dtype=torch.float64)
     for o in range(k.max_order + 1):
         torch.testing.assert_close(k(t, t, o, o).diagonal(dim1=-2, dim2=-1), k.diag(t, o))
-    assert torch.all(k(t, t, 0, 1).diagonal(dim1=-2, dim2=-1).abs() < 1e-15)
+    assert torch.all(k(t, t, 0, 1).diagonal(dim1=-2, dim2=-1).abs() <= _kernel_tol(k, 0.0, 1) / 2)  # 0 to rounding
     if spec == "rbf":  # var f' = s / l^2
         torch.testing.assert_close(k.diag(t, 1)[:, 0], k.outputscale / k.lengthscale**2)
 
@@ -85,10 +101,12 @@ def test_mixed_orders_equal_blocks(spec):
             for j in range(len(t2)):
                 b = right if isinstance(right, int) else int(right[j])
                 block = k(t1[i:i + 1], t2[j:j + 1], int(o1[i]), b)
-                torch.testing.assert_close(mixed[:, i, j], block[:, 0, 0], rtol=1e-12, atol=1e-13)
+                # the same closed forms, gathered from the table vs per order: both evaluations' rounding
+                torch.testing.assert_close(mixed[:, i, j], block[:, 0, 0], rtol=0, atol=_kernel_tol(k, 2.5, 2 * top))
     left_int = k(t1, t2, top, o2)
     for j in range(len(t2)):
-        torch.testing.assert_close(left_int[:, :, j], k(t1, t2[j:j + 1], top, int(o2[j]))[:, :, 0], rtol=1e-12, atol=1e-13)
+        torch.testing.assert_close(left_int[:, :, j], k(t1, t2[j:j + 1], top, int(o2[j]))[:, :, 0], rtol=0,
+                                   atol=_kernel_tol(k, 2.5, 2 * top))  # as above
 
 
 def test_batched_times_equal_loop():
@@ -136,6 +154,8 @@ def test_random_feature_path_derivatives_are_derivatives():
     h = 1e-5
     fd1 = (paths(t + h) - paths(t - h)) / (2 * h)
     fd2 = (paths(t + h) - 2 * paths(t) + paths(t - h)) / h**2
+    # central differences: truncation h^2 |f'''| / 6 and rounding eps |f| / h (~1e-10, 2e-11 of |f|
+    # times the features' frequency powers) for the first derivative; eps |f| / h^2 ~ 2e-6 for the second
     torch.testing.assert_close(paths(t, 1), fd1, rtol=1e-6, atol=1e-6)
     torch.testing.assert_close(paths(t, 2), fd2, rtol=1e-3, atol=1e-3)
 
@@ -155,12 +175,14 @@ def test_random_feature_paths_on_a_uniform_grid_equal_the_direct_sum(spec, n):
         direct = torch.cat([paths._features(t[i:i + 50], order) for i in range(0, n, 50)], -1)
         block = paths._uniform(t, _uniform_step(t), order)
         assert block.shape == direct.shape == (3, 2, n)
-        torch.testing.assert_close(block, direct, rtol=1e-11, atol=1e-11 * float(direct.abs().max()))
+        # angle addition accumulates one rounding per step over n steps; the direct cos(w t + b) is off by
+        # eps x its phase |w t| (<= ~100 here): both on the largest value
+        torch.testing.assert_close(block, direct, rtol=0, atol=rounding_tol(direct, n=n + 100, paths=2))
     jitter = t + 1e-6 * torch.rand(n, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     assert _uniform_step(jitter) is None and _uniform_step(t[:100]) is None and _uniform_step(t.flip(0)) is None
     # the public call agrees on both kinds of grid
-    torch.testing.assert_close(paths(t), torch.cat([paths(t[i:i + 100]) for i in range(0, n, 100)], -1),
-                               rtol=1e-11, atol=1e-11)
+    direct = torch.cat([paths(t[i:i + 100]) for i in range(0, n, 100)], -1)  # chunks of 100: the direct sum
+    torch.testing.assert_close(paths(t), direct, rtol=0, atol=rounding_tol(direct, n=n + 100, paths=2))  # as above
 
 
 def test_selection_is_a_distribution_and_reproducible():
