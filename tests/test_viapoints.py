@@ -10,6 +10,8 @@ import torch
 
 import torchpwlfd as tp
 
+from conftest import learned_mean_tol, lebesgue_constant, solve_tol
+
 NAN = float("nan")
 
 
@@ -240,12 +242,18 @@ def test_nan_coordinate_is_left_free(model):
     t_via = torch.tensor([0.5, 1.4], dtype=torch.float64)
     out = model.adapt(tp.ViaPoints(t=t_via, y=y))
     given = out(t_via)
-    assert abs(float(given[0, 0]) - 1.5) < 1e-9 and abs(float(given[1, 1]) - 0.7) < 1e-9
+    # met to the solve's forward error plus the learned mean's rounding at the via-points
+    met = solve_tol(out.condition_number(), y.nan_to_num(0.0), n=2) + learned_mean_tol(model, t_via, paths=1)
+    assert abs(float(given[0, 0]) - 1.5) < met and abs(float(given[1, 1]) - 0.7) < met
     # a free coordinate alone is exactly the prior: dimension 1 only sees via-point 1, dimension 0 only 0
     only0 = model.adapt(tp.ViaPoints(t=t_via[:1], y=y[:1, :1].expand(1, 2).clone()))(grid)
     only1 = model.adapt(tp.ViaPoints(t=t_via[1:], y=y[1:, 1:].expand(1, 2).clone()))(grid)
-    torch.testing.assert_close(out(grid)[:, 0], only0[:, 0], rtol=0, atol=1e-10)
-    torch.testing.assert_close(out(grid)[:, 1], only1[:, 1], rtol=0, atol=1e-10)
+    # masked 2-point solve (general path) vs a 1-point one (fast path): both solves' bounds and the
+    # learned mean at the via-points evaluated two ways, carried to the grid by the correction's weights
+    tol = solve_tol(out.condition_number(), only0, n=2, paths=2) + learned_mean_tol(
+        model, t_via, 0, lebesgue_constant(model, t_via, grid))
+    torch.testing.assert_close(out(grid)[:, 0], only0[:, 0], rtol=0, atol=tol)
+    torch.testing.assert_close(out(grid)[:, 1], only1[:, 1], rtol=0, atol=tol)
 
 
 def test_per_set_times_equal_a_loop_over_sets(model):
@@ -262,8 +270,10 @@ def test_per_set_times_equal_a_loop_over_sets(model):
     assert batched.shape == (2, 3, 97, 2)
     assert float(adapted.condition_number().max()) < 1e8
     met = torch.stack([adapted(t_via[i, j])[i, j] for i in range(2) for j in range(3)]).reshape(2, 3, 2, 2)
-    torch.testing.assert_close(met, y, rtol=0, atol=1e-7)
+    cond, k = adapted.condition_number(), adapted.weights.shape[-1]  # K = 6: values, velocities, accelerations
+    torch.testing.assert_close(met, y, rtol=0, atol=solve_tol(cond, y, n=k) + learned_mean_tol(model, t_via.reshape(-1), paths=1))
     for i in range(2):
         for j in range(3):
             single = model.adapt(tp.ViaPoints(t=t_via[i, j], y=y[i, j], direction=direction[i, j]))(grid)
-            torch.testing.assert_close(batched[i, j], single, rtol=1e-9, atol=1e-9)
+            # the same solve batched and alone: both bounds (the mean at the via-points is computed alike)
+            torch.testing.assert_close(batched[i, j], single, rtol=0, atol=solve_tol(cond[i, j], single, n=k, paths=2))
