@@ -18,6 +18,8 @@ resample = tp.data.resample
 resample_pose = tp.data.resample_pose
 from torchpwlfd.data.align import DTWAlignment, dtw_distances, dtw_path  # noqa: E402
 from torchpwlfd.orientation import geodesic_distance, quaternion_exp  # noqa: E402
+
+from conftest import rounding_tol  # noqa: E402
 from conftest import cuda_or_skip  # noqa: E402
 
 
@@ -52,7 +54,8 @@ def test_resample_is_exact_on_linear_data():
     demo = tp.Demonstration(t, a + b * t[:, None])
     t_new = torch.sort(t[0] + (t[-1] - t[0]) * torch.rand(200, generator=g, dtype=torch.float64)).values
     out = resample(demo, t_new)
-    torch.testing.assert_close(out.y, a + b * t_new[:, None], rtol=0, atol=1e-12)
+    # linear interpolation: a few roundings of the values' size
+    torch.testing.assert_close(out.y, a + b * t_new[:, None], rtol=0, atol=rounding_tol(out.y, n=8))
     assert torch.equal(out.t, t_new)
     # at the original times the original samples come back bit for bit (both ends included)
     assert torch.equal(resample(demo, t).y, demo.y)
@@ -91,22 +94,23 @@ def test_resample_pose_slerp():
     demo = tp.PoseDemonstration(t, position, q)
     t_new = torch.linspace(0, 4, 33, dtype=torch.float64)
     out = resample_pose(demo, t_new)
-    torch.testing.assert_close(out.quaternion.norm(dim=-1), torch.ones(33, dtype=torch.float64), rtol=0, atol=1e-14)
-    torch.testing.assert_close(out.position, torch.stack([t_new, 2 * t_new, -t_new], -1), rtol=0, atol=1e-12)
+    # slerp of unit quaternions and linear interpolation of positions: a few roundings of each one's size
+    torch.testing.assert_close(out.quaternion.norm(dim=-1), torch.ones(33, dtype=torch.float64), rtol=0, atol=rounding_tol(1.0, n=8))
+    torch.testing.assert_close(out.position, torch.stack([t_new, 2 * t_new, -t_new], -1), rtol=0, atol=rounding_tol(out.position, n=8))
     # one fixed axis: slerp is linear in the angle between neighbours (piecewise-linear angle)
     expected_angle = torch.from_numpy(np.interp(t_new.numpy(), t.numpy(), angles.numpy()))
     expected = quaternion_exp(expected_angle[:, None] * axis)
-    assert float(geodesic_distance(out.quaternion, expected).max()) < 1e-12
+    assert float(geodesic_distance(out.quaternion, expected).max()) < rounding_tol(angles.max(), n=8)  # a few roundings of the angle
     # end points: the originals
     at_samples = resample_pose(demo, t).quaternion
-    assert float((at_samples - demo.quaternion).abs().max()) < 1e-15
+    assert float((at_samples - demo.quaternion).abs().max()) < rounding_tol(1.0, n=2)  # the samples themselves, renormalised
 
 
 def test_resample_pose_real_data(shared_data):
     demo = tp.data.load_pose_csv(shared_data / "adam" / "Libro1.csv")
     t_new = torch.linspace(0, float(demo.t[-1]), 400, dtype=torch.float64)
     out = resample_pose(demo, t_new)
-    torch.testing.assert_close(out.quaternion.norm(dim=-1), torch.ones(400, dtype=torch.float64), rtol=0, atol=1e-14)
+    torch.testing.assert_close(out.quaternion.norm(dim=-1), torch.ones(400, dtype=torch.float64), rtol=0, atol=rounding_tol(1.0, n=8))  # unit
     dots = (out.quaternion[1:] * out.quaternion[:-1]).sum(-1)
     assert float(dots.min()) > 0.99
     with pytest.raises(TypeError, match="demo"):
@@ -134,12 +138,14 @@ def test_dtw_matches_a_plain_dynamic_programme():
         radius = None if trial % 2 == 0 else int(rng.integers(1, max(n, m) + 1))
         window = None if radius is None else radius / max(n, m)
         path, distance = dtw_path(x, y, window=window)
-        assert distance == pytest.approx(_reference_dtw(x, y, radius), rel=1e-12, abs=1e-12)
+        # the same n + m squared-distance terms (of unit-variance data) summed in another order
+        sums = rounding_tol(n=n + m, paths=2)
+        assert distance == pytest.approx(_reference_dtw(x, y, radius), rel=sums, abs=sums)
         p = path.numpy()
         assert p[0].tolist() == [0, 0] and p[-1].tolist() == [n - 1, m - 1]
         steps = np.diff(p, axis=0)
         assert np.all((steps >= 0) & (steps <= 1)) and np.all(steps.sum(1) >= 1)
-        assert _path_cost(x, y, p) == pytest.approx(distance, rel=1e-12, abs=1e-12)
+        assert _path_cost(x, y, p) == pytest.approx(distance, rel=sums, abs=sums)  # as above
 
 
 def test_dtw_matches_tslearn():
@@ -198,7 +204,8 @@ def test_dtw_distances_matrix():
     assert torch.equal(matrix, matrix.T) and bool((matrix.diagonal() == 0).all())
     for a in range(4):
         for b in range(a + 1, 4):
-            assert float(matrix[a, b]) == pytest.approx(_reference_dtw(series[a], series[b]), rel=1e-12)
+            sums = rounding_tol(n=len(series[a]) + len(series[b]), paths=2)  # the same terms in another order
+            assert float(matrix[a, b]) == pytest.approx(_reference_dtw(series[a], series[b]), rel=sums)
     with pytest.raises(ValueError, match=r"series\[1\]"):
         dtw_distances([series[0], series[1][:, :1]])
     with pytest.raises(ValueError, match="series"):
@@ -228,8 +235,9 @@ def test_align_undoes_a_known_time_warp():
     assert torch.equal(b.y, before)
     assert isinstance(info, DTWAlignment) and info.reference == 0
     assert torch.equal(aligned[0].t, aligned[1].t)
-    torch.testing.assert_close(aligned[0].t, t_a, rtol=0, atol=1e-14)
-    torch.testing.assert_close(aligned[0].y, a.y, rtol=0, atol=1e-12)
+    # the reference resampled onto its own times: interpolation roundings of the times' and values' size
+    torch.testing.assert_close(aligned[0].t, t_a, rtol=0, atol=rounding_tol(t_a, n=4))
+    torch.testing.assert_close(aligned[0].y, a.y, rtol=0, atol=rounding_tol(a.y, n=8))
     error = float((aligned[1].y - a.y).norm(dim=-1).max())
     naive = float((resample(b, t_a * 1.5).y - a.y).norm(dim=-1).max())
     step = float((a.y[1:] - a.y[:-1]).norm(dim=-1).max())
@@ -266,7 +274,8 @@ def test_align_medoid_and_common_grid(monkeypatch):
     for demo in aligned:
         assert torch.equal(demo.t, grid) and demo.y.shape == (150, 2)
     steps = torch.diff(grid)
-    torch.testing.assert_close(steps, torch.full_like(steps, float(steps.mean())), rtol=0, atol=1e-12)
+    # a linspace's steps: differences of times of size |t|, each rounded
+    torch.testing.assert_close(steps, torch.full_like(steps, float(steps.mean())), rtol=0, atol=rounding_tol(grid, n=4, paths=2))
     assert float(grid[0]) == float(ref.t[0]) and float(grid[-1]) == float(ref.t[-1])
     explicit = align(demos, reference=1)
     assert float(explicit[0].t[-1]) == float(demos[1].t[-1]) and explicit[0].n_samples == 190
@@ -308,11 +317,11 @@ def test_align_single_and_two_demos():
     t = torch.tensor([0.0, 0.1, 0.3, 0.6, 1.0], dtype=torch.float64)
     y = torch.stack([t, t**2], -1)
     (one,) = align([tp.Demonstration(t, y)])
-    torch.testing.assert_close(one.t, torch.linspace(0, 1, 5, dtype=torch.float64), rtol=0, atol=1e-15)
+    torch.testing.assert_close(one.t, torch.linspace(0, 1, 5, dtype=torch.float64), rtol=0, atol=rounding_tol(1.0, n=2))  # two linspaces
     torch.testing.assert_close(one.y, resample(tp.Demonstration(t, y), one.t).y, rtol=0, atol=0)
     two, info = align([tp.Demonstration(t, y), tp.Demonstration(t * 2, y)], return_alignment=True)
     assert info.reference == 0 and info.pairwise is None
-    torch.testing.assert_close(two[1].y, two[0].y, rtol=0, atol=1e-15)
+    torch.testing.assert_close(two[1].y, two[0].y, rtol=0, atol=rounding_tol(two[0].y, n=4))  # time-scaled copy, interpolated
 
 
 def test_align_dtype_and_errors():
@@ -359,7 +368,8 @@ def test_align_on_cuda_follows_the_device():
     cpu = align([d.to("cpu") for d in demos])
     for a, b in zip(aligned, cpu):
         assert a.y.device.type == "cuda" and a.t.device.type == "cuda"
-        torch.testing.assert_close(a.y.cpu(), b.y, rtol=0, atol=1e-9)
+        # another device's rounding of the interpolation (a few eps of |y| ~ 1e2): both devices' bounds
+        torch.testing.assert_close(a.y.cpu(), b.y, rtol=0, atol=rounding_tol(b.y, n=8, paths=2))
     out = resample_pose(
         tp.PoseDemonstration(demos[0].t, torch.zeros(1000, 3, device=device, dtype=torch.float64),
                              torch.tensor([0.0, 0.0, 0.0, 1.0], device=device, dtype=torch.float64).repeat(1000, 1)),
