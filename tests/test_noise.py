@@ -9,7 +9,7 @@ import pytest
 import torch
 
 import torchpwlfd as tp
-from conftest import cuda_or_skip
+from conftest import cuda_or_skip, rounding_tol
 from torchpwlfd.noise import (
     ABSOLUTE_NOISE_FLOOR,
     MAD_TO_STD,
@@ -80,8 +80,9 @@ def test_envelope_mad_matches_numpy(count):
     a = y.numpy()
     median = np.median(a, axis=0)
     scale = MAD_TO_STD * np.median(np.abs(a - median), axis=0)
-    np.testing.assert_allclose(lower.numpy(), median - 2.5 * scale, rtol=0, atol=1e-14)
-    np.testing.assert_allclose(upper.numpy(), median + 2.5 * scale, rtol=0, atol=1e-14)
+    tol = rounding_tol(float(np.abs(a).max()) * 4, n=4, paths=2)  # medians are exact: median +/- k x scale, rounded
+    np.testing.assert_allclose(lower.numpy(), median - 2.5 * scale, rtol=0, atol=tol)
+    np.testing.assert_allclose(upper.numpy(), median + 2.5 * scale, rtol=0, atol=tol)
     inside = (a >= median - 2.5 * scale) & (a <= median + 2.5 * scale)
     nearest = np.abs(a - median) == np.abs(a - median).min(0)
     np.testing.assert_array_equal(inliers.numpy(), inside | nearest)
@@ -95,12 +96,13 @@ def test_envelope_smoothed_scale_and_floor_match_numpy():
     median = np.median(a, axis=0)
     local = MAD_TO_STD * np.median(np.abs(a - median), axis=0)
     scale = np.maximum(_moving_average(local, 31), floor.numpy())
-    np.testing.assert_allclose(lower.numpy(), median - 3 * scale, rtol=0, atol=1e-13)
-    np.testing.assert_allclose(upper.numpy(), median + 3 * scale, rtol=0, atol=1e-13)
+    tol = rounding_tol(float(np.abs(a).max()) * 4, n=31, paths=2)  # a 31-sample moving average of the scale, summed two ways
+    np.testing.assert_allclose(lower.numpy(), median - 3 * scale, rtol=0, atol=tol)
+    np.testing.assert_allclose(upper.numpy(), median + 3 * scale, rtol=0, atol=tol)
     # the default window is 2 (N // 100) + 1 = 13 here, the default floor 1e-3 x range
     default = envelope(y)
     scale = np.maximum(_moving_average(local, 13), default_noise_floor(y).numpy())
-    np.testing.assert_allclose(default[1].numpy(), median + 3 * scale, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(default[1].numpy(), median + 3 * scale, rtol=0, atol=tol)  # as above (13 samples)
 
 
 def test_envelope_std_matches_numpy_and_is_not_robust():
@@ -108,8 +110,9 @@ def test_envelope_std_matches_numpy_and_is_not_robust():
     lower, upper, inliers = envelope(y, k=1.5, method="std", floor=0.0, window=1)
     a = y.numpy()
     mean, std = a.mean(0), a.std(0, ddof=1)
-    np.testing.assert_allclose(lower.numpy(), mean - 1.5 * std, rtol=0, atol=1e-13)
-    np.testing.assert_allclose(upper.numpy(), mean + 1.5 * std, rtol=0, atol=1e-13)
+    tol = rounding_tol(float(np.abs(a).max()) * 4, n=2 * len(a), paths=2)  # K-sample mean and std, summed two ways
+    np.testing.assert_allclose(lower.numpy(), mean - 1.5 * std, rtol=0, atol=tol)
+    np.testing.assert_allclose(upper.numpy(), mean + 1.5 * std, rtol=0, atol=tol)
     # with k = 3 and K = 7 no sample can leave mean +/- 3 local std: (K - 1) / sqrt(K) = 2.27
     _, _, kept = envelope(y, k=3.0, method="std", window=1)
     assert bool(kept.all())
@@ -136,7 +139,8 @@ def test_envelope_degenerate_cases():
     same = curve.expand(5, 50, 2).clone()
     lower, upper, inliers = envelope(same, k=3.0)
     floor = default_noise_floor(same)
-    torch.testing.assert_close(upper - lower, (6 * floor).expand(50, 2), rtol=0, atol=1e-15)
+    # centre +/- 3 floor, then their difference: roundings of the centre's size (up to 3)
+    torch.testing.assert_close(upper - lower, (6 * floor).expand(50, 2), rtol=0, atol=rounding_tol(same.abs().max(), n=2, paths=2))
     assert bool(inliers.all())
     # four agree exactly, three do not: MAD = 0 and the three are rejected
     mixed = same.clone().repeat(2, 1, 1)[:7]
@@ -204,8 +208,9 @@ def test_local_statistics_match_masked_numpy():
     var = ((a - mean) ** 2 * m).sum(0) / np.maximum(count - 1, 1)
     np.testing.assert_array_equal(stats.n_inliers.numpy(), count)
     assert stats.n_inliers.dtype == torch.int64
-    np.testing.assert_allclose(stats.mean.numpy(), mean, rtol=0, atol=1e-14)
-    np.testing.assert_allclose(stats.std.numpy(), np.where(count >= 2, np.sqrt(var), 0.0), rtol=0, atol=1e-14)
+    tol = rounding_tol(float(np.abs(a).max()), n=2 * len(a), paths=2)  # masked K-sample moments, summed two ways
+    np.testing.assert_allclose(stats.mean.numpy(), mean, rtol=0, atol=tol)
+    np.testing.assert_allclose(stats.std.numpy(), np.where(count >= 2, np.sqrt(var), 0.0), rtol=0, atol=tol)
     assert torch.equal(stats.t, demos[0].t)
     # the outlier does not pull the inlier mean: compare with the mean of the six others
     clean = np.delete(a, 3, axis=0)[:, 200:300, 0].mean(0)
@@ -231,8 +236,9 @@ def test_all_inliers_gives_plain_sample_moments():
     y, _ = _demos_with_spread(9)
     stats = local_statistics(_as_demos(y), k=50.0)
     assert bool(stats.inliers.all()) and bool((stats.n_inliers == K).all())
-    torch.testing.assert_close(stats.mean, y.mean(0), rtol=0, atol=1e-14)
-    torch.testing.assert_close(stats.std, y.std(0, correction=1), rtol=0, atol=1e-14)
+    tol = rounding_tol(y.abs().max(), n=2 * y.shape[0], paths=2)  # K-sample moments, summed two ways
+    torch.testing.assert_close(stats.mean, y.mean(0), rtol=0, atol=tol)
+    torch.testing.assert_close(stats.std, y.std(0, correction=1), rtol=0, atol=tol)
 
 
 def test_one_demonstration_noise_is_the_floor():
