@@ -30,6 +30,8 @@ from torchpwlfd.orientation import (
     xyzw_to_wxyz,
 )
 
+from conftest import rounding_tol
+
 F64 = torch.float64
 
 
@@ -47,8 +49,10 @@ def rotation_vectors(n: int, seed: int, low: float, high: float) -> torch.Tensor
     return axis / axis.norm(dim=-1, keepdim=True) * angle
 
 
-def same_rotation(q1: torch.Tensor, q2: torch.Tensor, atol: float = 1e-12) -> None:
-    """q1 == +-q2 entrywise (the same rotation)."""
+def same_rotation(q1: torch.Tensor, q2: torch.Tensor, atol: float | None = None) -> None:
+    """q1 == +-q2 entrywise (the same rotation); by default to the rounding of two computations of
+    unit quaternions (a few products, a square root and a division each)."""
+    atol = rounding_tol(1.0, n=16, paths=2) if atol is None else atol
     sign = torch.where((q1 * q2).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(q1.dtype)
     torch.testing.assert_close(q1, sign * q2, rtol=0, atol=atol)
 
@@ -79,8 +83,9 @@ def test_matrix_matches_scipy_and_pytorch_kinematics_through_the_convention_boun
     ours = quaternion_to_matrix(q)
     scipy = torch.from_numpy(Rotation.from_quat(q.numpy()).as_matrix())  # SciPy: xyzw
     pk_matrix = pk.quaternion_to_matrix(xyzw_to_wxyz(q))  # pytorch-kinematics: wxyz
-    torch.testing.assert_close(ours, scipy, rtol=0, atol=1e-14)
-    torch.testing.assert_close(ours, pk_matrix, rtol=0, atol=1e-14)
+    # each entry a few products of unit components, in each library
+    torch.testing.assert_close(ours, scipy, rtol=0, atol=rounding_tol(1.0, n=8, paths=2))
+    torch.testing.assert_close(ours, pk_matrix, rtol=0, atol=rounding_tol(1.0, n=8, paths=2))
     # the opposite direction, and the wrong convention is really wrong
     same_rotation(matrix_to_quaternion(ours), q)
     same_rotation(wxyz_to_xyzw(pk.matrix_to_quaternion(ours)), q)
@@ -98,9 +103,9 @@ def test_multiply_and_inverse_match_scipy():
     # the Hamilton product itself, not only its rotation: p q has the closed form below
     pv, pw, qv, qw = p[:, :3], p[:, 3:], q[:, :3], q[:, 3:]
     closed = torch.cat([pw * qv + qw * pv + torch.cross(pv, qv, dim=-1), pw * qw - (pv * qv).sum(-1, keepdim=True)], -1)
-    torch.testing.assert_close(ours, closed, rtol=0, atol=1e-15)
+    torch.testing.assert_close(ours, closed, rtol=0, atol=rounding_tol(1.0, n=8, paths=2))  # the same 4-term sums
     same_rotation(quaternion_multiply(q, quaternion_inverse(q)), identity_quaternion((64,), dtype=F64))
-    torch.testing.assert_close(quaternion_to_matrix(quaternion_inverse(q)), quaternion_to_matrix(q).mT, rtol=0, atol=1e-14)
+    torch.testing.assert_close(quaternion_to_matrix(quaternion_inverse(q)), quaternion_to_matrix(q).mT, rtol=0, atol=rounding_tol(1.0, n=8, paths=2))  # as above
 
 
 def test_multiply_broadcasts():
@@ -116,15 +121,16 @@ def test_multiply_broadcasts():
 def test_exp_and_log_match_scipy():
     r = rotation_vectors(100, 7, 0.0, math.pi - 1e-3)
     q = quaternion_exp(r)
-    torch.testing.assert_close(q.norm(dim=-1), torch.ones(100, dtype=F64), rtol=0, atol=1e-15)
+    torch.testing.assert_close(q.norm(dim=-1), torch.ones(100, dtype=F64), rtol=0, atol=rounding_tol(1.0, n=2))  # (sin, cos) of one angle
     same_rotation(q, torch.from_numpy(Rotation.from_rotvec(r.numpy()).as_quat()))
-    torch.testing.assert_close(quaternion_log(q), r, rtol=0, atol=1e-12)
+    # atan2 back to an angle of up to pi: a few roundings of pi, for exp and for log
+    torch.testing.assert_close(quaternion_log(q), r, rtol=0, atol=rounding_tol(math.pi, n=8, paths=2))
     # the shortest arc: log(-q) is log(q), angle in [0, pi]
-    torch.testing.assert_close(quaternion_log(-q), r, rtol=0, atol=1e-12)
+    torch.testing.assert_close(quaternion_log(-q), r, rtol=0, atol=rounding_tol(math.pi, n=8, paths=2))
     qa = random_quaternions(100, 8)
     torch.testing.assert_close(quaternion_log(qa), torch.from_numpy(Rotation.from_quat(qa.numpy()).as_rotvec()),
-                               rtol=0, atol=1e-12)
-    assert float(quaternion_log(qa).norm(dim=-1).max()) <= math.pi + 1e-12
+                               rtol=0, atol=rounding_tol(math.pi, n=8, paths=2))  # as above, ours and SciPy's
+    assert float(quaternion_log(qa).norm(dim=-1).max()) <= math.pi + rounding_tol(math.pi, n=8)
 
 
 @pytest.mark.parametrize("angle", [0.0, 1e-12, 1e-8, 1e-4])
@@ -133,7 +139,8 @@ def test_small_angles(angle):
     q = quaternion_exp(r)
     # exp(r) = (sin(|r|/2) r/|r|, cos(|r|/2)); for small |r| (r/2, 1 - |r|^2/8) to O(|r|^3)
     torch.testing.assert_close(q[:, :3], r / 2, rtol=1e-8, atol=1e-300)
-    torch.testing.assert_close(quaternion_log(q), r, rtol=1e-10, atol=1e-300)
+    # the round trip is relatively exact at any size (no cancellation in the small-angle branch)
+    torch.testing.assert_close(quaternion_log(q), r, rtol=rounding_tol(n=8, paths=2), atol=1e-300)
     assert torch.isfinite(q).all()
 
 
@@ -141,10 +148,12 @@ def test_relative_and_compose_are_inverse_and_match_scipy():
     q1, q2 = random_quaternions(64, 10), random_quaternions(64, 11)
     r = relative_rotation_vector(q1, q2)
     scipy = (Rotation.from_quat(q1.numpy()).inv() * Rotation.from_quat(q2.numpy())).as_rotvec()
-    torch.testing.assert_close(r, torch.from_numpy(scipy), rtol=0, atol=1e-12)
+    torch.testing.assert_close(r, torch.from_numpy(scipy), rtol=0, atol=rounding_tol(math.pi, n=8, paths=2))  # angles up to pi, two libraries
     same_rotation(compose_rotation_vector(q1, r), q2)
     delta = rotation_vectors(64, 12, 0.0, 3.0)
-    torch.testing.assert_close(relative_rotation_vector(q1, compose_rotation_vector(q1, delta)), delta, rtol=0, atol=1e-12)
+    # exp, a product, a product and log: each a few roundings of the angle (up to 3)
+    torch.testing.assert_close(relative_rotation_vector(q1, compose_rotation_vector(q1, delta)), delta, rtol=0,
+                               atol=rounding_tol(math.pi, n=32, paths=2))
 
 
 def test_geodesic_distance_closed_form():
@@ -152,7 +161,7 @@ def test_geodesic_distance_closed_form():
     dot = (q1 * q2).sum(-1).abs().clamp(max=1.0)
     closed = 2 * torch.acos(dot)
     torch.testing.assert_close(geodesic_distance(q1, q2), closed, rtol=0, atol=1e-7)  # acos near 1 loses digits
-    torch.testing.assert_close(geodesic_distance(q1, q2), relative_rotation_vector(q1, q2).norm(dim=-1), rtol=0, atol=1e-12)
+    torch.testing.assert_close(geodesic_distance(q1, q2), relative_rotation_vector(q1, q2).norm(dim=-1), rtol=0, atol=rounding_tol(math.pi, n=8, paths=2))  # atan2 both
     torch.testing.assert_close(geodesic_distance(q1, -q1), torch.zeros(64, dtype=F64), rtol=0, atol=1e-7)
 
 
@@ -190,7 +199,7 @@ def test_gradient_of_exp_has_the_closed_form_at_zero():
     # d exp(r) / d r at r = 0 is [I/2; 0]
     jac = torch.autograd.functional.jacobian(quaternion_exp, torch.zeros(3, dtype=F64))
     torch.testing.assert_close(jac, torch.cat([0.5 * torch.eye(3, dtype=F64), torch.zeros(1, 3, dtype=F64)]), rtol=0,
-                               atol=1e-12)
+                               atol=rounding_tol(0.5, n=8))  # autograd of the small-angle series at 0
 
 
 # --- sign continuity ------------------------------------------------------------------------------
@@ -248,14 +257,15 @@ def test_make_sign_continuous_short_sequences(n):
 def test_heading_direction_round_trip_and_values():
     angles = torch.linspace(-math.pi, math.pi, 41, dtype=F64)[1:]  # (-pi, pi]
     d = heading_to_direction(angles)
-    torch.testing.assert_close(d.norm(dim=-1), torch.ones(40, dtype=F64), rtol=0, atol=1e-15)
-    torch.testing.assert_close(direction_to_heading(d), angles, rtol=0, atol=1e-14)
+    # (cos, sin) of one angle, and atan2 back: a few roundings of 1 and of pi
+    torch.testing.assert_close(d.norm(dim=-1), torch.ones(40, dtype=F64), rtol=0, atol=rounding_tol(1.0, n=2))
+    torch.testing.assert_close(direction_to_heading(d), angles, rtol=0, atol=rounding_tol(math.pi, n=2, paths=2))
     torch.testing.assert_close(heading_to_direction(torch.tensor(math.pi / 2, dtype=F64)),
-                               torch.tensor([0.0, 1.0], dtype=F64), rtol=0, atol=1e-16)
+                               torch.tensor([0.0, 1.0], dtype=F64), rtol=0, atol=rounding_tol(1.0))  # cos(fl(pi / 2)) = 6e-17
     # any length, and batched
     v = torch.tensor([[[3.0, 3.0], [-2.0, 0.0]], [[0.0, -5.0], [1.0, -1.0]]], dtype=F64)
     expected = torch.tensor([[math.pi / 4, math.pi], [-math.pi / 2, -math.pi / 4]], dtype=F64)
-    torch.testing.assert_close(direction_to_heading(v), expected, rtol=0, atol=1e-15)
+    torch.testing.assert_close(direction_to_heading(v), expected, rtol=0, atol=rounding_tol(math.pi, paths=2))  # atan2, once
     assert heading_to_direction(expected).shape == (2, 2, 2)
 
 
@@ -264,4 +274,4 @@ def test_heading_is_a_rotation_about_z():
     theta = torch.linspace(-3, 3, 13, dtype=F64)
     q = quaternion_exp(torch.stack([torch.zeros_like(theta), torch.zeros_like(theta), theta], -1))
     x_axis = quaternion_to_matrix(q)[..., :2, 0]
-    torch.testing.assert_close(heading_to_direction(theta), x_axis, rtol=0, atol=1e-15)
+    torch.testing.assert_close(heading_to_direction(theta), x_axis, rtol=0, atol=rounding_tol(1.0, n=8, paths=2))  # (cos, sin) vs exp then matrix
