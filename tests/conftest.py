@@ -66,8 +66,8 @@ def eps(dtype: torch.dtype = torch.float64) -> float:
 
 
 def _as_float(value) -> float:
-    """The largest element of a tensor (or a plain number), as a float."""
-    return float(value.abs().max()) if isinstance(value, torch.Tensor) else abs(float(value))
+    """The largest absolute element of a tensor or array (or a plain number), as a float."""
+    return float(torch.as_tensor(value).abs().max())
 
 
 def solve_tol(cond, scale=1.0, dtype: torch.dtype = torch.float64, n: int = 1, paths: int = 1,

@@ -28,6 +28,8 @@ from torchpwlfd.baselines import (
 )
 from torchpwlfd.baselines.tpgmm import fit_task_parameterized_gmm, time_based_initialization
 
+from conftest import rounding_tol, solve_tol
+
 F64 = torch.float64
 
 
@@ -76,9 +78,11 @@ def relative_error(trajectory, truth):
 
 def test_frame_round_trip_and_conventions():
     frame = Frame([1.0, 2.0], math.pi / 2)
-    np.testing.assert_allclose(frame.to_global(torch.tensor([1.0, 0.0], dtype=F64)).numpy(), [1.0, 3.0], atol=1e-12)
-    np.testing.assert_allclose(frame.to_local(torch.tensor([1.0, 3.0], dtype=F64)).numpy(), [1.0, 0.0], atol=1e-12)
-    np.testing.assert_allclose(frame.direction.numpy(), [0.0, 1.0], atol=1e-12)
+    # a rotation by fl(pi / 2) (cos = 6e-17) and a shift: a few roundings of the coordinates (<= 3)
+    tol = rounding_tol(3.0, n=4)
+    np.testing.assert_allclose(frame.to_global(torch.tensor([1.0, 0.0], dtype=F64)).numpy(), [1.0, 3.0], rtol=0, atol=tol)
+    np.testing.assert_allclose(frame.to_local(torch.tensor([1.0, 3.0], dtype=F64)).numpy(), [1.0, 0.0], rtol=0, atol=tol)
+    np.testing.assert_allclose(frame.direction.numpy(), [0.0, 1.0], rtol=0, atol=tol)
     assert frame.angle == pytest.approx(math.pi / 2)
     x = torch.randn(7, 2, dtype=F64, generator=torch.Generator().manual_seed(0))
     torch.testing.assert_close(frame.to_local(frame.to_global(x)), x)
@@ -155,9 +159,15 @@ def test_em_with_one_frame_equals_sklearn_gaussian_mixture():
             random_state=0,
         ).fit(x)
     assert ours["n_iter"] == 25
-    np.testing.assert_allclose(ours["priors"].numpy(), reference.weights_, atol=1e-12)
-    np.testing.assert_allclose(ours["means"][0].numpy(), reference.means_, atol=1e-10)
-    np.testing.assert_allclose(ours["covariances"][0].numpy(), reference.covariances_, atol=1e-10)
+    # 25 EM steps, each with 3 x 3 solves of the components' covariances (cond <= C), in two libraries;
+    # EM contracts towards its fixed point, so the steps' errors add rather than grow
+    cond = torch.linalg.cond(ours["covariances"][0]).max()
+    steps = 25 * 3
+    np.testing.assert_allclose(ours["priors"].numpy(), reference.weights_, rtol=0, atol=solve_tol(cond, 1.0, n=steps, paths=2))
+    np.testing.assert_allclose(ours["means"][0].numpy(), reference.means_, rtol=0,
+                               atol=solve_tol(cond, np.abs(x).max(), n=steps, paths=2))
+    np.testing.assert_allclose(ours["covariances"][0].numpy(), reference.covariances_, rtol=0,
+                               atol=solve_tol(cond, ours["covariances"][0], n=steps, paths=2))
 
 
 def test_em_over_two_frames_never_decreases_the_likelihood():
@@ -181,7 +191,10 @@ def test_gmr_equals_gmr_package_for_the_same_mixture():
     reference = GMM(5, priors=priors.numpy(), means=means.numpy(), covariances=covs.numpy())
     t_query = np.linspace(-0.1, 1.1, 60)
     mean, cov = gaussian_mixture_regression(priors, means, covs, torch.tensor(t_query))
-    np.testing.assert_allclose(mean.numpy(), reference.predict(np.array([0]), t_query[:, None]), atol=1e-10)
+    # Gaussian conditionals of 5 components (solves of cond <= C) and their responsibilities, two libraries
+    cond = torch.linalg.cond(covs).max()
+    np.testing.assert_allclose(mean.numpy(), reference.predict(np.array([0]), t_query[:, None]), rtol=0,
+                               atol=solve_tol(cond, mean, n=5 * 3, paths=2))
     conditional = reference.condition([0], [0.37]).to_mvn()
     mean_1, cov_1 = gaussian_mixture_regression(priors, means, covs, torch.tensor([0.37], dtype=F64))
     np.testing.assert_allclose(mean_1[0].numpy(), conditional.mean, rtol=1e-6, atol=1e-7)
@@ -234,10 +247,16 @@ def test_promp_weight_distribution_equals_movement_primitives():
     ours = TaskParameterizedProMP(n_basis=8, reg_covar=0.0).fit(y, t, [[IDENTITY]] * len(y))
     reference = ProMP(n_dims=2, n_weights_per_dim=8)
     weights = np.stack([reference.weights(t.copy(), demo, lmbda=1e-12) for demo in y])  # copies: it rescales T in place
-    np.testing.assert_allclose(ours.weight_means_[0].numpy(), weights.mean(0), atol=1e-10)
-    np.testing.assert_allclose(ours.weight_covariances_[0].numpy(), np.cov(weights.T, bias=True), atol=1e-10)
+    # ridge regression on the same normalised basis: normal equations of cond(Phi^T Phi) (~7 here), two
+    # libraries; the weights' covariance is off by twice |w| times that; the trajectory Phi w by it (rows sum to 1)
+    phi = ours.basis(t)
+    cond = torch.linalg.cond(phi.mT @ phi)
+    w_tol = solve_tol(cond, weights, n=len(t), paths=2)
+    np.testing.assert_allclose(ours.weight_means_[0].numpy(), weights.mean(0), rtol=0, atol=w_tol)
+    np.testing.assert_allclose(ours.weight_covariances_[0].numpy(), np.cov(weights.T, bias=True), rtol=0,
+                               atol=2 * float(np.abs(weights).max()) * w_tol)
     reference.from_weight_distribution(weights.mean(0), np.cov(weights.T, bias=True))
-    np.testing.assert_allclose(ours.adapt([IDENTITY], t).numpy(), reference.mean_trajectory(t.copy()), atol=1e-10)
+    np.testing.assert_allclose(ours.adapt([IDENTITY], t).numpy(), reference.mean_trajectory(t.copy()), rtol=0, atol=w_tol)
 
 
 def test_promp_via_point_conditioning_equals_movement_primitives():
@@ -251,10 +270,14 @@ def test_promp_via_point_conditioning_equals_movement_primitives():
     for tv, yv in zip(via_t, via_y):
         reference = reference.condition_position(np.array(yv), 1e-6 * np.eye(2), t=tv, t_max=1.0)
     cond_mean, cond_cov = ours.weight_distribution([IDENTITY], via_t=via_t, via_y=via_y, via_noise=1e-6)
-    np.testing.assert_allclose(cond_mean.numpy(), reference.weight_mean, atol=1e-9)
-    np.testing.assert_allclose(cond_cov.numpy(), reference.weight_cov, atol=1e-12)
+    # conditioning solves H Sigma H^T + sigma^2 I; the basis rows have norm <= 1, so its condition
+    # number is at most 1 + |Sigma| / sigma^2; we condition on both via-points at once, the reference in turn
+    sys_cond = 1.0 + float(torch.linalg.eigvalsh(cov).max()) / 1e-6
+    mean_tol = solve_tol(sys_cond, cond_mean, n=4, paths=2)
+    np.testing.assert_allclose(cond_mean.numpy(), reference.weight_mean, rtol=0, atol=mean_tol)
+    np.testing.assert_allclose(cond_cov.numpy(), reference.weight_cov, rtol=0, atol=solve_tol(sys_cond, cov, n=4, paths=2))
     trajectory = ours.adapt([IDENTITY], t, via_t=via_t, via_y=via_y, via_noise=1e-6)
-    np.testing.assert_allclose(trajectory.numpy(), reference.mean_trajectory(t.copy()), atol=1e-9)
+    np.testing.assert_allclose(trajectory.numpy(), reference.mean_trajectory(t.copy()), rtol=0, atol=mean_tol)  # Phi w, rows sum to 1
 
 
 def test_promp_exact_via_points_and_free_coordinates():
@@ -335,8 +358,10 @@ def test_deformation_carries_the_ends_with_their_frames():
     source = endpoint_frames(y)
     target = [source[0].moved([1.0, -2.0], 0.5), source[1].moved([-1.5, 1.0], -0.8)]
     deformed = deform_to_frames(y, T, source, target)
-    np.testing.assert_allclose(deformed[0].numpy(), target[0].origin.numpy(), atol=1e-12)
-    np.testing.assert_allclose(deformed[-1].numpy(), target[1].origin.numpy(), atol=1e-12)
+    # the ends are moved by the frames' rigid motions: a few roundings of the coordinates
+    tol = rounding_tol(y.abs().max() + 3.0, n=8)
+    np.testing.assert_allclose(deformed[0].numpy(), target[0].origin.numpy(), rtol=0, atol=tol)
+    np.testing.assert_allclose(deformed[-1].numpy(), target[1].origin.numpy(), rtol=0, atol=tol)
     # The smoothstep is flat to second order at the ends: the end directions turn with the frames.
     assert float(metrics.start_cos(deformed, target[0].direction)) > 0.9999
     assert float(metrics.end_cos(deformed, target[1].direction)) > 0.9999
@@ -412,5 +437,5 @@ def test_rotation_matrix_2d_batches():
     angles = torch.tensor([[0.0, math.pi / 2], [math.pi, -math.pi / 2]], dtype=F64)
     r = rotation_matrix_2d(angles)
     assert r.shape == (2, 2, 2, 2)
-    np.testing.assert_allclose(r[0, 1].numpy(), [[0.0, -1.0], [1.0, 0.0]], atol=1e-12)
+    np.testing.assert_allclose(r[0, 1].numpy(), [[0.0, -1.0], [1.0, 0.0]], rtol=0, atol=rounding_tol(1.0))  # cos(fl(pi / 2)) = 6e-17
     torch.testing.assert_close(r @ r.transpose(-1, -2), torch.eye(2, dtype=F64).expand(2, 2, 2, 2))
