@@ -13,6 +13,8 @@ import torch
 import torchpwlfd as tp
 from torchpwlfd.data import lasa_shapes, load_lasa, load_pose_csv, save_pose_csv
 
+from conftest import rounding_tol
+
 COLUMNS = ["x", "y", "z", "qx", "qy", "qz", "qw", "time"]
 
 
@@ -109,7 +111,7 @@ def test_lasa_degenerate_times_are_repaired():
 
     t = np.array([[0.0, 0.1, 0.1, 0.3, 0.4]])
     fixed = _lasa_times(t, 0.1, "test", 0)
-    np.testing.assert_allclose(fixed, np.linspace(0.0, 0.4, 5), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(fixed, np.linspace(0.0, 0.4, 5), rtol=0, atol=rounding_tol(0.4, n=2))  # i x dt vs a linspace
     # all times equal: the file's dt sets the grid
     fixed = _lasa_times(np.zeros(4), 0.5, "test", 0)
     np.testing.assert_allclose(fixed, [0.0, 0.5, 1.0, 1.5], rtol=0, atol=0)
@@ -167,7 +169,9 @@ def test_adam_sign_flip_is_removed(shared_data):
     assert float(dots.min()) > 0.99
     # the same rotations: each loaded quaternion is +/- the raw one
     per_row = (demo.quaternion.numpy() * q_raw).sum(1)
-    np.testing.assert_allclose(np.abs(per_row), 1.0, rtol=0, atol=1e-12)
+    # q_hat . q_raw = |q_raw| for a renormalised, sign-flipped q_hat: off 1 by the file's own norm error
+    norm_error = float(np.abs(np.linalg.norm(q_raw, axis=1) - 1.0).max())
+    np.testing.assert_allclose(np.abs(per_row), 1.0, rtol=0, atol=norm_error + rounding_tol(1.0, n=8))
     assert (per_row < 0).any() and (per_row > 0).any()
     # uniform 0.1 -> 8 s clock, shifted to 0 -> 7.9 s
     assert float(demo.t[0]) == 0.0
@@ -187,7 +191,7 @@ def test_column_order_comes_from_the_header(tmp_path):
     assert torch.equal(plain.t, permuted.t)
     assert torch.equal(plain.position, permuted.position)
     assert torch.equal(plain.quaternion, permuted.quaternion)
-    np.testing.assert_allclose(plain.t.numpy(), np.arange(5) * 0.1, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(plain.t.numpy(), np.arange(5) * 0.1, rtol=0, atol=rounding_tol(0.4, n=2))  # i x dt, shifted to 0
     np.testing.assert_array_equal(plain.position[:, 1].numpy(), np.full(5, 0.2))
 
 

@@ -10,6 +10,8 @@ import torch
 
 from torchpwlfd import metrics
 
+from conftest import rounding_tol
+
 
 def line(direction, n=101, start=(0.0, 0.0), length=1.0):
     d = torch.tensor(direction, dtype=torch.float64)
@@ -26,11 +28,12 @@ def quarter_circle(n):
 
 def test_straight_line_has_cos_one_with_its_own_direction():
     path = line((3.0, 4.0))
-    assert float(metrics.start_cos(path, [3.0, 4.0])) == pytest.approx(1.0, abs=1e-12)
-    assert float(metrics.end_cos(path, [0.6, 0.8])) == pytest.approx(1.0, abs=1e-12)
-    assert float(metrics.start_cos(path, [-4.0, 3.0])) == pytest.approx(0.0, abs=1e-12)
-    assert float(metrics.end_cos(path, [-3.0, -4.0])) == pytest.approx(-1.0, abs=1e-12)
-    np.testing.assert_allclose(metrics.start_direction(path).numpy(), [0.6, 0.8], atol=1e-12)
+    unit = rounding_tol(1.0, n=8)  # normalised differences and their dot products: a few roundings of 1
+    assert float(metrics.start_cos(path, [3.0, 4.0])) == pytest.approx(1.0, abs=unit)
+    assert float(metrics.end_cos(path, [0.6, 0.8])) == pytest.approx(1.0, abs=unit)
+    assert float(metrics.start_cos(path, [-4.0, 3.0])) == pytest.approx(0.0, abs=unit)
+    assert float(metrics.end_cos(path, [-3.0, -4.0])) == pytest.approx(-1.0, abs=unit)
+    np.testing.assert_allclose(metrics.start_direction(path).numpy(), [0.6, 0.8], rtol=0, atol=unit)
 
 
 def test_chord_direction_on_a_circle_matches_the_half_angle():
@@ -60,9 +63,10 @@ def test_arc_length_and_interpolation_on_a_polyline():
     np.testing.assert_allclose(metrics.point_at_arc_length(path, 10.0).numpy(), [1.0, 2.0])  # clamped
     np.testing.assert_allclose(metrics.point_at_arc_length(path, -1.0).numpy(), [0.0, 0.0])
     resampled = metrics.resample_by_arc_length(path, 7)
-    np.testing.assert_allclose(metrics.arc_length(resampled).numpy(), np.linspace(0, 3, 7), atol=1e-12)
+    # cumulative segment lengths up to 3, interpolated: a few roundings of 3 per step
+    np.testing.assert_allclose(metrics.arc_length(resampled).numpy(), np.linspace(0, 3, 7), rtol=0, atol=rounding_tol(3.0, n=16))
     # The end chord over half the length runs from (1, 0.5) to (1, 2): straight up.
-    np.testing.assert_allclose(metrics.end_direction(path, 0.5).numpy(), [0.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(metrics.end_direction(path, 0.5).numpy(), [0.0, 1.0], rtol=0, atol=rounding_tol(1.0, n=8))  # normalised
 
 
 def test_end_dist_and_extent_by_hand():
@@ -95,7 +99,8 @@ def test_batched_metrics_equal_the_loop(batch):
     for batched, single in checks:
         assert batched.shape == batch
         loop = torch.stack([single(i) for i in range(flat_p.shape[0])]).reshape(batch)
-        torch.testing.assert_close(batched, loop, rtol=1e-12, atol=1e-12)
+        # the same sums over the 50 samples, batched or one by one: each a 50-term rounding of its size
+        torch.testing.assert_close(batched, loop, rtol=0, atol=rounding_tol(loop.abs().max() + 1.0, n=50, paths=2))
 
 
 def test_float32_input_keeps_its_dtype():

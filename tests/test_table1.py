@@ -14,6 +14,8 @@ from torchpwlfd import metrics
 from torchpwlfd.baselines import Frame, endpoint_frames
 from torchpwlfd.benchmarks import table1
 
+from conftest import rounding_tol
+
 METRIC_KEYS = ("start_cos", "end_cos", "end_dist", "extent")
 
 
@@ -108,8 +110,8 @@ def test_the_demonstration_itself_scores_perfectly_in_its_own_frames():
     t, y = table1.load_demonstration("Sshape")
     assert t.shape == (1000,) and y.shape == (1000, 2)
     start, end = endpoint_frames(y)
-    assert float(metrics.start_cos(y, start.direction)) == pytest.approx(1.0, abs=1e-12)
-    assert float(metrics.end_cos(y, end.direction)) == pytest.approx(1.0, abs=1e-12)
+    assert float(metrics.start_cos(y, start.direction)) == pytest.approx(1.0, abs=rounding_tol(1.0, n=8))  # unit vectors' dot
+    assert float(metrics.end_cos(y, end.direction)) == pytest.approx(1.0, abs=rounding_tol(1.0, n=8))
     assert float(metrics.end_dist(y, start.origin, end.origin)) == 0.0
 
 
