@@ -29,6 +29,8 @@ from torchpwlfd.perception import (  # noqa: E402
     render_markers,
 )
 
+from conftest import rounding_tol  # noqa: E402
+
 IMAGE_SIZE = (640, 480)
 LENGTH = 0.15
 K = camera_matrix_from_fov(IMAGE_SIZE, math.radians(60))
@@ -242,7 +244,9 @@ def test_mapper_matches_the_explicit_transform_product():
     T_mv = transform(offset_p, offset_q)
     for row, k in ((0, 1), (1, 0)):
         expected = T_bc @ transform(p_cam[k], q_cam[k]) @ T_mv
-        assert torch.allclose(result.position[row], expected[:3, 3], atol=1e-12)
+        # three rigid transforms composed (4 x 4 products), ours and the test's: roundings of the positions' size
+        tol = rounding_tol(expected[:3, 3].abs().max() + 3.0, n=24, paths=2)
+        assert torch.allclose(result.position[row], expected[:3, 3], rtol=0, atol=tol)
         assert float(geodesic_distance(result.quaternion[row], matrix_to_quaternion(expected[:3, :3]))) < 1e-9
     assert result.mask.tolist() == [True, True, False]
     assert torch.isnan(result.position[2]).all() and torch.isnan(result.quaternion[2]).all()
@@ -280,7 +284,7 @@ def test_mapper_inverse_round_trip_and_errors():
     q = q / q.norm(dim=-1, keepdim=True)
     p_cam, q_cam = mapper.marker_poses_in_camera(p, q)
     back = mapper([(i, p_cam[k], q_cam[k]) for k, i in enumerate([4, 7, 2])])
-    assert torch.allclose(back.position, p, atol=1e-12)
+    assert torch.allclose(back.position, p, rtol=0, atol=rounding_tol(p.abs().max() + 3.0, n=24, paths=2))  # to the camera and back
     assert float(geodesic_distance(back.quaternion, q).max()) < 1e-9
     with pytest.raises(ValueError, match="t"):
         MarkerViaPointMapper([1, 2], [0.1], transform(CAMERA_POSITION, CAMERA_QUATERNION))

@@ -11,6 +11,8 @@ import torch
 import torchpwlfd as tp
 from torchpwlfd.orientation import geodesic_distance, quaternion_multiply
 
+from conftest import rounding_tol
+
 pybullet = pytest.importorskip("pybullet")
 
 
@@ -115,7 +117,8 @@ def test_forward_kinematics_shapes_dtype_and_tool_composition(robot, tooled):
         R_base @ (flange_p + (R_flange @ torch.tensor(TOOL_POSITION, dtype=torch.float64)))[..., None]
     ).squeeze(-1)
     expected_q = quaternion_multiply(quaternion_multiply(base_q, flange_q), tool_q)
-    torch.testing.assert_close(position, expected_p, atol=1e-12, rtol=0)
+    # pytorch-kinematics' chain of ~10 rigid transforms vs three composed here: roundings of the reach (~1 m)
+    torch.testing.assert_close(position, expected_p, atol=rounding_tol(expected_p.abs().max() + 1.0, n=8 * 10, paths=2), rtol=0)
     assert geodesic_distance(quaternion, expected_q).max() < 1e-9
     # float32 in -> float32 out
     p32, q32 = tooled.forward_kinematics(q.float())

@@ -12,6 +12,8 @@ import torch
 import torchpwlfd as tp
 from torchpwlfd.orientation import geodesic_distance
 
+from conftest import rounding_tol
+
 pybullet = pytest.importorskip("pybullet")
 
 
@@ -156,7 +158,10 @@ def test_batched_check_equals_single_checks(robot):
     assert report.rms_position_error_m.shape == (2, 1)
     for i, single_q in enumerate((q, q.flip(0))):
         single = tp.sim.check_in_pybullet(robot, single_q, times=times)
-        torch.testing.assert_close(report[i].simulated_position, single.simulated_position, atol=1e-12, rtol=0)
+        # the same PyBullet steps for each member (the world is reset): at most one rounding of the
+        # ~1 m positions per physics step (240 Hz) if any state carried over
+        steps = int(240 * float(times[-1] - times[0])) + 1
+        torch.testing.assert_close(report[i].simulated_position, single.simulated_position, atol=rounding_tol(1.0, n=steps), rtol=0)
     assert report.ok
     assert report.max_position_error_m == max(r.max_position_error_m for r in report)
 
@@ -233,7 +238,7 @@ def test_shipped_asset_equals_a_fresh_recording():
     table = np.loadtxt(path, delimiter=",", skiprows=1)
     fresh = tp.sim.default_demonstration()
     assert table.shape == (505, 8)
-    assert np.allclose(table[:, 7], fresh.t.numpy(), atol=1e-12, rtol=0)
+    assert np.allclose(table[:, 7], fresh.t.numpy(), atol=rounding_tol(table[:, 7], n=2), rtol=0)  # repr-printed i x dt
     assert np.abs(table[:, :3] - fresh.position.numpy()).max() < 1e-6
     recorded_q = torch.from_numpy(table[:, 3:7])
     assert geodesic_distance(recorded_q / recorded_q.norm(dim=-1, keepdim=True), fresh.quaternion).max() < 1e-6

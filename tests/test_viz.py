@@ -15,6 +15,8 @@ import torchpwlfd as tp
 from torchpwlfd.viz import plots
 from torchpwlfd.viz.rerun import Recording, axes_vectors, read_rrd
 
+from conftest import rounding_tol
+
 T = 25
 
 
@@ -169,8 +171,9 @@ def test_axes_vectors_are_rotation_columns():
     q = _z_rotation(torch.tensor([0.0, math.pi], dtype=torch.float64))
     vectors = axes_vectors(q, 2.0)
     assert vectors.shape == (2, 3, 3)
-    np.testing.assert_allclose(vectors[0], 2.0 * np.eye(3), atol=1e-12)
-    np.testing.assert_allclose(vectors[1], 2.0 * np.diag([-1.0, -1.0, 1.0]), atol=1e-12)
+    tol = rounding_tol(2.0, n=4)  # rotation columns times 2; cos(fl(pi) / 2) = 6e-17
+    np.testing.assert_allclose(vectors[0], 2.0 * np.eye(3), rtol=0, atol=tol)
+    np.testing.assert_allclose(vectors[1], 2.0 * np.diag([-1.0, -1.0, 1.0]), rtol=0, atol=tol)
 
 
 def test_recording_2d_with_path_at_construction(tmp_path, rerun_sdk):
@@ -257,7 +260,7 @@ def test_plot_dimensions(tmp_path, session):
     assert len(prior_ax.lines) == 3 + 1 and len(prior_ax.collections) == 1  # demos, mean; band
     assert len(correction_ax.lines) == 1 + 3 and len(correction_ax.collections) == 3  # zero, sets; vias
     assert len(corrected_ax.lines) == 1 + 3 and len(corrected_ax.collections) == 3 + 3  # bands + vias
-    np.testing.assert_allclose(correction_ax.lines[3].get_ydata(), 0.2, atol=1e-12)
+    np.testing.assert_allclose(correction_ax.lines[3].get_ydata(), 0.2, rtol=0, atol=rounding_tol(1.0, n=4))  # a difference of values <= 1
     vias_set_1 = corrected_ax.collections[3].get_offsets()  # set 1's via-points, the NaN one left off
     assert vias_set_1.shape == (1, 2)
     assert [ax.get_title() for ax in fig.axes[:3]] == ["prior", "correction", "corrected"]
@@ -275,7 +278,7 @@ def test_plot_dimensions(tmp_path, session):
 def test_u_frame_opens_along_heading():
     corners = plots.u_frame([1.0, 2.0], math.pi / 2, size=2.0, depth=1.0)
     # Opening upwards (+y): base from (2, 2) to (0, 2), arms up to y = 3.
-    np.testing.assert_allclose(corners, [[0.0, 3.0], [0.0, 2.0], [2.0, 2.0], [2.0, 3.0]], atol=1e-12)
+    np.testing.assert_allclose(corners, [[0.0, 3.0], [0.0, 2.0], [2.0, 2.0], [2.0, 3.0]], rtol=0, atol=rounding_tol(3.0, n=4))  # rotated by fl(pi/2)
 
 
 def test_plot_trajectory_2d(tmp_path, session):
@@ -341,7 +344,7 @@ def test_plot_method_comparison(tmp_path):
         assert len(containers) == 5 and all(len(c.patches) == 4 for c in containers)
     # start_cos of tp-gmm averaged over the two shapes: (0.8 + 0.9) / 2.
     heights = [p.get_height() for p in bars[0][1].patches]
-    np.testing.assert_allclose(heights, 0.85, atol=1e-12)
+    np.testing.assert_allclose(heights, 0.85, rtol=0, atol=rounding_tol(1.0, n=2))  # (0.8 + 0.9) / 2, rounded
     # end_dist of the last method in "both far" comes from its one remaining shape.
     assert bars[2][4].patches[3].get_height() == pytest.approx(0.05)
     assert fig.axes[3].get_yscale() == "log"
