@@ -13,7 +13,7 @@ import torch
 import torchpwlfd as tp
 from torchpwlfd.data import lasa_shapes, load_lasa, load_pose_csv, save_pose_csv
 
-from conftest import rounding_tol
+from conftest import eps, rounding_tol
 
 COLUMNS = ["x", "y", "z", "qx", "qy", "qz", "qw", "time"]
 
@@ -175,7 +175,7 @@ def test_adam_sign_flip_is_removed(shared_data):
     assert (per_row < 0).any() and (per_row > 0).any()
     # uniform 0.1 -> 8 s clock, shifted to 0 -> 7.9 s
     assert float(demo.t[0]) == 0.0
-    assert abs(demo.duration - 7.9) < 1e-9
+    assert abs(demo.duration - 7.9) < rounding_tol(8.0, n=2)  # 8.0 - 0.1 from the file's times, rounded
 
 
 # --- pose CSV format ---------------------------------------------------------------------------
@@ -261,7 +261,7 @@ def test_save_load_round_trip(tmp_path, shared_data):
     assert torch.equal(back.t, demo.t)
     assert torch.equal(back.position, demo.position)
     # quaternions are renormalised on construction: equal up to one rounding of q / |q|
-    assert float((back.quaternion - demo.quaternion).abs().max()) <= 4.5e-16
+    assert float((back.quaternion - demo.quaternion).abs().max()) <= 2 * eps()  # an ulp or two of components <= 1
     # the file itself holds every float exactly
     raw = _raw_table(path)
     np.testing.assert_array_equal(np.stack([raw[c] for c in COLUMNS[3:7]], 1), demo.quaternion.numpy())

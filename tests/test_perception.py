@@ -131,7 +131,7 @@ def test_observation_unpacks_as_id_position_quaternion():
     marker_id, p, q = observations[0]
     assert marker_id == 9 and isinstance(marker_id, int)
     assert p.shape == (3,) and q.shape == (4,) and p.dtype == torch.float64
-    assert abs(float(q.norm()) - 1.0) < 1e-12
+    assert abs(float(q.norm()) - 1.0) < rounding_tol(1.0, n=8)  # a unit quaternion, to rounding
     assert torch.allclose(observations[0].transform()[:3, 3], p)
     assert observations[0].corners.shape == (4, 2)
 

@@ -18,6 +18,8 @@ import torchpwlfd as tp
 from torchpwlfd import metrics
 from torchpwlfd.orientation import compose_rotation_vector, geodesic_distance, quaternion_exp
 
+from conftest import learned_mean_tol, lebesgue_constant, rounding_tol, solve_tol
+
 F64 = torch.float64
 NAN = float("nan")
 
@@ -83,7 +85,7 @@ def test_adapted_pose_meets_rotated_and_displaced_via_poses(name, demos, models)
     print(f"\n{name} ({model.gp.kernel_.spec}): via position error {float(position_error):.2e} m, orientation "
           f"{float(orientation_error):.2e} rad, |q| - 1 {float(norm):.1e}, least consecutive dot {float(dots.min()):.6f}")
     assert position_error <= 1e-6 and orientation_error <= 1e-6
-    assert norm <= 1e-9
+    assert norm <= rounding_tol(1.0, n=8)  # renormalised: a few roundings of 1
     assert float(dots.min()) > 0
     # the via-poses really moved the trajectory (5-15 cm, 20-60 degrees)
     assert float((p - p0).norm(dim=-1).max()) > 0.04 and float(geodesic_distance(q, q0).max()) > 0.3
@@ -148,12 +150,12 @@ def test_component_wise_quaternion_variant_side_by_side(demos, models, record_pr
         record_property(f"{name}_norm_violation", r["violation"])
         record_property(f"{name}_via_orientation_error", r["orientation"])
     tangent, component = rows["iiwa"], rows["iiwa-quaternion"]
-    assert tangent["violation"] == 0.0 and tangent["norm"] <= 1e-9
+    assert tangent["violation"] == 0.0 and tangent["norm"] <= rounding_tol(1.0, n=8)  # exp of a rotation vector: unit to rounding
     # the paper's variant meets the via orientations too (renormalising a matched component vector),
     # but leaves the unit sphere in between: measured 0.024 on this case
     assert component["position"] <= 1e-6 and component["orientation"] <= 1e-6
     assert 1e-4 < component["violation"] < 0.5
-    assert component["norm"] <= 1e-9 and component["dot"] > 0
+    assert component["norm"] <= rounding_tol(1.0, n=8) and component["dot"] > 0  # renormalised
     # both meet the same via-poses from (slightly) different priors: close, not equal
     gap = float(geodesic_distance(tangent["q"], component["q"]).max())
     print(f"largest orientation difference between the variants {gap:.3f} rad")
@@ -190,8 +192,15 @@ def assert_batch_equals_loop(model, t_via, position, quaternion, grid, batch, **
         p_i, q_i = model.adapt(tp.PoseViaPoints(t=t_i, position=position[index], quaternion=quaternion[index]),
                                generator=gen(), **adapt_kwargs)(grid)
         sel = (slice(None),) * len(lead) + index
-        torch.testing.assert_close(p_batch[sel], p_i, rtol=0, atol=1e-9)
-        torch.testing.assert_close(q_batch[sel], q_i, rtol=0, atol=1e-9)
+        # the same via-point solves batched and alone (cond of the learned kernel's Gram at the
+        # via-points; value observations of the position and rotation-vector GPs): both solves' bounds
+        # and the learned mean at the via-points rounded two ways; quaternions = exp of rotation vectors
+        # of up to pi, so the same bound on that scale
+        gp = model.gp
+        spread = learned_mean_tol(gp, t_i, 0, lebesgue_constant(gp, t_i, grid))
+        cond = torch.linalg.cond(gp.kernel_(t_i, t_i))
+        torch.testing.assert_close(p_batch[sel], p_i, rtol=0, atol=solve_tol(cond, p_i, n=t_i.numel(), paths=2) + spread)
+        torch.testing.assert_close(q_batch[sel], q_i, rtol=0, atol=solve_tol(cond, math.pi, n=t_i.numel(), paths=2) + spread)
 
 
 def test_pose_batch_4x3_equals_loop(demos, models):

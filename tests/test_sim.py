@@ -112,8 +112,8 @@ def test_targets_outside_limits_are_flagged(robot):
     violation = targets[0]
     assert violation.joint == 3 and violation.joint_name == "lbr_iiwa_joint_4"
     assert violation.n_samples == 20
-    assert abs(violation.excess - (2.3 - 2.09439510239)) < 1e-9
-    assert abs(violation.first_time - float(times[40])) < 1e-12
+    assert abs(violation.excess - (2.3 - 2.09439510239)) < 1e-9  # the limit 2 pi / 3 written to 11 decimals: 3e-12 off
+    assert abs(violation.first_time - float(times[40])) < rounding_tol(times[40])  # the sample's time itself
     assert not report.ok
 
 
