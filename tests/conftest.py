@@ -56,8 +56,9 @@ IN_CI = "CI" in os.environ
 # Comparing two computed results (fast vs general, batch vs loop, ours vs a reference) relies on
 # the sum of both error bounds: ``paths=2``. ``factor`` is the small constant c; the default 4
 # covers the few extra roundings (kernel evaluation, scaling to data units) around the core step.
-# A tolerance built from these stays far below any modelling error (a wrong jitter, a missing
-# term moves results by >= 1e-6 of their scale), so the tests still catch real bugs.
+# Tolerances built from these still catch real bugs: in test_fast_path a relative jitter of only
+# 1e-12 on the via-point Gram moves the adapted trajectory by ~60x the tolerance (measured, both
+# kernels, three via-point sets); a missing term or a wrong kernel moves it by orders more.
 
 
 def eps(dtype: torch.dtype = torch.float64) -> float:
