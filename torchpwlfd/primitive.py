@@ -529,8 +529,10 @@ class GPMovementPrimitive(nn.Module):
 
     def _refine(self, spec: str, start: dict[str, torch.Tensor], t: torch.Tensor, y: torch.Tensor,
                 noise: torch.Tensor) -> TimeKernel:
-        """Maximise GPyTorch's exact marginal likelihood from ``start`` (on a subsample)."""
-        import gpytorch
+        """Maximise the exact marginal likelihood of the GPyTorch model (:func:`_make_gpytorch_model`)
+        from ``start`` with L-BFGS on a subsample; the objective and its gradient are GPyTorch's,
+        computed in closed form by :mod:`torchpwlfd._mll` (tested equal to GPyTorch's)."""
+        from torchpwlfd._mll import refine_hyperparameters
 
         family, linear = parse_spec(spec)
         n = t.shape[0]
@@ -542,46 +544,15 @@ class GPMovementPrimitive(nn.Module):
         kernel0 = TimeKernel(spec, start["outputscale"], start["lengthscale"], start.get("linear_variance"), center)
         if self.optimizer_iterations <= 0:
             return kernel0
-        gp = _make_gpytorch_model(kernel0, t[idx], y[:, idx], noise[:, idx])
-        gp.train()
-        gp.likelihood.train()
-        mll = gpytorch.mlls.ExactMarginalLogLikelihood(gp.likelihood, gp)
-        params = [p for p in gp.covar_module.parameters()]
-        optimizer = torch.optim.LBFGS(params, lr=1.0, max_iter=self.optimizer_iterations,
-                                      max_eval=self.optimizer_iterations + 5, tolerance_change=1e-7,
-                                      line_search_fn="strong_wolfe")
-        x_train = gp.train_inputs[0]
-        y_train = gp.train_targets
-        best = {"loss": math.inf, "state": None}
-
-        def closure():
-            optimizer.zero_grad()
-            with gpytorch.settings.max_cholesky_size(100_000), gpytorch.settings.min_fixed_noise(
-                float_value=1e-10, double_value=1e-14, half_value=1e-4
-            ):
-                loss = -mll(gp(x_train), y_train).sum()
-            if torch.isfinite(loss):
-                if loss.item() < best["loss"]:
-                    best["loss"] = loss.item()
-                    best["state"] = {k: v.detach().clone() for k, v in gp.covar_module.state_dict().items()}
-                loss.backward()
-            return loss
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            try:
-                optimizer.step(closure)
-            except Exception as error:  # a failed line search keeps the best point seen so far
-                logger.warning("marginal-likelihood refinement stopped early: %s", error)
-        if best["state"] is not None:
-            gp.covar_module.load_state_dict(best["state"])
+        outputscale, lengthscale, linear_variance = refine_hyperparameters(
+            family, linear, kernel0.outputscale, kernel0.lengthscale, kernel0.linear_variance if linear else None,
+            t[idx], y[:, idx], noise[:, idx], kernel0.center, self.optimizer_iterations)
         # keep hyperparameters in a numerically sane range
-        refined = TimeKernel.from_gpytorch(gp.covar_module, spec, center)
         duration = float(t[-1] - t[0]) if n > 1 else 1.0
         dt_min = float((t[1:] - t[:-1]).min()) if n > 1 else 1.0
-        lengthscale = refined.lengthscale.clamp(min=max(dt_min, 1e-6 * duration), max=100 * duration)
-        outputscale = refined.outputscale.clamp(min=1e-6, max=1e6)
-        return TimeKernel(spec, outputscale, lengthscale, refined.linear_variance if linear else None, center)
+        lengthscale = lengthscale.clamp(min=max(dt_min, 1e-6 * duration), max=100 * duration)
+        outputscale = outputscale.clamp(min=1e-6, max=1e6)
+        return TimeKernel(spec, outputscale, lengthscale, linear_variance, center)
 
 
 def _make_gpytorch_model(kernel: TimeKernel, t: torch.Tensor, y: torch.Tensor, noise: torch.Tensor):
