@@ -99,31 +99,65 @@ def pose_demonstration_7d(n_samples: int = 500):
     return tp.Demonstration(pose.t, torch.cat([pose.position, pose.quaternion], -1)), source
 
 
+def _exact_solve(model) -> Callable[[], Any]:
+    """One exact solve of a fitted model's training problem, as a callable: the Cholesky factor of
+    the `(D, N, N)` kernel matrix plus noise (formed once, outside the timing) and ``K^-1 y``."""
+    gram = model.kernel_(model.train_t, model.train_t) + torch.diag_embed(model.train_noise)
+    y = model.train_y.unsqueeze(-1)
+    return lambda: torch.cholesky_solve(y, torch.linalg.cholesky(gram))
+
+
+def _fit_and_solve(fit: Callable[[], Any], solve: Callable[[], Any], repeats: int, threads: int | None,
+                   solves_per_fit: int = 3) -> tuple[float, float]:
+    """Median seconds of ``fit`` and of ``solve`` (under ``threads``, as ``fit`` runs), measured
+    alternately (one fit, then ``solves_per_fit`` solves) so that their ratio compares the same
+    phases of a noisy shared machine."""
+    fits: list[float] = []
+    solves: list[float] = []
+    fit()
+    with torch_threads(threads):
+        solve()
+    for _ in range(repeats):
+        begin = time.perf_counter()
+        fit()
+        fits.append(time.perf_counter() - begin)
+        with torch_threads(threads):
+            for _ in range(solves_per_fit):
+                begin = time.perf_counter()
+                solve()
+                solves.append(time.perf_counter() - begin)
+    return float(statistics.median(fits)), float(statistics.median(solves))
+
+
 def bench_fit(repeats: int = 5, num_threads: int | None = 1) -> dict[str, Any]:
     """Median ``fit`` times (seconds) of the two reference learning problems.
 
-    ``num_threads`` is the primitive's option (1 by default; None: torch's current setting).
+    ``num_threads`` is the primitive's option (1 by default; None: torch's current setting). The
+    pose fit is also given in units of one exact solve of its own `7 x 500 x 500` training problem
+    (Cholesky + ``cholesky_solve``, same threads), measured alternately with it: the ratio is the
+    machine-independent number (issue 13: <= 15).
     """
     import torchpwlfd as tp
 
     demo7, source = pose_demonstration_7d(500)
     lasa = tp.data.load_lasa("heee")
     make = lambda: tp.GPMovementPrimitive(num_threads=num_threads)  # noqa: E731
-    model = make()
-    pose_median, _ = _median(lambda: make().fit([demo7]), repeats, warmup=1)
+    model = make().fit([demo7])
+    pose_median, solve_median = _fit_and_solve(lambda: make().fit([demo7]), _exact_solve(model), repeats, num_threads)
     lasa_median, _ = _median(lambda: make().fit(lasa), repeats, warmup=1)
     align_median, _ = _median(lambda: tp.data.align(lasa), repeats, warmup=0)
-    model.fit([demo7])
     lasa_model = make().fit(lasa)
     return {
         "torch_threads": num_threads or torch.get_num_threads(),
         "pose_500x7_s": pose_median,
+        "pose_exact_solve_s": solve_median,
+        "pose_fit_over_exact_solve": pose_median / solve_median,
         "pose_source": source,
         "pose_kernel": model.kernel_.spec,
         "lasa_7x1000x2_s": lasa_median,
         "lasa_dtw_align_s": align_median,
         "lasa_kernel": lasa_model.kernel_.spec,
-        "targets": {"pose_500x7_s": 0.45, "lasa_7x1000x2_s": 2.0},
+        "targets": {"pose_500x7_s": 0.45, "lasa_7x1000x2_s": 2.0, "pose_fit_over_exact_solve": 15.0},
     }
 
 
@@ -371,11 +405,14 @@ def format_speed(result: dict[str, Any]) -> str:
         f = result["fit"]
         lines += ["", f"fit (median, {f['torch_threads']} thread):",
                   f"  pose 500 x 7 ({f['pose_kernel']}): {f['pose_500x7_s']:.3f} s   (target <= 0.45 s)",
+                  f"    = {f['pose_fit_over_exact_solve']:.1f} exact 7 x 500 x 500 solves ({1e3 * f['pose_exact_solve_s']:.1f} ms each,"
+                  " measured alternately; target <= 15)",
                   f"  LASA heee 7 x 1000 x 2, DTW included ({f['lasa_kernel']}): {f['lasa_7x1000x2_s']:.3f} s   (target <= 2 s;"
                   f" DTW alone {f['lasa_dtw_align_s']:.3f} s)"]
     if "fit_default_threads" in result:
         f = result["fit_default_threads"]
-        lines += [f"  with {f['torch_threads']} threads: pose {f['pose_500x7_s']:.3f} s, LASA {f['lasa_7x1000x2_s']:.3f} s"]
+        lines += [f"  with {f['torch_threads']} threads: pose {f['pose_500x7_s']:.3f} s"
+                  f" ({f['pose_fit_over_exact_solve']:.1f} exact solves), LASA {f['lasa_7x1000x2_s']:.3f} s"]
     if "adapt" in result:
         a = result["adapt"]
         lines += ["", "adapt, 2D, T = 1000, M = 3, one thread (p50 / p99):",
