@@ -40,40 +40,50 @@ _MIN_NOISE = {torch.float64: 1e-14, torch.float32: 1e-10}
 
 def _profile_and_lengthscale_derivative(family: str, r: torch.Tensor, lengthscale: torch.Tensor
                                         ) -> tuple[torch.Tensor, torch.Tensor]:
-    """``g(r / l)`` and ``dg / dlog l`` for unit output scale, `(D, n, n)` from ``r (n, n) >= 0``
-    and ``lengthscale (D, 1, 1)``; ``dg/dlog l = -u dg/du`` with ``u`` the scaled distance."""
+    """``g(r / l)`` and ``dg / dlog l`` for unit output scale: `(D, N, N)` from distances
+    ``r`` `(N, N)` (non-negative) and ``lengthscale`` `(D, 1, 1)`; ``dg/dlog l = -u dg/du`` with
+    ``u`` the scaled distance."""
     if family == "rbf":
         q = torch.square(r / lengthscale)  # x^2
         g = torch.exp(-0.5 * q)
-        return g, q * g  # d/dlog l exp(-x^2/2) = x^2 exp(-x^2/2)
+        return g, q.mul_(g)  # d/dlog l exp(-x^2/2) = x^2 exp(-x^2/2)
     u = (_SQRT[family] / lengthscale) * r
-    e = torch.exp(-u)
+    e = torch.neg(u).exp_()
     if family == "matern52":  # (1 + u + u^2/3) e^-u; -u d/du = u^2 (1 + u) / 3 e^-u
-        return torch.addcmul(u + 1, u, u, value=1 / 3) * e, torch.addcmul(u * u, u * u, u).mul_(e).div_(3)
+        u1 = u + 1
+        g = torch.addcmul(u1, u, u, value=1 / 3).mul_(e)
+        return g, torch.square(u).mul_(u1).mul_(e).div_(3)
     if family == "matern32":  # (1 + u) e^-u; -u d/du = u^2 e^-u
-        return (u + 1) * e, (u * u).mul_(e)
-    return e, u * e  # matern12: e^-u; -u d/du = u e^-u
+        return (u + 1).mul_(e), torch.square(u).mul_(e)
+    return e, u.mul_(e)  # matern12: e^-u; -u d/du = u e^-u
 
 
 class ExactNegativeMLL:
-    """``-sum_d log p(y_d | t) / n`` of the fitting model and its gradient in the raw parameters.
+    """``-sum_d log p(y_d | t) / N`` of the fitting model and its gradient in the raw parameters.
+
+    ``-log p(y_d) = (y_d^T K_d^-1 y_d + log det K_d + N log 2 pi) / 2`` with
+    ``K_d = s_d g(|t - t'| / l_d) [+ v_d (t - c)(t' - c)] + diag(noise_d)``, and
+    ``d(-log p)/d theta = sum((K^-1 - alpha alpha^T) * dK/d theta) / 2``, ``alpha = K^-1 y``.
 
     Args:
-        spec_family, linear: the stationary family (``"rbf"``, ``"matern52"``, ...) and whether the
-            kernel has a linear part.
-        t: `(n,)` training times; y: `(D, n)` targets; noise: `(D, n)` fixed noise variances.
-        center: the time the linear part pivots about (the model's inputs are ``t - center``).
+        family: the stationary family (``"rbf"``, ``"matern52"``, ``"matern32"``, ``"matern12"``).
+        linear: whether the kernel has a linear part.
+        t: `(N,)` training times (seconds); y: `(D, N)` targets; noise: `(D, N)` fixed noise variances.
+        center: `()` the time the linear part pivots about (the model's inputs are ``t - center``).
 
     Calling it with ``raw`` `(P, D)` (rows: log output scale, log lengthscale[, log linear
-    variance]) returns ``(loss, grad)``: a 0-dim tensor and `(P, D)`. Raises linear_operator's
-    ``NotPSDError`` where GPyTorch's Cholesky does.
+    variance]; ``P`` = 2 or 3) returns ``(loss, grad)``: a 0-dim tensor and `(P, D)`. Raises
+    linear_operator's ``NotPSDError`` where GPyTorch's Cholesky does.
     """
 
     def __init__(self, family: str, linear: bool, t: torch.Tensor, y: torch.Tensor, noise: torch.Tensor,
                  center: torch.Tensor):
+        from linear_operator.utils.cholesky import psd_safe_cholesky  # GPyTorch's Cholesky with jitter
+
+        self.cholesky = psd_safe_cholesky
         self.family, self.linear = family, linear
         x = t - center
-        self.r = (x.unsqueeze(-1) - x.unsqueeze(-2)).abs_()  # (n, n)
+        self.r = (x.unsqueeze(-1) - x.unsqueeze(-2)).abs_()  # (N, N)
         self.xx = x.unsqueeze(-1) * x.unsqueeze(-2) if linear else None
         self.x = x
         self.y = y
@@ -81,27 +91,21 @@ class ExactNegativeMLL:
         self.n = t.shape[0]
 
     def __call__(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        from linear_operator.utils.cholesky import psd_safe_cholesky
-
         value = raw.exp()
         s, lengthscale = value[0][:, None, None], value[1][:, None, None]
         g, dg = _profile_and_lengthscale_derivative(self.family, self.r, lengthscale)
         k_stationary = g.mul_(s)
-        k = k_stationary.clone()
+        k = torch.add(k_stationary, self.xx * value[2][:, None, None]) if self.linear else k_stationary.clone()
         k.diagonal(dim1=-2, dim2=-1).add_(self.noise)
-        if self.linear:
-            k.add_(value[2][:, None, None] * self.xx)
-        chol = psd_safe_cholesky(k)
-        alpha = torch.cholesky_solve(self.y.unsqueeze(-1), chol)  # (D, n, 1)
+        chol = self.cholesky(k)
+        alpha = torch.cholesky_solve(self.y.unsqueeze(-1), chol)  # (D, N, 1)
         half_n = 0.5 / self.n
         logdet = 2 * chol.diagonal(dim1=-2, dim2=-1).log().sum(-1)
         loss = half_n * ((self.y * alpha.squeeze(-1)).sum(-1) + logdet + self.n * math.log(2 * math.pi)).sum()
-        # d(-log p)/dK = (K^-1 - alpha alpha^T) / 2, contracted with dK/dlog(theta)
-        w = torch.cholesky_inverse(chol).sub_(alpha * alpha.mT)
+        w = torch.cholesky_inverse(chol).sub_(alpha * alpha.mT)  # 2 d(-log p)/dK
         grads = [half_n * (w * k_stationary).sum((-2, -1)), half_n * value[0] * (w * dg).sum((-2, -1))]
-        if self.linear:
-            wx = (w @ self.x.unsqueeze(-1)).squeeze(-1)  # (D, n)
-            grads.append(half_n * value[2] * (wx * self.x).sum(-1))
+        if self.linear:  # dK/dlog v = v x x^T: the contraction is x^T W x
+            grads.append(half_n * value[2] * ((w @ self.x.unsqueeze(-1)).squeeze(-1) * self.x).sum(-1))
         return loss, torch.stack(grads)
 
 
@@ -109,12 +113,21 @@ def refine_hyperparameters(family: str, linear: bool, outputscale: torch.Tensor,
                            linear_variance: torch.Tensor | None, t: torch.Tensor, y: torch.Tensor,
                            noise: torch.Tensor, center: torch.Tensor, iterations: int
                            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-    """L-BFGS (strong Wolfe, ``lr = 1``, ``max_iter = iterations``) on :class:`ExactNegativeMLL`
-    from the given hyperparameters (`(D,)` each); returns the best point evaluated, as
-    ``(outputscale, lengthscale, linear_variance or None)``.
+    """Maximise the exact marginal likelihood from the given hyperparameters.
 
-    The settings are those ``fit`` used on GPyTorch's objective; a failed evaluation (a matrix
-    not positive definite after jitter, a failed line search) ends the run at the best point seen.
+    L-BFGS with the settings ``fit`` used on GPyTorch's objective (strong Wolfe line search,
+    ``lr = 1``, ``max_iter = iterations``, ``max_eval = iterations + 5``, ``tolerance_change = 1e-7``)
+    on :class:`ExactNegativeMLL` in GPyTorch's raw parameters. A failed evaluation (a matrix not
+    positive definite after jitter, a failed line search) ends the run.
+
+    Args:
+        family, linear: as :class:`ExactNegativeMLL`.
+        outputscale, lengthscale: `(D,)` the start; linear_variance: `(D,)` or None without a linear part.
+        t, y, noise, center: the data, as :class:`ExactNegativeMLL`.
+        iterations: L-BFGS iterations (> 0).
+
+    Returns:
+        ``(outputscale, lengthscale, linear_variance or None)``, `(D,)` each: the best point evaluated.
     """
     objective = ExactNegativeMLL(family, linear, t, y, noise, center)
     rows = [outputscale, lengthscale] + ([linear_variance.clamp_min(1e-12)] if linear else [])
@@ -131,7 +144,7 @@ def refine_hyperparameters(family: str, linear: bool, outputscale: torch.Tensor,
                 best["loss"] = loss.item()
                 best["raw"] = raw.detach().clone()
             raw.grad = grad
-        else:
+        else:  # as GPyTorch's closure in fit did: no gradient, L-BFGS sees zeros and stops
             raw.grad = torch.zeros_like(raw)
         return loss
 
