@@ -154,7 +154,8 @@ def test_refinement_increases_the_likelihood_on_every_dimension():
         assert float(after) < float(before)
 
 
-def test_fit_uses_the_closed_form_and_keeps_the_start_without_iterations():
+def test_fit_refinement_improves_the_likelihood_of_its_start():
+    """fit with 20 L-BFGS iterations against the same fit without refinement, on all training points."""
     t = torch.linspace(0, 2, 120, dtype=F64)
     y = torch.stack([torch.sin(3 * t), torch.cos(2 * t) + 0.3 * t], -1)
     fixed = tp.GPMovementPrimitive(kernel="matern52", optimizer_iterations=0).fit([tp.Demonstration(t, y)])
