@@ -185,7 +185,7 @@ class PoseMovementPrimitive(nn.Module):
             raise ValueError(f"orientation must be 'tangent' or 'quaternion', got {orientation!r}")
         self.orientation = orientation
         self.gp = GPMovementPrimitive(**gp_options)
-        self.register_buffer("q_ref", torch.empty(0, dtype=self.gp.dtype))
+        self.register_buffer("q_ref", torch.empty(0, dtype=self.gp.dtype, device="cpu"))
         self.register_buffer("position_speed_", torch.empty(0, dtype=self.gp.dtype, device="cpu"))
 
     @property
@@ -255,14 +255,15 @@ class PoseMovementPrimitive(nn.Module):
         if vias.direction is not None:
             raise ValueError("via_points in fit give poses only; directions belong in adapt()")
         m = vias.n_points
-        nan3 = torch.full((m, 3), float("nan"), dtype=self.gp.dtype)
+        kw = dict(dtype=self.gp.dtype, device=vias.t.device)
+        nan3 = torch.full((m, 3), float("nan"), **kw)
         pos = nan3 if vias.position is None else vias.position.to(self.gp.dtype)
         if vias.quaternion is None:
-            rot = torch.full((m, 3 if self.orientation == "tangent" else 4), float("nan"), dtype=self.gp.dtype)
+            rot = torch.full((m, 3 if self.orientation == "tangent" else 4), float("nan"), **kw)
         else:
             q = vias.quaternion.to(self.gp.dtype)
             free = torch.isnan(q).all(-1, keepdim=True)
-            rot = self._encode(torch.nan_to_num(q, nan=0.0) + free * torch.tensor([0.0, 0, 0, 1], dtype=q.dtype))
+            rot = self._encode(torch.nan_to_num(q, nan=0.0) + free * q.new_tensor([0.0, 0, 0, 1]))
             rot = torch.where(free, torch.full_like(rot, float("nan")), rot)
         return ViaPoints(t=vias.t, y=torch.cat([pos, rot], -1))
 
@@ -417,7 +418,7 @@ class AdaptedPosePrimitive(nn.Module):
             # positions (and the quaternion variant): target - prior; tangent orientation: e = log(q_prior^-1 q_v)
             residual = obs.targets - prior_obs
             if q_target is None:
-                _warn_if_implausible(pose_model, residual, None)
+                _warn_if_implausible(pose_model, residual[..., :3, obs.orders == 0], None)
                 return residual
             values = obs.orders == 0
             k_idx = torch.nonzero(values).reshape(-1)  # the M value observations, in via order

@@ -44,18 +44,20 @@ logger = logging.getLogger(__name__)
 __all__ = ["GPMovementPrimitive"]
 
 # Saved-state format: 2 stores what defines the model (training data, noise, hyperparameters,
-# kernel choice, selection summary) and recomputes the factor on load; 1 also stored the N x N
-# factor and the weights (86 MB for a 1338-sample pose model), which loading now recomputes.
+# kernel choice, selection summary) and the (D, N) weights, and recomputes the N x N factor on
+# load; 1 also stored the factor (86 MB for a 1338-sample pose model). The weights are kept so the
+# loaded mean is the saved one to the last digit: a Cholesky of a Gram with cond ~1e10 recomputed
+# on other memory (or another CPU) differs by ~eps x cond, and the mean by 1e-12 of its size.
 _STATE_VERSION = 2
 _READABLE_VERSIONS = (1, 2)
-_PERSISTENT = ("train_t", "train_y", "train_noise", "y_offset", "y_scale", "noise_", "demo_t", "mean_speed_", "t_range_")
-_DERIVED = ("chol", "alpha")  # recomputed from the persistent state: not saved
+_PERSISTENT = ("train_t", "train_y", "train_noise", "alpha", "y_offset", "y_scale", "noise_", "demo_t", "mean_speed_",
+               "t_range_")
+_DERIVED = ("chol",)  # recomputed from the persistent state: not saved
 
 
 def _factorize(kernel: TimeKernel, t: torch.Tensor, y: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The exact posterior's factor ``chol(K_XX + R)`` `(D, N, N)` and weights ``(K_XX + R)^-1 y``
-    `(D, N)`: one computation for ``fit`` and for loading, so a loaded model predicts what the
-    saved one did, to the last digit on the same machine."""
+    `(D, N)`: one computation for ``fit`` and for loading (which keeps the saved weights)."""
     chol = _cholesky(kernel(t, t) + torch.diag_embed(noise))
     return chol, torch.cholesky_solve(y.unsqueeze(-1), chol).squeeze(-1)
 
@@ -496,7 +498,7 @@ class GPMovementPrimitive(nn.Module):
             raise ValueError(f"state_dict does not match GPMovementPrimitive: missing {sorted(missing)}, unexpected {sorted(unexpected)}")
         n = state_dict["train_t"].shape[0]
         d = state_dict["train_y"].shape[0]
-        shapes = {"train_y": (d, n), "train_noise": (d, n), "y_offset": (d,), "y_scale": (d,),
+        shapes = {"train_y": (d, n), "train_noise": (d, n), "alpha": (d, n), "y_offset": (d,), "y_scale": (d,),
                   "kernel_.outputscale": (d,), "kernel_.lengthscale": (d,)}
         for key, shape in shapes.items():
             if tuple(state_dict[key].shape) != shape:
@@ -511,7 +513,7 @@ class GPMovementPrimitive(nn.Module):
             extra["kernel_spec"], state_dict["kernel_.outputscale"], state_dict["kernel_.lengthscale"],
             state_dict["kernel_.linear_variance"], state_dict["kernel_.center"],
         )
-        chol, alpha = _factorize(kernel, state_dict["train_t"], state_dict["train_y"], state_dict["train_noise"])
+        chol, _ = _factorize(kernel, state_dict["train_t"], state_dict["train_y"], state_dict["train_noise"])
         # commit: nothing above touched the model
         config = extra["config"]
         self.kernel_spec = config["kernel"]
@@ -530,7 +532,7 @@ class GPMovementPrimitive(nn.Module):
         self.kernel_ = kernel
         for name in _PERSISTENT:
             setattr(self, name, state_dict[name].clone())
-        self.chol, self.alpha = chol, alpha
+        self.chol = chol
         self._reset_state()
         return torch.nn.modules.module._IncompatibleKeys([], [])
 

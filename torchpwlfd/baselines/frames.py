@@ -123,7 +123,7 @@ class Frame:
         if angle != 0.0:
             if self.dim != 2:
                 raise ValueError("angle is defined for 2-D frames only")
-            rotation = rotation_matrix_2d(torch.tensor(float(angle), dtype=_DTYPE)) @ rotation
+            rotation = rotation_matrix_2d(rotation.new_tensor(float(angle))) @ rotation
         return Frame(origin, rotation)
 
     def __repr__(self) -> str:

@@ -72,12 +72,12 @@ def deform_to_frames(positions: Any, t: Any, source_frames: Any, target_frames: 
 def perturb_frame(frame: Frame, max_offset: float, max_rotation: float, generator: torch.Generator) -> Frame:
     """A 2-D frame moved uniformly within a disc of radius ``max_offset`` and turned uniformly
     within ``[-max_rotation, max_rotation]`` radians about its origin."""
-    u = torch.rand(3, generator=generator, dtype=torch.float64)
+    u = torch.rand(3, generator=generator, dtype=torch.float64, device=generator.device)
     radius = max_offset * math.sqrt(float(u[0]))
     angle = 2.0 * math.pi * float(u[1])
-    offset = torch.tensor([radius * math.cos(angle), radius * math.sin(angle)], dtype=torch.float64)
+    offset = frame.origin.new_tensor([radius * math.cos(angle), radius * math.sin(angle)])
     turn = (2.0 * float(u[2]) - 1.0) * max_rotation
-    return Frame(frame.origin + offset, rotation_matrix_2d(torch.tensor(turn, dtype=torch.float64)) @ frame.rotation)
+    return Frame(frame.origin + offset, rotation_matrix_2d(frame.rotation.new_tensor(turn)) @ frame.rotation)
 
 
 class SyntheticTaskParameterizedGMM(TaskParameterizedMethod):

@@ -83,7 +83,7 @@ def time_based_initialization(
         ValueError: a time bin holds fewer than 2 points (too many components for the data).
     """
     time = data[0, :, 0].contiguous()
-    edges = torch.linspace(float(time.min()), float(time.max()), n_components + 1, dtype=data.dtype)
+    edges = torch.linspace(float(time.min()), float(time.max()), n_components + 1, dtype=data.dtype, device=data.device)
     bins = torch.bucketize(time, edges[1:-1], right=True)
     priors, means, covariances = [], [], []
     for c in range(n_components):
@@ -99,7 +99,7 @@ def time_based_initialization(
         means.append(mean)
         covariances.append(cov)
     return (
-        torch.tensor(priors, dtype=data.dtype),
+        data.new_tensor(priors),
         torch.stack(means, 1),
         torch.stack(covariances, 1),
     )
@@ -209,8 +209,8 @@ def gaussian_mixture_regression(
         x = x.unsqueeze(-1)
     if x.dim() != 2 or x.shape[1] != len(inputs):
         raise ValueError(f"x must have shape (T, {len(inputs)}), got {tuple(x.shape)}")
-    ii = torch.tensor(inputs)
-    oo = torch.tensor(outputs)
+    ii = torch.tensor(inputs, device=means.device)
+    oo = torch.tensor(outputs, device=means.device)
     mu_i, mu_o = means[:, ii], means[:, oo]
     s_ii = covariances[:, ii][:, :, ii]
     s_oi = covariances[:, oo][:, :, ii]
@@ -261,7 +261,7 @@ class TaskParameterizedGMM(TaskParameterizedMethod):
 
     def _regularization(self, data: torch.Tensor) -> torch.Tensor:
         if self.reg_covar is not None:
-            return torch.full(data.shape[::2], float(self.reg_covar), dtype=data.dtype)
+            return data.new_full(data.shape[::2], float(self.reg_covar))
         variance = data.var(dim=1, unbiased=False)  # (P, E)
         return 1e-4 * torch.where(variance > 0, variance, 1.0)
 
@@ -309,8 +309,8 @@ class TaskParameterizedGMM(TaskParameterizedMethod):
         """
         transformed_means, transformed_covs = [], []
         for j, frame in enumerate(frames):
-            a = torch.block_diag(torch.ones(1, 1, dtype=torch.float64), frame.rotation)
-            b = torch.cat([torch.zeros(1, dtype=torch.float64), frame.origin])
+            a = torch.block_diag(frame.rotation.new_ones(1, 1), frame.rotation)
+            b = torch.cat([frame.origin.new_zeros(1), frame.origin])
             transformed_means.append(self.means_[j] @ a.T + b)
             transformed_covs.append(a @ self.covariances_[j] @ a.T)
         mean, cov = gaussian_product(torch.stack(transformed_means), torch.stack(transformed_covs))

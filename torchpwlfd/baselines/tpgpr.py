@@ -120,7 +120,9 @@ class TaskParameterizedGPR(TaskParameterizedMethod):
         means, covs = result["means"][0], result["covariances"][0]
         outputs = []
         for demo in range(k):
-            index = torch.cat([torch.zeros(1, dtype=torch.long), 1 + demo * d + torch.arange(d)])
+            index = torch.cat(
+                [torch.zeros(1, dtype=torch.long, device=means.device), 1 + demo * d + torch.arange(d, device=means.device)]
+            )
             mu = means[:, index]
             sigma = covs[:, index][:, :, index]
             outputs.append(torch.cat([mu.reshape(-1), sigma.reshape(-1)]))
@@ -137,7 +139,7 @@ class TaskParameterizedGPR(TaskParameterizedMethod):
         else:
             self._mean = torch.zeros_like(self.outputs_[0])
         gram = squared_exponential_kernel(self.inputs_, self.inputs_, self.lengthscale, self.signal_variance)
-        gram = gram + self.noise * torch.eye(k, dtype=torch.float64)
+        gram = gram + self.noise * torch.eye(k, dtype=torch.float64, device=gram.device)
         self._alpha = torch.linalg.solve(gram, self.outputs_ - self._mean)  # (K, V)
 
     def trajectory_model(self, frames: list[Frame]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

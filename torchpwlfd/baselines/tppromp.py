@@ -97,7 +97,8 @@ class TaskParameterizedProMP(TaskParameterizedMethod):
         self.overlap = overlap
         self.ridge = ridge
         self.reg_covar = reg_covar
-        self.centers = torch.linspace(0.0, 1.0, n_basis, dtype=torch.float64)
+        # No data yet to take a device from: made on the CPU, moved to the data's device by fit.
+        self.centers = torch.linspace(0.0, 1.0, n_basis, dtype=torch.float64, device="cpu")
         self.width = -1.0 / (8.0 * n_basis**2 * math.log(overlap))
 
     def basis(self, t: Any) -> torch.Tensor:
@@ -112,20 +113,21 @@ class TaskParameterizedProMP(TaskParameterizedMethod):
         return torch.softmax(log_phi, dim=-1)
 
     def _fit(self, positions: torch.Tensor, t: torch.Tensor, frames: list[list[Frame]]) -> None:
+        self.centers = self.centers.to(t.device)
         phi = self._basis(t)  # (N, B)
         local = self._local_data(positions, frames)  # (P, K, N, D)
-        gram = phi.T @ phi + self.ridge * torch.eye(self.n_basis, dtype=torch.float64)
+        gram = phi.T @ phi + self.ridge * torch.eye(self.n_basis, dtype=torch.float64, device=phi.device)
         weights = torch.linalg.solve(gram, phi.T @ local)  # (P, K, B, D)
         weights = weights.transpose(-1, -2).reshape(*weights.shape[:2], -1)  # (P, K, D*B), dimension-major
         mean = weights.mean(1)
         diff = weights - mean.unsqueeze(1)
         cov = diff.transpose(-1, -2) @ diff / weights.shape[1]
         if self.reg_covar is not None:
-            reg = torch.full((local.shape[0],), float(self.reg_covar), dtype=torch.float64)
+            reg = local.new_full((local.shape[0],), float(self.reg_covar))
         else:
             scale = local.reshape(local.shape[0], -1, local.shape[-1]).var(dim=1, unbiased=False).mean(-1)
             reg = 1e-6 * torch.where(scale > 0, scale, 1.0)
-        eye = torch.eye(cov.shape[-1], dtype=torch.float64)
+        eye = torch.eye(cov.shape[-1], dtype=torch.float64, device=cov.device)
         self.weight_means_ = mean
         self.weight_covariances_ = cov + reg[:, None, None] * eye
 
@@ -133,7 +135,7 @@ class TaskParameterizedProMP(TaskParameterizedMethod):
         """`(O, D * B)` rows ``phi(t_m)`` in block `d` for every observed (m, d)."""
         phi = self._basis(t)  # (M, B)
         d, b = self._dim, self.n_basis
-        blocks = torch.zeros(t.shape[0], d, d * b, dtype=torch.float64)
+        blocks = phi.new_zeros(t.shape[0], d, d * b)
         for i in range(d):
             blocks[:, i, i * b : (i + 1) * b] = phi
         return blocks[~free]
@@ -153,10 +155,10 @@ class TaskParameterizedProMP(TaskParameterizedMethod):
         Returns:
             ``(mean (D * B,), covariance (D * B, D * B))``, dimension-major.
         """
-        new_frames, _ = self._check_adapt(frames, torch.zeros(1, dtype=torch.float64))
+        new_frames, _ = self._check_adapt(frames, [0.0])  # times unused; plain data makes no tensor before the fitted check
         means, covs = [], []
-        eye_b = torch.eye(self.n_basis, dtype=torch.float64)
-        ones_b = torch.ones(self.n_basis, dtype=torch.float64)
+        eye_b = torch.eye(self.n_basis, dtype=torch.float64, device=self.weight_means_.device)
+        ones_b = self.weight_means_.new_ones(self.n_basis)
         for j, frame in enumerate(new_frames):
             lift = torch.kron(frame.rotation, eye_b)
             means.append(lift @ self.weight_means_[j] + torch.kron(frame.origin, ones_b))

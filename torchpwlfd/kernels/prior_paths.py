@@ -4,12 +4,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import torch
-
-if TYPE_CHECKING:
-    from torchpwlfd.kernels.time_kernel import TimeKernel
 
 __all__ = ["PriorPaths", "uniform_step"]
 
@@ -28,14 +24,14 @@ class PriorPaths:
     Shapes: ``omega, phase, weight`` `(S, D, L)`; ``linear_weight`` `(S, D)`.
     """
 
-    kernel: TimeKernel
+    kernel: "TimeKernel"  # torchpwlfd.kernels.TimeKernel (not imported: it imports this module)
     omega: torch.Tensor
     phase: torch.Tensor
     weight: torch.Tensor
     linear_weight: torch.Tensor = field(default=None)  # type: ignore[assignment]
 
     @classmethod
-    def draw(cls, kernel: TimeKernel, n_paths: int, n_features: int, generator: torch.Generator | None) -> "PriorPaths":
+    def draw(cls, kernel: "TimeKernel", n_paths: int, n_features: int, generator: torch.Generator | None) -> "PriorPaths":
         kw = dict(dtype=kernel.outputscale.dtype, device=kernel.outputscale.device)
         d = kernel.n_dims
         shape = (n_paths, d, n_features)

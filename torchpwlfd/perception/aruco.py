@@ -101,11 +101,11 @@ def as_rigid_transforms(pose: Any, name: str) -> tuple[torch.Tensor, torch.Tenso
             f"{name} must be (4, 4) or (N, 4, 4) transforms, or a (position, quaternion) pair; "
             f"got shape {tuple(matrix.shape)}"
         )
-    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=torch.float64)
+    bottom = matrix.new_tensor([0.0, 0.0, 0.0, 1.0])
     if not torch.allclose(matrix[:, 3], bottom.expand(matrix.shape[0], 4), atol=1e-9):
         raise ValueError(f"{name}: the last row of a homogeneous transform must be [0, 0, 0, 1]")
     rotation = matrix[:, :3, :3]
-    eye = torch.eye(3, dtype=torch.float64).expand_as(rotation)
+    eye = torch.eye(3, dtype=torch.float64, device=rotation.device).expand_as(rotation)
     if not torch.allclose(rotation @ rotation.transpose(-1, -2), eye, atol=1e-5) or (
         torch.linalg.det(rotation) <= 0
     ).any():
@@ -125,10 +125,10 @@ def check_camera(camera_matrix: Any, dist_coeffs: Any = None) -> tuple[np.ndarra
         raise ValueError(f"camera_matrix must be (3, 3), got shape {tuple(K.shape)}")
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise ValueError("camera_matrix must have positive focal lengths fx = K[0, 0] and fy = K[1, 1] (pixels)")
-    if not torch.equal(K[2], torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)) or K[1, 0] != 0:
+    if not torch.equal(K[2], K.new_tensor([0.0, 0.0, 1.0])) or K[1, 0] != 0:
         raise ValueError("camera_matrix must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]]")
     if dist_coeffs is None:
-        dist = torch.zeros(0, dtype=torch.float64)
+        dist = K.new_zeros(0)
     else:
         dist = as_float_tensor(dist_coeffs, "dist_coeffs", dtype=torch.float64).reshape(-1)
     if dist.numel() not in _DIST_COEFF_COUNTS:
@@ -224,7 +224,7 @@ class MarkerObservation:
 
     def transform(self) -> torch.Tensor:
         """`(4, 4)` float64 homogeneous transform camera <- marker."""
-        T = torch.eye(4, dtype=torch.float64)
+        T = torch.eye(4, dtype=torch.float64, device=self.position.device)
         T[:3, :3] = quaternion_to_matrix(self.quaternion)
         T[:3, 3] = self.position
         return T
@@ -473,7 +473,7 @@ class MarkerViaPointMapper:
             raise TypeError(f"marker_ids must be integers, got dtype {ids.dtype}")
         if (ids < 0).any():
             raise ValueError("marker_ids must be non-negative")
-        self.marker_ids = torch.as_tensor(ids.astype(np.int64)).clone()
+        self.marker_ids = torch.from_numpy(ids.astype(np.int64))  # a new array, on the CPU as numpy's
         t = as_float_tensor(t, "t", dtype=torch.float64).reshape(-1)
         if t.numel() != ids.size:
             raise ValueError(f"t has {t.numel()} via times but marker_ids has {ids.size} ids")
@@ -484,8 +484,8 @@ class MarkerViaPointMapper:
         self.camera_rotation, self.camera_position = rotation[0], translation[0]
         m = ids.size
         if marker_to_via is None:
-            offset_rotation = torch.eye(3, dtype=torch.float64).expand(m, 3, 3).clone()
-            offset_translation = torch.zeros(m, 3, dtype=torch.float64)
+            offset_rotation = torch.eye(3, dtype=torch.float64, device=rotation.device).expand(m, 3, 3).clone()
+            offset_translation = translation.new_zeros(m, 3)
         else:
             offset_rotation, offset_translation = as_rigid_transforms(marker_to_via, "marker_to_via")
             if offset_rotation.shape[0] == 1:
@@ -543,9 +543,9 @@ class MarkerViaPointMapper:
                 continue
             by_id[key] = (position, quaternion, error)
 
-        mask = torch.tensor([int(i) in by_id for i in self.marker_ids.tolist()], dtype=torch.bool)
-        position = torch.full((m, 3), float("nan"), dtype=torch.float64)
-        quaternion = torch.full((m, 4), float("nan"), dtype=torch.float64)
+        mask = torch.tensor([int(i) in by_id for i in self.marker_ids.tolist()], dtype=torch.bool, device=self.marker_ids.device)
+        position = self.camera_position.new_full((m, 3), float("nan"))
+        quaternion = self.camera_position.new_full((m, 4), float("nan"))
         if mask.any():
             seen = torch.nonzero(mask).reshape(-1)
             marker_position = torch.stack([by_id[int(self.marker_ids[i])][0] for i in seen.tolist()])

@@ -36,12 +36,15 @@ _TEXELS_PER_PIXEL = 1.0
 _MAX_TEXTURE_SIDE = 2048
 
 
-def camera_matrix_from_fov(image_size: Sequence[int], horizontal_fov: float) -> torch.Tensor:
+def camera_matrix_from_fov(
+    image_size: Sequence[int], horizontal_fov: float, *, device: torch.device | str = "cpu"
+) -> torch.Tensor:
     """Ideal pinhole intrinsics: square pixels, principal point at the image centre.
 
     Args:
         image_size: ``(width, height)`` in pixels (OpenCV's order).
         horizontal_fov: full horizontal field of view, radians, in (0, pi).
+        device: where to make ``K`` (built from Python numbers, so there is no input's to take).
 
     Returns:
         `(3, 3)` float64 ``K``, pixels.
@@ -54,7 +57,7 @@ def camera_matrix_from_fov(image_size: Sequence[int], horizontal_fov: float) -> 
         raise ValueError(f"horizontal_fov must be in (0, pi) radians, got {horizontal_fov}")
     f = (width / 2) / math.tan(float(horizontal_fov) / 2)
     return torch.tensor(
-        [[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]], dtype=torch.float64
+        [[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]], dtype=torch.float64, device=device
     )
 
 
@@ -198,7 +201,8 @@ def render_markers(
     if blur_sigma > 0:
         image = cv2.GaussianBlur(image, (0, 0), sigmaX=float(blur_sigma), sigmaY=float(blur_sigma))
     if noise_std > 0:
-        noise = torch.randn(height, width, generator=generator, dtype=torch.float32).numpy()
+        # On the CPU: the noise joins a numpy image that OpenCV made.
+        noise = torch.randn(height, width, generator=generator, dtype=torch.float32, device="cpu").numpy()
         image = image + float(noise_std) * noise
     return np.clip(np.rint(image), 0, 255).astype(np.uint8)
 

@@ -1,0 +1,102 @@
+"""Device discipline without a GPU: every public inference path, run on CPU inputs while
+``torch.set_default_device("meta")`` sends any tensor created without ``device=`` to the meta
+device, where mixing it with the caller's CPU tensors raises. Each result is compared with the
+same call made on the default device (CPU), so a path that silently changed is caught too."""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+import pytest
+import torch
+
+import torchpwlfd as tp
+
+F64 = torch.float64
+
+
+@contextmanager
+def meta_default_device():
+    torch.set_default_device("meta")
+    try:
+        yield
+    finally:
+        torch.set_default_device("cpu")
+
+
+def same_on_meta(fn):
+    """``fn()`` on CPU, then under a meta default device: both results, which must be CPU tensors."""
+    expected = fn()
+    with meta_default_device():
+        got = fn()
+    flat_e = expected if isinstance(expected, tuple) else (expected,)
+    flat_g = got if isinstance(got, tuple) else (got,)
+    for e, g in zip(flat_e, flat_g):
+        assert g.device.type == "cpu", g.device
+        # identical arithmetic on identical inputs: identical results
+        torch.testing.assert_close(g, e, rtol=0, atol=0, equal_nan=True)
+    return got
+
+
+@pytest.fixture(scope="module")
+def model():
+    t = torch.linspace(0, 3, 150, dtype=F64)
+    y = torch.stack([torch.sin(2 * t), torch.cos(1.5 * t)], -1)
+    return tp.GPMovementPrimitive(kernel="rbf", noise_floor=1e-3).fit(tp.Demonstration(t, y))
+
+
+@pytest.fixture(scope="module")
+def pose_model():
+    from torchpwlfd import sim
+
+    pose = tp.data.load_pose_csv(sim.DEFAULT_DEMONSTRATION_CSV)
+    return tp.PoseMovementPrimitive().fit(pose)
+
+
+T_VIA = torch.tensor([0.4, 1.5, 2.6], dtype=F64)
+Y_VIA = torch.tensor([[0.5, 0.9], [0.1, -0.6], [-0.8, 0.2]], dtype=F64)
+GRID = torch.linspace(0, 3, 90, dtype=F64)
+
+
+def test_predict_and_adapt_values_batches_nan(model):
+    same_on_meta(lambda: model.predict(GRID))
+    same_on_meta(lambda: model.predict_derivative(GRID, 2))
+    same_on_meta(lambda: model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA))(GRID))
+    batch = Y_VIA + torch.linspace(0, 1, 4, dtype=F64)[:, None, None]
+    same_on_meta(lambda: model.adapt(tp.ViaPoints(t=T_VIA, y=batch))(GRID))
+    per_set = T_VIA + torch.linspace(0, 0.2, 4, dtype=F64)[:, None]
+    same_on_meta(lambda: model.adapt(tp.ViaPoints(t=per_set, y=batch))(GRID))
+    y_nan = Y_VIA.clone()
+    y_nan[1, 0] = float("nan")
+    same_on_meta(lambda: model.adapt(tp.ViaPoints(t=T_VIA, y=y_nan))(GRID))
+    same_on_meta(lambda: model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA, noise=1e-3))(GRID))
+    adapted = model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA))
+    same_on_meta(lambda: (adapted.variance(GRID), adapted.derivative(GRID, 1), adapted.condition_number()))
+
+
+def test_adapt_directions_samples_and_kernels(model):
+    directions = torch.tensor([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]], dtype=F64)
+    same_on_meta(lambda: model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA, direction=directions))(GRID))
+    same_on_meta(lambda: model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA), n_samples=3,
+                                     generator=torch.Generator().manual_seed(0), n_features=32)(GRID))
+    same_on_meta(lambda: model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA), kernel="posterior")(GRID))
+
+
+def test_adapter(model):
+    same_on_meta(lambda: model.adapter(T_VIA, GRID).update(Y_VIA))
+    same_on_meta(lambda: model.adapter(T_VIA, GRID, n_samples=2, generator=torch.Generator().manual_seed(1),
+                                       n_features=32).update(Y_VIA))
+    y_nan = Y_VIA.clone()
+    y_nan[0, 1] = float("nan")
+    same_on_meta(lambda: model.adapter(T_VIA, GRID).update(y_nan))
+
+
+def test_pose_predict_and_adapt(pose_model):
+    lo, hi = pose_model.time_range
+    t = torch.linspace(lo, hi, 60, dtype=F64)
+    t_via = torch.tensor([lo + 0.5, hi - 0.5], dtype=F64)
+    pos, quat = pose_model.predict(t_via)
+    vias = tp.PoseViaPoints(t=t_via, position=pos + 0.03, quaternion=quat)
+    same_on_meta(lambda: pose_model.predict(t))
+    same_on_meta(lambda: pose_model.adapt(vias)(t))
+    same_on_meta(lambda: pose_model.adapt(tp.PoseViaPoints(t=t_via, position=pos + 0.03))(t))
