@@ -28,6 +28,8 @@ _LAZY_NAMES = {
     "PoseMovementPrimitive": "pose",
     "PoseViaPoints": "pose",
     "AdaptedPosePrimitive": "pose",
+    "JointMovementPrimitive": "joint",
+    "AdaptedJointPrimitive": "joint",
 }
 
 _LAZY_SUBMODULES = (
@@ -55,6 +57,8 @@ __all__ = [
     "PoseMovementPrimitive",
     "AdaptedPrimitive",
     "AdaptedPosePrimitive",
+    "JointMovementPrimitive",
+    "AdaptedJointPrimitive",
     "Adapter",
     "pathwise_update",
     *_LAZY_SUBMODULES,

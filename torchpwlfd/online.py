@@ -18,6 +18,10 @@ Each tick (:meth:`OnlineAdaptationLoop.step`):
    the joint limits. If a horizon pose is not reached within the tolerances, the last safe plan
    is kept (the failed attempt still warm-starts the next tick) and the tick is flagged.
 
+A :class:`~torchpwlfd.JointMovementPrimitive` swaps steps 2 and 3: IK of the via-poses alone
+(warm-started from their last solutions), then adaptation in joint space with the measured (or
+planned) joints as the anchor, evaluated on the same horizon; no IK of the horizon.
+
 Targets are always inside the joint limits. Only the first segment of each plan is executed
 before the next tick re-plans, so the coarse far horizon only serves warm starts and the
 feasibility check; the executed path is solved exactly at every tick and every via time.
@@ -183,7 +187,10 @@ class OnlineAdaptationLoop:
 
     Args:
         primitive: a fitted :class:`~torchpwlfd.PoseMovementPrimitive` (anything with
-            ``adapt(PoseViaPoints) -> callable t -> (position (T, 3), quaternion (T, 4))``).
+            ``adapt(PoseViaPoints) -> callable t -> (position (T, 3), quaternion (T, 4))``), or a
+            fitted :class:`~torchpwlfd.JointMovementPrimitive` of ``robot``: then only the via-poses
+            (and a measured anchor pose) are solved by IK and the plan is adapted in joint space,
+            inside the joint limits, with no IK of the horizon.
         robot: a :class:`~torchpwlfd.robots.IIWA` (``forward_kinematics``, ``jacobian``,
             ``inverse_kinematics``, ``joint_lower``, ``joint_upper``). Poses are in the frame its
             IK takes (its world frame; the robot base frame for the default robot).
@@ -280,6 +287,10 @@ class OnlineAdaptationLoop:
         self.orientation_tolerance = float(orientation_tolerance)
         self.damping = float(damping)
         self.lm_damping = float(lm_damping)
+        from torchpwlfd.joint import JointMovementPrimitive
+
+        # a joint-space primitive is adapted in joint space: IK of the via-poses only (_adapt_joints)
+        self._joint_space = isinstance(primitive, JointMovementPrimitive)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -298,6 +309,7 @@ class OnlineAdaptationLoop:
         self._candidate_count = [0] * m
         self._safe: _Plan | None = None  # the plan being executed
         self._warm: tuple[torch.Tensor, torch.Tensor] | None = None  # (t, q) of the latest IK attempt
+        self._via_joints = torch.full((m, self.robot.n_joints), nan, dtype=torch.float64)  # joint-space path
 
     # ------------------------------------------------------------------ via-points
     def _read_observation(self, via_points: Any, events: list[LoopEvent]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -433,7 +445,9 @@ class OnlineAdaptationLoop:
 
         start = time.perf_counter()
         horizon = self._horizon_times(t_now, t_next)
-        position, quaternion = self._adapt(t_now, anchor, horizon)
+        position = quaternion = None  # a joint-space primitive plans them in the IK block below
+        if not self._joint_space:
+            position, quaternion = self._adapt(t_now, anchor, horizon)
         adaptation_s = time.perf_counter() - start
 
         start = time.perf_counter()
@@ -443,7 +457,12 @@ class OnlineAdaptationLoop:
         )
         fault = ""
         try:
-            if self._warm is None:
+            if self._joint_space:
+                if self._warm is None:
+                    events.append(LoopEvent("cold_start", None, "first plan: full inverse kinematics of the via-poses"))
+                q, position, quaternion, position_error, orientation_error, adaptation_s = self._adapt_joints(
+                    t_now, anchor, joints, horizon)
+            elif self._warm is None:
                 events.append(LoopEvent("cold_start", None, "first plan: full inverse kinematics"))
                 result = self.robot.inverse_kinematics(position, quaternion, q0=joints)
                 q = result.q
@@ -469,6 +488,8 @@ class OnlineAdaptationLoop:
             fault = f" (IK raised {type(error).__name__}: {error})"
             q = fallback
             position_error = orientation_error = torch.full((horizon.numel(),), math.inf, dtype=torch.float64)
+        if position is None:  # the joint-space plan failed: the fallback's poses
+            position, quaternion = self.robot.forward_kinematics(q)
         # Non-finite joints are never planned, warm-started from or commanded.
         finite = torch.isfinite(q).all(-1) & torch.isfinite(position_error) & torch.isfinite(orientation_error)
         if not bool(finite.all()):
@@ -476,7 +497,7 @@ class OnlineAdaptationLoop:
             q = torch.where(finite.unsqueeze(-1), q, fallback.to(q))
             position_error = torch.where(finite, position_error, torch.full_like(position_error, math.inf))
         q = torch.maximum(torch.minimum(q, self.robot.joint_upper.to(q)), self.robot.joint_lower.to(q))
-        ik_s = time.perf_counter() - start
+        ik_s = time.perf_counter() - start - (adaptation_s if self._joint_space else 0.0)
         reached = self._within(position_error, orientation_error)
         if not (fault and self._warm is None):  # a cold start that faulted is retried next tick
             self._warm = (horizon, q)
@@ -550,7 +571,7 @@ class OnlineAdaptationLoop:
         if current_joints is None:
             return None
         q = as_float_tensor(current_joints, "current_joints", dtype=torch.float64, allow_nan=True).reshape(-1)
-        check_last_dim(q, "current_joints", 7)
+        check_last_dim(q, "current_joints", self.robot.n_joints)
         if torch.isnan(q).any():
             events.append(LoopEvent("nan_observation", None, "current joints hold NaN: not used"))
             return None
@@ -591,6 +612,67 @@ class OnlineAdaptationLoop:
             return self.primitive.predict(horizon)
         adapted = self.primitive.adapt(PoseViaPoints(t=t_v, position=p_v, quaternion=q_v))
         return adapted(horizon)
+
+    def _adapt_joints(self, t_now: float, anchor, joints: torch.Tensor | None, horizon: torch.Tensor):
+        """The joint-space primitive's plan on ``horizon``: no IK of the horizon.
+
+        The via-poses ahead (and the anchor pose, unless the measured joints are given) become
+        joint via-points by IK: warm-started from their solution of the last tick (the anchor:
+        from the executed plan's joints, which already solve a planned anchor), else, the first
+        time, the robot's full IK seeded from the learned mean there. Then one joint-space
+        adaptation, inside the joint limits by construction, evaluated on the horizon.
+
+        Returns the joints `(K, J)`, their poses `(K, 3)`, `(K, 4)`, the IK errors of the via-poses
+        placed on the knot at or after each via time `(K,)` (m, rad; 0 elsewhere) and the
+        adaptation's wall time (s; the rest of the call is IK).
+        """
+        from torchpwlfd.viapoints import ViaPoints
+
+        primitive, robot = self.primitive, self.robot
+        seen = ~torch.isnan(self.via_position).any(-1)
+        ahead = torch.nonzero(seen & (self.via_times > t_now + 0.5 * self.control_period)
+                              & (self.via_times <= self.t_end)).reshape(-1)
+        t_solve, p_solve, q_solve = self.via_times[ahead], self.via_position[ahead], self.via_quaternion[ahead]
+        warm = self._via_joints[ahead]
+        now = torch.tensor([t_now], dtype=torch.float64)
+        with_anchor = joints is None and anchor is not None
+        if with_anchor:
+            # the latest attempt's joints there: a plan already through the anchor, or the last try at a push
+            planned = interpolate_joints(*self._warm, now) if self._warm is not None else \
+                torch.full((1, robot.n_joints), math.nan, dtype=torch.float64)
+            t_solve, warm = torch.cat([now, t_solve]), torch.cat([planned, warm])
+            p_solve, q_solve = torch.cat([anchor[0].reshape(1, 3), p_solve]), torch.cat([anchor[1].reshape(1, 4), q_solve])
+        q_via = warm.clone()
+        position_error = torch.zeros(t_solve.shape, dtype=torch.float64)
+        orientation_error = torch.zeros(t_solve.shape, dtype=torch.float64)
+        cold = torch.isnan(warm).any(-1)
+        if bool(cold.any()):
+            result = robot.inverse_kinematics(p_solve[cold].unsqueeze(1), q_solve[cold].unsqueeze(1),
+                                              q0=primitive.predict(t_solve[cold])[0])
+            q_via[cold] = result.q[:, 0]
+            position_error[cold], orientation_error[cold] = result.position_error[:, 0], result.orientation_error[:, 0]
+        if bool((~cold).any()):
+            q_via[~cold], position_error[~cold], orientation_error[~cold] = self._track(
+                warm[~cold], p_solve[~cold], q_solve[~cold])
+        self._via_joints[ahead] = q_via[1:] if with_anchor else q_via  # the next tick's warm start
+        t_ik = t_solve
+
+        start = time.perf_counter()
+        if joints is not None:
+            t_solve, q_via = torch.cat([now, t_solve]), torch.cat([joints.reshape(1, -1), q_via])
+        if t_solve.numel() == 0:
+            q = primitive.predict(horizon)[0]
+        else:
+            # order 0 is the value itself, evaluated without entering the model's cache of grids: a
+            # new horizon every tick would evict the grid the joint limits are checked on
+            q = primitive.adapt(ViaPoints(t=t_solve, y=q_via)).derivative(horizon, 0)
+        adaptation_s = time.perf_counter() - start
+        position, quaternion = robot.forward_kinematics(q)
+        knots = torch.searchsorted(horizon, t_ik).clamp(max=horizon.numel() - 1)
+        zeros = torch.zeros(horizon.shape, dtype=torch.float64)
+        position_error = zeros.scatter_reduce(0, knots, position_error, "amax")
+        orientation_error = zeros.scatter_reduce(0, knots, orientation_error, "amax")
+        return q, position, quaternion, position_error, orientation_error, adaptation_s
 
     def _track(
         self, q: torch.Tensor, target_p: torch.Tensor, target_q: torch.Tensor
