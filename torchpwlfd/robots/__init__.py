@@ -1,9 +1,11 @@
-"""Robots: the KUKA LBR iiwa 7 (pytorch-kinematics chain from pybullet_data's URDF), batched IK.
+"""Robots: any serial arm of a URDF (pytorch-kinematics), presets (iiwa, Panda, ADAM), one IK core.
 
 Loaded on first access of ``torchpwlfd.robots`` (pytorch-kinematics imports matplotlib at import
 time, which ``import torchpwlfd`` must not pay for).
 """
 
+from torchpwlfd.robots.arm import Arm
 from torchpwlfd.robots.iiwa import IIWA, IKResult, default_urdf_path
+from torchpwlfd.robots.presets import PRESETS, adam, panda, panda_urdf_path
 
-__all__ = ["IIWA", "IKResult", "default_urdf_path"]
+__all__ = ["Arm", "IIWA", "IKResult", "PRESETS", "adam", "default_urdf_path", "panda", "panda_urdf_path"]

@@ -1,0 +1,649 @@
+"""Any serial arm of a URDF: forward kinematics, Jacobian and batched inverse kinematics.
+
+The kinematic chain from ``base_link`` to ``end_link`` is built by pytorch-kinematics
+(``build_serial_chain_from_urdf``): revolute, continuous and prismatic joints are the arm's joints,
+fixed joints are folded into the link transforms. Poses are always world poses of the tool frame:
+
+    T_world_tool(q) = T_world_base  T_base_end(q)  T_end_tool
+
+where ``base`` is ``base_link`` (default the URDF's root link) placed at ``base_position``,
+``base_quaternion``, and ``tool`` is a fixed offset from ``end_link``. Quaternions are xyzw (see
+:mod:`torchpwlfd.orientation`); pytorch-kinematics' wxyz is never exposed. The inverse kinematics is
+:mod:`torchpwlfd.robots.ik`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import xml.etree.ElementTree as ElementTree
+from typing import Any, Mapping
+
+import pytorch_kinematics as pk
+import torch
+
+from torchpwlfd._validation import as_float_tensor, check_unit_quaternion
+from torchpwlfd.orientation import (
+    matrix_to_quaternion,
+    quaternion_inverse,
+    quaternion_log,
+    quaternion_multiply,
+    quaternion_to_matrix,
+)
+from torchpwlfd.robots import ik as _ik
+from torchpwlfd.robots.urdf import PyBulletURDF, pybullet_urdf, quiet_urdf_parser, read_urdf
+
+__all__ = ["Arm"]
+
+_MOVABLE = ("revolute", "continuous", "prismatic")
+
+
+def _skew(v: torch.Tensor) -> torch.Tensor:
+    """`(..., 3)` -> `(..., 3, 3)` cross-product matrices: ``skew(a) b = a x b``."""
+    zero = torch.zeros_like(v[..., 0])
+    x, y, z = v.unbind(-1)
+    return torch.stack(
+        [torch.stack([zero, -z, y], -1), torch.stack([z, zero, -x], -1), torch.stack([-y, x, zero], -1)], -2
+    )
+
+
+def _vector(value: Any, name: str, size: int, dtype: torch.dtype) -> torch.Tensor:
+    if value is None:
+        return torch.zeros(size, dtype=dtype)
+    tensor = as_float_tensor(value, name, dtype=dtype)
+    if tuple(tensor.shape) != (size,):
+        raise ValueError(f"{name} must have shape ({size},), got {tuple(tensor.shape)}")
+    return tensor.detach().clone()
+
+
+def _unit_quaternion(value: Any, name: str, dtype: torch.dtype) -> torch.Tensor:
+    if value is None:
+        return torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=dtype)
+    tensor = as_float_tensor(value, name, dtype=dtype)
+    if tuple(tensor.shape) != (4,):
+        raise ValueError(f"{name} must have shape (4,) xyzw, got {tuple(tensor.shape)}")
+    return check_unit_quaternion(tensor, name).detach().clone()
+
+
+def _tree(data: bytes) -> tuple[list[str], dict[str, tuple[str, str, str]]]:
+    """Link names and ``{child link: (joint name, joint type, parent link)}`` of a URDF."""
+    root = ElementTree.fromstring(data)
+    links = [link.get("name", "") for link in root.findall("link")]
+    parents = {}
+    for joint in root.findall("joint"):
+        parent, child = joint.find("parent"), joint.find("child")
+        if parent is not None and child is not None:
+            parents[child.get("link", "")] = (joint.get("name", ""), joint.get("type", ""), parent.get("link", ""))
+    return links, parents
+
+
+def _path_to_root(link: str, parents: dict[str, tuple[str, str, str]]) -> list[str]:
+    """Links from ``link`` up to the URDF root, ``link`` first."""
+    path = [link]
+    while path[-1] in parents and len(path) <= len(parents) + 1:
+        path.append(parents[path[-1]][2])
+    return path
+
+
+def _check_links(data: bytes, end_link: str, base_link: str | None) -> tuple[str, dict[str, tuple[str, str, str]]]:
+    """Validate ``end_link`` / ``base_link``; return the chain's root link and the joint tree."""
+    links, parents = _tree(data)
+    for name, value in (("end_link", end_link), ("base_link", base_link)):
+        if value is not None and value not in links:
+            raise ValueError(f"{name} {value!r} is not a link of the URDF; its links are: {', '.join(links)}")
+    path = _path_to_root(end_link, parents)
+    root = path[-1]
+    if base_link is None or base_link == root:
+        return root, parents
+    if base_link not in path:
+        raise ValueError(
+            f"base_link {base_link!r} is not on the path from the URDF root to end_link {end_link!r}: "
+            f"{' <- '.join(path)}"
+        )
+    above = _path_to_root(base_link, parents)
+    movable = [parents[link][0] for link in above[:-1] if parents[link][1] in _MOVABLE]
+    if movable:
+        raise ValueError(
+            f"base_link {base_link!r}: the joints {movable} between the URDF root and it are movable; "
+            "choose a base_link fixed to the root (or the root itself)"
+        )
+    return root, parents
+
+
+class Arm(torch.nn.Module):
+    """A serial arm of a URDF from ``base_link`` to ``end_link`` (see the module docstring).
+
+    Build it with :meth:`from_urdf` (or a preset: :class:`~torchpwlfd.robots.IIWA`,
+    :func:`~torchpwlfd.robots.panda`, :func:`~torchpwlfd.robots.adam`).
+
+    Attributes:
+        urdf_path: the URDF file (absolute path).
+        end_link, base_link: the chain's end and base links (``end_effector_link`` is ``end_link``).
+        joint_names: the `J` joint names, base to end; ``n_joints`` is `J`.
+        joint_types: ``"revolute"``, ``"continuous"`` or ``"prismatic"`` per joint.
+        link_names: every link of the URDF.
+        package_dirs: ``{package: directory}`` for ``package://`` mesh URIs (PyBullet only).
+
+    Buffers (``.to()`` moves them): ``joint_lower``, ``joint_upper`` `(J,)` (rad or m; +-inf for an
+    unlimited continuous joint), ``velocity_limit``, ``effort_limit`` `(J,)`, ``rest_posture`` `(J,)`
+    (the null-space pull's target for arms with more than six joints), ``base_position``,
+    ``base_quaternion``, ``tool_position``, ``tool_quaternion``, ``root_position``,
+    ``root_quaternion`` (the URDF root link in the base frame; identity unless ``base_link`` is set).
+    """
+
+    joint_lower: torch.Tensor
+    joint_upper: torch.Tensor
+    velocity_limit: torch.Tensor
+    effort_limit: torch.Tensor
+    rest_posture: torch.Tensor
+    base_position: torch.Tensor
+    base_quaternion: torch.Tensor
+    tool_position: torch.Tensor
+    tool_quaternion: torch.Tensor
+    root_position: torch.Tensor
+    root_quaternion: torch.Tensor
+
+    def __init__(
+        self,
+        urdf_path: str | os.PathLike,
+        end_link: str,
+        base_link: str | None = None,
+        *,
+        base_position: Any = None,
+        base_quaternion: Any = None,
+        tool_position: Any = None,
+        tool_quaternion: Any = None,
+        package_dirs: Mapping[str, str | os.PathLike] | None = None,
+        velocity_limit: Any = None,
+        rest_posture: Any = None,
+        dtype: torch.dtype = torch.float64,
+    ):
+        super().__init__()
+        if not isinstance(end_link, str):
+            raise TypeError(f"end_link must be a link name (str), got {type(end_link).__name__}")
+        if base_link is not None and not isinstance(base_link, str):
+            raise TypeError(f"base_link must be a link name (str) or None, got {type(base_link).__name__}")
+        self.urdf_path = os.path.abspath(os.fspath(urdf_path))
+        self._urdf = read_urdf(self.urdf_path)
+        root, parents = _check_links(self._urdf, end_link, base_link)
+        self.end_link, self.base_link, self.root_link = end_link, base_link or root, root
+        self.package_dirs = {str(k): os.fspath(v) for k, v in (package_dirs or {}).items()}
+        self.link_names = _tree(self._urdf)[0]
+        chain = self._build_chain()
+        self.joint_names: list[str] = list(chain.get_joint_parameter_names())
+        self.n_joints = len(self.joint_names)
+        if self.n_joints == 0:
+            raise ValueError(f"end_link {end_link!r}: the chain from {self.base_link!r} has no movable joint")
+        types = {name: kind for name, kind, _ in parents.values()}
+        self.joint_types = [types.get(name, "revolute") for name in self.joint_names]
+        self._register_limits(chain, velocity_limit, dtype)
+        rest = self.sample_range()[0] * 0.5 + self.sample_range()[1] * 0.5
+        if rest_posture is not None:
+            rest = self.clamp(_vector(rest_posture, "rest_posture", self.n_joints, dtype))
+        self.register_buffer("rest_posture", rest.to(dtype))
+        self.register_buffer("base_position", _vector(base_position, "base_position", 3, dtype))
+        self.register_buffer("base_quaternion", _unit_quaternion(base_quaternion, "base_quaternion", dtype))
+        self.register_buffer("tool_position", _vector(tool_position, "tool_position", 3, dtype))
+        self.register_buffer("tool_quaternion", _unit_quaternion(tool_quaternion, "tool_quaternion", dtype))
+        self._register_root(dtype)
+        # pytorch-kinematics chains are not nn.Modules; one copy per (dtype, device) in use.
+        self._chains: dict[tuple[torch.dtype, torch.device], pk.SerialChain] = {}
+        self._pybullet: PyBulletURDF | None = None
+
+    @classmethod
+    def from_urdf(
+        cls,
+        urdf_path: str | os.PathLike,
+        end_link: str,
+        base_link: str | None = None,
+        *,
+        base_position: Any = None,
+        base_quaternion: Any = None,
+        tool_position: Any = None,
+        tool_quaternion: Any = None,
+        package_dirs: Mapping[str, str | os.PathLike] | None = None,
+        velocity_limit: Any = None,
+        rest_posture: Any = None,
+        dtype: torch.dtype = torch.float64,
+    ) -> "Arm":
+        """The serial arm of ``urdf_path`` from ``base_link`` to ``end_link``.
+
+        Args:
+            urdf_path: the URDF file. Meshes are not needed (kinematics ignores them; PyBullet
+                drops those it cannot find, with one warning).
+            end_link: the link whose frame (times the tool offset) is the tool frame.
+            base_link: the link the arm is mounted on; default the URDF's root link. The joints
+                between the root and ``base_link`` must be fixed.
+            base_position: `(3,)` world position (m) of ``base_link``; default the origin.
+            base_quaternion: `(4,)` xyzw world orientation of ``base_link``; default identity.
+            tool_position: `(3,)` tool frame position (m) in the ``end_link`` frame; default zero.
+            tool_quaternion: `(4,)` xyzw tool orientation in the ``end_link`` frame; default identity.
+            package_dirs: ``{package name: directory}`` resolving ``package://name/...`` mesh URIs.
+            velocity_limit: `(J,)` positive joint velocity limits replacing the URDF's.
+            rest_posture: `(J,)` rest posture of the null-space pull (arms with more than six
+                joints); default the middle of the joint ranges.
+            dtype: dtype of the buffers (default float64).
+
+        Returns:
+            An :class:`Arm`.
+
+        Raises:
+            ValueError: no file at ``urdf_path`` or not a URDF; ``end_link`` / ``base_link`` not
+                links of it (the message lists the links); ``base_link`` not below the root on the
+                way to ``end_link`` or attached through movable joints; no movable joint in the
+                chain; bad shapes, NaN, non-unit quaternions, non-positive velocity limits.
+            TypeError: link names that are not strings, non-numeric poses.
+        """
+        return Arm(
+            urdf_path, end_link, base_link, base_position=base_position, base_quaternion=base_quaternion,
+            tool_position=tool_position, tool_quaternion=tool_quaternion, package_dirs=package_dirs,
+            velocity_limit=velocity_limit, rest_posture=rest_posture, dtype=dtype,
+        )
+
+    # ------------------------------------------------------------------ construction helpers
+    def _build_chain(self) -> pk.SerialChain:
+        with quiet_urdf_parser():
+            root = "" if self.base_link == self.root_link else self.base_link
+            return pk.build_serial_chain_from_urdf(self._urdf, self.end_link, root)
+
+    def _register_limits(self, chain: pk.SerialChain, velocity_limit: Any, dtype: torch.dtype) -> None:
+        lower, upper = (torch.tensor(v, dtype=dtype) for v in chain.get_joint_limits())
+        # A continuous joint has no limits; URDFs often write lower = upper = 0 for it.
+        continuous = torch.tensor([kind == "continuous" for kind in self.joint_types])
+        unlimited = continuous & (lower >= upper)
+        lower = torch.where(unlimited, torch.full_like(lower, -math.inf), lower)
+        upper = torch.where(unlimited, torch.full_like(upper, math.inf), upper)
+        if bool((lower > upper).any()):
+            bad = [n for n, lo, up in zip(self.joint_names, lower.tolist(), upper.tolist()) if lo > up]
+            raise ValueError(f"urdf_path: joints {bad} have a lower limit above the upper limit")
+        _, velocity = chain.get_joint_velocity_limits()
+        _, effort = chain.get_joint_effort_limits()
+        self.register_buffer("joint_lower", lower)
+        self.register_buffer("joint_upper", upper)
+        if velocity_limit is None:
+            velocity_limit = torch.tensor(velocity, dtype=dtype)
+        else:
+            velocity_limit = _vector(velocity_limit, "velocity_limit", self.n_joints, dtype)
+            if not bool((velocity_limit > 0).all()):
+                raise ValueError(f"velocity_limit must be positive, got {velocity_limit.tolist()}")
+        self.register_buffer("velocity_limit", velocity_limit)
+        self.register_buffer("effort_limit", torch.tensor(effort, dtype=dtype))
+
+    def _register_root(self, dtype: torch.dtype) -> None:
+        """The URDF root link's pose in the base frame (where PyBullet's base goes)."""
+        position, quaternion = torch.zeros(3, dtype=dtype), torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=dtype)
+        if self.base_link != self.root_link:
+            with quiet_urdf_parser():
+                to_base = pk.build_serial_chain_from_urdf(self._urdf, self.base_link).to(dtype=dtype)
+            m = to_base.forward_kinematics(torch.zeros(1, 0, dtype=dtype)).get_matrix()[0]
+            R_inv = m[:3, :3].transpose(0, 1)
+            position, quaternion = -(R_inv @ m[:3, 3]), matrix_to_quaternion(R_inv)
+        self.register_buffer("root_position", position)
+        self.register_buffer("root_quaternion", quaternion)
+
+    def extra_repr(self) -> str:
+        return (
+            f"urdf={os.path.basename(self.urdf_path)!r}, base_link={self.base_link!r}, end_link={self.end_link!r}, "
+            f"n_joints={self.n_joints}, base_position={self.base_position.tolist()}, "
+            f"tool_position={self.tool_position.tolist()}"
+        )
+
+    @property
+    def end_effector_link(self) -> str:
+        """The chain's end link (the tool frame is it times the tool offset)."""
+        return self.end_link
+
+    def pybullet_urdf(self) -> PyBulletURDF:
+        """The URDF prepared for PyBullet (meshes resolved through ``package_dirs``, missing ones dropped
+        with one warning); computed once."""
+        if self._pybullet is None:
+            self._pybullet = pybullet_urdf(self.urdf_path, self.package_dirs)
+        return self._pybullet
+
+    def sample_range(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """`(J,)`, `(J,)`: the joint limits, with +-pi (revolute) or +-1 m (prismatic) for unlimited joints;
+        where restarts are drawn and what the joint-range distance is normalised by."""
+        default = torch.tensor([1.0 if kind == "prismatic" else math.pi for kind in self.joint_types])
+        default = default.to(self.joint_lower)
+        lower = torch.where(torch.isfinite(self.joint_lower), self.joint_lower, -default)
+        upper = torch.where(torch.isfinite(self.joint_upper), self.joint_upper, default)
+        return lower, upper
+
+    # ------------------------------------------------------------------ kinematics
+    def chain(self, dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu") -> pk.SerialChain:
+        """The pytorch-kinematics serial chain (``base_link`` to ``end_link``) on ``device``."""
+        key = (dtype, torch.device(device))
+        if key not in self._chains:
+            self._chains[key] = self._build_chain().to(dtype=dtype, device=key[1])
+        return self._chains[key]
+
+    def check_joints(self, q: Any, name: str = "q") -> torch.Tensor:
+        """``q`` as a float tensor whose last dimension is `J`.
+
+        Raises:
+            ValueError: the last dimension is not `J` (naming ``name`` and the joints), NaN/Inf.
+            TypeError: non-numeric input.
+        """
+        q = as_float_tensor(q, name)
+        if q.dim() == 0 or q.shape[-1] != self.n_joints:
+            raise ValueError(
+                f"{name} must have last dimension J = {self.n_joints} (the joints {self.joint_names} of "
+                f"{os.path.basename(self.urdf_path)}), got shape {tuple(q.shape)}"
+            )
+        return q
+
+    def _frames(self, like: torch.Tensor):
+        """Base and tool rotations/positions in ``like``'s dtype and device."""
+        kw = dict(dtype=like.dtype, device=like.device)
+        return (
+            quaternion_to_matrix(self.base_quaternion.to(**kw)),
+            self.base_position.to(**kw),
+            quaternion_to_matrix(self.tool_quaternion.to(**kw)),
+            self.tool_position.to(**kw),
+        )
+
+    def pose_and_jacobian(self, q: torch.Tensor, with_jacobian: bool = True):
+        """World tool pose and geometric Jacobian for ``q (N, J)``, one kinematics pass.
+
+        Returns ``R (N, 3, 3)``, ``p (N, 3)`` and ``J (N, 6, J)`` (rows: linear velocity of the
+        tool point, angular velocity, both in the world frame), or ``J = None``.
+        """
+        chain = self.chain(q.dtype, q.device)
+        if with_jacobian:
+            J, m = chain.jacobian(q, ret_eef_pose=True)
+        else:
+            m = chain.forward_kinematics(q).get_matrix()
+            J = None
+        R_b, p_b, R_t, p_t = self._frames(q)
+        R_e, p_e = m[:, :3, :3], m[:, :3, 3]
+        offset = R_e @ p_t  # tool point relative to the end link, base frame
+        R = R_b @ R_e @ R_t
+        p = p_b + (R_b @ (p_e + offset).unsqueeze(-1)).squeeze(-1)
+        if J is not None:
+            # v_tool = v_end + w x offset = J_v qdot - skew(offset) J_w qdot; then rotate to world.
+            J_v = J[:, :3] - _skew(offset) @ J[:, 3:]
+            J = torch.cat([R_b @ J_v, R_b @ J[:, 3:]], dim=1)
+        return R, p, J
+
+    def pose_error(self, q: torch.Tensor, target_p: torch.Tensor, target_q: torch.Tensor, with_jacobian: bool = True):
+        """Pose residual ``e (N, 6)`` = (target - reached position, world rotation vector
+        ``log(q_target q^-1)``) and the Jacobian (or None) at ``q (N, J)``."""
+        R, p, J = self.pose_and_jacobian(q, with_jacobian)
+        rotation = quaternion_log(quaternion_multiply(target_q, quaternion_inverse(matrix_to_quaternion(R))))
+        return torch.cat([target_p - p, rotation], dim=-1), J
+
+    def flange_goal(self, target_p: torch.Tensor, target_q: torch.Tensor) -> torch.Tensor:
+        """`(N, 4, 4)` goals of ``end_link`` in the base frame for world tool poses:
+        ``T_base_end = T_world_base^-1 T_world_tool T_end_tool^-1`` (what pytorch-kinematics' IK solves for)."""
+        R_b, p_b, R_t, p_t = self._frames(target_p)
+        R_e = R_b.transpose(-1, -2) @ quaternion_to_matrix(target_q) @ R_t.transpose(-1, -2)
+        p_e = (R_b.transpose(-1, -2) @ (target_p - p_b).unsqueeze(-1)).squeeze(-1) - (R_e @ p_t.unsqueeze(-1)).squeeze(-1)
+        goal = torch.eye(4, dtype=target_p.dtype, device=target_p.device).repeat(target_p.shape[0], 1, 1)
+        goal[:, :3, :3], goal[:, :3, 3] = R_e, p_e
+        return goal
+
+    def forward_kinematics(self, q: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        """World pose of the tool frame.
+
+        Args:
+            q: `(*B, T, J)` (any leading shape) joint positions (rad; m for prismatic joints).
+
+        Returns:
+            ``position`` `(*B, T, 3)` m and ``quaternion`` `(*B, T, 4)` unit xyzw, in ``q``'s dtype
+            and device (computed in float64).
+
+        Raises:
+            ValueError: last dimension not `J`, NaN/Inf.
+            TypeError: non-numeric ``q``.
+        """
+        q = self.check_joints(q)
+        flat = q.reshape(-1, self.n_joints).to(torch.float64)
+        R, p, _ = self.pose_and_jacobian(flat, with_jacobian=False)
+        lead = q.shape[:-1]
+        return p.reshape(*lead, 3).to(q.dtype), matrix_to_quaternion(R).reshape(*lead, 4).to(q.dtype)
+
+    def jacobian(self, q: Any) -> torch.Tensor:
+        """Geometric Jacobian of the tool frame in the world frame.
+
+        Args:
+            q: `(..., J)` joint positions.
+
+        Returns:
+            `(..., 6, J)`: rows 0-2 map joint velocities to the tool point's linear velocity (m/s),
+            rows 3-5 to the angular velocity (rad/s), both in world coordinates.
+        """
+        q = self.check_joints(q)
+        _, _, J = self.pose_and_jacobian(q.reshape(-1, self.n_joints).to(torch.float64))
+        return J.reshape(*q.shape[:-1], 6, self.n_joints).to(q.dtype)
+
+    def clamp(self, q: Any) -> torch.Tensor:
+        """``q (..., J)`` clamped into the joint limits (a new tensor)."""
+        q = self.check_joints(q)
+        return torch.maximum(torch.minimum(q, self.joint_upper.to(q)), self.joint_lower.to(q))
+
+    def within_limits(self, q: Any, atol: float = 0.0) -> torch.Tensor:
+        """`(...)` bool: every joint of ``q (..., J)`` lies within ``[lower - atol, upper + atol]``."""
+        q = self.check_joints(q)
+        return ((q >= self.joint_lower.to(q) - atol) & (q <= self.joint_upper.to(q) + atol)).all(-1)
+
+    # ------------------------------------------------------------------ inverse kinematics
+    def ik_step(
+        self, like: torch.Tensor, damping: float = 1e-6, lm_damping: float = 0.1, max_step: float = 0.5,
+        null_space_gain: float = 0.01, position_tolerance: float = 1e-3,
+    ) -> _ik.IKStep:
+        """The settings of one step of the IK core (:mod:`torchpwlfd.robots.ik`) in ``like``'s dtype and device;
+        the null-space pull acts in full above 10x the position tolerance."""
+        return _ik.IKStep(
+            lower=self.joint_lower.to(like), upper=self.joint_upper.to(like), rest=self.rest_posture.to(like),
+            damping=damping, lm_damping=lm_damping, max_step=max_step, null_space_gain=null_space_gain,
+            null_space_scale=10 * position_tolerance,
+        )
+
+    def _check_full_pose(self) -> None:
+        if self.n_joints < 6:
+            raise ValueError(
+                f"inverse_kinematics: the chain {self.base_link!r} -> {self.end_link!r} has {self.n_joints} "
+                "joints; a full pose (position and orientation) needs at least 6"
+            )
+
+    def track(
+        self,
+        q: Any,
+        position: Any,
+        quaternion: Any,
+        *,
+        iterations: int = 4,
+        position_tolerance: float = 1e-3,
+        orientation_tolerance: float = 1e-2,
+        damping: float = 1e-6,
+        lm_damping: float = 0.1,
+        max_step: float = 0.5,
+        null_space_gain: float = 0.01,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """A few warm-started steps of the IK core from ``q`` (e.g. the previous solution), no restarts.
+
+        Each pose stops once within ``0.1 x`` the tolerances; at most ``iterations`` steps.
+
+        Args:
+            q: `(N, J)` start configurations (clamped into the limits).
+            position: `(N, 3)` world tool positions, m.
+            quaternion: `(N, 4)` unit xyzw.
+
+        Returns:
+            ``q (N, J)`` inside the limits, ``position_error (N,)`` m, ``orientation_error (N,)`` rad (float64).
+
+        Raises:
+            ValueError: shapes that do not agree, fewer than 6 joints, NaN.
+        """
+        self._check_full_pose()
+        q = self.clamp(self.check_joints(q).to(torch.float64))
+        position = as_float_tensor(position, "position", dtype=torch.float64, device=q.device)
+        quaternion = as_float_tensor(quaternion, "quaternion", dtype=torch.float64, device=q.device)
+        if q.dim() != 2 or tuple(position.shape) != (q.shape[0], 3) or tuple(quaternion.shape) != (q.shape[0], 4):
+            raise ValueError(
+                f"track: q (N, J), position (N, 3), quaternion (N, 4) must agree, got {tuple(q.shape)}, "
+                f"{tuple(position.shape)}, {tuple(quaternion.shape)}"
+            )
+        step = self.ik_step(q, damping, lm_damping, max_step, null_space_gain, position_tolerance)
+        converged = (0.1 * position_tolerance, 0.1 * orientation_tolerance)
+        with torch.no_grad():
+            q, e = _ik.solve(self, q, position, quaternion, step, iterations, converged, stall_iterations=None)
+        return q, e[:, :3].norm(dim=-1), e[:, 3:].norm(dim=-1)
+
+    def _reference(self, q0: Any, batch: tuple[int, ...], like: torch.Tensor) -> torch.Tensor:
+        n, J = math.prod(batch), self.n_joints
+        if q0 is None:
+            lower, upper = self.sample_range()
+            return ((lower + upper) / 2).to(like).expand(n, J)
+        q0 = as_float_tensor(q0, "q0", dtype=torch.float64, device=like.device)
+        if tuple(q0.shape) == (J,):
+            reference = q0.expand(n, J)
+        elif tuple(q0.shape) == batch + (J,):
+            reference = q0.reshape(n, J)
+        else:
+            raise ValueError(f"q0 must have shape ({J},) or (*B, {J}) = {batch + (J,)}, got {tuple(q0.shape)}")
+        return torch.maximum(torch.minimum(reference, self.joint_upper.to(like)), self.joint_lower.to(like))
+
+    def _check_targets(self, position: Any, quaternion: Any) -> tuple[torch.Tensor, torch.Tensor, torch.dtype]:
+        position = as_float_tensor(position, "position")
+        out_dtype = position.dtype
+        quaternion = as_float_tensor(quaternion, "quaternion", dtype=torch.float64, device=position.device)
+        position = position.to(torch.float64)
+        if position.dim() < 2 or position.shape[-1] != 3:
+            raise ValueError(f"position must have shape (*B, T, 3), got {tuple(position.shape)}")
+        if quaternion.shape[:-1] != position.shape[:-1] or quaternion.shape[-1] != 4:
+            raise ValueError(
+                f"quaternion must have shape (*B, T, 4) = {tuple(position.shape[:-1]) + (4,)} to match "
+                f"position, got {tuple(quaternion.shape)}"
+            )
+        quaternion = check_unit_quaternion(quaternion, "quaternion")
+        if position.shape[-2] == 0:
+            raise ValueError("position must hold at least one pose (T >= 1)")
+        return position, quaternion, out_dtype
+
+    def inverse_kinematics(
+        self,
+        position: Any,
+        quaternion: Any,
+        q0: Any = None,
+        times: Any = None,
+        *,
+        position_tolerance: float = 1e-3,
+        orientation_tolerance: float = 1e-2,
+        n_restarts: int = 16,
+        restart_iterations: int = 20,
+        chunk_size: int = 10,
+        tracking_iterations: int = 2,
+        max_iterations: int = 50,
+        damping: float = 1e-6,
+        lm_damping: float = 0.1,
+        max_step: float = 0.5,
+        null_space_gain: float = 0.01,
+        generator: torch.Generator | None = None,
+    ) -> _ik.IKResult:
+        """Joint targets for tool-pose trajectories, continuous along each trajectory, inside the limits.
+
+        Four stages of the IK core (:mod:`torchpwlfd.robots.ik`), all batched over the trajectories `*B`:
+
+        1. **First pose**: pytorch-kinematics' ``PseudoInverseIK`` from ``q0`` plus ``n_restarts``
+           random in-limit configurations (the same random set for every trajectory, so a
+           trajectory's answer does not depend on its batch); the converged candidate nearest
+           ``q0`` (default: the middle of the joint ranges) is kept, then refined.
+        2. **Tracking**: the trajectory is walked in chunks of ``chunk_size`` samples; every pose
+           of a chunk starts from the last good solution (within 10x the tolerances),
+           extrapolated at its joint velocity, and takes ``tracking_iterations`` steps. Starting
+           each pose next to its predecessor's solution keeps the arm on one branch: no elbow or
+           wrist flips; starting from the last *good* pose keeps a stretch of unreachable poses
+           from dragging the arm into a stretched configuration.
+        3. **Refinement**: all `*B x T` poses at once until the residual is below ``1e-3 x`` the
+           tolerances or stops improving (at most ``max_iterations`` steps).
+        4. **Retry**: poses still out of tolerance are solved again as in stage 1, with the
+           solution of the last reachable pose before them as reference, kept only where within
+           tolerance. Whatever is left is flagged ``reachable = False``; its ``q`` is the closest
+           in-limit configuration found.
+
+        Every step respects the joint limits (an active set) and, for arms with more than six
+        joints, pulls the self-motion toward ``rest_posture`` with ``null_space_gain``. Near a
+        singularity the solution stays continuous in the pose but joints may move fast;
+        ``max_joint_step`` and, with ``times``, ``velocity_violations`` show it.
+
+        Args:
+            position: `(*B, T, 3)` tool positions in the world frame, m.
+            quaternion: `(*B, T, 4)` unit xyzw tool orientations.
+            q0: `(J,)` or `(*B, J)` joint configuration to start from (e.g. the robot's current one).
+            times: `(T,)` or `(*B, T)` sample times (s), strictly increasing; when given, joint
+                velocities are checked against the velocity limits.
+            position_tolerance: m, a pose counts as reachable below it (default 1 mm).
+            orientation_tolerance: rad (default 0.01 rad).
+            n_restarts: random restarts for the first pose.
+            restart_iterations: iterations of pk's solver for the first pose.
+            chunk_size: samples solved jointly per tracking chunk.
+            tracking_iterations: steps per chunk in the tracking pass.
+            max_iterations: most steps of the refinement.
+            damping: constant DLS damping (m^2).
+            lm_damping: Levenberg-Marquardt damping factor: ``lm_damping * |e|^2`` is added.
+            max_step: longest joint step per iteration (rad).
+            null_space_gain: pull toward ``rest_posture`` per step (redundant arms; 0 disables it).
+            generator: random restarts; default a fixed seed, so results are reproducible.
+
+        Returns:
+            :class:`~torchpwlfd.robots.IKResult`, tensors in ``position``'s dtype and device (solved in float64).
+
+        Raises:
+            ValueError: shapes that do not agree, fewer than 2 dimensions, NaN/Inf, non-unit
+                quaternions, bad ``times`` or ``q0``, non-positive tolerances, an arm with fewer
+                than 6 joints (a full pose cannot be reached).
+            TypeError: non-numeric input.
+        """
+        self._check_full_pose()
+        position, quaternion, out_dtype = self._check_targets(position, quaternion)
+        if not (position_tolerance > 0 and orientation_tolerance > 0):
+            raise ValueError("position_tolerance and orientation_tolerance must be positive")
+        if n_restarts < 0 or tracking_iterations < 0:
+            raise ValueError("n_restarts and tracking_iterations must be >= 0")
+        if restart_iterations < 1 or max_iterations < 1 or chunk_size < 1:
+            raise ValueError("restart_iterations, max_iterations and chunk_size must be >= 1")
+        batch, T = tuple(position.shape[:-2]), position.shape[-2]
+        n = math.prod(batch)
+        target_p, target_q = position.reshape(n, T, 3), quaternion.reshape(n, T, 4)
+        q_reference = self._reference(q0, batch, target_p)
+        sample_lower, sample_upper = (v.to(target_p) for v in self.sample_range())
+        options = _ik.TrajectoryOptions(
+            tolerance=(position_tolerance, orientation_tolerance), n_restarts=n_restarts,
+            restart_iterations=restart_iterations, chunk_size=chunk_size, tracking_iterations=tracking_iterations,
+            max_iterations=max_iterations, generator=generator if generator is not None else torch.Generator().manual_seed(0),
+            sample_lower=sample_lower, sample_upper=sample_upper,
+        )
+        step = self.ik_step(target_p, damping, lm_damping, max_step, null_space_gain, position_tolerance)
+        q, e = _ik.solve_trajectories(self, target_p, target_q, q_reference, step, options)
+        return self._ik_result(q.reshape(*batch, T, self.n_joints), e, batch, T, times, options.tolerance, out_dtype)
+
+    def _ik_result(self, q, e, batch, T, times, tolerance, out_dtype) -> _ik.IKResult:
+        position_error = e[..., :3].norm(dim=-1).reshape(*batch, T)
+        orientation_error = e[..., 3:].norm(dim=-1).reshape(*batch, T)
+        reachable = (position_error <= tolerance[0]) & (orientation_error <= tolerance[1])
+        if T > 1:
+            max_joint_step = (q[..., 1:, :] - q[..., :-1, :]).abs().amax(dim=(-1, -2))
+        else:
+            max_joint_step = torch.zeros(batch, dtype=q.dtype, device=q.device)
+        joint_velocity = velocity_violations = None
+        velocity_limit = self.velocity_limit.to(q)
+        if times is not None:
+            joint_velocity, velocity_violations = _ik.joint_velocity(q, times, batch, T, velocity_limit)
+        if not bool(reachable.all()):
+            _ik.logger.warning(
+                "inverse_kinematics: %d of %d poses are unreachable (position error up to %.3g m)",
+                int((~reachable).sum()), reachable.numel(), float(position_error.max()),
+            )
+        return _ik.IKResult(
+            q=q.to(out_dtype),
+            position_error=position_error.to(out_dtype),
+            orientation_error=orientation_error.to(out_dtype),
+            reachable=reachable,
+            max_joint_step=max_joint_step.to(out_dtype),
+            position_tolerance=float(tolerance[0]),
+            orientation_tolerance=float(tolerance[1]),
+            joint_velocity=None if joint_velocity is None else joint_velocity.to(out_dtype),
+            velocity_limit=velocity_limit.to(out_dtype),
+            velocity_violations=velocity_violations,
+        )

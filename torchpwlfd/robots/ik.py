@@ -1,0 +1,411 @@
+"""The one inverse-kinematics core: batched, warm-started damped least squares inside the joint limits.
+
+Every caller solves with :func:`solve` (the arm's :meth:`~torchpwlfd.robots.Arm.inverse_kinematics`,
+its :meth:`~torchpwlfd.robots.Arm.track` used by the online loop, and the trajectory stages
+below). One iteration is one pass of pytorch-kinematics' Jacobian, which returns the end-effector
+pose with it, and one step
+
+    dq = J_a^T (J_a J_a^T + mu I)^-1 e + k s (I - J_a^T (J_a J_a^T + mu I)^-1 J_a) (q_rest - q),
+    mu = damping + lm_damping |e|^2,   s = min(1, |e| / null_space_scale)
+
+with ``e = (p* - p, log(q* q^-1))`` the world pose residual and ``J_a`` the Jacobian whose columns
+of joints sitting at a limit (and pushed past it) are zeroed: an active set, so the other joints
+take over instead of the step stalling against a clamp. The second term (arms with more than six
+joints) pulls the self-motion toward a rest posture without moving the tool to first order; it
+fades with the residual (``s``), because its second-order effect on the pose would otherwise keep
+a converging solve from ever getting below the tolerance.
+
+pytorch-kinematics' ``PseudoInverseIK`` (0.10, read from its source) is used where it is strong:
+many random restarts of one problem in one batch (:func:`initial_solutions`). It is not used for
+the iterations themselves: it keeps, per problem, the first iterate inside the tolerance (no
+refinement), iterates all problems in lockstep, and clamps at the limits, which stalls when a
+joint sits there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import pytorch_kinematics as pk
+import torch
+
+from torchpwlfd._validation import as_float_tensor, check_times
+
+__all__ = ["IKResult", "IKStep", "dls_step", "solve", "initial_solutions", "solve_trajectories", "joint_velocity"]
+
+logger = logging.getLogger(__name__)
+
+
+class _Kinematics(Protocol):
+    """What the solver needs of an arm (:class:`~torchpwlfd.robots.Arm` provides it)."""
+
+    n_joints: int
+
+    def pose_error(self, q: torch.Tensor, target_p: torch.Tensor, target_q: torch.Tensor, with_jacobian: bool = True): ...
+
+    def flange_goal(self, target_p: torch.Tensor, target_q: torch.Tensor) -> torch.Tensor: ...
+
+    def chain(self, dtype: torch.dtype, device: torch.device | str) -> pk.SerialChain: ...
+
+
+@dataclass(frozen=True, eq=False)
+class IKResult:
+    """Joint targets for a pose trajectory and how well they reach it (`J` = the arm's joint count).
+
+    Attributes:
+        q: `(*B, T, J)` joint positions (rad, m for prismatic joints), always inside the URDF limits.
+        position_error: `(*B, T)` distance (m) between the tool position reached by ``q`` (forward
+            kinematics) and the requested one.
+        orientation_error: `(*B, T)` geodesic angle (rad) between reached and requested orientation.
+        reachable: `(*B, T)` ``position_error <= position_tolerance`` and
+            ``orientation_error <= orientation_tolerance``. Where False, ``q`` is the closest
+            in-limit configuration found, *not* a solution: do not send it to a robot unflagged.
+        max_joint_step: `(*B,)` largest change of any joint between consecutive samples; a
+            branch switch (elbow flip) shows up here as a jump.
+        position_tolerance: m, used for ``reachable``.
+        orientation_tolerance: rad, used for ``reachable``.
+        joint_velocity: `(*B, T - 1, J)` finite-difference joint velocities over each sample
+            interval, or None when no ``times`` were given.
+        velocity_limit: `(J,)` joint velocity limits.
+        velocity_violations: `(*B, T - 1)` True where some joint exceeds its velocity limit on that
+            interval, or None when no ``times`` were given.
+    """
+
+    q: torch.Tensor
+    position_error: torch.Tensor
+    orientation_error: torch.Tensor
+    reachable: torch.Tensor
+    max_joint_step: torch.Tensor
+    position_tolerance: float
+    orientation_tolerance: float
+    joint_velocity: torch.Tensor | None
+    velocity_limit: torch.Tensor
+    velocity_violations: torch.Tensor | None
+
+    @property
+    def all_reachable(self) -> bool:
+        """Every pose was reached within the tolerances."""
+        return bool(self.reachable.all())
+
+    @property
+    def velocity_ok(self) -> bool | None:
+        """No joint velocity limit is exceeded (None when no ``times`` were given)."""
+        if self.velocity_violations is None:
+            return None
+        return not bool(self.velocity_violations.any())
+
+    @property
+    def ok(self) -> bool:
+        """All poses reached and (when ``times`` were given) no velocity limit exceeded."""
+        return self.all_reachable and self.velocity_ok is not False
+
+    def __repr__(self) -> str:
+        shape = tuple(self.q.shape)
+        reached = int(self.reachable.sum())
+        text = (
+            f"IKResult(q={shape}, reachable={reached}/{self.reachable.numel()}, "
+            f"max_position_error={float(self.position_error.max()):.3g} m, "
+            f"max_orientation_error={float(self.orientation_error.max()):.3g} rad"
+        )
+        if self.velocity_violations is not None:
+            text += f", velocity_violations={int(self.velocity_violations.sum())}"
+        return text + ")"
+
+
+@dataclass(frozen=True)
+class IKStep:
+    """The limits and settings of one damped-least-squares step (see the module docstring).
+
+    Attributes:
+        lower, upper: `(J,)` joint limits.
+        rest: `(J,)` rest posture of the null-space pull, or None for no pull.
+        damping: constant damping (m^2).
+        lm_damping: Levenberg-Marquardt factor on ``|e|^2``.
+        max_step: longest joint step per iteration (rad); longer steps are shortened.
+        null_space_gain: ``k``, the fraction of the distance to ``rest`` taken per step in the null space.
+        null_space_scale: residual norm (m and rad together) above which the pull acts in full.
+    """
+
+    lower: torch.Tensor
+    upper: torch.Tensor
+    rest: torch.Tensor | None
+    damping: float = 1e-6
+    lm_damping: float = 0.1
+    max_step: float = 0.5
+    null_space_gain: float = 0.0
+    null_space_scale: float = 1e-2
+
+
+def dls_step(q: torch.Tensor, e: torch.Tensor, J: torch.Tensor, step: IKStep) -> torch.Tensor:
+    """One step from ``q (N, J)`` with residual ``e (N, 6)`` and Jacobian ``J (N, 6, J)`` (module docstring)."""
+    lower, upper = step.lower, step.upper
+    eye = torch.eye(6, dtype=q.dtype, device=q.device)
+    mu = (step.damping + step.lm_damping * (e * e).sum(-1)).reshape(-1, 1, 1)
+    pull = step.rest is not None and step.null_space_gain > 0 and q.shape[-1] > 6
+
+    def direction(Jm: torch.Tensor) -> torch.Tensor:
+        Jt = Jm.transpose(-1, -2)
+        A = Jm @ Jt + mu * eye
+        dq = (Jt @ torch.linalg.solve(A, e.unsqueeze(-1))).squeeze(-1)
+        if pull:
+            fade = (e.norm(dim=-1, keepdim=True) / step.null_space_scale).clamp(max=1.0)
+            toward = (step.null_space_gain * fade * (step.rest - q)).unsqueeze(-1)
+            dq = dq + (toward - Jt @ torch.linalg.solve(A, Jm @ toward)).squeeze(-1)
+        return dq
+
+    dq = direction(J)
+    blocked = ((q <= lower) & (dq < 0)) | ((q >= upper) & (dq > 0))
+    if bool(blocked.any()):
+        dq = direction(J * (~blocked).unsqueeze(-2).to(J.dtype))
+    # A step longer than max_step (near singularities, unreachable targets) is shortened.
+    scale = (step.max_step / dq.abs().amax(-1, keepdim=True).clamp_min(1e-300)).clamp(max=1.0)
+    return torch.maximum(torch.minimum(q + scale * dq, upper), lower)
+
+
+def solve(
+    arm: _Kinematics,
+    q: torch.Tensor,
+    target_p: torch.Tensor,
+    target_q: torch.Tensor,
+    step: IKStep,
+    iterations: int,
+    converged: tuple[float, float],
+    stall_iterations: int | None = 3,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Warm-started DLS on every problem of ``q (N, J)`` independently.
+
+    A problem is frozen (and no longer computed) once its residual is within ``converged`` (m, rad)
+    or, with ``stall_iterations``, after that many iterations without a (relative 1e-9)
+    improvement (an unreachable target). At most ``iterations`` steps.
+
+    Returns:
+        ``q (N, J)`` and the residual ``e (N, 6)`` at it.
+    """
+    q = q.clone()
+    e_out = torch.zeros(q.shape[0], 6, dtype=q.dtype, device=q.device)
+    active = torch.arange(q.shape[0], device=q.device)
+    best = torch.full((q.shape[0],), math.inf, dtype=q.dtype, device=q.device)
+    no_progress = torch.zeros(q.shape[0], dtype=torch.long, device=q.device)
+    for iteration in range(iterations + 1):
+        if active.numel() == 0:
+            break
+        qa = q[active]
+        last = iteration == iterations
+        e, J = arm.pose_error(qa, target_p[active], target_q[active], with_jacobian=not last)
+        e_out[active] = e
+        if last:
+            break
+        pos, rot = e[:, :3].norm(dim=-1), e[:, 3:].norm(dim=-1)
+        done = (pos <= converged[0]) & (rot <= converged[1])
+        if stall_iterations is not None:
+            err = pos + rot
+            improved = err < best[active] * (1 - 1e-9)
+            no_progress[active] = torch.where(improved, 0, no_progress[active] + 1)
+            best[active] = torch.minimum(best[active], err)
+            done = done | (no_progress[active] >= stall_iterations)
+        keep = ~done
+        if bool(keep.any()):
+            moved = dls_step(qa[keep], e[keep], J[keep], step)
+            q[active[keep]] = moved
+        active = active[keep]
+    return q, e_out
+
+
+def initial_solutions(
+    arm: _Kinematics,
+    target_p: torch.Tensor,
+    target_q: torch.Tensor,
+    q_reference: torch.Tensor,
+    n_restarts: int,
+    generator: torch.Generator,
+    tolerance: tuple[float, float],
+    iterations: int,
+    step: IKStep,
+    sample_lower: torch.Tensor,
+    sample_upper: torch.Tensor,
+) -> torch.Tensor:
+    """Solve isolated poses from ``q_reference (N, J)`` plus random restarts with pytorch-kinematics'
+    batched ``PseudoInverseIK``; pick per problem the converged candidate nearest ``q_reference``
+    (normalised by the joint ranges), else the one with the least residual.
+
+    Restarts are drawn uniformly in ``[sample_lower, sample_upper]`` (the joint limits, or +-pi for
+    unlimited joints), the same set for every problem, so a problem's answer does not depend on
+    which other problems share the batch.
+    """
+    n, dof = target_p.shape[0], q_reference.shape[-1]
+    random = torch.rand(n_restarts, dof, generator=generator, dtype=torch.float64).to(target_p)
+    random = sample_lower + (sample_upper - sample_lower) * random
+    candidates = torch.cat([q_reference.unsqueeze(1), random.unsqueeze(0).expand(n, -1, -1)], dim=1)
+    n_candidates = candidates.shape[1]
+    solver = pk.PseudoInverseIK(
+        arm.chain(target_p.dtype, target_p.device),
+        retry_configs=candidates[0],
+        joint_limits=torch.stack([step.lower, step.upper], dim=-1),
+        pos_tolerance=tolerance[0],
+        rot_tolerance=tolerance[1],
+        max_iterations=iterations,
+        early_stopping_any_converged=False,
+        early_stopping_no_improvement=None,
+        clamp_to_limits=True,
+    )
+    # Per-problem initial configurations: pk's solve() accepts (problems, retries, dof) but its
+    # constructor only validates a shared (retries, dof) set, so the batch is set afterwards.
+    solver.initial_config = candidates
+    solution = solver.solve(pk.Transform3d(matrix=arm.flange_goal(target_p, target_q)))
+    q_all = solution.solutions.reshape(n, n_candidates, dof)
+    q_all = torch.maximum(torch.minimum(q_all, step.upper), step.lower)
+    # Residuals measured here (in the tool frame), not pk's sticky bookkeeping.
+    e, _ = arm.pose_error(
+        q_all.reshape(-1, dof),
+        target_p.repeat_interleave(n_candidates, 0),
+        target_q.repeat_interleave(n_candidates, 0),
+        with_jacobian=False,
+    )
+    pos = e[:, :3].norm(dim=-1).reshape(n, n_candidates)
+    rot = e[:, 3:].norm(dim=-1).reshape(n, n_candidates)
+    ok = (pos <= tolerance[0]) & (rot <= tolerance[1])
+    distance = (((q_all - q_reference.unsqueeze(1)) / (sample_upper - sample_lower)) ** 2).sum(-1)
+    score = torch.where(ok, distance, math.inf + distance)
+    choice = torch.where(ok.any(-1), score.argmin(-1), (pos + rot).argmin(-1))
+    logger.debug("first pose: %d of %d problems converged", int(ok.any(-1).sum()), n)
+    return q_all[torch.arange(n, device=q_all.device), choice]
+
+
+@dataclass(frozen=True)
+class TrajectoryOptions:
+    """Settings of :func:`solve_trajectories` (see :meth:`~torchpwlfd.robots.Arm.inverse_kinematics`)."""
+
+    tolerance: tuple[float, float]
+    n_restarts: int
+    restart_iterations: int
+    chunk_size: int
+    tracking_iterations: int
+    max_iterations: int
+    generator: torch.Generator
+    sample_lower: torch.Tensor
+    sample_upper: torch.Tensor
+
+    @property
+    def converged(self) -> tuple[float, float]:
+        return (1e-3 * self.tolerance[0], 1e-3 * self.tolerance[1])
+
+
+def _first_poses(arm, target_p, target_q, reference, step: IKStep, options: TrajectoryOptions) -> torch.Tensor:
+    q = initial_solutions(
+        arm, target_p, target_q, reference, options.n_restarts, options.generator, options.tolerance,
+        options.restart_iterations, step, options.sample_lower, options.sample_upper,
+    )
+    return solve(arm, q, target_p, target_q, step, options.max_iterations, options.converged)[0]
+
+
+def _track_chunks(arm, target_p, target_q, q_first, step: IKStep, options: TrajectoryOptions) -> torch.Tensor:
+    """Walk the trajectories in chunks: every pose of a chunk starts from the last good solution,
+    extrapolated at its joint velocity; returns ``q (n, T, J)``."""
+    n, T = target_p.shape[:2]
+    dof = q_first.shape[-1]
+    rows = torch.arange(n, device=q_first.device)
+    trajectory = [q_first.unsqueeze(1)]
+    # The warm start is the last *good* solution (residual within 10x the tolerances), so a
+    # stretch of unreachable poses does not drag the arm into a stretched, singular
+    # configuration the poses after it cannot recover from.
+    last, velocity = q_first, torch.zeros_like(q_first)
+    last_index = q_first.new_zeros(n, 1, 1)
+    good_p, good_r = 10 * options.tolerance[0], 10 * options.tolerance[1]
+    for start in range(1, T, options.chunk_size):
+        stop = min(start + options.chunk_size, T)
+        k = stop - start
+        index = torch.arange(start, stop, device=last.device, dtype=last.dtype).reshape(1, k, 1)
+        guess = last.unsqueeze(1) + (index - last_index) * velocity.unsqueeze(1)
+        guess = torch.maximum(torch.minimum(guess, step.upper), step.lower).reshape(n * k, dof)
+        q, e = solve(
+            arm, guess, target_p[:, start:stop].reshape(n * k, 3), target_q[:, start:stop].reshape(n * k, 4),
+            step, options.tracking_iterations, options.converged, stall_iterations=None,
+        )
+        good = (e[:, :3].norm(dim=-1) <= good_p) & (e[:, 3:].norm(dim=-1) <= good_r)
+        q, good = q.reshape(n, k, dof), good.reshape(n, k)
+        trajectory.append(q)
+        any_good = good.any(-1)
+        newest = (k - 1) - good.flip(-1).to(torch.int64).argmax(-1)  # last good pose of the chunk
+        new_last = q[rows, newest]
+        new_index = (start + newest).to(last.dtype).reshape(n, 1, 1)
+        new_velocity = (new_last - last) / (new_index - last_index).reshape(n, 1)
+        velocity = torch.where(any_good.unsqueeze(-1), new_velocity, torch.zeros_like(velocity))
+        last = torch.where(any_good.unsqueeze(-1), new_last, last)
+        last_index = torch.where(any_good.reshape(n, 1, 1), new_index, last_index)
+    return torch.cat(trajectory, dim=1)
+
+
+def _retry_unreachable(arm, q, e, target_p, target_q, q_reference, step: IKStep, options: TrajectoryOptions):
+    """Re-solve poses still out of tolerance (``q (n, T, J)``, ``e (n, T, 6)``) from random restarts,
+    nearest the solution of the last reachable pose before each (so poses after a gap share one
+    branch); a new solution replaces the old only where it is within tolerance."""
+    n, T, dof = q.shape
+    tol = options.tolerance
+    bad = (e[..., :3].norm(dim=-1) > tol[0]) | (e[..., 3:].norm(dim=-1) > tol[1])
+    if not bool(bad.any()):
+        return q, e
+    index = torch.arange(T, device=q.device).expand(n, T)
+    last_good = torch.where(~bad, index, -1).cummax(dim=-1).values
+    reference = torch.where(
+        (last_good >= 0).unsqueeze(-1),
+        q[torch.arange(n, device=q.device).unsqueeze(-1), last_good.clamp(min=0)],
+        q_reference.unsqueeze(1).expand(n, T, dof),
+    )
+    which = bad.nonzero(as_tuple=True)
+    q_new = _first_poses(arm, target_p[which], target_q[which], reference[which], step, options)
+    e_new, _ = arm.pose_error(q_new, target_p[which], target_q[which], with_jacobian=False)
+    fixed = (e_new[:, :3].norm(dim=-1) <= tol[0]) & (e_new[:, 3:].norm(dim=-1) <= tol[1])
+    q, e = q.clone(), e.clone()
+    rows, cols = which[0][fixed], which[1][fixed]
+    q[rows, cols], e[rows, cols] = q_new[fixed], e_new[fixed]
+    return q, e
+
+
+def solve_trajectories(
+    arm: _Kinematics,
+    target_p: torch.Tensor,
+    target_q: torch.Tensor,
+    q_reference: torch.Tensor,
+    step: IKStep,
+    options: TrajectoryOptions,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The four stages of :meth:`~torchpwlfd.robots.Arm.inverse_kinematics` on ``target_p (n, T, 3)``,
+    ``target_q (n, T, 4)`` from ``q_reference (n, J)``; returns ``q (n, T, J)``, ``e (n, T, 6)``."""
+    n, T = target_p.shape[:2]
+    # The null-space pull acts only while tracking, where every pose takes the same few steps from
+    # its predecessor; in the solves to convergence the pull would differ with each pose's
+    # iteration count and make neighbouring solutions jump.
+    exact = dataclasses.replace(step, null_space_gain=0.0)
+    with torch.no_grad():
+        q_first = _first_poses(arm, target_p[:, 0], target_q[:, 0], q_reference, exact, options)
+        q = _track_chunks(arm, target_p, target_q, q_first, step, options)
+        dof = q.shape[-1]
+        q, e = solve(
+            arm, q.reshape(n * T, dof), target_p.reshape(n * T, 3), target_q.reshape(n * T, 4),
+            exact, options.max_iterations, options.converged,
+        )
+        return _retry_unreachable(
+            arm, q.reshape(n, T, dof), e.reshape(n, T, 6), target_p, target_q, q_reference, exact, options
+        )
+
+
+def joint_velocity(q: torch.Tensor, times: Any, batch: tuple[int, ...], T: int, limit: torch.Tensor):
+    """Finite-difference joint velocities of ``q (*B, T, J)`` at ``times`` `(T,)` or `(*B, T)` and
+    where they exceed ``limit (J,)``: `(*B, T - 1, J)`, `(*B, T - 1)` bool."""
+    times = as_float_tensor(times, "times", dtype=q.dtype, device=q.device)
+    if times.dim() == 1:
+        check_times(times, "times")
+    elif tuple(times.shape) == batch + (T,):
+        for row in times.reshape(-1, T):
+            check_times(row, "times")
+    else:
+        raise ValueError(f"times must have shape (T,) or (*B, T) with T = {T}, got {tuple(times.shape)}")
+    if times.shape[-1] != T:
+        raise ValueError(f"times must hold T = {T} times, got {times.shape[-1]}")
+    dt = (times[..., 1:] - times[..., :-1]).unsqueeze(-1)
+    velocity = (q[..., 1:, :] - q[..., :-1, :]) / dt
+    return velocity, (velocity.abs() > limit).any(-1)
