@@ -163,17 +163,23 @@ def test_ik_fault_mid_trajectory_keeps_the_safe_plan_and_recovers(primitive, rob
     safe = ticks[-1]
     moved = p + torch.tensor([0.0, 0.02, 0.0], dtype=torch.float64)  # a re-plan is needed
 
-    jacobian, forward = robot.jacobian, robot.forward_kinematics
-    if fault == "nan_jacobian":
-        monkeypatch.setattr(robot, "jacobian", lambda qq: jacobian(qq) * float("nan"))
-    elif fault == "raising_jacobian":
-        def singular(qq):
+    # Faults are injected into the arm's one kinematics pass (pose and Jacobian), which the IK core,
+    # forward_kinematics and jacobian all go through.
+    kinematics = robot.pose_and_jacobian
+
+    def faulty_kinematics(qq, with_jacobian=True):
+        R, pos, J = kinematics(qq, with_jacobian)
+        if fault == "raising_jacobian" and J is not None:
             raise torch.linalg.LinAlgError("linalg.solve: the solver failed (singular)")
-        monkeypatch.setattr(robot, "jacobian", singular)
-    elif fault == "zero_jacobian":
-        monkeypatch.setattr(robot, "jacobian", lambda qq: torch.zeros(*qq.shape[:-1], 6, 7, dtype=qq.dtype))
-    else:
-        monkeypatch.setattr(robot, "forward_kinematics", lambda qq: tuple(x * float("nan") for x in forward(qq)))
+        if fault == "nan_jacobian" and J is not None:
+            J = J * float("nan")
+        if fault == "zero_jacobian" and J is not None:
+            J = torch.zeros_like(J)
+        if fault == "nan_kinematics":
+            R, pos = R * float("nan"), pos * float("nan")
+        return R, pos, J
+
+    monkeypatch.setattr(robot, "pose_and_jacobian", faulty_kinematics)
     faulty = _run_until(loop, robot, 21 * PERIOD, 3, moved, q, safe)
     for tick in faulty:
         assert tick.report.has("ik_failed") and not tick.report.ik_ok

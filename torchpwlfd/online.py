@@ -41,7 +41,7 @@ from typing import Any
 import torch
 
 from torchpwlfd._validation import as_float_tensor, check_last_dim
-from torchpwlfd.orientation import geodesic_distance, quaternion_inverse, quaternion_log, quaternion_multiply
+from torchpwlfd.orientation import geodesic_distance
 
 __all__ = ["OnlineAdaptationLoop", "TickResult", "TickReport", "LoopEvent", "interpolate_joints"]
 
@@ -550,7 +550,7 @@ class OnlineAdaptationLoop:
         if current_joints is None:
             return None
         q = as_float_tensor(current_joints, "current_joints", dtype=torch.float64, allow_nan=True).reshape(-1)
-        check_last_dim(q, "current_joints", 7)
+        check_last_dim(q, "current_joints", self.robot.n_joints)
         if torch.isnan(q).any():
             events.append(LoopEvent("nan_observation", None, "current joints hold NaN: not used"))
             return None
@@ -595,44 +595,22 @@ class OnlineAdaptationLoop:
     def _track(
         self, q: torch.Tensor, target_p: torch.Tensor, target_q: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Warm-started damped least squares on all horizon poses at once, inside the limits.
-
-            dq = J^T (J J^T + (damping + lm_damping |e|^2) I)^-1 e,   e = (p* - p, log(q* q^-1))
-
-        (the step of :class:`~torchpwlfd.robots.IIWA`'s own IK, with the joint limits as an active
-        set; here a fixed small number of steps from the previous tick's solution).
+        """Warm-started steps of the robot's IK core on all horizon poses at once, inside the limits
+        (:meth:`~torchpwlfd.robots.Arm.track`: at most ``ik_iterations`` steps from the previous
+        tick's solution, each pose stopping within 0.1x the tolerances).
 
         Returns the joints and the final position (m) and orientation (rad) errors `(K,)`.
         """
-        robot = self.robot
-        lower, upper = robot.joint_lower.to(q), robot.joint_upper.to(q)
-        eye = torch.eye(6, dtype=q.dtype)
-        with torch.no_grad():
-            for iteration in range(self.ik_iterations + 1):
-                p, quat = robot.forward_kinematics(q)
-                e = torch.cat([target_p - p, quaternion_log(quaternion_multiply(target_q, quaternion_inverse(quat)))], -1)
-                position_error, orientation_error = e[:, :3].norm(dim=-1), e[:, 3:].norm(dim=-1)
-                converged = (position_error <= 0.1 * self.position_tolerance) & (
-                    orientation_error <= 0.1 * self.orientation_tolerance
-                )
-                if bool(converged.all()) or iteration == self.ik_iterations:
-                    break
-                J = robot.jacobian(q)
-                mu = (self.damping + self.lm_damping * (e * e).sum(-1)).reshape(-1, 1, 1)
-
-                def solve(Jm: torch.Tensor) -> torch.Tensor:
-                    A = Jm @ Jm.transpose(-1, -2) + mu * eye
-                    return (Jm.transpose(-1, -2) @ torch.linalg.solve(A, e.unsqueeze(-1))).squeeze(-1)
-
-                step = solve(J)
-                # Joints at a limit that the step pushes further are taken out (active set), so
-                # the other joints take over instead of the step stalling against the clamp.
-                blocked = ((q <= lower) & (step < 0)) | ((q >= upper) & (step > 0))
-                if bool(blocked.any()):
-                    step = solve(J * (~blocked).unsqueeze(-2).to(J.dtype))
-                scale = (0.5 / step.abs().amax(-1, keepdim=True).clamp_min(1e-300)).clamp(max=1.0)
-                q = torch.maximum(torch.minimum(q + scale * step, upper), lower)
-        return q, position_error, orientation_error
+        return self.robot.track(
+            q,
+            target_p,
+            target_q,
+            iterations=self.ik_iterations,
+            position_tolerance=self.position_tolerance,
+            orientation_tolerance=self.orientation_tolerance,
+            damping=self.damping,
+            lm_damping=self.lm_damping,
+        )
 
     def _hold(self, t: float, events: list[LoopEvent], detection_s: float, tick_start: float) -> TickResult:
         report = TickReport(

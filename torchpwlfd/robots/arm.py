@@ -458,16 +458,21 @@ class Arm(torch.nn.Module):
         damping: float = 1e-6,
         lm_damping: float = 0.1,
         max_step: float = 0.5,
-        null_space_gain: float = 0.01,
+        null_space_gain: float = 0.0,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """A few warm-started steps of the IK core from ``q`` (e.g. the previous solution), no restarts.
 
-        Each pose stops once within ``0.1 x`` the tolerances; at most ``iterations`` steps.
+        Each pose stops once within ``0.1 x`` the tolerances; at most ``iterations`` steps. No
+        null-space pull by default: a warm start that already meets its pose stays exactly where it
+        is, so re-solving an unchanged horizon (a repeated control tick) returns the same joints.
 
         Args:
             q: `(N, J)` start configurations (clamped into the limits).
             position: `(N, 3)` world tool positions, m.
             quaternion: `(N, 4)` unit xyzw.
+            iterations: most steps.
+            position_tolerance, orientation_tolerance: m, rad; each pose stops within 0.1x them.
+            damping, lm_damping, max_step, null_space_gain: as for :meth:`inverse_kinematics`.
 
         Returns:
             ``q (N, J)`` inside the limits, ``position_error (N,)`` m, ``orientation_error (N,)`` rad (float64).
