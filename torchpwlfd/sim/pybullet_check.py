@@ -1,7 +1,9 @@
 """Check joint targets in PyBullet: replay, tracking error, joint limits, collisions, via-points.
 
-PyBullet runs in DIRECT mode (no GUI) on the same URDF as :class:`torchpwlfd.robots.IIWA`, with
-the robot's base pose and tool offset, gravity on, physics at 240 Hz. The targets are replayed
+PyBullet runs in DIRECT mode (no GUI) on the URDF of the :class:`torchpwlfd.robots.Arm` (mesh paths
+resolved through its ``package_dirs``, meshes that cannot be found dropped), with the arm's base
+pose and tool frame, gravity on, physics at 240 Hz. The arm's joints are found by name; joints of
+the URDF outside the arm's chain (fingers, a second arm) are held at 0 (or their nearest limit). The targets are replayed
 on the trajectory's own clock: at every physics step the joint target is the linear interpolation
 of the targets at that time.
 
@@ -16,9 +18,10 @@ limits, the simulated joint limits and contacts do not allow. The joints are res
 target (zero velocity) before the replay.
 
 **Collisions** are geometric queries (``getClosestPoints`` with distance 0) at every physics step:
-between non-adjacent links of the robot (links ``i``, ``j`` with ``|i - j| >= 2``, the base
-counting as link -1; adjacent links touch by construction), and between every link and each
-obstacle. Obstacles also collide physically, so a collision shows up in the tracking error too;
+between links of the robot that are more than one arm joint apart (``|k_a - k_b| >= 2``, ``k`` the
+number of the arm's joints between the URDF root and the link; neighbours touch by construction),
+which includes the robot's parts outside the chain (``k = 0``: its torso, another arm), and between
+every link and each obstacle. Links without collision geometry are listed in the report. Obstacles also collide physically, so a collision shows up in the tracking error too;
 self-collisions do not act physically (PyBullet's default), they are only reported.
 """
 
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 import math
 import os
+import tempfile
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -44,6 +48,7 @@ __all__ = [
 ]
 
 PHYSICS_HZ = 240.0
+_UNLIMITED_FORCE = 1e4  # N or N m for joints whose URDF gives no effort limit
 DEFAULT_SAMPLE_PERIOD = 0.01  # s, used when no times are given
 
 
@@ -111,8 +116,8 @@ class SimulationReport:
 
     Attributes:
         times: `(T,)` s, the trajectory's sample times.
-        target_q: `(T, 7)` the joint targets as given (rad).
-        simulated_q: `(T, 7)` simulated joint positions at the sample times (rad).
+        target_q: `(T, J)` the joint targets as given (rad).
+        simulated_q: `(T, J)` simulated joint positions at the sample times (rad).
         simulated_position: `(T, 3)` simulated tool position (m, world frame).
         simulated_quaternion: `(T, 4)` simulated tool orientation (unit xyzw).
         commanded_position: `(T, 3)` the poses the tracking error is measured against (the given
@@ -126,6 +131,8 @@ class SimulationReport:
         via_point_position_error: `(M,)` m at the via-point times (NaN where the position is free).
         via_point_orientation_error: `(M,)` rad (NaN where the orientation is free).
         tolerance: (m, rad) for via-points and for :attr:`ok`'s tracking check.
+        links_without_collision: links moved by the arm's joints that have no collision geometry in
+            PyBullet (e.g. their meshes were not found): their collisions cannot be detected.
     """
 
     times: torch.Tensor
@@ -143,6 +150,7 @@ class SimulationReport:
     via_point_position_error: torch.Tensor
     via_point_orientation_error: torch.Tensor
     tolerance: tuple[float, float]
+    links_without_collision: tuple[str, ...] = ()
 
     @property
     def max_position_error_m(self) -> float:
@@ -265,8 +273,13 @@ class BatchSimulationReport:
 
     @property
     def simulated_q(self) -> torch.Tensor:
-        """`(*B, T, 7)`."""
+        """`(*B, T, J)`."""
         return self._stack("simulated_q")
+
+    @property
+    def links_without_collision(self) -> tuple[str, ...]:
+        """Links moved by the arm that have no collision geometry (the same for every trajectory)."""
+        return self.reports[0].links_without_collision if self.reports else ()
 
     @property
     def ok(self) -> bool:
@@ -313,23 +326,50 @@ class _World:
         self.p.disconnect(physicsClientId=self.client)
 
     def _setup(self) -> None:
-        p, c, robot = self.p, self.client, self.robot
+        p, c = self.p, self.client
         p.setGravity(0, 0, -9.81, physicsClientId=c)
         p.setTimeStep(1.0 / self.physics_hz, physicsClientId=c)
-        self.body = p.loadURDF(
-            robot.urdf_path,
-            basePosition=robot.base_position.tolist(),
-            baseOrientation=robot.base_quaternion.tolist(),
-            useFixedBase=True,
-            physicsClientId=c,
-        )
+        self.body = self._load_robot()
+        self._read_links()
+        self._hold_other_joints()
+        self.self_pairs = self._self_collision_pairs()
+        self.obstacles = [self._load_obstacle(spec, i) for i, spec in enumerate(self.obstacle_specs)]
+        effort = torch.nan_to_num(self.robot.effort_limit.double(), posinf=_UNLIMITED_FORCE).abs()
+        self.effort = torch.where(effort > 0, effort, torch.full_like(effort, _UNLIMITED_FORCE)).tolist()
+
+    def _load_robot(self) -> int:
+        """Load the arm's URDF (meshes resolved or dropped, see :meth:`~torchpwlfd.robots.Arm.pybullet_urdf`)
+        with its root link where the arm's base pose puts it."""
+        p, c, robot = self.p, self.client, self.robot
+        position, quaternion = robot.base_position.tolist(), robot.base_quaternion.tolist()
+        if hasattr(robot, "root_position"):
+            position, quaternion = p.multiplyTransforms(
+                position, quaternion, robot.root_position.tolist(), robot.root_quaternion.tolist()
+            )
+        prepared = robot.pybullet_urdf() if hasattr(robot, "pybullet_urdf") else None
+        if prepared is None or prepared.text is None:
+            return p.loadURDF(robot.urdf_path, position, quaternion, useFixedBase=True, physicsClientId=c)
+        # PyBullet loads only from files: the prepared text goes to a temporary file next to nothing
+        # (its mesh paths are absolute).
+        with tempfile.TemporaryDirectory() as folder:
+            path = os.path.join(folder, os.path.basename(robot.urdf_path))
+            with open(path, "w", encoding="utf-8") as file:
+                file.write(prepared.text)
+            return p.loadURDF(path, position, quaternion, useFixedBase=True, physicsClientId=c)
+
+    def _read_links(self) -> None:
+        """Joint indices by name, the tool link, each link's parent and collision shapes."""
+        p, c, robot = self.p, self.client, self.robot
         names = {}
-        self.joints = []
         self.link_names = {-1: p.getBodyInfo(self.body, physicsClientId=c)[0].decode()}
+        self.parents: dict[int, int] = {}
+        self.joint_info: dict[int, tuple] = {}
         for j in range(p.getNumJoints(self.body, physicsClientId=c)):
             info = p.getJointInfo(self.body, j, physicsClientId=c)
             names[info[1].decode()] = j
             self.link_names[j] = info[12].decode()
+            self.parents[j] = info[16]
+            self.joint_info[j] = info
         missing = [name for name in robot.joint_names if name not in names]
         if missing:
             raise ValueError(f"robot: PyBullet's model of {robot.urdf_path} lacks the joints {missing}")
@@ -338,13 +378,46 @@ class _World:
         if not ee:
             raise ValueError(f"robot: PyBullet's model lacks the link {robot.end_effector_link}")
         self.ee_link = ee[0]
-        for j in range(p.getNumJoints(self.body, physicsClientId=c)):
-            # Bullet's default velocity motors would fight the position motors set later.
+        self.has_collision = {
+            link: bool(p.getCollisionShapeData(self.body, link, physicsClientId=c)) for link in self.link_names
+        }
+
+    def _hold_other_joints(self) -> None:
+        """Joints outside the arm's chain (fingers, another arm, wheels) are held where they are reset
+        (0, or the nearest limit) by stiff position motors; the chain's joints get no default motor
+        (Bullet's velocity motors would fight the position motors set later)."""
+        p, c = self.p, self.client
+        chain = set(self.joints)
+        self.other_joints, self.other_values, self.other_forces = [], [], []
+        for j, info in self.joint_info.items():
+            if j in chain or info[2] == p.JOINT_FIXED:
+                continue
+            lower, upper = info[8], info[9]
+            value = min(max(0.0, lower), upper) if lower <= upper else 0.0
+            self.other_joints.append(j)
+            self.other_values.append(value)
+            self.other_forces.append(info[10] if info[10] > 0 else _UNLIMITED_FORCE)
+        for j in chain:
             p.setJointMotorControl2(self.body, j, p.VELOCITY_CONTROL, force=0, physicsClientId=c)
-        links = sorted(self.link_names)
-        self.self_pairs = [(a, b) for a in links for b in links if b - a >= 2]
-        self.obstacles = [self._load_obstacle(spec, i) for i, spec in enumerate(self.obstacle_specs)]
-        self.effort = robot.effort_limit.tolist()
+
+    def _self_collision_pairs(self) -> list[tuple[int, int]]:
+        """Pairs of links (with collision geometry) whose relative pose the arm's joints change by
+        more than one joint: ``|k_a - k_b| >= 2`` with ``k`` the number of chain joints between the
+        root and a link. Neighbours across one joint touch by construction; links with equal ``k``
+        (the other arm and the torso, both at ``k = 0``; fingers on one hand) never move relative
+        to each other. Static parts of the robot (``k = 0``) collide with the arm's far links."""
+        chain = {joint: index + 1 for index, joint in enumerate(self.joints)}
+        depth: dict[int, int] = {-1: 0}
+
+        def k(link: int) -> int:
+            if link not in depth:
+                depth[link] = max(chain.get(link, 0), k(self.parents[link]))
+            return depth[link]
+
+        links = sorted(link for link in self.link_names if self.has_collision[link])
+        moving = [link for link in self.link_names if k(link) > 0]
+        self.links_without_collision = tuple(self.link_names[link] for link in sorted(moving) if not self.has_collision[link])
+        return [(a, b) for a in links for b in links if a < b and abs(k(a) - k(b)) >= 2]
 
     def _load_obstacle(self, spec: Any, index: int) -> _Obstacle:
         p, c = self.p, self.client
@@ -384,8 +457,17 @@ class _World:
 
     # ---------------------------------------------------------------- state
     def reset(self, q: np.ndarray) -> None:
-        for joint, value in zip(self.joints, q):
+        for joint, value in zip(self.joints + self.other_joints, list(q) + self.other_values):
             self.p.resetJointState(self.body, joint, float(value), targetVelocity=0.0, physicsClientId=self.client)
+        if self.other_joints:
+            self.p.setJointMotorControlArray(
+                self.body,
+                self.other_joints,
+                self.p.POSITION_CONTROL,
+                targetPositions=self.other_values,
+                forces=self.other_forces,
+                physicsClientId=self.client,
+            )
 
     def command(self, q: np.ndarray, position_gain: float, velocity_gain: float) -> None:
         self.p.setJointMotorControlArray(
@@ -611,8 +693,9 @@ def check_in_pybullet(
     """Replay joint targets in PyBullet and report tracking error, limits, collisions and via-points.
 
     Args:
-        robot: a :class:`torchpwlfd.robots.IIWA` (its URDF, base pose, tool offset and limits are used).
-        q: `(T, 7)` or `(*B, T, 7)` joint targets (rad). Targets outside the joint limits are
+        robot: a :class:`torchpwlfd.robots.Arm` (its URDF, base pose, tool frame, joints by name and
+            limits are used).
+        q: `(T, J)` or `(*B, T, J)` joint targets (rad). Targets outside the joint limits are
             reported in ``joint_limit_violations`` (source ``"target"``), not clamped here.
         position: `(*B, T, 3)` commanded tool positions (m, world frame), e.g. the adapted
             trajectory the targets came from; default forward kinematics of ``q``.
@@ -633,7 +716,7 @@ def check_in_pybullet(
         physics_hz: physics rate (Hz).
 
     Returns:
-        A :class:`SimulationReport` for `(T, 7)` input, a :class:`BatchSimulationReport` for a batch.
+        A :class:`SimulationReport` for `(T, J)` input, a :class:`BatchSimulationReport` for a batch.
         Tensors are in ``q``'s dtype (CPU).
 
     Raises:
@@ -644,8 +727,11 @@ def check_in_pybullet(
     """
     q = as_float_tensor(q, "q")
     out_dtype = q.dtype
-    if q.dim() < 2 or q.shape[-1] != 7:
-        raise ValueError(f"q must have shape (*B, T, 7), got {tuple(q.shape)}")
+    J = robot.n_joints
+    if q.dim() < 2 or q.shape[-1] != J:
+        raise ValueError(
+            f"q must have shape (*B, T, J) with J = {J} (the joints {robot.joint_names}), got {tuple(q.shape)}"
+        )
     batch, T = tuple(q.shape[:-2]), q.shape[-2]
     if T < 2:
         raise ValueError(f"q must hold at least 2 samples (T >= 2), got {T}")
@@ -683,7 +769,7 @@ def check_in_pybullet(
     via_t, via_p, via_q = _via_point_arrays(via_points, batch)
 
     n = math.prod(batch)
-    q_np = q64.reshape(n, T, 7).numpy()
+    q_np = q64.reshape(n, T, J).numpy()
     times_np = times_t.reshape(n, T).numpy()
     for i in range(n):
         if via_t.shape[1] and (via_t[i].min() < times_np[i, 0] - 1e-9 or via_t[i].max() > times_np[i, -1] + 1e-9):
@@ -745,6 +831,7 @@ def check_in_pybullet(
                     via_point_position_error=tensor(via_position_error),
                     via_point_orientation_error=tensor(via_orientation_error),
                     tolerance=(float(tolerance[0]), float(tolerance[1])),
+                    links_without_collision=world.links_without_collision,
                 )
             )
     if not batch:

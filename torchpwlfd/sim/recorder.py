@@ -1,5 +1,6 @@
-"""A simulated "kinesthetic" recorder: drive the PyBullet iiwa through a smooth joint motion and
-record the end-effector poses, as a demonstration recorded by moving a real arm would be.
+"""A simulated "kinesthetic" recorder: drive any PyBullet arm (an :class:`~torchpwlfd.robots.Arm`)
+through a smooth joint motion and record the tool poses, as a demonstration recorded by moving a
+real arm would be.
 
 The shipped asset ``torchpwlfd/assets/iiwa_recorded_demo.csv`` (a reaching motion, 4.2 s, 505
 samples at 120 Hz, recorded with :class:`torchpwlfd.robots.IIWA` at its default base pose) is
@@ -50,11 +51,11 @@ def minimum_jerk_path(waypoints: Any, duration: float) -> Callable[[float], np.n
     is exactly the minimum-jerk motion between them.
 
     Args:
-        waypoints: `(K, 7)` joint positions (rad), ``K >= 2``.
+        waypoints: `(K, J)` joint positions (rad), ``K >= 2``.
         duration: s.
 
     Returns:
-        ``q(t)``: time (s, clipped to ``[0, duration]``) -> `(7,)` joint positions.
+        ``q(t)``: time (s, clipped to ``[0, duration]``) -> `(J,)` joint positions.
     """
     from scipy.interpolate import CubicSpline
 
@@ -85,26 +86,26 @@ def record_demonstration(
 
     The joints are reset to the motion's start, then driven at ``physics_hz`` by the same stiff
     position servo as :func:`~torchpwlfd.sim.check_in_pybullet`; every ``physics_hz / rate_hz``
-    physics steps the tool pose (PyBullet's link frame of ``lbr_iiwa_link_7`` times the tool
+    physics steps the tool pose (PyBullet's frame of the arm's ``end_link`` times the tool
     offset, in the world) is recorded. Deterministic: the same inputs give the same numbers.
 
     Args:
-        robot: a :class:`torchpwlfd.robots.IIWA`.
-        motion: `(K, 7)` joint waypoints (rad), passed through by :func:`minimum_jerk_path`, or
-            a function ``q(t)`` of the time in seconds returning `(7,)` joint positions.
+        robot: a :class:`torchpwlfd.robots.Arm` (e.g. ``IIWA()``, ``panda()``).
+        motion: `(K, J)` joint waypoints (rad), passed through by :func:`minimum_jerk_path`, or
+            a function ``q(t)`` of the time in seconds returning `(J,)` joint positions.
         duration: s, length of the recording.
         rate_hz: recording rate; ``physics_hz / rate_hz`` must be a whole number.
         physics_hz: physics rate.
-        return_joint_positions: also return the simulated joint positions `(N, 7)`.
+        return_joint_positions: also return the simulated joint positions `(N, J)`.
 
     Returns:
         A :class:`~torchpwlfd.data.PoseDemonstration` (float64): ``t (N,)`` from 0 s,
         ``position (N, 3)`` m, ``quaternion (N, 4)`` xyzw, ``N = floor(duration * rate_hz) + 1``;
-        with ``return_joint_positions``, also `(N, 7)`.
+        with ``return_joint_positions``, also `(N, J)`.
 
     Raises:
         ValueError: non-positive duration or rates, a rate that does not divide ``physics_hz``,
-            waypoints or motion values outside the joint limits or not of length 7.
+            waypoints or motion values outside the joint limits or not of length `J`.
         TypeError: ``motion`` is neither array-like nor callable.
     """
     if not duration > 0:
@@ -121,13 +122,17 @@ def record_demonstration(
         try:
             path = minimum_jerk_path(motion, duration)
         except TypeError as error:
-            raise TypeError(f"motion must be (K, 7) joint waypoints or a function of time, got {type(motion)}") from error
+            raise TypeError(
+                f"motion must be (K, {robot.n_joints}) joint waypoints or a function of time, got {type(motion)}"
+            ) from error
     lower = robot.joint_lower.double().cpu().numpy()
     upper = robot.joint_upper.double().cpu().numpy()
     n_steps = int(math.floor(duration * physics_hz / ratio + 1e-9)) * ratio
     commands = np.stack([np.asarray(path(k / physics_hz), dtype=np.float64) for k in range(n_steps + 1)])
-    if commands.shape[1:] != (7,):
-        raise ValueError(f"motion must give 7 joint positions, got shape {commands.shape[1:]}")
+    if commands.shape[1:] != (robot.n_joints,):
+        raise ValueError(
+            f"motion must give J = {robot.n_joints} joint positions ({robot.joint_names}), got shape {commands.shape[1:]}"
+        )
     if not np.isfinite(commands).all():
         raise ValueError("motion produced NaN or Inf joint positions")
     outside = (commands < lower) | (commands > upper)
