@@ -296,7 +296,7 @@ class AdaptedJointPrimitive(nn.Module):
         if bool(bad.any()):
             index = tuple(int(i) for i in torch.nonzero(bad)[0])
             raise ValueError(
-                f"via-pose {index[-1]} of set {list(index[:-1])} (t = {float(t[index]):.6g} s, position "
+                f"via-pose {index[-1]}{_of_set(index)} (t = {float(t[index]):.6g} s, position "
                 f"{[round(float(v), 4) for v in position[index]]} m) is out of reach for the arm: the closest "
                 f"configuration inside the joint limits misses it by {float(position_error[index]):.3g} m / "
                 f"{float(orientation_error[index]):.3g} rad"
@@ -358,11 +358,16 @@ class AdaptedJointPrimitive(nn.Module):
         index = tuple(int(i) for i in torch.nonzero(worst == worst.max())[0])
         j = index[-1]
         raise ValueError(
-            f"the adapted trajectory of set {list(index[:-1])} leaves the limits of {_joint_name(model.arm, j)} "
+            f"the adapted trajectory{_of_set(index)} leaves the limits of {_joint_name(model.arm, j)} "
             f"[{float(lower[j]):.6g}, {float(upper[j]):.6g}] rad by {float(worst[index]):.3g} rad even after "
             f"{max_iterations} rounds of limit constraints: move the via-points away from the limits "
             "or raise max_limit_iterations"
         )
+
+
+def _of_set(index: tuple[int, ...]) -> str:
+    """`` of set [b, ...]`` for a batched index ``(*b, last)``; nothing for an unbatched one."""
+    return f" of set {list(index[:-1])}" if len(index) > 1 else ""
 
 
 def _limit_excess(q: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor):
