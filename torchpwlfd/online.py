@@ -660,7 +660,11 @@ class OnlineAdaptationLoop:
         start = time.perf_counter()
         if joints is not None:
             t_solve, q_via = torch.cat([now, t_solve]), torch.cat([joints.reshape(1, -1), q_via])
-        if t_solve.numel() == 0:
+        if not self._within(position_error, orientation_error):
+            # a via-pose out of reach fails the tick; adapting to its closest joints would only bend
+            # the attempt (the next tick's warm start) toward a pose the robot cannot take
+            q = interpolate_joints(*self._warm, horizon) if self._warm is not None else primitive.predict(horizon)[0]
+        elif t_solve.numel() == 0:
             q = primitive.predict(horizon)[0]
         else:
             # order 0 is the value itself, evaluated without entering the model's cache of grids: a
