@@ -14,11 +14,12 @@ that gives the joints a meaning. Adaptation, in three steps:
 3. **Joint limits as an active set**: the correction is the minimum-norm function (in the
    correction kernel's RKHS) meeting the via-points; with the limits as inequality constraints
    on a dense grid the minimiser is, by the representer theorem, the same update with extra
-   equality observations at the active points. So, bounded: the adapted trajectory is evaluated
-   on a dense grid; where a joint leaves its limits, a value observation of that joint alone is
-   added at its worst violation, at the limit minus ``limit_margin``, and the update is solved
-   again. Nothing is clamped after the fact; a set that cannot be kept inside raises
-   :class:`ValueError`.
+   equality observations at the active points, held at the limit. This module grows that
+   active set greedily (added, never dropped; bounded): the adapted trajectory is evaluated on
+   a dense grid; where a joint leaves its limits, a value observation of that joint alone is
+   added at its worst violation, ``limit_margin`` inside the limit, and the update is solved
+   again. Nothing is clamped after the fact, so the result is as smooth as the kernel; a set
+   that cannot be kept inside raises :class:`ValueError`.
 
 Between grid points a joint can overshoot its grid values by at most ``h^2 max|q''| / 8``
 (``h`` the spacing); the grid's own second difference ``|q_{i+1} - 2 q_i + q_{i-1}|`` estimates
@@ -144,7 +145,7 @@ class JointMovementPrimitive(nn.Module):
 
     def predict_pose(self, t: Any) -> tuple[torch.Tensor, torch.Tensor]:
         """Forward kinematics of the learned mean: tool position `(T, 3)` m, quaternion `(T, 4)` xyzw."""
-        return self.arm.forward_kinematics(self.predict(t)[0])
+        return self.arm.forward_kinematics(self.predict_derivative(t, 0))
 
     def adapt(self, via_points: ViaPoints | PoseViaPoints, *, kernel: Any = "learned", extrapolate: bool = False,
               jitter: float | None = None, limit_margin: float = 1e-3, max_limit_iterations: int = 20,
@@ -280,7 +281,7 @@ class AdaptedJointPrimitive(nn.Module):
                 index = tuple(int(i) for i in torch.nonzero(outside)[0])
                 raise ValueError(f"via_points.t{list(index)} = {float(t[index]):.6g} s lies outside the demonstrated "
                                  f"range [{lo:.6g}, {hi:.6g}] s; pass extrapolate=True to allow it")
-        seed = model.predict(t.reshape(-1))[0]  # (n M, J): the demonstrated branch at each via time
+        seed = model.predict_derivative(t.reshape(-1), 0)  # (n M, J) mean: the demonstrated branch there
         target_q = self._target_orientation(vias.quaternion, seed, position)
         flat_p, flat_q = position.reshape(-1, 1, 3), target_q.reshape(-1, 1, 4)
         options = dict(ik_options)

@@ -648,7 +648,7 @@ class OnlineAdaptationLoop:
         cold = torch.isnan(warm).any(-1)
         if bool(cold.any()):
             result = robot.inverse_kinematics(p_solve[cold].unsqueeze(1), q_solve[cold].unsqueeze(1),
-                                              q0=primitive.predict(t_solve[cold])[0])
+                                              q0=primitive.predict_derivative(t_solve[cold], 0))
             q_via[cold] = result.q[:, 0]
             position_error[cold], orientation_error[cold] = result.position_error[:, 0], result.orientation_error[:, 0]
         if bool((~cold).any()):
@@ -663,9 +663,9 @@ class OnlineAdaptationLoop:
         if not self._within(position_error, orientation_error):
             # a via-pose out of reach fails the tick; adapting to its closest joints would only bend
             # the attempt (the next tick's warm start) toward a pose the robot cannot take
-            q = interpolate_joints(*self._warm, horizon) if self._warm is not None else primitive.predict(horizon)[0]
+            q = interpolate_joints(*self._warm, horizon) if self._warm is not None else primitive.predict_derivative(horizon, 0)
         elif t_solve.numel() == 0:
-            q = primitive.predict(horizon)[0]
+            q = primitive.predict_derivative(horizon, 0)  # the learned mean, without its variance
         else:
             # order 0 is the value itself, evaluated without entering the model's cache of grids: a
             # new horizon every tick would evict the grid the joint limits are checked on
