@@ -97,3 +97,26 @@ def test_pose_demonstration_from_forward_kinematics_adapted_and_solved_runs_on_a
     ik = adam.inverse_kinematics(target_p, target_q, q0=demo.y[0], times=grid)
     assert ik.all_reachable
     check_on_adam(adam, ik.q, grid, vias)
+
+
+def test_online_loop_runs_the_joint_primitive_on_adam(adam, model):
+    from torchpwlfd.online import OnlineAdaptationLoop
+
+    position, quaternion = moved_and_turned(*model.predict_pose(VIA_T))
+
+    class Observation:
+        def __init__(self, p, q):
+            self.position, self.quaternion = p, q
+
+    loop = OnlineAdaptationLoop(model, adam, VIA_T)
+    previous = None
+    for k in range(10):
+        t = 8.0 + k / 30
+        # the measured joints: where the last targets sent the arm (6 of them)
+        tick = loop.step(t, Observation(position, quaternion), current_joints=previous)
+        assert tick.report.ik_ok, tick.report.events
+        assert bool(adam.within_limits(tick.horizon_q).all())
+        for i, t_v in enumerate(VIA_T.tolist()):
+            index = int(torch.nonzero((tick.horizon_t - t_v).abs() < 1e-9)[0])
+            assert float((tick.horizon_position[index] - position[i]).norm()) <= loop.position_tolerance
+        previous = tick.q_next
