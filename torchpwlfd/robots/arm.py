@@ -498,8 +498,7 @@ class Arm(torch.nn.Module):
     def _reference(self, q0: Any, batch: tuple[int, ...], like: torch.Tensor) -> torch.Tensor:
         n, J = math.prod(batch), self.n_joints
         if q0 is None:
-            lower, upper = self.sample_range()
-            return ((lower + upper) / 2).to(like).expand(n, J)
+            return self.rest_posture.to(like).expand(n, J)
         q0 = as_float_tensor(q0, "q0", dtype=torch.float64, device=like.device)
         if tuple(q0.shape) == (J,):
             reference = q0.expand(n, J)
@@ -553,7 +552,8 @@ class Arm(torch.nn.Module):
         1. **First pose**: pytorch-kinematics' ``PseudoInverseIK`` from ``q0`` plus ``n_restarts``
            random in-limit configurations (the same random set for every trajectory, so a
            trajectory's answer does not depend on its batch); the converged candidate nearest
-           ``q0`` (default: the middle of the joint ranges) is kept, then refined.
+           ``q0`` (default: ``rest_posture``, the middle of the joint ranges unless given) is
+           kept, then refined.
         2. **Tracking**: the trajectory is walked in chunks of ``chunk_size`` samples; every pose
            of a chunk starts from the last good solution (within 10x the tolerances),
            extrapolated at its joint velocity, and takes ``tracking_iterations`` steps. Starting

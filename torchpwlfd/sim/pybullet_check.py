@@ -48,6 +48,7 @@ __all__ = [
 ]
 
 PHYSICS_HZ = 240.0
+_QUERY_MARGIN = 0.01  # m, see _World.contacts
 _UNLIMITED_FORCE = 1e4  # N or N m for joints whose URDF gives no effort limit
 DEFAULT_SAMPLE_PERIOD = 0.01  # s, used when no times are given
 
@@ -503,10 +504,14 @@ class _World:
         """(kind, link, other, other_link, distance) for every pair at distance <= 0 now."""
         p, c, found = self.p, self.client, []
         for a, b in self.self_pairs:
-            points = p.getClosestPoints(self.body, self.body, 0.0, linkIndexA=a, linkIndexB=b, physicsClientId=c)
-            if points:
-                distance = min(point[8] for point in points)
-                found.append(("self", self.link_names[a], "robot", self.link_names[b], distance))
+            # Queried with a small margin and filtered: between links of one body, Bullet's query
+            # with distance 0 misses deep penetrations (a link pushed through another branch's box).
+            points = p.getClosestPoints(
+                self.body, self.body, _QUERY_MARGIN, linkIndexA=a, linkIndexB=b, physicsClientId=c
+            )
+            distances = [point[8] for point in points if point[8] <= 0.0]
+            if distances:
+                found.append(("self", self.link_names[a], "robot", self.link_names[b], min(distances)))
         for obstacle in self.obstacles:
             for point in p.getClosestPoints(self.body, obstacle.body, 0.0, physicsClientId=c):
                 found.append(
