@@ -138,3 +138,17 @@ def test_velocity_report_for_six_and_seven_joints(name):
         # no null space: the pull changes nothing
         unpulled = arm.inverse_kinematics(position, quaternion, q0=start, null_space_gain=0.0)
         torch.testing.assert_close(unpulled.q, result.q, atol=0, rtol=0)
+
+
+def test_inference_follows_the_inputs_device_under_a_meta_default():
+    panda = tp.robots.panda()
+    q = panda.rest_posture.expand(3, 7).clone()
+    torch.set_default_device("meta")
+    try:
+        position, quaternion = panda.forward_kinematics(q)
+        result = panda.inverse_kinematics(position.unsqueeze(1), quaternion.unsqueeze(1))
+        tracked, _, _ = panda.track(q, position, quaternion)
+    finally:
+        torch.set_default_device("cpu")
+    assert position.device.type == result.q.device.type == tracked.device.type == "cpu"
+    assert result.all_reachable

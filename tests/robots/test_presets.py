@@ -174,3 +174,16 @@ def test_adam_without_a_path_says_where_to_get_it():
         tp.robots.adam("right")
     with pytest.raises(ValueError, match="arm must be 'left' or 'right'"):
         tp.robots.adam("middle", "x.urdf")
+
+
+def test_readme_bring_your_own_arm_runs():
+    """The README's "Bring your own arm" example, as written (pybullet_data's Panda)."""
+    import re
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    section = readme.split("## Bring your own arm", 1)[1]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    scope: dict = {}
+    exec(compile(code, "README bring-your-own-arm example", "exec"), scope)
+    assert scope["ik"].all_reachable
+    assert scope["report"].max_position_error_m < 5e-3 and scope["report"].collisions == []

@@ -31,6 +31,7 @@ from torchpwlfd.orientation import (
     quaternion_to_matrix,
 )
 from torchpwlfd.robots import ik as _ik
+from torchpwlfd.robots.ik import allocating_on
 from torchpwlfd.robots.urdf import PyBulletURDF, pybullet_urdf, quiet_urdf_parser, read_urdf
 
 __all__ = ["Arm"]
@@ -49,7 +50,7 @@ def _skew(v: torch.Tensor) -> torch.Tensor:
 
 def _vector(value: Any, name: str, size: int, dtype: torch.dtype) -> torch.Tensor:
     if value is None:
-        return torch.zeros(size, dtype=dtype)
+        return torch.zeros(size, dtype=dtype, device="cpu")
     tensor = as_float_tensor(value, name, dtype=dtype)
     if tuple(tensor.shape) != (size,):
         raise ValueError(f"{name} must have shape ({size},), got {tuple(tensor.shape)}")
@@ -58,7 +59,7 @@ def _vector(value: Any, name: str, size: int, dtype: torch.dtype) -> torch.Tenso
 
 def _unit_quaternion(value: Any, name: str, dtype: torch.dtype) -> torch.Tensor:
     if value is None:
-        return torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=dtype)
+        return torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=dtype, device="cpu")
     tensor = as_float_tensor(value, name, dtype=dtype)
     if tuple(tensor.shape) != (4,):
         raise ValueError(f"{name} must have shape (4,) xyzw, got {tuple(tensor.shape)}")
@@ -188,6 +189,7 @@ class Arm(torch.nn.Module):
         self._register_root(dtype)
         # pytorch-kinematics chains are not nn.Modules; one copy per (dtype, device) in use.
         self._chains: dict[tuple[torch.dtype, torch.device], pk.SerialChain] = {}
+        self._frame_cache: dict[tuple[torch.dtype, torch.device], tuple] = {}
         self._pybullet: PyBulletURDF | None = None
 
     @classmethod
@@ -242,14 +244,15 @@ class Arm(torch.nn.Module):
 
     # ------------------------------------------------------------------ construction helpers
     def _build_chain(self) -> pk.SerialChain:
-        with quiet_urdf_parser():
+        # pytorch-kinematics allocates on the default device; the chain is built on the CPU and moved.
+        with allocating_on("cpu"), quiet_urdf_parser():
             root = "" if self.base_link == self.root_link else self.base_link
             return pk.build_serial_chain_from_urdf(self._urdf, self.end_link, root)
 
     def _register_limits(self, chain: pk.SerialChain, velocity_limit: Any, dtype: torch.dtype) -> None:
-        lower, upper = (torch.tensor(v, dtype=dtype) for v in chain.get_joint_limits())
+        lower, upper = (torch.tensor(v, dtype=dtype, device="cpu") for v in chain.get_joint_limits())
         # A continuous joint has no limits; URDFs often write lower = upper = 0 for it.
-        continuous = torch.tensor([kind == "continuous" for kind in self.joint_types])
+        continuous = torch.tensor([kind == "continuous" for kind in self.joint_types], device="cpu")
         unlimited = continuous & (lower >= upper)
         lower = torch.where(unlimited, torch.full_like(lower, -math.inf), lower)
         upper = torch.where(unlimited, torch.full_like(upper, math.inf), upper)
@@ -261,21 +264,22 @@ class Arm(torch.nn.Module):
         self.register_buffer("joint_lower", lower)
         self.register_buffer("joint_upper", upper)
         if velocity_limit is None:
-            velocity_limit = torch.tensor(velocity, dtype=dtype)
+            velocity_limit = torch.tensor(velocity, dtype=dtype, device="cpu")
         else:
             velocity_limit = _vector(velocity_limit, "velocity_limit", self.n_joints, dtype)
             if not bool((velocity_limit > 0).all()):
                 raise ValueError(f"velocity_limit must be positive, got {velocity_limit.tolist()}")
         self.register_buffer("velocity_limit", velocity_limit)
-        self.register_buffer("effort_limit", torch.tensor(effort, dtype=dtype))
+        self.register_buffer("effort_limit", torch.tensor(effort, dtype=dtype, device="cpu"))
 
     def _register_root(self, dtype: torch.dtype) -> None:
         """The URDF root link's pose in the base frame (where PyBullet's base goes)."""
-        position, quaternion = torch.zeros(3, dtype=dtype), torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=dtype)
+        position = torch.zeros(3, dtype=dtype, device="cpu")
+        quaternion = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=dtype, device="cpu")
         if self.base_link != self.root_link:
-            with quiet_urdf_parser():
+            with allocating_on("cpu"), quiet_urdf_parser():
                 to_base = pk.build_serial_chain_from_urdf(self._urdf, self.base_link).to(dtype=dtype)
-            m = to_base.forward_kinematics(torch.zeros(1, 0, dtype=dtype)).get_matrix()[0]
+            m = to_base.forward_kinematics(torch.zeros(1, 0, dtype=dtype, device="cpu")).get_matrix()[0]
             R_inv = m[:3, :3].transpose(0, 1)
             position, quaternion = -(R_inv @ m[:3, 3]), matrix_to_quaternion(R_inv)
         self.register_buffer("root_position", position)
@@ -303,8 +307,10 @@ class Arm(torch.nn.Module):
     def sample_range(self) -> tuple[torch.Tensor, torch.Tensor]:
         """`(J,)`, `(J,)`: the joint limits, with +-pi (revolute) or +-1 m (prismatic) for unlimited joints;
         where restarts are drawn and what the joint-range distance is normalised by."""
-        default = torch.tensor([1.0 if kind == "prismatic" else math.pi for kind in self.joint_types])
-        default = default.to(self.joint_lower)
+        default = torch.tensor(
+            [1.0 if kind == "prismatic" else math.pi for kind in self.joint_types],
+            dtype=self.joint_lower.dtype, device=self.joint_lower.device,
+        )
         lower = torch.where(torch.isfinite(self.joint_lower), self.joint_lower, -default)
         upper = torch.where(torch.isfinite(self.joint_upper), self.joint_upper, default)
         return lower, upper
@@ -314,7 +320,8 @@ class Arm(torch.nn.Module):
         """The pytorch-kinematics serial chain (``base_link`` to ``end_link``) on ``device``."""
         key = (dtype, torch.device(device))
         if key not in self._chains:
-            self._chains[key] = self._build_chain().to(dtype=dtype, device=key[1])
+            with allocating_on("cpu"):
+                self._chains[key] = self._build_chain().to(dtype=dtype, device=key[1])
         return self._chains[key]
 
     def check_joints(self, q: Any, name: str = "q") -> torch.Tensor:
@@ -333,14 +340,24 @@ class Arm(torch.nn.Module):
         return q
 
     def _frames(self, like: torch.Tensor):
-        """Base and tool rotations/positions in ``like``'s dtype and device."""
+        """Base and tool rotations/positions in ``like``'s dtype and device.
+
+        Kept between calls (every IK iteration needs them) and recomputed when a buffer is
+        replaced (``.to()``) or changed in place (its version counter moves)."""
+        buffers = (self.base_quaternion, self.base_position, self.tool_quaternion, self.tool_position)
+        key = (like.dtype, like.device, tuple((id(b), b._version) for b in buffers))
+        cached = self._frame_cache.get((like.dtype, like.device))
+        if cached is not None and cached[0] == key:
+            return cached[1]
         kw = dict(dtype=like.dtype, device=like.device)
-        return (
+        frames = (
             quaternion_to_matrix(self.base_quaternion.to(**kw)),
             self.base_position.to(**kw),
             quaternion_to_matrix(self.tool_quaternion.to(**kw)),
             self.tool_position.to(**kw),
         )
+        self._frame_cache[(like.dtype, like.device)] = (key, frames)
+        return frames
 
     def pose_and_jacobian(self, q: torch.Tensor, with_jacobian: bool = True):
         """World tool pose and geometric Jacobian for ``q (N, J)``, one kinematics pass.
@@ -349,11 +366,13 @@ class Arm(torch.nn.Module):
         tool point, angular velocity, both in the world frame), or ``J = None``.
         """
         chain = self.chain(q.dtype, q.device)
-        if with_jacobian:
-            J, m = chain.jacobian(q, ret_eef_pose=True)
-        else:
-            m = chain.forward_kinematics(q).get_matrix()
-            J = None
+        # pytorch-kinematics allocates some intermediates on the default device: make it q's.
+        with allocating_on(q.device):
+            if with_jacobian:
+                J, m = chain.jacobian(q, ret_eef_pose=True)
+            else:
+                m = chain.forward_kinematics(q).get_matrix()
+                J = None
         R_b, p_b, R_t, p_t = self._frames(q)
         R_e, p_e = m[:, :3, :3], m[:, :3, 3]
         offset = R_e @ p_t  # tool point relative to the end link, base frame

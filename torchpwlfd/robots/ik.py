@@ -24,6 +24,7 @@ joint sits there.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import math
@@ -35,9 +36,19 @@ import torch
 
 from torchpwlfd._validation import as_float_tensor, check_times
 
-__all__ = ["IKResult", "IKStep", "dls_step", "solve", "initial_solutions", "solve_trajectories", "joint_velocity"]
+__all__ = ["IKResult", "IKStep", "allocating_on", "dls_step", "solve", "initial_solutions", "solve_trajectories", "joint_velocity"]
 
 logger = logging.getLogger(__name__)
+
+
+def allocating_on(device: torch.device | str):
+    """A context in which tensors created without ``device=`` land on ``device``: pytorch-kinematics
+    allocates some intermediates on the default device. A no-op (no function-mode overhead on the
+    hot path) where the default already is ``device``."""
+    device = torch.device(device)
+    if torch.get_default_device() == device:
+        return contextlib.nullcontext()
+    return device
 
 
 class _Kinematics(Protocol):
@@ -237,25 +248,28 @@ def initial_solutions(
     which other problems share the batch.
     """
     n, dof = target_p.shape[0], q_reference.shape[-1]
-    random = torch.rand(n_restarts, dof, generator=generator, dtype=torch.float64).to(target_p)
+    random = torch.rand(n_restarts, dof, generator=generator, dtype=torch.float64, device=generator.device).to(target_p)
     random = sample_lower + (sample_upper - sample_lower) * random
     candidates = torch.cat([q_reference.unsqueeze(1), random.unsqueeze(0).expand(n, -1, -1)], dim=1)
     n_candidates = candidates.shape[1]
-    solver = pk.PseudoInverseIK(
-        arm.chain(target_p.dtype, target_p.device),
-        retry_configs=candidates[0],
-        joint_limits=torch.stack([step.lower, step.upper], dim=-1),
-        pos_tolerance=tolerance[0],
-        rot_tolerance=tolerance[1],
-        max_iterations=iterations,
-        early_stopping_any_converged=False,
-        early_stopping_no_improvement=None,
-        clamp_to_limits=True,
-    )
+    with allocating_on(target_p.device):
+        solver = pk.PseudoInverseIK(
+            arm.chain(target_p.dtype, target_p.device),
+            retry_configs=candidates[0],
+            joint_limits=torch.stack([step.lower, step.upper], dim=-1),
+            pos_tolerance=tolerance[0],
+            rot_tolerance=tolerance[1],
+            max_iterations=iterations,
+            early_stopping_any_converged=False,
+            early_stopping_no_improvement=None,
+            clamp_to_limits=True,
+        )
     # Per-problem initial configurations: pk's solve() accepts (problems, retries, dof) but its
     # constructor only validates a shared (retries, dof) set, so the batch is set afterwards.
     solver.initial_config = candidates
-    solution = solver.solve(pk.Transform3d(matrix=arm.flange_goal(target_p, target_q)))
+    goal = arm.flange_goal(target_p, target_q)
+    with allocating_on(target_p.device):  # pk allocates some intermediates on the default device
+        solution = solver.solve(pk.Transform3d(matrix=goal, device=target_p.device, dtype=target_p.dtype))
     q_all = solution.solutions.reshape(n, n_candidates, dof)
     q_all = torch.maximum(torch.minimum(q_all, step.upper), step.lower)
     # Residuals measured here (in the tool frame), not pk's sticky bookkeeping.

@@ -236,14 +236,14 @@ class BatchSimulationReport:
     @property
     def rms_position_error_m(self) -> torch.Tensor:
         """`(*B,)` per trajectory."""
-        return torch.tensor([r.rms_position_error_m for r in self.reports], dtype=torch.float64).reshape(
+        return torch.tensor([r.rms_position_error_m for r in self.reports], dtype=torch.float64, device="cpu").reshape(
             self.batch_shape
         )
 
     @property
     def rms_orientation_error_rad(self) -> torch.Tensor:
         """`(*B,)` per trajectory."""
-        return torch.tensor([r.rms_orientation_error_rad for r in self.reports], dtype=torch.float64).reshape(
+        return torch.tensor([r.rms_orientation_error_rad for r in self.reports], dtype=torch.float64, device="cpu").reshape(
             self.batch_shape
         )
 
@@ -758,7 +758,7 @@ def check_in_pybullet(
             raise ValueError(f"quaternion must have shape {batch + (T, 4)} to match q, got {tuple(commanded_q.shape)}")
         commanded_q = check_unit_quaternion(commanded_q, "quaternion")
     if times is None:
-        times_t = DEFAULT_SAMPLE_PERIOD * torch.arange(T, dtype=torch.float64)
+        times_t = DEFAULT_SAMPLE_PERIOD * torch.arange(T, dtype=torch.float64, device="cpu")
     else:
         times_t = as_float_tensor(times, "times", dtype=torch.float64, device="cpu")
     if times_t.dim() == 1:

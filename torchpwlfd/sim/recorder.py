@@ -160,12 +160,12 @@ def record_demonstration(
             if k % ratio == 0:
                 record(k)
     demo = PoseDemonstration(
-        torch.tensor(times, dtype=torch.float64),
-        torch.tensor(positions, dtype=torch.float64),
-        torch.tensor(quaternions, dtype=torch.float64),
+        torch.tensor(times, dtype=torch.float64, device="cpu"),
+        torch.tensor(positions, dtype=torch.float64, device="cpu"),
+        torch.tensor(quaternions, dtype=torch.float64, device="cpu"),
     )
     if return_joint_positions:
-        return demo, torch.tensor(joints, dtype=torch.float64)
+        return demo, torch.tensor(joints, dtype=torch.float64, device="cpu")
     return demo
 
 
