@@ -14,11 +14,12 @@ import torchpwlfd as tp
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 # A planar arm: revolute z at the base, a fixed 0.3 m offset, a prismatic joint along x (0..0.2 m),
-# a revolute z joint, a fixed 0.1 m tool link. Boxes as collision geometry, one mesh by package://.
+# a revolute z joint, a fixed 0.1 m tool link. Boxes as collision geometry, one mesh by package://,
+# a <material> inside a <collision> (as in pybullet_data's Panda), which urdf_parser_py complains about.
 PLANAR_URDF = """<?xml version="1.0"?>
 <robot name="planar">
   <material name="grey"><color rgba="0.5 0.5 0.5 1"/></material>
-  <link name="base"><collision><geometry><box size="0.1 0.1 0.1"/></geometry></collision></link>
+  <link name="base"><collision><geometry><box size="0.1 0.1 0.1"/></geometry><material name="grey"/></collision></link>
   <link name="link1">
     <visual><geometry><mesh filename="package://planar_meshes/meshes/cube.obj"/></geometry></visual>
     <collision><geometry><mesh filename="package://planar_meshes/meshes/cube.obj"/></geometry></collision>
@@ -144,10 +145,13 @@ def test_simulation_reports_links_without_collision_geometry(planar):
     assert report.max_position_error_m < 5e-3 and report.joint_limit_violations == []
 
 
-def test_material_tags_do_not_reach_stderr(planar_files, capfd):
+def test_material_tags_do_not_reach_stderr(planar_files, capfd, caplog):
     urdf, package_dirs = planar_files
-    tp.robots.Arm.from_urdf(urdf, "tool", package_dirs=package_dirs)
+    with caplog.at_level(logging.DEBUG, logger="torchpwlfd.robots.urdf"):
+        tp.robots.Arm.from_urdf(urdf, "tool", package_dirs=package_dirs)
     assert "Unknown tag" not in capfd.readouterr().err
+    # the parser's message is kept, at debug level
+    assert any("Unknown tag" in record.getMessage() for record in caplog.records)
 
 
 def test_bad_input_names_the_argument(planar_files, planar, tmp_path):
