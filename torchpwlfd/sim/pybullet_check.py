@@ -680,6 +680,90 @@ def _via_point_arrays(via_points: Any, batch: tuple[int, ...]):
     )
 
 
+def _commanded_poses(robot: Any, q64: torch.Tensor, position: Any, quaternion: Any, batch: tuple[int, ...], T: int):
+    """The poses tracking is measured against: the given ones (checked) or forward kinematics of ``q``."""
+    if (position is None) != (quaternion is None):
+        raise ValueError("position and quaternion must be given together (or neither)")
+    if position is None:
+        return robot.forward_kinematics(q64)
+    commanded_p = as_float_tensor(position, "position", dtype=torch.float64, device="cpu")
+    commanded_q = as_float_tensor(quaternion, "quaternion", dtype=torch.float64, device="cpu")
+    if tuple(commanded_p.shape) != batch + (T, 3):
+        raise ValueError(f"position must have shape {batch + (T, 3)} to match q, got {tuple(commanded_p.shape)}")
+    if tuple(commanded_q.shape) != batch + (T, 4):
+        raise ValueError(f"quaternion must have shape {batch + (T, 4)} to match q, got {tuple(commanded_q.shape)}")
+    return commanded_p, check_unit_quaternion(commanded_q, "quaternion")
+
+
+def _sample_times(times: Any, batch: tuple[int, ...], T: int) -> torch.Tensor:
+    """`(*B, T)` checked sample times (default ``0.01 * arange(T)``)."""
+    if times is None:
+        times_t = DEFAULT_SAMPLE_PERIOD * torch.arange(T, dtype=torch.float64, device="cpu")
+    else:
+        times_t = as_float_tensor(times, "times", dtype=torch.float64, device="cpu")
+    if times_t.dim() == 1:
+        if times_t.shape[0] != T:
+            raise ValueError(f"times must have shape (T,) = ({T},) or (*B, T), got {tuple(times_t.shape)}")
+        check_times(times_t, "times")
+        return times_t.expand(*batch, T)
+    if tuple(times_t.shape) == batch + (T,):
+        for row in times_t.reshape(-1, T):
+            check_times(row, "times")
+        return times_t
+    raise ValueError(f"times must have shape (T,) or (*B, T) = {batch + (T,)}, got {tuple(times_t.shape)}")
+
+
+def _via_errors(step_times: np.ndarray, record: dict, vias: tuple, tolerance: tuple[float, float]):
+    """Simulated pose at each via time against the via-point: position and orientation errors
+    (NaN where that part is free) and whether each was reached."""
+    vt, vp_target, vq_target = vias
+    if not vt.size:
+        return np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool)
+    vp = _interpolate_rows(step_times, record["position"], vt)
+    vq = _interpolate_quaternions(step_times, record["quaternion"], vt)
+    position_error = np.linalg.norm(vp - vp_target, axis=-1)  # NaN where free
+    free_q = np.isnan(vq_target).any(-1)
+    orientation_error = np.where(free_q, np.nan, _geodesic(vq, np.nan_to_num(vq_target)))
+    reached = (np.isnan(position_error) | (position_error <= tolerance[0])) & (
+        np.isnan(orientation_error) | (orientation_error <= tolerance[1])
+    )
+    return position_error, orientation_error, reached
+
+
+def _report(record, times, q, commanded_p, commanded_q, vias, limits, tolerance, world, out_dtype) -> SimulationReport:
+    """One trajectory's :class:`SimulationReport` from its physics-step record."""
+    lower, upper, names, joint_limit_tolerance = limits
+    step_times = record["step_times"]
+    sim_p = _interpolate_rows(step_times, record["position"], times)
+    sim_quat = _interpolate_quaternions(step_times, record["quaternion"], times)
+    violations = _limit_violations("target", times, q, lower, upper, names, joint_limit_tolerance) + _limit_violations(
+        "simulated", step_times, record["q"], lower, upper, names, joint_limit_tolerance
+    )
+    via_position_error, via_orientation_error, reached = _via_errors(step_times, record, vias, tolerance)
+
+    def tensor(array: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(array)).to(out_dtype)
+
+    return SimulationReport(
+        times=tensor(times),
+        target_q=tensor(q),
+        simulated_q=tensor(_interpolate_rows(step_times, record["q"], times)),
+        simulated_position=tensor(sim_p),
+        simulated_quaternion=tensor(sim_quat),
+        commanded_position=tensor(commanded_p),
+        commanded_quaternion=tensor(commanded_q),
+        position_error=tensor(np.linalg.norm(sim_p - commanded_p, axis=-1)),
+        orientation_error=tensor(_geodesic(sim_quat, commanded_q)),
+        joint_limit_violations=violations,
+        collisions=_aggregate_collisions(record["events"]),
+        via_points_reached=torch.from_numpy(reached.copy()),
+        via_point_position_error=tensor(via_position_error),
+        via_point_orientation_error=tensor(via_orientation_error),
+        tolerance=(float(tolerance[0]), float(tolerance[1])),
+        links_without_collision=world.links_without_collision,
+    )
+
+
 def check_in_pybullet(
     robot: Any,
     q: Any,
@@ -745,32 +829,8 @@ def check_in_pybullet(
     if physics_hz <= 0:
         raise ValueError(f"physics_hz must be positive, got {physics_hz}")
     q64 = q.detach().to(device="cpu", dtype=torch.float64)
-    if (position is None) != (quaternion is None):
-        raise ValueError("position and quaternion must be given together (or neither)")
-    if position is None:
-        commanded_p, commanded_q = robot.forward_kinematics(q64)
-    else:
-        commanded_p = as_float_tensor(position, "position", dtype=torch.float64, device="cpu")
-        commanded_q = as_float_tensor(quaternion, "quaternion", dtype=torch.float64, device="cpu")
-        if tuple(commanded_p.shape) != batch + (T, 3):
-            raise ValueError(f"position must have shape {batch + (T, 3)} to match q, got {tuple(commanded_p.shape)}")
-        if tuple(commanded_q.shape) != batch + (T, 4):
-            raise ValueError(f"quaternion must have shape {batch + (T, 4)} to match q, got {tuple(commanded_q.shape)}")
-        commanded_q = check_unit_quaternion(commanded_q, "quaternion")
-    if times is None:
-        times_t = DEFAULT_SAMPLE_PERIOD * torch.arange(T, dtype=torch.float64, device="cpu")
-    else:
-        times_t = as_float_tensor(times, "times", dtype=torch.float64, device="cpu")
-    if times_t.dim() == 1:
-        if times_t.shape[0] != T:
-            raise ValueError(f"times must have shape (T,) = ({T},) or (*B, T), got {tuple(times_t.shape)}")
-        check_times(times_t, "times")
-        times_t = times_t.expand(*batch, T)
-    elif tuple(times_t.shape) == batch + (T,):
-        for row in times_t.reshape(-1, T):
-            check_times(row, "times")
-    else:
-        raise ValueError(f"times must have shape (T,) or (*B, T) = {batch + (T,)}, got {tuple(times_t.shape)}")
+    commanded_p, commanded_q = _commanded_poses(robot, q64, position, quaternion, batch, T)
+    times_t = _sample_times(times, batch, T)
     via_t, via_p, via_q = _via_point_arrays(via_points, batch)
 
     n = math.prod(batch)
@@ -790,54 +850,10 @@ def check_in_pybullet(
     with _World(robot, obstacles, physics_hz) as world:
         for i in range(n):
             record = _replay(world, q_np[i], times_np[i], position_gain, velocity_gain)
-            step_times = record["step_times"]
-            sim_q = _interpolate_rows(step_times, record["q"], times_np[i])
-            sim_p = _interpolate_rows(step_times, record["position"], times_np[i])
-            sim_quat = _interpolate_quaternions(step_times, record["quaternion"], times_np[i])
-            position_error = np.linalg.norm(sim_p - cp_np[i], axis=-1)
-            orientation_error = _geodesic(sim_quat, cq_np[i])
-            violations = _limit_violations(
-                "target", times_np[i], q_np[i], lower, upper, robot.joint_names, joint_limit_tolerance
-            ) + _limit_violations(
-                "simulated", step_times, record["q"], lower, upper, robot.joint_names, joint_limit_tolerance
-            )
-            # Via-points: simulated pose at each via time.
-            vt = via_t[i]
-            if vt.size:
-                vp = _interpolate_rows(step_times, record["position"], vt)
-                vq = _interpolate_quaternions(step_times, record["quaternion"], vt)
-                via_position_error = np.linalg.norm(vp - via_p[i], axis=-1)  # NaN where free
-                free_q = np.isnan(via_q[i]).any(-1)
-                via_orientation_error = np.where(free_q, np.nan, _geodesic(vq, np.nan_to_num(via_q[i])))
-                reached = (np.isnan(via_position_error) | (via_position_error <= tolerance[0])) & (
-                    np.isnan(via_orientation_error) | (via_orientation_error <= tolerance[1])
-                )
-            else:
-                via_position_error = via_orientation_error = np.zeros(0)
-                reached = np.zeros(0, dtype=bool)
-
-            def tensor(array: np.ndarray) -> torch.Tensor:
-                return torch.from_numpy(np.ascontiguousarray(array)).to(out_dtype)
-
+            limits = (lower, upper, robot.joint_names, joint_limit_tolerance)
+            vias = (via_t[i], via_p[i], via_q[i])
             reports.append(
-                SimulationReport(
-                    times=tensor(times_np[i]),
-                    target_q=tensor(q_np[i]),
-                    simulated_q=tensor(sim_q),
-                    simulated_position=tensor(sim_p),
-                    simulated_quaternion=tensor(sim_quat),
-                    commanded_position=tensor(cp_np[i]),
-                    commanded_quaternion=tensor(cq_np[i]),
-                    position_error=tensor(position_error),
-                    orientation_error=tensor(orientation_error),
-                    joint_limit_violations=violations,
-                    collisions=_aggregate_collisions(record["events"]),
-                    via_points_reached=torch.from_numpy(reached.copy()),
-                    via_point_position_error=tensor(via_position_error),
-                    via_point_orientation_error=tensor(via_orientation_error),
-                    tolerance=(float(tolerance[0]), float(tolerance[1])),
-                    links_without_collision=world.links_without_collision,
-                )
+                _report(record, times_np[i], q_np[i], cp_np[i], cq_np[i], vias, limits, tolerance, world, out_dtype)
             )
     if not batch:
         return reports[0]
