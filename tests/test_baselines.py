@@ -439,3 +439,46 @@ def test_rotation_matrix_2d_batches():
     assert r.shape == (2, 2, 2, 2)
     np.testing.assert_allclose(r[0, 1].numpy(), [[0.0, -1.0], [1.0, 0.0]], rtol=0, atol=rounding_tol(1.0))  # cos(fl(pi / 2)) = 6e-17
     torch.testing.assert_close(r @ r.transpose(-1, -2), torch.eye(2, dtype=F64).expand(2, 2, 2, 2))
+
+
+# --- device discipline -------------------------------------------------------------------------
+
+
+def test_baselines_adapt_under_a_meta_default_device():
+    """Models fitted on CPU adapt to new CPU frames under ``torch.set_default_device("meta")``:
+    every tensor they make follows their inputs, none lands on the default device."""
+    positions, frames = frame_data_set(n_demos=4)
+    y = carried_curve(BASE_START, BASE_END)
+    models = {
+        "tp-gmm": TaskParameterizedGMM(n_components=4, max_iter=30).fit(positions, T, frames),
+        "tp-gmm-reg": TaskParameterizedGMM(n_components=4, reg_covar=1e-3, max_iter=30).fit(positions, T, frames),
+        "tp-promp": TaskParameterizedProMP(n_basis=8).fit(positions, T, frames),
+        "tp-gpr": TaskParameterizedGPR(n_components=4, max_iter=30).fit(positions, T, frames),
+        "tp-gmm-synthetic": SyntheticTaskParameterizedGMM(
+            n_synthetic=3, generator=torch.Generator().manual_seed(0), n_components=4, max_iter=30
+        ).fit(y, T, endpoint_frames(y)),
+    }
+    via_t = torch.tensor([0.4, 1.6], dtype=F64)
+    via_y = torch.tensor([[3.0, 0.5], [8.0, float("nan")]], dtype=F64)
+    expected = {name: model.adapt(HELD_OUT, T) for name, model in models.items()}
+    expected_via = models["tp-promp"].adapt(HELD_OUT, T, via_t=via_t, via_y=via_y, via_noise=1e-6)
+    moved_frame = HELD_OUT[0].moved(torch.tensor([0.5, -0.2], dtype=F64), 0.3)
+    perturbed = perturb_frame(HELD_OUT[1], 1.0, 0.4, torch.Generator().manual_seed(1))
+    try:
+        torch.set_default_device("meta")
+        got = {name: model.adapt(HELD_OUT, T) for name, model in models.items()}
+        got_via = models["tp-promp"].adapt(HELD_OUT, T, via_t=via_t, via_y=via_y, via_noise=1e-6)
+        got_moved = HELD_OUT[0].moved(torch.tensor([0.5, -0.2], dtype=F64, device="cpu"), 0.3)
+        got_perturbed = perturb_frame(HELD_OUT[1], 1.0, 0.4, torch.Generator().manual_seed(1))
+    finally:
+        torch.set_default_device("cpu")
+    for name, trajectory in [*got.items(), ("tp-promp via-points", got_via)]:
+        assert trajectory.device.type == "cpu", name
+        assert bool(torch.isfinite(trajectory).all()), name
+    for name in models:
+        torch.testing.assert_close(got[name], expected[name], rtol=0, atol=0, msg=name)
+    torch.testing.assert_close(got_via, expected_via, rtol=0, atol=0)
+    for before, after in ((moved_frame, got_moved), (perturbed, got_perturbed)):
+        assert after.origin.device.type == "cpu" and after.rotation.device.type == "cpu"
+        torch.testing.assert_close(after.origin, before.origin, rtol=0, atol=0)
+        torch.testing.assert_close(after.rotation, before.rotation, rtol=0, atol=0)

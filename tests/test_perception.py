@@ -326,3 +326,38 @@ def test_import_is_light():
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
     completed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env)
     assert completed.returncode == 0, completed.stderr
+
+
+def test_detection_rendering_and_mapping_under_a_meta_default_device():
+    """CPU inputs under ``torch.set_default_device("meta")``: every tensor made follows the
+    inputs (or the CPU, for OpenCV's numpy arrays), none lands on the default device."""
+    position = torch.tensor([[0.02, -0.01, 0.8]], dtype=torch.float64)
+    extrinsic = transform(CAMERA_POSITION, CAMERA_QUATERNION)  # the test's helper makes tensors: before the switch
+
+    def pipeline():
+        image = render_markers((position, FACING[None]), K, IMAGE_SIZE, LENGTH, [7], noise_std=2.0,
+                               generator=torch.Generator().manual_seed(4))
+        observations = MarkerDetector(K, torch.zeros(5, dtype=torch.float64, device="cpu"), LENGTH)(image)
+        mapper = MarkerViaPointMapper([7, 4], torch.tensor([0.2, 0.5], dtype=torch.float64, device="cpu"),
+                                      (CAMERA_POSITION, CAMERA_QUATERNION))
+        mapper_4x4 = MarkerViaPointMapper([7], [0.2], extrinsic, marker_to_via=extrinsic)
+        result, result_4x4 = mapper(observations), mapper_4x4(observations)
+        back = mapper_4x4.marker_poses_in_camera(result_4x4.position, result_4x4.quaternion)
+        return image, [
+            *(t for obs in observations for t in (obs.position, obs.quaternion, obs.corners, obs.transform())),
+            *(t for r in (result, result_4x4) for t in (r.t, r.position, r.quaternion, r.mask, r.marker_ids)),
+            *back,
+            camera_matrix_from_fov(IMAGE_SIZE, math.radians(60)),
+        ]
+
+    image, expected = pipeline()
+    try:
+        torch.set_default_device("meta")
+        got_image, got = pipeline()
+    finally:
+        torch.set_default_device("cpu")
+    np.testing.assert_array_equal(got_image, image)
+    assert len(got) == len(expected) > 15
+    for a, b in zip(got, expected):
+        assert a.device.type == "cpu"
+        torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)
