@@ -168,7 +168,7 @@ def test_bad_input_names_the_argument(planar_files, planar, tmp_path):
         tp.robots.Arm.from_urdf(urdf, "base")
     with pytest.raises(TypeError, match="end_link must be a link name"):
         tp.robots.Arm.from_urdf(urdf, 3)
-    with pytest.raises(ValueError, match=r"q must have last dimension J = 3"):
+    with pytest.raises(ValueError, match=r"q must have last dimension 3 \(J, the joints"):
         planar.forward_kinematics(torch.zeros(5, 7, dtype=torch.float64))
     with pytest.raises(ValueError, match="full pose .* needs at least 6"):
         planar.inverse_kinematics(torch.zeros(1, 3, dtype=torch.float64), torch.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=torch.float64))

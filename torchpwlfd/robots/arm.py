@@ -334,7 +334,7 @@ class Arm(torch.nn.Module):
         q = as_float_tensor(q, name)
         if q.dim() == 0 or q.shape[-1] != self.n_joints:
             raise ValueError(
-                f"{name} must have last dimension J = {self.n_joints} (the joints {self.joint_names} of "
+                f"{name} must have last dimension {self.n_joints} (J, the joints {self.joint_names} of "
                 f"{os.path.basename(self.urdf_path)}), got shape {tuple(q.shape)}"
             )
         return q
