@@ -49,9 +49,10 @@ def test_lasa_model_loads_equal_and_adapts_equal():
     loaded = tp.GPMovementPrimitive.load(io.BytesIO(raw))
     lo, hi = model.time_range
     t = torch.linspace(lo, hi, 500, dtype=F64)
-    torch.testing.assert_close(loaded.predict(t)[0], model.predict(t)[0], rtol=1e-12, atol=learned_mean_tol(model, t))
+    # the saved weights, a recomputed factor: the mean is the same product, the 1e-12 relative
+    torch.testing.assert_close(loaded.predict(t)[0], model.predict(t)[0], rtol=1e-12, atol=learned_mean_tol(model, t))  # noqa
     vias = tp.ViaPoints(t=torch.tensor([lo, hi], dtype=F64), y=torch.tensor([[0.0, 0.0], [5.0, -5.0]], dtype=F64))
-    torch.testing.assert_close(loaded.adapt(vias)(t), model.adapt(vias)(t), rtol=1e-12, atol=learned_mean_tol(model, t))
+    torch.testing.assert_close(loaded.adapt(vias)(t), model.adapt(vias)(t), rtol=1e-12, atol=learned_mean_tol(model, t))  # 1e-12: as above
 
 
 def test_format_1_files_still_load():

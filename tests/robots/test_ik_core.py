@@ -88,7 +88,8 @@ def test_track_keeps_a_solved_horizon_and_converges_from_a_warm_start(iiwa):
     q, p_err, r_err = iiwa.track(start, position, quaternion, iterations=4)
     assert float(p_err.max()) <= 1e-4 and float(r_err.max()) <= 1e-3  # 0.1x the default tolerances
     reached, _ = iiwa.forward_kinematics(q)
-    torch.testing.assert_close((reached - position).norm(dim=-1), p_err, atol=1e-12, rtol=0)
+    # the reported error is the same FK norm, computed in another batch layout: ~16 eps of 1 m
+    torch.testing.assert_close((reached - position).norm(dim=-1), p_err, atol=16 * torch.finfo(torch.float64).eps, rtol=0)
     with pytest.raises(ValueError, match="track: q"):
         iiwa.track(start, position[:3], quaternion)
 
