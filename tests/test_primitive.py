@@ -13,7 +13,7 @@ import torch
 
 import torchpwlfd as tp
 
-from conftest import learned_mean_tol, rounding_tol
+from conftest import learned_mean_tol, rounding_tol, solve_tol
 
 F64 = torch.float64
 
@@ -220,8 +220,15 @@ def test_save_load_round_trip_is_exact(one_demo_model, tmp_path):
     one_demo_model.save(path)
     loaded = tp.GPMovementPrimitive.load(path)
     t = torch.linspace(-0.5, 5.0, 301, dtype=F64)
-    for a, b in zip(one_demo_model.predict(t), loaded.predict(t)):
-        assert torch.equal(a, b)
+    (mean, var), (mean2, var2) = one_demo_model.predict(t), loaded.predict(t)
+    assert torch.equal(mean, mean2)  # the saved weights: the same product
+    # the variance comes from the factor, recomputed on load (not saved): the same matrix factored
+    # again agrees to a backward-stable solve's bound, n eps cond(K + R) of the prior variance
+    k = one_demo_model.kernel_
+    gram = k(one_demo_model.train_t, one_demo_model.train_t) + torch.diag_embed(one_demo_model.train_noise)
+    n = one_demo_model.train_t.shape[0]
+    bound = solve_tol(torch.linalg.cond(gram), (k.diag(t) * one_demo_model.y_scale[:, None] ** 2).max(), n=n, paths=2)
+    assert float((var - var2).abs().max()) <= bound
     assert loaded.kernel_.spec == one_demo_model.kernel_.spec
     assert loaded.selection_summary_ == one_demo_model.selection_summary_
     assert loaded.time_range == one_demo_model.time_range
@@ -272,8 +279,8 @@ def test_loading_a_foreign_or_tampered_state_raises(small, tmp_path):
         tp.GPMovementPrimitive.load(tmp_path / "pose.pt")
 
     good = small.state_dict()
-    tampered = dict(good, chol=good["chol"][:, :-1, :-1])
-    with pytest.raises(ValueError, match=r"state_dict\['chol'\] has shape"):
+    tampered = dict(good, train_noise=good["train_noise"][:, :-1])
+    with pytest.raises(ValueError, match=r"state_dict\['train_noise'\] has shape"):
         tp.GPMovementPrimitive().load_state_dict(tampered)
     tampered = dict(good, y_scale=torch.ones(3, dtype=F64))
     with pytest.raises(ValueError, match=r"state_dict\['y_scale'\] has shape \(3,\), expected \(2,\)"):

@@ -63,6 +63,19 @@ def _factorize(kernel: TimeKernel, t: torch.Tensor, y: torch.Tensor, noise: torc
 
 
 
+def _mean_speed(state: PosteriorState) -> torch.Tensor:
+    """Mean speed of the learned mean over the time range (data units per second), on 512 points:
+    its derivative where the kernel has one, else central differences (matern12 is not
+    differentiable)."""
+    lo, hi = state.time_range
+    grid = torch.linspace(lo, hi, 512, dtype=state.dtype, device=state.device)
+    if state.kernel.max_order >= 1:
+        velocity = state.mean(grid, 1)
+    else:
+        velocity = torch.gradient(state.mean(grid, 0), spacing=(grid,), dim=-1)[0]
+    return (velocity.T * state.scale).norm(dim=-1).mean()
+
+
 def _as_demonstrations(demos: Any) -> list[Demonstration]:
     if isinstance(demos, Demonstration):
         return [demos]
@@ -215,10 +228,41 @@ class GPMovementPrimitive(nn.Module):
             return self._fit(demos, via_points, extrapolate)
 
     def _fit(self, demos, via_points, extrapolate) -> "GPMovementPrimitive":
-        from torchpwlfd import noise as noise_model
+        demos = self._aligned(demos)
+        t, y_mean, noise_of_mean, per_sample_noise = self._statistics(demos)
+        t_all, y_all, r_all = self._with_fit_vias(t, y_mean, noise_of_mean, via_points, extrapolate)
+        if not torch.isfinite(r_all).all() or (r_all <= 0).any():
+            raise ValueError("the noise model produced non-finite or non-positive variances; check noise_floor")
+        offset = y_mean.mean(0)
+        scale = y_mean.std(0) if y_mean.shape[0] > 1 else torch.ones_like(offset)
+        scale = torch.where(scale > 1e-12 * offset.abs().clamp_min(1), scale, torch.ones_like(scale))
+        ys = ((y_all - offset) / scale).T.contiguous()  # (D, N) standardised
+        rs = (r_all / scale.pow(2)).T.contiguous()
+        spec, selection, kernel = self._learn_kernel(t_all, ys, rs)
+        chol, alpha = _factorize(kernel, t_all, ys, rs)
+        # commit: nothing above touched the model
+        self.kernel_ = kernel
+        self.selection_ = selection
+        self.selection_summary_ = {
+            "kernel": spec,
+            "probabilities": dict(selection.probabilities) if selection else {spec: 1.0},
+        }
+        self.train_t, self.train_y, self.train_noise = t_all, ys, rs
+        self.y_offset, self.y_scale = offset, scale
+        self.chol, self.alpha = chol, alpha
+        self.noise_, self.demo_t = per_sample_noise, t
+        self.t_range_ = torch.stack([t[0], t[-1]])
+        self.mean_speed_ = torch.zeros((), dtype=self.dtype, device=t.device)
+        # the learned mean on the training inputs, the grid adapt() is most often asked for
+        # (the demonstration's own clock): there it is free, K alpha = y - R alpha
+        state = self._build_state(ys - rs * alpha)
+        self.mean_speed_ = state.mean_speed = _mean_speed(state)
+        logger.info("fitted %s on %d points (D=%d)", spec, t_all.numel(), ys.shape[0])
+        return self
 
+    def _aligned(self, demos: Any) -> list[Demonstration]:
+        """The demonstrations in the model's dtype, on one clock (DTW when ``align``)."""
         demos = [d.to(dtype=self.dtype) for d in _as_demonstrations(demos)]
-        device = demos[0].y.device
         if len(demos) > 1:
             same_clock = all(d.t.shape == demos[0].t.shape and torch.equal(d.t, demos[0].t) for d in demos)
             if self.align:
@@ -230,97 +274,65 @@ class GPMovementPrimitive(nn.Module):
         for i, d in enumerate(demos):
             if d.n_samples < 2:
                 raise ValueError(f"demos[{i}] has {d.n_samples} sample(s); a primitive needs at least 2")
-        t = demos[0].t
+        return demos
+
+    def _statistics(self, demos: list[Demonstration]):
+        """Times `(N,)`, the inlier mean `(N, D)`, its noise ``R(t) / n_in`` and ``R(t)`` (METHOD 2)."""
+        from torchpwlfd import noise as noise_model
+
         stats = noise_model.local_statistics(demos, k=self.envelope_k, method=self.envelope)
         floor = self.noise_floor
         if floor is not None:
-            floor = as_float_tensor(floor, "noise_floor", dtype=self.dtype, device=device)
+            floor = as_float_tensor(floor, "noise_floor", dtype=self.dtype, device=demos[0].y.device)
             if (floor <= 0).any():
                 raise ValueError("noise_floor must be positive")
         per_sample_noise = noise_model.heteroscedastic_noise(stats, floor)  # R(t) (N, D)
         n_in = stats.n_inliers.to(self.dtype).clamp_min(1)
-        y_mean = stats.mean  # (N, D)
-        noise_of_mean = per_sample_noise / n_in
-        d_out = y_mean.shape[1]
+        return demos[0].t, stats.mean, per_sample_noise / n_in, per_sample_noise
 
-        t_all, y_all, r_all = t, y_mean, noise_of_mean
+    def _with_fit_vias(self, t, y_mean, noise_of_mean, via_points, extrapolate):
+        """The training set with the initial via-points joined at noise ``via_noise`` x variance
+        (a free coordinate joins with a huge variance: it cannot move that GP), sorted by time."""
+        if via_points is None:
+            return t, y_mean, noise_of_mean
+        d_out, device = y_mean.shape[1], t.device
         t_min, t_max = float(t[0]), float(t[-1])
-        if via_points is not None:
-            if not isinstance(via_points, ViaPoints):
-                raise TypeError(f"via_points must be ViaPoints, got {type(via_points).__name__}")
-            if via_points.y is None or via_points.direction is not None or via_points.velocity is not None:
-                raise ValueError("via_points in fit must give values y only; derivative constraints belong in adapt()")
-            if len(via_points.batch_shape) != 0:
-                raise ValueError(f"via_points in fit must be one set (M, D), got batch {tuple(via_points.batch_shape)}")
-            if via_points.dim != d_out:
-                raise ValueError(f"via_points have D = {via_points.dim} but the demonstrations have D = {d_out}")
-            tv = via_points.t.to(device=device, dtype=self.dtype)
-            if not extrapolate and ((tv < t_min) | (tv > t_max)).any():
-                raise ValueError(
-                    f"via_points times must lie in the demonstrated range [{t_min:.6g}, {t_max:.6g}] s; pass extrapolate=True"
-                )
-            yv = via_points.y.to(device=device, dtype=self.dtype)
-            free = torch.isnan(yv)
-            scale = y_mean.var(0).clamp_min(torch.finfo(self.dtype).tiny)
-            rv = (self.via_noise * scale).expand_as(yv).clone()
-            if via_points.noise is not None:
-                rv = rv + via_points.noise.to(device=device, dtype=self.dtype)
-            # a free coordinate joins the batch with a huge variance: it cannot move that GP
-            rv = torch.where(free, torch.full_like(rv, 1e12) * scale, rv)
-            yv = torch.where(free, y_mean.mean(0).expand_as(yv), yv)
-            order = torch.argsort(torch.cat([t, tv]), stable=True)
-            t_all = torch.cat([t, tv])[order]
-            y_all = torch.cat([y_mean, yv])[order]
-            r_all = torch.cat([noise_of_mean, rv])[order]
-        if not torch.isfinite(r_all).all() or (r_all <= 0).any():
-            raise ValueError("the noise model produced non-finite or non-positive variances; check noise_floor")
+        if not isinstance(via_points, ViaPoints):
+            raise TypeError(f"via_points must be ViaPoints, got {type(via_points).__name__}")
+        if via_points.y is None or via_points.direction is not None or via_points.velocity is not None:
+            raise ValueError("via_points in fit must give values y only; derivative constraints belong in adapt()")
+        if len(via_points.batch_shape) != 0:
+            raise ValueError(f"via_points in fit must be one set (M, D), got batch {tuple(via_points.batch_shape)}")
+        if via_points.dim != d_out:
+            raise ValueError(f"via_points have D = {via_points.dim} but the demonstrations have D = {d_out}")
+        tv = via_points.t.to(device=device, dtype=self.dtype)
+        if not extrapolate and ((tv < t_min) | (tv > t_max)).any():
+            raise ValueError(
+                f"via_points times must lie in the demonstrated range [{t_min:.6g}, {t_max:.6g}] s; pass extrapolate=True"
+            )
+        yv = via_points.y.to(device=device, dtype=self.dtype)
+        free = torch.isnan(yv)
+        scale = y_mean.var(0).clamp_min(torch.finfo(self.dtype).tiny)
+        rv = (self.via_noise * scale).expand_as(yv).clone()
+        if via_points.noise is not None:
+            rv = rv + via_points.noise.to(device=device, dtype=self.dtype)
+        rv = torch.where(free, torch.full_like(rv, 1e12) * scale, rv)
+        yv = torch.where(free, y_mean.mean(0).expand_as(yv), yv)
+        order = torch.argsort(torch.cat([t, tv]), stable=True)
+        return torch.cat([t, tv])[order], torch.cat([y_mean, yv])[order], torch.cat([noise_of_mean, rv])[order]
 
-        offset = y_mean.mean(0)
-        scale = y_mean.std(0) if y_mean.shape[0] > 1 else torch.ones_like(offset)
-        scale = torch.where(scale > 1e-12 * offset.abs().clamp_min(1), scale, torch.ones_like(scale))
-        ys = ((y_all - offset) / scale).T.contiguous()  # (D, N)
-        rs = (r_all / scale.pow(2)).T.contiguous()
-
-        generator = torch.Generator(device="cpu").manual_seed(self.seed)
+    def _learn_kernel(self, t, ys, rs):
+        """Kernel selection (``kernel="auto"``) or the given spec, then the marginal-likelihood
+        refinement: ``(spec, selection or None, TimeKernel)``."""
+        generator = torch.Generator(device="cpu").manual_seed(self.seed)  # ABC draws: reproducible on any device
         selection = None
         if self.kernel_spec == "auto":
-            selection = select_kernel(t_all, ys, rs, candidates=self.candidates, generator=generator)
-            spec = selection.chosen
-            start = selection.best_hyperparameters
+            selection = select_kernel(t, ys, rs, candidates=self.candidates, generator=generator)
+            spec, start = selection.chosen, selection.best_hyperparameters
         else:
             spec = self.kernel_spec
-            start = initial_hyperparameters(t_all, ys, spec)
-        kernel = self._refine(spec, start, t_all, ys, rs)
-
-        chol, alpha = _factorize(kernel, t_all, ys, rs)
-
-        # commit: nothing above touched the model
-        self.kernel_ = kernel
-        self.selection_ = selection
-        self.selection_summary_ = {
-            "kernel": spec,
-            "probabilities": dict(selection.probabilities) if selection else {spec: 1.0},
-        }
-        self.train_t = t_all
-        self.train_y = ys
-        self.train_noise = rs
-        self.y_offset = offset
-        self.y_scale = scale
-        self.chol = chol
-        self.alpha = alpha
-        self.noise_ = per_sample_noise
-        self.demo_t = t
-        self.t_range_ = torch.tensor([t_min, t_max], dtype=self.dtype, device=device)
-        self.mean_speed_ = torch.zeros((), dtype=self.dtype, device=device)
-        # the learned mean on the training inputs, the grid adapt() is most often asked for
-        # (the demonstration's own clock): there it is free, K alpha = y - R alpha
-        state = self._build_state(ys - rs * alpha)
-        grid = torch.linspace(t_min, t_max, 512, dtype=self.dtype, device=device)
-        velocity = state.mean(grid, 1).T * scale
-        self.mean_speed_ = velocity.norm(dim=-1).mean()
-        state.mean_speed = self.mean_speed_
-        logger.info("fitted %s on %d points (D=%d)", spec, t_all.numel(), d_out)
-        return self
+            start = initial_hyperparameters(t, ys, spec)
+        return spec, selection, self._refine(spec, start, t, ys, rs)
 
     def predict(self, t: Any, *, extrapolate: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         """Posterior mean and variance of each output dimension.
