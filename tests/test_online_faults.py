@@ -311,3 +311,30 @@ def test_random_fault_storm_never_leaves_the_limits(primitive, robot):
         previous = tick
     assert counts.get("missing", 0) >= 5 and counts.get("jump_rejected", 0) >= 3
     assert counts.get("finished", 0) >= 1
+
+
+# ------------------------------------------------------------------ adaptation faults, time range
+def test_an_adaptation_that_raises_mid_run_keeps_the_safe_plan(primitive, robot, monkeypatch):
+    """The adaptation itself failing (here: it raises as a via-point set it cannot meet would) is
+    a failed tick like an IK fault, never a crash."""
+    loop = OnlineAdaptationLoop(primitive, robot, VIA_TIMES)
+    p, q = nominal_vias(primitive)
+    previous = loop.step(0.0, Observation(p, q))
+    original = type(loop)._adapt
+    monkeypatch.setattr(type(loop), "_adapt", lambda self, *a: (_ for _ in ()).throw(ValueError("cannot meet")))
+    tick = loop.step(PERIOD, Observation(p, q), current_joints=previous.q_next)
+    assert "ik_failed" in kinds(tick) and not tick.report.ik_ok
+    assert any("adaptation raised ValueError" in e.message for e in tick.report.events)
+    assert_safe(robot, tick)
+    monkeypatch.setattr(type(loop), "_adapt", original)
+    recovered = loop.step(2 * PERIOD, Observation(p, q), current_joints=tick.q_next)
+    assert recovered.report.ik_ok
+
+
+def test_a_time_range_beyond_the_primitive_is_refused_up_front(primitive, robot):
+    lo, hi = primitive.time_range
+    with pytest.raises(ValueError, match=r"extends beyond the primitive's demonstrated range"):
+        OnlineAdaptationLoop(primitive, robot, VIA_TIMES, time_range=(lo, hi + 1.0))
+    with pytest.raises(ValueError, match=r"extends beyond"):
+        OnlineAdaptationLoop(primitive, robot, VIA_TIMES, time_range=(lo - 0.5, hi))
+    OnlineAdaptationLoop(primitive, robot, VIA_TIMES, time_range=(lo, hi - 0.1))  # inside: fine

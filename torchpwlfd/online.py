@@ -159,6 +159,15 @@ class _Plan:
     quaternion: torch.Tensor
 
 
+def _primitive_time_range(primitive: Any) -> tuple[float, float] | None:
+    """The primitive's demonstrated time range, if it exposes one (pose, joint or position)."""
+    for owner in (primitive, getattr(primitive, "gp", None)):
+        value = getattr(owner, "time_range", None) if owner is not None else None
+        if value is not None:
+            return float(value[0]), float(value[1])
+    return None
+
+
 def interpolate_joints(knots_t: torch.Tensor, knots_q: torch.Tensor, t: Any) -> torch.Tensor:
     """Piecewise-linear interpolation of ``knots_q (K, J)`` at ``knots_t (K,)``, held at both ends.
 
@@ -253,6 +262,12 @@ class OnlineAdaptationLoop:
         self.t_start, self.t_end = (float(v) for v in time_range)
         if not self.t_end > self.t_start:
             raise ValueError(f"time_range must be increasing, got {time_range}")
+        own = _primitive_time_range(primitive)
+        if own is not None and (self.t_start < own[0] or self.t_end > own[1]):
+            # the loop adapts at every tick's time: beyond the primitive's range every
+            # adaptation would raise mid-run
+            raise ValueError(f"time_range [{self.t_start:.6g}, {self.t_end:.6g}] s extends beyond the primitive's "
+                             f"demonstrated range [{own[0]:.6g}, {own[1]:.6g}] s")
         if bool(((self.via_times < self.t_start) | (self.via_times > self.t_end)).any()):
             raise ValueError(f"via_times {self.via_times.tolist()} must lie in the time range [{self.t_start}, {self.t_end}] s")
         if self.via_times.numel() > 1 and float(torch.diff(self.via_times.sort().values).min()) <= 1e-6:
@@ -446,8 +461,12 @@ class OnlineAdaptationLoop:
         start = time.perf_counter()
         horizon = self._horizon_times(t_now, t_next)
         position = quaternion = None  # a joint-space primitive plans them in the IK block below
+        adapt_error: Exception | None = None
         if not self._joint_space:
-            position, quaternion = self._adapt(t_now, anchor, horizon)
+            try:
+                position, quaternion = self._adapt(t_now, anchor, horizon)
+            except (RuntimeError, ValueError, ArithmeticError) as error:  # handled as a failed tick below
+                adapt_error = error
         adaptation_s = time.perf_counter() - start
 
         start = time.perf_counter()
@@ -457,6 +476,8 @@ class OnlineAdaptationLoop:
         )
         fault = ""
         try:
+            if adapt_error is not None:
+                raise adapt_error
             if self._joint_space:
                 if self._warm is None:
                     events.append(LoopEvent("cold_start", None, "first plan: full inverse kinematics of the via-poses"))
@@ -483,9 +504,11 @@ class OnlineAdaptationLoop:
                     if self._badness(*retry[1:]) < self._badness(position_error, orientation_error):
                         q, position_error, orientation_error = retry
         except (RuntimeError, ValueError, ArithmeticError) as error:
-            # A numerical fault inside the IK (a NaN Jacobian, a singular solve, NaN poses) must
-            # not stop the loop: the tick counts as not reached and the last safe plan is kept.
-            fault = f" (IK raised {type(error).__name__}: {error})"
+            # A fault in the adaptation (via-points it cannot meet) or inside the IK (a NaN
+            # Jacobian, a singular solve, NaN poses) must not stop the loop: the tick counts as not
+            # reached and the last safe plan is kept.
+            stage = "adaptation" if error is adapt_error else "IK"
+            fault = f" ({stage} raised {type(error).__name__}: {error})"
             q = fallback
             position_error = orientation_error = torch.full((horizon.numel(),), math.inf, dtype=torch.float64)
         if position is None:  # the joint-space plan failed: the fallback's poses
