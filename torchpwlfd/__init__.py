@@ -6,7 +6,7 @@ conditioning. Shapes follow one grammar everywhere: `(*B, T, D)` for adapted tra
 `(S, *B, T, D)` for adapted sample paths. Quaternions are xyzw.
 
 Heavy optional parts (``robots``, ``sim``, ``perception``, ``viz``, ``baselines``,
-``benchmarks``, ``online``) are sub-modules loaded on first attribute access, so
+``benchmarks``, ``online``, ``obstacles``) are sub-modules loaded on first attribute access, so
 ``import torchpwlfd`` stays light.
 """
 
@@ -43,6 +43,7 @@ _LAZY_SUBMODULES = (
     "baselines",
     "benchmarks",
     "metrics",
+    "obstacles",
 )
 
 __all__ = [

@@ -1,0 +1,32 @@
+"""Obstacles: value types, signed distances, and obstacle-aware adaptation.
+
+- :mod:`~torchpwlfd.obstacles.shapes`: :class:`Sphere`, :class:`Box`, :class:`Capsule` (2-D or
+  3-D, batched) with closed-form signed distances and gradients.
+- :mod:`~torchpwlfd.obstacles.adaptation`: :func:`adapt` / :func:`adapt_pose`, the pathwise
+  adaptation that meets the via-points exactly and keeps a clearance from every obstacle.
+- :mod:`~torchpwlfd.obstacles.pybullet_bodies`: the obstacles as PyBullet bodies (lazy pybullet).
+"""
+
+from __future__ import annotations
+
+from torchpwlfd.obstacles.shapes import Box, Capsule, Obstacle, Sphere, signed_distances
+
+__all__ = ["Sphere", "Box", "Capsule", "Obstacle", "signed_distances", "adapt", "adapt_pose",
+           "ObstacleAdaptedPrimitive", "ObstacleAdaptedPosePrimitive", "ObstacleReport", "ObstacleAvoidanceError",
+           "load_into_pybullet"]
+
+_LAZY = {
+    "adapt": "adaptation", "adapt_pose": "adaptation", "ObstacleAdaptedPrimitive": "adaptation",
+    "ObstacleAdaptedPosePrimitive": "adaptation", "ObstacleReport": "adaptation",
+    "ObstacleAvoidanceError": "adaptation", "load_into_pybullet": "pybullet_bodies",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(f"torchpwlfd.obstacles.{_LAZY[name]}"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'torchpwlfd.obstacles' has no attribute {name!r}")

@@ -1,0 +1,96 @@
+"""A batched non-negative quadratic program: the dual of the clearance constraints.
+
+    minimise  1/2 lam^T Q lam - r^T lam   subject to  lam >= 0,
+
+for `N` independent small problems at once (`Q (N, C, C)` positive semi-definite, `C` a few
+dozen at most). Solved by the primal active-set method of Lawson and Hanson (1974, NNLS
+chapter 23, written for the quadratic form): add the most violated constraint, solve the
+equality problem on the free set, step back along the segment to the last feasible point while
+a free multiplier would turn negative. It terminates in finitely many steps and is exact up to
+rounding, which an iterative projected-gradient method is not in a fixed budget. Written by hand
+because the libraries that solve QPs (qpth, cvxpylayers, scipy) either solve one problem at a
+time on the CPU outside torch, or solve a general QP by interior points, an order of magnitude
+more work than this active set on problems whose optimum has every few constraints active.
+"""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = ["nonnegative_qp"]
+
+
+def _solve_free(q: torch.Tensor, r: torch.Tensor, free: torch.Tensor, jitter: torch.Tensor) -> torch.Tensor:
+    """``Q_FF z_F = r_F``, ``z = 0`` off the free set ``F``: `(N, C)`."""
+    both = free.unsqueeze(-1) & free.unsqueeze(-2)
+    diag = torch.where(free, jitter.unsqueeze(-1), torch.ones_like(r))
+    qm = torch.where(both, q, torch.zeros_like(q)) + torch.diag_embed(diag)
+    chol, info = torch.linalg.cholesky_ex(qm)
+    if bool((info > 0).any()):
+        # nearly parallel constraints at neighbouring times: a larger relative jitter only
+        # perturbs the multipliers, the dense-grid check decides whether the path is clear
+        qm = qm + torch.diag_embed(torch.where(free, 1e3 * jitter.unsqueeze(-1), torch.zeros_like(r)))
+        chol = torch.linalg.cholesky(qm)
+    z = torch.cholesky_solve(torch.where(free, r, torch.zeros_like(r)).unsqueeze(-1), chol).squeeze(-1)
+    return torch.where(free, z, torch.zeros_like(z))
+
+
+def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: torch.Tensor | None = None,
+                   tol: float = 0.0, max_steps: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Solve ``min 1/2 lam^T Q lam - r^T lam, lam >= 0`` for a batch.
+
+    Args:
+        q: `(N, C, C)` symmetric positive semi-definite.
+        r: `(N, C)`.
+        valid: `(N, C)` bool: constraints that exist (the others get ``lam = 0``).
+        free: `(N, C)` bool warm start: the free set of a previous, similar problem.
+        tol: a multiplier is added while ``r - Q lam`` exceeds ``tol`` (units of ``r``).
+        max_steps: most additions (default ``2 C + 4``).
+
+    Returns:
+        ``lam`` `(N, C)` (non-negative, 0 where not valid) and the free set `(N, C)` bool.
+    """
+    n, c = r.shape
+    # a relative jitter of 1e-10 of the largest diagonal: duplicate constraints stay solvable and
+    # the multipliers move by ~1e-10 relative, far below the clearance tolerances
+    jitter = 1e-10 * q.diagonal(dim1=-2, dim2=-1).abs().amax(-1).clamp_min(torch.finfo(q.dtype).tiny)
+    free = torch.zeros_like(valid) if free is None else free & valid
+    lam = torch.zeros_like(r)
+    if bool(free.any()):  # from lam = 0 (feasible) towards the warm start's solution
+        free, lam = _step_back(q, r, free, lam, _solve_free(q, r, free, jitter), jitter)
+    steps = 2 * c + 4 if max_steps is None else max_steps
+    for step in range(steps):
+        w = r - (q @ lam.unsqueeze(-1)).squeeze(-1)
+        candidates = valid & ~free & (w > tol)
+        if not bool(candidates.any()):
+            break
+        if step == 0:
+            add = candidates  # block start: usually every violated constraint ends up active
+        else:
+            best = torch.where(candidates, w, torch.full_like(w, -torch.inf)).argmax(-1)
+            add = (torch.arange(c, device=r.device) == best.unsqueeze(-1)) & candidates.any(-1, keepdim=True)
+        free = free | add
+        free, lam = _step_back(q, r, free, lam, _solve_free(q, r, free, jitter), jitter)
+    return lam.clamp_min(0), free
+
+
+def _step_back(q, r, free, lam, z, jitter, max_inner: int | None = None):
+    """Lawson-Hanson inner loop: while a free ``z`` is not positive, move from ``lam`` towards ``z``
+    to the first bound and drop the multipliers that reached it."""
+    for _ in range(free.shape[-1] + 1 if max_inner is None else max_inner):
+        neg = free & (z <= 0)
+        has = neg.any(-1, keepdim=True)
+        if not bool(has.any()):
+            return free, z
+        gap = lam - z
+        ratio = torch.where(neg & (gap > 0), lam / torch.where(gap > 0, gap, torch.ones_like(gap)), torch.zeros_like(gap))
+        ratio = torch.where(neg, ratio, torch.full_like(ratio, torch.inf))
+        alpha = ratio.amin(-1, keepdim=True).clamp(0, 1)
+        stepped = lam + alpha * (z - lam)
+        lam = torch.where(has, stepped, z)
+        # multipliers at (or, by rounding, below) the bound leave the free set
+        drop = has & free & ((lam <= 0) | neg & (ratio <= alpha))
+        free = free & ~drop
+        lam = torch.where(free, lam, torch.zeros_like(lam))
+        z = _solve_free(q, r, free, jitter)
+    return free, torch.where(free, z.clamp_min(0), torch.zeros_like(z))
