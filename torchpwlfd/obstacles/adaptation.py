@@ -243,7 +243,7 @@ class _ClearanceSolver:
     def __init__(self, state: _CorrectionState, grid: torch.Tensor, x0: torch.Tensor, batch: torch.Size, p: int):
         kc = state.kernel
         self.kc, self.grid, self.x0, self.p, self.state = kc, grid, x0, p, state
-        self.per_obstacle = 4  # violated local minima added per obstacle and iteration
+        self.per_obstacle = 2  # violated local minima added per obstacle and iteration
         self.s2 = state.y_scale[:p].pow(2)  # (P,)
         self.times = _flat(state.times, batch, 1)  # (1|N, K)
         active = _flat(state.active, batch, 2)[:, :p]  # (1|N, P, K)
@@ -289,12 +289,18 @@ class _ClearanceSolver:
         deepest = cand.reshape(n_set, o_count, k, p)[:, :, 0]
         new_o = new.reshape(n_set, o_count, k).any(-1)
         own = torch.where(has_ref.unsqueeze(-1), ref, deepest)
-        lower = torch.ones((o_count, o_count), dtype=torch.bool, device=x.device).tril(-1)
-        eligible = overlap & (has_ref.unsqueeze(1) | (new_o.unsqueeze(1) & lower))  # (N, O, O')
-        source = eligible.to(x.dtype).argmax(-1)  # the first overlapping obstacle with a side
-        inherited = own.gather(1, source.unsqueeze(-1).expand(n_set, o_count, p))
+        # clusters: the transitive closure of "overlaps" (log2 O boolean matrix squarings); each
+        # cluster takes the side of its leader, the lowest-index member that has a side already,
+        # else the lowest-index member new in this iteration
+        reach = overlap | torch.eye(o_count, dtype=torch.bool, device=x.device)
+        for _ in range(max(1, math.ceil(math.log2(max(o_count, 2))))):
+            reach = (reach.to(x.dtype) @ reach.to(x.dtype)) > 0
+        index = torch.arange(o_count, device=x.device, dtype=x.dtype)
+        score = torch.where(has_ref, 2 * o_count - index, torch.where(new_o, o_count - index, torch.full_like(index, -1.0)))
+        leader = torch.where(reach, score.unsqueeze(1), torch.full_like(reach, -math.inf, dtype=x.dtype)).argmax(-1)
+        inherited = own.gather(1, leader.unsqueeze(-1).expand(n_set, o_count, p))
         first = new_o & ~has_ref
-        ref = torch.where((first & eligible.any(-1)).unsqueeze(-1), inherited, torch.where(first.unsqueeze(-1), deepest, ref))
+        ref = torch.where(first.unsqueeze(-1), inherited, ref)
         has_ref = has_ref | new_o
         ref_slots = ref.repeat_interleave(k, dim=1)  # (N, O K, P)
         if p == 2:
@@ -346,15 +352,24 @@ class _ClearanceSolver:
             lin = slot_ids * t_len + where
             new_grad = grad.reshape(n_set, -1, p).gather(1, lin.unsqueeze(-1).expand(*lin.shape, p))
             new_normals, ref, has_ref = self._sideways(x, where, new_grad, ref, has_ref, new, overlap, k)
+            # only slots that some set uses (all of them for one set) enter the QP
+            keep = torch.nonzero(new.any(0)).reshape(-1)
+            where, new, new_normals, ids = where[:, keep], new[:, keep], new_normals[:, keep], slot_ids[:, keep]
             blocks.append(self.columns(where))
             idx_all = torch.cat([idx_all, where], 1)
-            obs_all = torch.cat([obs_all, slot_ids], 1)
+            obs_all = torch.cat([obs_all, ids], 1)
             valid = torch.cat([valid, new], 1)
             free = torch.cat([free, torch.zeros_like(new)], 1)
             normals = torch.cat([normals, new_normals], 1)
             cols = blocks[0] if len(blocks) == 1 else torch.cat(blocks, -1)  # (N, P, T, C)
-            lam, free, used = self._qp(cols, x, idx_all, obs_all, phi, grad, normals, valid, free, target, tol)
-            x = x0 + torch.einsum("nptc,ncp->ntp", cols, lam.unsqueeze(-1) * used)
+            lam_new, free_new, used_new = self._qp(cols, x, idx_all, obs_all, phi, grad, normals, valid, free, target, tol)
+            # sets that are clear already keep their solution (as they would when solved alone)
+            going = violated.any(-1, keepdim=True)
+            pad = (lambda v: torch.cat([v, v.new_zeros((n_set, where.shape[1], *v.shape[2:]))], 1))
+            lam = torch.where(going, lam_new, pad(lam))
+            free = torch.where(going, free_new, free)
+            used = torch.where(going.unsqueeze(-1), used_new, pad(used))
+            x = torch.where(going.unsqueeze(-1), x0 + torch.einsum("nptc,ncp->ntp", cols, lam.unsqueeze(-1) * used), x)
         a = lam.unsqueeze(-1) * used * valid.unsqueeze(-1) if idx_all.shape[1] else normals
         e = torch.einsum("npkc,ncp->npk", self._z_at(idx_all), a) if idx_all.shape[1] else \
             x0.new_zeros((n_set, p, self.times.shape[-1]))

@@ -53,24 +53,22 @@ def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: 
     n, c = r.shape
     # a relative jitter of 1e-10 of the largest diagonal: duplicate constraints stay solvable and
     # the multipliers move by ~1e-10 relative, far below the clearance tolerances
-    jitter = 1e-10 * q.diagonal(dim1=-2, dim2=-1).abs().amax(-1).clamp_min(torch.finfo(q.dtype).tiny)
-    free = torch.zeros_like(valid) if free is None else free & valid
+    diag = q.diagonal(dim1=-2, dim2=-1).abs()
+    jitter = 1e-10 * torch.where(valid, diag, torch.zeros_like(diag)).amax(-1).clamp_min(torch.finfo(q.dtype).tiny)
+    # block start: the warm start plus every constraint violated at lam = 0 (where r - Q lam = r);
+    # at the optimum of these problems nearly all of them are active, so one solve usually ends it
+    free = (r > tol) & valid if free is None else (free | (r > tol)) & valid
     lam = torch.zeros_like(r)
-    if bool(free.any()):  # from lam = 0 (feasible) towards the warm start's solution
-        free, lam = _step_back(q, r, free, lam, _solve_free(q, r, free, jitter), jitter)
     steps = 2 * c + 4 if max_steps is None else max_steps
-    for step in range(steps):
+    for _ in range(steps):
+        if bool(free.any()):
+            free, lam = _step_back(q, r, free, lam, _solve_free(q, r, free, jitter), jitter)
         w = r - (q @ lam.unsqueeze(-1)).squeeze(-1)
         candidates = valid & ~free & (w > tol)
         if not bool(candidates.any()):
             break
-        if step == 0:
-            add = candidates  # block start: usually every violated constraint ends up active
-        else:
-            best = torch.where(candidates, w, torch.full_like(w, -torch.inf)).argmax(-1)
-            add = (torch.arange(c, device=r.device) == best.unsqueeze(-1)) & candidates.any(-1, keepdim=True)
-        free = free | add
-        free, lam = _step_back(q, r, free, lam, _solve_free(q, r, free, jitter), jitter)
+        best = torch.where(candidates, w, torch.full_like(w, -torch.inf)).argmax(-1)
+        free = free | ((torch.arange(c, device=r.device) == best.unsqueeze(-1)) & candidates.any(-1, keepdim=True))
     return lam.clamp_min(0), free
 
 
