@@ -88,6 +88,9 @@ class ObstacleReport:
         n_constraints: `(*B,)` clearance constraints in the final QP.
         max_acceleration_ratio: `(*B,)` largest acceleration on the grid over that of the
             obstacle-free adaptation (second differences; 1 where nothing changed).
+        term_magnitude: `(*B,)` sum of the absolute terms of the correction's kernel expansion
+            (data units): the correction is a sum of terms this large that cancel at the
+            via-points, so they are met to ``eps x term_magnitude`` beyond the obstacle-free accuracy.
         clearance: the required clearance.
         time_s: wall time of the whole call (obstacle-free adaptation included), seconds.
     """
@@ -98,6 +101,7 @@ class ObstacleReport:
     iterations: torch.Tensor
     n_constraints: torch.Tensor
     max_acceleration_ratio: torch.Tensor
+    term_magnitude: torch.Tensor
     clearance: float
     time_s: float
 
@@ -403,6 +407,13 @@ class _ClearanceSolver:
         return lam, free, used
 
 
+def _term_magnitude(solver: _ClearanceSolver, solution: _Solution) -> torch.Tensor:
+    """``max_d s_d^2 k_d(0) (sum_j |a_jd| + sum_o |e_od|)``: `(N,)` (see :class:`ObstacleReport`)."""
+    k0 = solver.kc.diag(solver.grid[:1], 0)[..., :solver.p, 0]  # (P,) prior variance, standardised
+    total = solution.a.abs().sum(1) + solution.e.abs().sum(-1)  # (N, P)
+    return (total * k0 * solver.s2).amax(-1)
+
+
 def _acceleration_ratio(x: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
     """Largest second difference of ``x (N, T, P)`` over that of ``x0``: `(N,)`."""
     acc = lambda y: _norm(y[:, 2:] - 2 * y[:, 1:-1] + y[:, :-2]).amax(-1)
@@ -517,6 +528,7 @@ def _run(base_traj, state, n_dims, p, vias_t, via_points, obstacles, clearance, 
         iterations=solution.iterations.reshape(batch),
         n_constraints=solution.n_constraints.reshape(batch),
         max_acceleration_ratio=_acceleration_ratio(solution.x, x0).reshape(batch),
+        term_magnitude=_term_magnitude(solver, solution).reshape(batch),
         clearance=clearance,
         time_s=0.0,
     )

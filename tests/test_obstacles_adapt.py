@@ -1,0 +1,216 @@
+"""Obstacle-aware adaptation: exact via-points, clearance on a dense grid, smoothness, failures, batching."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+import torchpwlfd as tp
+from torchpwlfd.obstacles import Box, Capsule, ObstacleAvoidanceError, Sphere, adapt, adapt_pose, signed_distances
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+EPS = torch.finfo(torch.float64).eps
+
+
+def _demo_2d() -> tp.Demonstration:
+    t = torch.linspace(0, 2, 200, dtype=torch.float64)
+    y = torch.stack([40 * t - 10 * torch.sin(math.pi * t), 15 * torch.sin(math.pi * t / 2) * (2 - t)], -1)
+    return tp.Demonstration(t, y)
+
+
+@pytest.fixture(scope="module")
+def model_2d():
+    return tp.GPMovementPrimitive(kernel="matern52").fit([_demo_2d()])
+
+
+@pytest.fixture(scope="module")
+def grid():
+    return torch.linspace(0, 2, 1000, dtype=torch.float64)
+
+
+def _vias(shift=(2.0, -1.5, -2.0, 3.0)) -> tp.ViaPoints:
+    demo = _demo_2d()
+    y = torch.stack([demo.y[0] + torch.tensor(shift[:2], dtype=torch.float64),
+                     demo.y[-1] + torch.tensor(shift[2:], dtype=torch.float64)])
+    return tp.ViaPoints(t=torch.tensor([0.0, 2.0], dtype=torch.float64), y=y)
+
+
+def _on_path(model, vias, grid, index, radius):
+    return Sphere(model.adapt(vias)(grid)[index].clone(), radius)
+
+
+def _scene(model, grid):
+    vias = _vias()
+    obstacles = [_on_path(model, vias, grid, 300, 5.0), _on_path(model, vias, grid, 650, 4.0),
+                 Box([3.0, 2.0], model.adapt(vias)(grid)[480].clone(), angle=0.5)]
+    return vias, obstacles, 1.5
+
+
+def test_via_points_exact_clearance_on_a_denser_grid_and_smooth(model_2d, grid):
+    vias, obstacles, clearance = _scene(model_2d, grid)
+    plain = model_2d.adapt(vias)
+    phi_plain, _ = signed_distances(obstacles, plain(grid))
+    assert float(phi_plain.min()) < 0  # the obstacle-free path runs through them
+    result = adapt(model_2d, vias, obstacles, clearance, t=grid)
+    assert result.report.all_solved and int(result.report.iterations) >= 1
+    # via-points met as accurately as without obstacles: the correction vanishes there up to
+    # cond(G) x eps x the data scale (G the 2 x 2 via Gram matrix, well conditioned here)
+    scale = float(vias.y.abs().max())
+    err_plain = float((plain(vias.t) - vias.y).abs().max())
+    err = float((result(vias.t) - vias.y).abs().max())
+    # cond(G) x eps x scale for the solve, eps x the correction's term size for its cancellation there
+    assert err <= err_plain + 10 * float(plain.condition_number().max()) * EPS * scale \
+        + 100 * EPS * float(result.report.term_magnitude)
+    # the clearance holds on the check grid and on a 7x denser one (the 5 % margin covers the gaps)
+    dense = torch.linspace(0, 2, 7001, dtype=torch.float64)
+    phi, _ = signed_distances(obstacles, result(dense))
+    assert float(phi.min()) >= clearance
+    assert float(result.report.min_clearance) >= clearance
+    # no spike: the largest acceleration at most 5x the obstacle-free one
+    acc = result.derivative(dense, 2).norm(dim=-1).max()
+    acc_plain = plain.derivative(dense, 2).norm(dim=-1).max()
+    assert float(acc) <= 5 * float(acc_plain)
+    assert float(result.report.max_acceleration_ratio) <= 5
+
+
+def test_derivative_matches_finite_differences(model_2d, grid):
+    vias, obstacles, clearance = _scene(model_2d, grid)
+    result = adapt(model_2d, vias, obstacles, clearance, t=grid)
+    t = torch.linspace(0.1, 1.9, 50, dtype=torch.float64)
+    h = 1e-5
+    fd = (result(t + h) - result(t - h)) / (2 * h)
+    # central differences: h^2 x third derivative (~1e4 here) plus eps x |y| / h
+    assert torch.allclose(result.derivative(t, 1), fd, atol=1e-4, rtol=1e-6)
+
+
+def test_clear_scene_is_the_plain_adaptation(model_2d, grid):
+    vias = _vias()
+    far = Sphere([500.0, 500.0], 3.0)
+    result = adapt(model_2d, vias, [far], 1.0, t=grid)
+    assert int(result.report.iterations) == 0 and int(result.report.n_constraints) == 0
+    assert torch.equal(result(grid), model_2d.adapt(vias)(grid))
+
+
+def test_via_point_inside_an_obstacle_raises_naming_both(model_2d, grid):
+    vias = _vias()
+    blocker = Sphere(vias.y[1], 2.0)
+    with pytest.raises(ValueError, match=r"via-point 1 .*inside obstacles\[1\]"):
+        adapt(model_2d, vias, [Sphere([500.0, 500.0], 1.0), blocker], 0.5, t=grid)
+    near = Sphere(vias.y[0] + torch.tensor([2.5, 0.0], dtype=torch.float64), 2.0)
+    with pytest.raises(ValueError, match=r"via-point 0 .*closer than clearance"):
+        adapt(model_2d, vias, [near], 1.0, t=grid)
+
+
+def test_an_enclosed_via_point_is_flagged_or_raises(model_2d, grid):
+    # four discs around the goal, overlapping: no path reaches it with the clearance
+    vias = _vias()
+    goal = vias.y[1]
+    ring = [Sphere(goal + 4.0 * torch.tensor([math.cos(a), math.sin(a)], dtype=torch.float64), 3.5)
+            for a in (0.0, math.pi / 2, math.pi, 3 * math.pi / 2)]
+    result = adapt(model_2d, vias, ring, 0.3, t=grid, on_failure="flag", max_iterations=8)
+    assert not result.report.all_solved
+    assert float(result.report.penetration) > 0
+    assert int(result.report.iterations) == 8 and result.report.time_s > 0
+    phi, _ = signed_distances(ring, result(grid))
+    # the report's path is the solver's sum over kernel columns, result(grid) the kernel expansion:
+    # the same function, rounded differently; an infeasible QP has large multipliers (~1e3) times
+    # kernel values ~1e2 cancelling, so ~1e5 x eps x 50 apart
+    assert float(phi.min()) == pytest.approx(float(result.report.min_clearance), abs=1e-6)
+    with pytest.raises(ObstacleAvoidanceError, match="no clear path") as info:
+        adapt(model_2d, vias, ring, 0.3, t=grid, max_iterations=8)
+    assert not info.value.report.all_solved
+
+
+def test_batch_equals_loop_with_a_2d_batch(model_2d, grid):
+    g = torch.Generator().manual_seed(3)
+    base = _vias()
+    shifts = (torch.rand((2, 3, 2, 2), generator=g, dtype=torch.float64) - 0.5) * 4
+    y = base.y + shifts  # (2, 3, 2, 2)
+    vias = tp.ViaPoints(t=base.t, y=y)
+    paths = model_2d.adapt(vias)(grid)  # (2, 3, T, 2)
+    centers = torch.stack([paths[..., 300, :], paths[..., 600, :]])  # (2 obstacles, 2, 3, 2)
+    radii = 3.0 + torch.rand((2, 2, 3), generator=g, dtype=torch.float64) * 2
+    obstacles = [Sphere(centers[k], radii[k]) for k in range(2)]
+    batched = adapt(model_2d, vias, obstacles, 1.0, t=grid)
+    out = batched(grid)
+    assert out.shape == (2, 3, 1000, 2) and batched.report.solved.shape == (2, 3)
+    for i in range(2):
+        for j in range(3):
+            single = adapt(model_2d, tp.ViaPoints(t=base.t, y=y[i, j]),
+                           [Sphere(centers[k, i, j], radii[k, i, j]) for k in range(2)], 1.0, t=grid)
+            # the same arithmetic on padded problems: rounding of a few QP solves on values ~50
+            assert torch.allclose(out[i, j], single(grid), atol=1e-8 * 50, rtol=0)
+            assert int(batched.report.iterations[i, j]) == int(single.report.iterations)
+
+
+def test_empty_batch_and_shared_obstacles(model_2d, grid):
+    vias = _vias()
+    batched_vias = tp.ViaPoints(t=vias.t, y=vias.y.expand(3, 2, 2).clone())
+    obstacle = _on_path(model_2d, vias, grid, 400, 4.0)
+    one = adapt(model_2d, vias, obstacle, 1.0, t=grid)
+    many = adapt(model_2d, batched_vias, [obstacle], 1.0, t=grid)
+    assert one(grid).shape == (1000, 2) and many(grid).shape == (3, 1000, 2)
+    # identical sets in a batch: the same result to rounding
+    assert torch.allclose(many(grid), one(grid).expand(3, -1, -1), atol=1e-8 * 50, rtol=0)
+
+
+def test_three_dimensional_primitive_with_a_capsule_and_a_box():
+    t = torch.linspace(0, 1, 150, dtype=torch.float64)
+    y = torch.stack([t, 0.3 * torch.sin(math.pi * t), 0.2 * t * t], -1)
+    model = tp.GPMovementPrimitive(kernel="rbf").fit([tp.Demonstration(t, y)])
+    vias = tp.ViaPoints(t=torch.tensor([0.0, 1.0], dtype=torch.float64), y=y[[0, -1]] + 0.02)
+    grid = torch.linspace(0, 1, 800, dtype=torch.float64)
+    path = model.adapt(vias)(grid)
+    obstacles = [Capsule(path[300] - torch.tensor([0.0, 0.0, 0.1], dtype=torch.float64),
+                         path[300] + torch.tensor([0.0, 0.0, 0.1], dtype=torch.float64), 0.05),
+                 Box([0.04, 0.04, 0.04], path[550].clone(), torch.tensor([0.0, 0.0, 0.3826834, 0.9238795], dtype=torch.float64))]
+    result = adapt(model, vias, obstacles, 0.01, t=grid)
+    phi, _ = signed_distances(obstacles, result(grid))
+    assert float(phi.min()) >= 0.01
+    # a stiff (RBF) correction needs large terms that cancel at the via times: met to eps x their size
+    bound = float((model.adapt(vias)(vias.t) - vias.y).abs().max()) + 100 * EPS * float(result.report.term_magnitude)
+    assert float((result(vias.t) - vias.y).abs().max()) <= bound
+
+
+def test_pose_primitive_tool_point_keeps_the_clearance():
+    t = torch.linspace(0, 2, 200, dtype=torch.float64)
+    position = torch.stack([0.5 + 0.2 * t, 0.1 * torch.sin(math.pi * t), 0.4 + 0.05 * t], -1)
+    angle = 0.3 * t
+    quaternion = torch.stack([torch.zeros_like(t), torch.zeros_like(t), torch.sin(angle / 2), torch.cos(angle / 2)], -1)
+    pmodel = tp.PoseMovementPrimitive(kernel="matern52").fit([tp.PoseDemonstration(t, position, quaternion)])
+    pv = tp.PoseViaPoints(t=torch.tensor([0.0, 2.0], dtype=torch.float64), position=position[[0, -1]] + 0.01,
+                          quaternion=quaternion[[0, -1]])
+    grid = torch.linspace(0, 2, 1000, dtype=torch.float64)
+    pos0, quat0 = pmodel.adapt(pv)(grid)
+    obstacles = [Sphere(pos0[500].clone(), 0.04), Box([0.02, 0.03, 0.02], pos0[250].clone())]
+    result = adapt_pose(pmodel, pv, obstacles, 0.01, t=grid)
+    pos, quat = result(grid)
+    phi, _ = signed_distances(obstacles, pos)
+    assert float(phi.min()) >= 0.01
+    # orientation untouched; via positions and orientations met as before
+    assert torch.equal(quat, quat0)
+    pos_v, quat_v = result(pv.t)
+    plain_err = float((pmodel.adapt(pv)(pv.t)[0] - pv.position).abs().max())
+    assert float((pos_v - pv.position).abs().max()) <= plain_err + 100 * EPS * float(result.report.term_magnitude)
+
+
+@pytest.mark.parametrize("kwargs, error, match", [
+    (dict(clearance=-1.0), ValueError, "clearance must be"),
+    (dict(clearance=float("nan")), ValueError, "clearance must be"),
+    (dict(margin=-0.1), ValueError, "margin must be"),
+    (dict(max_iterations=-1), ValueError, "max_iterations"),
+    (dict(on_failure="ignore"), ValueError, "on_failure"),
+    (dict(n_samples=4), ValueError, "n_samples"),
+    (dict(obstacles=[Sphere([0.0, 0.0, 0.0], 1.0)]), ValueError, r"obstacles\[0\] is 3-D"),
+    (dict(obstacles=["sphere"]), TypeError, r"obstacles\[0\] must be"),
+    (dict(t=torch.tensor([0.0, 1.0, 0.5], dtype=torch.float64)), ValueError, "t "),
+])
+def test_bad_arguments_raise_naming_them(model_2d, kwargs, error, match):
+    args = dict(obstacles=[Sphere([500.0, 500.0], 1.0)], clearance=1.0)
+    args.update(kwargs)
+    obstacles, clearance = args.pop("obstacles"), args.pop("clearance")
+    with pytest.raises(error, match=match):
+        adapt(model_2d, _vias(), obstacles, clearance, **args)
