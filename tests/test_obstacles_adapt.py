@@ -119,7 +119,7 @@ def test_an_enclosed_via_point_is_flagged_or_raises(model_2d, grid):
     # the same function, rounded differently; an infeasible QP has large multipliers (~1e3) times
     # kernel values ~1e2 cancelling, so ~1e5 x eps x 50 apart
     assert float(phi.min()) == pytest.approx(float(result.report.min_clearance), abs=1e-6)
-    with pytest.raises(ObstacleAvoidanceError, match="no clear path") as info:
+    with pytest.raises(ObstacleAvoidanceError, match="no clear and smooth path") as info:
         adapt(model_2d, vias, ring, 0.3, t=grid, max_iterations=8)
     assert not info.value.report.all_solved
 

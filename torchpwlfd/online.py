@@ -56,6 +56,7 @@ EVENT_KINDS = (
     "pushed",
     "ik_failed",
     "finished",
+    "obstacle_blocked",
 )
 
 
@@ -75,6 +76,9 @@ class LoopEvent:
     - ``"pushed"``: the measured pose is more than ``push_threshold`` off the plan; re-anchored.
     - ``"ik_failed"``: some horizon pose was not reached; the last safe plan is kept.
     - ``"finished"``: the current time is at or past the end; the final targets are held.
+    - ``"obstacle_blocked"``: no plan keeps the clearance from the obstacles (one reaches a
+      via-point or the current pose, or none is found in the iteration budget), or the last safe
+      plan's next target would collide: the robot holds its current planned pose.
 
     Attributes:
         kind: one of ``EVENT_KINDS``.
@@ -202,6 +206,10 @@ class OnlineAdaptationLoop:
         position_tolerance: IK position tolerance, m.
         orientation_tolerance: IK orientation tolerance, rad.
         damping: DLS damping (m^2); ``lm_damping * |e|^2`` is added (Levenberg-Marquardt).
+        obstacles: 3-D :mod:`torchpwlfd.obstacles` (robot frame), kept ``clearance`` away from
+            the tool point over the remaining horizon; updated with ``step(obstacles=...)``.
+        clearance: m.
+        obstacle_grid_points: points of the remaining horizon the clearance is checked on.
 
     Raises:
         ValueError / TypeError: bad times, limits or tolerances, or no time range to be found.
@@ -227,6 +235,9 @@ class OnlineAdaptationLoop:
         orientation_tolerance: float = 2e-2,
         damping: float = 1e-6,
         lm_damping: float = 0.1,
+        obstacles: Any = None,
+        clearance: float = 0.0,
+        obstacle_grid_points: int = 200,
     ):
         self.primitive = primitive
         self.robot = robot
@@ -280,7 +291,26 @@ class OnlineAdaptationLoop:
         self.orientation_tolerance = float(orientation_tolerance)
         self.damping = float(damping)
         self.lm_damping = float(lm_damping)
+        if isinstance(obstacle_grid_points, bool) or not isinstance(obstacle_grid_points, int) or obstacle_grid_points < 3:
+            raise ValueError(f"obstacle_grid_points must be an int >= 3, got {obstacle_grid_points!r}")
+        self.obstacle_grid_points = obstacle_grid_points
+        self.obstacles: list = []
+        self.set_obstacles(obstacles, clearance)
         self.reset()
+
+    def set_obstacles(self, obstacles: Any, clearance: float | None = None) -> None:
+        """Replace the obstacles (a 3-D obstacle, a sequence of them, or None) and optionally the clearance (m)."""
+        from torchpwlfd.obstacles import Obstacle
+
+        if clearance is not None:
+            if isinstance(clearance, bool) or not isinstance(clearance, (int, float)) or not math.isfinite(clearance) or clearance < 0:
+                raise ValueError(f"clearance must be a finite non-negative number (m), got {clearance!r}")
+            self.clearance = float(clearance)
+        items = [] if obstacles is None else [obstacles] if isinstance(obstacles, Obstacle) else list(obstacles)
+        for i, item in enumerate(items):
+            if not isinstance(item, Obstacle) or item.dim != 3 or len(item.batch_shape):
+                raise ValueError(f"obstacles[{i}] must be one 3-D Sphere, Box or Capsule, got {item!r}")
+        self.obstacles = [o.to(dtype=torch.float64) for o in items]
 
     # ------------------------------------------------------------------ state
     @property
@@ -372,6 +402,7 @@ class OnlineAdaptationLoop:
         image: Any = None,
         current_pose: tuple[Any, Any] | None = None,
         current_joints: Any = None,
+        obstacles: Any = None,
     ) -> TickResult:
         """One control tick.
 
@@ -388,6 +419,7 @@ class OnlineAdaptationLoop:
                 becomes the via-point at ``t`` (NaN: ignored and reported).
             current_joints: `(7,)` measured joints (rad): the IK's start at the current time
                 (and the reference of the cold start); NaN: ignored and reported.
+            obstacles: the obstacles' newest poses (as :meth:`set_obstacles`); ``None``: unchanged.
 
         Returns:
             :class:`TickResult` with the next joint targets and the tick's report.
@@ -400,6 +432,8 @@ class OnlineAdaptationLoop:
         t = float(t)
         if not math.isfinite(t):
             raise ValueError(f"t must be a finite time, got {t}")
+        if obstacles is not None:
+            self.set_obstacles(obstacles)
 
         detection_s = 0.0
         if image is not None:
@@ -435,6 +469,8 @@ class OnlineAdaptationLoop:
         horizon = self._horizon_times(t_now, t_next)
         position, quaternion = self._adapt(t_now, anchor, horizon)
         adaptation_s = time.perf_counter() - start
+        if position is None:  # no plan keeps the clearance: quaternion holds the reason
+            return self._hold_for_obstacles(t, t_now, t_next, quaternion, events, detection_s, tick_start)
 
         start = time.perf_counter()
         lower, upper = self.robot.joint_lower.to(torch.float64), self.robot.joint_upper.to(torch.float64)
@@ -507,7 +543,35 @@ class OnlineAdaptationLoop:
         for event in events:
             if event.kind in ("jump_rejected", "ik_failed", "nan_observation"):
                 logger.info("t=%.3f s %s (via %s): %s", t, event.kind, event.via_index, event.message)
+        if self.obstacles and not self._clear(self._planned_pose(t_next)[0].unsqueeze(0)):
+            return self._hold_for_obstacles(t, t_now, t_next, "the last safe plan's next target collides", events,
+                                            detection_s, tick_start)
         return self._result(interpolate_joints(self._safe.t, self._safe.q, t_next), t_next, report)
+
+    def _clear(self, position: torch.Tensor) -> bool:
+        """Whether tool positions `(K, 3)` keep the clearance from every obstacle."""
+        from torchpwlfd.obstacles import signed_distances
+
+        phi, _ = signed_distances(self.obstacles, position.to(torch.float64))
+        return bool((phi >= self.clearance).all())
+
+    def _hold_for_obstacles(self, t, t_now, t_next, reason, events, detection_s, tick_start) -> TickResult:
+        """Stop at the planned pose of ``t_now`` (a constant plan to the end, so the next tick
+        re-plans from there) and report why."""
+        events.append(LoopEvent("obstacle_blocked", None, f"{reason}: holding the current pose"))
+        logger.info("t=%.3f s obstacle_blocked: %s", t, reason)
+        if self._safe is not None:
+            q = interpolate_joints(self._safe.t, self._safe.q, torch.tensor([t_now], dtype=torch.float64))[0]
+            p, quat = self._planned_pose(t_now)
+            knots = torch.tensor([t_now, max(self.t_end, t_now + 1e-3)], dtype=torch.float64)
+            self._safe = _Plan(knots, q.expand(2, -1).clone(), p.expand(2, -1).clone(), quat.expand(2, -1).clone())
+            self._warm = (self._safe.t, self._safe.q)
+        elif self._warm is None:
+            raise ValueError(f"the first tick is blocked by an obstacle ({reason}) and there is no plan to hold")
+        report = TickReport(t=t, detection_s=detection_s, adaptation_s=time.perf_counter() - tick_start, ik_s=0.0,
+                            total_s=time.perf_counter() - tick_start, events=events, ik_ok=False,
+                            via_mask=~torch.isnan(self.via_position).any(-1))
+        return self._result(self._safe.q[0].clone(), t_next, report)
 
     def _within(self, position_error: torch.Tensor, orientation_error: torch.Tensor) -> bool:
         return bool(((position_error <= self.position_tolerance) & (orientation_error <= self.orientation_tolerance)).all())
@@ -587,10 +651,39 @@ class OnlineAdaptationLoop:
             p_v.insert(0, anchor[0].reshape(1, 3))
             q_v.insert(0, anchor[1].reshape(1, 4))
         t_v, p_v, q_v = torch.cat(t_v), torch.cat(p_v), torch.cat(q_v)
+        if self.obstacles:
+            return self._adapt_around_obstacles(t_now, t_v, p_v, q_v, horizon)
         if t_v.numel() == 0:
             return self.primitive.predict(horizon)
         adapted = self.primitive.adapt(PoseViaPoints(t=t_v, position=p_v, quaternion=q_v))
         return adapted(horizon)
+
+    def _adapt_around_obstacles(self, t_now, t_v, p_v, q_v, horizon):
+        """:func:`torchpwlfd.obstacles.adapt_pose` with the clearance checked on the remaining
+        horizon (and its knots); ``(None, reason)`` when no clear plan is found."""
+        from torchpwlfd.obstacles import adapt_pose
+        from torchpwlfd.pose import PoseViaPoints
+
+        # from the next control time on: the robot is at the anchor now, wherever the obstacle is
+        ahead = horizon[horizon > t_now + 0.5 * self.control_period]
+        t_next = float(ahead[0]) if ahead.numel() else self.t_end
+        grid = torch.unique(torch.cat([torch.linspace(t_next, self.t_end, self.obstacle_grid_points, dtype=torch.float64),
+                                       ahead]))
+        if t_v.numel() == 0:
+            position, quaternion = self.primitive.predict(horizon)
+            clear = self._clear(self.primitive.predict(grid)[0])
+            return (position, quaternion) if clear else (None, "the learned motion collides and nothing anchors it")
+        try:
+            # an escape from an approaching obstacle may need a sharp turn: no smoothness bound here
+            # (the IK and the joint limits bound what the robot is asked to do)
+            result = adapt_pose(self.primitive, PoseViaPoints(t=t_v, position=p_v, quaternion=q_v), self.obstacles,
+                                self.clearance, t=grid, on_failure="flag", check_vias=False,
+                                max_acceleration_ratio=math.inf)
+        except ValueError as error:
+            return None, str(error)
+        if not result.report.all_solved:
+            return None, f"no clear plan ({result.report.summary()})"
+        return result(horizon)
 
     def _track(
         self, q: torch.Tensor, target_p: torch.Tensor, target_q: torch.Tensor

@@ -81,7 +81,10 @@ class ObstacleReport:
     """How the obstacle-aware adaptation went, per via-point/obstacle set `(*B,)`.
 
     Attributes:
-        solved: `(*B,)` bool, the clearance holds on every point of the check grid.
+        solved: `(*B,)` bool: ``clear`` and ``smooth``.
+        clear: `(*B,)` bool, the clearance holds on every point of the check grid.
+        smooth: `(*B,)` bool, ``max_acceleration_ratio`` within the bound asked for (a clear path
+            that swings far away to get there is no solution either).
         min_clearance: `(*B,)` smallest signed distance to any obstacle on the grid (data units).
         penetration: `(*B,)` ``max(clearance - min_clearance, 0)``: how much clearance is missing.
         iterations: `(*B,)` re-linearisations used (0: the obstacle-free path was clear).
@@ -96,6 +99,8 @@ class ObstacleReport:
     """
 
     solved: torch.Tensor
+    clear: torch.Tensor
+    smooth: torch.Tensor
     min_clearance: torch.Tensor
     penetration: torch.Tensor
     iterations: torch.Tensor
@@ -111,7 +116,7 @@ class ObstacleReport:
 
     def summary(self) -> str:
         n = self.solved.numel()
-        return (f"{int(self.solved.sum())}/{n} solved, min clearance {float(self.min_clearance.min()):.4g} "
+        return (f"{int(self.solved.sum())}/{n} solved ({int(self.clear.sum())} clear, {int(self.smooth.sum())} smooth), min clearance {float(self.min_clearance.min()):.4g} "
                 f"(required {self.clearance:.4g}), worst penetration {float(self.penetration.max()):.4g}, "
                 f"iterations <= {int(self.iterations.max()) if n else 0}, {1e3 * self.time_s:.2f} ms")
 
@@ -500,10 +505,13 @@ class ObstacleAdaptedPosePrimitive(nn.Module):
 
 # --------------------------------------------------------------------------- entry points
 def _run(base_traj, state, n_dims, p, vias_t, via_points, obstacles, clearance, t, n_grid, time_range,
-         max_iterations, margin, dtype, device):
+         max_iterations, margin, max_acceleration_ratio, check_vias, dtype, device):
     """Shared steps of :func:`adapt` and :func:`adapt_pose`; returns ``(correction, report)``."""
     clearance = _check_number(clearance, "clearance")
     margin = _check_number(margin, "margin")
+    if not (isinstance(max_acceleration_ratio, (int, float)) and not isinstance(max_acceleration_ratio, bool)
+            and max_acceleration_ratio > 0):
+        raise ValueError(f"max_acceleration_ratio must be a positive number (inf allowed), got {max_acceleration_ratio!r}")
     if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 0:
         raise ValueError(f"max_iterations must be a non-negative int, got {max_iterations!r}")
     obstacles = _check_obstacles(obstacles, p, dtype, device)
@@ -512,8 +520,9 @@ def _run(base_traj, state, n_dims, p, vias_t, via_points, obstacles, clearance, 
     batch = torch.broadcast_shapes(x0.shape[:-2], via_points.shape[:-2], *(o.batch_shape for o in obstacles))
     n_set = math.prod(batch)
     groups = _Obstacles(obstacles, batch)
-    _check_vias_clear(via_points.to(dtype).expand(*batch, *via_points.shape[-2:]).reshape(n_set, *via_points.shape[-2:]),
-                      vias_t, groups, clearance, batch)
+    if check_vias:
+        _check_vias_clear(via_points.to(dtype).expand(*batch, *via_points.shape[-2:]).reshape(n_set, *via_points.shape[-2:]),
+                          vias_t, groups, clearance, batch)
     x0 = x0.expand(*batch, *x0.shape[-2:]).reshape(n_set, *x0.shape[-2:])
     solver = _ClearanceSolver(state, grid, x0, batch, p)
     # the solver's tolerances: the data's extent on the grid x eps-level, 1e-9 of it is far
@@ -521,13 +530,18 @@ def _run(base_traj, state, n_dims, p, vias_t, via_points, obstacles, clearance, 
     extent = float((x0.amax(1) - x0.amin(1)).norm(dim=-1).max()) if n_set else 1.0
     target = clearance * (1.0 + margin)
     solution = solver.solve(groups, clearance, target, max_iterations, tol=1e-9 * max(extent, clearance, 1e-300))
+    ratio = _acceleration_ratio(solution.x, x0).reshape(batch)
+    clear = (solution.phi_min >= clearance).reshape(batch)
+    smooth = ratio <= max_acceleration_ratio
     report = ObstacleReport(
-        solved=(solution.phi_min >= clearance).reshape(batch),
+        solved=clear & smooth,
+        clear=clear,
+        smooth=smooth,
         min_clearance=solution.phi_min.reshape(batch),
         penetration=(clearance - solution.phi_min).clamp_min(0).reshape(batch),
         iterations=solution.iterations.reshape(batch),
         n_constraints=solution.n_constraints.reshape(batch),
-        max_acceleration_ratio=_acceleration_ratio(solution.x, x0).reshape(batch),
+        max_acceleration_ratio=ratio,
         term_magnitude=_term_magnitude(solver, solution).reshape(batch),
         clearance=clearance,
         time_s=0.0,
@@ -540,7 +554,7 @@ def _finish(result, start: float, on_failure: str):
     if not result.report.all_solved and on_failure == "raise":
         bad = torch.nonzero(~result.report.solved.reshape(-1)).reshape(-1).tolist()
         raise ObstacleAvoidanceError(
-            f"no clear path within the iteration budget for {len(bad)} set(s) (flat indices {bad[:8]}"
+            f"no clear and smooth path within the iteration budget for {len(bad)} set(s) (flat indices {bad[:8]}"
             f"{'...' if len(bad) > 8 else ''}): {result.report.summary()}; pass on_failure='flag' to get the "
             "flagged result, or raise max_iterations", result.report, result)
     return result
@@ -553,7 +567,8 @@ def _check_on_failure(on_failure: str) -> None:
 
 def adapt(model: Any, via_points: Any, obstacles: Obstacle | Sequence[Obstacle], clearance: float, *,
           t: Any = None, n_grid: int = 1000, max_iterations: int = 20, margin: float = 0.05,
-          on_failure: str = "raise", base: Any = None, **adapt_options: Any) -> ObstacleAdaptedPrimitive:
+          max_acceleration_ratio: float = 5.0, on_failure: str = "raise", base: Any = None,
+          check_vias: bool = True, **adapt_options: Any) -> ObstacleAdaptedPrimitive:
     """Adapt a position primitive to via-points while keeping ``clearance`` from obstacles.
 
     See the module docstring for the method (least RKHS-norm correction under exact via-point
@@ -570,9 +585,13 @@ def adapt(model: Any, via_points: Any, obstacles: Obstacle | Sequence[Obstacle],
         max_iterations: most re-linearisations (each adds up to one constraint per obstacle).
         margin: the constraints aim at ``clearance x (1 + margin)`` so the path between grid
             points keeps the clearance too.
+        max_acceleration_ratio: a clear path whose largest acceleration on the grid exceeds this
+            many times the obstacle-free path's counts as not solved (``report.smooth``).
         on_failure: ``"raise"`` (:class:`ObstacleAvoidanceError` when any set is not clear) or
             ``"flag"`` (return it; ``result.report.solved`` says which).
         base: the obstacle-free ``model.adapt(via_points, ...)`` if already computed.
+        check_vias: False lets via-points lie within ``clearance`` (a control loop's anchor at
+            the robot's current pose); then ``t`` should leave out their times.
         **adapt_options: passed to ``model.adapt`` (``kernel``, ``extrapolate``, ``speed_factor``,
             ``jitter``); ``n_samples`` is not supported.
 
@@ -598,13 +617,14 @@ def adapt(model: Any, via_points: Any, obstacles: Obstacle | Sequence[Obstacle],
     y = via_points.y if via_points.y is not None else \
         torch.full((*via_points.batch_shape, via_points.n_points, d), float("nan"), dtype=dtype, device=device)
     correction, report = _run(base, state, d, d, via_points.t, y, obstacles, clearance, t, n_grid, model.time_range,
-                              max_iterations, margin, dtype, device)
+                              max_iterations, margin, max_acceleration_ratio, check_vias, dtype, device)
     return _finish(ObstacleAdaptedPrimitive(base, correction, report), start, on_failure)
 
 
 def adapt_pose(pose_model: Any, via_points: Any, obstacles: Obstacle | Sequence[Obstacle], clearance: float, *,
                t: Any = None, n_grid: int = 1000, max_iterations: int = 20, margin: float = 0.05,
-               on_failure: str = "raise", base: Any = None, **adapt_options: Any) -> ObstacleAdaptedPosePrimitive:
+               max_acceleration_ratio: float = 5.0, on_failure: str = "raise", base: Any = None,
+               check_vias: bool = True, **adapt_options: Any) -> ObstacleAdaptedPosePrimitive:
     """Adapt a pose primitive so that its tool position keeps ``clearance`` from 3-D obstacles.
 
     The same method as :func:`adapt` on the three position outputs of the pose GP; the
@@ -613,8 +633,8 @@ def adapt_pose(pose_model: Any, via_points: Any, obstacles: Obstacle | Sequence[
     Args:
         pose_model: a fitted :class:`~torchpwlfd.PoseMovementPrimitive`.
         via_points: :class:`~torchpwlfd.PoseViaPoints` (positions `(*B, M, 3)` m).
-        obstacles, clearance (m), t, n_grid, max_iterations, margin, on_failure, base,
-            **adapt_options: as in :func:`adapt` (``base``: ``pose_model.adapt(via_points)``).
+        obstacles, clearance (m), t, n_grid, max_iterations, margin, max_acceleration_ratio,
+            on_failure, base, check_vias, **adapt_options: as in :func:`adapt` (``base``: ``pose_model.adapt(via_points)``).
 
     Returns:
         :class:`ObstacleAdaptedPosePrimitive`: ``result(t)`` -> position `(*B, T, 3)`,
@@ -636,5 +656,5 @@ def adapt_pose(pose_model: Any, via_points: Any, obstacles: Obstacle | Sequence[
         torch.full((*via_points.batch_shape, via_points.n_points, 3), float("nan"), dtype=dtype, device=device)
     position_of = (lambda grid: base(grid)[0])
     correction, report = _run(position_of, state, gp.n_dims, 3, via_points.t, y, obstacles, clearance, t, n_grid,
-                              gp.time_range, max_iterations, margin, dtype, device)
+                              gp.time_range, max_iterations, margin, max_acceleration_ratio, check_vias, dtype, device)
     return _finish(ObstacleAdaptedPosePrimitive(base, correction, report), start, on_failure)
