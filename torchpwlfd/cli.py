@@ -88,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="the speed benchmark")
     bench.add_argument("--json", action="store_true", help="print the result as JSON")
     bench.add_argument("--quick", action="store_true", help="fewer repetitions and smaller sizes")
-    bench.add_argument("--only", default=None, help="comma-separated sections: fit,adapt,batched,scaling,ik,online")
+    bench.add_argument("--only", default=None, help="comma-separated sections: fit,adapt,batched,scaling,ik,online,obstacles")
     bench.set_defaults(run=_bench)
     return parser
 

@@ -354,8 +354,12 @@ def run_speed_benchmark(sections: tuple[str, ...] = ("fit", "adapt", "batched", 
 
             with torch_threads(1):
                 out["online"] = run_online_benchmark()
+        elif name == "obstacles":
+            from torchpwlfd.benchmarks.obstacles import run_obstacle_benchmark
+
+            out["obstacles"] = run_obstacle_benchmark(quick=quick)
         else:
-            raise ValueError(f"unknown benchmark section {name!r}; choose from fit, adapt, batched, scaling, ik, online")
+            raise ValueError(f"unknown benchmark section {name!r}; choose from fit, adapt, batched, scaling, ik, online, obstacles")
         logger.info("benchmark section %s took %.1f s", name, time.perf_counter() - begin)
     return out
 
@@ -367,6 +371,10 @@ def _ms(x: float | None) -> str:
 def format_speed(result: dict[str, Any]) -> str:
     """A readable report of :func:`run_speed_benchmark`'s result."""
     lines = [f"torch {result['torch']}, default threads {result['cpu_threads_default']}"]
+    if "obstacles" in result:
+        from torchpwlfd.benchmarks.obstacles import format_obstacles
+
+        lines += format_obstacles(result["obstacles"])
     if "fit" in result:
         f = result["fit"]
         lines += ["", f"fit (median, {f['torch_threads']} thread):",

@@ -13,12 +13,13 @@ from torchpwlfd.obstacles.shapes import Box, Capsule, Obstacle, Sphere, signed_d
 
 __all__ = ["Sphere", "Box", "Capsule", "Obstacle", "signed_distances", "adapt", "adapt_pose",
            "ObstacleAdaptedPrimitive", "ObstacleAdaptedPosePrimitive", "ObstacleReport", "ObstacleAvoidanceError",
-           "load_into_pybullet"]
+           "load_into_pybullet", "create_body", "write_urdf"]
 
 _LAZY = {
     "adapt": "adaptation", "adapt_pose": "adaptation", "ObstacleAdaptedPrimitive": "adaptation",
     "ObstacleAdaptedPosePrimitive": "adaptation", "ObstacleReport": "adaptation",
     "ObstacleAvoidanceError": "adaptation", "load_into_pybullet": "pybullet_bodies",
+    "create_body": "pybullet_bodies", "write_urdf": "pybullet_bodies",
 }
 
 

@@ -33,6 +33,7 @@ from typing import Any
 import torch
 
 from torchpwlfd._validation import as_float_tensor, shape_str
+from torchpwlfd.orientation import quaternion_to_matrix
 
 __all__ = ["Sphere", "Box", "Capsule", "Obstacle", "signed_distances"]
 
@@ -175,16 +176,6 @@ def _rotation_2d(angle: torch.Tensor) -> torch.Tensor:
     return torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)
 
 
-def _rotation_3d(q: torch.Tensor) -> torch.Tensor:
-    """Rotation matrices `(*, 3, 3)` of unit quaternions `(*, 4)` xyzw."""
-    x, y, z, w = q.unbind(-1)
-    return torch.stack([
-        torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        torch.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        torch.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
-
-
 @dataclass(frozen=True, init=False, eq=False)
 class Box(Obstacle):
     """An oriented box (a rectangle in 2-D).
@@ -235,7 +226,7 @@ class Box(Obstacle):
                 off = (torch.linalg.vector_norm(q, dim=-1) - 1).abs()
                 if bool((off > 1e-6).any()):
                     raise ValueError(f"quaternion must be unit (xyzw); its norm is off 1 by {float(off.max()):.3g}")
-                rot = _rotation_3d(q / torch.linalg.vector_norm(q, dim=-1, keepdim=True))
+                rot = quaternion_to_matrix(q / torch.linalg.vector_norm(q, dim=-1, keepdim=True))
         obj = Box._from_fields({"half_extents": h, "position": p, "rotation": rot})
         self.__dict__.update(obj.__dict__)
 
