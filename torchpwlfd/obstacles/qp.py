@@ -60,15 +60,20 @@ def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: 
     free = (r > tol) & valid if free is None else (free | (r > tol)) & valid
     lam = torch.zeros_like(r)
     steps = 2 * c + 4 if max_steps is None else max_steps
-    for _ in range(steps):
+    for step in range(steps):
         if bool(free.any()):
             free, lam = _step_back(q, r, free, lam, _solve_free(q, r, free, jitter), jitter)
         w = r - (q @ lam.unsqueeze(-1)).squeeze(-1)
         candidates = valid & ~free & (w > tol)
         if not bool(candidates.any()):
             break
-        best = torch.where(candidates, w, torch.full_like(w, -torch.inf)).argmax(-1)
-        free = free | ((torch.arange(c, device=r.device) == best.unsqueeze(-1)) & candidates.any(-1, keepdim=True))
+        if step < 4:
+            # every violated constraint at once (block pivoting): a batch of problems needs as
+            # many steps as its slowest member, and these usually end in one or two
+            free = free | candidates
+        else:  # then Lawson-Hanson's single most violated one, which cannot cycle
+            best = torch.where(candidates, w, torch.full_like(w, -torch.inf)).argmax(-1)
+            free = free | ((torch.arange(c, device=r.device) == best.unsqueeze(-1)) & candidates.any(-1, keepdim=True))
     return lam.clamp_min(0), free
 
 

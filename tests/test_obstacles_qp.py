@@ -1,0 +1,54 @@
+"""The batched non-negative QP against an independent bound-constrained solver (SciPy L-BFGS-B) and its KKT conditions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from torchpwlfd.obstacles.qp import nonnegative_qp
+
+
+def _problems(n: int, c: int, rank: int, seed: int):
+    g = torch.Generator().manual_seed(seed)
+    a = torch.randn((n, c, rank), generator=g, dtype=torch.float64)
+    q = a @ a.transpose(-1, -2) + 0.1 * torch.eye(c, dtype=torch.float64)
+    r = torch.randn((n, c), generator=g, dtype=torch.float64)
+    valid = torch.rand((n, c), generator=g) > 0.2
+    return q, r, valid
+
+
+@pytest.mark.parametrize("c, rank", [(1, 1), (6, 6), (12, 4), (30, 10)])
+def test_matches_scipy_and_the_kkt_conditions(c, rank):
+    optimize = pytest.importorskip("scipy.optimize")
+    q, r, valid = _problems(20, c, rank, seed=c)
+    lam, free = nonnegative_qp(q, r, valid)
+    assert bool((lam >= 0).all()) and bool((lam[~valid] == 0).all())
+    w = r - (q @ lam.unsqueeze(-1)).squeeze(-1)
+    # KKT: gradient zero on the free set, non-positive on the bound, up to the solver's relative
+    # diagonal jitter (1e-10 x max diag Q) times the multipliers
+    scale = float(q.abs().max() * lam.abs().max().clamp_min(1.0)) * 1e-9
+    assert float(w[free].abs().max()) <= scale if bool(free.any()) else True
+    assert float(w[valid & ~free].max()) <= scale if bool((valid & ~free).any()) else True
+    for i in range(q.shape[0]):
+        v = valid[i].numpy()
+        if not v.any():
+            continue
+        qi, ri = q[i].numpy()[np.ix_(v, v)], r[i].numpy()[v]
+        res = optimize.minimize(lambda x: 0.5 * x @ qi @ x - ri @ x, np.zeros(v.sum()), jac=lambda x: qi @ x - ri,
+                                bounds=[(0, None)] * int(v.sum()), method="L-BFGS-B",
+                                options=dict(ftol=1e-15, gtol=1e-12, maxiter=10000))
+        # L-BFGS-B stops on a relative objective reduction of ~1e-15, i.e. its minimiser is off by
+        # ~sqrt(1e-15 / lambda_min(Q)) ~ 1e-7 relative (lambda_min >= 0.1); the KKT check above is the sharp one
+        assert np.abs(res.x - lam[i].numpy()[v]).max() <= 1e-6 * max(1.0, float(np.abs(res.x).max()))
+
+
+def test_batch_equals_loop_and_warm_start_gives_the_same_answer():
+    q, r, valid = _problems(8, 10, 5, seed=1)
+    lam, free = nonnegative_qp(q, r, valid)
+    for i in range(8):
+        single, _ = nonnegative_qp(q[i:i + 1], r[i:i + 1], valid[i:i + 1])
+        # the same pivots on the same numbers; the masked rows are exact zeros
+        assert torch.allclose(single[0], lam[i], atol=1e-12, rtol=1e-12)
+    warm, _ = nonnegative_qp(q, r, valid, free=free)
+    assert torch.allclose(warm, lam, atol=1e-12, rtol=1e-12)
