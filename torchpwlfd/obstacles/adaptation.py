@@ -199,11 +199,13 @@ class _Obstacles:
         self.inverse = torch.argsort(torch.tensor(order, dtype=torch.long)) if order else None
         self.count = len(obstacles)
 
-    def signed_distance(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``x (N, T, P)`` -> `(N, O, T)`, `(N, O, T, P)`."""
+    def signed_distance(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``x (A, T, P)`` of sets ``rows (A,)`` (default all) -> `(A, O, T)`, `(A, O, T, P)`."""
         phis, grads = [], []
         for _, _, stacked in self.groups:
-            phi, grad = stacked.signed_distance(x.unsqueeze(1))  # batch (N, O_t) against (N, 1, T, P)
+            if rows is not None and rows.shape[0] != stacked.batch_shape[0]:
+                stacked = type(stacked)._from_fields({k: v.index_select(0, rows) for k, v in stacked._fields().items()})
+            phi, grad = stacked.signed_distance(x.unsqueeze(1))  # batch (A, O_t) against (A, 1, T, P)
             phis.append(phi)
             grads.append(grad)
         if len(phis) == 1:
@@ -246,6 +248,66 @@ class _Solution:
     n_constraints: torch.Tensor  # (N,)
 
 
+class _State:
+    """The growing constraint set of :meth:`_ClearanceSolver.solve`, for every set `(N, ...)`:
+    grid indices, obstacles, normals, multipliers, the kernel columns `(N, P, T, c)` per
+    iteration and ``s^2 kp`` at the constraint times `(N, P, C, C)`."""
+
+    def __init__(self, x0: torch.Tensor, o_count: int):
+        n, _, p = x0.shape
+        dev = x0.device
+        long = dict(dtype=torch.long, device=dev)
+        self.x, self.p = x0.clone(), p
+        self.idx = torch.zeros((n, 0), **long)
+        self.obs = torch.zeros((n, 0), **long)
+        self.valid = torch.zeros((n, 0), dtype=torch.bool, device=dev)
+        self.free = torch.zeros((n, 0), dtype=torch.bool, device=dev)
+        self.normals = x0.new_zeros((n, 0, p))
+        self.used = x0.new_zeros((n, 0, p))
+        self.lam = x0.new_zeros((n, 0))
+        self.kpc = x0.new_zeros((n, p, 0, 0))
+        self.blocks: list[torch.Tensor] = []
+        self.iterations = torch.zeros(n, **long)
+        self.worst = x0.new_full((n, o_count), math.inf)
+        self.ref = x0.new_zeros((n, o_count, p))
+        self.has_ref = torch.zeros((n, o_count), dtype=torch.bool, device=dev)
+        self.slot_ids = None  # set by the solver: obstacle of each of the O k candidate slots
+
+    def grow(self, act, where, ids, new, normals, block):
+        """Append constraints ``where (A, c)`` of sets ``act`` (zeros, invalid, for the others)."""
+        n = self.x.shape[0]
+        c = where.shape[1]
+
+        def pad(v, value):
+            out = v.new_zeros((n, c, *v.shape[2:])) if v.dim() > 2 else v.new_zeros((n, c))
+            return torch.cat([v, out.index_copy(0, act, value)], 1)
+
+        self.idx, self.obs = pad(self.idx, where), pad(self.obs, ids)
+        self.valid, self.free = pad(self.valid, new), pad(self.free, torch.zeros_like(new))
+        self.normals = pad(self.normals, normals)
+        self.used = pad(self.used, torch.zeros_like(normals))
+        self.lam = pad(self.lam, torch.zeros_like(where, dtype=self.lam.dtype))
+        full = block.new_zeros((n, *block.shape[1:])).index_copy(0, act, block)
+        self.blocks.append(full)
+        # kp between the new and all constraints (symmetric): the new block at every constraint time
+        idx = self.idx.index_select(0, act)
+        cross = block.gather(2, idx[:, None, :, None].expand(act.shape[0], self.p, idx.shape[1], c))  # (A, P, C, c)
+        n_old = self.kpc.shape[-1]
+        grown = self.kpc.new_zeros((n, self.p, n_old + c, n_old + c))
+        grown[:, :, :n_old, :n_old] = self.kpc
+        rows = torch.cat([torch.cat([self.kpc.index_select(0, act), cross[:, :, :n_old]], -1), cross.transpose(-1, -2)], -2)
+        self.kpc = grown.index_copy(0, act, rows)
+
+    def correction(self, act, weights):
+        """``sum_j s^2 kp(grid, t_j) w_j`` `(A, T, P)` for sets ``act`` and weights `(A, C, P)`."""
+        g, start = 0, 0
+        for b in self.blocks:
+            width = b.shape[-1]
+            g = g + torch.einsum("nptc,ncp->ntp", b.index_select(0, act), weights[:, start:start + width])
+            start += width
+        return g
+
+
 class _ClearanceSolver:
     """The iterative QP of the module docstring on the flat batch `N` (position dims ``:P``)."""
 
@@ -262,15 +324,17 @@ class _ClearanceSolver:
         self.z = torch.cholesky_solve(self.cross, chol)  # G^-1 k(V, grid)
         self.cross_t = self.cross.transpose(-1, -2)  # (1|N, P, T, K)
 
-    def columns(self, idx: torch.Tensor) -> torch.Tensor:
-        """``s_d^2 kp_d(grid, grid[idx])`` `(N, P, T, O)` for grid indices ``idx (N, O)``."""
-        k = self.kc(self.grid, self.grid[idx], 0, 0)[:, :self.p]  # (N, P, T, O)
-        z = self._z_at(idx)  # (N, P, K, O)
-        return (k - self.cross_t @ z) * self.s2[:, None, None]
+    def columns(self, idx: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """``s_d^2 kp_d(grid, grid[idx])`` `(A, P, T, O)` for grid indices ``idx (A, O)`` of sets ``rows (A,)``."""
+        k = self.kc(self.grid, self.grid[idx], 0, 0)[:, :self.p]  # (A, P, T, O)
+        z = self._z_at(idx, rows)  # (A, P, K, O)
+        cross_t = self.cross_t if self.cross_t.shape[0] == 1 else self.cross_t.index_select(0, rows)
+        return (k - cross_t @ z) * self.s2[:, None, None]
 
-    def _z_at(self, idx: torch.Tensor) -> torch.Tensor:
+    def _z_at(self, idx: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
         n = idx.shape[0]
-        z = self.z.expand(n, *self.z.shape[1:]) if self.z.shape[0] == 1 else self.z
+        z = self.z if self.z.shape[0] == 1 or rows is None else self.z.index_select(0, rows)
+        z = z.expand(n, *z.shape[1:]) if z.shape[0] == 1 else z
         return z.gather(-1, idx[:, None, None, :].expand(n, z.shape[1], z.shape[2], idx.shape[1]))
 
     def _sideways(self, x, where, grad, ref, has_ref, new, overlap, k):
@@ -319,78 +383,80 @@ class _ClearanceSolver:
         return n, ref, has_ref
 
     def solve(self, groups: "_Obstacles", clearance: float, target: float, max_iterations: int, tol: float) -> _Solution:
+        """The iteration of the module docstring. Sets that are clear stop (they keep the solution
+        they would have alone) and later iterations work on the others only (``act``)."""
         x0 = self.x0
         n_set, t_len, p = x0.shape
         o_count = groups.count
         dev = x0.device
-        overlap = groups.overlap(2 * target)  # (N, O, O)
-        ref = x0.new_zeros((n_set, o_count, p))
-        has_ref = torch.zeros((n_set, o_count), dtype=torch.bool, device=dev)
-        x = x0
-        blocks: list[torch.Tensor] = []
-        idx_all = torch.zeros((n_set, 0), dtype=torch.long, device=dev)
-        obs_all = torch.zeros((n_set, 0), dtype=torch.long, device=dev)
-        valid = torch.zeros((n_set, 0), dtype=torch.bool, device=dev)
-        normals = x0.new_zeros((n_set, 0, p))
-        used = normals
-        lam = x0.new_zeros((n_set, 0))
-        free = torch.zeros((n_set, 0), dtype=torch.bool, device=dev)
-        iterations = torch.zeros(n_set, dtype=torch.long, device=dev)
-        obstacle_ids = torch.arange(o_count, device=dev).expand(n_set, o_count)
-        worst = x0.new_full((n_set, o_count), math.inf)
+        st = _State(x0, o_count)
         k = min(self.per_obstacle, t_len)
-        slot_ids = obstacle_ids.repeat_interleave(k, dim=1)  # (N, O K)
+        st.slot_ids = torch.arange(o_count, device=dev).repeat_interleave(k).unsqueeze(0)  # (1, O k)
+        act = torch.arange(n_set, device=dev)
+        overlap_all = groups.overlap(2 * target)  # (N|1, O, O)
         for it in range(max_iterations + 1):
-            phi, grad = groups.signed_distance(x)  # (N, O, T), (N, O, T, P)
-            worst = phi.amin(-1)  # (N, O)
+            xa = st.x.index_select(0, act)
+            phi, grad = groups.signed_distance(xa, act)  # (A, O, T), (A, O, T, P)
+            worst = phi.amin(-1)  # (A, O)
+            st.worst.index_copy_(0, act, worst)
             violated = worst < clearance
-            if it == max_iterations or not bool(violated.any()):
+            going = violated.any(-1)
+            if it == max_iterations or not bool(going.any()):
                 break
-            iterations = iterations + violated.any(-1)
-            # every violated local minimum of each obstacle's distance along the path (up to k, the
-            # deepest first): a push at one minimum leaves the shoulders beside it for the next
-            # iteration, so taking them together saves iterations
-            left = torch.cat([phi[..., :1], phi[..., :-1]], -1)
-            right = torch.cat([phi[..., 1:], phi[..., -1:]], -1)
-            minimum = (phi < clearance) & (phi <= left) & (phi <= right)
-            depth, where = torch.where(minimum, phi, torch.full_like(phi, math.inf)).topk(k, dim=-1, largest=False)
-            where, depth = where.reshape(n_set, -1), depth.reshape(n_set, -1)  # (N, O K)
-            seen = ((idx_all.unsqueeze(1) == where.unsqueeze(-1)) & (obs_all.unsqueeze(1) == slot_ids.unsqueeze(-1))
-                    & valid.unsqueeze(1)).any(-1)
-            new = torch.isfinite(depth) & ~seen
-            lin = slot_ids * t_len + where
-            new_grad = grad.reshape(n_set, -1, p).gather(1, lin.unsqueeze(-1).expand(*lin.shape, p))
-            new_normals, ref, has_ref = self._sideways(x, where, new_grad, ref, has_ref, new, overlap, k)
+            if not bool(going.all()):
+                keep_rows = torch.nonzero(going).reshape(-1)
+                act, xa, phi, grad = act[keep_rows], xa[keep_rows], phi[keep_rows], grad[keep_rows]
+            st.iterations.index_add_(0, act, torch.ones_like(act))
+            where, new = self._new_constraints(phi, clearance, k, st, act)
+            overlap = overlap_all if overlap_all.shape[0] == 1 else overlap_all.index_select(0, act)
+            lin = st.slot_ids[:1].expand(act.shape[0], -1) * t_len + where
+            new_grad = grad.reshape(act.shape[0], -1, p).gather(1, lin.unsqueeze(-1).expand(*lin.shape, p))
+            new_normals, ref, has_ref = self._sideways(xa, where, new_grad, st.ref.index_select(0, act),
+                                                       st.has_ref.index_select(0, act), new, overlap, k)
+            st.ref.index_copy_(0, act, ref)
+            st.has_ref.index_copy_(0, act, has_ref)
             # only slots that some set uses (all of them for one set) enter the QP
             keep = torch.nonzero(new.any(0)).reshape(-1)
-            where, new, new_normals, ids = where[:, keep], new[:, keep], new_normals[:, keep], slot_ids[:, keep]
-            blocks.append(self.columns(where))
-            idx_all = torch.cat([idx_all, where], 1)
-            obs_all = torch.cat([obs_all, ids], 1)
-            valid = torch.cat([valid, new], 1)
-            free = torch.cat([free, torch.zeros_like(new)], 1)
-            normals = torch.cat([normals, new_normals], 1)
-            cols = blocks[0] if len(blocks) == 1 else torch.cat(blocks, -1)  # (N, P, T, C)
-            lam_new, free_new, used_new = self._qp(cols, x, idx_all, obs_all, phi, grad, normals, valid, free, target, tol)
-            # sets that are clear already keep their solution (as they would when solved alone)
-            going = violated.any(-1, keepdim=True)
-            pad = (lambda v: torch.cat([v, v.new_zeros((n_set, where.shape[1], *v.shape[2:]))], 1))
-            lam = torch.where(going, lam_new, pad(lam))
-            free = torch.where(going, free_new, free)
-            used = torch.where(going.unsqueeze(-1), used_new, pad(used))
-            x = torch.where(going.unsqueeze(-1), x0 + torch.einsum("nptc,ncp->ntp", cols, lam.unsqueeze(-1) * used), x)
-        a = lam.unsqueeze(-1) * used * valid.unsqueeze(-1) if idx_all.shape[1] else normals
-        e = torch.einsum("npkc,ncp->npk", self._z_at(idx_all), a) if idx_all.shape[1] else \
+            where, new, new_normals = where[:, keep], new[:, keep], new_normals[:, keep]
+            ids = st.slot_ids[:1, keep].expand(act.shape[0], -1)
+            st.grow(act, where, ids, new, new_normals, self.columns(where, act))
+            sub = (lambda v: v.index_select(0, act))
+            lam, free, used = self._qp(sub(st.kpc), xa, sub(x0), sub(st.idx), sub(st.obs), phi, grad, sub(st.normals),
+                                       sub(st.valid), sub(st.free), target, tol)
+            st.lam.index_copy_(0, act, lam)
+            st.free.index_copy_(0, act, free)
+            st.used.index_copy_(0, act, used)
+            st.x.index_copy_(0, act, x0.index_select(0, act) + st.correction(act, lam.unsqueeze(-1) * used))
+        a = st.lam.unsqueeze(-1) * st.used * st.valid.unsqueeze(-1)
+        e = torch.einsum("npkc,ncp->npk", self._z_at(st.idx), a) if st.idx.shape[1] else \
             x0.new_zeros((n_set, p, self.times.shape[-1]))
-        phi_min = worst.amin(-1) if o_count else x0.new_full((n_set,), math.inf)
-        return _Solution(self.grid[idx_all], a, e, x, phi_min, iterations, valid.sum(-1))
+        phi_min = st.worst.amin(-1) if o_count else x0.new_full((n_set,), math.inf)
+        return _Solution(self.grid[st.idx], a, e, st.x, phi_min, st.iterations, st.valid.sum(-1))
 
-    def _qp(self, cols, x, idx_all, obs_all, phi, grad, normals, valid, free, target, tol):
-        """Re-linearise every constraint along its (fixed) normal at the current path and solve the dual."""
-        n_set, p, t_len, c = cols.shape
-        rows = cols.gather(2, idx_all[:, None, :, None].expand(n_set, p, c, c))  # (N, P, C, C): kp(t_i, t_j)
+    def _new_constraints(self, phi, clearance, k, st, act):
+        """Every violated local minimum of each obstacle's distance along the path (up to ``k``, the
+        deepest first) that is not a constraint yet: grid indices `(A, O k)` and which are new."""
+        # a push at one minimum leaves the shoulders beside it for the next iteration, so taking
+        # them together saves iterations
+        left = torch.cat([phi[..., :1], phi[..., :-1]], -1)
+        right = torch.cat([phi[..., 1:], phi[..., -1:]], -1)
+        minimum = (phi < clearance) & (phi <= left) & (phi <= right)
+        depth, where = torch.where(minimum, phi, torch.full_like(phi, math.inf)).topk(k, dim=-1, largest=False)
+        n_act = act.shape[0]
+        where, depth = where.reshape(n_act, -1), depth.reshape(n_act, -1)  # (A, O k)
+        idx, obs, valid = st.idx.index_select(0, act), st.obs.index_select(0, act), st.valid.index_select(0, act)
+        # a deepest point that is a constraint already was not cleared by rounding: not twice
+        seen = ((idx.unsqueeze(1) == where.unsqueeze(-1)) & (obs.unsqueeze(1) == st.slot_ids[:1].unsqueeze(-1))
+                & valid.unsqueeze(1)).any(-1)
+        return where, torch.isfinite(depth) & ~seen
+
+    def _qp(self, rows, x, x0, idx_all, obs_all, phi, grad, normals, valid, free, target, tol):
+        """Re-linearise every constraint along its (fixed) normal at the current path and solve the
+        dual; ``rows (N, P, C, C)`` is ``s^2 kp`` at the constraint times."""
+        n_set, p, c, _ = rows.shape
+        t_len = x.shape[1]
         gather = (lambda v: v.gather(1, idx_all.unsqueeze(-1).expand(n_set, c, p)))
-        x_c, x0_c = gather(x), gather(self.x0)
+        x_c, x0_c = gather(x), gather(x0)
         lin = obs_all * t_len + idx_all
         phi_c = phi.reshape(n_set, -1).gather(1, lin)
         grad_c = grad.reshape(n_set, -1, p).gather(1, lin.unsqueeze(-1).expand(n_set, c, p))
