@@ -214,3 +214,22 @@ def test_bad_arguments_raise_naming_them(model_2d, kwargs, error, match):
     obstacles, clearance = args.pop("obstacles"), args.pop("clearance")
     with pytest.raises(error, match=match):
         adapt(model_2d, _vias(), obstacles, clearance, **args)
+
+
+def test_a_smoothness_bound_flags_a_clear_but_sharp_path(model_2d, grid):
+    vias, obstacles, clearance = _scene(model_2d, grid)
+    ratio = float(adapt(model_2d, vias, obstacles, clearance, t=grid).report.max_acceleration_ratio)
+    result = adapt(model_2d, vias, obstacles, clearance, t=grid, on_failure="flag", max_acceleration_ratio=0.99 * ratio)
+    assert bool(result.report.clear)
+    assert not bool(result.report.smooth) and not result.report.all_solved
+
+
+def test_cpu_inputs_under_a_meta_default_device(model_2d, grid):
+    vias, obstacles, clearance = _scene(model_2d, grid)
+    expected = adapt(model_2d, vias, obstacles, clearance, t=grid)(grid)
+    torch.set_default_device("meta")
+    try:
+        out = adapt(model_2d, vias, obstacles, clearance, t=grid)(grid)
+    finally:
+        torch.set_default_device(None)
+    assert out.device.type == "cpu" and torch.equal(out, expected)

@@ -163,6 +163,14 @@ def _check_grid(t: Any, n_grid: int, time_range: tuple[float, float], dtype, dev
     return grid
 
 
+def _unravel(flat: int, shape: torch.Size) -> tuple[int, ...]:
+    out = []
+    for size in reversed(shape):
+        flat, rest = divmod(flat, size)
+        out.append(rest)
+    return tuple(reversed(out))
+
+
 def _check_vias_clear(points: torch.Tensor, times: torch.Tensor, groups: "_Obstacles", clearance: float,
                       batch: torch.Size) -> None:
     """Raise when a via position (complete rows of ``points (N, M, P)``) is inside an obstacle
@@ -177,7 +185,7 @@ def _check_vias_clear(points: torch.Tensor, times: torch.Tensor, groups: "_Obsta
     n, o, m = (int(v) for v in torch.nonzero(bad)[0])
     where = f"via-point {m} (t = {float(times.reshape(-1, times.shape[-1])[min(n, times.reshape(-1, times.shape[-1]).shape[0] - 1), m]):.4g} s)"
     if len(batch):
-        where += f" of set {tuple(int(i) for i in torch.unravel_index(torch.tensor(n), batch))}"
+        where += f" of set {_unravel(n, batch)}"
     value = float(phi[n, o, m])
     if value < 0:
         raise ValueError(f"{where} lies inside obstacles[{o}] (signed distance {value:.4g}); move one of them")
@@ -196,8 +204,10 @@ class _Obstacles:
             by_type.setdefault(type(o), []).append(i)
         self.groups = [(cls, idx, cls.stack([obstacles[i].expand_flat(batch) for i in idx])) for cls, idx in by_type.items()]
         order = [i for _, idx, _ in self.groups for i in idx]
-        self.inverse = torch.argsort(torch.tensor(order, dtype=torch.long)) if order else None
+        device = obstacles[0].batch_device if obstacles else None
+        self.inverse = torch.argsort(torch.tensor(order, dtype=torch.long, device=device)) if order else None
         self.count = len(obstacles)
+        self.device = device
 
     def signed_distance(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``x (A, T, P)`` of sets ``rows (A,)`` (default all) -> `(A, O, T)`, `(A, O, T, P)`."""
@@ -217,7 +227,7 @@ class _Obstacles:
         """`(N, O, O)` bool: bounding spheres closer than ``gap`` (no path fits between them)."""
         parts = [stacked.bounding_sphere() for _, _, stacked in self.groups]
         if not parts:
-            return torch.zeros((1, 0, 0), dtype=torch.bool)
+            return torch.zeros((1, 0, 0), dtype=torch.bool, device=self.device)
         centre = torch.cat([c.expand(-1, -1, c.shape[-1]) if c.dim() == 3 else c for c, _ in parts], 1)
         radius = torch.cat([r for _, r in parts], 1)
         if self.inverse is not None and len(parts) > 1:

@@ -87,6 +87,11 @@ class Obstacle(abc.ABC):
     dim: int
     batch_shape: torch.Size
 
+    @property
+    def batch_device(self) -> torch.device:
+        """The device of the obstacle's tensors."""
+        return next(iter(self._fields().values())).device
+
     @abc.abstractmethod
     def signed_distance(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Signed distance `(*B, T)` (negative inside) and its unit gradient `(*B, T, P)` at ``x (*B, T, P)``."""
