@@ -51,6 +51,9 @@ def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: 
         ``lam`` `(N, C)` (non-negative, 0 where not valid) and the free set `(N, C)` bool.
     """
     n, c = r.shape
+    width = int(valid.sum(-1).max()) if n else 0
+    if width < c:
+        return _packed(q, r, valid, free, tol, max_steps, width)
     # a relative jitter of 1e-10 of the largest diagonal: duplicate constraints stay solvable and
     # the multipliers move by ~1e-10 relative, far below the clearance tolerances
     diag = q.diagonal(dim1=-2, dim2=-1).abs()
@@ -75,6 +78,19 @@ def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: 
             best = torch.where(candidates, w, torch.full_like(w, -torch.inf)).argmax(-1)
             free = free | ((torch.arange(c, device=r.device) == best.unsqueeze(-1)) & candidates.any(-1, keepdim=True))
     return lam.clamp_min(0), free
+
+
+def _packed(q, r, valid, free, tol, max_steps, width):
+    """The same problem with each row's valid constraints moved to the front and the rest cut:
+    a batch whose members use different slots solves `(N, C', C')` with ``C'`` the largest count."""
+    n, c = r.shape
+    order = torch.sort((~valid).to(torch.int8), dim=-1, stable=True).indices[:, :width]  # (N, C')
+    take = (lambda v: v.gather(1, order))
+    q_p = q.gather(1, order.unsqueeze(-1).expand(n, width, c)).gather(2, order.unsqueeze(1).expand(n, width, width))
+    lam_p, free_p = nonnegative_qp(q_p, take(r), take(valid), None if free is None else take(free), tol, max_steps)
+    lam = torch.zeros_like(r).scatter(1, order, lam_p)
+    free_out = torch.zeros_like(valid).scatter(1, order, free_p)
+    return lam, free_out
 
 
 def _step_back(q, r, free, lam, z, jitter, max_inner: int | None = None):
