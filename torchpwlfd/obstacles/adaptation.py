@@ -258,6 +258,17 @@ class _Solution:
     n_constraints: torch.Tensor  # (N,)
 
 
+def _clusters(overlap: torch.Tensor) -> torch.Tensor:
+    """Clusters of overlapping obstacles `(N, O, O)`: the transitive closure of ``overlap``
+    (diagonal included) by log2 O boolean matrix squarings."""
+    o_count = overlap.shape[-1]
+    reach = overlap | torch.eye(o_count, dtype=torch.bool, device=overlap.device)
+    for _ in range(max(1, math.ceil(math.log2(max(o_count, 2))))):
+        f = reach.to(torch.float32)  # counts of paths, exact in float32 for O < 2^24
+        reach = (f @ f) > 0
+    return reach
+
+
 class _State:
     """The growing constraint set of :meth:`_ClearanceSolver.solve`, for every set `(N, ...)`:
     grid indices, obstacles, normals, multipliers, the kernel columns `(N, P, T, c)` per
@@ -347,7 +358,7 @@ class _ClearanceSolver:
         z = z.expand(n, *z.shape[1:]) if z.shape[0] == 1 else z
         return z.gather(-1, idx[:, None, None, :].expand(n, z.shape[1], z.shape[2], idx.shape[1]))
 
-    def _sideways(self, x, where, grad, ref, has_ref, new, overlap, k):
+    def _sideways(self, x, where, grad, ref, has_ref, new, overlap, k):  # overlap: the clusters
         """Unit normals `(N, O, P)` of new constraints at grid indices ``where (N, O)``: sideways
         (perpendicular to the direction of travel, so the path goes around, not back), on one side
         per obstacle (its reference direction ``ref``, set at its first constraint) and one side
@@ -372,12 +383,9 @@ class _ClearanceSolver:
         deepest = cand.reshape(n_set, o_count, k, p)[:, :, 0]
         new_o = new.reshape(n_set, o_count, k).any(-1)
         own = torch.where(has_ref.unsqueeze(-1), ref, deepest)
-        # clusters: the transitive closure of "overlaps" (log2 O boolean matrix squarings); each
-        # cluster takes the side of its leader, the lowest-index member that has a side already,
-        # else the lowest-index member new in this iteration
-        reach = overlap | torch.eye(o_count, dtype=torch.bool, device=x.device)
-        for _ in range(max(1, math.ceil(math.log2(max(o_count, 2))))):
-            reach = (reach.to(x.dtype) @ reach.to(x.dtype)) > 0
+        # each cluster (``reach``: see :func:`_clusters`) takes the side of its leader, the
+        # lowest-index member that has a side already, else the lowest-index member new now
+        reach = overlap
         index = torch.arange(o_count, device=x.device, dtype=x.dtype)
         score = torch.where(has_ref, 2 * o_count - index, torch.where(new_o, o_count - index, torch.full_like(index, -1.0)))
         leader = torch.where(reach, score.unsqueeze(1), torch.full_like(reach, -math.inf, dtype=x.dtype)).argmax(-1)
@@ -403,7 +411,7 @@ class _ClearanceSolver:
         k = min(self.per_obstacle, t_len)
         st.slot_ids = torch.arange(o_count, device=dev).repeat_interleave(k).unsqueeze(0)  # (1, O k)
         act = torch.arange(n_set, device=dev)
-        overlap_all = groups.overlap(2 * target)  # (N|1, O, O)
+        overlap_all = _clusters(groups.overlap(2 * target))  # (N|1, O, O)
         for it in range(max_iterations + 1):
             xa = st.x.index_select(0, act)
             phi, grad = groups.signed_distance(xa, act)  # (A, O, T), (A, O, T, P)
