@@ -269,6 +269,22 @@ def _clusters(overlap: torch.Tensor) -> torch.Tensor:
     return reach
 
 
+class _Rows:
+    """The sets still iterating (``act``, indices into the flat batch `N`); ``full`` when all are,
+    so a single set (the latency case) pays no gathers and scatters."""
+
+    def __init__(self, act: torch.Tensor, n: int):
+        self.act, self.full = act, act.shape[0] == n
+
+    def take(self, v: torch.Tensor) -> torch.Tensor:
+        """The active rows of ``v (N, ...)`` (``v`` itself when all are active or it is shared)."""
+        return v if self.full or v.shape[0] == 1 else v.index_select(0, self.act)
+
+    def put(self, v: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
+        """``v`` with its active rows replaced by ``value``."""
+        return value if self.full else v.index_copy(0, self.act, value)
+
+
 class _State:
     """The growing constraint set of :meth:`_ClearanceSolver.solve`, for every set `(N, ...)`:
     grid indices, obstacles, normals, multipliers, the kernel columns `(N, P, T, c)` per
@@ -294,37 +310,40 @@ class _State:
         self.has_ref = torch.zeros((n, o_count), dtype=torch.bool, device=dev)
         self.slot_ids = None  # set by the solver: obstacle of each of the O k candidate slots
 
-    def grow(self, act, where, ids, new, normals, block):
-        """Append constraints ``where (A, c)`` of sets ``act`` (zeros, invalid, for the others)."""
+    def grow(self, rows: _Rows, where, ids, new, normals, block):
+        """Append constraints ``where (A, c)`` of the active sets (zeros, invalid, for the others)."""
         n = self.x.shape[0]
         c = where.shape[1]
 
         def pad(v, value):
+            if rows.full:
+                return torch.cat([v, value], 1)
             out = v.new_zeros((n, c, *v.shape[2:])) if v.dim() > 2 else v.new_zeros((n, c))
-            return torch.cat([v, out.index_copy(0, act, value)], 1)
+            return torch.cat([v, rows.put(out, value)], 1)
 
         self.idx, self.obs = pad(self.idx, where), pad(self.obs, ids)
         self.valid, self.free = pad(self.valid, new), pad(self.free, torch.zeros_like(new))
         self.normals = pad(self.normals, normals)
         self.used = pad(self.used, torch.zeros_like(normals))
         self.lam = pad(self.lam, torch.zeros_like(where, dtype=self.lam.dtype))
-        full = block.new_zeros((n, *block.shape[1:])).index_copy(0, act, block)
-        self.blocks.append(full)
+        self.blocks.append(block if rows.full else rows.put(block.new_zeros((n, *block.shape[1:])), block))
         # kp between the new and all constraints (symmetric): the new block at every constraint time
-        idx = self.idx.index_select(0, act)
-        cross = block.gather(2, idx[:, None, :, None].expand(act.shape[0], self.p, idx.shape[1], c))  # (A, P, C, c)
+        idx = rows.take(self.idx)
+        cross = block.gather(2, idx[:, None, :, None].expand(idx.shape[0], self.p, idx.shape[1], c))  # (A, P, C, c)
         n_old = self.kpc.shape[-1]
-        grown = self.kpc.new_zeros((n, self.p, n_old + c, n_old + c))
-        grown[:, :, :n_old, :n_old] = self.kpc
-        rows = torch.cat([torch.cat([self.kpc.index_select(0, act), cross[:, :, :n_old]], -1), cross.transpose(-1, -2)], -2)
-        self.kpc = grown.index_copy(0, act, rows)
+        grown = torch.cat([torch.cat([rows.take(self.kpc), cross[:, :, :n_old]], -1), cross.transpose(-1, -2)], -2)
+        if not rows.full:
+            padded = self.kpc.new_zeros((n, self.p, n_old + c, n_old + c))
+            padded[:, :, :n_old, :n_old] = self.kpc
+            grown = rows.put(padded, grown)
+        self.kpc = grown
 
-    def correction(self, act, weights):
-        """``sum_j s^2 kp(grid, t_j) w_j`` `(A, T, P)` for sets ``act`` and weights `(A, C, P)`."""
+    def correction(self, rows: _Rows, weights):
+        """``sum_j s^2 kp(grid, t_j) w_j`` `(A, T, P)` for the active sets and weights `(A, C, P)`."""
         g, start = 0, 0
         for b in self.blocks:
             width = b.shape[-1]
-            g = g + torch.einsum("nptc,ncp->ntp", b.index_select(0, act), weights[:, start:start + width])
+            g = g + torch.einsum("nptc,ncp->ntp", rows.take(b), weights[:, start:start + width])
             start += width
         return g
 
@@ -345,16 +364,15 @@ class _ClearanceSolver:
         self.z = torch.cholesky_solve(self.cross, chol)  # G^-1 k(V, grid)
         self.cross_t = self.cross.transpose(-1, -2)  # (1|N, P, T, K)
 
-    def columns(self, idx: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-        """``s_d^2 kp_d(grid, grid[idx])`` `(A, P, T, O)` for grid indices ``idx (A, O)`` of sets ``rows (A,)``."""
+    def columns(self, idx: torch.Tensor, rows: _Rows) -> torch.Tensor:
+        """``s_d^2 kp_d(grid, grid[idx])`` `(A, P, T, O)` for grid indices ``idx (A, O)`` of the active sets."""
         k = self.kc(self.grid, self.grid[idx], 0, 0)[:, :self.p]  # (A, P, T, O)
         z = self._z_at(idx, rows)  # (A, P, K, O)
-        cross_t = self.cross_t if self.cross_t.shape[0] == 1 else self.cross_t.index_select(0, rows)
-        return (k - cross_t @ z) * self.s2[:, None, None]
+        return (k - rows.take(self.cross_t) @ z) * self.s2[:, None, None]
 
-    def _z_at(self, idx: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+    def _z_at(self, idx: torch.Tensor, rows: _Rows | None = None) -> torch.Tensor:
         n = idx.shape[0]
-        z = self.z if self.z.shape[0] == 1 or rows is None else self.z.index_select(0, rows)
+        z = self.z if rows is None else rows.take(self.z)
         z = z.expand(n, *z.shape[1:]) if z.shape[0] == 1 else z
         return z.gather(-1, idx[:, None, None, :].expand(n, z.shape[1], z.shape[2], idx.shape[1]))
 
@@ -412,11 +430,12 @@ class _ClearanceSolver:
         st.slot_ids = torch.arange(o_count, device=dev).repeat_interleave(k).unsqueeze(0)  # (1, O k)
         act = torch.arange(n_set, device=dev)
         overlap_all = _clusters(groups.overlap(2 * target))  # (N|1, O, O)
+        rows = _Rows(act, n_set)
         for it in range(max_iterations + 1):
-            xa = st.x.index_select(0, act)
-            phi, grad = groups.signed_distance(xa, act)  # (A, O, T), (A, O, T, P)
+            xa = rows.take(st.x)
+            phi, grad = groups.signed_distance(xa, None if rows.full else act)  # (A, O, T), (A, O, T, P)
             worst = phi.amin(-1)  # (A, O)
-            st.worst.index_copy_(0, act, worst)
+            st.worst = rows.put(st.worst, worst)
             violated = worst < clearance
             going = violated.any(-1)
             if it == max_iterations or not bool(going.any()):
@@ -424,34 +443,31 @@ class _ClearanceSolver:
             if not bool(going.all()):
                 keep_rows = torch.nonzero(going).reshape(-1)
                 act, xa, phi, grad = act[keep_rows], xa[keep_rows], phi[keep_rows], grad[keep_rows]
+                rows = _Rows(act, n_set)
             st.iterations.index_add_(0, act, torch.ones_like(act))
-            where, new = self._new_constraints(phi, clearance, k, st, act)
-            overlap = overlap_all if overlap_all.shape[0] == 1 else overlap_all.index_select(0, act)
+            where, new = self._new_constraints(phi, clearance, k, st, rows)
             lin = st.slot_ids[:1].expand(act.shape[0], -1) * t_len + where
             new_grad = grad.reshape(act.shape[0], -1, p).gather(1, lin.unsqueeze(-1).expand(*lin.shape, p))
-            new_normals, ref, has_ref = self._sideways(xa, where, new_grad, st.ref.index_select(0, act),
-                                                       st.has_ref.index_select(0, act), new, overlap, k)
-            st.ref.index_copy_(0, act, ref)
-            st.has_ref.index_copy_(0, act, has_ref)
+            new_normals, ref, has_ref = self._sideways(xa, where, new_grad, rows.take(st.ref), rows.take(st.has_ref),
+                                                       new, rows.take(overlap_all), k)
+            st.ref, st.has_ref = rows.put(st.ref, ref), rows.put(st.has_ref, has_ref)
             # only slots that some set uses (all of them for one set) enter the QP
             keep = torch.nonzero(new.any(0)).reshape(-1)
             where, new, new_normals = where[:, keep], new[:, keep], new_normals[:, keep]
             ids = st.slot_ids[:1, keep].expand(act.shape[0], -1)
-            st.grow(act, where, ids, new, new_normals, self.columns(where, act))
-            sub = (lambda v: v.index_select(0, act))
-            lam, free, used = self._qp(sub(st.kpc), xa, sub(x0), sub(st.idx), sub(st.obs), phi, grad, sub(st.normals),
-                                       sub(st.valid), sub(st.free), target, tol)
-            st.lam.index_copy_(0, act, lam)
-            st.free.index_copy_(0, act, free)
-            st.used.index_copy_(0, act, used)
-            st.x.index_copy_(0, act, x0.index_select(0, act) + st.correction(act, lam.unsqueeze(-1) * used))
+            st.grow(rows, where, ids, new, new_normals, self.columns(where, rows))
+            take = rows.take
+            lam, free, used = self._qp(take(st.kpc), xa, take(x0), take(st.idx), take(st.obs), phi, grad,
+                                       take(st.normals), take(st.valid), take(st.free), target, tol)
+            st.lam, st.free, st.used = rows.put(st.lam, lam), rows.put(st.free, free), rows.put(st.used, used)
+            st.x = rows.put(st.x, take(x0) + st.correction(rows, lam.unsqueeze(-1) * used))
         a = st.lam.unsqueeze(-1) * st.used * st.valid.unsqueeze(-1)
         e = torch.einsum("npkc,ncp->npk", self._z_at(st.idx), a) if st.idx.shape[1] else \
             x0.new_zeros((n_set, p, self.times.shape[-1]))
         phi_min = st.worst.amin(-1) if o_count else x0.new_full((n_set,), math.inf)
         return _Solution(self.grid[st.idx], a, e, st.x, phi_min, st.iterations, st.valid.sum(-1))
 
-    def _new_constraints(self, phi, clearance, k, st, act):
+    def _new_constraints(self, phi, clearance, k, st, rows):
         """Every violated local minimum of each obstacle's distance along the path (up to ``k``, the
         deepest first) that is not a constraint yet: grid indices `(A, O k)` and which are new."""
         # a push at one minimum leaves the shoulders beside it for the next iteration, so taking
@@ -460,9 +476,9 @@ class _ClearanceSolver:
         right = torch.cat([phi[..., 1:], phi[..., -1:]], -1)
         minimum = (phi < clearance) & (phi <= left) & (phi <= right)
         depth, where = torch.where(minimum, phi, torch.full_like(phi, math.inf)).topk(k, dim=-1, largest=False)
-        n_act = act.shape[0]
+        n_act = phi.shape[0]
         where, depth = where.reshape(n_act, -1), depth.reshape(n_act, -1)  # (A, O k)
-        idx, obs, valid = st.idx.index_select(0, act), st.obs.index_select(0, act), st.valid.index_select(0, act)
+        idx, obs, valid = rows.take(st.idx), rows.take(st.obs), rows.take(st.valid)
         # a deepest point that is a constraint already was not cleared by rounding: not twice
         seen = ((idx.unsqueeze(1) == where.unsqueeze(-1)) & (obs.unsqueeze(1) == st.slot_ids[:1].unsqueeze(-1))
                 & valid.unsqueeze(1)).any(-1)
