@@ -4,10 +4,9 @@
 
 for `N` independent small problems at once (`Q (N, C, C)` positive semi-definite, `C` a few
 dozen at most). Solved by the primal active-set method of Lawson and Hanson (1974, NNLS
-chapter 23, written for the quadratic form): add the most violated constraint, solve the
-equality problem on the free set, step back along the segment to the last feasible point while
-a free multiplier would turn negative. It terminates in finitely many steps and is exact up to
-rounding, which an iterative projected-gradient method is not in a fixed budget. Written by hand
+chapter 23, written for the quadratic form) behind a few steps of block principal pivoting
+(Judice and Pires, 1994), which usually ends it in two or three equality solves. Both are exact up
+to rounding, which an iterative projected-gradient method is not in a fixed budget. Written by hand
 because the libraries that solve QPs (qpth, cvxpylayers, scipy) either solve one problem at a
 time on the CPU outside torch, or solve a general QP by interior points, an order of magnitude
 more work than this active set on problems whose optimum has every few constraints active.
@@ -58,25 +57,33 @@ def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: 
     # the multipliers move by ~1e-10 relative, far below the clearance tolerances
     diag = q.diagonal(dim1=-2, dim2=-1).abs()
     jitter = 1e-10 * torch.where(valid, diag, torch.zeros_like(diag)).amax(-1).clamp_min(torch.finfo(q.dtype).tiny)
-    # block start: the warm start plus every constraint violated at lam = 0 (where r - Q lam = r);
-    # at the optimum of these problems nearly all of them are active, so one solve usually ends it
+    # Block principal pivoting (Judice and Pires, 1994) from the warm start plus every constraint
+    # violated at lam = 0: solve on the free set, then at once drop the free multipliers that came
+    # out negative and add the bound ones whose gradient is positive. These problems settle in 2-3
+    # such steps; a batch that has not after 8 (block pivoting can cycle) finishes with
+    # Lawson-Hanson's single pivots from where it is, which terminate.
     free = (r > tol) & valid if free is None else (free | (r > tol)) & valid
+    for _ in range(8):
+        z = _solve_free(q, r, free, jitter)
+        w = r - (q @ z.unsqueeze(-1)).squeeze(-1)
+        drop = free & (z <= 0)
+        add = valid & ~free & (w > tol)
+        if not bool((drop | add).any()):
+            return z, free
+        free = (free & ~drop) | add
     lam = torch.zeros_like(r)
+    free = free & valid
+    if bool(free.any()):  # from lam = 0 (feasible) towards the current free set's solution
+        free, lam = _step_back(q, r, free, lam, _solve_free(q, r, free, jitter), jitter)
     steps = 2 * c + 4 if max_steps is None else max_steps
-    for step in range(steps):
-        if bool(free.any()):
-            free, lam = _step_back(q, r, free, lam, _solve_free(q, r, free, jitter), jitter)
+    for _ in range(steps):
         w = r - (q @ lam.unsqueeze(-1)).squeeze(-1)
         candidates = valid & ~free & (w > tol)
         if not bool(candidates.any()):
             break
-        if step < 4:
-            # every violated constraint at once (block pivoting): a batch of problems needs as
-            # many steps as its slowest member, and these usually end in one or two
-            free = free | candidates
-        else:  # then Lawson-Hanson's single most violated one, which cannot cycle
-            best = torch.where(candidates, w, torch.full_like(w, -torch.inf)).argmax(-1)
-            free = free | ((torch.arange(c, device=r.device) == best.unsqueeze(-1)) & candidates.any(-1, keepdim=True))
+        best = torch.where(candidates, w, torch.full_like(w, -torch.inf)).argmax(-1)
+        free = free | ((torch.arange(c, device=r.device) == best.unsqueeze(-1)) & candidates.any(-1, keepdim=True))
+        free, lam = _step_back(q, r, free, lam, _solve_free(q, r, free, jitter), jitter)
     return lam.clamp_min(0), free
 
 
