@@ -303,7 +303,7 @@ class _State:
         self.used = x0.new_zeros((n, 0, p))
         self.lam = x0.new_zeros((n, 0))
         self.kpc = x0.new_zeros((n, p, 0, 0))
-        self.blocks: list[torch.Tensor] = []
+        self.blocks: list[tuple[torch.Tensor, torch.Tensor]] = []  # (sets, kernel columns (A, P, T, c))
         self.iterations = torch.zeros(n, **long)
         self.worst = x0.new_full((n, o_count), math.inf)
         self.ref = x0.new_zeros((n, o_count, p))
@@ -326,7 +326,8 @@ class _State:
         self.normals = pad(self.normals, normals)
         self.used = pad(self.used, torch.zeros_like(normals))
         self.lam = pad(self.lam, torch.zeros_like(where, dtype=self.lam.dtype))
-        self.blocks.append(block if rows.full else rows.put(block.new_zeros((n, *block.shape[1:])), block))
+        # kept for the sets that computed it only: the active sets only shrink, so later ones are a subset
+        self.blocks.append((rows.act, block))
         # kp between the new and all constraints (symmetric): the new block at every constraint time
         idx = rows.take(self.idx)
         cross = block.gather(2, idx[:, None, :, None].expand(idx.shape[0], self.p, idx.shape[1], c))  # (A, P, C, c)
@@ -341,9 +342,11 @@ class _State:
     def correction(self, rows: _Rows, weights):
         """``sum_j s^2 kp(grid, t_j) w_j`` `(A, T, P)` for the active sets and weights `(A, C, P)`."""
         g, start = 0, 0
-        for b in self.blocks:
+        for act, b in self.blocks:
             width = b.shape[-1]
-            g = g + torch.einsum("nptc,ncp->ntp", rows.take(b), weights[:, start:start + width])
+            if act.shape[0] != rows.act.shape[0]:
+                b = b.index_select(0, torch.searchsorted(act, rows.act))
+            g = g + torch.einsum("nptc,ncp->ntp", b, weights[:, start:start + width])
             start += width
         return g
 
