@@ -233,3 +233,24 @@ def test_cpu_inputs_under_a_meta_default_device(model_2d, grid):
     finally:
         torch.set_default_device(None)
     assert out.device.type == "cpu" and torch.equal(out, expected)
+
+
+def test_headings_and_free_coordinates_are_kept(model_2d, grid):
+    demo = _demo_2d()
+    nan = float("nan")
+    y = torch.stack([demo.y[0] + 2, demo.y[-1] - 2, torch.tensor([nan, 5.0], dtype=torch.float64)])
+    direction = torch.tensor([[1.0, 0.0], [1.0, 1.0], [nan, nan]], dtype=torch.float64)
+    vias = tp.ViaPoints(t=torch.tensor([0.0, 2.0, 1.0], dtype=torch.float64), y=y, direction=direction)
+    plain = model_2d.adapt(vias)
+    path = plain(grid)
+    obstacles = [Sphere(path[300].clone(), 4.0), Sphere(path[700].clone(), 3.0)]
+    result = adapt(model_2d, vias, obstacles, 1.0, t=grid)
+    assert result.report.all_solved
+    # the correction vanishes on every via observation: values (the given coordinate only),
+    # velocities and the zero accelerations of the headings, to eps x its term size (times
+    # 1/lengthscale per derivative order: the lengthscale is ~0.1-1 s here)
+    floor = 100 * EPS * float(result.report.term_magnitude)
+    given = ~torch.isnan(y)
+    assert float((result(vias.t) - plain(vias.t))[given].abs().max()) <= floor
+    assert float((result.derivative(vias.t[:2], 1) - plain.derivative(vias.t[:2], 1)).abs().max()) <= 10 * floor
+    assert float((result.derivative(vias.t[:2], 2) - plain.derivative(vias.t[:2], 2)).abs().max()) <= 100 * floor
