@@ -3,7 +3,9 @@
 - :mod:`~torchpwlfd.obstacles.shapes`: :class:`Sphere`, :class:`Box`, :class:`Capsule` (2-D or
   3-D, batched) with closed-form signed distances and gradients.
 - :mod:`~torchpwlfd.obstacles.adaptation`: :func:`adapt` / :func:`adapt_pose`, the pathwise
-  adaptation that meets the via-points exactly and keeps a clearance from every obstacle.
+  adaptation that meets the via-points exactly and keeps a clearance from every obstacle;
+  :mod:`~torchpwlfd.obstacles.solver` its iterated QP, :mod:`~torchpwlfd.obstacles.qp` the
+  batched non-negative QP.
 - :mod:`~torchpwlfd.obstacles.pybullet_bodies`: the obstacles as PyBullet bodies (lazy pybullet).
 """
 

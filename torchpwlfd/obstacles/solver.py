@@ -1,0 +1,361 @@
+"""The clearance solver behind :mod:`torchpwlfd.obstacles.adaptation` (see its docstring for
+the method): obstacle groups, the growing constraint set and the iterated QP, on a flat batch."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from torchpwlfd.obstacles.qp import nonnegative_qp
+from torchpwlfd.obstacles.shapes import Obstacle, _norm, _perpendicular
+
+
+@dataclass
+class _CorrectionState:
+    """What the clearance correction needs from an obstacle-free adaptation."""
+
+    kernel: Any  # k_c(t1, t2, order1, order2) -> (*batch, D, n1, n2), standardised units
+    times: torch.Tensor  # (*Bt, K) via observation times
+    orders: Any  # int or (K,) derivative orders
+    active: torch.Tensor  # (*B, D, K)
+    chol: torch.Tensor  # (*, D, K, K) Cholesky factor of the masked via Gram matrix
+    y_scale: torch.Tensor  # (D,)
+
+
+# --------------------------------------------------------------------------- obstacle groups
+class _Obstacles:
+    """The obstacles broadcast to the flat batch `(N,)` and stacked per type, for one signed
+    distance evaluation per type: `(N, O, T)` values, `(N, O, T, P)` gradients, in input order."""
+
+    def __init__(self, obstacles: list[Obstacle], batch: torch.Size):
+        by_type: dict[type, list[int]] = {}
+        for i, o in enumerate(obstacles):
+            by_type.setdefault(type(o), []).append(i)
+        self.groups = [(cls, idx, cls.stack([obstacles[i].expand_flat(batch) for i in idx])) for cls, idx in by_type.items()]
+        order = [i for _, idx, _ in self.groups for i in idx]
+        device = obstacles[0].batch_device if obstacles else None
+        self.inverse = torch.argsort(torch.tensor(order, dtype=torch.long, device=device)) if order else None
+        self.count = len(obstacles)
+        self.device = device
+
+    def signed_distance(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``x (A, T, P)`` of sets ``rows (A,)`` (default all) -> `(A, O, T)`, `(A, O, T, P)`."""
+        phis, grads = [], []
+        for _, _, stacked in self.groups:
+            if rows is not None and rows.shape[0] != stacked.batch_shape[0]:
+                stacked = type(stacked)._from_fields({k: v.index_select(0, rows) for k, v in stacked._fields().items()})
+            phi, grad = stacked.signed_distance(x.unsqueeze(1))  # batch (A, O_t) against (A, 1, T, P)
+            phis.append(phi)
+            grads.append(grad)
+        if len(phis) == 1:
+            return phis[0], grads[0]
+        inv = self.inverse.to(x.device)
+        return torch.cat(phis, 1)[:, inv], torch.cat(grads, 1)[:, inv]
+
+    def overlap(self, gap: float) -> torch.Tensor:
+        """`(N, O, O)` bool: bounding spheres closer than ``gap`` (no path fits between them)."""
+        parts = [stacked.bounding_sphere() for _, _, stacked in self.groups]
+        if not parts:
+            return torch.zeros((1, 0, 0), dtype=torch.bool, device=self.device)
+        centre = torch.cat([c.expand(-1, -1, c.shape[-1]) if c.dim() == 3 else c for c, _ in parts], 1)
+        radius = torch.cat([r for _, r in parts], 1)
+        if self.inverse is not None and len(parts) > 1:
+            inv = self.inverse.to(centre.device)
+            centre, radius = centre[:, inv], radius[:, inv]
+        dist = _norm(centre.unsqueeze(2) - centre.unsqueeze(1))
+        close = dist < radius.unsqueeze(2) + radius.unsqueeze(1) + gap
+        return close & ~torch.eye(self.count, dtype=torch.bool, device=close.device)
+
+
+# --------------------------------------------------------------------------- the solver
+def _flat(x: torch.Tensor, batch: torch.Size, event: int) -> torch.Tensor:
+    """``x (*b, *event)`` with ``b`` broadcasting to ``batch`` -> `(1 or N, *event)`."""
+    lead = x.shape[:x.dim() - event]
+    if len(lead) == 0 or math.prod(lead) == 1:
+        return x.reshape(1, *x.shape[x.dim() - event:])
+    return x.expand(*batch, *x.shape[x.dim() - event:]).reshape(-1, *x.shape[x.dim() - event:])
+
+
+@dataclass
+class _Solution:
+    t_c: torch.Tensor  # (N, C) constraint times
+    a: torch.Tensor  # (N, C, P) lam_j n_j (0 for unused slots)
+    e: torch.Tensor  # (N, P, K) via weights of the projection
+    x: torch.Tensor  # (N, T, P) the final path on the grid
+    phi_min: torch.Tensor  # (N,)
+    iterations: torch.Tensor  # (N,)
+    n_constraints: torch.Tensor  # (N,)
+
+
+def _clusters(overlap: torch.Tensor) -> torch.Tensor:
+    """Clusters of overlapping obstacles `(N, O, O)`: the transitive closure of ``overlap``
+    (diagonal included) by log2 O boolean matrix squarings."""
+    o_count = overlap.shape[-1]
+    reach = overlap | torch.eye(o_count, dtype=torch.bool, device=overlap.device)
+    for _ in range(max(1, math.ceil(math.log2(max(o_count, 2))))):
+        f = reach.to(torch.float32)  # counts of paths, exact in float32 for O < 2^24
+        reach = (f @ f) > 0
+    return reach
+
+
+class _Rows:
+    """The sets still iterating (``act``, indices into the flat batch `N`); ``full`` when all are,
+    so a single set (the latency case) pays no gathers and scatters."""
+
+    def __init__(self, act: torch.Tensor, n: int):
+        self.act, self.full = act, act.shape[0] == n
+
+    def take(self, v: torch.Tensor) -> torch.Tensor:
+        """The active rows of ``v (N, ...)`` (``v`` itself when all are active or it is shared)."""
+        return v if self.full or v.shape[0] == 1 else v.index_select(0, self.act)
+
+    def put(self, v: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
+        """``v`` with its active rows replaced by ``value``."""
+        return value if self.full else v.index_copy(0, self.act, value)
+
+
+class _State:
+    """The growing constraint set of :meth:`_ClearanceSolver.solve`, for every set `(N, ...)`:
+    grid indices, obstacles, normals, multipliers, the kernel columns `(N, P, T, c)` per
+    iteration and ``s^2 kp`` at the constraint times `(N, P, C, C)`."""
+
+    def __init__(self, x0: torch.Tensor, o_count: int):
+        n, _, p = x0.shape
+        dev = x0.device
+        long = dict(dtype=torch.long, device=dev)
+        self.x, self.p = x0.clone(), p
+        self.idx = torch.zeros((n, 0), **long)
+        self.obs = torch.zeros((n, 0), **long)
+        self.valid = torch.zeros((n, 0), dtype=torch.bool, device=dev)
+        self.free = torch.zeros((n, 0), dtype=torch.bool, device=dev)
+        self.normals = x0.new_zeros((n, 0, p))
+        self.used = x0.new_zeros((n, 0, p))
+        self.lam = x0.new_zeros((n, 0))
+        self.kpc = x0.new_zeros((n, p, 0, 0))
+        self.blocks: list[tuple[torch.Tensor, torch.Tensor]] = []  # (sets, kernel columns (A, P, T, c))
+        self.iterations = torch.zeros(n, **long)
+        self.worst = x0.new_full((n, o_count), math.inf)
+        self.ref = x0.new_zeros((n, o_count, p))
+        self.has_ref = torch.zeros((n, o_count), dtype=torch.bool, device=dev)
+        self.slot_ids = None  # set by the solver: obstacle of each of the O k candidate slots
+
+    def grow(self, rows: _Rows, where, ids, new, normals, block):
+        """Append constraints ``where (A, c)`` of the active sets (zeros, invalid, for the others)."""
+        n = self.x.shape[0]
+        c = where.shape[1]
+
+        def pad(v, value):
+            if rows.full:
+                return torch.cat([v, value], 1)
+            out = v.new_zeros((n, c, *v.shape[2:])) if v.dim() > 2 else v.new_zeros((n, c))
+            return torch.cat([v, rows.put(out, value)], 1)
+
+        self.idx, self.obs = pad(self.idx, where), pad(self.obs, ids)
+        self.valid, self.free = pad(self.valid, new), pad(self.free, torch.zeros_like(new))
+        self.normals = pad(self.normals, normals)
+        self.used = pad(self.used, torch.zeros_like(normals))
+        self.lam = pad(self.lam, torch.zeros_like(where, dtype=self.lam.dtype))
+        # kept for the sets that computed it only: the active sets only shrink, so later ones are a subset
+        self.blocks.append((rows.act, block))
+        # kp between the new and all constraints (symmetric): the new block at every constraint time
+        idx = rows.take(self.idx)
+        cross = block.gather(2, idx[:, None, :, None].expand(idx.shape[0], self.p, idx.shape[1], c))  # (A, P, C, c)
+        n_old = self.kpc.shape[-1]
+        grown = torch.cat([torch.cat([rows.take(self.kpc), cross[:, :, :n_old]], -1), cross.transpose(-1, -2)], -2)
+        if not rows.full:
+            padded = self.kpc.new_zeros((n, self.p, n_old + c, n_old + c))
+            padded[:, :, :n_old, :n_old] = self.kpc
+            grown = rows.put(padded, grown)
+        self.kpc = grown
+
+    def correction(self, rows: _Rows, weights):
+        """``sum_j s^2 kp(grid, t_j) w_j`` `(A, T, P)` for the active sets and weights `(A, C, P)`."""
+        g, start = 0, 0
+        for act, b in self.blocks:
+            width = b.shape[-1]
+            if act.shape[0] != rows.act.shape[0]:
+                b = b.index_select(0, torch.searchsorted(act, rows.act))
+            g = g + torch.einsum("nptc,ncp->ntp", b, weights[:, start:start + width])
+            start += width
+        return g
+
+
+class _ClearanceSolver:
+    """The iterative QP of the module docstring on the flat batch `N` (position dims ``:P``)."""
+
+    def __init__(self, state: _CorrectionState, grid: torch.Tensor, x0: torch.Tensor, batch: torch.Size, p: int):
+        kc = state.kernel
+        self.kc, self.grid, self.x0, self.p, self.state = kc, grid, x0, p, state
+        self.per_obstacle = 2  # violated local minima added per obstacle and iteration
+        self.s2 = state.y_scale[:p].pow(2)  # (P,)
+        self.times = _flat(state.times, batch, 1)  # (1|N, K)
+        active = _flat(state.active, batch, 2)[:, :p]  # (1|N, P, K)
+        cross = kc(self.times, grid, state.orders, 0)[:, :p]  # (1|N, P, K, T): k(V, grid)
+        self.cross = torch.where(active.unsqueeze(-1), cross, torch.zeros_like(cross))
+        chol = _flat(state.chol, batch, 3)[:, :p]  # (1|N, P, K, K)
+        self.z = torch.cholesky_solve(self.cross, chol)  # G^-1 k(V, grid)
+        self.cross_t = self.cross.transpose(-1, -2)  # (1|N, P, T, K)
+
+    def columns(self, idx: torch.Tensor, rows: _Rows) -> torch.Tensor:
+        """``s_d^2 kp_d(grid, grid[idx])`` `(A, P, T, O)` for grid indices ``idx (A, O)`` of the active sets."""
+        k = self.kc(self.grid, self.grid[idx], 0, 0)[:, :self.p]  # (A, P, T, O)
+        z = self._z_at(idx, rows)  # (A, P, K, O)
+        return (k - rows.take(self.cross_t) @ z) * self.s2[:, None, None]
+
+    def _z_at(self, idx: torch.Tensor, rows: _Rows | None = None) -> torch.Tensor:
+        n = idx.shape[0]
+        z = self.z if rows is None else rows.take(self.z)
+        z = z.expand(n, *z.shape[1:]) if z.shape[0] == 1 else z
+        return z.gather(-1, idx[:, None, None, :].expand(n, z.shape[1], z.shape[2], idx.shape[1]))
+
+    def _sideways(self, x, where, grad, ref, has_ref, new, overlap, k):  # overlap: the clusters
+        """Unit normals `(N, O, P)` of new constraints at grid indices ``where (N, O)``: sideways
+        (perpendicular to the direction of travel, so the path goes around, not back), on one side
+        per obstacle (its reference direction ``ref``, set at its first constraint) and one side
+        per cluster of overlapping obstacles (a path between two overlapping obstacles would have
+        to be on both sides of them at once)."""
+        n_set, slots, p = grad.shape
+        o_count = slots // k
+        t_len = x.shape[1]
+        gather = (lambda i: x.gather(1, i.unsqueeze(-1).expand(*i.shape, p)))
+        v = gather((where + 1).clamp_max(t_len - 1)) - gather((where - 1).clamp_min(0))
+        v_norm = _norm(v).unsqueeze(-1)
+        unit_v = v / torch.where(v_norm > 0, v_norm, torch.ones_like(v_norm))
+        if p == 2:
+            side = torch.stack([-unit_v[..., 1], unit_v[..., 0]], -1)
+            cand = side * torch.where((grad * side).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(x.dtype)
+        else:
+            across = grad - (grad * unit_v).sum(-1, keepdim=True) * unit_v
+            a_norm = _norm(across).unsqueeze(-1)
+            # a gradient (nearly) along the path: the path runs through the centre or the axis
+            cand = torch.where(a_norm > 0.1, across / a_norm.clamp_min(1e-300), _perpendicular(unit_v))
+        # an obstacle's first side: the candidate of its deepest new constraint (slot 0 of its k)
+        deepest = cand.reshape(n_set, o_count, k, p)[:, :, 0]
+        new_o = new.reshape(n_set, o_count, k).any(-1)
+        own = torch.where(has_ref.unsqueeze(-1), ref, deepest)
+        # each cluster (``reach``: see :func:`_clusters`) takes the side of its leader, the
+        # lowest-index member that has a side already, else the lowest-index member new now
+        reach = overlap
+        index = torch.arange(o_count, device=x.device, dtype=x.dtype)
+        score = torch.where(has_ref, 2 * o_count - index, torch.where(new_o, o_count - index, torch.full_like(index, -1.0)))
+        leader = torch.where(reach, score.unsqueeze(1), torch.full_like(reach, -math.inf, dtype=x.dtype)).argmax(-1)
+        inherited = own.gather(1, leader.unsqueeze(-1).expand(n_set, o_count, p))
+        first = new_o & ~has_ref
+        ref = torch.where(first.unsqueeze(-1), inherited, ref)
+        has_ref = has_ref | new_o
+        ref_slots = ref.repeat_interleave(k, dim=1)  # (N, O K, P)
+        if p == 2:
+            n = side * torch.where((side * ref_slots).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(x.dtype)
+        else:
+            n = cand * torch.where((cand * ref_slots).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(x.dtype)
+        return n, ref, has_ref
+
+    def solve(self, groups: "_Obstacles", clearance: float, target: float, max_iterations: int, tol: float) -> _Solution:
+        """The iteration of the module docstring. Sets that are clear stop (they keep the solution
+        they would have alone) and later iterations work on the others only (``act``)."""
+        x0 = self.x0
+        n_set, t_len, p = x0.shape
+        o_count = groups.count
+        dev = x0.device
+        st = _State(x0, o_count)
+        k = min(self.per_obstacle, t_len)
+        st.slot_ids = torch.arange(o_count, device=dev).repeat_interleave(k).unsqueeze(0)  # (1, O k)
+        act = torch.arange(n_set, device=dev)
+        overlap_all = _clusters(groups.overlap(2 * target))  # (N|1, O, O)
+        rows = _Rows(act, n_set)
+        for it in range(max_iterations + 1):
+            xa = rows.take(st.x)
+            phi, grad = groups.signed_distance(xa, None if rows.full else act)  # (A, O, T), (A, O, T, P)
+            worst = phi.amin(-1)  # (A, O)
+            st.worst = rows.put(st.worst, worst)
+            violated = worst < clearance
+            going = violated.any(-1)
+            if it == max_iterations or not bool(going.any()):
+                break
+            if not bool(going.all()):
+                keep_rows = torch.nonzero(going).reshape(-1)
+                act, xa, phi, grad = act[keep_rows], xa[keep_rows], phi[keep_rows], grad[keep_rows]
+                rows = _Rows(act, n_set)
+            st.iterations.index_add_(0, act, torch.ones_like(act))
+            where, new = self._new_constraints(phi, clearance, k, st, rows)
+            lin = st.slot_ids[:1].expand(act.shape[0], -1) * t_len + where
+            new_grad = grad.reshape(act.shape[0], -1, p).gather(1, lin.unsqueeze(-1).expand(*lin.shape, p))
+            new_normals, ref, has_ref = self._sideways(xa, where, new_grad, rows.take(st.ref), rows.take(st.has_ref),
+                                                       new, rows.take(overlap_all), k)
+            st.ref, st.has_ref = rows.put(st.ref, ref), rows.put(st.has_ref, has_ref)
+            # only slots that some set uses (all of them for one set) enter the QP
+            keep = torch.nonzero(new.any(0)).reshape(-1)
+            where, new, new_normals = where[:, keep], new[:, keep], new_normals[:, keep]
+            ids = st.slot_ids[:1, keep].expand(act.shape[0], -1)
+            st.grow(rows, where, ids, new, new_normals, self.columns(where, rows))
+            take = rows.take
+            lam, free, used = self._qp(take(st.kpc), xa, take(x0), take(st.idx), take(st.obs), phi, grad,
+                                       take(st.normals), take(st.valid), take(st.free), target, tol)
+            st.lam, st.free, st.used = rows.put(st.lam, lam), rows.put(st.free, free), rows.put(st.used, used)
+            st.x = rows.put(st.x, take(x0) + st.correction(rows, lam.unsqueeze(-1) * used))
+        a = st.lam.unsqueeze(-1) * st.used * st.valid.unsqueeze(-1)
+        e = torch.einsum("npkc,ncp->npk", self._z_at(st.idx), a) if st.idx.shape[1] else \
+            x0.new_zeros((n_set, p, self.times.shape[-1]))
+        phi_min = st.worst.amin(-1) if o_count else x0.new_full((n_set,), math.inf)
+        return _Solution(self.grid[st.idx], a, e, st.x, phi_min, st.iterations, st.valid.sum(-1))
+
+    def _new_constraints(self, phi, clearance, k, st, rows):
+        """Every violated local minimum of each obstacle's distance along the path (up to ``k``, the
+        deepest first) that is not a constraint yet: grid indices `(A, O k)` and which are new."""
+        # a push at one minimum leaves the shoulders beside it for the next iteration, so taking
+        # them together saves iterations
+        left = torch.cat([phi[..., :1], phi[..., :-1]], -1)
+        right = torch.cat([phi[..., 1:], phi[..., -1:]], -1)
+        minimum = (phi < clearance) & (phi <= left) & (phi <= right)
+        depth, where = torch.where(minimum, phi, torch.full_like(phi, math.inf)).topk(k, dim=-1, largest=False)
+        n_act = phi.shape[0]
+        where, depth = where.reshape(n_act, -1), depth.reshape(n_act, -1)  # (A, O k)
+        idx, obs, valid = rows.take(st.idx), rows.take(st.obs), rows.take(st.valid)
+        # a deepest point that is a constraint already was not cleared by rounding: not twice
+        seen = ((idx.unsqueeze(1) == where.unsqueeze(-1)) & (obs.unsqueeze(1) == st.slot_ids[:1].unsqueeze(-1))
+                & valid.unsqueeze(1)).any(-1)
+        return where, torch.isfinite(depth) & ~seen
+
+    def _qp(self, rows, x, x0, idx_all, obs_all, phi, grad, normals, valid, free, target, tol):
+        """Re-linearise every constraint along its (fixed) normal at the current path and solve the
+        dual; ``rows (N, P, C, C)`` is ``s^2 kp`` at the constraint times."""
+        n_set, p, c, _ = rows.shape
+        t_len = x.shape[1]
+        gather = (lambda v: v.gather(1, idx_all.unsqueeze(-1).expand(n_set, c, p)))
+        x_c, x0_c = gather(x), gather(x0)
+        lin = obs_all * t_len + idx_all
+        phi_c = phi.reshape(n_set, -1).gather(1, lin)
+        grad_c = grad.reshape(n_set, -1, p).gather(1, lin.unsqueeze(-1).expand(n_set, c, p))
+        # Where the path is clear of the constraint's obstacle, or its gradient agrees with the
+        # chosen side, the constraint is the signed distance linearised at the current path,
+        # grad . (x - x_k) >= target - phi(x_k): a lower bound (convexity), so it holds for the
+        # true distance too, whatever the other constraints do to the path. A point still inside
+        # on the far side of a centre keeps its sideways normal (the linearisation would push it
+        # back through the obstacle) with the slope phi(x + delta n) ~ phi(x) + delta max(grad . n, 1/2),
+        # so each iteration moves it at least twice its missing clearance towards the chosen side.
+        along = (grad_c * normals).sum(-1, keepdim=True)
+        use_grad = (phi_c.unsqueeze(-1) >= target) | (along >= 0.5)
+        used = torch.where(use_grad, grad_c, normals)
+        slope = torch.where(use_grad.squeeze(-1), torch.ones_like(phi_c), along.squeeze(-1).clamp_min(0.5))
+        q = torch.einsum("npij,nip,njp->nij", rows, used, used)
+        r = (used * (x_c - x0_c)).sum(-1) + (target - phi_c) / slope
+        r = torch.where(valid, r, torch.zeros_like(r))
+        lam, free = nonnegative_qp(q, r, valid, free, tol=tol)
+        return lam, free, used
+
+
+def _term_magnitude(solver: _ClearanceSolver, solution: _Solution) -> torch.Tensor:
+    """``max_d s_d^2 k_d(0) (sum_j |a_jd| + sum_o |e_od|)``: `(N,)` (see :class:`ObstacleReport`)."""
+    k0 = solver.kc.diag(solver.grid[:1], 0)[..., :solver.p, 0]  # (P,) prior variance, standardised
+    total = solution.a.abs().sum(1) + solution.e.abs().sum(-1)  # (N, P)
+    return (total * k0 * solver.s2).amax(-1)
+
+
+def _acceleration_ratio(x: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
+    """Largest second difference of ``x (N, T, P)`` over that of ``x0``: `(N,)`."""
+    acc = lambda y: _norm(y[:, 2:] - 2 * y[:, 1:-1] + y[:, :-2]).amax(-1)
+    base = acc(x0)
+    return acc(x) / torch.where(base > 0, base, torch.ones_like(base))
