@@ -53,6 +53,7 @@ from torchpwlfd.obstacles.solver import (
     _acceleration_ratio,
     _ClearanceSolver,
     _CorrectionState,
+    _merge,
     _Obstacles,
     _Solution,
     _term_magnitude,
@@ -291,7 +292,14 @@ def _run(base_traj, state, n_dims, p, vias_t, via_points, obstacles, clearance, 
     # below any clearance a user asks for and far above float64 rounding of the QP
     extent = float((x0.amax(1) - x0.amin(1)).norm(dim=-1).max()) if n_set else 1.0
     target = clearance * (1.0 + margin)
-    solution = solver.solve(groups, clearance, target, max_iterations, tol=1e-9 * max(extent, clearance, 1e-300))
+    tol = 1e-9 * max(extent, clearance, 1e-300)
+    solution = solver.solve(groups, clearance, target, max_iterations, tol)
+    bad = ~_acceptable(solution, x0, clearance, max_acceleration_ratio)
+    if bool(bad.any()):
+        # a side chosen from the deepest point can box the path in (a sharp turn, or no way
+        # round): the unsolved sets try every obstacle cluster's other side once
+        second = solver.solve(groups, clearance, target, max_iterations, tol, sets=torch.nonzero(bad).reshape(-1), flip=True)
+        solution = _merge(solution, second, bad & _acceptable(second, x0, clearance, max_acceleration_ratio))
     ratio = _acceleration_ratio(solution.x, x0).reshape(batch)
     clear = (solution.phi_min >= clearance).reshape(batch)
     smooth = ratio <= max_acceleration_ratio
@@ -309,6 +317,10 @@ def _run(base_traj, state, n_dims, p, vias_t, via_points, obstacles, clearance, 
         time_s=0.0,
     )
     return _Correction(solver, solution, batch, n_dims), report
+
+
+def _acceptable(solution: _Solution, x0: torch.Tensor, clearance: float, max_ratio: float) -> torch.Tensor:
+    return (solution.phi_min >= clearance) & (_acceleration_ratio(solution.x, x0) <= max_ratio)
 
 
 def _finish(result, start: float, on_failure: str):

@@ -235,6 +235,8 @@ class _ClearanceSolver:
         # an obstacle's first side: the candidate of its deepest new constraint (slot 0 of its k)
         deepest = cand.reshape(n_set, o_count, k, p)[:, :, 0]
         new_o = new.reshape(n_set, o_count, k).any(-1)
+        if getattr(self, "flip", False):
+            deepest = -deepest
         own = torch.where(has_ref.unsqueeze(-1), ref, deepest)
         # each cluster (``reach``: see :func:`_clusters`) takes the side of its leader, the
         # lowest-index member that has a side already, else the lowest-index member new now
@@ -253,9 +255,15 @@ class _ClearanceSolver:
             n = cand * torch.where((cand * ref_slots).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(x.dtype)
         return n, ref, has_ref
 
-    def solve(self, groups: "_Obstacles", clearance: float, target: float, max_iterations: int, tol: float) -> _Solution:
+    def solve(self, groups: "_Obstacles", clearance: float, target: float, max_iterations: int, tol: float,
+              sets: torch.Tensor | None = None, flip: bool = False) -> _Solution:
         """The iteration of the module docstring. Sets that are clear stop (they keep the solution
-        they would have alone) and later iterations work on the others only (``act``)."""
+        they would have alone) and later iterations work on the others only (``act``).
+
+        ``sets``: solve only these flat indices (the others stay the obstacle-free path);
+        ``flip``: every obstacle cluster starts on the other side than its deepest point suggests.
+        """
+        self.flip = flip
         x0 = self.x0
         n_set, t_len, p = x0.shape
         o_count = groups.count
@@ -263,7 +271,7 @@ class _ClearanceSolver:
         st = _State(x0, o_count)
         k = min(self.per_obstacle, t_len)
         st.slot_ids = torch.arange(o_count, device=dev).repeat_interleave(k).unsqueeze(0)  # (1, O k)
-        act = torch.arange(n_set, device=dev)
+        act = torch.arange(n_set, device=dev) if sets is None else sets
         overlap_all = _clusters(groups.overlap(2 * target))  # (N|1, O, O)
         rows = _Rows(act, n_set)
         for it in range(max_iterations + 1):
@@ -345,6 +353,24 @@ class _ClearanceSolver:
         r = torch.where(valid, r, torch.zeros_like(r))
         lam, free = nonnegative_qp(q, r, valid, free, tol=tol)
         return lam, free, used
+
+
+def _merge(first: _Solution, second: _Solution, use: torch.Tensor) -> _Solution:
+    """``second`` where ``use (N,)``, else ``first`` (constraint slots padded to one width)."""
+    width = max(first.t_c.shape[1], second.t_c.shape[1])
+
+    def pad(v, value=0.0):
+        extra = width - v.shape[1]
+        if extra == 0:
+            return v
+        return torch.cat([v, v.new_full((v.shape[0], extra, *v.shape[2:]), value)], 1)
+
+    pick = (lambda a, b: torch.where(use.reshape(-1, *([1] * (a.dim() - 1))), b, a))
+    return _Solution(pick(pad(first.t_c, float(first.t_c.reshape(-1)[0]) if first.t_c.numel() else 0.0),
+                          pad(second.t_c, float(second.t_c.reshape(-1)[0]) if second.t_c.numel() else 0.0)),
+                     pick(pad(first.a), pad(second.a)), pick(first.e, second.e), pick(first.x, second.x),
+                     pick(first.phi_min, second.phi_min), first.iterations + torch.where(use, second.iterations, 0),
+                     pick(first.n_constraints, second.n_constraints))
 
 
 def _term_magnitude(solver: _ClearanceSolver, solution: _Solution) -> torch.Tensor:
