@@ -21,11 +21,16 @@ dimensions are independent GPs, so a constraint's Gram entry is
 ``Q_jj' = sum_d n_jd n_j'd s_d^2 kp_d(t_j, t_j')``) and the multipliers solve the dual
 ``min 1/2 lam^T Q lam - r^T lam, lam >= 0`` (a small QP, :mod:`torchpwlfd.obstacles.qp`). The
 constraints are found and re-linearised iteratively, like a sequential QP: evaluate the path on a
-dense grid, add the deepest penetration of every violated obstacle as a constraint (its normal
-the signed-distance gradient, made perpendicular to the direction of travel so the path moves
-sideways, not backwards), re-linearise all constraints at the current path, re-solve; stop when
-the grid is clear or the iteration budget is spent. Every shape is convex, so a linearised
-constraint that holds implies the true one at that time.
+dense grid, add the violated local minima of every obstacle's signed distance along it (up to two,
+the deepest first) as constraints, re-linearise, re-solve; stop when the grid is clear or the
+iteration budget is spent. A new constraint pushes sideways (its normal the gradient made
+perpendicular to the direction of travel, so the path goes around, not back), on one side per
+cluster of overlapping obstacles (a path cannot pass both sides of two touching obstacles). Where
+the path is clear of a constraint's obstacle, or the gradient agrees with the chosen side, the
+constraint is the plain linearisation ``grad . (x - x_k) >= target - phi(x_k)``: every shape is
+convex, so that is a lower bound and implies the true clearance at that time, whatever the other
+constraints do. A set that ends unsolved (not clear, or clear only through a sharp turn) tries
+once more with every obstacle cluster's other side.
 
 Why not repulsive via-points (a value via-point pushed out of the deepest penetration,
 re-adapt): each one pins the path to a point chosen before knowing the others, so several
@@ -83,7 +88,8 @@ class ObstacleReport:
             that swings far away to get there is no solution either).
         min_clearance: `(*B,)` smallest signed distance to any obstacle on the grid (data units).
         penetration: `(*B,)` ``max(clearance - min_clearance, 0)``: how much clearance is missing.
-        iterations: `(*B,)` re-linearisations used (0: the obstacle-free path was clear).
+        iterations: `(*B,)` re-linearisations behind the returned path (0: the obstacle-free
+            path was clear; both attempts' when the other side was taken).
         n_constraints: `(*B,)` clearance constraints in the final QP.
         max_acceleration_ratio: `(*B,)` largest acceleration on the grid over that of the
             obstacle-free adaptation (second differences; 1 where nothing changed).
@@ -356,7 +362,7 @@ def adapt(model: Any, via_points: Any, obstacles: Obstacle | Sequence[Obstacle],
         clearance: required signed distance from every obstacle (data units), >= 0.
         t: `(T,)` the check grid (increasing); default ``n_grid`` points over the demonstrated range.
         n_grid: points of the default check grid.
-        max_iterations: most re-linearisations (each adds up to one constraint per obstacle).
+        max_iterations: most re-linearisations per attempt (each adds up to two constraints per obstacle).
         margin: the constraints aim at ``clearance x (1 + margin)`` so the path between grid
             points keeps the clearance too.
         max_acceleration_ratio: a clear path whose largest acceleration on the grid exceeds this
