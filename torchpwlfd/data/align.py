@@ -176,6 +176,23 @@ def _dtw_batch(
         ``distances (B,)`` and, with ``with_paths``, the paths as `(L_b, 2)` int64 arrays of
         ``(i, j)`` from ``(0, 0)`` to ``(n_b - 1, m_b - 1)``.
     """
+    nx, ny, x_pad, y_pad = _pad_pairs(xs, ys)
+    band = _band_limits(radii, nx, ny)
+    squared, not_diagonal, left_better = _sweep_diagonals(x_pad, y_pad, nx, ny, band, with_paths)
+    distances = np.sqrt(squared)
+    if not with_paths:
+        return distances, None
+    paths = [
+        _traceback(not_diagonal[:, b, :], left_better[:, b, :], int(nx[b]) - 1, int(ny[b]) - 1)
+        for b in range(len(xs))
+    ]
+    return distances, paths
+
+
+def _pad_pairs(
+    xs: Sequence[np.ndarray], ys: Sequence[np.ndarray]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Lengths ``nx, ny (B,)`` and the padded ``x (D, B, n)`` and reversed ``y (D, B, 2n + m)``."""
     batch = len(xs)
     nx = np.array([x.shape[0] for x in xs])
     ny = np.array([y.shape[0] for y in ys])
@@ -185,30 +202,45 @@ def _dtw_batch(
     for b in range(batch):
         x_pad[:, b, : nx[b]] = xs[b].T
         y_pad[:, b, n + m - ny[b] : n + m] = ys[b][::-1].T
+    return nx, ny, x_pad, y_pad
 
-    banded = any(r is not None for r in radii)
+
+def _band_limits(
+    radii: Sequence[int | None], nx: np.ndarray, ny: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """``(a, c, columns)`` of the Sakoe-Chiba band, or None when no pair has one."""
+    if not any(r is not None for r in radii):
+        return None
+    n, m = int(nx.max()), int(ny.max())
+    # tslearn's Sakoe-Chiba mask, per diagonal k: ceil((k - a) / 2) <= i <= floor((k + c) / 2).
+    r = np.array([max(n, m) if rb is None else rb for rb in radii])
+    width = np.abs(nx - ny) + r
+    a = np.where(nx <= ny, width, r)
+    c = np.where(nx <= ny, r, width)
+    return a, c, np.arange(n)
+
+
+def _sweep_diagonals(
+    x_pad: np.ndarray,
+    y_pad: np.ndarray,
+    nx: np.ndarray,
+    ny: np.ndarray,
+    band: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+    with_paths: bool,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Squared distances ``(B,)`` and, with ``with_paths``, the traceback flags per diagonal."""
+    dim, batch, n = x_pad.shape
+    m = int(ny.max())
+    banded = band is not None
     if banded:
-        # tslearn's Sakoe-Chiba mask, per diagonal k: ceil((k - a) / 2) <= i <= floor((k + c) / 2).
-        r = np.array([max(n, m) if rb is None else rb for rb in radii])
-        width = np.abs(nx - ny) + r
-        a = np.where(nx <= ny, width, r)
-        c = np.where(nx <= ny, r, width)
-        columns = np.arange(n)
-
-    previous2 = np.full((batch, n + 1), np.inf)
-    previous2[:, 0] = 0.0  # the virtual cell (-1, -1)
-    previous1 = np.full((batch, n + 1), np.inf)
-    current = np.full((batch, n + 1), np.inf)
-    cost = np.empty((batch, n))
-    scratch = np.empty((batch, n))
-    best = np.empty((batch, n))
+        a, c, columns = band
     n_diagonals = n + m - 1
+    previous2, previous1, current, cost, scratch, best = _sweep_buffers(batch, n)
+    not_diagonal = left_better = None
     if with_paths:
         not_diagonal = np.zeros((n_diagonals, batch, n), dtype=bool)
         left_better = np.zeros((n_diagonals, batch, n), dtype=bool)
-    finishing: dict[int, list[int]] = {}  # diagonal -> pairs whose last cell lies on it
-    for b in range(batch):
-        finishing.setdefault(int(nx[b] + ny[b] - 2), []).append(b)
+    finishing = _finishing_diagonals(nx, ny)
     distances = np.empty(batch)
 
     for k in range(n_diagonals):
@@ -242,30 +274,43 @@ def _dtw_batch(
             done = np.array(finishing[k])
             distances[done] = current[done, nx[done]]
         previous2, previous1, current = previous1, current, previous2
+    return distances, not_diagonal, left_better
 
-    distances = np.sqrt(distances)
-    if not with_paths:
-        return distances, None
-    paths = []
-    for b in range(batch):
-        i, j = int(nx[b]) - 1, int(ny[b]) - 1
-        steps = [(i, j)]
-        flags_d, flags_l = not_diagonal[:, b, :], left_better[:, b, :]
-        while i > 0 or j > 0:
-            if i == 0:
-                j -= 1
-            elif j == 0:
-                i -= 1
-            elif not flags_d[i + j, i]:
-                i -= 1
-                j -= 1
-            elif flags_l[i + j, i]:
-                j -= 1
-            else:
-                i -= 1
-            steps.append((i, j))
-        paths.append(np.array(steps[::-1], dtype=np.int64))
-    return distances, paths
+
+def _sweep_buffers(batch: int, n: int) -> tuple[np.ndarray, ...]:
+    """Diagonals ``k - 2``, ``k - 1``, ``k`` (``(B, n + 1)``, recycled in turn) and three ``(B, n)`` scratch rows."""
+    previous2 = np.full((batch, n + 1), np.inf)
+    previous2[:, 0] = 0.0  # the virtual cell (-1, -1)
+    previous1 = np.full((batch, n + 1), np.inf)
+    current = np.full((batch, n + 1), np.inf)
+    return previous2, previous1, current, np.empty((batch, n)), np.empty((batch, n)), np.empty((batch, n))
+
+
+def _finishing_diagonals(nx: np.ndarray, ny: np.ndarray) -> dict[int, list[int]]:
+    """Diagonal -> the pairs whose last cell lies on it."""
+    finishing: dict[int, list[int]] = {}
+    for b in range(len(nx)):
+        finishing.setdefault(int(nx[b] + ny[b] - 2), []).append(b)
+    return finishing
+
+
+def _traceback(flags_d: np.ndarray, flags_l: np.ndarray, i: int, j: int) -> np.ndarray:
+    """The warping path of one pair, walked back from its last cell ``(i, j)`` to ``(0, 0)``."""
+    steps = [(i, j)]
+    while i > 0 or j > 0:
+        if i == 0:
+            j -= 1
+        elif j == 0:
+            i -= 1
+        elif not flags_d[i + j, i]:
+            i -= 1
+            j -= 1
+        elif flags_l[i + j, i]:
+            j -= 1
+        else:
+            i -= 1
+        steps.append((i, j))
+    return np.array(steps[::-1], dtype=np.int64)
 
 
 def _dtw_pairs(
@@ -493,6 +538,20 @@ def align(
             sample, ``reference`` out of range or unknown, ``n_samples < 2``, ``window`` outside
             (0, 1], unknown ``backend``.
     """
+    demos, window, backend = _check_align_args(demos, reference, n_samples, window, backend)
+    dtype = _promoted_dtype(demos)
+    arrays = [demo.y.detach().to(device="cpu", dtype=torch.float64).numpy() for demo in demos]
+    ref, pairwise = _choose_reference(arrays, reference, window, backend)
+    distances, paths = _match_to_reference(arrays, ref, demos[ref].n_samples, window, backend)
+    aligned = _warp_onto_grid(demos, paths, ref, n_samples, dtype)
+    if not return_alignment:
+        return aligned
+    return aligned, _alignment_record(ref, paths, distances, pairwise)
+
+
+def _check_align_args(
+    demos: Any, reference: Any, n_samples: Any, window: Any, backend: Any
+) -> tuple[list[Demonstration], float | None, str]:
     demos = _check_demos(demos)
     window = _check_window(window)
     backend = _check_backend(backend)
@@ -509,34 +568,51 @@ def align(
             raise TypeError(f"n_samples must be an int or None, got {type(n_samples).__name__}")
         if n_samples < 2:
             raise ValueError(f"n_samples must be at least 2, got {n_samples}")
+    return demos, window, backend
 
+
+def _promoted_dtype(demos: list[Demonstration]) -> torch.dtype:
     dtype = demos[0].y.dtype
     for demo in demos[1:]:
         dtype = torch.promote_types(dtype, demo.y.dtype)
-    device = demos[0].y.device
-    arrays = [demo.y.detach().to(device="cpu", dtype=torch.float64).numpy() for demo in demos]
+    return dtype
 
-    pairwise = None
-    if reference == "medoid":
-        if count > 2:
-            pairwise = _pairwise(arrays, window, backend)
-            ref = int(np.argmin(pairwise.sum(axis=1)))
-        else:
-            # With one or two demonstrations every one is a medoid: take the first.
-            ref = 0
-    else:
-        ref = int(reference)
 
+def _choose_reference(
+    arrays: list[np.ndarray], reference: int | str, window: float | None, backend: str
+) -> tuple[int, np.ndarray | None]:
+    """The reference index and, when it was chosen as the medoid of more than two, the pairwise distances."""
+    if reference != "medoid":
+        return int(reference), None
+    if len(arrays) > 2:
+        pairwise = _pairwise(arrays, window, backend)
+        return int(np.argmin(pairwise.sum(axis=1))), pairwise
+    # With one or two demonstrations every one is a medoid: take the first.
+    return 0, None
+
+
+def _match_to_reference(
+    arrays: list[np.ndarray], ref: int, n_ref: int, window: float | None, backend: str
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """DTW distance and path of every series to the reference (the reference's own: 0, diagonal)."""
+    count = len(arrays)
     others = [k for k in range(count) if k != ref]
     distances = np.zeros(count)
     paths: list[np.ndarray] = [None] * count  # type: ignore[list-item]
-    n_ref = demos[ref].n_samples
     paths[ref] = np.stack([np.arange(n_ref), np.arange(n_ref)], axis=1)
     if others:
         d, p = _dtw_pairs([arrays[ref]] * len(others), [arrays[k] for k in others], window, True, backend)
         for k, dk, pk in zip(others, d, p):
             distances[k], paths[k] = dk, pk
+    return distances, paths
 
+
+def _warp_onto_grid(
+    demos: list[Demonstration], paths: list[np.ndarray], ref: int, n_samples: int | None, dtype: torch.dtype
+) -> list[Demonstration]:
+    """Map every demonstration onto the reference's clock along its path, then onto the uniform grid."""
+    device = demos[0].y.device
+    n_ref = demos[ref].n_samples
     t_ref = demos[ref].t.to(dtype)
     grid = torch.linspace(float(t_ref[0]), float(t_ref[-1]), n_samples or n_ref, dtype=dtype, device=device)
     grid[0], grid[-1] = t_ref[0], t_ref[-1]
@@ -553,12 +629,15 @@ def align(
             matches = torch.bincount(path[:, 0], minlength=n_ref).to(dtype)
             warped = total / matches.unsqueeze(-1)
         aligned.append(Demonstration(grid, _interpolate(warped, index, weight), names=demo.names))
-    if not return_alignment:
-        return aligned
-    alignment = DTWAlignment(
+    return aligned
+
+
+def _alignment_record(
+    ref: int, paths: list[np.ndarray], distances: np.ndarray, pairwise: np.ndarray | None
+) -> DTWAlignment:
+    return DTWAlignment(
         reference=ref,
         paths=tuple(torch.from_numpy(p) for p in paths),
         distances=torch.from_numpy(distances),
         pairwise=None if pairwise is None else torch.from_numpy(pairwise),
     )
-    return aligned, alignment
