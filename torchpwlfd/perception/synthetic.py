@@ -120,16 +120,29 @@ def render_markers(
     width, height = _check_image_size(image_size)
     length = check_marker_length(marker_length)
     rotation, translation = as_rigid_transforms(poses, "poses")
+    ids_array, aruco_dictionary = _check_ids(ids, rotation.shape[0], dictionary)
+    _check_render_options(noise_std, blur_sigma, quiet_zone, supersampling)
+    K_fine, canvas = _fine_canvas(K, width, height, supersampling, background)
+    _paint_markers(cv2, canvas, K_fine, rotation, translation, ids_array, aruco_dictionary, length, float(quiet_zone))
+    return _finish_image(cv2, canvas, width, height, supersampling, blur_sigma, noise_std, generator)
+
+
+def _check_ids(ids: Sequence[int], n_poses: int, dictionary: str) -> tuple[np.ndarray, Any]:
+    """The ids as int64 and the ArUco dictionary they must belong to."""
     ids_array = np.asarray(ids).reshape(-1)
     if ids_array.size and ids_array.dtype.kind not in "iu":
         raise TypeError(f"ids must be integers, got dtype {ids_array.dtype}")
     ids_array = ids_array.astype(np.int64)
-    if ids_array.size != rotation.shape[0]:
-        raise ValueError(f"ids has {ids_array.size} ids but poses has {rotation.shape[0]} poses")
+    if ids_array.size != n_poses:
+        raise ValueError(f"ids has {ids_array.size} ids but poses has {n_poses} poses")
     aruco_dictionary = marker_dictionary(dictionary)
     n_codes = aruco_dictionary.bytesList.shape[0]
     if ((ids_array < 0) | (ids_array >= n_codes)).any():
         raise ValueError(f"ids must be in [0, {n_codes}) for {dictionary}, got {ids_array.tolist()}")
+    return ids_array, aruco_dictionary
+
+
+def _check_render_options(noise_std: float, blur_sigma: float, quiet_zone: float, supersampling: int) -> None:
     if not (float(noise_std) >= 0 and math.isfinite(float(noise_std))):
         raise ValueError(f"noise_std must be a non-negative number of grey levels, got {noise_std}")
     if not (float(blur_sigma) >= 0 and math.isfinite(float(blur_sigma))):
@@ -139,18 +152,33 @@ def render_markers(
     if isinstance(supersampling, bool) or not isinstance(supersampling, int) or not 1 <= supersampling <= 16:
         raise ValueError(f"supersampling must be an int in [1, 16], got {supersampling!r}")
 
-    k = supersampling
+
+def _fine_canvas(K: np.ndarray, width: int, height: int, k: int, background: float) -> tuple[np.ndarray, np.ndarray]:
+    """Intrinsics of the ``k`` times supersampled image and that image, filled with ``background``."""
     # Supersampled intrinsics: fine pixel k*i + (k-1)/2 has its centre where coarse pixel i has.
     K_fine = K.copy()
     K_fine[:2, :] *= k
     K_fine[0, 2] += (k - 1) / 2
     K_fine[1, 2] += (k - 1) / 2
     fine_w, fine_h = width * k, height * k
-    canvas = np.full((fine_h, fine_w), float(background), dtype=np.float32)
+    return K_fine, np.full((fine_h, fine_w), float(background), dtype=np.float32)
 
+
+def _paint_markers(
+    cv2: Any,
+    canvas: np.ndarray,
+    K_fine: np.ndarray,
+    rotation: torch.Tensor,
+    translation: torch.Tensor,
+    ids_array: np.ndarray,
+    aruco_dictionary: Any,
+    length: float,
+    quiet_zone: float,
+) -> None:
+    """Paint the markers onto ``canvas`` in place, far to near, skipping any behind the camera."""
     cells = aruco_dictionary.markerSize + 2  # data bits + one black border bit per side
     rotation_np, translation_np = rotation.numpy(), translation.numpy()
-    half_outer = length * (0.5 + float(quiet_zone))
+    half_outer = length * (0.5 + quiet_zone)
     outer_plane = np.array(
         [[-half_outer, half_outer, 0], [half_outer, half_outer, 0], [half_outer, -half_outer, 0], [-half_outer, -half_outer, 0]]
     )
@@ -163,40 +191,64 @@ def render_markers(
             continue
         projected = corners_camera @ K_fine.T
         projected = projected[:, :2] / projected[:, 2:]
-        footprint = max(np.linalg.norm(projected - np.roll(projected, 1, axis=0), axis=1).max(), 1.0)
-        # Texture resolution: a multiple of the cell count, at least the on-image footprint.
-        inner_fraction = 1.0 / (1.0 + 2 * float(quiet_zone))
-        texels = footprint * inner_fraction * _TEXELS_PER_PIXEL
-        side = int(min(_MAX_TEXTURE_SIDE, max(cells, cells * math.ceil(texels / cells))))
-        pad = int(round(float(quiet_zone) * side))
-        texture = cv2.aruco.generateImageMarker(aruco_dictionary, int(ids_array[index]), side, borderBits=1)
-        texture = cv2.copyMakeBorder(texture, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255).astype(np.float32)
-
+        texture, side, pad = _marker_texture(cv2, aruco_dictionary, int(ids_array[index]), projected, quiet_zone, cells)
         # Texture pixel (u, v) -> marker plane (x, y) metres; the black square spans
         # [pad - 0.5, pad + side - 0.5] in continuous texel coordinates.
         scale = length / side
         centre = pad - 0.5 + side / 2
         A = np.array([[scale, 0.0, -scale * centre], [0.0, -scale, scale * centre], [0.0, 0.0, 1.0]])
         H = K_fine @ np.column_stack([R[:, 0], R[:, 1], t]) @ A
+        _composite(cv2, canvas, texture, H, projected)
 
-        x0 = int(max(0, math.floor(projected[:, 0].min()) - 2))
-        y0 = int(max(0, math.floor(projected[:, 1].min()) - 2))
-        x1 = int(min(fine_w, math.ceil(projected[:, 0].max()) + 3))
-        y1 = int(min(fine_h, math.ceil(projected[:, 1].max()) + 3))
-        if x1 <= x0 or y1 <= y0:
-            continue
-        shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
-        H_roi = shift @ H
-        size = (x1 - x0, y1 - y0)
-        # Zero outside the texture in both warps: ``warped`` is premultiplied by the coverage
-        # ``alpha``, which antialiases the marker's outline against the background.
-        warped = cv2.warpPerspective(texture, H_roi, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        alpha = cv2.warpPerspective(
-            np.ones_like(texture), H_roi, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
-        )
-        region = canvas[y0:y1, x0:x1]
-        canvas[y0:y1, x0:x1] = region * (1.0 - alpha) + warped
 
+def _marker_texture(
+    cv2: Any, aruco_dictionary: Any, marker_id: int, projected: np.ndarray, quiet_zone: float, cells: int
+) -> tuple[np.ndarray, int, int]:
+    """The marker's float texture with its white quiet zone, its black square's side and the pad, texels."""
+    footprint = max(np.linalg.norm(projected - np.roll(projected, 1, axis=0), axis=1).max(), 1.0)
+    # Texture resolution: a multiple of the cell count, at least the on-image footprint.
+    inner_fraction = 1.0 / (1.0 + 2 * quiet_zone)
+    texels = footprint * inner_fraction * _TEXELS_PER_PIXEL
+    side = int(min(_MAX_TEXTURE_SIDE, max(cells, cells * math.ceil(texels / cells))))
+    pad = int(round(quiet_zone * side))
+    texture = cv2.aruco.generateImageMarker(aruco_dictionary, marker_id, side, borderBits=1)
+    texture = cv2.copyMakeBorder(texture, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255).astype(np.float32)
+    return texture, side, pad
+
+
+def _composite(cv2: Any, canvas: np.ndarray, texture: np.ndarray, H: np.ndarray, projected: np.ndarray) -> None:
+    """Warp ``texture`` by ``H`` over the marker's bounding box and paint it onto ``canvas`` in place."""
+    fine_h, fine_w = canvas.shape
+    x0 = int(max(0, math.floor(projected[:, 0].min()) - 2))
+    y0 = int(max(0, math.floor(projected[:, 1].min()) - 2))
+    x1 = int(min(fine_w, math.ceil(projected[:, 0].max()) + 3))
+    y1 = int(min(fine_h, math.ceil(projected[:, 1].max()) + 3))
+    if x1 <= x0 or y1 <= y0:
+        return
+    shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+    H_roi = shift @ H
+    size = (x1 - x0, y1 - y0)
+    # Zero outside the texture in both warps: ``warped`` is premultiplied by the coverage
+    # ``alpha``, which antialiases the marker's outline against the background.
+    warped = cv2.warpPerspective(texture, H_roi, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    alpha = cv2.warpPerspective(
+        np.ones_like(texture), H_roi, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+    )
+    region = canvas[y0:y1, x0:x1]
+    canvas[y0:y1, x0:x1] = region * (1.0 - alpha) + warped
+
+
+def _finish_image(
+    cv2: Any,
+    canvas: np.ndarray,
+    width: int,
+    height: int,
+    k: int,
+    blur_sigma: float,
+    noise_std: float,
+    generator: torch.Generator | None,
+) -> np.ndarray:
+    """Area-average the canvas down to ``(height, width)``, blur, add noise, round to uint8."""
     image = cv2.resize(canvas, (width, height), interpolation=cv2.INTER_AREA) if k > 1 else canvas
     if blur_sigma > 0:
         image = cv2.GaussianBlur(image, (0, 0), sigmaX=float(blur_sigma), sigmaY=float(blur_sigma))
