@@ -167,12 +167,25 @@ def plot_dimensions(
     Raises:
         ValueError: shapes that do not agree, negative variances, via-points without times.
     """
+    times, mean, std = _check_prior(t, prior_mean, prior_var)
+    sets, corrected_std = _check_corrected(corrected, corrected_var, mean)
+    n_sets = 1 if sets is None else sets.shape[0]
+    via_t, via_y = _check_via_points(t_v, y_v, mean.shape[1], n_sets)
+    demo_arrays = _check_dimension_options(n_std, dim_names, mean.shape[1], demos)
+    fig = _dimensions_figure(times, mean, std, sets, corrected_std, via_t, via_y, demo_arrays, dim_names, n_std)
+    if path is not None:
+        save_figure(fig, path)
+    return fig
+
+
+def _check_prior(t: Any, prior_mean: Any, prior_var: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Grid times `(T,)`, prior mean `(T, D)` and its standard deviation (or None)."""
     mean = _numpy(prior_mean, "prior_mean")
     if mean.ndim == 1:
         mean = mean[:, None]
     if mean.ndim != 2:
         raise ValueError(f"prior_mean must have shape (T, D), got {mean.shape}")
-    n_times, d = mean.shape
+    n_times = mean.shape[0]
     times = _numpy(t, "t")
     if times.shape != (n_times,):
         raise ValueError(f"t must have shape (T,) = ({n_times},), got {times.shape}")
@@ -186,6 +199,14 @@ def plot_dimensions(
         if (var < 0).any():
             raise ValueError("prior_var must be non-negative (a variance)")
         std = np.sqrt(var)
+    return times, mean, std
+
+
+def _check_corrected(
+    corrected: Any, corrected_var: Any, mean: np.ndarray
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Corrected trajectories as `(n_sets, T, D)` and their standard deviations (or None each)."""
+    n_times, d = mean.shape
     sets = None
     if corrected is not None:
         corr = _numpy(corrected, "corrected")
@@ -204,6 +225,11 @@ def plot_dimensions(
         if (cvar < 0).any():
             raise ValueError("corrected_var must be non-negative (a variance)")
         corrected_std = np.sqrt(cvar).reshape(-1, n_times, d)
+    return sets, corrected_std
+
+
+def _check_via_points(t_v: Any, y_v: Any, d: int, n_sets: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Via-point times `(n_sets, M)` and values `(n_sets, M, D)`, one set per corrected set (or None)."""
     via_t = via_y = None
     if (t_v is None) != (y_v is None):
         raise ValueError("t_v and y_v must be given together")
@@ -222,11 +248,17 @@ def plot_dimensions(
         except ValueError:
             raise ValueError(f"t_v {via_t.shape} and y_v {via_y.shape} have batch shapes that do not broadcast") from None
         n_via_sets = int(np.prod(via_batch))
-        n_sets = 1 if sets is None else sets.shape[0]
         if n_via_sets not in (1, n_sets):
             raise ValueError(f"y_v has {n_via_sets} via-point sets but corrected has {n_sets}")
         via_y = np.broadcast_to(np.broadcast_to(via_y, (*via_batch, m, d)).reshape(-1, m, d), (n_sets, m, d))
         via_t = np.broadcast_to(np.broadcast_to(via_t, (*via_batch, m)).reshape(-1, m), (n_sets, m))
+    return via_t, via_y
+
+
+def _check_dimension_options(
+    n_std: float, dim_names: Sequence[str] | None, d: int, demos: Any
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Check ``n_std`` and ``dim_names``; return the demonstrations as ``(t, y)`` arrays."""
     if not (math.isfinite(n_std) and n_std > 0):
         raise ValueError(f"n_std must be a positive number, got {n_std!r}")
     if dim_names is not None and len(dim_names) != d:
@@ -235,40 +267,31 @@ def plot_dimensions(
     for k, (_, y) in enumerate(demo_arrays):
         if y.shape[1] < d:
             raise ValueError(f"demos[{k}] has D = {y.shape[1]} but prior_mean has D = {d}")
+    return demo_arrays
 
+
+def _dimensions_figure(
+    times: np.ndarray,
+    mean: np.ndarray,
+    std: np.ndarray | None,
+    sets: np.ndarray | None,
+    corrected_std: np.ndarray | None,
+    via_t: np.ndarray | None,
+    via_y: np.ndarray | None,
+    demo_arrays: list[tuple[np.ndarray, np.ndarray]],
+    dim_names: Sequence[str] | None,
+    n_std: float,
+):
+    """One row per dimension: the prior column and, with corrected sets, correction and corrected."""
+    d = mean.shape[1]
     n_cols = 1 if sets is None else 3
     fig = _figure((4.0 * n_cols, 2.2 * d + 0.6))
     axes = fig.subplots(d, n_cols, squeeze=False, sharex=True)
     for i in range(d):
         label = dim_names[i] if dim_names is not None else f"dim {i}"
-        ax = axes[i, 0]
-        for k, (dt, dy) in enumerate(demo_arrays):
-            ax.plot(dt, dy[:, i], color=_DEMO_COLOR, lw=0.8, label="demonstrations" if k == 0 else None)
-        ax.plot(times, mean[:, i], color=_TAB10[0], lw=1.8, label="prior mean")
-        if std is not None:
-            ax.fill_between(times, mean[:, i] - n_std * std[:, i], mean[:, i] + n_std * std[:, i],
-                            color=_TAB10[0], alpha=0.2, lw=0, label=f"prior ± {n_std:g} std")
-        ax.set_ylabel(label)
-        if sets is None:
-            continue
-        ax_c, ax_p = axes[i, 1], axes[i, 2]
-        ax_c.axhline(0.0, color="0.5", lw=0.8)
-        ax_p.plot(times, mean[:, i], color=_TAB10[0], lw=1.2, ls="--", label="prior mean")
-        for b in range(sets.shape[0]):
-            color = _set_color(b)
-            set_label = "corrected" if sets.shape[0] == 1 else f"corrected {b}"
-            ax_c.plot(times, sets[b, :, i] - mean[:, i], color=color, lw=1.5)
-            ax_p.plot(times, sets[b, :, i], color=color, lw=1.8, label=set_label)
-            if corrected_std is not None:
-                ax_p.fill_between(times, sets[b, :, i] - n_std * corrected_std[b, :, i],
-                                  sets[b, :, i] + n_std * corrected_std[b, :, i], color=color, alpha=0.2, lw=0)
-            if via_y is not None:
-                keep = np.isfinite(via_y[b, :, i])
-                tv, yv = via_t[b][keep], via_y[b, keep, i]
-                residual = yv - np.interp(tv, times, mean[:, i])
-                ax_c.scatter(tv, residual, color=color, edgecolor="k", zorder=3, s=30)
-                ax_p.scatter(tv, yv, color=color, edgecolor="k", zorder=3, s=30,
-                             label="via-points" if b == 0 else None)
+        _draw_prior_column(axes[i, 0], i, label, times, mean, std, demo_arrays, n_std)
+        if sets is not None:
+            _draw_corrected_columns(axes[i, 1], axes[i, 2], i, times, mean, sets, corrected_std, via_t, via_y, n_std)
     axes[0, 0].set_title("prior")
     if sets is not None:
         axes[0, 1].set_title("correction")
@@ -277,9 +300,58 @@ def plot_dimensions(
     axes[0, 0].legend(fontsize="small")
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
-    if path is not None:
-        save_figure(fig, path)
     return fig
+
+
+def _draw_prior_column(
+    ax: Any,
+    i: int,
+    label: str,
+    times: np.ndarray,
+    mean: np.ndarray,
+    std: np.ndarray | None,
+    demo_arrays: list[tuple[np.ndarray, np.ndarray]],
+    n_std: float,
+) -> None:
+    for k, (dt, dy) in enumerate(demo_arrays):
+        ax.plot(dt, dy[:, i], color=_DEMO_COLOR, lw=0.8, label="demonstrations" if k == 0 else None)
+    ax.plot(times, mean[:, i], color=_TAB10[0], lw=1.8, label="prior mean")
+    if std is not None:
+        ax.fill_between(times, mean[:, i] - n_std * std[:, i], mean[:, i] + n_std * std[:, i],
+                        color=_TAB10[0], alpha=0.2, lw=0, label=f"prior ± {n_std:g} std")
+    ax.set_ylabel(label)
+
+
+def _draw_corrected_columns(
+    ax_c: Any,
+    ax_p: Any,
+    i: int,
+    times: np.ndarray,
+    mean: np.ndarray,
+    sets: np.ndarray,
+    corrected_std: np.ndarray | None,
+    via_t: np.ndarray | None,
+    via_y: np.ndarray | None,
+    n_std: float,
+) -> None:
+    """Dimension ``i`` of the correction (with the via-point residuals) and of the corrected sets."""
+    ax_c.axhline(0.0, color="0.5", lw=0.8)
+    ax_p.plot(times, mean[:, i], color=_TAB10[0], lw=1.2, ls="--", label="prior mean")
+    for b in range(sets.shape[0]):
+        color = _set_color(b)
+        set_label = "corrected" if sets.shape[0] == 1 else f"corrected {b}"
+        ax_c.plot(times, sets[b, :, i] - mean[:, i], color=color, lw=1.5)
+        ax_p.plot(times, sets[b, :, i], color=color, lw=1.8, label=set_label)
+        if corrected_std is not None:
+            ax_p.fill_between(times, sets[b, :, i] - n_std * corrected_std[b, :, i],
+                              sets[b, :, i] + n_std * corrected_std[b, :, i], color=color, alpha=0.2, lw=0)
+        if via_y is not None:
+            keep = np.isfinite(via_y[b, :, i])
+            tv, yv = via_t[b][keep], via_y[b, keep, i]
+            residual = yv - np.interp(tv, times, mean[:, i])
+            ax_c.scatter(tv, residual, color=color, edgecolor="k", zorder=3, s=30)
+            ax_p.scatter(tv, yv, color=color, edgecolor="k", zorder=3, s=30,
+                         label="via-points" if b == 0 else None)
 
 
 def u_frame(position: Any, heading: float, size: float, depth: float | None = None) -> np.ndarray:
@@ -568,6 +640,27 @@ def plot_method_comparison(
     Raises:
         ValueError: no rows, a row missing a key, a non-numeric metric, an unknown metric.
     """
+    rows, metrics = _check_comparison_rows(rows, metrics)
+    methods = list(dict.fromkeys(str(r["method"]) for r in rows))
+    scenarios = list(dict.fromkeys(str(r["scenario"]) for r in rows))
+    values, shapes = _group_rows(rows)
+    fig, grid = _comparison_figure(len(metrics), len(values), table)
+    for j, metric in enumerate(metrics):
+        _draw_metric_bars(fig.add_subplot(grid[0, j]), metric, methods, scenarios, values)
+    handles, labels = fig.axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=min(len(methods), 6), fontsize="small")
+    if table:
+        _draw_means_table(fig.add_subplot(grid[1, :]), values, shapes)
+    if title is not None:
+        fig.suptitle(title)
+    if path is not None:
+        save_figure(fig, path)
+    return fig
+
+
+def _check_comparison_rows(
+    rows: Sequence[Mapping[str, Any]], metrics: Sequence[str]
+) -> tuple[list[Mapping[str, Any]], list[str]]:
     rows = list(rows)
     if not rows:
         raise ValueError("rows must hold at least one row")
@@ -581,8 +674,13 @@ def plot_method_comparison(
         missing = [k for k in COMPARISON_KEYS if k not in row]
         if missing:
             raise ValueError(f"rows[{index}] is missing the key(s) {missing}")
-    methods = list(dict.fromkeys(str(r["method"]) for r in rows))
-    scenarios = list(dict.fromkeys(str(r["scenario"]) for r in rows))
+    return rows, metrics
+
+
+def _group_rows(
+    rows: list[Mapping[str, Any]],
+) -> tuple[dict[tuple[str, str], dict[str, list[float]]], dict[tuple[str, str], list[str]]]:
+    """Per (method, scenario): every numeric metric's values, and the shapes seen, in row order."""
     numeric = COMPARISON_KEYS[3:]
     values: dict[tuple[str, str], dict[str, list[float]]] = {}
     shapes: dict[tuple[str, str], list[str]] = {}
@@ -594,59 +692,71 @@ def plot_method_comparison(
         shapes.setdefault(key, [])
         if str(row["shape"]) not in shapes[key]:
             shapes[key].append(str(row["shape"]))
+    return values, shapes
 
-    def stat(method: str, scenario: str, metric: str) -> tuple[float, float]:
-        data = np.array(values.get((method, scenario), {}).get(metric, []), dtype=float)
-        data = data[np.isfinite(data)]
-        if data.size == 0:
-            return math.nan, 0.0
-        return float(data.mean()), float(data.std()) if data.size > 1 else 0.0
 
-    n_metrics = len(metrics)
-    n_table_rows = len(values)
+def _stat(
+    values: dict[tuple[str, str], dict[str, list[float]]], method: str, scenario: str, metric: str
+) -> tuple[float, float]:
+    """Mean and standard deviation of the finite values (NaN, 0 when there are none)."""
+    data = np.array(values.get((method, scenario), {}).get(metric, []), dtype=float)
+    data = data[np.isfinite(data)]
+    if data.size == 0:
+        return math.nan, 0.0
+    return float(data.mean()), float(data.std()) if data.size > 1 else 0.0
+
+
+def _comparison_figure(n_metrics: int, n_table_rows: int, table: bool):
+    """The figure and its grid: a row of bar axes, and a row for the table when ``table``."""
     table_height = 0.28 * (n_table_rows + 1) + 0.4 if table else 0.0
     fig = _figure((max(8.0, 3.2 * n_metrics), 3.4 + table_height))
     if table:
         grid = fig.add_gridspec(2, n_metrics, height_ratios=[3.4, table_height])
     else:
         grid = fig.add_gridspec(1, n_metrics)
+    return fig, grid
+
+
+def _draw_metric_bars(
+    ax: Any,
+    metric: str,
+    methods: list[str],
+    scenarios: list[str],
+    values: dict[tuple[str, str], dict[str, list[float]]],
+) -> None:
+    """One metric: a group of bars per scenario, one bar per method."""
     x = np.arange(len(scenarios))
     width = 0.8 / len(methods)
-    for j, metric in enumerate(metrics):
-        ax = fig.add_subplot(grid[0, j])
-        for i, method in enumerate(methods):
-            stats = [stat(method, s, metric) for s in scenarios]
-            means = np.array([s[0] for s in stats])
-            errors = np.array([s[1] for s in stats])
-            ax.bar(x + (i - (len(methods) - 1) / 2) * width, means, width,
-                   yerr=errors if errors.any() else None, color=_TAB10[i % len(_TAB10)], label=method,
-                   capsize=2)
-        if metric == "time_s":
-            positive = [v for bucket in values.values() for v in bucket["time_s"] if math.isfinite(v) and v > 0]
-            if positive:
-                ax.set_yscale("log")
-        ax.set_xticks(x, scenarios, rotation=20, ha="right", fontsize="small")
-        ax.set_title(_METRIC_TITLES.get(metric, metric), fontsize="medium")
-        if metric in ("start_cos", "end_cos"):
-            ax.axhline(1.0, color="0.5", lw=0.8, ls=":")
-    handles, labels = fig.axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncols=min(len(methods), 6), fontsize="small")
-    if table:
-        ax = fig.add_subplot(grid[1, :])
-        ax.axis("off")
-        header = ["method", "scenario", "shape", *numeric]
-        cells = []
-        for (method, scenario), _ in values.items():
-            cells.append([method, scenario, ", ".join(shapes[(method, scenario)]),
-                          *(_format(stat(method, scenario, m)[0], m) for m in numeric)])
-        tab = ax.table(cellText=cells, colLabels=header, loc="center", cellLoc="center")
-        tab.auto_set_font_size(False)
-        tab.set_fontsize(8)
-    if title is not None:
-        fig.suptitle(title)
-    if path is not None:
-        save_figure(fig, path)
-    return fig
+    for i, method in enumerate(methods):
+        stats = [_stat(values, method, s, metric) for s in scenarios]
+        means = np.array([s[0] for s in stats])
+        errors = np.array([s[1] for s in stats])
+        ax.bar(x + (i - (len(methods) - 1) / 2) * width, means, width,
+               yerr=errors if errors.any() else None, color=_TAB10[i % len(_TAB10)], label=method,
+               capsize=2)
+    if metric == "time_s":
+        positive = [v for bucket in values.values() for v in bucket["time_s"] if math.isfinite(v) and v > 0]
+        if positive:
+            ax.set_yscale("log")
+    ax.set_xticks(x, scenarios, rotation=20, ha="right", fontsize="small")
+    ax.set_title(_METRIC_TITLES.get(metric, metric), fontsize="medium")
+    if metric in ("start_cos", "end_cos"):
+        ax.axhline(1.0, color="0.5", lw=0.8, ls=":")
+
+
+def _draw_means_table(
+    ax: Any, values: dict[tuple[str, str], dict[str, list[float]]], shapes: dict[tuple[str, str], list[str]]
+) -> None:
+    ax.axis("off")
+    numeric = COMPARISON_KEYS[3:]
+    header = ["method", "scenario", "shape", *numeric]
+    cells = []
+    for (method, scenario), _ in values.items():
+        cells.append([method, scenario, ", ".join(shapes[(method, scenario)]),
+                      *(_format(_stat(values, method, scenario, m)[0], m) for m in numeric)])
+    tab = ax.table(cellText=cells, colLabels=header, loc="center", cellLoc="center")
+    tab.auto_set_font_size(False)
+    tab.set_fontsize(8)
 
 
 def _format(value: float, metric: str) -> str:
