@@ -18,11 +18,13 @@ target), so the replay is what measures the dynamics.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time
 from collections import Counter
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -184,156 +186,256 @@ def run_online_benchmark(
         ``via_position_error_m``, ``max_tracking_error_m``, joint-limit violations, collisions)
         and ``passes_final_markers_within_1cm``.
     """
-    import torchpwlfd as tp
-    from torchpwlfd.online import OnlineAdaptationLoop, interpolate_joints
-    from torchpwlfd.perception import (
-        MarkerDetector,
-        MarkerViaPointMapper,
-        camera_matrix_from_fov,
-        render_markers,
-    )
-
     if not 1 <= n_markers <= len(_MARKER_IDS):
         raise ValueError(f"n_markers must be in [1, {len(_MARKER_IDS)}], got {n_markers}")
+    with _torch_threads(num_threads):
+        generator = torch.Generator().manual_seed(seed)
+        scene = _build_scene(demonstration, n_markers, image_size, horizontal_fov, marker_length, generator)
+        run = _run_ticks(scene, control_hz, duration, image_size, marker_length, noise_std, hide_marker, glitch,
+                         horizon_points, ik_iterations, generator)
+        return _summarise(scene, run, control_hz, replay)
+
+
+@contextlib.contextmanager
+def _torch_threads(num_threads: int | None):
+    """Run with ``num_threads`` torch threads (``None``: unchanged), restoring the count afterwards."""
     previous_threads = torch.get_num_threads()
     if num_threads is not None:
         torch.set_num_threads(num_threads)
     try:
-        generator = torch.Generator().manual_seed(seed)
-        if demonstration is None:
-            from torchpwlfd.sim import DEFAULT_DEMONSTRATION_CSV
-
-            demonstration = tp.data.load_pose_csv(DEFAULT_DEMONSTRATION_CSV)
-        start = time.perf_counter()
-        primitive = tp.PoseMovementPrimitive().fit([demonstration])
-        fit_s = time.perf_counter() - start
-        t_start, t_end = float(demonstration.t[0]), float(demonstration.t[-1])
-        span = t_end - t_start
-        via_times = t_start + span * torch.linspace(0.3, 0.8, n_markers, dtype=torch.float64)
-        if n_markers == 1:
-            via_times = torch.tensor([t_start + 0.6 * span], dtype=torch.float64)
-        robot = tp.robots.IIWA()
-        ids = list(_MARKER_IDS[:n_markers])
-        # The tool's z axis points into the marker: the via frame is the marker frame turned by
-        # pi about x. The markers sit beside the path, alternately to either side (along the
-        # marker's x axis), so that their images do not overlap.
-        side = torch.tensor([(-1.0) ** i * _MARKER_SIDE_OFFSET for i in range(n_markers)], dtype=torch.float64)
-        marker_to_via = torch.eye(4, dtype=torch.float64).repeat(n_markers, 1, 1)
-        marker_to_via[:, :3, :3] = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=torch.float64))
-        marker_to_via[:, 0, 3] = side
-        K = camera_matrix_from_fov(image_size, horizontal_fov)
-        for attempt in range(_SCENE_ATTEMPTS):
-            via_pose_at, final_p, final_q = moving_marker_scene(primitive, via_times, generator=generator)
-            start_p, start_q = via_pose_at(t_start)
-            # Camera above the markers looking straight down: x_cam = -y_base, y_cam = -x_base.
-            marker_centres = torch.cat([start_p, final_p]).mean(0)
-            camera_pose = torch.eye(4, dtype=torch.float64)
-            camera_pose[:3, :3] = torch.tensor([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]], dtype=torch.float64)
-            camera_pose[:3, 3] = torch.stack([marker_centres[0], marker_centres[1], torch.tensor(_CAMERA_HEIGHT, dtype=torch.float64)])
-            mapper = MarkerViaPointMapper(ids, via_times, camera_pose, marker_to_via)
-            if _scene_is_usable(primitive, robot, mapper, K, image_size, marker_length, t_start, t_end,
-                                [(start_p, start_q), (final_p, final_q)]):
-                break
-            logger.debug("scene %d rejected (markers overlap, leave the view or vias unreachable)", attempt)
-        else:
-            raise RuntimeError(f"no usable marker scene in {_SCENE_ATTEMPTS} draws; change seed or offsets")
-        detector = MarkerDetector(K, None, marker_length)
-        loop = OnlineAdaptationLoop(
-            primitive, robot, detector=detector, mapper=mapper, time_range=(t_start, t_end),
-            control_period=1.0 / control_hz, horizon_points=horizon_points, ik_iterations=ik_iterations,
-        )
-
-        dt = 1.0 / control_hz
-        stop = t_end if duration is None else min(t_end, t_start + float(duration))
-        n_ticks = int(math.floor((stop - t_start) / dt + 1e-9)) + 1
-        reports, render_s = [], []
-        exec_t: list[float] = []
-        exec_q: list[torch.Tensor] = []
-        joints = torch.tensor(_HOME, dtype=torch.float64)  # the robot waits at home before the start
-        for k in range(n_ticks):
-            t = t_start + k * dt
-            via_p, via_q = via_pose_at(t)
-            marker_p, marker_q = mapper.marker_poses_in_camera(via_p, via_q)
-            visible = torch.ones(n_markers, dtype=torch.bool)
-            if hide_marker is not None and hide_marker[0] < n_markers and hide_marker[1] <= t - t_start < hide_marker[2]:
-                visible[hide_marker[0]] = False
-            if glitch is not None and glitch[0] < n_markers:
-                first = int(round(glitch[1] * control_hz))
-                if first <= k < first + glitch[2]:
-                    # The marker shows up elsewhere (a second print of it held into the view).
-                    marker_p = marker_p.clone()
-                    marker_p[glitch[0]] = _free_spot(marker_p, K, image_size, marker_length)
-            start = time.perf_counter()
-            image = render_markers(
-                (marker_p[visible], marker_q[visible]), K, image_size, marker_length,
-                [i for i, v in zip(ids, visible.tolist()) if v], noise_std=noise_std, generator=generator,
-            )
-            render_s.append(time.perf_counter() - start)
-            tick = loop.step(t, image=image, current_joints=joints)
-            reports.append(tick.report)
-            if tick.report.events and logger.isEnabledFor(logging.DEBUG):
-                logger.debug("t=%.3f s %s", t, [(e.kind, e.via_index, e.message) for e in tick.report.events])
-            # The executed path of this tick: the plan from now to the next tick, with the via
-            # times in between (the plan's knots there are solved exactly).
-            inside = (tick.horizon_t >= t - 1e-9) & (tick.horizon_t < tick.t_next - 1e-9)
-            for time_knot, q_knot in zip(tick.horizon_t[inside].tolist(), tick.horizon_q[inside]):
-                if not exec_t or time_knot > exec_t[-1] + 1e-9:
-                    exec_t.append(time_knot)
-                    exec_q.append(q_knot.clone())
-            joints = tick.q_next
-        if exec_t[-1] < tick.t_next - 1e-9:
-            exec_t.append(tick.t_next)
-            exec_q.append(tick.q_next.clone())
-        times = torch.tensor(exec_t, dtype=torch.float64)
-        q = torch.stack(exec_q)
-
-        timed = reports[1:] if len(reports) > 1 else reports
-
-        def stats(values, quantiles=(50, 99)) -> dict[str, float]:
-            array = 1e3 * np.asarray(values, dtype=np.float64)
-            result = {f"p{p}": float(np.percentile(array, p)) for p in quantiles}
-            result["max"] = float(array.max())
-            return result
-
-        events = Counter(event.kind for report in reports for event in report.events)
-        passed = via_times <= times[-1] + 1e-9
-        q_at_vias = interpolate_joints(times, q, via_times[passed])
-        fk_p, _ = robot.forward_kinematics(q_at_vias)
-        kinematic_error = (fk_p - final_p[passed]).norm(dim=-1)
-        result: dict[str, Any] = {
-            "device": "cpu",
-            "torch_threads": torch.get_num_threads(),
-            "ticks": len(reports),
-            "control_hz": control_hz,
-            "fit_s": fit_s,
-            "cold_start_ms": 1e3 * reports[0].total_s,
-            "tick_ms": stats([r.total_s for r in timed], (50, 90, 99)),
-            "detection_ms": stats([r.detection_s for r in timed]),
-            "adaptation_ms": stats([r.adaptation_s for r in timed]),
-            "ik_ms": stats([r.ik_s for r in timed]),
-            "render_ms_p50": float(1e3 * np.median(render_s)),
-            "events": dict(events),
-            "ik_failures": int(sum(not r.ik_ok for r in reports)),
-            "jump_rejections": int(events.get("jump_rejected", 0)),
-            "kinematic_via_error_m": kinematic_error.tolist(),
-            "max_joint_step_rad": float((q[1:] - q[:-1]).abs().max()) if q.shape[0] > 1 else 0.0,
-            "targets_within_limits": bool(robot.within_limits(q).all()),
-        }
-        result["meets_30hz"] = result["tick_ms"]["p99"] <= 1000.0 / 30.0
-        if replay and q.shape[0] >= 2:
-            from torchpwlfd.sim import check_in_pybullet
-
-            vias = [(float(t_v), p_v, q_v) for t_v, p_v, q_v, ok in zip(via_times, final_p, final_q, passed) if ok]
-            report = check_in_pybullet(robot, q, times=times, via_points=vias or None, tolerance=(0.01, 0.05))
-            errors = report.via_point_position_error.tolist() if vias else []
-            result["replay"] = {
-                "via_position_error_m": errors,
-                "via_orientation_error_rad": report.via_point_orientation_error.tolist() if vias else [],
-                "max_tracking_error_m": report.max_position_error_m,
-                "joint_limit_violations": len(report.joint_limit_violations),
-                "collisions": len(report.collisions),
-            }
-            result["passes_final_markers_within_1cm"] = bool(errors) and max(errors) <= 0.01
-        return result
+        yield
     finally:
         torch.set_num_threads(previous_threads)
+
+
+@dataclass
+class _Scene:
+    primitive: Any
+    fit_s: float
+    robot: Any
+    ids: list[int]
+    via_times: torch.Tensor
+    t_start: float
+    t_end: float
+    K: torch.Tensor
+    mapper: Any
+    via_pose_at: Callable[[float], tuple[torch.Tensor, torch.Tensor]]
+    final_p: torch.Tensor
+    final_q: torch.Tensor
+
+
+@dataclass
+class _Run:
+    reports: list[Any]
+    render_s: list[float]
+    times: torch.Tensor  # the executed knots
+    q: torch.Tensor
+
+
+def _build_scene(
+    demonstration: Any,
+    n_markers: int,
+    image_size: tuple[int, int],
+    horizontal_fov: float,
+    marker_length: float,
+    generator: torch.Generator,
+) -> _Scene:
+    """Learn the primitive, place the via times, and draw a usable moving-marker scene and camera."""
+    import torchpwlfd as tp
+    from torchpwlfd.perception import camera_matrix_from_fov
+
+    if demonstration is None:
+        from torchpwlfd.sim import DEFAULT_DEMONSTRATION_CSV
+
+        demonstration = tp.data.load_pose_csv(DEFAULT_DEMONSTRATION_CSV)
+    start = time.perf_counter()
+    primitive = tp.PoseMovementPrimitive().fit([demonstration])
+    fit_s = time.perf_counter() - start
+    t_start, t_end = float(demonstration.t[0]), float(demonstration.t[-1])
+    span = t_end - t_start
+    via_times = t_start + span * torch.linspace(0.3, 0.8, n_markers, dtype=torch.float64)
+    if n_markers == 1:
+        via_times = torch.tensor([t_start + 0.6 * span], dtype=torch.float64)
+    robot = tp.robots.IIWA()
+    ids = list(_MARKER_IDS[:n_markers])
+    marker_to_via = _marker_to_via(n_markers)
+    K = camera_matrix_from_fov(image_size, horizontal_fov)
+    via_pose_at, final_p, final_q, mapper = _draw_usable_scene(
+        primitive, robot, ids, via_times, marker_to_via, K, image_size, marker_length, t_start, t_end, generator
+    )
+    return _Scene(primitive, fit_s, robot, ids, via_times, t_start, t_end, K, mapper, via_pose_at, final_p, final_q)
+
+
+def _marker_to_via(n_markers: int) -> torch.Tensor:
+    # The tool's z axis points into the marker: the via frame is the marker frame turned by
+    # pi about x. The markers sit beside the path, alternately to either side (along the
+    # marker's x axis), so that their images do not overlap.
+    side = torch.tensor([(-1.0) ** i * _MARKER_SIDE_OFFSET for i in range(n_markers)], dtype=torch.float64)
+    marker_to_via = torch.eye(4, dtype=torch.float64).repeat(n_markers, 1, 1)
+    marker_to_via[:, :3, :3] = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=torch.float64))
+    marker_to_via[:, 0, 3] = side
+    return marker_to_via
+
+
+def _draw_usable_scene(primitive, robot, ids, via_times, marker_to_via, K, image_size, marker_length, t_start, t_end, generator):
+    """Draw marker motions until one passes :func:`_scene_is_usable`; return it with its mapper."""
+    from torchpwlfd.perception import MarkerViaPointMapper
+
+    for attempt in range(_SCENE_ATTEMPTS):
+        via_pose_at, final_p, final_q = moving_marker_scene(primitive, via_times, generator=generator)
+        start_p, start_q = via_pose_at(t_start)
+        camera_pose = _camera_above(torch.cat([start_p, final_p]).mean(0))
+        mapper = MarkerViaPointMapper(ids, via_times, camera_pose, marker_to_via)
+        if _scene_is_usable(primitive, robot, mapper, K, image_size, marker_length, t_start, t_end,
+                            [(start_p, start_q), (final_p, final_q)]):
+            return via_pose_at, final_p, final_q, mapper
+        logger.debug("scene %d rejected (markers overlap, leave the view or vias unreachable)", attempt)
+    raise RuntimeError(f"no usable marker scene in {_SCENE_ATTEMPTS} draws; change seed or offsets")
+
+
+def _camera_above(marker_centres: torch.Tensor) -> torch.Tensor:
+    # Camera above the markers looking straight down: x_cam = -y_base, y_cam = -x_base.
+    camera_pose = torch.eye(4, dtype=torch.float64)
+    camera_pose[:3, :3] = torch.tensor([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]], dtype=torch.float64)
+    camera_pose[:3, 3] = torch.stack([marker_centres[0], marker_centres[1], torch.tensor(_CAMERA_HEIGHT, dtype=torch.float64)])
+    return camera_pose
+
+
+def _run_ticks(
+    scene: _Scene,
+    control_hz: float,
+    duration: float | None,
+    image_size: tuple[int, int],
+    marker_length: float,
+    noise_std: float,
+    hide_marker: tuple[int, float, float] | None,
+    glitch: tuple[int, float, int] | None,
+    horizon_points: int,
+    ik_iterations: int,
+    generator: torch.Generator,
+) -> _Run:
+    """Tick the online loop on rendered camera images; collect its reports and the executed path."""
+    from torchpwlfd.online import OnlineAdaptationLoop
+    from torchpwlfd.perception import MarkerDetector, render_markers
+
+    t_start, t_end, K = scene.t_start, scene.t_end, scene.K
+    detector = MarkerDetector(K, None, marker_length)
+    loop = OnlineAdaptationLoop(
+        scene.primitive, scene.robot, detector=detector, mapper=scene.mapper, time_range=(t_start, t_end),
+        control_period=1.0 / control_hz, horizon_points=horizon_points, ik_iterations=ik_iterations,
+    )
+    dt = 1.0 / control_hz
+    stop = t_end if duration is None else min(t_end, t_start + float(duration))
+    n_ticks = int(math.floor((stop - t_start) / dt + 1e-9)) + 1
+    reports, render_s = [], []
+    exec_t: list[float] = []
+    exec_q: list[torch.Tensor] = []
+    joints = torch.tensor(_HOME, dtype=torch.float64)  # the robot waits at home before the start
+    for k in range(n_ticks):
+        t = t_start + k * dt
+        marker_p, marker_q, visible = _observed_markers(scene, k, t, control_hz, image_size, marker_length, hide_marker, glitch)
+        start = time.perf_counter()
+        image = render_markers(
+            (marker_p[visible], marker_q[visible]), K, image_size, marker_length,
+            [i for i, v in zip(scene.ids, visible.tolist()) if v], noise_std=noise_std, generator=generator,
+        )
+        render_s.append(time.perf_counter() - start)
+        tick = loop.step(t, image=image, current_joints=joints)
+        reports.append(tick.report)
+        if tick.report.events and logger.isEnabledFor(logging.DEBUG):
+            logger.debug("t=%.3f s %s", t, [(e.kind, e.via_index, e.message) for e in tick.report.events])
+        _append_executed(tick, t, exec_t, exec_q)
+        joints = tick.q_next
+    if exec_t[-1] < tick.t_next - 1e-9:
+        exec_t.append(tick.t_next)
+        exec_q.append(tick.q_next.clone())
+    return _Run(reports, render_s, torch.tensor(exec_t, dtype=torch.float64), torch.stack(exec_q))
+
+
+def _observed_markers(scene, k, t, control_hz, image_size, marker_length, hide_marker, glitch):
+    """The markers' poses in the camera frame at tick ``k`` and which are visible, with the scripted
+    occlusion and glitch applied."""
+    n_markers = len(scene.ids)
+    via_p, via_q = scene.via_pose_at(t)
+    marker_p, marker_q = scene.mapper.marker_poses_in_camera(via_p, via_q)
+    visible = torch.ones(n_markers, dtype=torch.bool)
+    if hide_marker is not None and hide_marker[0] < n_markers and hide_marker[1] <= t - scene.t_start < hide_marker[2]:
+        visible[hide_marker[0]] = False
+    if glitch is not None and glitch[0] < n_markers:
+        first = int(round(glitch[1] * control_hz))
+        if first <= k < first + glitch[2]:
+            # The marker shows up elsewhere (a second print of it held into the view).
+            marker_p = marker_p.clone()
+            marker_p[glitch[0]] = _free_spot(marker_p, scene.K, image_size, marker_length)
+    return marker_p, marker_q, visible
+
+
+def _append_executed(tick: Any, t: float, exec_t: list[float], exec_q: list[torch.Tensor]) -> None:
+    # The executed path of this tick: the plan from now to the next tick, with the via
+    # times in between (the plan's knots there are solved exactly).
+    inside = (tick.horizon_t >= t - 1e-9) & (tick.horizon_t < tick.t_next - 1e-9)
+    for time_knot, q_knot in zip(tick.horizon_t[inside].tolist(), tick.horizon_q[inside]):
+        if not exec_t or time_knot > exec_t[-1] + 1e-9:
+            exec_t.append(time_knot)
+            exec_q.append(q_knot.clone())
+
+
+def _stats(values, quantiles=(50, 99)) -> dict[str, float]:
+    array = 1e3 * np.asarray(values, dtype=np.float64)
+    result = {f"p{p}": float(np.percentile(array, p)) for p in quantiles}
+    result["max"] = float(array.max())
+    return result
+
+
+def _summarise(scene: _Scene, run: _Run, control_hz: float, replay: bool) -> dict[str, Any]:
+    """The JSON-ready result: timings over the ticks after the cold start, events, accuracy."""
+    from torchpwlfd.online import interpolate_joints
+
+    reports, times, q, robot = run.reports, run.times, run.q, scene.robot
+    timed = reports[1:] if len(reports) > 1 else reports
+    events = Counter(event.kind for report in reports for event in report.events)
+    passed = scene.via_times <= times[-1] + 1e-9
+    q_at_vias = interpolate_joints(times, q, scene.via_times[passed])
+    fk_p, _ = robot.forward_kinematics(q_at_vias)
+    kinematic_error = (fk_p - scene.final_p[passed]).norm(dim=-1)
+    result: dict[str, Any] = {
+        "device": "cpu",
+        "torch_threads": torch.get_num_threads(),
+        "ticks": len(reports),
+        "control_hz": control_hz,
+        "fit_s": scene.fit_s,
+        "cold_start_ms": 1e3 * reports[0].total_s,
+        "tick_ms": _stats([r.total_s for r in timed], (50, 90, 99)),
+        "detection_ms": _stats([r.detection_s for r in timed]),
+        "adaptation_ms": _stats([r.adaptation_s for r in timed]),
+        "ik_ms": _stats([r.ik_s for r in timed]),
+        "render_ms_p50": float(1e3 * np.median(run.render_s)),
+        "events": dict(events),
+        "ik_failures": int(sum(not r.ik_ok for r in reports)),
+        "jump_rejections": int(events.get("jump_rejected", 0)),
+        "kinematic_via_error_m": kinematic_error.tolist(),
+        "max_joint_step_rad": float((q[1:] - q[:-1]).abs().max()) if q.shape[0] > 1 else 0.0,
+        "targets_within_limits": bool(robot.within_limits(q).all()),
+    }
+    result["meets_30hz"] = result["tick_ms"]["p99"] <= 1000.0 / 30.0
+    if replay and q.shape[0] >= 2:
+        result.update(_replay_in_pybullet(scene, times, q, passed))
+    return result
+
+
+def _replay_in_pybullet(scene: _Scene, times: torch.Tensor, q: torch.Tensor, passed: torch.Tensor) -> dict[str, Any]:
+    from torchpwlfd.sim import check_in_pybullet
+
+    vias = [(float(t_v), p_v, q_v) for t_v, p_v, q_v, ok in zip(scene.via_times, scene.final_p, scene.final_q, passed) if ok]
+    report = check_in_pybullet(scene.robot, q, times=times, via_points=vias or None, tolerance=(0.01, 0.05))
+    errors = report.via_point_position_error.tolist() if vias else []
+    return {
+        "replay": {
+            "via_position_error_m": errors,
+            "via_orientation_error_rad": report.via_point_orientation_error.tolist() if vias else [],
+            "max_tracking_error_m": report.max_position_error_m,
+            "joint_limit_violations": len(report.joint_limit_violations),
+            "collisions": len(report.collisions),
+        },
+        "passes_final_markers_within_1cm": bool(errors) and max(errors) <= 0.01,
+    }
