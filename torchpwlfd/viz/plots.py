@@ -450,6 +450,25 @@ def plot_trajectory_2d(
     Raises:
         ValueError: shapes that are not 2-D trajectories / via-points / frames.
     """
+    groups, demo_arrays, vias, frame_pos, frame_heading = _check_trajectory_2d(trajectories, via_points, frames, demos)
+    size = _frame_size(groups, demo_arrays, frame_pos, frame_size)
+    fig = _figure((6.0, 5.5))
+    ax = fig.add_subplot()
+    _draw_lines_2d(ax, groups, demo_arrays)
+    _draw_vias_and_frames_2d(ax, vias, frame_pos, frame_heading, size)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    if title is not None:
+        ax.set_title(title)
+    ax.legend(fontsize="small")
+    if path is not None:
+        save_figure(fig, path)
+    return fig
+
+
+def _check_trajectory_2d(trajectories: Any, via_points: Any, frames: Any, demos: Any):
+    """Trajectory groups, 2-D demonstrations, via-points `(n_sets, M, 2)` and frames (or None)."""
     groups = _groups(trajectories, 2, "trajectories")
     demo_arrays = [(t, y[:, :2]) for t, y in _demo_arrays(demos)]
     for k, (_, y) in enumerate(demo_arrays):
@@ -464,7 +483,11 @@ def plot_trajectory_2d(
     frame_pos = frame_heading = None
     if frames is not None:
         frame_pos, frame_heading = _frames(frames)
+    return groups, demo_arrays, vias, frame_pos, frame_heading
 
+
+def _frame_size(groups, demo_arrays, frame_pos, frame_size: float | None) -> float:
+    """``frame_size``, or 8 % of the extent of everything drawn."""
     everything = [a.reshape(-1, 2) for _, a in groups] + [y for _, y in demo_arrays]
     if frame_pos is not None:
         everything.append(frame_pos)
@@ -474,9 +497,11 @@ def plot_trajectory_2d(
     size = frame_size if frame_size is not None else 0.08 * (extent if extent > 0 else 1.0)
     if not (math.isfinite(size) and size > 0):
         raise ValueError(f"frame_size must be a positive number, got {frame_size!r}")
+    return size
 
-    fig = _figure((6.0, 5.5))
-    ax = fig.add_subplot()
+
+def _draw_lines_2d(ax: Any, groups, demo_arrays) -> None:
+    """Demonstrations in grey, then one coloured line per trajectory."""
     for k, (_, y) in enumerate(demo_arrays):
         ax.plot(y[:, 0], y[:, 1], color=_DEMO_COLOR, lw=1.0, label="demonstration" if k == 0 else None)
     line_index = 0
@@ -488,6 +513,9 @@ def plot_trajectory_2d(
             if paths.shape[0] > 1:
                 name = f"{name} {b}"
             ax.plot(paths[b, :, 0], paths[b, :, 1], color=color, lw=1.8, label=name)
+
+
+def _draw_vias_and_frames_2d(ax: Any, vias, frame_pos, frame_heading, size: float) -> None:
     if vias is not None:
         for b in range(vias.shape[0]):
             keep = np.isfinite(vias[b]).all(-1)
@@ -498,15 +526,6 @@ def plot_trajectory_2d(
             corners = u_frame(frame_pos[k], float(frame_heading[k]), size)
             ax.plot(corners[:, 0], corners[:, 1], color="k", lw=2.2, solid_capstyle="round",
                     label="U-shaped frames" if k == 0 else None)
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
-    if title is not None:
-        ax.set_title(title)
-    ax.legend(fontsize="small")
-    if path is not None:
-        save_figure(fig, path)
-    return fig
 
 
 def plot_path_3d(
@@ -538,10 +557,32 @@ def plot_path_3d(
     Raises:
         ValueError: shapes that do not agree, non-unit quaternions, ``axes_every < 1``.
     """
-    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+    paths, quats, every = _check_paths_3d(position, quaternion, axes_every, labels)
+    vias = None
+    if via_points is not None:
+        vias = _numpy(via_points, "via_points", allow_nan=True).reshape(-1, 3)
+        vias = vias[np.isfinite(vias).all(-1)]
+    low, high, extent, length = _bounds_3d(paths, vias, axis_length)
 
-    from torchpwlfd.viz.rerun import axes_vectors
+    fig = _figure((6.0, 5.5))
+    ax = fig.add_subplot(projection="3d")
+    _draw_paths_3d(ax, paths, quats, every, length, labels)
+    if vias is not None:
+        ax.scatter(vias[:, 0], vias[:, 1], vias[:, 2], color="k", s=30, depthshade=False, label="via-points")
+    _set_cube_limits(ax, low, high, 0.5 * max(extent, 1e-9) + (length if quats is not None else 0.0))
+    if title is not None:
+        ax.set_title(title)
+    if labels is not None or paths.shape[0] > 1 or vias is not None:
+        ax.legend(fontsize="small")
+    if path is not None:
+        save_figure(fig, path)
+    return fig
 
+
+def _check_paths_3d(
+    position: Any, quaternion: Any, axes_every: int | None, labels: Sequence[str] | None
+) -> tuple[np.ndarray, np.ndarray | None, int]:
+    """Paths `(n, T, 3)`, their quaternions `(n, T, 4)` (or None) and the frame spacing."""
     pos = _numpy(position, "position")
     if pos.ndim < 2 or pos.shape[-1] != 3:
         raise ValueError(f"position must have shape (*B, T, 3), got {pos.shape}")
@@ -558,10 +599,13 @@ def plot_path_3d(
         raise ValueError(f"axes_every must be >= 1, got {axes_every}")
     if labels is not None and len(labels) != paths.shape[0]:
         raise ValueError(f"labels has {len(labels)} entries but position has {paths.shape[0]} paths")
-    vias = None
-    if via_points is not None:
-        vias = _numpy(via_points, "via_points", allow_nan=True).reshape(-1, 3)
-        vias = vias[np.isfinite(vias).all(-1)]
+    return paths, quats, every
+
+
+def _bounds_3d(
+    paths: np.ndarray, vias: np.ndarray | None, axis_length: float | None
+) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Bounding box ``low, high`` of paths and via-points, its extent, and the axis length."""
     low, high = paths.reshape(-1, 3).min(0), paths.reshape(-1, 3).max(0)
     if vias is not None and vias.size:
         low, high = np.minimum(low, vias.min(0)), np.maximum(high, vias.max(0))
@@ -569,9 +613,17 @@ def plot_path_3d(
     length = axis_length if axis_length is not None else 0.08 * (extent if extent > 0 else 1.0)
     if not (math.isfinite(length) and length > 0):
         raise ValueError(f"axis_length must be a positive number, got {axis_length!r}")
+    return low, high, extent, length
 
-    fig = _figure((6.0, 5.5))
-    ax = fig.add_subplot(projection="3d")
+
+def _draw_paths_3d(
+    ax: Any, paths: np.ndarray, quats: np.ndarray | None, every: int, length: float, labels: Sequence[str] | None
+) -> None:
+    """One line per path and, with quaternions, its orientation axes every ``every`` samples."""
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    from torchpwlfd.viz.rerun import axes_vectors
+
     for b in range(paths.shape[0]):
         label = labels[b] if labels is not None else (None if paths.shape[0] == 1 else f"path {b}")
         ax.plot(paths[b, :, 0], paths[b, :, 1], paths[b, :, 2], color=_TAB10[b % len(_TAB10)], lw=1.8, label=label)
@@ -581,9 +633,10 @@ def plot_path_3d(
             for k in range(3):
                 segments = np.stack([origins, origins + vectors[:, k]], axis=1)
                 ax.add_collection3d(Line3DCollection(segments, colors=_AXIS_COLORS[k], linewidths=1.5))
-    if vias is not None:
-        ax.scatter(vias[:, 0], vias[:, 1], vias[:, 2], color="k", s=30, depthshade=False, label="via-points")
-    pad = 0.5 * max(extent, 1e-9) + (length if quats is not None else 0.0)
+
+
+def _set_cube_limits(ax: Any, low: np.ndarray, high: np.ndarray, pad: float) -> None:
+    """Equal scaling: a cube of half-side ``pad`` around the box centre, axes labelled."""
     center = (low + high) / 2
     ax.set_xlim(center[0] - pad, center[0] + pad)
     ax.set_ylim(center[1] - pad, center[1] + pad)
@@ -592,13 +645,6 @@ def plot_path_3d(
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     ax.set_zlabel("z")
-    if title is not None:
-        ax.set_title(title)
-    if labels is not None or paths.shape[0] > 1 or vias is not None:
-        ax.legend(fontsize="small")
-    if path is not None:
-        save_figure(fig, path)
-    return fig
 
 
 def _metric_value(row: Mapping[str, Any], key: str, index: int) -> float:
