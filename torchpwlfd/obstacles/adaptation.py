@@ -73,7 +73,7 @@ def _correction_state(adapted) -> _CorrectionState:
     """The one access to :class:`torchpwlfd.pathwise.AdaptedPrimitive` internals (the correction
     kernel, the via observations and their Gram factor), to be re-pointed when pathwise moves."""
     obs = adapted.obs
-    return _CorrectionState(adapted.kc, obs.times, obs.order_arg, obs.active, adapted._chol, adapted.model.y_scale)
+    return _CorrectionState(adapted.kc, obs.times, obs.order_arg, obs.active, adapted.chol, adapted.state.scale)
 
 
 # --------------------------------------------------------------------------- report and errors
