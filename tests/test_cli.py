@@ -102,3 +102,29 @@ def test_quiet_demo_prints_nothing_but_its_result(tmp_path):
     lines = result.stdout.splitlines()
     assert len(lines) == 2 and lines[0].startswith("demo finished in ") and lines[1].startswith("open the recording")
     assert (tmp_path / "demo_lasa.png").is_file() and (tmp_path / "demo_iiwa.png").is_file()
+
+
+def test_demo_help_lists_the_robots(capsys):
+    text = _help(capsys, "demo")
+    robot = _option_help(text, "--robot")
+    assert "{iiwa,panda,adam}" in text and "(default: iiwa)" in robot
+    assert "adam" in _option_help(text, "--urdf") and "required" in _option_help(text, "--urdf")
+
+
+def test_demo_rejects_an_unknown_robot(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["demo", "--robot", "ur5", "--out", "unused"])
+    assert exit_info.value.code == 2
+    assert "invalid choice: 'ur5'" in capsys.readouterr().err
+
+
+def test_demo_adam_without_urdf_says_where_to_get_it(capsys, tmp_path):
+    """One clear line, exit 1, nothing run or written."""
+    out = tmp_path / "out"
+    assert cli.main(["demo", "--robot", "adam", "--out", str(out)]) == 1
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("torchpwlfd demo: error: ValueError: --urdf PATH is required "
+                                                   "for --robot adam"), captured.err
+    assert "shared/robots/adam/robotDummy.urdf" in lines[0] and "licence" in lines[0]
+    assert captured.out == "" and not out.exists()

@@ -109,7 +109,8 @@ def test_metrics_json_matches_the_return_value_and_is_finite(smoke_run):
 def test_targets_met(smoke_run):
     _, metrics, _ = smoke_run
     lasa, iiwa = metrics["lasa"], metrics["iiwa"]
-    assert set(metrics["checks"]) == set(demo.TARGETS)
+    assert metrics["robot"] == "iiwa"
+    assert set(metrics["checks"]) == set(demo.TARGETS) == set(demo.robot_targets("iiwa"))
     assert all(check["passed"] for check in metrics["checks"].values())
     # LASA: via-points are exact observations (values, headings), for the mean and every sample path
     assert lasa["via_error_mm"] < 1e-3 and lasa["sample_paths"]["via_error_mm"] < 1e-3
@@ -158,7 +159,7 @@ def test_progress_lines(smoke_run):
 
 def test_progress_is_shown_once_even_with_debug_logging(tmp_path, caplog, monkeypatch):
     """With progress shown, the logger carries only the DEBUG 'started' notes, never the same line."""
-    monkeypatch.setattr(demo, "_iiwa_part", lambda tp, out, sizes, steps, files: {})
+    monkeypatch.setattr(demo, "_robot_part", lambda tp, out, sizes, steps, files, robot, urdf_path: {})
     monkeypatch.setattr(demo, "_lasa_part", _failing_lasa_part)
     lines: list[str] = []
     with caplog.at_level("DEBUG", logger="torchpwlfd.demo"), pytest.raises(demo.DemoError, match="boom"):
@@ -208,13 +209,13 @@ def test_missed_target_raises_after_writing_metrics(tmp_path, monkeypatch):
         return {"via_error_mm": 0.5, "direction_error_rad": 0.0, "sample_paths": {"via_error_mm": 0.0},
                 "min_cos": 1.0, "max_end_dist_mm": 0.0, "extent_mm": 100.0}
 
-    def iiwa_part(tp, out, sizes, steps, files):
+    def robot_part(tp, out, sizes, steps, files, robot, urdf_path):
         return {"via_position_error_m": 0.0, "via_orientation_error_rad": 0.0, "ik_reachable_fraction": 1.0,
                 "tracking_max_position_error_m": 1e-3, "tracking_max_orientation_error_rad": float("nan"),
                 "joint_limit_violations": 0, "collisions": 0}
 
     monkeypatch.setattr(demo, "_lasa_part", lasa_part)
-    monkeypatch.setattr(demo, "_iiwa_part", iiwa_part)
+    monkeypatch.setattr(demo, "_robot_part", robot_part)
     with pytest.raises(demo.DemoError, match="lasa_via_error_mm = 0.5 .*iiwa_tracking_orientation_error_rad = nan"):
         demo.run_demo(tmp_path, progress=False)
     written = json.loads((tmp_path / "metrics.json").read_text())
@@ -234,3 +235,104 @@ def test_bad_arguments(tmp_path):
     blocker.write_text("")
     with pytest.raises(demo.DemoError, match="output folder"):
         demo.run_demo(blocker / "out", progress=False)
+
+
+# ------------------------------------------------------------------------------ other robots
+
+
+def _smoke_on(robot, out, urdf_path=None):
+    lines: list[str] = []
+    metrics = demo.run_demo(out, smoke=True, progress=lines.append, robot=robot, urdf_path=urdf_path)
+    return metrics, lines
+
+
+def _robot_targets_met(metrics, robot, out):
+    """The checks and the numbers behind them, for one robot's part of a smoke run."""
+    part = metrics[robot]
+    assert metrics["robot"] == robot and "iiwa" not in metrics
+    assert set(metrics["checks"]) == set(demo.robot_targets(robot))
+    assert all(check["passed"] for check in metrics["checks"].values()), metrics["checks"]
+    assert part["via_position_error_m"] < 1e-6 and part["via_orientation_error_rad"] < 1e-6
+    assert part["ik_reachable_fraction"] == 1.0
+    assert part["tracking_max_position_error_m"] <= 5e-3  # the robot experiments' tracking bound
+    assert part["tracking_max_orientation_error_rad"] <= 0.05
+    assert part["joint_limit_violations"] == 0 and part["collisions"] == 0
+    assert len(part["scenarios"]) == metrics["sizes"]["n_iiwa_sets"]
+    for scenario in part["scenarios"]:
+        assert scenario["sim_via_points_reached"] == scenario["sim_via_points"] == 3
+    for name in (f"demo_{robot}", f"demo_{robot}_dimensions", "recording", "metrics"):
+        assert (out / metrics["files"][name]).is_file(), name
+    assert not any(name.startswith("demo_iiwa") for name in metrics["files"])
+    on_disk = json.loads((out / "metrics.json").read_text())
+    assert on_disk["checks"] == metrics["checks"] and on_disk[robot] == part
+
+
+def test_panda_runs_end_to_end_on_the_recorded_iiwa_poses(tmp_path):
+    """The shipped iiwa recording on the Panda, its base moved to PANDA_BASE_POSITION: every adapted
+    pose reachable, tracked in PyBullet within 5 mm / 0.05 rad, no limit violation, no collision."""
+    metrics, lines = _smoke_on("panda", tmp_path)
+    _robot_targets_met(metrics, "panda", tmp_path)
+    part = metrics["panda"]
+    assert part["demonstration"] == "torchpwlfd/assets/iiwa_recorded_demo.csv"
+    assert part["base_position_m"] == list(demo.PANDA_BASE_POSITION)
+    assert len(part["joints"]) == 7 and all(name.startswith("panda_joint") for name in part["joints"])
+    # every link with a body has collision geometry (link8 and the grasp target are bare frames):
+    # collisions were really checked on the Panda
+    assert set(part["links_without_collision"]) <= {"panda_link8", "panda_grasptarget"}
+    assert len(lines) == 15 and "(panda)" in lines[0]
+    assert re.fullmatch(r"\[8/13\] panda: .+: done in \d+\.\d\d s", lines[8]), lines[8]
+    assert lines[-1].startswith("demo passed in ") and "panda tracking error" in lines[-1]
+
+
+@pytest.fixture(scope="module")
+def adam_urdf(shared_data):
+    path = shared_data.parent / "robots" / "adam" / "robotDummy.urdf"
+    if not path.is_file():
+        pytest.skip(f"the ADAM model is not at {path}")
+    return path
+
+
+def test_adam_runs_end_to_end_on_a_generated_demonstration(tmp_path, adam_urdf):
+    """ADAM's right arm: the generated joint-space demonstration through FK, adapted to moved and
+    turned hand poses, solved and checked in PyBullet."""
+    metrics, lines = _smoke_on("adam", tmp_path, urdf_path=adam_urdf)
+    _robot_targets_met(metrics, "adam", tmp_path)
+    part = metrics["adam"]
+    assert part["demonstration"].startswith("generated: minimum-jerk joint motion")
+    assert part["joints"] == [f"rb1_right_arm_{j}_joint" for j in
+                              ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")]
+    # the model ships without meshes: the report names the arm links it could not check for collisions
+    assert "rb1_right_arm_forearm_link" in part["links_without_collision"]
+    assert "links without collision geometry" in lines[-1]
+
+
+def test_adam_demonstration_stays_inside_the_limits_and_in_reach(adam_urdf):
+    import torchpwlfd as tp
+
+    arm = tp.robots.adam(arm="right", urdf_path=adam_urdf)
+    pose, q = demo._adam_demonstration(tp, arm)
+    assert q.shape == (int(demo.ADAM_DEMO_DURATION_S * demo.ADAM_DEMO_RATE_HZ) + 1, 6)
+    torch.testing.assert_close(q[[0, -1]], torch.tensor(demo.ADAM_JOINT_WAYPOINTS, dtype=q.dtype)[[0, -1]],
+                               atol=1e-12, rtol=0)  # the minimum-jerk path starts and ends at its waypoints
+    assert bool(arm.within_limits(q).all())
+    # the hand moves (not a still pose) and stays far from a singularity (UR3 Jacobians here: ~0.1)
+    assert float((pose.position[-1] - pose.position[0]).norm()) > 0.1
+    assert float(torch.linalg.svdvals(arm.jacobian(q)).min()) > 0.05
+
+
+def test_adam_without_a_urdf_says_where_to_get_it(tmp_path):
+    with pytest.raises(ValueError, match=r"urdf_path is required for robot 'adam'.*shared/robots/adam/robotDummy.urdf"):
+        demo.run_demo(tmp_path, robot="adam", progress=False)
+    assert not any(tmp_path.iterdir())  # refused before anything ran
+
+
+def test_bad_robot_arguments(tmp_path):
+    with pytest.raises(ValueError, match="robot must be one of iiwa, panda, adam, got 'ur5'"):
+        demo.run_demo(tmp_path, robot="ur5", progress=False)
+    with pytest.raises(ValueError, match="urdf_path: no such file"):
+        demo.run_demo(tmp_path, robot="adam", urdf_path=tmp_path / "missing.urdf", progress=False)
+    with pytest.raises(TypeError, match="urdf_path must be a path"):
+        demo.run_demo(tmp_path, robot="panda", urdf_path=3, progress=False)
+    with pytest.raises(ValueError, match="robot must be one of"):
+        demo.robot_targets("ur5")
+    assert demo.robot_targets("panda")["panda_tracking_position_error_m"] == demo.TARGETS["iiwa_tracking_position_error_m"]

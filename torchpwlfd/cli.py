@@ -46,8 +46,14 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 def _demo(args: argparse.Namespace) -> int:
     from torchpwlfd.demo import run_demo
 
+    if args.robot == "adam" and args.urdf is None:
+        raise ValueError(
+            "--urdf PATH is required for --robot adam: ADAM's model robotDummy.urdf (from the "
+            "pathwise-conditioning paper's authors) cannot ship with torchpwlfd, it has no stated licence; "
+            "in this project it lives in ../shared/robots/adam/robotDummy.urdf beside the repository")
     begin = time.perf_counter()
-    metrics = run_demo(Path(args.out), smoke=args.smoke, progress=True if not args.quiet else False)
+    metrics = run_demo(Path(args.out), smoke=args.smoke, progress=True if not args.quiet else False,
+                       robot=args.robot, urdf_path=args.urdf)
     elapsed = time.perf_counter() - begin
     out = Path(args.out)
     print(f"demo finished in {elapsed:.1f} s; wrote {out / 'recording.rrd'}, {out / 'metrics.json'} and figures in {out}")
@@ -90,6 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The console script's parser: ``torchpwlfd [-v] {demo,table1,bench} ...`` (and ``--version``)."""
     # the method names come from the benchmark itself (16 ms on top of the package's torch import)
     from torchpwlfd.benchmarks.table1 import METHODS
+    from torchpwlfd.demo import ROBOTS
 
     parser = argparse.ArgumentParser(prog="torchpwlfd", description=DESCRIPTION, formatter_class=_HelpFormatter)
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
@@ -101,6 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = add("demo", "the main job end to end: learn, adapt, IK, PyBullet check, Rerun, figures")
     demo.add_argument("--out", required=True, help="output folder (recording.rrd, PNG figures, metrics.json)")
+    demo.add_argument("--robot", default="iiwa", choices=ROBOTS,
+                      help="the arm of the robot part: iiwa, panda (base moved so the recorded iiwa poses "
+                           "are in reach) or adam (ADAM's right arm, a generated demonstration; needs --urdf)")
+    demo.add_argument("--urdf", default=None, metavar="PATH",
+                      help="the robot's URDF; required for adam (robotDummy.urdf, not shipped: no stated "
+                           "licence), default the preset's own for iiwa and panda")
     demo.add_argument("--smoke", action="store_true", help="shrink sizes for a quick check")
     demo.add_argument("--quiet", action="store_true", help="no progress display")
     demo.add_argument("--json", action="store_true", help="also print the metrics as JSON")
@@ -130,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the console script: ``torchpwlfd demo --out DIR``, ``table1 ...``, ``bench ...``.
+    """Run the console script: ``torchpwlfd demo --out DIR [--robot iiwa|panda|adam]``, ``table1 ...``, ``bench ...``.
 
     Args:
         argv: the arguments after the program name (default: ``sys.argv[1:]``).

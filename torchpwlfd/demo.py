@@ -12,7 +12,10 @@ Two parts, each the method of METHOD.md from data to check:
    ``torchpwlfd/assets/iiwa_recorded_demo.csv``; a :class:`~torchpwlfd.PoseMovementPrimitive`
    learned from it, adapted to a batch of new via-pose sets (goal moved and turned, a waypoint
    raised above the path), turned into joint targets by batched IK on the KUKA LBR iiwa 7 and
-   replayed in PyBullet (DIRECT mode).
+   replayed in PyBullet (DIRECT mode). ``robot="panda"`` runs the same on the Franka Panda, its base
+   placed so the recorded poses are in reach (:data:`PANDA_BASE_POSITION`); ``robot="adam"`` on
+   the right UR3 arm of the paper's ADAM robot (its URDF passed in), from a demonstration
+   generated in joint space and mapped through forward kinematics (:data:`ADAM_JOINT_WAYPOINTS`).
 
 Written to ``out_dir``:
 
@@ -26,7 +29,7 @@ Written to ``out_dir``:
   ``demo_lasa.png`` (the four scenarios with their U-shaped frames), ``demo_lasa_learning.png``
   (one vs seven demonstrations), ``demo_lasa_dimensions.png`` (prior / correction / corrected per
   dimension), ``demo_lasa_samples.png``, ``demo_iiwa.png`` (3-D paths with orientation axes),
-  ``demo_iiwa_dimensions.png``.
+  ``demo_iiwa_dimensions.png`` (``demo_panda*.png`` / ``demo_adam*.png`` for the other robots).
 
 :func:`run_demo` raises :class:`DemoError` when a step fails or a result misses its target (after
 writing everything it could, so the files show what went wrong).
@@ -50,7 +53,8 @@ import torch
 
 from torchpwlfd._validation import check_num_threads, torch_threads
 
-__all__ = ["run_demo", "DemoError", "DEFAULT_SHAPE", "LASA_SCENARIOS", "IIWA_SCENARIOS", "TARGETS"]
+__all__ = ["run_demo", "DemoError", "DEFAULT_SHAPE", "LASA_SCENARIOS", "IIWA_SCENARIOS", "TARGETS", "ROBOTS",
+           "PANDA_BASE_POSITION", "ADAM_SCENARIOS", "ADAM_JOINT_WAYPOINTS", "robot_targets"]
 
 logger = logging.getLogger(__name__)
 
@@ -73,6 +77,44 @@ IIWA_SCENARIOS = (
     ("waypoint raised", (0.0, 0.0, 0.0), 0.0, 0.08),
     ("both", (-0.05, 0.06, 0.04), -20.0, 0.06),
 )
+
+#: The robots of the robot part (``run_demo(robot=...)``, ``torchpwlfd demo --robot``).
+ROBOTS = ("iiwa", "panda", "adam")
+
+#: World position (m) of the Panda's base (``panda_link0``) for the shipped iiwa recording. The
+#: recording was made with the iiwa's base at the origin; its tool moves from (0.58, 0.00, 0.47) to
+#: (0.61, 0.53, 0.47), pointing down. The Panda's base goes 0.25 m along y, halfway along that
+#: sideways reach, so both ends (and the goals moved by up to 0.1 m) lie about equally far
+#: inside its 0.855 m reach; every adapted pose is then IK-reachable (checked by the demo).
+PANDA_BASE_POSITION = (0.0, 0.25, 0.0)
+
+#: ADAM's generated demonstration: joint waypoints (rad) of the right arm for
+#: :func:`torchpwlfd.sim.minimum_jerk_path`, around the posture (-2.82, -1.48, 1.86, -1.88, -1.17,
+#: 1.36): the hand 0.27 m in front of and 0.25 m below the shoulder, with a Jacobian far from
+#: singular (smallest singular value 0.14, near the best of 20000 random right-arm postures). The
+#: ends are 0.2-0.35 rad from it per joint, far inside the +-2 pi limits; the hand rises by about
+#: 0.18 m, inside the UR3's 0.5 m reach, so moved and turned goals stay reachable.
+ADAM_JOINT_WAYPOINTS = (
+    (-3.17, -1.23, 1.56, -1.68, -0.92, 1.06),
+    (-2.73, -1.555, 1.80, -1.79, -1.245, 1.465),
+    (-2.47, -1.73, 2.16, -2.08, -1.42, 1.66),
+)
+ADAM_DEMO_DURATION_S = 6.0
+ADAM_DEMO_RATE_HZ = 30.0
+
+#: Via-pose sets for ADAM's right hand, as :data:`IIWA_SCENARIOS`; moves of 5-7 cm and turns of
+#: 20 degrees, scaled to the UR3's reach.
+ADAM_SCENARIOS = (
+    ("goal moved", (0.04, -0.05, 0.03), 20.0, None),
+    ("waypoint raised", (0.0, 0.0, 0.0), 0.0, 0.05),
+    ("both", (-0.04, 0.04, 0.03), -20.0, 0.04),
+)
+
+_FIT_MESSAGES = {
+    "iiwa": "learning the full pose from the recorded demonstration",
+    "panda": "learning the full pose from the recorded iiwa demonstration",
+    "adam": "generating a right-arm demonstration, learning its full pose",
+}
 
 #: Targets checked at the end (``metrics["checks"]``); what the primitive and the robot must meet.
 TARGETS = {
@@ -170,19 +212,31 @@ def _import_pybullet_quietly() -> None:
 
     The banner is written by C code while the extension initialises (``stderr`` in the 3.2 wheels;
     ``stdout`` in some builds), past Python's ``sys.stdout`` / ``sys.stderr``, so only redirecting
-    file descriptors 1 and 2 to ``os.devnull`` for the duration of the import silences it. Once
-    imported, ``torchpwlfd.sim``'s own ``import pybullet`` finds the module in ``sys.modules`` and
-    prints nothing. Without pybullet this returns quietly and the simulation step raises the
-    install hint of ``torchpwlfd.sim``.
+    file descriptors 1 and 2 to ``os.devnull`` for the duration of the import silences it
+    (:func:`_c_output_discarded`). Once imported, ``torchpwlfd.sim``'s own ``import pybullet`` finds
+    the module in ``sys.modules`` and prints nothing. Without pybullet this returns quietly and the
+    simulation step raises the install hint of ``torchpwlfd.sim``.
     """
     if "pybullet" in sys.modules:
         return
+    with _c_output_discarded():
+        try:
+            import pybullet  # noqa: F401  (cached in sys.modules for torchpwlfd.sim)
+        except ImportError:
+            logger.debug("pybullet is not installed; the simulation step will say so")
+
+
+@contextmanager
+def _c_output_discarded() -> Iterator[None]:
+    """File descriptors 1 and 2 go to ``os.devnull`` inside the block (C-level prints of pybullet:
+    its banner, ``b3Warning`` notes while loading a URDF); Python's streams are flushed first, so
+    nothing written before the block is lost. An exception still propagates (it is not printed here)."""
     for stream in (sys.stdout, sys.stderr):
         if stream is not None:
             stream.flush()
     try:
         devnull = os.open(os.devnull, os.O_WRONLY)
-    except OSError:  # no devnull (a sandbox): the banner shows, nothing else changes
+    except OSError:  # no devnull (a sandbox): the output shows, nothing else changes
         devnull = None
     saved: list[tuple[int, int]] = []
     try:
@@ -194,10 +248,12 @@ def _import_pybullet_quietly() -> None:
                     continue
                 os.dup2(devnull, fd)
         try:
-            import pybullet  # noqa: F401  (cached in sys.modules for torchpwlfd.sim)
-        except ImportError:
-            logger.debug("pybullet is not installed; the simulation step will say so")
-        _flush_c_stdio()  # a banner still in C's stdout buffer goes to devnull, not to the restored fd
+            yield
+        finally:
+            for stream in (sys.stdout, sys.stderr):
+                if stream is not None:
+                    stream.flush()
+            _flush_c_stdio()  # output still in C's stdout buffer goes to devnull, not to the restored fd
     finally:
         for fd, copy in saved:
             os.dup2(copy, fd)
@@ -223,6 +279,8 @@ def run_demo(
     progress: bool | ProgressCallback = True,
     shape: str = DEFAULT_SHAPE,
     num_threads: int | None = 1,
+    robot: str = "iiwa",
+    urdf_path: str | os.PathLike | None = None,
 ) -> dict[str, Any]:
     """Run the demo end to end and write its recording, figures and metrics to ``out_dir``.
 
@@ -240,10 +298,18 @@ def run_demo(
             fast as two on an idle machine, and on a busy one two OpenMP threads made the same
             fit 10-40x slower (0.6-1.8 s with one thread against 14-46 s with two, iiwa pose fit,
             2 shared cores).
+        robot: the arm of the robot part, one of :data:`ROBOTS`. ``"iiwa"`` and ``"panda"`` learn
+            the shipped iiwa recording (the Panda's base at :data:`PANDA_BASE_POSITION`, so the
+            recorded poses are in its reach); ``"adam"`` (the right arm) learns a demonstration
+            generated from :data:`ADAM_JOINT_WAYPOINTS`, since the iiwa's poses are out of a UR3's
+            reach, and adapts it to :data:`ADAM_SCENARIOS`.
+        urdf_path: the robot's URDF; required for ``"adam"`` (its model cannot ship with
+            torchpwlfd), default the preset's own for the others.
 
     Returns:
-        The metrics written to ``out_dir/metrics.json`` (plain JSON types): ``passed``,
-        ``checks`` (name -> value, limit, passed), ``lasa``, ``iiwa``, ``timings_s``, ``files``
+        The metrics written to ``out_dir/metrics.json`` (plain JSON types): ``passed``, ``robot``,
+        ``checks`` (name -> value, limit, passed; see :func:`robot_targets`), ``lasa``, the robot
+        part under the robot's name (``iiwa``, ``panda`` or ``adam``), ``timings_s``, ``files``
         (name -> path relative to ``out_dir``), ``wall_time_s``.
 
     Raises:
@@ -251,16 +317,45 @@ def run_demo(
             a result missed its target in :data:`TARGETS` (the message lists them; the outputs are
             written first).
         TypeError: ``progress`` is neither a bool nor a callable.
-        ValueError: ``num_threads`` is not a positive int or None.
+        ValueError: ``num_threads`` is not a positive int or None; ``robot`` is not one of
+            :data:`ROBOTS`; ``urdf_path`` is missing for ADAM (the message says where to get it) or
+            is not a file.
     """
+    urdf_path = _check_robot(robot, urdf_path)
     if not (isinstance(progress, bool) or callable(progress)):
         raise TypeError(f"progress must be a bool or a callable taking one str, got {type(progress).__name__}")
     check_num_threads(num_threads)
     with torch_threads(num_threads):
-        return _run(Path(out_dir), smoke, progress, shape)
+        return _run(Path(out_dir), smoke, progress, shape, robot, urdf_path)
 
 
-def _run(out: Path, smoke: bool, progress: bool | ProgressCallback, shape: str) -> dict[str, Any]:
+def _no_geometry_note(part: dict[str, Any]) -> str:
+    """What the collision check could not see (links whose meshes were dropped), for the last line."""
+    missing = part.get("links_without_collision") or ()
+    return f", {len(missing)} links without collision geometry (not checked)" if missing else ""
+
+
+def _check_robot(robot: Any, urdf_path: Any) -> str | None:
+    """``urdf_path`` as a string (or None) once ``robot`` and it are known to be usable."""
+    if robot not in ROBOTS:
+        raise ValueError(f"robot must be one of {', '.join(ROBOTS)}, got {robot!r}")
+    if urdf_path is None:
+        if robot == "adam":
+            raise ValueError(
+                "urdf_path is required for robot 'adam' (torchpwlfd demo --robot adam --urdf PATH): ADAM's "
+                "model robotDummy.urdf, from the pathwise-conditioning paper's authors, cannot ship with "
+                "torchpwlfd (it has no stated licence); in this project it lives in "
+                "../shared/robots/adam/robotDummy.urdf beside the repository (see the README there)")
+        return None
+    if not isinstance(urdf_path, (str, os.PathLike)):
+        raise TypeError(f"urdf_path must be a path (str or os.PathLike), got {type(urdf_path).__name__}")
+    if not Path(urdf_path).is_file():
+        raise ValueError(f"urdf_path: no such file {str(urdf_path)!r} (the URDF of robot {robot!r})")
+    return str(urdf_path)
+
+
+def _run(out: Path, smoke: bool, progress: bool | ProgressCallback, shape: str, robot: str,
+         urdf_path: str | None) -> dict[str, Any]:
     import torchpwlfd as tp
 
     start = time.perf_counter()
@@ -270,11 +365,12 @@ def _run(out: Path, smoke: bool, progress: bool | ProgressCallback, shape: str) 
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise DemoError(f"cannot create the output folder {str(out)!r}: {error}") from error
-    steps.emit(f"torchpwlfd {tp.__version__} demo{' (smoke)' if smoke else ''} -> {out}")
+    steps.emit(f"torchpwlfd {tp.__version__} demo{' (smoke)' if smoke else ''} ({robot}) -> {out}")
 
     metrics: dict[str, Any] = {
         "torchpwlfd_version": tp.__version__,
         "smoke": bool(smoke),
+        "robot": robot,
         "python": platform.python_version(),
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
@@ -282,10 +378,10 @@ def _run(out: Path, smoke: bool, progress: bool | ProgressCallback, shape: str) 
     }
     files: dict[str, str] = {}
     lasa = _lasa_part(tp, out, sizes, shape, steps, files)
-    iiwa = _iiwa_part(tp, out, sizes, steps, files)
+    part = _robot_part(tp, out, sizes, steps, files, robot, urdf_path)
     metrics["lasa"] = lasa
-    metrics["iiwa"] = iiwa
-    checks = _checks(lasa, iiwa)
+    metrics[robot] = part
+    checks = _checks(lasa, part, robot)
     metrics["checks"] = checks
     metrics["passed"] = all(c["passed"] for c in checks.values())
     metrics["timings_s"] = {k: round(v, 4) for k, v in steps.timings.items()}
@@ -301,9 +397,10 @@ def _run(out: Path, smoke: bool, progress: bool | ProgressCallback, shape: str) 
               for name, c in checks.items() if not c["passed"]]
     steps.emit(
         f"demo {'passed' if not failed else 'FAILED'} in {metrics['wall_time_s']:.1f} s: "
-        f"LASA via error {lasa['via_error_mm']:.2g} mm, iiwa tracking error "
-        f"{1e3 * iiwa['tracking_max_position_error_m']:.3g} mm / {iiwa['tracking_max_orientation_error_rad']:.2g} rad, "
-        f"IK reachable {100 * iiwa['ik_reachable_fraction']:.0f} %"
+        f"LASA via error {lasa['via_error_mm']:.2g} mm, {robot} tracking error "
+        f"{1e3 * part['tracking_max_position_error_m']:.3g} mm / {part['tracking_max_orientation_error_rad']:.2g} rad, "
+        f"IK reachable {100 * part['ik_reachable_fraction']:.0f} %"
+        + _no_geometry_note(part)
     )
     if failed:
         raise DemoError("the demo missed its targets (see " + str(out / "metrics.json") + "): " + "; ".join(failed))
@@ -478,7 +575,20 @@ def _lasa_part(tp, out: Path, sizes: _Sizes, shape: str, steps: _Steps, files: d
     return result
 
 
-# ------------------------------------------------------------------------------------------ iiwa
+# ---------------------------------------------------------------------------------------- robots
+
+
+@dataclass
+class _RobotSetup:
+    """The robot of the robot part and the pose demonstration it learns from."""
+
+    name: str  # one of ROBOTS
+    arm: Any  # a tp.robots.Arm
+    demo: Any  # a tp.PoseDemonstration (m, xyzw)
+    source: str  # where the demonstration comes from, for metrics.json
+    scenarios: tuple  # as IIWA_SCENARIOS
+    q0: torch.Tensor | None  # IK start configuration (None: the arm's rest posture)
+    info: dict[str, Any]  # placement and model notes for metrics.json
 
 
 def _demonstration_csv() -> Path:
@@ -490,86 +600,160 @@ def _demonstration_csv() -> Path:
     return path
 
 
-def _iiwa_part(tp, out: Path, sizes: _Sizes, steps: _Steps, files: dict[str, str]) -> dict[str, Any]:
-    from torchpwlfd.orientation import geodesic_distance, quaternion_multiply
-    from torchpwlfd.viz import plots
+def _robot_setup(tp, robot: str, urdf_path: str | None) -> _RobotSetup:
+    """The arm of ``robot`` placed for its demonstration: the shipped iiwa recording for the iiwa
+    and the Panda (its base moved by :data:`PANDA_BASE_POSITION`), a generated one for ADAM."""
+    if robot == "adam":
+        arm = tp.robots.adam(arm="right", urdf_path=urdf_path)
+        demo, q_demo = _adam_demonstration(tp, arm)
+        source = ("generated: minimum-jerk joint motion through ADAM_JOINT_WAYPOINTS "
+                  f"({ADAM_DEMO_DURATION_S} s at {ADAM_DEMO_RATE_HZ} Hz), forward kinematics of ADAM's right arm")
+        info = {"arm": "right", "joint_waypoints_rad": [list(w) for w in ADAM_JOINT_WAYPOINTS]}
+        return _RobotSetup(robot, arm, demo, source, ADAM_SCENARIOS, q_demo[0], info)
+    path = _demonstration_csv()
+    demo = tp.data.load_pose_csv(path, dtype=_DTYPE)
+    source = f"torchpwlfd/assets/{path.name}"
+    if robot == "panda":
+        arm = tp.robots.panda(base_position=PANDA_BASE_POSITION, urdf_path=urdf_path)
+    else:
+        arm = tp.robots.IIWA(urdf_path=urdf_path)
+    return _RobotSetup(robot, arm, demo, source, IIWA_SCENARIOS, None, {"base_position_m": arm.base_position.tolist()})
 
-    result: dict[str, Any] = {"unit": "m, rad"}
-    with steps("iiwa_fit", "iiwa: learning the full pose from the recorded demonstration"):
-        path = _demonstration_csv()
-        demo = tp.data.load_pose_csv(path, dtype=_DTYPE)
-        start = time.perf_counter()
-        pose_model = tp.PoseMovementPrimitive(kernel=sizes.fixed_kernel or "auto").fit([demo])
-        fit_time = time.perf_counter() - start
-        learned_p, learned_q = pose_model.predict(demo.t)
-        summary = pose_model.gp.selection_summary_
-        result.update({
-            "demonstration": f"torchpwlfd/assets/{path.name}",
-            "n_samples": demo.n_samples,
-            "duration_s": demo.duration,
-            "fit_time_s": fit_time,
-            "kernel": summary["kernel"],
-            "kernel_probabilities": summary["probabilities"],
-            "mean_position_error_m": float((learned_p - demo.position).norm(dim=-1).max()),
-            "mean_orientation_error_rad": float(geodesic_distance(learned_q, demo.quaternion).max()),
-        })
 
-    scenarios = IIWA_SCENARIOS[: sizes.n_iiwa_sets]
-    with steps("iiwa_adapt", f"iiwa: adapting to {len(scenarios)} via-pose sets"):
-        t = torch.linspace(0.0, demo.duration, sizes.iiwa_grid, dtype=_DTYPE)
-        t_via = torch.tensor([0.0, 0.5 * demo.duration, demo.duration], dtype=_DTYPE)
-        p_learned, q_learned = pose_model.predict(t_via)
-        positions, quaternions = [], []
-        nan3 = torch.full((3,), float("nan"), dtype=_DTYPE)
-        nan4 = torch.full((4,), float("nan"), dtype=_DTYPE)
-        for _, shift, turn_deg, lift in scenarios:
-            half = math.radians(turn_deg) / 2
-            turn = torch.tensor([0.0, 0.0, math.sin(half), math.cos(half)], dtype=_DTYPE)
-            goal_p = p_learned[2] + torch.tensor(shift, dtype=_DTYPE)
-            goal_q = quaternion_multiply(turn, q_learned[2])  # turned about the world z axis
-            if lift is None:
-                mid_p, mid_q = nan3, nan4  # free: only start and goal constrain this set
-            else:
-                mid_p, mid_q = p_learned[1] + torch.tensor([0.0, 0.0, lift], dtype=_DTYPE), nan4
-            # the start is where the robot is: the learned start pose, kept exactly
-            positions.append(torch.stack([p_learned[0], mid_p, goal_p]))
-            quaternions.append(torch.stack([q_learned[0], mid_q, goal_q]))
-        vias = tp.PoseViaPoints(t=t_via, position=torch.stack(positions), quaternion=torch.stack(quaternions))
-        prior_p, prior_q = pose_model.predict(t)
-        prior_var, _ = pose_model.predict_variance(t)
-        start = time.perf_counter()
-        adapted_model = pose_model.adapt(vias)
-        adapted_p, adapted_q = adapted_model(t)  # (B, T, 3), (B, T, 4)
-        adapt_time = time.perf_counter() - start
-        at_p, at_q = adapted_model(t_via)
-        position_error = (at_p - vias.position).norm(dim=-1)  # NaN where free
-        given_q = ~torch.isnan(vias.quaternion).any(-1)
-        orientation_error = geodesic_distance(at_q, torch.nan_to_num(vias.quaternion))
-        orientation_error = torch.where(given_q, orientation_error, torch.zeros_like(orientation_error))
-        result["adapt_time_s"] = adapt_time
+def _adam_demonstration(tp, arm) -> tuple[Any, torch.Tensor]:
+    """A pose demonstration of ADAM's right hand: :func:`torchpwlfd.sim.minimum_jerk_path` through
+    :data:`ADAM_JOINT_WAYPOINTS`, sampled at :data:`ADAM_DEMO_RATE_HZ`, through forward kinematics.
+
+    Returns:
+        The :class:`~torchpwlfd.PoseDemonstration` and its joint trajectory `(N, 6)` rad.
+    """
+    path = tp.sim.minimum_jerk_path(ADAM_JOINT_WAYPOINTS, ADAM_DEMO_DURATION_S)
+    n = int(round(ADAM_DEMO_DURATION_S * ADAM_DEMO_RATE_HZ)) + 1
+    t = torch.linspace(0.0, ADAM_DEMO_DURATION_S, n, dtype=_DTYPE)
+    q = torch.stack([torch.as_tensor(path(float(s)), dtype=_DTYPE) for s in t])
+    if not bool(arm.within_limits(q).all()):
+        raise ValueError("ADAM_JOINT_WAYPOINTS: the generated joint motion leaves ADAM's joint limits")
+    position, quaternion = arm.forward_kinematics(q)
+    return tp.PoseDemonstration(t, position, quaternion), q
+
+
+def _robot_fit(tp, setup: _RobotSetup, sizes: _Sizes) -> tuple[Any, dict[str, Any]]:
+    """The pose primitive learned from ``setup.demo``, and what metrics.json says about it."""
+    from torchpwlfd.orientation import geodesic_distance
+
+    demo = setup.demo
+    start = time.perf_counter()
+    pose_model = tp.PoseMovementPrimitive(kernel=sizes.fixed_kernel or "auto").fit([demo])
+    fit_time = time.perf_counter() - start
+    learned_p, learned_q = pose_model.predict(demo.t)
+    summary = pose_model.gp.selection_summary_
+    return pose_model, {
+        "robot": setup.name,
+        "joints": list(setup.arm.joint_names),
+        "demonstration": setup.source,
+        **setup.info,
+        "n_samples": demo.n_samples,
+        "duration_s": demo.duration,
+        "fit_time_s": fit_time,
+        "kernel": summary["kernel"],
+        "kernel_probabilities": summary["probabilities"],
+        "mean_position_error_m": float((learned_p - demo.position).norm(dim=-1).max()),
+        "mean_orientation_error_rad": float(geodesic_distance(learned_q, demo.quaternion).max()),
+    }
+
+
+def _via_poses(tp, pose_model, duration: float, scenarios: tuple) -> Any:
+    """One via-pose set per scenario at start, mid and end time: the start kept where the robot
+    is, the goal moved and turned about the world z axis, the mid pose raised or free."""
+    from torchpwlfd.orientation import quaternion_multiply
+
+    t_via = torch.tensor([0.0, 0.5 * duration, duration], dtype=_DTYPE)
+    p_learned, q_learned = pose_model.predict(t_via)
+    positions, quaternions = [], []
+    nan3 = torch.full((3,), float("nan"), dtype=_DTYPE)
+    nan4 = torch.full((4,), float("nan"), dtype=_DTYPE)
+    for _, shift, turn_deg, lift in scenarios:
+        half = math.radians(turn_deg) / 2
+        turn = torch.tensor([0.0, 0.0, math.sin(half), math.cos(half)], dtype=_DTYPE)
+        goal_p = p_learned[2] + torch.tensor(shift, dtype=_DTYPE)
+        goal_q = quaternion_multiply(turn, q_learned[2])
+        if lift is None:
+            mid_p = nan3  # free: only start and goal constrain this set
+        else:
+            mid_p = p_learned[1] + torch.tensor([0.0, 0.0, lift], dtype=_DTYPE)
+        positions.append(torch.stack([p_learned[0], mid_p, goal_p]))
+        quaternions.append(torch.stack([q_learned[0], nan4, goal_q]))
+    return tp.PoseViaPoints(t=t_via, position=torch.stack(positions), quaternion=torch.stack(quaternions))
+
+
+def _robot_adapt(tp, pose_model, setup: _RobotSetup, sizes: _Sizes, scenarios: tuple) -> dict[str, Any]:
+    """Adapt to the scenarios' via-pose sets in one batched update; the adapted poses on a grid and
+    their errors at the via times (NaN-free: free parts count as 0)."""
+    from torchpwlfd.orientation import geodesic_distance
+
+    duration = setup.demo.duration
+    t = torch.linspace(0.0, duration, sizes.iiwa_grid, dtype=_DTYPE)
+    vias = _via_poses(tp, pose_model, duration, scenarios)
+    start = time.perf_counter()
+    adapted_model = pose_model.adapt(vias)
+    adapted_p, adapted_q = adapted_model(t)  # (B, T, 3), (B, T, 4)
+    adapt_time = time.perf_counter() - start
+    at_p, at_q = adapted_model(vias.t)
+    position_error = torch.nan_to_num((at_p - vias.position).norm(dim=-1), nan=0.0)
+    given_q = ~torch.isnan(vias.quaternion).any(-1)
+    orientation_error = geodesic_distance(at_q, torch.nan_to_num(vias.quaternion))
+    orientation_error = torch.where(given_q, orientation_error, torch.zeros_like(orientation_error))
+    return {"t": t, "vias": vias, "p": adapted_p, "q": adapted_q, "time_s": adapt_time,
+            "position_error": position_error, "orientation_error": orientation_error}
+
+
+def _robot_part(tp, out: Path, sizes: _Sizes, steps: _Steps, files: dict[str, str],
+                robot: str = "iiwa", urdf_path: str | None = None) -> dict[str, Any]:
+    with steps(f"{robot}_fit", f"{robot}: {_FIT_MESSAGES[robot]}"):
+        setup = _robot_setup(tp, robot, urdf_path)
+        pose_model, result = _robot_fit(tp, setup, sizes)
+        result["unit"] = "m, rad"
+
+    scenarios = setup.scenarios[: sizes.n_iiwa_sets]
+    with steps(f"{robot}_adapt", f"{robot}: adapting to {len(scenarios)} via-pose sets"):
+        adapted = _robot_adapt(tp, pose_model, setup, sizes, scenarios)
+        t, vias = adapted["t"], adapted["vias"]
+        result["adapt_time_s"] = adapted["time_s"]
         result["grid_points"] = sizes.iiwa_grid
 
-    with steps("iiwa_ik", f"iiwa: inverse kinematics for {len(scenarios)} x {sizes.iiwa_grid} poses"):
-        robot = tp.robots.IIWA()
+    with steps(f"{robot}_ik", f"{robot}: inverse kinematics for {len(scenarios)} x {sizes.iiwa_grid} poses"):
         start = time.perf_counter()
-        ik = robot.inverse_kinematics(adapted_p, adapted_q, times=t)
-        ik_time = time.perf_counter() - start
+        ik = setup.arm.inverse_kinematics(adapted["p"], adapted["q"], q0=setup.q0, times=t)
+        result["ik_time_s"] = time.perf_counter() - start
 
-    with steps("iiwa_pybullet", f"iiwa: replaying {len(scenarios)} joint trajectories in PyBullet"):
+    with steps(f"{robot}_pybullet", f"{robot}: replaying {len(scenarios)} joint trajectories in PyBullet"):
         _import_pybullet_quietly()
+        setup.arm.pybullet_urdf()  # its warning about dropped meshes is shown, not discarded below
         start = time.perf_counter()
-        report = tp.sim.check_in_pybullet(robot, ik.q, position=adapted_p, quaternion=adapted_q, times=t,
-                                          via_points=vias)
-        sim_time = time.perf_counter() - start
-        sim_p, sim_q = report.simulated_position, report.simulated_quaternion
+        with _c_output_discarded():  # PyBullet's C-level notes on URDFs without inertials (ADAM)
+            report = tp.sim.check_in_pybullet(setup.arm, ik.q, position=adapted["p"], quaternion=adapted["q"],
+                                              times=t, via_points=vias)
+        result["pybullet_time_s"] = time.perf_counter() - start
 
+    result.update(_robot_summary(scenarios, adapted, ik, report))
+    names = [s[0] for s in scenarios]
+    with steps(f"{robot}_figures", f"{robot}: figures"):
+        _robot_figures(out, files, setup, pose_model, adapted, names, sizes)
+
+    with steps(f"{robot}_rerun", f"{robot}: Rerun recording recording.rrd"):
+        _robot_recording(out, files, setup, pose_model, adapted, ik, report, names)
+    return result
+
+
+def _robot_summary(scenarios: tuple, adapted: dict[str, Any], ik, report) -> dict[str, Any]:
+    """Per via-pose set and overall: via-pose errors, IK reachability, PyBullet tracking, limits, collisions."""
     per_set = []
     for b, (name, *_rest) in enumerate(scenarios):
         r = report[b]
         per_set.append({
             "name": name,
-            "via_position_error_m": float(torch.nan_to_num(position_error[b], nan=0.0).max()),
-            "via_orientation_error_rad": float(orientation_error[b].max()),
+            "via_position_error_m": float(adapted["position_error"][b].max()),
+            "via_orientation_error_rad": float(adapted["orientation_error"][b].max()),
             "ik_reachable_fraction": float(ik.reachable[b].double().mean()),
             "ik_max_position_error_m": float(ik.position_error[b].max()),
             "ik_max_orientation_error_rad": float(ik.orientation_error[b].max()),
@@ -583,10 +767,8 @@ def _iiwa_part(tp, out: Path, sizes: _Sizes, steps: _Steps, files: dict[str, str
             "sim_via_points_reached": int(r.via_points_reached.sum()),
             "sim_via_points": int(r.via_points_reached.numel()),
         })
-    result.update({
+    return {
         "scenarios": per_set,
-        "ik_time_s": ik_time,
-        "pybullet_time_s": sim_time,
         "via_position_error_m": max(s["via_position_error_m"] for s in per_set),
         "via_orientation_error_rad": max(s["via_orientation_error_rad"] for s in per_set),
         "ik_reachable_fraction": min(s["ik_reachable_fraction"] for s in per_set),
@@ -594,41 +776,53 @@ def _iiwa_part(tp, out: Path, sizes: _Sizes, steps: _Steps, files: dict[str, str
         "tracking_max_orientation_error_rad": report.max_orientation_error_rad,
         "joint_limit_violations": len(report.joint_limit_violations),
         "collisions": len(report.collisions),
-    })
+        "collision_pairs": sorted({f"{c.link} / {c.other}:{c.other_link}" for _, c in report.collisions}),
+        # collisions are checked only where a link has geometry (ADAM's model ships without meshes)
+        "links_without_collision": list(report.links_without_collision),
+    }
 
-    names = [s[0] for s in scenarios]
-    with steps("iiwa_figures", "iiwa: figures"):
-        figures = {
-            "demo_iiwa": plots.plot_path_3d(
-                torch.cat([prior_p[None], adapted_p]), torch.cat([prior_q[None], adapted_q]),
-                via_points=vias.position, labels=["learned mean", *names], axes_every=max(1, sizes.iiwa_grid // 6),
-                title="iiwa: learned and adapted tool poses"),
-            "demo_iiwa_dimensions": plots.plot_dimensions(
-                t, prior_p, prior_var, adapted_p, t_via, vias.position, demos=[(demo.t, demo.position)],
-                dim_names=["x [m]", "y [m]", "z [m]"]),
-        }
-        figures["demo_iiwa"].axes[0].view_init(elev=20, azim=-30)
-        for name, fig in figures.items():
-            plots.save_figure(fig, out / f"{name}.png", dpi=110)
-            files[name] = f"{name}.png"
 
-    with steps("iiwa_rerun", "iiwa: Rerun recording recording.rrd"):
-        from torchpwlfd.viz.rerun import Recording
+def _robot_figures(out: Path, files: dict[str, str], setup: _RobotSetup, pose_model, adapted, names, sizes) -> None:
+    from torchpwlfd.viz import plots
 
-        recording = Recording("torchpwlfd-demo", dim=3, dim_names=("x", "y", "z"))
-        recording.log_demonstrations([demo])
-        recording.log_prediction(t, prior_p, prior_var)
-        recording.log_trajectory("prior", t, prior_p, prior_q)
-        recording.log_via_points(vias, name="new")
-        recording.log_trajectory("adapted", t, adapted_p, adapted_q)
-        recording.log_joint_targets(t, ik.q)
-        recording.log_simulated(t, sim_p, sim_q)
-        errors = torch.stack([report[b].position_error for b in range(len(scenarios))], -1)
-        recording.log_scalars("tracking_error_mm", 1e3 * errors, t=t, names=[n.replace(" ", "_") for n in names])
-        recording.save(out / "recording.rrd")
-        recording.close()
-        files["recording"] = "recording.rrd"
-    return result
+    t, vias, demo = adapted["t"], adapted["vias"], setup.demo
+    prior_p, prior_q = pose_model.predict(t)
+    prior_var, _ = pose_model.predict_variance(t)
+    figures = {
+        f"demo_{setup.name}": plots.plot_path_3d(
+            torch.cat([prior_p[None], adapted["p"]]), torch.cat([prior_q[None], adapted["q"]]),
+            via_points=vias.position, labels=["learned mean", *names], axes_every=max(1, sizes.iiwa_grid // 6),
+            title=f"{setup.name}: learned and adapted tool poses"),
+        f"demo_{setup.name}_dimensions": plots.plot_dimensions(
+            t, prior_p, prior_var, adapted["p"], vias.t, vias.position, demos=[(demo.t, demo.position)],
+            dim_names=["x [m]", "y [m]", "z [m]"]),
+    }
+    figures[f"demo_{setup.name}"].axes[0].view_init(elev=20, azim=-30)
+    for name, fig in figures.items():
+        plots.save_figure(fig, out / f"{name}.png", dpi=110)
+        files[name] = f"{name}.png"
+
+
+def _robot_recording(out: Path, files: dict[str, str], setup: _RobotSetup, pose_model, adapted, ik, report,
+                     names) -> None:
+    from torchpwlfd.viz.rerun import Recording
+
+    t = adapted["t"]
+    prior_p, prior_q = pose_model.predict(t)
+    prior_var, _ = pose_model.predict_variance(t)
+    recording = Recording("torchpwlfd-demo", dim=3, dim_names=("x", "y", "z"))
+    recording.log_demonstrations([setup.demo])
+    recording.log_prediction(t, prior_p, prior_var)
+    recording.log_trajectory("prior", t, prior_p, prior_q)
+    recording.log_via_points(adapted["vias"], name="new")
+    recording.log_trajectory("adapted", t, adapted["p"], adapted["q"])
+    recording.log_joint_targets(t, ik.q)
+    recording.log_simulated(t, report.simulated_position, report.simulated_quaternion)
+    errors = torch.stack([report[b].position_error for b in range(len(names))], -1)
+    recording.log_scalars("tracking_error_mm", 1e3 * errors, t=t, names=[n.replace(" ", "_") for n in names])
+    recording.save(out / "recording.rrd")
+    recording.close()
+    files["recording"] = "recording.rrd"
 
 
 def _one_legend_entry(fig, n_paths: int) -> None:
@@ -644,24 +838,38 @@ def _one_legend_entry(fig, n_paths: int) -> None:
 # ---------------------------------------------------------------------------------------- checks
 
 
-def _checks(lasa: dict[str, Any], iiwa: dict[str, Any]) -> dict[str, dict[str, Any]]:
+def robot_targets(robot: str = "iiwa") -> dict[str, float]:
+    """The targets checked for ``robot`` (``metrics["checks"]``): the LASA ones and those of
+    :data:`TARGETS` for the iiwa, under the robot's prefix (``panda_tracking_position_error_m``, ...).
+
+    Raises:
+        ValueError: ``robot`` is not one of :data:`ROBOTS`.
+    """
+    if robot not in ROBOTS:
+        raise ValueError(f"robot must be one of {', '.join(ROBOTS)}, got {robot!r}")
+    return {(name if name.startswith("lasa_") else robot + name.removeprefix("iiwa")): limit
+            for name, limit in TARGETS.items()}
+
+
+def _checks(lasa: dict[str, Any], part: dict[str, Any], robot: str = "iiwa") -> dict[str, dict[str, Any]]:
     values = {
         "lasa_via_error_mm": (lasa["via_error_mm"], "<="),
         "lasa_direction_error_rad": (lasa["direction_error_rad"], "<="),
         "lasa_sample_via_error_mm": (lasa["sample_paths"]["via_error_mm"], "<="),
         "lasa_min_cos": (lasa["min_cos"], ">="),
         "lasa_max_end_dist_relative": (lasa["max_end_dist_mm"] / lasa["extent_mm"], "<="),
-        "iiwa_via_position_error_m": (iiwa["via_position_error_m"], "<="),
-        "iiwa_via_orientation_error_rad": (iiwa["via_orientation_error_rad"], "<="),
-        "iiwa_ik_reachable_fraction": (iiwa["ik_reachable_fraction"], ">="),
-        "iiwa_tracking_position_error_m": (iiwa["tracking_max_position_error_m"], "<="),
-        "iiwa_tracking_orientation_error_rad": (iiwa["tracking_max_orientation_error_rad"], "<="),
-        "iiwa_joint_limit_violations": (iiwa["joint_limit_violations"], "<="),
-        "iiwa_collisions": (iiwa["collisions"], "<="),
+        f"{robot}_via_position_error_m": (part["via_position_error_m"], "<="),
+        f"{robot}_via_orientation_error_rad": (part["via_orientation_error_rad"], "<="),
+        f"{robot}_ik_reachable_fraction": (part["ik_reachable_fraction"], ">="),
+        f"{robot}_tracking_position_error_m": (part["tracking_max_position_error_m"], "<="),
+        f"{robot}_tracking_orientation_error_rad": (part["tracking_max_orientation_error_rad"], "<="),
+        f"{robot}_joint_limit_violations": (part["joint_limit_violations"], "<="),
+        f"{robot}_collisions": (part["collisions"], "<="),
     }
+    targets = robot_targets(robot)
     checks = {}
     for name, (value, comparison) in values.items():
-        limit = TARGETS[name]
+        limit = targets[name]
         value = float(value)
         passed = math.isfinite(value) and (value <= limit if comparison == "<=" else value >= limit)
         checks[name] = {"value": value, "limit": float(limit), "comparison": comparison, "passed": bool(passed)}
