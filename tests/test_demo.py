@@ -275,6 +275,11 @@ def test_panda_runs_end_to_end_on_the_recorded_iiwa_poses(tmp_path):
     part = metrics["panda"]
     assert part["demonstration"] == "torchpwlfd/assets/iiwa_recorded_demo.csv"
     assert part["base_position_m"] == list(demo.PANDA_BASE_POSITION)
+    torch.testing.assert_close(torch.tensor(part["tool_quaternion_xyzw"]), torch.tensor(demo.PANDA_TOOL_QUATERNION),
+                               atol=1e-12, rtol=0)  # a unit quaternion, stored in float64
+    # the placement leaves every joint a margin: at least 10 % of its range from either limit
+    # (with the hand's own frame, joint 7 came within 1 % of its lower limit)
+    assert min(part["joint_range_used_min"]) >= 0.1 and max(part["joint_range_used_max"]) <= 0.9
     assert len(part["joints"]) == 7 and all(name.startswith("panda_joint") for name in part["joints"])
     # every link with a body has collision geometry (link8 and the grasp target are bare frames):
     # collisions were really checked on the Panda
@@ -303,7 +308,7 @@ def test_adam_runs_end_to_end_on_a_generated_demonstration(tmp_path, adam_urdf):
                               ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")]
     # the model ships without meshes: the report names the arm links it could not check for collisions
     assert "rb1_right_arm_forearm_link" in part["links_without_collision"]
-    assert "links without collision geometry" in lines[-1]
+    assert re.search(r"; no collision geometry \(not checked\) on \d+ links$", lines[-1]), lines[-1]
 
 
 def test_adam_demonstration_stays_inside_the_limits_and_in_reach(adam_urdf):

@@ -12,10 +12,11 @@ Two parts, each the method of METHOD.md from data to check:
    ``torchpwlfd/assets/iiwa_recorded_demo.csv``; a :class:`~torchpwlfd.PoseMovementPrimitive`
    learned from it, adapted to a batch of new via-pose sets (goal moved and turned, a waypoint
    raised above the path), turned into joint targets by batched IK on the KUKA LBR iiwa 7 and
-   replayed in PyBullet (DIRECT mode). ``robot="panda"`` runs the same on the Franka Panda, its base
-   placed so the recorded poses are in reach (:data:`PANDA_BASE_POSITION`); ``robot="adam"`` on
-   the right UR3 arm of the paper's ADAM robot (its URDF passed in), from a demonstration
-   generated in joint space and mapped through forward kinematics (:data:`ADAM_JOINT_WAYPOINTS`).
+   replayed in PyBullet (DIRECT mode). ``robot="panda"`` runs the same on the Franka Panda, placed
+   so the recorded poses are in reach (:data:`PANDA_BASE_POSITION`, :data:`PANDA_TOOL_QUATERNION`);
+   ``robot="adam"`` on the right UR3 arm of the paper's ADAM robot (its URDF passed in), from a
+   demonstration generated in joint space and mapped through forward kinematics
+   (:data:`ADAM_JOINT_WAYPOINTS`).
 
 Written to ``out_dir``:
 
@@ -54,7 +55,7 @@ import torch
 from torchpwlfd._validation import check_num_threads, torch_threads
 
 __all__ = ["run_demo", "DemoError", "DEFAULT_SHAPE", "LASA_SCENARIOS", "IIWA_SCENARIOS", "TARGETS", "ROBOTS",
-           "PANDA_BASE_POSITION", "ADAM_SCENARIOS", "ADAM_JOINT_WAYPOINTS", "robot_targets"]
+           "PANDA_BASE_POSITION", "PANDA_TOOL_QUATERNION", "ADAM_SCENARIOS", "ADAM_JOINT_WAYPOINTS", "robot_targets"]
 
 logger = logging.getLogger(__name__)
 
@@ -83,10 +84,18 @@ ROBOTS = ("iiwa", "panda", "adam")
 
 #: World position (m) of the Panda's base (``panda_link0``) for the shipped iiwa recording. The
 #: recording was made with the iiwa's base at the origin; its tool moves from (0.58, 0.00, 0.47) to
-#: (0.61, 0.53, 0.47), pointing down. The Panda's base goes 0.25 m along y, halfway along that
-#: sideways reach, so both ends (and the goals moved by up to 0.1 m) lie about equally far
-#: inside its 0.855 m reach; every adapted pose is then IK-reachable (checked by the demo).
-PANDA_BASE_POSITION = (0.0, 0.25, 0.0)
+#: (0.61, 0.53, 0.47), pointing down. Where the tool points down the Panda reaches less far than the
+#: iiwa, so its base goes 0.5 m behind the middle of the recorded positions, (0.55, 0.26), and
+#: sideways under it: both ends (and the goals moved by up to 0.1 m) lie about equally far inside
+#: its reach, every adapted pose is IK-reachable (the demo checks it) and joints 1-6 stay within
+#: 35-60 % of their ranges.
+PANDA_BASE_POSITION = (0.05, 0.26, 0.0)
+
+#: Tool frame of the Panda: ``panda_grasptarget`` turned by -90 degrees about its z axis (xyzw).
+#: The recording's tool orientations are the iiwa flange's; with the hand's own frame they need
+#: the Panda's last joint within 1 % of its lower limit (-2.90 rad), a turn that the via-poses'
+#: goal turns push past it. Turned, joint 7 works in the middle of its range (28-48 %).
+PANDA_TOOL_QUATERNION = (0.0, 0.0, -math.sqrt(0.5), math.sqrt(0.5))
 
 #: ADAM's generated demonstration: joint waypoints (rad) of the right arm for
 #: :func:`torchpwlfd.sim.minimum_jerk_path`, around the posture (-2.82, -1.48, 1.86, -1.88, -1.17,
@@ -332,7 +341,10 @@ def run_demo(
 def _no_geometry_note(part: dict[str, Any]) -> str:
     """What the collision check could not see (links whose meshes were dropped), for the last line."""
     missing = part.get("links_without_collision") or ()
-    return f", {len(missing)} links without collision geometry (not checked)" if missing else ""
+    if not missing:
+        return ""
+    named = ", ".join(missing) if len(missing) <= 3 else f"{len(missing)} links"
+    return f"; no collision geometry (not checked) on {named}"
 
 
 def _check_robot(robot: Any, urdf_path: Any) -> str | None:
@@ -614,10 +626,12 @@ def _robot_setup(tp, robot: str, urdf_path: str | None) -> _RobotSetup:
     demo = tp.data.load_pose_csv(path, dtype=_DTYPE)
     source = f"torchpwlfd/assets/{path.name}"
     if robot == "panda":
-        arm = tp.robots.panda(base_position=PANDA_BASE_POSITION, urdf_path=urdf_path)
+        arm = tp.robots.panda(base_position=PANDA_BASE_POSITION, tool_quaternion=PANDA_TOOL_QUATERNION,
+                              urdf_path=urdf_path)
     else:
         arm = tp.robots.IIWA(urdf_path=urdf_path)
-    return _RobotSetup(robot, arm, demo, source, IIWA_SCENARIOS, None, {"base_position_m": arm.base_position.tolist()})
+    info = {"base_position_m": arm.base_position.tolist(), "tool_quaternion_xyzw": arm.tool_quaternion.tolist()}
+    return _RobotSetup(robot, arm, demo, source, IIWA_SCENARIOS, None, info)
 
 
 def _adam_demonstration(tp, arm) -> tuple[Any, torch.Tensor]:
@@ -736,6 +750,7 @@ def _robot_part(tp, out: Path, sizes: _Sizes, steps: _Steps, files: dict[str, st
         result["pybullet_time_s"] = time.perf_counter() - start
 
     result.update(_robot_summary(scenarios, adapted, ik, report))
+    result.update(_joint_range_used(setup.arm, ik.q))
     names = [s[0] for s in scenarios]
     with steps(f"{robot}_figures", f"{robot}: figures"):
         _robot_figures(out, files, setup, pose_model, adapted, names, sizes)
@@ -780,6 +795,14 @@ def _robot_summary(scenarios: tuple, adapted: dict[str, Any], ik, report) -> dic
         # collisions are checked only where a link has geometry (ADAM's model ships without meshes)
         "links_without_collision": list(report.links_without_collision),
     }
+
+
+def _joint_range_used(arm, q: torch.Tensor) -> dict[str, list[float]]:
+    """Per joint, the lowest and highest ``(q - lower) / (upper - lower)`` of the joint targets
+    ``q (B, T, J)``: 0 and 1 are the limits, so these show the margin the placement leaves."""
+    used = (q - arm.joint_lower.to(q)) / (arm.joint_upper.to(q) - arm.joint_lower.to(q))
+    flat = used.reshape(-1, used.shape[-1])
+    return {"joint_range_used_min": flat.min(0).values.tolist(), "joint_range_used_max": flat.max(0).values.tolist()}
 
 
 def _robot_figures(out: Path, files: dict[str, str], setup: _RobotSetup, pose_model, adapted, names, sizes) -> None:
