@@ -68,7 +68,33 @@ def check_pose_example(scope: dict, output: str) -> None:
     assert output.strip()  # the printed report
 
 
-CHECKS = [check_lasa_example, check_pose_example]
+def check_obstacle_example(scope: dict, output: str) -> None:
+    from torchpwlfd.obstacles import signed_distances
+
+    vias, result, traj, t = scope["vias"], scope["result"], scope["traj"], scope["t"]
+    assert "1/1 solved" in output and traj.shape == (1000, 2)
+    assert bool(result.report.solved.all())
+    # the plain adaptation goes through both obstacles; ours keeps 1 mm on a 10x denser grid
+    phi_plain, _ = signed_distances(scope["obstacles"], scope["plain"])
+    assert float(phi_plain.min()) < 0
+    dense = torch.linspace(float(t[0]), float(t[-1]), 10_000, dtype=torch.float64)
+    phi, _ = signed_distances(scope["obstacles"], result(dense))
+    assert float(phi.min()) >= 1.0 * (1 - 1e-3)  # the clearance, to the grid's interpolation
+    # via-points exact: the correction's terms (report.term_magnitude) cancel there to rounding
+    assert float((traj[[0, -1]] - vias.y).abs().max()) <= 1e-9 * max(1.0, float(result.report.term_magnitude.max()))
+
+
+def check_arm_example(scope: dict, output: str) -> None:
+    arm, q, pos, quat = scope["arm"], scope["q"], scope["pos"], scope["quat"]
+    assert arm.n_joints == 7 and q.shape == (100, 7) and bool(arm.within_limits(q).all())
+    assert pos.shape == (100, 3) and quat.shape == (100, 4)
+    assert float((quat.norm(dim=-1) - 1).abs().max()) < 1e-6  # unit quaternions (float32 URDF origins)
+    ik, report = scope["ik"], scope["report"]
+    assert bool(ik.reachable.all()) and bool(arm.within_limits(ik.q).all())
+    assert report.ok and report.max_position_error_m < 5e-3 and not report.joint_limit_violations  # PyBullet replay
+
+
+CHECKS = [check_lasa_example, check_pose_example, check_obstacle_example, check_arm_example]
 
 
 def test_every_block_has_a_check_and_uses_shipped_data_only():

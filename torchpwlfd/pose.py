@@ -282,11 +282,41 @@ class PoseMovementPrimitive(nn.Module):
 
     def adapt(self, via_points: PoseViaPoints, n_samples: int | None = None, generator: torch.Generator | None = None,
               kernel: Any = "learned", *, extrapolate: bool = False, speed_factor: float = 2.0,
-              jitter: float | None = None) -> "AdaptedPosePrimitive":
-        """Adapt to new via-poses (see the module docstring); returns a new module."""
+              jitter: float | None = None, obstacles: Any = None, clearance: float | None = None,
+              **obstacle_options: Any) -> "AdaptedPosePrimitive":
+        """Adapt to new via-poses by pathwise conditioning in the tangent space; returns a new module.
+
+        Args:
+            via_points: :class:`PoseViaPoints`: times `(M,)` or `(*B, M)`, positions `(*B, M, 3)`
+                (m), unit quaternions `(*B, M, 4)` xyzw (NaN rows or None: free), directions.
+            n_samples, generator, kernel, extrapolate, speed_factor, jitter: as in
+                :meth:`GPMovementPrimitive.adapt` (sample paths of position and orientation).
+            obstacles, clearance: 3-D :mod:`torchpwlfd.obstacles` shapes the tool point keeps
+                ``clearance`` (m) from along the whole trajectory, via-poses exact
+                (:func:`torchpwlfd.obstacles.adapt_pose`, which takes ``obstacle_options``).
+
+        Returns:
+            ``adapted(t)`` -> position `(*B, T, 3)`, quaternion `(*B, T, 4)` (`(S, *B, ...)` with
+            sample paths). Via-poses implausibly far from the learned motion warn.
+
+        Example::
+
+            pos, quat = pose_model.adapt(tp.PoseViaPoints(t=t_v, position=p_v, quaternion=q_v))(t)
+        """
         self._check_fitted()
-        return AdaptedPosePrimitive(self, via_points, n_samples=n_samples, generator=generator, kernel=kernel,
-                                    extrapolate=extrapolate, speed_factor=speed_factor, jitter=jitter)
+        if obstacles is None and (clearance is not None or obstacle_options):
+            raise ValueError(f"clearance and {sorted(obstacle_options) or 'obstacle options'} need obstacles=")
+        adapted = AdaptedPosePrimitive(self, via_points, n_samples=n_samples, generator=generator, kernel=kernel,
+                                       extrapolate=extrapolate, speed_factor=speed_factor, jitter=jitter)
+        if obstacles is None:
+            return adapted
+        if clearance is None:
+            raise ValueError("obstacles need clearance= (the distance to keep, in metres)")
+        if n_samples is not None:
+            raise ValueError("n_samples: obstacle-aware adaptation corrects the mean path only")
+        from torchpwlfd.obstacles import adapt_pose
+
+        return adapt_pose(self, via_points, obstacles, clearance, base=adapted, **obstacle_options)
 
     def save(self, path: Any) -> None:
         """Save the fitted pose model with ``torch.save``: tensors and plain metadata only (the

@@ -100,7 +100,7 @@ class PosteriorState:
         n = self.train_t.shape[0]
         # derivatives keep more temporaries per kernel value: smaller chunks (measured 2x faster for
         # the 512 x 500 velocity of fit)
-        rows = max(1, _MEAN_CHUNK // max(1, n) // (4 if order else 1))
+        rows = max(1, _MEAN_CHUNK // max(1, n) // (4 if isinstance(order, int) and order else 1))
         if t.dim() != 1 or t.shape[0] <= 2 * rows or not isinstance(order, int):
             return (self.kernel(t, self.train_t, order, 0) @ self.weights_column).squeeze(-1)
         return torch.cat([(self.kernel(t[i:i + rows], self.train_t, order, 0) @ self.weights_column).squeeze(-1)

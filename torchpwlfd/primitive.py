@@ -367,7 +367,8 @@ class GPMovementPrimitive(nn.Module):
 
     def adapt(self, via_points: ViaPoints, n_samples: int | None = None, generator: torch.Generator | None = None,
               kernel: Any = "learned", *, extrapolate: bool = False, speed_factor: float = 2.0,
-              jitter: float | None = None, n_features: int = 1024) -> AdaptedPrimitive:
+              jitter: float | None = None, n_features: int = 1024, obstacles: Any = None,
+              clearance: float | None = None, **obstacle_options: Any) -> AdaptedPrimitive:
         """Zero-shot adaptation to new via-points by pathwise (Matheron) conditioning.
 
         ``h_post(t) = h_prior(t) + k_c(t, t_o) [k_c(t_o, t_o) + Sigma]^-1 (y_o - h_prior(t_o))``
@@ -394,10 +395,16 @@ class GPMovementPrimitive(nn.Module):
             jitter: relative diagonal jitter of the via-point Gram matrix; by default none, and a
                 factorisation that fails gets adaptive jitter.
             n_features: random features per sample path (with ``n_samples``).
+            obstacles: :mod:`torchpwlfd.obstacles` shapes (2-D or 3-D) to keep ``clearance`` from
+                along the whole trajectory while every via-point stays exact (see
+                :func:`torchpwlfd.obstacles.adapt`, which takes ``obstacle_options`` such as
+                ``t=``, ``on_failure="flag"``, ``max_iterations=``); the mean path only.
+            clearance: the distance to keep (data units), required with ``obstacles``.
 
         Returns:
             an :class:`~torchpwlfd.pathwise.AdaptedPrimitive`: ``adapted(t)`` `(*B, T, D)`, also
-            ``derivative(t, order)``, ``variance(t)``, ``condition_number()``.
+            ``derivative(t, order)``, ``variance(t)``, ``condition_number()``; with obstacles an
+            :class:`~torchpwlfd.obstacles.ObstacleAdaptedPrimitive` (``.report``).
 
         Raises:
             ValueError / TypeError: bad via-points or options, named in the message.
@@ -407,9 +414,21 @@ class GPMovementPrimitive(nn.Module):
             vias = tp.ViaPoints(t=torch.tensor([0.0, 2.0]), y=torch.tensor([[0.0, 0.0], [10.0, 5.0]]))
             traj = model.adapt(vias)(torch.linspace(0, 2, 100))      # (100, 2)
         """
-        return AdaptedPrimitive(self, via_points, n_samples=n_samples, generator=generator, kernel=kernel,
-                                extrapolate=extrapolate, speed_factor=speed_factor, jitter=jitter,
-                                n_features=n_features)
+        if obstacles is None:
+            if clearance is not None or obstacle_options:
+                raise ValueError(f"clearance and {sorted(obstacle_options) or 'obstacle options'} need obstacles=")
+            return AdaptedPrimitive(self, via_points, n_samples=n_samples, generator=generator, kernel=kernel,
+                                    extrapolate=extrapolate, speed_factor=speed_factor, jitter=jitter,
+                                    n_features=n_features)
+        if clearance is None:
+            raise ValueError("obstacles need clearance= (the distance to keep, in data units)")
+        if n_samples is not None:
+            raise ValueError("n_samples: obstacle-aware adaptation corrects the mean path only")
+        from torchpwlfd.obstacles import adapt as adapt_around
+
+        base = AdaptedPrimitive(self, via_points, kernel=kernel, extrapolate=extrapolate, speed_factor=speed_factor,
+                                jitter=jitter)
+        return adapt_around(self, via_points, obstacles, clearance, base=base, **obstacle_options)
 
     def adapter(self, t_via: Any, t: Any, *, direction: bool = False, kernel: Any = "learned",
                 speed_factor: float = 2.0, jitter: float | None = None, extrapolate: bool = False,
