@@ -1,7 +1,12 @@
 """Device discipline without a GPU: every public inference path, run on CPU inputs while
 ``torch.set_default_device("meta")`` sends any tensor created without ``device=`` to the meta
 device, where mixing it with the caller's CPU tensors raises. Each result is compared with the
-same call made on the default device (CPU), so a path that silently changed is caught too."""
+same call made on the default device (CPU), so a path that silently changed is caught too.
+
+The baselines' adaptation, perception, the joint-space primitive, the robot presets and the
+obstacle-aware adaptation have the same check beside their own tests
+(``test_baselines_adapt_under_a_meta_default_device``, ``test_detection_rendering_and_mapping_under_a_meta_default_device``,
+``tests/robots``, ``tests/test_joint.py``, ``tests/test_obstacles_adapt.py``)."""
 
 from __future__ import annotations
 
@@ -100,3 +105,29 @@ def test_pose_predict_and_adapt(pose_model):
     same_on_meta(lambda: pose_model.predict(t))
     same_on_meta(lambda: pose_model.adapt(vias)(t))
     same_on_meta(lambda: pose_model.adapt(tp.PoseViaPoints(t=t_via, position=pos + 0.03))(t))
+
+
+def test_ik_and_the_online_loop_step():
+    """IK of a pose trajectory, and the real-time loop's ticks (adapt + IK of the horizon), with
+    the loop built on the CPU and stepped under the meta default device."""
+    from test_online import VIA_TIMES, Observation, nominal_vias, reach_demonstration
+    from torchpwlfd.online import OnlineAdaptationLoop
+
+    pytest.importorskip("pybullet_data")
+    robot = tp.robots.IIWA()
+    primitive = tp.PoseMovementPrimitive().fit([reach_demonstration()])
+    t = torch.linspace(*primitive.time_range, 20, dtype=F64)
+    pos, quat = primitive.predict(t)
+    q0 = robot.rest_posture.expand(20, -1).clone()
+    same_on_meta(lambda: robot.forward_kinematics(q0))
+    same_on_meta(lambda: robot.inverse_kinematics(pos, quat, q0=robot.rest_posture, n_restarts=2).q)
+    p, q = nominal_vias(primitive)
+
+    def ticks():
+        loop = OnlineAdaptationLoop(primitive, robot, VIA_TIMES)
+        first = loop.step(0.0, Observation(p, q))
+        second = loop.step(1 / 30, Observation(p, q), current_joints=first.q_next)
+        return first.q_next, second.q_next, second.horizon_q
+
+    same_on_meta(ticks)
+

@@ -257,6 +257,8 @@ class OnlineAdaptationLoop:
     ):
         self.primitive = primitive
         self.robot = robot
+        # the loop's own tensors live where the robot's do (float64: joint targets for a controller)
+        self._f64 = dict(dtype=torch.float64, device=robot.joint_lower.device)
         self.detector = detector
         self.mapper = mapper
         if via_times is None:
@@ -347,14 +349,14 @@ class OnlineAdaptationLoop:
         """Forget every via-point and plan (the next tick cold-starts)."""
         m = self.n_via_points
         nan = float("nan")
-        self.via_position = torch.full((m, 3), nan, dtype=torch.float64)
-        self.via_quaternion = torch.full((m, 4), nan, dtype=torch.float64)
-        self._candidate_position = torch.full((m, 3), nan, dtype=torch.float64)
-        self._candidate_quaternion = torch.full((m, 4), nan, dtype=torch.float64)
+        self.via_position = torch.full((m, 3), nan, **self._f64)
+        self.via_quaternion = torch.full((m, 4), nan, **self._f64)
+        self._candidate_position = torch.full((m, 3), nan, **self._f64)
+        self._candidate_quaternion = torch.full((m, 4), nan, **self._f64)
         self._candidate_count = [0] * m
         self._safe: _Plan | None = None  # the plan being executed
         self._warm: tuple[torch.Tensor, torch.Tensor] | None = None  # (t, q) of the latest IK attempt
-        self._via_joints = torch.full((m, self.robot.n_joints), nan, dtype=torch.float64)  # joint-space path
+        self._via_joints = torch.full((m, self.robot.n_joints), nan, **self._f64)  # joint-space path
 
     # ------------------------------------------------------------------ via-points
     def _read_observation(self, via_points: Any, events: list[LoopEvent]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -381,7 +383,7 @@ class OnlineAdaptationLoop:
             events.append(LoopEvent("nan_observation", i, "observation holds NaN: not used"))
         unseen = torch.isnan(position).any(-1) | torch.isnan(quaternion).any(-1)
         if mask is not None:
-            unseen = unseen | ~torch.as_tensor(mask, dtype=torch.bool).reshape(-1)
+            unseen = unseen | ~torch.as_tensor(mask, dtype=torch.bool, device=unseen.device).reshape(-1)
         norm = quaternion.norm(dim=-1, keepdim=True)
         quaternion = quaternion / torch.where(unseen.unsqueeze(-1), torch.ones_like(norm), norm)
         position[unseen] = float("nan")
@@ -547,7 +549,7 @@ class OnlineAdaptationLoop:
             stage = "adaptation" if error is adapt_error else "IK"
             fault = f" ({stage} raised {type(error).__name__}: {error})"
             q = fallback
-            position_error = orientation_error = torch.full((horizon.numel(),), math.inf, dtype=torch.float64)
+            position_error = orientation_error = torch.full((horizon.numel(),), math.inf, **self._f64)
         if position is None:  # the joint-space plan failed: the fallback's poses
             position, quaternion = self.robot.forward_kinematics(q)
         # Non-finite joints are never planned, warm-started from or commanded.
@@ -567,7 +569,7 @@ class OnlineAdaptationLoop:
         elif self._safe is None and joints is not None:
             events.append(LoopEvent("ik_failed", None, f"first plan not reached{fault}: holding the current joints"))
             held_p, held_q = self.robot.forward_kinematics(joints.unsqueeze(0))
-            self._safe = _Plan(torch.tensor([t_now], dtype=torch.float64), joints.unsqueeze(0), held_p, held_q)
+            self._safe = _Plan(torch.tensor([t_now], **self._f64), joints.unsqueeze(0), held_p, held_q)
         elif self._safe is None:
             events.append(LoopEvent("ik_failed", None, f"first plan not reached{fault} and no current joints: closest in-limit solution"))
             self._safe = plan
@@ -606,9 +608,9 @@ class OnlineAdaptationLoop:
         events.append(LoopEvent("obstacle_blocked", None, f"{reason}: holding the current pose"))
         logger.info("t=%.3f s obstacle_blocked: %s", t, reason)
         if self._safe is not None:
-            q = interpolate_joints(self._safe.t, self._safe.q, torch.tensor([t_now], dtype=torch.float64))[0]
+            q = interpolate_joints(self._safe.t, self._safe.q, torch.tensor([t_now], **self._f64))[0]
             p, quat = self._planned_pose(t_now)
-            knots = torch.tensor([t_now, max(self.t_end, t_now + 1e-3)], dtype=torch.float64)
+            knots = torch.tensor([t_now, max(self.t_end, t_now + 1e-3)], **self._f64)
             self._safe = _Plan(knots, q.expand(2, -1).clone(), p.expand(2, -1).clone(), quat.expand(2, -1).clone())
             self._warm = (self._safe.t, self._safe.q)
         elif self._warm is None:
@@ -668,17 +670,17 @@ class OnlineAdaptationLoop:
 
     def _planned_pose(self, t: float) -> tuple[torch.Tensor, torch.Tensor]:
         """The executed plan's pose at ``t``: forward kinematics of its interpolated joints."""
-        q = interpolate_joints(self._safe.t, self._safe.q, torch.tensor([t], dtype=torch.float64))
+        q = interpolate_joints(self._safe.t, self._safe.q, torch.tensor([t], **self._f64))
         position, quaternion = self.robot.forward_kinematics(q)
         return position[0], quaternion[0]
 
     def _horizon_times(self, t_now: float, t_next: float) -> torch.Tensor:
         ahead = self.via_times[(self.via_times > t_next) & (self.via_times < self.t_end)]
-        grid = torch.linspace(t_next, self.t_end, self.horizon_points, dtype=torch.float64)
-        knots = torch.cat([torch.tensor([t_now, t_next], dtype=torch.float64), grid, ahead])
+        grid = torch.linspace(t_next, self.t_end, self.horizon_points, **self._f64)
+        knots = torch.cat([torch.tensor([t_now, t_next], **self._f64), grid, ahead])
         knots = torch.unique(knots)  # sorted
         # Knots closer than a microsecond would make interpolation weights blow up.
-        keep = torch.cat([torch.tensor([True]), knots[1:] - knots[:-1] > 1e-6])
+        keep = torch.cat([torch.ones(1, dtype=torch.bool, device=knots.device), knots[1:] - knots[:-1] > 1e-6])
         return knots[keep]
 
     def _adapt(self, t_now: float, anchor, horizon: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -692,7 +694,7 @@ class OnlineAdaptationLoop:
         p_v = [self.via_position[ahead]]
         q_v = [self.via_quaternion[ahead]]
         if anchor is not None:
-            t_v.insert(0, torch.tensor([t_now], dtype=torch.float64))
+            t_v.insert(0, torch.tensor([t_now], **self._f64))
             p_v.insert(0, anchor[0].reshape(1, 3))
             q_v.insert(0, anchor[1].reshape(1, 4))
         t_v, p_v, q_v = torch.cat(t_v), torch.cat(p_v), torch.cat(q_v)
@@ -724,17 +726,17 @@ class OnlineAdaptationLoop:
                               & (self.via_times <= self.t_end)).reshape(-1)
         t_solve, p_solve, q_solve = self.via_times[ahead], self.via_position[ahead], self.via_quaternion[ahead]
         warm = self._via_joints[ahead]
-        now = torch.tensor([t_now], dtype=torch.float64)
+        now = torch.tensor([t_now], **self._f64)
         with_anchor = joints is None and anchor is not None
         if with_anchor:
             # the latest attempt's joints there: a plan already through the anchor, or the last try at a push
             planned = interpolate_joints(*self._warm, now) if self._warm is not None else \
-                torch.full((1, robot.n_joints), math.nan, dtype=torch.float64)
+                torch.full((1, robot.n_joints), math.nan, **self._f64)
             t_solve, warm = torch.cat([now, t_solve]), torch.cat([planned, warm])
             p_solve, q_solve = torch.cat([anchor[0].reshape(1, 3), p_solve]), torch.cat([anchor[1].reshape(1, 4), q_solve])
         q_via = warm.clone()
-        position_error = torch.zeros(t_solve.shape, dtype=torch.float64)
-        orientation_error = torch.zeros(t_solve.shape, dtype=torch.float64)
+        position_error = torch.zeros(t_solve.shape, **self._f64)
+        orientation_error = torch.zeros(t_solve.shape, **self._f64)
         cold = torch.isnan(warm).any(-1)
         if bool(cold.any()):
             result = robot.inverse_kinematics(p_solve[cold].unsqueeze(1), q_solve[cold].unsqueeze(1),
@@ -763,7 +765,7 @@ class OnlineAdaptationLoop:
         adaptation_s = time.perf_counter() - start
         position, quaternion = robot.forward_kinematics(q)
         knots = torch.searchsorted(horizon, t_ik).clamp(max=horizon.numel() - 1)
-        zeros = torch.zeros(horizon.shape, dtype=torch.float64)
+        zeros = torch.zeros(horizon.shape, **self._f64)
         position_error = zeros.scatter_reduce(0, knots, position_error, "amax")
         orientation_error = zeros.scatter_reduce(0, knots, orientation_error, "amax")
         return q, position, quaternion, position_error, orientation_error, adaptation_s
@@ -777,7 +779,7 @@ class OnlineAdaptationLoop:
         # from the next control time on: the robot is at the anchor now, wherever the obstacle is
         ahead = horizon[horizon > t_now + 0.5 * self.control_period]
         t_next = float(ahead[0]) if ahead.numel() else self.t_end
-        grid = torch.unique(torch.cat([torch.linspace(t_next, self.t_end, self.obstacle_grid_points, dtype=torch.float64),
+        grid = torch.unique(torch.cat([torch.linspace(t_next, self.t_end, self.obstacle_grid_points, **self._f64),
                                        ahead]))
         if t_v.numel() == 0:
             position, quaternion = self.primitive.predict(horizon)

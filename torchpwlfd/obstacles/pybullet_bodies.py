@@ -22,13 +22,13 @@ __all__ = ["create_body", "load_into_pybullet", "write_urdf", "pybullet_geometry
 
 def _z_to(direction: torch.Tensor) -> list[float]:
     """xyzw quaternion rotating the z axis onto ``direction`` (3,)."""
-    z = torch.tensor([0.0, 0.0, 1.0], dtype=direction.dtype)
+    z = direction.new_tensor([0.0, 0.0, 1.0])
     d = direction / direction.norm()
     axis = torch.linalg.cross(z, d)
     w = 1.0 + float(z @ d)
     if w < 1e-12:  # opposite: half a turn about x
         return [1.0, 0.0, 0.0, 0.0]
-    q = torch.cat([axis, torch.tensor([w], dtype=direction.dtype)])
+    q = torch.cat([axis, direction.new_tensor([w])])
     return (q / q.norm()).tolist()
 
 
