@@ -23,7 +23,7 @@ def _saved(model) -> bytes:
 
 @pytest.fixture(scope="module")
 def pose_model(shared_data):
-    pose = tp.data.load_pose_csv(shared_data / "iiwa" / "obstacle_3.csv")  # 1338 samples, the largest file
+    pose = tp.data.load_pose_csv(shared_data / "iiwa" / "obstacle_1.csv")  # 1338 samples, the largest file
     return tp.PoseMovementPrimitive().fit(pose)
 
 
