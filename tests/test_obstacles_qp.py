@@ -8,6 +8,8 @@ import torch
 
 from torchpwlfd.obstacles.qp import nonnegative_qp
 
+from conftest import solve_tol
+
 
 def _problems(n: int, c: int, rank: int, seed: int):
     g = torch.Generator().manual_seed(seed)
@@ -46,9 +48,10 @@ def test_matches_scipy_and_the_kkt_conditions(c, rank):
 def test_batch_equals_loop_and_warm_start_gives_the_same_answer():
     q, r, valid = _problems(8, 10, 5, seed=1)
     lam, free = nonnegative_qp(q, r, valid)
+    cond = torch.linalg.cond(q)
     for i in range(8):
         single, _ = nonnegative_qp(q[i:i + 1], r[i:i + 1], valid[i:i + 1])
         # the same pivots on the same numbers; the masked rows are exact zeros
-        assert torch.allclose(single[0], lam[i], atol=1e-12, rtol=1e-12)
+        assert torch.allclose(single[0], lam[i], atol=solve_tol(cond, lam, n=q.shape[-1], paths=2), rtol=0)  # batched vs single Cholesky solves: two c x c solves of cond(Q), each off by c eps cond |lam|
     warm, _ = nonnegative_qp(q, r, valid, free=free)
-    assert torch.allclose(warm, lam, atol=1e-12, rtol=1e-12)
+    assert torch.allclose(warm, lam, atol=solve_tol(cond, lam, n=q.shape[-1], paths=2), rtol=0)  # the same final free set reached by other pivots: two solves of cond(Q), each off by c eps cond |lam|
