@@ -10,43 +10,16 @@ import torch
 import torchpwlfd as tp
 from torchpwlfd.obstacles import Sphere, signed_distances
 from torchpwlfd.online import OnlineAdaptationLoop
-from torchpwlfd.orientation import quaternion_exp, quaternion_multiply
+
+# the demonstration, the robot fixture and the observation are the ones of the loop's own tests
+from test_online import DURATION, VIA_TIMES, Observation, reach_demonstration, robot  # noqa: F401,E402
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
-
-DURATION = 3.0
-TOOL_DOWN = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=torch.float64)
-VIA_TIMES = torch.tensor([1.2, 2.1], dtype=torch.float64)
-
-
-def reach_demonstration() -> tp.PoseDemonstration:
-    """A minimum-jerk reach in front of the iiwa, tool pointing down and turning 30 degrees."""
-    t = torch.linspace(0.0, DURATION, 121, dtype=torch.float64)
-    s = t / DURATION
-    profile = (10 * s**3 - 15 * s**4 + 6 * s**5).unsqueeze(-1)
-    start = torch.tensor([0.55, -0.2, 0.45], dtype=torch.float64)
-    end = torch.tensor([0.5, 0.3, 0.38], dtype=torch.float64)
-    position = start + profile * (end - start)
-    yaw = torch.zeros(121, 3, dtype=torch.float64)
-    yaw[:, 2] = math.radians(30) * profile[:, 0]
-    quaternion = quaternion_multiply(quaternion_exp(yaw), TOOL_DOWN.expand(121, 4))
-    return tp.PoseDemonstration(t, position, quaternion)
 
 
 @pytest.fixture(scope="module")
 def primitive():
-    return tp.PoseMovementPrimitive().fit([reach_demonstration()])
-
-
-@pytest.fixture(scope="module")
-def robot():
-    pytest.importorskip("pybullet_data")
-    return tp.robots.IIWA()
-
-
-class _Vias:
-    def __init__(self, position, quaternion):
-        self.position, self.quaternion = position, quaternion
+    return tp.PoseMovementPrimitive().fit([reach_demonstration(arc_height=0.0)])  # a straight reach
 
 
 def _sweep(primitive, robot, aware: bool) -> tuple[float, int, int]:
@@ -56,7 +29,7 @@ def _sweep(primitive, robot, aware: bool) -> tuple[float, int, int]:
     clearance, radius = 0.01, 0.03
     loop = OnlineAdaptationLoop(primitive, robot, VIA_TIMES, clearance=clearance)
     p, q = primitive.predict(VIA_TIMES)
-    vias = _Vias(p + torch.tensor([0.02, 0.0, 0.0], dtype=torch.float64), q)
+    vias = Observation(p + torch.tensor([0.02, 0.0, 0.0], dtype=torch.float64), q)
     meet = primitive.predict(torch.tensor([1.5], dtype=torch.float64))[0][0]
     velocity = torch.tensor([0.0, 0.0, 0.1], dtype=torch.float64)  # m/s
     start = meet - 1.5 * velocity

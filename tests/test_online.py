@@ -16,15 +16,16 @@ DURATION = 3.0
 TOOL_DOWN = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=torch.float64)
 
 
-def reach_demonstration() -> tp.PoseDemonstration:
-    """A minimum-jerk reach in front of the iiwa, tool pointing down and turning 30 degrees."""
+def reach_demonstration(arc_height: float = 0.05) -> tp.PoseDemonstration:
+    """A minimum-jerk reach in front of the iiwa, tool pointing down and turning 30 degrees, the
+    tool rising ``arc_height`` (m) above the straight line half-way."""
     t = torch.linspace(0.0, DURATION, 121, dtype=torch.float64)
     s = t / DURATION
     profile = (10 * s**3 - 15 * s**4 + 6 * s**5).unsqueeze(-1)
     start = torch.tensor([0.55, -0.2, 0.45], dtype=torch.float64)
     end = torch.tensor([0.5, 0.3, 0.38], dtype=torch.float64)
     position = start + profile * (end - start)
-    position[:, 2] += 0.05 * torch.sin(math.pi * s)
+    position[:, 2] += arc_height * torch.sin(math.pi * s)
     yaw = torch.zeros(121, 3, dtype=torch.float64)
     yaw[:, 2] = math.radians(30) * profile[:, 0]
     quaternion = quaternion_multiply(quaternion_exp(yaw), TOOL_DOWN.expand(121, 4))
