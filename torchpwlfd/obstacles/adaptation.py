@@ -216,13 +216,9 @@ class _Correction(nn.Module):
         return g.reshape(*self.batch_shape, t.shape[0], self.n_dims)
 
 
-class ObstacleAdaptedPrimitive(nn.Module):
-    """A position primitive adapted to via-points and kept ``clearance`` away from obstacles.
-
-    Built by :func:`adapt`. ``adapted(t)`` with ``t (T,)`` returns `(*B, T, D)` (``*B`` the
-    broadcast of the via-point and obstacle batches); ``.base`` is the obstacle-free
-    :class:`~torchpwlfd.pathwise.AdaptedPrimitive`, ``.report`` an :class:`ObstacleReport`.
-    """
+class _ObstacleAdapted(nn.Module):
+    """The obstacle-free adaptation ``base``, its clearance correction and the report: what the
+    position and pose results share."""
 
     def __init__(self, base: Any, correction: _Correction, report: ObstacleReport):
         super().__init__()
@@ -231,6 +227,15 @@ class ObstacleAdaptedPrimitive(nn.Module):
     @property
     def batch_shape(self) -> torch.Size:
         return self._correction.batch_shape
+
+
+class ObstacleAdaptedPrimitive(_ObstacleAdapted):
+    """A position primitive adapted to via-points and kept ``clearance`` away from obstacles.
+
+    Built by :func:`adapt`. ``adapted(t)`` with ``t (T,)`` returns `(*B, T, D)` (``*B`` the
+    broadcast of the via-point and obstacle batches); ``.base`` is the obstacle-free
+    :class:`~torchpwlfd.pathwise.AdaptedPrimitive`, ``.report`` an :class:`ObstacleReport`.
+    """
 
     def correction(self, t: Any) -> torch.Tensor:
         """The clearance correction alone, data units: `(*B, T, D)`."""
@@ -250,17 +255,9 @@ class ObstacleAdaptedPrimitive(nn.Module):
         return out.to(t_in.dtype)
 
 
-class ObstacleAdaptedPosePrimitive(nn.Module):
+class ObstacleAdaptedPosePrimitive(_ObstacleAdapted):
     """A pose primitive whose tool position keeps ``clearance`` from obstacles (orientation as
     the obstacle-free adaptation). ``adapted(t)`` -> position `(*B, T, 3)`, quaternion `(*B, T, 4)`."""
-
-    def __init__(self, base: Any, correction: _Correction, report: ObstacleReport):
-        super().__init__()
-        self.__dict__.update(base=base, report=report, _correction=correction)
-
-    @property
-    def batch_shape(self) -> torch.Size:
-        return self._correction.batch_shape
 
     def forward(self, t: Any) -> tuple[torch.Tensor, torch.Tensor]:
         t_in = as_float_tensor(t, "t")
