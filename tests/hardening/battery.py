@@ -222,4 +222,28 @@ def check_not_mutated(ctx: Context, call: Callable) -> None:
     ctx.assert_unchanged()
 
 
+
+# ------------------------------------------------------------------ the tests of each file
+def bad_input_test(module: str) -> Callable:
+    """``test_bad_input`` of test file ``module`` (its ``__name__``), over the cases it registered
+    with :func:`bad` and :func:`good`. Bind it at the end of the file, after the registrations:
+    ``test_bad_input = bad_input_test(__name__)``."""
+
+    @pytest.mark.parametrize("case", case_params(module))
+    def test_bad_input(ctx, tmp_dir, case: Case):
+        run_case(ctx, case)
+
+    return test_bad_input
+
+
+def mutation_test(module: str) -> Callable:
+    """``test_caller_tensors_are_never_mutated`` of test file ``module``, over the calls it
+    registered with :func:`mutation`; bound like :func:`bad_input_test`."""
+
+    @pytest.mark.parametrize("name,call", mutation_params(module))
+    def test_caller_tensors_are_never_mutated(ctx, name, call):
+        check_not_mutated(ctx, call)
+
+    return test_caller_tensors_are_never_mutated
+
 _NOT_FITTED = "not fitted yet"

@@ -10,7 +10,7 @@ import torchpwlfd as tp
 
 from conftest import rounding_tol
 
-from .battery import bad, Case, case_params, check_not_mutated, _demo_data, F64, good, INF, mutation, mutation_params, NAN, run_case, TE, VE, VT, _with
+from .battery import bad, bad_input_test, _demo_data, F64, good, INF, mutation, mutation_test, NAN, TE, VE, VT, _with
 
 
 # --- Demonstration --------------------------------------------------------------------------
@@ -121,11 +121,5 @@ def _(c, x):
     tp.noise.envelope(x(torch.stack([c.y, c.y + 0.1, c.y - 0.1])))
 
 
-@pytest.mark.parametrize("case", case_params(__name__))
-def test_bad_input(ctx, tmp_dir, case: Case):
-    run_case(ctx, case)
-
-
-@pytest.mark.parametrize("name,call", mutation_params(__name__))
-def test_caller_tensors_are_never_mutated(ctx, name, call):
-    check_not_mutated(ctx, call)
+test_bad_input = bad_input_test(__name__)
+test_caller_tensors_are_never_mutated = mutation_test(__name__)

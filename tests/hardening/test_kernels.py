@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import pytest
 import torch
 
 
-from .battery import check_not_mutated, mutation, mutation_params
+from .battery import mutation, mutation_test
 
 
 @mutation("kernels")
@@ -15,6 +14,4 @@ def _(c, x):
     kernel(x(c.grid), x(c.grid[:5]), x(torch.tensor([0, 1, 2] * 12 + [0])), 1)
 
 
-@pytest.mark.parametrize("name,call", mutation_params(__name__))
-def test_caller_tensors_are_never_mutated(ctx, name, call):
-    check_not_mutated(ctx, call)
+test_caller_tensors_are_never_mutated = mutation_test(__name__)

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import pytest
 import torch
 
 import torchpwlfd as tp
 
-from .battery import check_not_mutated, F64, mutation, mutation_params
+from .battery import F64, mutation, mutation_test
 
 
 @mutation("metrics")
@@ -20,6 +19,4 @@ def _(c, x):
     tp.metrics.trajectory_extent(path)
 
 
-@pytest.mark.parametrize("name,call", mutation_params(__name__))
-def test_caller_tensors_are_never_mutated(ctx, name, call):
-    check_not_mutated(ctx, call)
+test_caller_tensors_are_never_mutated = mutation_test(__name__)

@@ -6,11 +6,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import pytest
 import torch
 
 
-from .battery import bad, Case, case_params, check_not_mutated, F64, INF, mutation, mutation_params, NAN, run_case, TE, VE
+from .battery import bad, bad_input_test, F64, INF, mutation, mutation_test, NAN, TE, VE
 
 
 # --- online loop -----------------------------------------------------------------------------
@@ -73,11 +72,5 @@ def _(c, x):
     interpolate_joints(x(first.horizon_t.clone()), x(first.horizon_q.clone()), x(torch.tensor([0.01, 0.02], dtype=F64)))
 
 
-@pytest.mark.parametrize("case", case_params(__name__))
-def test_bad_input(ctx, tmp_dir, case: Case):
-    run_case(ctx, case)
-
-
-@pytest.mark.parametrize("name,call", mutation_params(__name__))
-def test_caller_tensors_are_never_mutated(ctx, name, call):
-    check_not_mutated(ctx, call)
+test_bad_input = bad_input_test(__name__)
+test_caller_tensors_are_never_mutated = mutation_test(__name__)

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import pytest
 import torch
 
 
-from .battery import check_not_mutated, F64, mutation, mutation_params
+from .battery import F64, mutation, mutation_test
 
 
 @mutation("orientation")
@@ -22,6 +21,4 @@ def _(c, x):
     o.quaternion_to_matrix(q)
 
 
-@pytest.mark.parametrize("name,call", mutation_params(__name__))
-def test_caller_tensors_are_never_mutated(ctx, name, call):
-    check_not_mutated(ctx, call)
+test_caller_tensors_are_never_mutated = mutation_test(__name__)

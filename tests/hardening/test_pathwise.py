@@ -12,7 +12,7 @@ import torchpwlfd as tp
 
 from conftest import learned_mean_tol, lebesgue_constant, solve_tol
 
-from .battery import bad, Case, case_params, check_not_mutated, F64, _finite, good, INF, mutation, mutation_params, NAN, run_case, TE, VE, _with
+from .battery import bad, bad_input_test, F64, _finite, good, INF, mutation, mutation_test, NAN, TE, VE, _with
 
 
 # --- adapt -----------------------------------------------------------------------------------
@@ -400,11 +400,5 @@ def test_adapter_warns_once_where_its_updates_would_miss(ctx):
         ctx.model.adapter(0.3 + 0.05 * torch.arange(8, dtype=F64), ctx.grid)
 
 
-@pytest.mark.parametrize("case", case_params(__name__))
-def test_bad_input(ctx, tmp_dir, case: Case):
-    run_case(ctx, case)
-
-
-@pytest.mark.parametrize("name,call", mutation_params(__name__))
-def test_caller_tensors_are_never_mutated(ctx, name, call):
-    check_not_mutated(ctx, call)
+test_bad_input = bad_input_test(__name__)
+test_caller_tensors_are_never_mutated = mutation_test(__name__)

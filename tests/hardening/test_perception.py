@@ -10,7 +10,7 @@ import torch
 
 import torchpwlfd as tp
 
-from .battery import bad, Case, case_params, check_not_mutated, F64, mutation, mutation_params, run_case, VE, VT
+from .battery import bad, bad_input_test, F64, mutation, mutation_test, VE, VT
 
 
 # --- perception and simulation -----------------------------------------------------------------
@@ -42,11 +42,5 @@ def _(c, x):
     mapper([(3, x(observations[0].position.clone()), x(observations[0].quaternion.clone()))])
 
 
-@pytest.mark.parametrize("case", case_params(__name__))
-def test_bad_input(ctx, tmp_dir, case: Case):
-    run_case(ctx, case)
-
-
-@pytest.mark.parametrize("name,call", mutation_params(__name__))
-def test_caller_tensors_are_never_mutated(ctx, name, call):
-    check_not_mutated(ctx, call)
+test_bad_input = bad_input_test(__name__)
+test_caller_tensors_are_never_mutated = mutation_test(__name__)

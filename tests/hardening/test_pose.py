@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import warnings
 
-import pytest
 import torch
 
 import torchpwlfd as tp
@@ -13,7 +12,7 @@ from torchpwlfd.orientation import geodesic_distance
 
 from conftest import learned_mean_tol, lebesgue_constant, rounding_tol, solve_tol
 
-from .battery import bad, Case, case_params, check_not_mutated, F64, _finite, good, INF, mutation, mutation_params, NAN, _NOT_FITTED, run_case, TE, VE, _with
+from .battery import bad, bad_input_test, F64, _finite, good, INF, mutation, mutation_test, NAN, _NOT_FITTED, TE, VE, _with
 
 
 bad("unfitted-pose-predict", VE, _NOT_FITTED, lambda c: tp.PoseMovementPrimitive().predict(c.pose_t))
@@ -146,11 +145,5 @@ def _(c, x):
     tp.PoseMovementPrimitive(kernel="rbf", optimizer_iterations=1).fit([demo])
 
 
-@pytest.mark.parametrize("case", case_params(__name__))
-def test_bad_input(ctx, tmp_dir, case: Case):
-    run_case(ctx, case)
-
-
-@pytest.mark.parametrize("name,call", mutation_params(__name__))
-def test_caller_tensors_are_never_mutated(ctx, name, call):
-    check_not_mutated(ctx, call)
+test_bad_input = bad_input_test(__name__)
+test_caller_tensors_are_never_mutated = mutation_test(__name__)

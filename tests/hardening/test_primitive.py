@@ -14,7 +14,7 @@ import torchpwlfd as tp
 
 from conftest import learned_mean_tol
 
-from .battery import bad, Case, case_params, check_not_mutated, F64, _finite, good, INF, mutation, mutation_params, NAN, _NOT_FITTED, run_case, TE, VE, _with
+from .battery import bad, bad_input_test, F64, _finite, good, INF, mutation, mutation_test, NAN, _NOT_FITTED, TE, VE, _with
 
 
 # --- GPMovementPrimitive construction and fit (on the shared model: a failed fit changes nothing)
@@ -265,11 +265,5 @@ def test_loading_a_malicious_file_raises_and_runs_nothing(ctx, tmp_path, loader)
     assert marker.read_text() == "pwned"
 
 
-@pytest.mark.parametrize("case", case_params(__name__))
-def test_bad_input(ctx, tmp_dir, case: Case):
-    run_case(ctx, case)
-
-
-@pytest.mark.parametrize("name,call", mutation_params(__name__))
-def test_caller_tensors_are_never_mutated(ctx, name, call):
-    check_not_mutated(ctx, call)
+test_bad_input = bad_input_test(__name__)
+test_caller_tensors_are_never_mutated = mutation_test(__name__)

@@ -7,7 +7,7 @@ import torch
 
 import torchpwlfd as tp
 
-from .battery import bad, Case, case_params, check_not_mutated, F64, mutation, mutation_params, NAN, run_case, VE
+from .battery import bad, bad_input_test, F64, mutation, mutation_test, NAN, VE
 
 
 bad("sim-q-nan", VE, "q", lambda c: tp.sim.check_in_pybullet(c.robot, torch.full((5, 7), NAN)))
@@ -22,11 +22,5 @@ def _(c, x):
     tp.sim.check_in_pybullet(c.robot, x(q), x(position), x(quaternion), times=x(torch.linspace(0, 0.2, 5, dtype=F64)))
 
 
-@pytest.mark.parametrize("case", case_params(__name__))
-def test_bad_input(ctx, tmp_dir, case: Case):
-    run_case(ctx, case)
-
-
-@pytest.mark.parametrize("name,call", mutation_params(__name__))
-def test_caller_tensors_are_never_mutated(ctx, name, call):
-    check_not_mutated(ctx, call)
+test_bad_input = bad_input_test(__name__)
+test_caller_tensors_are_never_mutated = mutation_test(__name__)

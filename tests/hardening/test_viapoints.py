@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import pytest
 import torch
 
 import torchpwlfd as tp
 
-from .battery import bad, Case, case_params, check_not_mutated, F64, INF, mutation, mutation_params, NAN, run_case, TE, VE
+from .battery import bad, bad_input_test, F64, INF, mutation, mutation_test, NAN, TE, VE
 
 
 # --- ViaPoints -------------------------------------------------------------------------------
@@ -45,11 +44,5 @@ def _(c, x):
                  noise=x(torch.zeros(2, 2, dtype=F64)))
 
 
-@pytest.mark.parametrize("case", case_params(__name__))
-def test_bad_input(ctx, tmp_dir, case: Case):
-    run_case(ctx, case)
-
-
-@pytest.mark.parametrize("name,call", mutation_params(__name__))
-def test_caller_tensors_are_never_mutated(ctx, name, call):
-    check_not_mutated(ctx, call)
+test_bad_input = bad_input_test(__name__)
+test_caller_tensors_are_never_mutated = mutation_test(__name__)
