@@ -342,6 +342,16 @@ def _check_on_failure(on_failure: str) -> None:
         raise ValueError(f"on_failure must be 'raise' or 'flag', got {on_failure!r}")
 
 
+def _obstacle_free_base(model: Any, via_points: Any, on_failure: str, base: Any, adapt_options: dict) -> Any:
+    """The checks :func:`adapt` and :func:`adapt_pose` share, then ``base`` or, where it is not
+    given, the obstacle-free ``model.adapt(via_points, **adapt_options)``."""
+    _check_on_failure(on_failure)
+    if adapt_options.get("n_samples") is not None:
+        raise ValueError("n_samples: obstacle-aware adaptation corrects the mean path only")
+    adapt_options.pop("n_samples", None)
+    return model.adapt(via_points, **adapt_options) if base is None else base
+
+
 def adapt(model: Any, via_points: Any, obstacles: Obstacle | Sequence[Obstacle], clearance: float, *,
           t: Any = None, n_grid: int = 1000, max_iterations: int = 20, margin: float = 0.05,
           max_acceleration_ratio: float = 5.0, on_failure: str = "raise", base: Any = None,
@@ -381,11 +391,7 @@ def adapt(model: Any, via_points: Any, obstacles: Obstacle | Sequence[Obstacle],
         ObstacleAvoidanceError: no clear path within ``max_iterations`` (``on_failure="raise"``).
     """
     start = time.perf_counter()
-    _check_on_failure(on_failure)
-    if adapt_options.get("n_samples") is not None:
-        raise ValueError("n_samples: obstacle-aware adaptation corrects the mean path only")
-    adapt_options.pop("n_samples", None)
-    base = model.adapt(via_points, **adapt_options) if base is None else base
+    base = _obstacle_free_base(model, via_points, on_failure, base, adapt_options)
     state = _correction_state(base)
     d = model.n_dims
     if d not in (2, 3):
@@ -421,11 +427,7 @@ def adapt_pose(pose_model: Any, via_points: Any, obstacles: Obstacle | Sequence[
         As :func:`adapt`.
     """
     start = time.perf_counter()
-    _check_on_failure(on_failure)
-    if adapt_options.get("n_samples") is not None:
-        raise ValueError("n_samples: obstacle-aware adaptation corrects the mean path only")
-    adapt_options.pop("n_samples", None)
-    base = pose_model.adapt(via_points, **adapt_options) if base is None else base
+    base = _obstacle_free_base(pose_model, via_points, on_failure, base, adapt_options)
     gp = pose_model.gp
     state = _correction_state(base.adapted)
     dtype, device = gp.train_t.dtype, gp.train_t.device
