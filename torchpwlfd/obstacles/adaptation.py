@@ -216,13 +216,9 @@ class _Correction(nn.Module):
         return g.reshape(*self.batch_shape, t.shape[0], self.n_dims)
 
 
-class ObstacleAdaptedPrimitive(nn.Module):
-    """A position primitive adapted to via-points and kept ``clearance`` away from obstacles.
-
-    Built by :func:`adapt`. ``adapted(t)`` with ``t (T,)`` returns `(*B, T, D)` (``*B`` the
-    broadcast of the via-point and obstacle batches); ``.base`` is the obstacle-free
-    :class:`~torchpwlfd.pathwise.AdaptedPrimitive`, ``.report`` an :class:`ObstacleReport`.
-    """
+class _ObstacleAdapted(nn.Module):
+    """The obstacle-free adaptation ``base``, its clearance correction and the report: what the
+    position and pose results share."""
 
     def __init__(self, base: Any, correction: _Correction, report: ObstacleReport):
         super().__init__()
@@ -231,6 +227,15 @@ class ObstacleAdaptedPrimitive(nn.Module):
     @property
     def batch_shape(self) -> torch.Size:
         return self._correction.batch_shape
+
+
+class ObstacleAdaptedPrimitive(_ObstacleAdapted):
+    """A position primitive adapted to via-points and kept ``clearance`` away from obstacles.
+
+    Built by :func:`adapt`. ``adapted(t)`` with ``t (T,)`` returns `(*B, T, D)` (``*B`` the
+    broadcast of the via-point and obstacle batches); ``.base`` is the obstacle-free
+    :class:`~torchpwlfd.pathwise.AdaptedPrimitive`, ``.report`` an :class:`ObstacleReport`.
+    """
 
     def correction(self, t: Any) -> torch.Tensor:
         """The clearance correction alone, data units: `(*B, T, D)`."""
@@ -250,17 +255,9 @@ class ObstacleAdaptedPrimitive(nn.Module):
         return out.to(t_in.dtype)
 
 
-class ObstacleAdaptedPosePrimitive(nn.Module):
+class ObstacleAdaptedPosePrimitive(_ObstacleAdapted):
     """A pose primitive whose tool position keeps ``clearance`` from obstacles (orientation as
     the obstacle-free adaptation). ``adapted(t)`` -> position `(*B, T, 3)`, quaternion `(*B, T, 4)`."""
-
-    def __init__(self, base: Any, correction: _Correction, report: ObstacleReport):
-        super().__init__()
-        self.__dict__.update(base=base, report=report, _correction=correction)
-
-    @property
-    def batch_shape(self) -> torch.Size:
-        return self._correction.batch_shape
 
     def forward(self, t: Any) -> tuple[torch.Tensor, torch.Tensor]:
         t_in = as_float_tensor(t, "t")
@@ -345,6 +342,16 @@ def _check_on_failure(on_failure: str) -> None:
         raise ValueError(f"on_failure must be 'raise' or 'flag', got {on_failure!r}")
 
 
+def _obstacle_free_base(model: Any, via_points: Any, on_failure: str, base: Any, adapt_options: dict) -> Any:
+    """The checks :func:`adapt` and :func:`adapt_pose` share, then ``base`` or, where it is not
+    given, the obstacle-free ``model.adapt(via_points, **adapt_options)``."""
+    _check_on_failure(on_failure)
+    if adapt_options.get("n_samples") is not None:
+        raise ValueError("n_samples: obstacle-aware adaptation corrects the mean path only")
+    adapt_options.pop("n_samples", None)
+    return model.adapt(via_points, **adapt_options) if base is None else base
+
+
 def adapt(model: Any, via_points: Any, obstacles: Obstacle | Sequence[Obstacle], clearance: float, *,
           t: Any = None, n_grid: int = 1000, max_iterations: int = 20, margin: float = 0.05,
           max_acceleration_ratio: float = 5.0, on_failure: str = "raise", base: Any = None,
@@ -384,11 +391,7 @@ def adapt(model: Any, via_points: Any, obstacles: Obstacle | Sequence[Obstacle],
         ObstacleAvoidanceError: no clear path within ``max_iterations`` (``on_failure="raise"``).
     """
     start = time.perf_counter()
-    _check_on_failure(on_failure)
-    if adapt_options.get("n_samples") is not None:
-        raise ValueError("n_samples: obstacle-aware adaptation corrects the mean path only")
-    adapt_options.pop("n_samples", None)
-    base = model.adapt(via_points, **adapt_options) if base is None else base
+    base = _obstacle_free_base(model, via_points, on_failure, base, adapt_options)
     state = _correction_state(base)
     d = model.n_dims
     if d not in (2, 3):
@@ -424,11 +427,7 @@ def adapt_pose(pose_model: Any, via_points: Any, obstacles: Obstacle | Sequence[
         As :func:`adapt`.
     """
     start = time.perf_counter()
-    _check_on_failure(on_failure)
-    if adapt_options.get("n_samples") is not None:
-        raise ValueError("n_samples: obstacle-aware adaptation corrects the mean path only")
-    adapt_options.pop("n_samples", None)
-    base = pose_model.adapt(via_points, **adapt_options) if base is None else base
+    base = _obstacle_free_base(pose_model, via_points, on_failure, base, adapt_options)
     gp = pose_model.gp
     state = _correction_state(base.adapted)
     dtype, device = gp.train_t.dtype, gp.train_t.device
