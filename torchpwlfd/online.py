@@ -458,6 +458,31 @@ class OnlineAdaptationLoop:
         """
         tick_start = time.perf_counter()
         events: list[LoopEvent] = []
+        t, detection_s, anchor, joints = self._read_inputs(
+            t, via_points, image, current_pose, current_joints, obstacles, events)
+        if t >= self.t_end and self._safe is not None:
+            events.append(LoopEvent("finished", None, "at or past the end: holding the final targets"))
+            return self._hold(t, events, detection_s, tick_start)
+
+        t_now = min(max(t, self.t_start), self.t_end)
+        t_next = min(t_now + self.control_period, self.t_end)
+        anchor = self._anchor(t_now, anchor, events)
+        horizon, position, quaternion, adapt_error, adaptation_s = self._adapt_stage(t_now, t_next, anchor)
+        if position is None and not self._joint_space and adapt_error is None:
+            # no plan keeps the clearance: quaternion holds the reason
+            return self._hold_for_obstacles(t, t_now, t_next, quaternion, events, detection_s, tick_start)
+
+        q, position, quaternion, position_error, orientation_error, adaptation_s, ik_s, fault = self._ik_stage(
+            t_now, anchor, joints, horizon, position, quaternion, adapt_error, adaptation_s, events)
+        reached = self._within(position_error, orientation_error)
+        self._keep_plan(t_now, joints, horizon, q, position, quaternion, position_error, reached, fault, events)
+        return self._finish_tick(t, t_now, t_next, events, detection_s, adaptation_s, ik_s, reached, position_error,
+                                 tick_start)
+
+    # ------------------------------------------------------------------ the tick's stages
+    def _read_inputs(self, t, via_points, image, current_pose, current_joints, obstacles, events):
+        """Validate ``t``, take the new obstacles, read the via-points (detected in ``image`` when
+        given) and the measured pose and joints; returns ``(t, detection_s, anchor, joints)``."""
         t = float(t)
         if not math.isfinite(t):
             raise ValueError(f"t must be a finite time, got {t}")
@@ -479,13 +504,11 @@ class OnlineAdaptationLoop:
 
         anchor = self._read_current_pose(current_pose, events)
         joints = self._read_current_joints(current_joints, events)
+        return t, detection_s, anchor, joints
 
-        if t >= self.t_end and self._safe is not None:
-            events.append(LoopEvent("finished", None, "at or past the end: holding the final targets"))
-            return self._hold(t, events, detection_s, tick_start)
-
-        t_now = min(max(t, self.t_start), self.t_end)
-        t_next = min(t_now + self.control_period, self.t_end)
+    def _anchor(self, t_now: float, anchor, events: list[LoopEvent]):
+        """The pose the plan restarts from at ``t_now``: the measured one (reported when it is
+        pushed off the plan), else the executed plan's, else none (the first plan)."""
         if anchor is None and self._safe is not None:
             anchor = self._planned_pose(t_now)
         elif anchor is not None and self._safe is not None:
@@ -493,21 +516,33 @@ class OnlineAdaptationLoop:
             offset = float((anchor[0] - planned[0]).norm())
             if offset > self.push_threshold:
                 events.append(LoopEvent("pushed", None, f"measured pose {offset:.3f} m off the plan: re-anchored"))
+        return anchor
 
+    def _adapt_stage(self, t_now: float, t_next: float, anchor):
+        """The horizon and, for a pose primitive, its adapted poses (a joint-space primitive plans
+        them in :meth:`_ik_stage`). Returns ``(horizon, position, quaternion, adapt_error,
+        adaptation_s)``: ``adapt_error`` is the adaptation's fault (handled as a failed tick);
+        ``position`` ``None`` without a fault means no plan keeps the clearance (``quaternion``
+        then holds the reason)."""
         start = time.perf_counter()
         horizon = self._horizon_times(t_now, t_next)
-        position = quaternion = None  # a joint-space primitive plans them in the IK block below
+        position = quaternion = None  # a joint-space primitive plans them in the IK stage
         adapt_error: Exception | None = None
         if not self._joint_space:
             try:
                 position, quaternion = self._adapt(t_now, anchor, horizon)
-            except (RuntimeError, ValueError, ArithmeticError) as error:  # handled as a failed tick below
+            except (RuntimeError, ValueError, ArithmeticError) as error:  # handled as a failed tick
                 adapt_error = error
-        adaptation_s = time.perf_counter() - start
-        if position is None and not self._joint_space and adapt_error is None:
-            # no plan keeps the clearance: quaternion holds the reason
-            return self._hold_for_obstacles(t, t_now, t_next, quaternion, events, detection_s, tick_start)
+        return horizon, position, quaternion, adapt_error, time.perf_counter() - start
 
+    def _ik_stage(self, t_now, anchor, joints, horizon, position, quaternion, adapt_error, adaptation_s, events):
+        """Joints on the horizon (the joint-space plan, or the IK of the adapted poses), with any
+        fault (``adapt_error`` included) and non-finite value replaced by the fallback (the last
+        attempt, else the middle of the limits) and clamped to the limits.
+
+        Returns ``(q, position, quaternion, position_error, orientation_error, adaptation_s, ik_s,
+        fault)``; ``fault`` is the report's suffix, ``""`` without one.
+        """
         start = time.perf_counter()
         lower, upper = self.robot.joint_lower.to(torch.float64), self.robot.joint_upper.to(torch.float64)
         fallback = interpolate_joints(*self._warm, horizon) if self._warm is not None else (
@@ -522,26 +557,8 @@ class OnlineAdaptationLoop:
                     events.append(LoopEvent("cold_start", None, "first plan: full inverse kinematics of the via-poses"))
                 q, position, quaternion, position_error, orientation_error, adaptation_s = self._adapt_joints(
                     t_now, anchor, joints, horizon)
-            elif self._warm is None:
-                events.append(LoopEvent("cold_start", None, "first plan: full inverse kinematics"))
-                result = self.robot.inverse_kinematics(position, quaternion, q0=joints)
-                q = result.q
-                position_error, orientation_error = result.position_error, result.orientation_error
             else:
-                q_init = interpolate_joints(*self._warm, horizon)
-                if joints is not None:
-                    q_init[0] = joints
-                q, position_error, orientation_error = self._track(q_init, position, quaternion)
-                if self._warm[1] is not self._safe.q and not self._within(position_error, orientation_error):
-                    # The last attempt failed too, so its joints may sit in a stretched or flipped
-                    # configuration (a via that was out of reach and came back): also try from the
-                    # executed plan and keep whichever gets closer.
-                    q_safe = interpolate_joints(self._safe.t, self._safe.q, horizon)
-                    if joints is not None:
-                        q_safe[0] = joints
-                    retry = self._track(q_safe, position, quaternion)
-                    if self._badness(*retry[1:]) < self._badness(position_error, orientation_error):
-                        q, position_error, orientation_error = retry
+                q, position_error, orientation_error = self._pose_ik(horizon, position, quaternion, joints, events)
         except (RuntimeError, ValueError, ArithmeticError) as error:
             # A fault in the adaptation (via-points it cannot meet) or inside the IK (a NaN
             # Jacobian, a singular solve, NaN poses) must not stop the loop: the tick counts as not
@@ -560,7 +577,34 @@ class OnlineAdaptationLoop:
             position_error = torch.where(finite, position_error, torch.full_like(position_error, math.inf))
         q = torch.maximum(torch.minimum(q, self.robot.joint_upper.to(q)), self.robot.joint_lower.to(q))
         ik_s = time.perf_counter() - start - (adaptation_s if self._joint_space else 0.0)
-        reached = self._within(position_error, orientation_error)
+        return q, position, quaternion, position_error, orientation_error, adaptation_s, ik_s, fault
+
+    def _pose_ik(self, horizon, position, quaternion, joints, events):
+        """IK of the adapted poses: the full IK the first time, else tracking from the last attempt
+        (and, when that attempt failed too, also from the executed plan, keeping the closer)."""
+        if self._warm is None:
+            events.append(LoopEvent("cold_start", None, "first plan: full inverse kinematics"))
+            result = self.robot.inverse_kinematics(position, quaternion, q0=joints)
+            return result.q, result.position_error, result.orientation_error
+        q_init = interpolate_joints(*self._warm, horizon)
+        if joints is not None:
+            q_init[0] = joints
+        q, position_error, orientation_error = self._track(q_init, position, quaternion)
+        if self._warm[1] is not self._safe.q and not self._within(position_error, orientation_error):
+            # The last attempt failed too, so its joints may sit in a stretched or flipped
+            # configuration (a via that was out of reach and came back): also try from the
+            # executed plan and keep whichever gets closer.
+            q_safe = interpolate_joints(self._safe.t, self._safe.q, horizon)
+            if joints is not None:
+                q_safe[0] = joints
+            retry = self._track(q_safe, position, quaternion)
+            if self._badness(*retry[1:]) < self._badness(position_error, orientation_error):
+                q, position_error, orientation_error = retry
+        return q, position_error, orientation_error
+
+    def _keep_plan(self, t_now, joints, horizon, q, position, quaternion, position_error, reached, fault, events):
+        """The next warm start and the safe plan: this one when reached, else the last safe plan
+        (the first time: the held current joints, else the closest in-limit solution)."""
         if not (fault and self._warm is None):  # a cold start that faulted is retried next tick
             self._warm = (horizon, q)
         plan = _Plan(horizon, q, position, quaternion)
@@ -576,6 +620,10 @@ class OnlineAdaptationLoop:
         else:
             worst = float(position_error.max())
             events.append(LoopEvent("ik_failed", None, f"horizon not reached (position error {worst:.4f} m){fault}: last safe plan kept"))
+
+    def _finish_tick(self, t, t_now, t_next, events, detection_s, adaptation_s, ik_s, reached, position_error,
+                     tick_start) -> TickResult:
+        """The tick's report and log, and the safe plan's next targets (held when they collide)."""
         report = TickReport(
             t=t,
             detection_s=detection_s,
