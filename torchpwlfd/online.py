@@ -195,6 +195,29 @@ def interpolate_joints(knots_t: torch.Tensor, knots_q: torch.Tensor, t: Any) -> 
     return values.reshape(*t.shape, knots_q.shape[-1])
 
 
+def _check_settings(*, damping, lm_damping, control_period, max_position_jump, max_rotation_jump, push_threshold,
+                    position_tolerance, orientation_tolerance, horizon_points, ik_iterations, confirm_ticks) -> None:
+    """Raise ValueError for a loop setting out of its range."""
+    for name, value in (("damping", damping), ("lm_damping", lm_damping)):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
+    for name, value in (
+        ("control_period", control_period),
+        ("max_position_jump", max_position_jump),
+        ("max_rotation_jump", max_rotation_jump),
+        ("push_threshold", push_threshold),
+        ("position_tolerance", position_tolerance),
+        ("orientation_tolerance", orientation_tolerance),
+    ):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a positive number, got {value!r}")
+    for name, value in (("horizon_points", horizon_points), ("ik_iterations", ik_iterations)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be a positive int, got {value!r}")
+    if confirm_ticks is not None and (isinstance(confirm_ticks, bool) or not isinstance(confirm_ticks, int) or confirm_ticks < 1):
+        raise ValueError(f"confirm_ticks must be a positive int or None, got {confirm_ticks!r}")
+
+
 class OnlineAdaptationLoop:
     """Re-adapt a pose primitive to moving via-points and re-solve IK, once per control tick.
 
@@ -261,6 +284,36 @@ class OnlineAdaptationLoop:
         self._f64 = dict(dtype=torch.float64, device=robot.joint_lower.device)
         self.detector = detector
         self.mapper = mapper
+        self._set_times(primitive, via_times, mapper, time_range)
+        _check_settings(damping=damping, lm_damping=lm_damping, control_period=control_period,
+                        max_position_jump=max_position_jump, max_rotation_jump=max_rotation_jump,
+                        push_threshold=push_threshold, position_tolerance=position_tolerance,
+                        orientation_tolerance=orientation_tolerance, horizon_points=horizon_points,
+                        ik_iterations=ik_iterations, confirm_ticks=confirm_ticks)
+        self.control_period = float(control_period)
+        self.horizon_points = horizon_points
+        self.max_position_jump = float(max_position_jump)
+        self.max_rotation_jump = float(max_rotation_jump)
+        self.confirm_ticks = confirm_ticks
+        self.push_threshold = float(push_threshold)
+        self.ik_iterations = ik_iterations
+        self.position_tolerance = float(position_tolerance)
+        self.orientation_tolerance = float(orientation_tolerance)
+        self.damping = float(damping)
+        self.lm_damping = float(lm_damping)
+        from torchpwlfd.joint import JointMovementPrimitive
+
+        # a joint-space primitive is adapted in joint space: IK of the via-poses only (_adapt_joints)
+        self._joint_space = isinstance(primitive, JointMovementPrimitive)
+        if isinstance(obstacle_grid_points, bool) or not isinstance(obstacle_grid_points, int) or obstacle_grid_points < 3:
+            raise ValueError(f"obstacle_grid_points must be an int >= 3, got {obstacle_grid_points!r}")
+        self.obstacle_grid_points = obstacle_grid_points
+        self.obstacles: list = []
+        self.set_obstacles(obstacles, clearance)
+        self.reset()
+
+    def _set_times(self, primitive: Any, via_times: Any, mapper: Any, time_range: tuple[float, float] | None) -> None:
+        """The via times and the time range, checked against each other and the primitive's range."""
         if via_times is None:
             if mapper is None:
                 raise ValueError("via_times must be given when no mapper is")
@@ -286,45 +339,6 @@ class OnlineAdaptationLoop:
         if self.via_times.numel() > 1 and float(torch.diff(self.via_times.sort().values).min()) <= 1e-6:
             # two markers at one time would make every adaptation with different poses fail
             raise ValueError(f"via_times must be distinct (more than 1 us apart), got {self.via_times.tolist()}")
-        for name, value in (("damping", damping), ("lm_damping", lm_damping)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
-        for name, value in (
-            ("control_period", control_period),
-            ("max_position_jump", max_position_jump),
-            ("max_rotation_jump", max_rotation_jump),
-            ("push_threshold", push_threshold),
-            ("position_tolerance", position_tolerance),
-            ("orientation_tolerance", orientation_tolerance),
-        ):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive number, got {value!r}")
-        for name, value in (("horizon_points", horizon_points), ("ik_iterations", ik_iterations)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
-        if confirm_ticks is not None and (isinstance(confirm_ticks, bool) or not isinstance(confirm_ticks, int) or confirm_ticks < 1):
-            raise ValueError(f"confirm_ticks must be a positive int or None, got {confirm_ticks!r}")
-        self.control_period = float(control_period)
-        self.horizon_points = horizon_points
-        self.max_position_jump = float(max_position_jump)
-        self.max_rotation_jump = float(max_rotation_jump)
-        self.confirm_ticks = confirm_ticks
-        self.push_threshold = float(push_threshold)
-        self.ik_iterations = ik_iterations
-        self.position_tolerance = float(position_tolerance)
-        self.orientation_tolerance = float(orientation_tolerance)
-        self.damping = float(damping)
-        self.lm_damping = float(lm_damping)
-        from torchpwlfd.joint import JointMovementPrimitive
-
-        # a joint-space primitive is adapted in joint space: IK of the via-poses only (_adapt_joints)
-        self._joint_space = isinstance(primitive, JointMovementPrimitive)
-        if isinstance(obstacle_grid_points, bool) or not isinstance(obstacle_grid_points, int) or obstacle_grid_points < 3:
-            raise ValueError(f"obstacle_grid_points must be an int >= 3, got {obstacle_grid_points!r}")
-        self.obstacle_grid_points = obstacle_grid_points
-        self.obstacles: list = []
-        self.set_obstacles(obstacles, clearance)
-        self.reset()
 
     def set_obstacles(self, obstacles: Any, clearance: float | None = None) -> None:
         """Replace the obstacles (a 3-D obstacle, a sequence of them, or None) and optionally the clearance (m)."""
@@ -769,32 +783,8 @@ class OnlineAdaptationLoop:
         from torchpwlfd.viapoints import ViaPoints
 
         primitive, robot = self.primitive, self.robot
-        seen = ~torch.isnan(self.via_position).any(-1)
-        ahead = torch.nonzero(seen & (self.via_times > t_now + 0.5 * self.control_period)
-                              & (self.via_times <= self.t_end)).reshape(-1)
-        t_solve, p_solve, q_solve = self.via_times[ahead], self.via_position[ahead], self.via_quaternion[ahead]
-        warm = self._via_joints[ahead]
         now = torch.tensor([t_now], **self._f64)
-        with_anchor = joints is None and anchor is not None
-        if with_anchor:
-            # the latest attempt's joints there: a plan already through the anchor, or the last try at a push
-            planned = interpolate_joints(*self._warm, now) if self._warm is not None else \
-                torch.full((1, robot.n_joints), math.nan, **self._f64)
-            t_solve, warm = torch.cat([now, t_solve]), torch.cat([planned, warm])
-            p_solve, q_solve = torch.cat([anchor[0].reshape(1, 3), p_solve]), torch.cat([anchor[1].reshape(1, 4), q_solve])
-        q_via = warm.clone()
-        position_error = torch.zeros(t_solve.shape, **self._f64)
-        orientation_error = torch.zeros(t_solve.shape, **self._f64)
-        cold = torch.isnan(warm).any(-1)
-        if bool(cold.any()):
-            result = robot.inverse_kinematics(p_solve[cold].unsqueeze(1), q_solve[cold].unsqueeze(1),
-                                              q0=primitive.predict_derivative(t_solve[cold], 0))
-            q_via[cold] = result.q[:, 0]
-            position_error[cold], orientation_error[cold] = result.position_error[:, 0], result.orientation_error[:, 0]
-        if bool((~cold).any()):
-            q_via[~cold], position_error[~cold], orientation_error[~cold] = self._track(
-                warm[~cold], p_solve[~cold], q_solve[~cold])
-        self._via_joints[ahead] = q_via[1:] if with_anchor else q_via  # the next tick's warm start
+        t_solve, q_via, position_error, orientation_error = self._via_pose_joints(t_now, now, anchor, joints)
         t_ik = t_solve
 
         start = time.perf_counter()
@@ -817,6 +807,39 @@ class OnlineAdaptationLoop:
         position_error = zeros.scatter_reduce(0, knots, position_error, "amax")
         orientation_error = zeros.scatter_reduce(0, knots, orientation_error, "amax")
         return q, position, quaternion, position_error, orientation_error, adaptation_s
+
+    def _via_pose_joints(self, t_now: float, now: torch.Tensor, anchor, joints: torch.Tensor | None):
+        """IK of the via-poses ahead (and of the anchor pose at ``now`` `(1,)`, unless ``joints``
+        are given), as :meth:`_adapt_joints` describes; keeps the via-points' solutions for the
+        next tick. Returns their times `(V,)`, joints `(V, J)` and position and orientation errors
+        `(V,)`."""
+        primitive, robot = self.primitive, self.robot
+        seen = ~torch.isnan(self.via_position).any(-1)
+        ahead = torch.nonzero(seen & (self.via_times > t_now + 0.5 * self.control_period)
+                              & (self.via_times <= self.t_end)).reshape(-1)
+        t_solve, p_solve, q_solve = self.via_times[ahead], self.via_position[ahead], self.via_quaternion[ahead]
+        warm = self._via_joints[ahead]
+        with_anchor = joints is None and anchor is not None
+        if with_anchor:
+            # the latest attempt's joints there: a plan already through the anchor, or the last try at a push
+            planned = interpolate_joints(*self._warm, now) if self._warm is not None else \
+                torch.full((1, robot.n_joints), math.nan, **self._f64)
+            t_solve, warm = torch.cat([now, t_solve]), torch.cat([planned, warm])
+            p_solve, q_solve = torch.cat([anchor[0].reshape(1, 3), p_solve]), torch.cat([anchor[1].reshape(1, 4), q_solve])
+        q_via = warm.clone()
+        position_error = torch.zeros(t_solve.shape, **self._f64)
+        orientation_error = torch.zeros(t_solve.shape, **self._f64)
+        cold = torch.isnan(warm).any(-1)
+        if bool(cold.any()):
+            result = robot.inverse_kinematics(p_solve[cold].unsqueeze(1), q_solve[cold].unsqueeze(1),
+                                              q0=primitive.predict_derivative(t_solve[cold], 0))
+            q_via[cold] = result.q[:, 0]
+            position_error[cold], orientation_error[cold] = result.position_error[:, 0], result.orientation_error[:, 0]
+        if bool((~cold).any()):
+            q_via[~cold], position_error[~cold], orientation_error[~cold] = self._track(
+                warm[~cold], p_solve[~cold], q_solve[~cold])
+        self._via_joints[ahead] = q_via[1:] if with_anchor else q_via  # the next tick's warm start
+        return t_solve, q_via, position_error, orientation_error
 
     def _adapt_around_obstacles(self, t_now, t_v, p_v, q_v, horizon):
         """:func:`torchpwlfd.obstacles.adapt_pose` with the clearance checked on the remaining
