@@ -195,6 +195,29 @@ def interpolate_joints(knots_t: torch.Tensor, knots_q: torch.Tensor, t: Any) -> 
     return values.reshape(*t.shape, knots_q.shape[-1])
 
 
+def _check_settings(*, damping, lm_damping, control_period, max_position_jump, max_rotation_jump, push_threshold,
+                    position_tolerance, orientation_tolerance, horizon_points, ik_iterations, confirm_ticks) -> None:
+    """Raise ValueError for a loop setting out of its range."""
+    for name, value in (("damping", damping), ("lm_damping", lm_damping)):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
+    for name, value in (
+        ("control_period", control_period),
+        ("max_position_jump", max_position_jump),
+        ("max_rotation_jump", max_rotation_jump),
+        ("push_threshold", push_threshold),
+        ("position_tolerance", position_tolerance),
+        ("orientation_tolerance", orientation_tolerance),
+    ):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a positive number, got {value!r}")
+    for name, value in (("horizon_points", horizon_points), ("ik_iterations", ik_iterations)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be a positive int, got {value!r}")
+    if confirm_ticks is not None and (isinstance(confirm_ticks, bool) or not isinstance(confirm_ticks, int) or confirm_ticks < 1):
+        raise ValueError(f"confirm_ticks must be a positive int or None, got {confirm_ticks!r}")
+
+
 class OnlineAdaptationLoop:
     """Re-adapt a pose primitive to moving via-points and re-solve IK, once per control tick.
 
@@ -261,6 +284,36 @@ class OnlineAdaptationLoop:
         self._f64 = dict(dtype=torch.float64, device=robot.joint_lower.device)
         self.detector = detector
         self.mapper = mapper
+        self._set_times(primitive, via_times, mapper, time_range)
+        _check_settings(damping=damping, lm_damping=lm_damping, control_period=control_period,
+                        max_position_jump=max_position_jump, max_rotation_jump=max_rotation_jump,
+                        push_threshold=push_threshold, position_tolerance=position_tolerance,
+                        orientation_tolerance=orientation_tolerance, horizon_points=horizon_points,
+                        ik_iterations=ik_iterations, confirm_ticks=confirm_ticks)
+        self.control_period = float(control_period)
+        self.horizon_points = horizon_points
+        self.max_position_jump = float(max_position_jump)
+        self.max_rotation_jump = float(max_rotation_jump)
+        self.confirm_ticks = confirm_ticks
+        self.push_threshold = float(push_threshold)
+        self.ik_iterations = ik_iterations
+        self.position_tolerance = float(position_tolerance)
+        self.orientation_tolerance = float(orientation_tolerance)
+        self.damping = float(damping)
+        self.lm_damping = float(lm_damping)
+        from torchpwlfd.joint import JointMovementPrimitive
+
+        # a joint-space primitive is adapted in joint space: IK of the via-poses only (_adapt_joints)
+        self._joint_space = isinstance(primitive, JointMovementPrimitive)
+        if isinstance(obstacle_grid_points, bool) or not isinstance(obstacle_grid_points, int) or obstacle_grid_points < 3:
+            raise ValueError(f"obstacle_grid_points must be an int >= 3, got {obstacle_grid_points!r}")
+        self.obstacle_grid_points = obstacle_grid_points
+        self.obstacles: list = []
+        self.set_obstacles(obstacles, clearance)
+        self.reset()
+
+    def _set_times(self, primitive: Any, via_times: Any, mapper: Any, time_range: tuple[float, float] | None) -> None:
+        """The via times and the time range, checked against each other and the primitive's range."""
         if via_times is None:
             if mapper is None:
                 raise ValueError("via_times must be given when no mapper is")
@@ -286,45 +339,6 @@ class OnlineAdaptationLoop:
         if self.via_times.numel() > 1 and float(torch.diff(self.via_times.sort().values).min()) <= 1e-6:
             # two markers at one time would make every adaptation with different poses fail
             raise ValueError(f"via_times must be distinct (more than 1 us apart), got {self.via_times.tolist()}")
-        for name, value in (("damping", damping), ("lm_damping", lm_damping)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
-        for name, value in (
-            ("control_period", control_period),
-            ("max_position_jump", max_position_jump),
-            ("max_rotation_jump", max_rotation_jump),
-            ("push_threshold", push_threshold),
-            ("position_tolerance", position_tolerance),
-            ("orientation_tolerance", orientation_tolerance),
-        ):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive number, got {value!r}")
-        for name, value in (("horizon_points", horizon_points), ("ik_iterations", ik_iterations)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
-        if confirm_ticks is not None and (isinstance(confirm_ticks, bool) or not isinstance(confirm_ticks, int) or confirm_ticks < 1):
-            raise ValueError(f"confirm_ticks must be a positive int or None, got {confirm_ticks!r}")
-        self.control_period = float(control_period)
-        self.horizon_points = horizon_points
-        self.max_position_jump = float(max_position_jump)
-        self.max_rotation_jump = float(max_rotation_jump)
-        self.confirm_ticks = confirm_ticks
-        self.push_threshold = float(push_threshold)
-        self.ik_iterations = ik_iterations
-        self.position_tolerance = float(position_tolerance)
-        self.orientation_tolerance = float(orientation_tolerance)
-        self.damping = float(damping)
-        self.lm_damping = float(lm_damping)
-        from torchpwlfd.joint import JointMovementPrimitive
-
-        # a joint-space primitive is adapted in joint space: IK of the via-poses only (_adapt_joints)
-        self._joint_space = isinstance(primitive, JointMovementPrimitive)
-        if isinstance(obstacle_grid_points, bool) or not isinstance(obstacle_grid_points, int) or obstacle_grid_points < 3:
-            raise ValueError(f"obstacle_grid_points must be an int >= 3, got {obstacle_grid_points!r}")
-        self.obstacle_grid_points = obstacle_grid_points
-        self.obstacles: list = []
-        self.set_obstacles(obstacles, clearance)
-        self.reset()
 
     def set_obstacles(self, obstacles: Any, clearance: float | None = None) -> None:
         """Replace the obstacles (a 3-D obstacle, a sequence of them, or None) and optionally the clearance (m)."""
@@ -458,6 +472,31 @@ class OnlineAdaptationLoop:
         """
         tick_start = time.perf_counter()
         events: list[LoopEvent] = []
+        t, detection_s, anchor, joints = self._read_inputs(
+            t, via_points, image, current_pose, current_joints, obstacles, events)
+        if t >= self.t_end and self._safe is not None:
+            events.append(LoopEvent("finished", None, "at or past the end: holding the final targets"))
+            return self._hold(t, events, detection_s, tick_start)
+
+        t_now = min(max(t, self.t_start), self.t_end)
+        t_next = min(t_now + self.control_period, self.t_end)
+        anchor = self._anchor(t_now, anchor, events)
+        horizon, position, quaternion, adapt_error, adaptation_s = self._adapt_stage(t_now, t_next, anchor)
+        if position is None and not self._joint_space and adapt_error is None:
+            # no plan keeps the clearance: quaternion holds the reason
+            return self._hold_for_obstacles(t, t_now, t_next, quaternion, events, detection_s, tick_start)
+
+        q, position, quaternion, position_error, orientation_error, adaptation_s, ik_s, fault = self._ik_stage(
+            t_now, anchor, joints, horizon, position, quaternion, adapt_error, adaptation_s, events)
+        reached = self._within(position_error, orientation_error)
+        self._keep_plan(t_now, joints, horizon, q, position, quaternion, position_error, reached, fault, events)
+        return self._finish_tick(t, t_now, t_next, events, detection_s, adaptation_s, ik_s, reached, position_error,
+                                 tick_start)
+
+    # ------------------------------------------------------------------ the tick's stages
+    def _read_inputs(self, t, via_points, image, current_pose, current_joints, obstacles, events):
+        """Validate ``t``, take the new obstacles, read the via-points (detected in ``image`` when
+        given) and the measured pose and joints; returns ``(t, detection_s, anchor, joints)``."""
         t = float(t)
         if not math.isfinite(t):
             raise ValueError(f"t must be a finite time, got {t}")
@@ -479,13 +518,11 @@ class OnlineAdaptationLoop:
 
         anchor = self._read_current_pose(current_pose, events)
         joints = self._read_current_joints(current_joints, events)
+        return t, detection_s, anchor, joints
 
-        if t >= self.t_end and self._safe is not None:
-            events.append(LoopEvent("finished", None, "at or past the end: holding the final targets"))
-            return self._hold(t, events, detection_s, tick_start)
-
-        t_now = min(max(t, self.t_start), self.t_end)
-        t_next = min(t_now + self.control_period, self.t_end)
+    def _anchor(self, t_now: float, anchor, events: list[LoopEvent]):
+        """The pose the plan restarts from at ``t_now``: the measured one (reported when it is
+        pushed off the plan), else the executed plan's, else none (the first plan)."""
         if anchor is None and self._safe is not None:
             anchor = self._planned_pose(t_now)
         elif anchor is not None and self._safe is not None:
@@ -493,21 +530,33 @@ class OnlineAdaptationLoop:
             offset = float((anchor[0] - planned[0]).norm())
             if offset > self.push_threshold:
                 events.append(LoopEvent("pushed", None, f"measured pose {offset:.3f} m off the plan: re-anchored"))
+        return anchor
 
+    def _adapt_stage(self, t_now: float, t_next: float, anchor):
+        """The horizon and, for a pose primitive, its adapted poses (a joint-space primitive plans
+        them in :meth:`_ik_stage`). Returns ``(horizon, position, quaternion, adapt_error,
+        adaptation_s)``: ``adapt_error`` is the adaptation's fault (handled as a failed tick);
+        ``position`` ``None`` without a fault means no plan keeps the clearance (``quaternion``
+        then holds the reason)."""
         start = time.perf_counter()
         horizon = self._horizon_times(t_now, t_next)
-        position = quaternion = None  # a joint-space primitive plans them in the IK block below
+        position = quaternion = None  # a joint-space primitive plans them in the IK stage
         adapt_error: Exception | None = None
         if not self._joint_space:
             try:
                 position, quaternion = self._adapt(t_now, anchor, horizon)
-            except (RuntimeError, ValueError, ArithmeticError) as error:  # handled as a failed tick below
+            except (RuntimeError, ValueError, ArithmeticError) as error:  # handled as a failed tick
                 adapt_error = error
-        adaptation_s = time.perf_counter() - start
-        if position is None and not self._joint_space and adapt_error is None:
-            # no plan keeps the clearance: quaternion holds the reason
-            return self._hold_for_obstacles(t, t_now, t_next, quaternion, events, detection_s, tick_start)
+        return horizon, position, quaternion, adapt_error, time.perf_counter() - start
 
+    def _ik_stage(self, t_now, anchor, joints, horizon, position, quaternion, adapt_error, adaptation_s, events):
+        """Joints on the horizon (the joint-space plan, or the IK of the adapted poses), with any
+        fault (``adapt_error`` included) and non-finite value replaced by the fallback (the last
+        attempt, else the middle of the limits) and clamped to the limits.
+
+        Returns ``(q, position, quaternion, position_error, orientation_error, adaptation_s, ik_s,
+        fault)``; ``fault`` is the report's suffix, ``""`` without one.
+        """
         start = time.perf_counter()
         lower, upper = self.robot.joint_lower.to(torch.float64), self.robot.joint_upper.to(torch.float64)
         fallback = interpolate_joints(*self._warm, horizon) if self._warm is not None else (
@@ -522,26 +571,8 @@ class OnlineAdaptationLoop:
                     events.append(LoopEvent("cold_start", None, "first plan: full inverse kinematics of the via-poses"))
                 q, position, quaternion, position_error, orientation_error, adaptation_s = self._adapt_joints(
                     t_now, anchor, joints, horizon)
-            elif self._warm is None:
-                events.append(LoopEvent("cold_start", None, "first plan: full inverse kinematics"))
-                result = self.robot.inverse_kinematics(position, quaternion, q0=joints)
-                q = result.q
-                position_error, orientation_error = result.position_error, result.orientation_error
             else:
-                q_init = interpolate_joints(*self._warm, horizon)
-                if joints is not None:
-                    q_init[0] = joints
-                q, position_error, orientation_error = self._track(q_init, position, quaternion)
-                if self._warm[1] is not self._safe.q and not self._within(position_error, orientation_error):
-                    # The last attempt failed too, so its joints may sit in a stretched or flipped
-                    # configuration (a via that was out of reach and came back): also try from the
-                    # executed plan and keep whichever gets closer.
-                    q_safe = interpolate_joints(self._safe.t, self._safe.q, horizon)
-                    if joints is not None:
-                        q_safe[0] = joints
-                    retry = self._track(q_safe, position, quaternion)
-                    if self._badness(*retry[1:]) < self._badness(position_error, orientation_error):
-                        q, position_error, orientation_error = retry
+                q, position_error, orientation_error = self._pose_ik(horizon, position, quaternion, joints, events)
         except (RuntimeError, ValueError, ArithmeticError) as error:
             # A fault in the adaptation (via-points it cannot meet) or inside the IK (a NaN
             # Jacobian, a singular solve, NaN poses) must not stop the loop: the tick counts as not
@@ -560,7 +591,34 @@ class OnlineAdaptationLoop:
             position_error = torch.where(finite, position_error, torch.full_like(position_error, math.inf))
         q = torch.maximum(torch.minimum(q, self.robot.joint_upper.to(q)), self.robot.joint_lower.to(q))
         ik_s = time.perf_counter() - start - (adaptation_s if self._joint_space else 0.0)
-        reached = self._within(position_error, orientation_error)
+        return q, position, quaternion, position_error, orientation_error, adaptation_s, ik_s, fault
+
+    def _pose_ik(self, horizon, position, quaternion, joints, events):
+        """IK of the adapted poses: the full IK the first time, else tracking from the last attempt
+        (and, when that attempt failed too, also from the executed plan, keeping the closer)."""
+        if self._warm is None:
+            events.append(LoopEvent("cold_start", None, "first plan: full inverse kinematics"))
+            result = self.robot.inverse_kinematics(position, quaternion, q0=joints)
+            return result.q, result.position_error, result.orientation_error
+        q_init = interpolate_joints(*self._warm, horizon)
+        if joints is not None:
+            q_init[0] = joints
+        q, position_error, orientation_error = self._track(q_init, position, quaternion)
+        if self._warm[1] is not self._safe.q and not self._within(position_error, orientation_error):
+            # The last attempt failed too, so its joints may sit in a stretched or flipped
+            # configuration (a via that was out of reach and came back): also try from the
+            # executed plan and keep whichever gets closer.
+            q_safe = interpolate_joints(self._safe.t, self._safe.q, horizon)
+            if joints is not None:
+                q_safe[0] = joints
+            retry = self._track(q_safe, position, quaternion)
+            if self._badness(*retry[1:]) < self._badness(position_error, orientation_error):
+                q, position_error, orientation_error = retry
+        return q, position_error, orientation_error
+
+    def _keep_plan(self, t_now, joints, horizon, q, position, quaternion, position_error, reached, fault, events):
+        """The next warm start and the safe plan: this one when reached, else the last safe plan
+        (the first time: the held current joints, else the closest in-limit solution)."""
         if not (fault and self._warm is None):  # a cold start that faulted is retried next tick
             self._warm = (horizon, q)
         plan = _Plan(horizon, q, position, quaternion)
@@ -576,6 +634,10 @@ class OnlineAdaptationLoop:
         else:
             worst = float(position_error.max())
             events.append(LoopEvent("ik_failed", None, f"horizon not reached (position error {worst:.4f} m){fault}: last safe plan kept"))
+
+    def _finish_tick(self, t, t_now, t_next, events, detection_s, adaptation_s, ik_s, reached, position_error,
+                     tick_start) -> TickResult:
+        """The tick's report and log, and the safe plan's next targets (held when they collide)."""
         report = TickReport(
             t=t,
             detection_s=detection_s,
@@ -721,32 +783,8 @@ class OnlineAdaptationLoop:
         from torchpwlfd.viapoints import ViaPoints
 
         primitive, robot = self.primitive, self.robot
-        seen = ~torch.isnan(self.via_position).any(-1)
-        ahead = torch.nonzero(seen & (self.via_times > t_now + 0.5 * self.control_period)
-                              & (self.via_times <= self.t_end)).reshape(-1)
-        t_solve, p_solve, q_solve = self.via_times[ahead], self.via_position[ahead], self.via_quaternion[ahead]
-        warm = self._via_joints[ahead]
         now = torch.tensor([t_now], **self._f64)
-        with_anchor = joints is None and anchor is not None
-        if with_anchor:
-            # the latest attempt's joints there: a plan already through the anchor, or the last try at a push
-            planned = interpolate_joints(*self._warm, now) if self._warm is not None else \
-                torch.full((1, robot.n_joints), math.nan, **self._f64)
-            t_solve, warm = torch.cat([now, t_solve]), torch.cat([planned, warm])
-            p_solve, q_solve = torch.cat([anchor[0].reshape(1, 3), p_solve]), torch.cat([anchor[1].reshape(1, 4), q_solve])
-        q_via = warm.clone()
-        position_error = torch.zeros(t_solve.shape, **self._f64)
-        orientation_error = torch.zeros(t_solve.shape, **self._f64)
-        cold = torch.isnan(warm).any(-1)
-        if bool(cold.any()):
-            result = robot.inverse_kinematics(p_solve[cold].unsqueeze(1), q_solve[cold].unsqueeze(1),
-                                              q0=primitive.predict_derivative(t_solve[cold], 0))
-            q_via[cold] = result.q[:, 0]
-            position_error[cold], orientation_error[cold] = result.position_error[:, 0], result.orientation_error[:, 0]
-        if bool((~cold).any()):
-            q_via[~cold], position_error[~cold], orientation_error[~cold] = self._track(
-                warm[~cold], p_solve[~cold], q_solve[~cold])
-        self._via_joints[ahead] = q_via[1:] if with_anchor else q_via  # the next tick's warm start
+        t_solve, q_via, position_error, orientation_error = self._via_pose_joints(t_now, now, anchor, joints)
         t_ik = t_solve
 
         start = time.perf_counter()
@@ -769,6 +807,39 @@ class OnlineAdaptationLoop:
         position_error = zeros.scatter_reduce(0, knots, position_error, "amax")
         orientation_error = zeros.scatter_reduce(0, knots, orientation_error, "amax")
         return q, position, quaternion, position_error, orientation_error, adaptation_s
+
+    def _via_pose_joints(self, t_now: float, now: torch.Tensor, anchor, joints: torch.Tensor | None):
+        """IK of the via-poses ahead (and of the anchor pose at ``now`` `(1,)`, unless ``joints``
+        are given), as :meth:`_adapt_joints` describes; keeps the via-points' solutions for the
+        next tick. Returns their times `(V,)`, joints `(V, J)` and position and orientation errors
+        `(V,)`."""
+        primitive, robot = self.primitive, self.robot
+        seen = ~torch.isnan(self.via_position).any(-1)
+        ahead = torch.nonzero(seen & (self.via_times > t_now + 0.5 * self.control_period)
+                              & (self.via_times <= self.t_end)).reshape(-1)
+        t_solve, p_solve, q_solve = self.via_times[ahead], self.via_position[ahead], self.via_quaternion[ahead]
+        warm = self._via_joints[ahead]
+        with_anchor = joints is None and anchor is not None
+        if with_anchor:
+            # the latest attempt's joints there: a plan already through the anchor, or the last try at a push
+            planned = interpolate_joints(*self._warm, now) if self._warm is not None else \
+                torch.full((1, robot.n_joints), math.nan, **self._f64)
+            t_solve, warm = torch.cat([now, t_solve]), torch.cat([planned, warm])
+            p_solve, q_solve = torch.cat([anchor[0].reshape(1, 3), p_solve]), torch.cat([anchor[1].reshape(1, 4), q_solve])
+        q_via = warm.clone()
+        position_error = torch.zeros(t_solve.shape, **self._f64)
+        orientation_error = torch.zeros(t_solve.shape, **self._f64)
+        cold = torch.isnan(warm).any(-1)
+        if bool(cold.any()):
+            result = robot.inverse_kinematics(p_solve[cold].unsqueeze(1), q_solve[cold].unsqueeze(1),
+                                              q0=primitive.predict_derivative(t_solve[cold], 0))
+            q_via[cold] = result.q[:, 0]
+            position_error[cold], orientation_error[cold] = result.position_error[:, 0], result.orientation_error[:, 0]
+        if bool((~cold).any()):
+            q_via[~cold], position_error[~cold], orientation_error[~cold] = self._track(
+                warm[~cold], p_solve[~cold], q_solve[~cold])
+        self._via_joints[ahead] = q_via[1:] if with_anchor else q_via  # the next tick's warm start
+        return t_solve, q_via, position_error, orientation_error
 
     def _adapt_around_obstacles(self, t_now, t_v, p_v, q_v, horizon):
         """:func:`torchpwlfd.obstacles.adapt_pose` with the clearance checked on the remaining
