@@ -194,6 +194,13 @@ class PosteriorState:
             cache[key] = entry
         return entry
 
+    def clear_factors(self) -> None:
+        """Forget the factors kept per via-time layout (the learned mean on grids stays): what
+        adaptation from scratch recomputes."""
+        with self.lock:
+            self._factors.clear()
+            self.last_grid = None
+
     def clear_caches(self) -> None:
         with self.lock:
             self._factors.clear()

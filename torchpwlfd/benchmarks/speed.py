@@ -355,7 +355,7 @@ def bench_scaling(repeats: int = 20) -> list[dict[str, Any]]:
                     case["B"], case["M"], 2, generator=g).to(dtype)
                 vias = tp.ViaPoints(t=t_via, y=y if case["B"] > 1 else y[0])
                 def call(model=model, vias=vias, t=t, s=case["S"]):
-                    model.posterior_state().clear_caches()  # from scratch: no factors kept from the last call
+                    model.posterior_state().clear_factors()  # from scratch: no factors kept from the last call
                     if s:
                         return model.adapt(vias, n_samples=s, generator=torch.Generator().manual_seed(0), n_features=256)(t)
                     return model.adapt(vias)(t)
