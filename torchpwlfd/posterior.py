@@ -201,14 +201,6 @@ class PosteriorState:
             self._factors.clear()
             self.last_grid = None
 
-    def clear_caches(self) -> None:
-        with self.lock:
-            self._factors.clear()
-            self._grids = [item for item in self._grids if item[0] is self.train_t]
-            self.last_grid = None
-            self.layouts = {}
-            self._validated = None
-
     def converted(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> "PosteriorState":
         """A new state with every tensor passed through ``fn`` (``nn.Module._apply``'s function:
         dtype and device conversions) and empty caches; this state is unchanged."""

@@ -47,10 +47,6 @@ class Observations:
     time_key: tuple | None = None
 
     @property
-    def n_orders(self) -> list[int]:
-        return [b[0] for b in self.blocks]
-
-    @property
     def order_arg(self) -> torch.Tensor | int:
         """The derivative orders as kernels take them: an int when all observations share one."""
         return self.blocks[0][0] if len(self.blocks) == 1 else self.orders
