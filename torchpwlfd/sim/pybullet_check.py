@@ -36,6 +36,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from torchpwlfd._c_output import _import_pybullet_quietly
 from torchpwlfd._validation import as_float_tensor, check_last_dim, check_times, check_unit_quaternion
 
 __all__ = [
@@ -54,6 +55,7 @@ DEFAULT_SAMPLE_PERIOD = 0.01  # s, used when no times are given
 
 
 def _pybullet():
+    _import_pybullet_quietly()  # no build-time banner on the user's terminal
     try:
         import pybullet
     except ImportError as error:  # pragma: no cover - depends on the environment
