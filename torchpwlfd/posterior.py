@@ -67,7 +67,7 @@ class PosteriorState:
         self.inv_scale = 1.0 / scale
         self.shift = -offset / scale  # standardised = y * inv_scale + shift
         self.scale_column, self.offset_column = scale[:, None], offset[:, None]  # (D, 1)
-        self.min_gap = RESOLUTION * self.views[5]  # via times closer than this are merged or rejected
+        self.min_gap = RESOLUTION * self.views.max_lengthscale  # via times closer than this are merged or rejected
         # caches (all of them)
         self.lock = threading.Lock()
         self._factors: dict = {}  # via-time layout -> dict of factors (see pathwise.prepare)

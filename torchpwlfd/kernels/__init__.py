@@ -8,7 +8,7 @@
 - :mod:`~torchpwlfd.kernels.selection`: initialisation and ABC kernel selection.
 """
 
-from torchpwlfd.kernels.closed_forms import FAMILIES, parse_spec, stationary_derivative, value_kernel
+from torchpwlfd.kernels.closed_forms import FAMILIES, KernelViews, parse_spec, stationary_derivative, value_kernel
 from torchpwlfd.kernels.prior_paths import PriorPaths, uniform_step
 from torchpwlfd.kernels.selection import CANDIDATES, KernelSelection, initial_hyperparameters, select_kernel
 from torchpwlfd.kernels.time_kernel import TimeKernel
@@ -24,5 +24,6 @@ __all__ = [
     "parse_spec",
     "stationary_derivative",
     "value_kernel",
+    "KernelViews",
     "uniform_step",
 ]

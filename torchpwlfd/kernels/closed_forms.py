@@ -17,10 +17,11 @@ orders and for per-entry orders alike.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 
-__all__ = ["FAMILIES", "COEFFICIENTS", "parse_spec", "stationary_derivative", "value_kernel"]
+__all__ = ["FAMILIES", "COEFFICIENTS", "KernelViews", "parse_spec", "stationary_derivative", "value_kernel"]
 
 # Highest total derivative order a + b each stationary family supports.
 FAMILIES = {"rbf": 4, "matern52": 4, "matern32": 2, "matern12": 0}
@@ -39,6 +40,22 @@ COEFFICIENTS = {
 _SQRT3 = math.sqrt(3.0)
 _SQRT5 = math.sqrt(5.0)
 _TABLES: dict = {}
+
+
+class KernelViews(NamedTuple):
+    """What :func:`value_kernel` reads of a :class:`~torchpwlfd.kernels.TimeKernel`, prepared once
+    per set of hyperparameters (:meth:`TimeKernel.views`): `(D, 1, 1)` views that broadcast over
+    `(*batch, D, n1, n2)` kernel matrices."""
+
+    outputscale: torch.Tensor  # (D, 1, 1)
+    lengthscale: torch.Tensor  # (D, 1, 1) seconds
+    linear_variance: torch.Tensor  # (D, 1, 1), zeros without a linear part
+    factor: torch.Tensor  # (D, 1, 1): -1/(2 l^2) (rbf) or -sqrt(2 nu)/l (Matern), times |r| or r^2
+    one: torch.Tensor  # () a one on the kernel's device, for in-place polynomial evaluation
+    max_lengthscale: float  # the largest lengthscale (the resolution of close via times)
+    center: torch.Tensor  # () the pivot of the linear part
+    family: str
+    linear: bool
 
 
 def parse_spec(spec: str) -> tuple[str, bool]:
@@ -142,7 +159,7 @@ def stationary_derivative(family: str, r: torch.Tensor, lengthscale: torch.Tenso
     return _per_entry_order(family, r, lengthscale, n)
 
 
-def value_kernel(views: tuple, t1: torch.Tensor, t2: torch.Tensor) -> torch.Tensor:
+def value_kernel(views: KernelViews, t1: torch.Tensor, t2: torch.Tensor) -> torch.Tensor:
     """``k_d(t1_i, t2_j)`` `(*batch, D, n1, n2)` with the fewest tensor passes (no autograd).
 
     The hot path of adaptation (the Gram matrix, the learned mean at the via times and the

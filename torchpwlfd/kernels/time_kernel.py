@@ -13,7 +13,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from torchpwlfd.kernels.closed_forms import _SQRT3, _SQRT5, FAMILIES, parse_spec, stationary_derivative, value_kernel
+from torchpwlfd.kernels.closed_forms import (_SQRT3, _SQRT5, FAMILIES, KernelViews, parse_spec,
+                                             stationary_derivative, value_kernel)
 from torchpwlfd.kernels.prior_paths import PriorPaths
 
 __all__ = ["TimeKernel"]
@@ -103,7 +104,8 @@ class TimeKernel(nn.Module):
         if type(order1) is int and type(order2) is int and order1 == 0 == order2 \
                 and not (torch.is_grad_enabled() and self._needs_grad(t1, t2)):
             return value_kernel(self.views(), t1, t2)
-        s, ls, lv = self.views()[:3]
+        views = self.views()
+        s, ls, lv = views.outputscale, views.lengthscale, views.linear_variance
         r = t1[..., None, :, None] - t2[..., None, None, :]
         if isinstance(order1, int) and isinstance(order2, int):
             n = order1 + order2
@@ -133,11 +135,9 @@ class TimeKernel(nn.Module):
         return t1.requires_grad or t2.requires_grad or self.outputscale.requires_grad \
             or self.lengthscale.requires_grad or self.linear_variance.requires_grad or self.center.requires_grad
 
-    def views(self) -> tuple:
-        """``(s, l, v, c_neg, one, l_max, center, family, linear)``: `(D, 1, 1)` views of
-        outputscale, lengthscale, linear variance, the negative inverse-lengthscale factor of
-        :func:`value_kernel`, a 0-dim one, the largest lengthscale as a float, the center and the
-        kernel's form, kept until a buffer is replaced (``.to()``, ``load_state_dict``)."""
+    def views(self) -> KernelViews:
+        """The :class:`~torchpwlfd.kernels.closed_forms.KernelViews` of the hyperparameters,
+        kept until a buffer is replaced (``.to()``, ``load_state_dict``)."""
         b = self._buffers
         cached = self.__dict__.get("_views_cache")
         if cached is None or cached[0] is not b["outputscale"] or cached[1] is not b["lengthscale"] \
@@ -145,9 +145,9 @@ class TimeKernel(nn.Module):
             ls = self.lengthscale[:, None, None]
             factor = {"rbf": -0.5 / ls.square(), "matern52": -_SQRT5 / ls, "matern32": -_SQRT3 / ls,
                       "matern12": -1.0 / ls}[self.family]
-            views = (self.outputscale[:, None, None], ls, self.linear_variance[:, None, None], factor,
-                     torch.ones((), dtype=ls.dtype, device=ls.device), float(self.lengthscale.max()), self.center,
-                     self.family, self.linear)
+            views = KernelViews(self.outputscale[:, None, None], ls, self.linear_variance[:, None, None], factor,
+                                torch.ones((), dtype=ls.dtype, device=ls.device), float(self.lengthscale.max()),
+                                self.center, self.family, self.linear)
             cached = (b["outputscale"], b["lengthscale"], b["linear_variance"], b["center"], views)
             self.__dict__["_views_cache"] = cached
         return cached[4]
