@@ -135,7 +135,7 @@ def bench_fit(repeats: int = 5, num_threads: int | None = 1) -> dict[str, Any]:
     ``num_threads`` is the primitive's option (1 by default; None: torch's current setting). The
     pose fit is also given in units of one exact solve of its own `7 x 500 x 500` training problem
     (Cholesky + ``cholesky_solve``, same threads), measured alternately with it: the ratio is the
-    machine-independent number (issue 13: <= 15).
+    machine-independent number (target <= 15).
     """
     import torchpwlfd as tp
 
