@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import os
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -31,15 +32,20 @@ import torch
 
 from torchpwlfd.orientation import quaternion_exp, quaternion_inverse, quaternion_log, quaternion_multiply
 
-__all__ = ["run_online_benchmark", "moving_marker_scene"]
+__all__ = ["run_online_benchmark", "run_online_benchmarks", "moving_marker_scene", "ADAM_URDF_RELATIVE"]
 
 logger = logging.getLogger(__name__)
 
-_CAMERA_HEIGHT = 1.35  # m above the robot base
+_CAMERA_HEIGHT = 1.35  # m above the robot base (iiwa, Panda)
+_CAMERA_CLEARANCE = 0.88  # m above the markers' mean height, for ADAM (the iiwa scene: 1.35 - 0.47)
+#: ADAM's model, relative to the repository root (it cannot ship with the package).
+ADAM_URDF_RELATIVE = "../shared/robots/adam/robotDummy.urdf"
 _MARKER_IDS = (3, 8, 12, 21, 30)
 _MARKER_SIDE_OFFSET = 0.15  # m, markers beside the path
 _MIN_MARKER_DISTANCE = 0.26  # m between marker centres, so quiet zones never overlap in the image
 _SCENE_ATTEMPTS = 20
+_MARKER_LENGTH = 0.15  # m, the markers' side (the distance above is for it; it scales with the side)
+_ADAM_MARKER_LENGTH = 0.10  # m
 # Elbow up, tool down, in front of the robot (the shipped recording starts here).
 _HOME = (0.0, 0.55, 0.0, -1.45, 0.0, 1.15, 0.0)
 
@@ -121,7 +127,7 @@ def _scene_is_usable(primitive, robot, mapper, K, image_size, marker_length, t_s
     grid = torch.linspace(t_start, t_end, 40, dtype=torch.float64)
     for position, quaternion in via_poses:
         marker_p, _ = mapper.marker_poses_in_camera(position, quaternion)
-        if marker_p.shape[0] > 1 and torch.pdist(marker_p[:, :2]).min() < _MIN_MARKER_DISTANCE:
+        if marker_p.shape[0] > 1 and torch.pdist(marker_p[:, :2]).min() < _MIN_MARKER_DISTANCE * marker_length / _MARKER_LENGTH:
             return False
         # the quiet zone's outer corners, roughly, must project inside the image
         half = marker_length * 0.8
@@ -146,7 +152,7 @@ def run_online_benchmark(
     duration: float | None = None,
     image_size: tuple[int, int] = (640, 480),
     horizontal_fov: float = math.radians(60),
-    marker_length: float = 0.15,
+    marker_length: float | None = None,
     noise_std: float = 3.0,
     hide_marker: tuple[int, float, float] | None = (0, 0.6, 1.0),
     glitch: tuple[int, float, int] | None = (1, 1.5, 2),
@@ -155,6 +161,8 @@ def run_online_benchmark(
     replay: bool = True,
     num_threads: int | None = 1,
     seed: int = 0,
+    robot: str = "iiwa",
+    urdf_path: str | None = None,
 ) -> dict[str, Any]:
     """Run the simulated camera-in-the-loop scenario and report tick times and accuracy.
 
@@ -166,7 +174,8 @@ def run_online_benchmark(
         duration: stop after this much trajectory time, s (default: the whole motion).
         image_size: ``(width, height)`` of the simulated camera, pixels.
         horizontal_fov: camera field of view, rad.
-        marker_length: marker side, m.
+        marker_length: marker side, m (default 0.15; 0.10 for ADAM, whose UR3 reach is short:
+            the markers must stay apart in the image).
         noise_std: image noise, grey levels.
         hide_marker: ``(marker index, from s, to s)``: that marker is not rendered (occluded) then.
         glitch: ``(marker index, at s, ticks)``: that marker appears at the free spot of the
@@ -176,6 +185,12 @@ def run_online_benchmark(
         replay: replay the executed targets in PyBullet (needs pybullet).
         num_threads: torch threads during the run (restored afterwards); ``None`` leaves them.
         seed: seed of the marker motion and the image noise.
+        robot: a preset of :data:`torchpwlfd.robots.PRESETS`: ``"iiwa"`` (base at the origin),
+            ``"panda"`` (placed as the demo places it, :data:`torchpwlfd.demo.PANDA_BASE_POSITION`,
+            :data:`~torchpwlfd.demo.PANDA_TOOL_QUATERNION`, for the same iiwa recording) or
+            ``"adam"`` (right arm; default demonstration generated from
+            :data:`torchpwlfd.demo.ADAM_JOINT_WAYPOINTS`, needs ``urdf_path``).
+        urdf_path: the robot's URDF (required for ADAM; default the preset's).
 
     Returns:
         A JSON-ready dict: ``tick_ms`` (p50/p90/p99/max over the ticks after the cold start),
@@ -188,12 +203,65 @@ def run_online_benchmark(
     """
     if not 1 <= n_markers <= len(_MARKER_IDS):
         raise ValueError(f"n_markers must be in [1, {len(_MARKER_IDS)}], got {n_markers}")
+    if marker_length is None:
+        marker_length = _ADAM_MARKER_LENGTH if robot == "adam" else _MARKER_LENGTH
     with _torch_threads(num_threads):
         generator = torch.Generator().manual_seed(seed)
-        scene = _build_scene(demonstration, n_markers, image_size, horizontal_fov, marker_length, generator)
+        scene = _build_scene(demonstration, n_markers, image_size, horizontal_fov, marker_length, generator,
+                             robot=robot, urdf_path=urdf_path)
         run = _run_ticks(scene, control_hz, duration, image_size, marker_length, noise_std, hide_marker, glitch,
                          horizon_points, ik_iterations, generator)
-        return _summarise(scene, run, control_hz, replay)
+        result = _summarise(scene, run, control_hz, replay)
+        result["robot"] = robot
+        return result
+
+
+def _repository_root() -> Any:
+    from pathlib import Path
+
+    return Path(__file__).resolve().parents[2]
+
+
+def run_online_benchmarks(robots: Any = None, *, quick: bool = False, adam_urdf_path: Any = None,
+                          **kwargs: Any) -> dict[str, Any]:
+    """:func:`run_online_benchmark` for each robot preset, with the same measurement.
+
+    Args:
+        robots: preset names (default every preset of :data:`torchpwlfd.robots.PRESETS`; ADAM is
+            skipped, with a note, when its URDF is absent).
+        quick: a short run (the first 2 s of each motion) for smoke tests.
+        adam_urdf_path: ADAM's URDF (default :data:`ADAM_URDF_RELATIVE` from the repository root).
+        **kwargs: passed to :func:`run_online_benchmark`.
+
+    Returns:
+        The iiwa's result at the top level (the keys of :func:`run_online_benchmark`, when the iiwa
+        is among ``robots``) and ``robots``: ``{name: result}``, or ``{name: {"skipped": note}}``.
+    """
+    import torchpwlfd as tp
+
+    names = list(tp.robots.PRESETS) if robots is None else ([robots] if isinstance(robots, str) else list(robots))
+    unknown = [name for name in names if name not in tp.robots.PRESETS]
+    if unknown:
+        raise ValueError(f"unknown robot preset(s) {unknown}; choose from {', '.join(tp.robots.PRESETS)}")
+    if quick:
+        kwargs.setdefault("duration", 2.0)
+    per_robot: dict[str, Any] = {}
+    for name in names:
+        urdf_path = None
+        if name == "adam":
+            path = _repository_root() / ADAM_URDF_RELATIVE if adam_urdf_path is None else adam_urdf_path
+            if not os.path.isfile(path):
+                per_robot[name] = {"skipped": f"ADAM's model is absent ({ADAM_URDF_RELATIVE} from the repository "
+                                              f"root, looked for {str(path)!r}); cannot ship with torchpwlfd"}
+                logger.warning("online benchmark: %s", per_robot[name]["skipped"])
+                continue
+            urdf_path = str(path)
+        begin = time.perf_counter()
+        per_robot[name] = run_online_benchmark(robot=name, urdf_path=urdf_path, **kwargs)
+        logger.info("online benchmark %s took %.1f s", name, time.perf_counter() - begin)
+    result: dict[str, Any] = dict(per_robot["iiwa"]) if "iiwa" in per_robot else {}
+    result["robots"] = per_robot
+    return result
 
 
 @contextlib.contextmanager
@@ -222,6 +290,7 @@ class _Scene:
     via_pose_at: Callable[[float], tuple[torch.Tensor, torch.Tensor]]
     final_p: torch.Tensor
     final_q: torch.Tensor
+    home: torch.Tensor  # where the robot waits before the start
 
 
 @dataclass
@@ -239,15 +308,15 @@ def _build_scene(
     horizontal_fov: float,
     marker_length: float,
     generator: torch.Generator,
+    robot: str = "iiwa",
+    urdf_path: str | None = None,
 ) -> _Scene:
     """Learn the primitive, place the via times, and draw a usable moving-marker scene and camera."""
     import torchpwlfd as tp
     from torchpwlfd.perception import camera_matrix_from_fov
 
-    if demonstration is None:
-        from torchpwlfd.sim import DEFAULT_DEMONSTRATION_CSV
-
-        demonstration = tp.data.load_pose_csv(DEFAULT_DEMONSTRATION_CSV)
+    robot_name = robot
+    arm, demonstration, home = _robot_and_demonstration(tp, robot, urdf_path, demonstration)
     start = time.perf_counter()
     primitive = tp.PoseMovementPrimitive().fit([demonstration])
     fit_s = time.perf_counter() - start
@@ -256,35 +325,87 @@ def _build_scene(
     via_times = t_start + span * torch.linspace(0.3, 0.8, n_markers, dtype=torch.float64)
     if n_markers == 1:
         via_times = torch.tensor([t_start + 0.6 * span], dtype=torch.float64)
-    robot = tp.robots.IIWA()
+    robot = arm
     ids = list(_MARKER_IDS[:n_markers])
-    marker_to_via = _marker_to_via(n_markers)
+    marker_to_via = _marker_to_via(n_markers, ring=robot_name == "adam")
     K = camera_matrix_from_fov(image_size, horizontal_fov)
     via_pose_at, final_p, final_q, mapper = _draw_usable_scene(
-        primitive, robot, ids, via_times, marker_to_via, K, image_size, marker_length, t_start, t_end, generator
+        primitive, robot, ids, via_times, marker_to_via, K, image_size, marker_length, t_start, t_end, generator,
+        _CAMERA_CLEARANCE if robot_name == "adam" else None,
     )
-    return _Scene(primitive, fit_s, robot, ids, via_times, t_start, t_end, K, mapper, via_pose_at, final_p, final_q)
+    return _Scene(primitive, fit_s, robot, ids, via_times, t_start, t_end, K, mapper, via_pose_at, final_p, final_q,
+                  home)
 
 
-def _marker_to_via(n_markers: int) -> torch.Tensor:
+def _robot_and_demonstration(tp, robot: str, urdf_path: str | None, demonstration: Any):
+    """The arm of preset ``robot``, a demonstration in its reach and the joints it waits at.
+
+    The iiwa and the Panda learn the shipped iiwa recording (the Panda placed as the demo places
+    it); ADAM's right arm a reach generated from the demo's joint waypoints (forward kinematics).
+    The robot waits at :data:`_HOME` (iiwa), else at the IK of the demonstration's first pose
+    from the arm's rest posture (ADAM: the generated motion's first joints).
+    """
+    from torchpwlfd import demo as demo_module
+    from torchpwlfd.sim import DEFAULT_DEMONSTRATION_CSV
+
+    home = None
+    if robot == "iiwa":
+        arm = tp.robots.IIWA() if urdf_path is None else tp.robots.IIWA(urdf_path=urdf_path)
+        home = torch.tensor(_HOME, dtype=torch.float64)
+    elif robot == "panda":
+        arm = tp.robots.panda(base_position=demo_module.PANDA_BASE_POSITION,
+                              tool_quaternion=demo_module.PANDA_TOOL_QUATERNION, urdf_path=urdf_path)
+    elif robot == "adam":
+        # The tool frame turned so that its z axis points down at the middle of the generated
+        # reach: the markers then lie flat under the camera, as in the iiwa scene.
+        arm = tp.robots.adam(arm="right", urdf_path=urdf_path)
+        middle = torch.tensor(demo_module.ADAM_JOINT_WAYPOINTS[1], dtype=torch.float64)
+        _, hand_q = arm.forward_kinematics(middle)
+        tool_down = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=torch.float64)  # pi about x
+        arm = tp.robots.adam(arm="right", urdf_path=urdf_path,
+                             tool_quaternion=quaternion_multiply(quaternion_inverse(hand_q), tool_down))
+        if demonstration is None:
+            demonstration, q_demo = demo_module._adam_demonstration(tp, arm)
+            home = q_demo[0].clone()
+    else:
+        raise ValueError(f"robot must be one of {', '.join(tp.robots.PRESETS)}, got {robot!r}")
+    if demonstration is None:
+        demonstration = tp.data.load_pose_csv(DEFAULT_DEMONSTRATION_CSV)
+    if home is None:
+        ik = arm.inverse_kinematics(demonstration.position[:1], demonstration.quaternion[:1])
+        if not ik.all_reachable:
+            raise RuntimeError(f"the demonstration's first pose is out of the {robot}'s reach")
+        home = ik.q[0].clone()
+    return arm, demonstration, home
+
+
+def _marker_to_via(n_markers: int, ring: bool = False) -> torch.Tensor:
     # The tool's z axis points into the marker: the via frame is the marker frame turned by
     # pi about x. The markers sit beside the path, alternately to either side (along the
-    # marker's x axis), so that their images do not overlap.
-    side = torch.tensor([(-1.0) ** i * _MARKER_SIDE_OFFSET for i in range(n_markers)], dtype=torch.float64)
+    # marker's x axis), so that their images do not overlap. With ``ring`` (a short path, whose
+    # via-points lie close together: ADAM) they sit on a circle around their via-points instead,
+    # each in its own direction.
     marker_to_via = torch.eye(4, dtype=torch.float64).repeat(n_markers, 1, 1)
     marker_to_via[:, :3, :3] = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=torch.float64))
-    marker_to_via[:, 0, 3] = side
+    if ring:
+        angle = 2 * math.pi * torch.arange(n_markers, dtype=torch.float64) / n_markers
+        marker_to_via[:, 0, 3] = _MARKER_SIDE_OFFSET * torch.cos(angle)
+        marker_to_via[:, 1, 3] = _MARKER_SIDE_OFFSET * torch.sin(angle)
+    else:
+        marker_to_via[:, 0, 3] = torch.tensor([(-1.0) ** i * _MARKER_SIDE_OFFSET for i in range(n_markers)],
+                                              dtype=torch.float64)
     return marker_to_via
 
 
-def _draw_usable_scene(primitive, robot, ids, via_times, marker_to_via, K, image_size, marker_length, t_start, t_end, generator):
+def _draw_usable_scene(primitive, robot, ids, via_times, marker_to_via, K, image_size, marker_length, t_start, t_end, generator,
+                       camera_clearance=None):
     """Draw marker motions until one passes :func:`_scene_is_usable`; return it with its mapper."""
     from torchpwlfd.perception import MarkerViaPointMapper
 
     for attempt in range(_SCENE_ATTEMPTS):
         via_pose_at, final_p, final_q = moving_marker_scene(primitive, via_times, generator=generator)
         start_p, start_q = via_pose_at(t_start)
-        camera_pose = _camera_above(torch.cat([start_p, final_p]).mean(0))
+        camera_pose = _camera_above(torch.cat([start_p, final_p]).mean(0), camera_clearance)
         mapper = MarkerViaPointMapper(ids, via_times, camera_pose, marker_to_via)
         if _scene_is_usable(primitive, robot, mapper, K, image_size, marker_length, t_start, t_end,
                             [(start_p, start_q), (final_p, final_q)]):
@@ -293,11 +414,12 @@ def _draw_usable_scene(primitive, robot, ids, via_times, marker_to_via, K, image
     raise RuntimeError(f"no usable marker scene in {_SCENE_ATTEMPTS} draws; change seed or offsets")
 
 
-def _camera_above(marker_centres: torch.Tensor) -> torch.Tensor:
+def _camera_above(marker_centres: torch.Tensor, clearance: float | None = None) -> torch.Tensor:
     # Camera above the markers looking straight down: x_cam = -y_base, y_cam = -x_base.
     camera_pose = torch.eye(4, dtype=torch.float64)
     camera_pose[:3, :3] = torch.tensor([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]], dtype=torch.float64)
-    camera_pose[:3, 3] = torch.stack([marker_centres[0], marker_centres[1], torch.tensor(_CAMERA_HEIGHT, dtype=torch.float64)])
+    height = _CAMERA_HEIGHT if clearance is None else float(marker_centres[2]) + clearance
+    camera_pose[:3, 3] = torch.stack([marker_centres[0], marker_centres[1], torch.tensor(height, dtype=torch.float64)])
     return camera_pose
 
 
@@ -330,7 +452,7 @@ def _run_ticks(
     reports, render_s = [], []
     exec_t: list[float] = []
     exec_q: list[torch.Tensor] = []
-    joints = torch.tensor(_HOME, dtype=torch.float64)  # the robot waits at home before the start
+    joints = scene.home.clone()  # the robot waits at home before the start
     for k in range(n_ticks):
         t = t_start + k * dt
         marker_p, marker_q, visible = _observed_markers(scene, k, t, control_hz, image_size, marker_length, hide_marker, glitch)

@@ -384,10 +384,10 @@ def run_speed_benchmark(sections: tuple[str, ...] = ("fit", "adapt", "batched", 
             with torch_threads(1):
                 out["ik"] = run_ik_benchmark(B=4 if quick else 32, T=50 if quick else 200, repeats=1 if quick else 3)
         elif name == "online":
-            from torchpwlfd.benchmarks.online import run_online_benchmark
+            from torchpwlfd.benchmarks.online import run_online_benchmarks
 
             with torch_threads(1):
-                out["online"] = run_online_benchmark()
+                out["online"] = run_online_benchmarks(quick=quick)
         elif name == "obstacles":
             from torchpwlfd.benchmarks.obstacles import run_obstacle_benchmark
 
@@ -400,6 +400,26 @@ def run_speed_benchmark(sections: tuple[str, ...] = ("fit", "adapt", "batched", 
 
 def _ms(x: float | None) -> str:
     return "n/a" if x is None else f"{1e3 * x:.3f} ms"
+
+
+def _format_online(online: dict[str, Any]) -> list[str]:
+    """Per preset: tick p50/p99 and the split; the iiwa's full result as JSON (the earlier format)."""
+    lines = []
+    for name, r in online.get("robots", {}).items():
+        if "skipped" in r:
+            lines.append(f"  {name}: skipped ({r['skipped']})")
+            continue
+        tick = r["tick_ms"]
+        lines.append(
+            f"  {name}: tick p50 {tick['p50']:.2f} / p90 {tick['p90']:.2f} / p99 {tick['p99']:.2f} / max {tick['max']:.2f} ms"
+            f"   (target p99 <= 20 ms) over {r['ticks']} ticks at {r['control_hz']:g} Hz;"
+            f" detection {r['detection_ms']['p50']:.2f}, adaptation {r['adaptation_ms']['p50']:.2f},"
+            f" IK {r['ik_ms']['p50']:.2f} ms p50; IK failures {r['ik_failures']};"
+            f" replay within 1 cm: {r.get('passes_final_markers_within_1cm', 'n/a')}")
+    body = {key: value for key, value in online.items() if key != "robots"}
+    if body:
+        lines.append("  " + json.dumps(body, default=str)[:2000])
+    return lines
 
 
 def format_speed(result: dict[str, Any]) -> str:
@@ -457,7 +477,8 @@ def format_speed(result: dict[str, Any]) -> str:
         for i in range(0, len(rows), 2):
             a, b = rows[i], rows[i + 1]
             lines.append(f"  {a['T']:<6} {a['B']:<5} {a['M']:<3} {a['S']:<4} {_ms(a['p50_s']):>11}  {_ms(b['p50_s']):>11}")
-    for name in ("ik", "online"):
-        if name in result:
-            lines += ["", f"{name}:", "  " + json.dumps(result[name], default=str)[:2000]]
+    if "ik" in result:
+        lines += ["", "ik:", "  " + json.dumps(result["ik"], default=str)[:2000]]
+    if "online" in result:
+        lines += ["", "online:"] + _format_online(result["online"])
     return "\n".join(lines)
