@@ -14,6 +14,13 @@ markers' final poses at the via times.
 The tick time counts detection, adaptation and IK; rendering the simulated camera image is the
 camera's work and is reported apart. The robot is kinematic during the run (it reaches each
 target), so the replay is what measures the dynamics.
+
+:func:`run_online_benchmarks` runs the same measurement for each robot preset
+(:data:`torchpwlfd.robots.PRESETS`), each with a scene in its reach: the iiwa and the Panda (placed
+as the demo places it) learn the shipped iiwa recording; ADAM's right arm learns a reach generated
+from the demo's joint waypoints (its tool frame turned to point down at the reach's middle, smaller
+markers set around the via-points, the camera 0.88 m above them). ADAM is skipped, with a note,
+when its model (:data:`ADAM_URDF_RELATIVE`) is absent.
 """
 
 from __future__ import annotations
