@@ -229,3 +229,25 @@ def test_camera_in_the_loop_passes_the_final_marker_poses_in_pybullet():
     assert len(result["replay"]["via_position_error_m"]) == 2
     assert max(result["replay"]["via_position_error_m"]) <= 0.01
     assert result["passes_final_markers_within_1cm"]
+
+
+def test_online_benchmarks_skip_adam_without_its_model_with_a_note():
+    from torchpwlfd.benchmarks.online import run_online_benchmarks
+
+    result = run_online_benchmarks(robots=["adam"], adam_urdf_path="/nonexistent/robotDummy.urdf")
+    assert "robotDummy.urdf" in result["robots"]["adam"]["skipped"]
+    assert "tick_ms" not in result  # no iiwa run: nothing at the top level
+    with pytest.raises(ValueError, match="unknown robot"):
+        run_online_benchmarks(robots=["ur5"])
+
+
+@pytest.mark.slow
+def test_online_benchmarks_run_the_panda_in_its_reach():
+    pytest.importorskip("cv2")
+    pytest.importorskip("pybullet")
+    from torchpwlfd.benchmarks.online import run_online_benchmarks
+
+    result = run_online_benchmarks(robots=["panda"], quick=True, replay=False)
+    panda = result["robots"]["panda"]
+    assert panda["robot"] == "panda" and set(panda["tick_ms"]) == {"p50", "p90", "p99", "max"}
+    assert panda["ik_failures"] == 0 and panda["targets_within_limits"]
