@@ -52,7 +52,7 @@ _MARKER_SIDE_OFFSET = 0.15  # m, markers beside the path
 _MIN_MARKER_DISTANCE = 0.26  # m between marker centres, so quiet zones never overlap in the image
 _SCENE_ATTEMPTS = 20
 _MARKER_LENGTH = 0.15  # m, the markers' side (the distance above is for it; it scales with the side)
-_ADAM_MARKER_LENGTH = 0.10  # m
+_ADAM_MARKER_LENGTH = 0.12  # m (0.10: the detected turn of the via-0 marker, 0.09 rad on a 0.15 m lever arm, put that via 1.1 cm off)
 # Elbow up, tool down, in front of the robot (the shipped recording starts here).
 _HOME = (0.0, 0.55, 0.0, -1.45, 0.0, 1.15, 0.0)
 
@@ -181,7 +181,7 @@ def run_online_benchmark(
         duration: stop after this much trajectory time, s (default: the whole motion).
         image_size: ``(width, height)`` of the simulated camera, pixels.
         horizontal_fov: camera field of view, rad.
-        marker_length: marker side, m (default 0.15; 0.10 for ADAM, whose UR3 reach is short:
+        marker_length: marker side, m (default 0.15; 0.12 for ADAM, whose UR3 reach is short:
             the markers must stay apart in the image).
         noise_std: image noise, grey levels.
         hide_marker: ``(marker index, from s, to s)``: that marker is not rendered (occluded) then.
