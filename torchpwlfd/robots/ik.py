@@ -379,6 +379,86 @@ def _retry_unreachable(arm, q, e, target_p, target_q, q_reference, step: IKStep,
     return q, e
 
 
+class _ToleranceScaled:
+    """An arm whose residual and Jacobian rows are divided by the tolerances (m for the position rows,
+    rad for the orientation rows), so that one unit of residual is one tolerance in either."""
+
+    def __init__(self, arm: _Kinematics, tolerance: tuple[float, float]):
+        self.arm, self.n_joints, self.tolerance = arm, arm.n_joints, tolerance
+
+    def pose_error(self, q: torch.Tensor, target_p: torch.Tensor, target_q: torch.Tensor, with_jacobian: bool = True):
+        e, J = self.arm.pose_error(q, target_p, target_q, with_jacobian=with_jacobian)
+        w = torch.cat([e.new_full((3,), 1 / self.tolerance[0]), e.new_full((3,), 1 / self.tolerance[1])])
+        return e * w, (None if J is None else J * w.unsqueeze(-1))
+
+
+def levenberg_marquardt(
+    arm: _Kinematics, q: torch.Tensor, target_p: torch.Tensor, target_q: torch.Tensor, step: IKStep, iterations: int,
+) -> torch.Tensor:
+    """Levenberg-Marquardt with step acceptance from ``q (N, J)``: per problem, a step is kept only
+    where it lowers ``|e|^2``; the damping ``lam`` then shrinks (/3), else it grows (x4) and the
+    step is retried from the same ``q``. Steps are clamped to the joint limits (projected LM), so
+    ``|e|^2`` never increases. ``iterations`` steps. Returns ``q (N, J)``.
+
+    Why beside :func:`dls_step`: its damping follows the residual only, which suits reachable
+    targets; at a target just beyond reach the arm is stretched, the Jacobian is near singular in
+    the one direction the residual cannot shrink in, and lightly damped Gauss-Newton steps
+    overshoot back and forth across the singularity. Accepting only descending steps makes the
+    damping as large as the curvature needs.
+    """
+    eye = torch.eye(6, dtype=q.dtype, device=q.device)
+    lam = q.new_full((q.shape[0], 1, 1), 1e-2)
+    e, J = arm.pose_error(q, target_p, target_q)
+    cost = (e * e).sum(-1)
+    for _ in range(iterations):
+        Jt = J.transpose(-1, -2)
+        dq = (Jt @ torch.linalg.solve(J @ Jt + lam * eye, e.unsqueeze(-1))).squeeze(-1)
+        q_try = torch.maximum(torch.minimum(q + dq, step.upper), step.lower)
+        e_try, J_try = arm.pose_error(q_try, target_p, target_q)
+        cost_try = (e_try * e_try).sum(-1)
+        better = cost_try < cost
+        q = torch.where(better.unsqueeze(-1), q_try, q)
+        e = torch.where(better.unsqueeze(-1), e_try, e)
+        J = torch.where(better.reshape(-1, 1, 1), J_try, J)
+        cost = torch.where(better, cost_try, cost)
+        lam = torch.where(better.reshape(-1, 1, 1), lam / 3, lam * 4).clamp(1e-12, 1e12)
+    return q
+
+
+def _retry_within_tolerance(arm, q, e, target_p, target_q, step: IKStep, options: TrajectoryOptions):
+    """Re-solve poses still out of tolerance (``q (n, T, J)``, ``e (n, T, 6)``) by
+    :func:`levenberg_marquardt` with the residual in units of the tolerances
+    (:class:`_ToleranceScaled`); a new solution replaces the old only where it is within tolerance.
+
+    Why: the other stages weigh 1 m like 1 rad. A pose just beyond the arm's exact reach then
+    converges to the whole gap as position error with the orientation nearly exact, although
+    tilting the tool by a fraction of ``orientation_tolerance`` would close the gap; measured in
+    tolerances, the least-squares solution spreads the gap over both. Each pose starts from the
+    solution of the last pose before it that was within tolerance (continuity along the
+    trajectory) and from its own current solution; the first that ends within tolerance is kept.
+    """
+    n, T, dof = q.shape
+    tol = options.tolerance
+    bad = (e[..., :3].norm(dim=-1) > tol[0]) | (e[..., 3:].norm(dim=-1) > tol[1])
+    if not bool(bad.any()):
+        return q, e
+    index = torch.arange(T, device=q.device).expand(n, T)
+    last_good = torch.where(~bad, index, -1).cummax(dim=-1).values
+    rows, cols = bad.nonzero(as_tuple=True)
+    starts = torch.cat([q[rows, last_good[rows, cols].clamp(min=0)], q[rows, cols]])
+    p2, q2 = target_p[rows, cols].repeat(2, 1), target_q[rows, cols].repeat(2, 1)
+    q_new = levenberg_marquardt(_ToleranceScaled(arm, tol), starts, p2, q2, step, options.max_iterations)
+    e_new, _ = arm.pose_error(q_new, p2, q2, with_jacobian=False)
+    within = ((e_new[:, :3].norm(dim=-1) <= tol[0]) & (e_new[:, 3:].norm(dim=-1) <= tol[1])).reshape(2, -1)
+    pick = torch.where(within[0], 0, 1)  # the continuation start where both are within
+    k = torch.arange(rows.numel(), device=q.device)
+    q_new, e_new = q_new.reshape(2, -1, dof)[pick, k], e_new.reshape(2, -1, 6)[pick, k]
+    fixed = within.any(0)
+    q, e = q.clone(), e.clone()
+    q[rows[fixed], cols[fixed]], e[rows[fixed], cols[fixed]] = q_new[fixed], e_new[fixed]
+    return q, e
+
+
 def solve_trajectories(
     arm: _Kinematics,
     target_p: torch.Tensor,
@@ -387,7 +467,7 @@ def solve_trajectories(
     step: IKStep,
     options: TrajectoryOptions,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The four stages of :meth:`~torchpwlfd.robots.Arm.inverse_kinematics` on ``target_p (n, T, 3)``,
+    """The stages of :meth:`~torchpwlfd.robots.Arm.inverse_kinematics` on ``target_p (n, T, 3)``,
     ``target_q (n, T, 4)`` from ``q_reference (n, J)``; returns ``q (n, T, J)``, ``e (n, T, 6)``."""
     n, T = target_p.shape[:2]
     # The null-space pull acts only while tracking, where every pose takes the same few steps from
@@ -402,9 +482,10 @@ def solve_trajectories(
             arm, q.reshape(n * T, dof), target_p.reshape(n * T, 3), target_q.reshape(n * T, 4),
             exact, options.max_iterations, options.converged,
         )
-        return _retry_unreachable(
+        q, e = _retry_unreachable(
             arm, q.reshape(n, T, dof), e.reshape(n, T, 6), target_p, target_q, q_reference, exact, options
         )
+        return _retry_within_tolerance(arm, q, e, target_p, target_q, exact, options)
 
 
 def joint_velocity(q: torch.Tensor, times: Any, batch: tuple[int, ...], T: int, limit: torch.Tensor):
