@@ -1,6 +1,14 @@
 """The paper's ADAM experiment: the right arm's three Grasping demonstrations (joint space, 30 Hz,
 DTW) learned, adapted to moved and turned via-poses of the hand and checked on ADAM in PyBullet;
-the same for a Cartesian pose demonstration that forward kinematics makes of one of them."""
+the same for a Cartesian pose demonstration that forward kinematics makes of one of them.
+
+Why one and not the DTW mean of all three in Cartesian space: the grasp is at the UR3's reach (the
+elbow of every demonstration straightens, crossing zero), and averaging poses there leaves the
+demonstrated arm configuration (shoulder pan about 2.2 rad). The pose mean has stretches whose
+only inverse-kinematics solutions put the shoulder pan near -1.7 rad (a half turn away), and a
+stretch (t = 5.5-6.0 s) with no solution at all; the adapted mean needs the same shoulder swings.
+Each demonstration alone is followed on its own configuration. The test below on the DTW mean
+checks that inverse kinematics says so: where the joint velocity limits are broken."""
 
 from __future__ import annotations
 
@@ -83,9 +91,10 @@ def test_joint_demonstrations_adapted_to_moved_and_turned_hand_poses_run_on_adam
 
 
 def test_pose_demonstration_from_forward_kinematics_adapted_and_solved_runs_on_adam(adam, demos):
-    # Grasping_1 as a Cartesian demonstration. (Grasping_2, Grasping_3 and the DTW mean of all
-    # three, adapted in Cartesian space to these via-poses, leave the UR3's reach for some poses:
-    # the grasp is near its workspace boundary; the joint-space route above has no such problem.)
+    # Grasping_1 as a Cartesian demonstration. (Grasping_2 and Grasping_3 alone, adapted in
+    # Cartesian space to these via-poses, put the hand beyond the UR3's reach from t = 0; the DTW
+    # mean of all three leaves the demonstrated arm configuration: see the module docstring and
+    # the next test. The joint-space route above has neither problem.)
     demo = demos[0]
     position, quaternion = adam.forward_kinematics(demo.y)
     pose_model = tp.PoseMovementPrimitive().fit([tp.PoseDemonstration(demo.t, position, quaternion)])
@@ -98,6 +107,27 @@ def test_pose_demonstration_from_forward_kinematics_adapted_and_solved_runs_on_a
     assert ik.all_reachable
     check_on_adam(adam, ik.q, grid, vias)
 
+
+def test_dtw_mean_of_the_pose_demonstrations_needs_shoulder_swings_and_the_ik_report_says_where(adam, demos):
+    # the FK of all three demonstrations, DTW-aligned, learned and adapted in Cartesian space
+    pose_demos = [tp.PoseDemonstration(d.t, *adam.forward_kinematics(d.y)) for d in demos]
+    pose_model = tp.PoseMovementPrimitive().fit(pose_demos)
+    via_p, via_q = moved_and_turned(*pose_model.predict(VIA_T))
+    vias = tp.PoseViaPoints(t=VIA_T, position=via_p, quaternion=via_q)
+    grid = torch.linspace(*pose_model.time_range, 600, dtype=torch.float64)
+    target_p, target_q = pose_model.adapt(vias)(grid)
+    ik = adam.inverse_kinematics(target_p, target_q, q0=demos[0].y[0], times=grid)
+    # every pose is reached within the tolerances (some only by tilting the hand a few mrad: they
+    # lie up to 1.2 mm beyond the reach of the wrist) ...
+    assert ik.all_reachable
+    # ... but not on one arm configuration: the shoulder pan swings by more than a quarter turn
+    # between two samples, and the report flags exactly those intervals as too fast
+    swings = (ik.q[1:, 0] - ik.q[:-1, 0]).abs() > math.pi / 2
+    assert bool(swings.any())
+    assert not ik.velocity_ok
+    assert bool(ik.velocity_violations[swings].all())
+    # the configuration it swings to is more than 3 rad of shoulder pan away (3.9 rad, measured)
+    assert float(ik.max_joint_step) >= 3.0
 
 def test_online_loop_runs_the_joint_primitive_on_adam(adam, model):
     from torchpwlfd.online import OnlineAdaptationLoop

@@ -119,3 +119,21 @@ def test_a_trajectory_through_the_reach_is_flagged_exactly_where_no_pose_within_
     assert bool(ik.reachable[just_beyond].all())
     assert not bool(ik.reachable[out].any())
     assert bool((ik.position_error + D * ik.orientation_error >= gap.clamp(min=0) - URDF_ROUNDING).all())
+
+
+def test_the_retry_within_tolerance_gives_a_batch_what_it_gives_each_trajectory(arm):
+    gaps = torch.stack([
+        torch.linspace(-4e-3, 2e-3, 13, dtype=torch.float64),
+        torch.linspace(2e-3, 0.5e-3, 13, dtype=torch.float64),
+    ])
+    targets = [targets_beyond_reach(g) for g in gaps]
+    position, quaternion = torch.stack([t[0] for t in targets]), torch.stack([t[1] for t in targets])
+    q0 = torch.tensor([0.0, 1.2, 0.4, -1.6, 0.1, -0.1], dtype=torch.float64)
+    batch = arm.inverse_kinematics(position, quaternion, q0=q0)
+    assert batch.all_reachable
+    for i in range(2):
+        alone = arm.inverse_kinematics(position[i], quaternion[i], q0=q0)
+        assert torch.equal(alone.reachable, batch.reachable[i])
+        # the same iterations on the same numbers; batched LAPACK may round differently, and the
+        # near-singular steps at the reach amplify that by up to ~1/sigma_min ~ 1e3
+        assert float((alone.q - batch.q[i]).abs().max()) <= 1e-9

@@ -392,7 +392,7 @@ class _ToleranceScaled:
         return e * w, (None if J is None else J * w.unsqueeze(-1))
 
 
-def levenberg_marquardt(
+def _levenberg_marquardt(
     arm: _Kinematics, q: torch.Tensor, target_p: torch.Tensor, target_q: torch.Tensor, step: IKStep, iterations: int,
 ) -> torch.Tensor:
     """Levenberg-Marquardt with step acceptance from ``q (N, J)``: per problem, a step is kept only
@@ -427,7 +427,7 @@ def levenberg_marquardt(
 
 def _retry_within_tolerance(arm, q, e, target_p, target_q, step: IKStep, options: TrajectoryOptions):
     """Re-solve poses still out of tolerance (``q (n, T, J)``, ``e (n, T, 6)``) by
-    :func:`levenberg_marquardt` with the residual in units of the tolerances
+    :func:`_levenberg_marquardt` with the residual in units of the tolerances
     (:class:`_ToleranceScaled`); a new solution replaces the old only where it is within tolerance.
 
     Why: the other stages weigh 1 m like 1 rad. A pose just beyond the arm's exact reach then
@@ -447,7 +447,7 @@ def _retry_within_tolerance(arm, q, e, target_p, target_q, step: IKStep, options
     rows, cols = bad.nonzero(as_tuple=True)
     starts = torch.cat([q[rows, last_good[rows, cols].clamp(min=0)], q[rows, cols]])
     p2, q2 = target_p[rows, cols].repeat(2, 1), target_q[rows, cols].repeat(2, 1)
-    q_new = levenberg_marquardt(_ToleranceScaled(arm, tol), starts, p2, q2, step, options.max_iterations)
+    q_new = _levenberg_marquardt(_ToleranceScaled(arm, tol), starts, p2, q2, step, options.max_iterations)
     e_new, _ = arm.pose_error(q_new, p2, q2, with_jacobian=False)
     within = ((e_new[:, :3].norm(dim=-1) <= tol[0]) & (e_new[:, 3:].norm(dim=-1) <= tol[1])).reshape(2, -1)
     pick = torch.where(within[0], 0, 1)  # the continuation start where both are within
