@@ -407,6 +407,8 @@ def _levenberg_marquardt(
     damping as large as the curvature needs.
     """
     eye = torch.eye(6, dtype=q.dtype, device=q.device)
+    # Start close to Gauss-Newton (lam small against J J^T); the clamp only keeps lam positive
+    # and finite, the acceptance test does the rest.
     lam = q.new_full((q.shape[0], 1, 1), 1e-2)
     e, J = arm.pose_error(q, target_p, target_q)
     cost = (e * e).sum(-1)
