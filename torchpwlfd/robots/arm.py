@@ -566,7 +566,7 @@ class Arm(torch.nn.Module):
     ) -> _ik.IKResult:
         """Joint targets for tool-pose trajectories, continuous along each trajectory, inside the limits.
 
-        Four stages of the IK core (:mod:`torchpwlfd.robots.ik`), all batched over the trajectories `*B`:
+        Five stages of the IK core (:mod:`torchpwlfd.robots.ik`), all batched over the trajectories `*B`:
 
         1. **First pose**: pytorch-kinematics' ``PseudoInverseIK`` from ``q0`` plus ``n_restarts``
            random in-limit configurations (the same random set for every trajectory, so a
@@ -583,8 +583,12 @@ class Arm(torch.nn.Module):
            tolerances or stops improving (at most ``max_iterations`` steps).
         4. **Retry**: poses still out of tolerance are solved again as in stage 1, with the
            solution of the last reachable pose before them as reference, kept only where within
-           tolerance. Whatever is left is flagged ``reachable = False``; its ``q`` is the closest
-           in-limit configuration found.
+           tolerance.
+        5. **Within tolerance**: poses still out are re-solved by Levenberg-Marquardt with the
+           residual in units of the tolerances (so a pose just beyond exact reach trades a little
+           orientation for position), from the last good pose before them and from their own
+           solution, kept only where within both tolerances. Whatever is left is flagged
+           ``reachable = False``; its ``q`` is the closest in-limit configuration found.
 
         Every step respects the joint limits (an active set) and, for arms with more than six
         joints, pulls the self-motion toward ``rest_posture`` with ``null_space_gain``. Near a
