@@ -9,6 +9,7 @@ from torchpwlfd.sim.pybullet_check import (
     BatchSimulationReport,
     Collision,
     JointLimitViolation,
+    ObstacleDistance,
     SimulationReport,
     check_in_pybullet,
 )
@@ -27,6 +28,7 @@ __all__ = [
     "BatchSimulationReport",
     "Collision",
     "JointLimitViolation",
+    "ObstacleDistance",
     "PHYSICS_HZ",
     "record_demonstration",
     "minimum_jerk_path",

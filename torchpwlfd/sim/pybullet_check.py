@@ -23,6 +23,15 @@ number of the arm's joints between the URDF root and the link; neighbours touch 
 which includes the robot's parts outside the chain (``k = 0``: its torso, another arm), and between
 every link and each obstacle. Links without collision geometry are listed in the report. Obstacles also collide physically, so a collision shows up in the tracking error too;
 self-collisions do not act physically (PyBullet's default), they are only reported.
+
+**Obstacles** are :mod:`torchpwlfd.obstacles` shapes (:class:`~torchpwlfd.obstacles.Sphere`,
+:class:`~torchpwlfd.obstacles.Box`, :class:`~torchpwlfd.obstacles.Capsule`, loaded with
+:func:`torchpwlfd.obstacles.create_body`, so PyBullet's geometry is the one the adaptation kept its
+clearance from), boxes given as tuples, or URDF files. At every physics step each obstacle is
+queried once with ``getClosestPoints`` up to ``obstacle_query_distance``: the closest distance of
+every robot link to it gives the contacts (distance <= 0) and the report's closest approach per
+obstacle (:class:`ObstacleDistance`, the tool's link apart from the others) and the per-sample
+minimum distance ``min_obstacle_distance``.
 """
 
 from __future__ import annotations
@@ -45,6 +54,7 @@ __all__ = [
     "BatchSimulationReport",
     "Collision",
     "JointLimitViolation",
+    "ObstacleDistance",
     "PHYSICS_HZ",
 ]
 
@@ -52,6 +62,7 @@ PHYSICS_HZ = 240.0
 _QUERY_MARGIN = 0.01  # m, see _World.contacts
 _UNLIMITED_FORCE = 1e4  # N or N m for joints whose URDF gives no effort limit
 DEFAULT_SAMPLE_PERIOD = 0.01  # s, used when no times are given
+DEFAULT_OBSTACLE_QUERY_DISTANCE = 1.0  # m, farthest robot-obstacle distance resolved
 
 
 def _pybullet():
@@ -86,6 +97,34 @@ class Collision:
     last_time: float
     n_steps: int
     min_distance: float
+
+
+@dataclass(frozen=True)
+class ObstacleDistance:
+    """The closest approach between the robot and one obstacle over the replay.
+
+    From PyBullet's ``getClosestPoints`` at every physics step (signed: negative is penetration
+    depth); distances beyond the query distance are not resolved and count as ``inf``.
+
+    Attributes:
+        obstacle: the obstacle's name (``"sphere0"``, ``"box1"``, ``"capsule2"``: kind and index in
+            ``obstacles``; a URDF file name).
+        min_distance: m, the smallest distance between any robot link and the obstacle.
+        link: the link where it was reached (``""`` if never within the query distance).
+        time: s, the physics step where it was reached (NaN if never).
+        tool_link_min_distance: m, the same for the tool's link (the arm's end link) alone.
+        other_links_min_distance: m, the same over every other link of the robot.
+        link_min_distance: link name -> m, each link's smallest distance (links never within the
+            query distance are left out).
+    """
+
+    obstacle: str
+    min_distance: float
+    link: str
+    time: float
+    tool_link_min_distance: float
+    other_links_min_distance: float
+    link_min_distance: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -136,6 +175,9 @@ class SimulationReport:
         tolerance: (m, rad) for via-points and for :attr:`ok`'s tracking check.
         links_without_collision: links moved by the arm's joints that have no collision geometry in
             PyBullet (e.g. their meshes were not found): their collisions cannot be detected.
+        obstacle_distances: one :class:`ObstacleDistance` per obstacle, in the order given.
+        min_obstacle_distance: `(T,)` m, the smallest robot-obstacle distance at the physics step
+            nearest each sample time (``inf`` without obstacles or beyond the query distance).
     """
 
     times: torch.Tensor
@@ -154,10 +196,17 @@ class SimulationReport:
     via_point_orientation_error: torch.Tensor
     tolerance: tuple[float, float]
     links_without_collision: tuple[str, ...] = ()
+    obstacle_distances: list[ObstacleDistance] = field(default_factory=list)
+    min_obstacle_distance: torch.Tensor | None = None
 
     @property
     def max_position_error_m(self) -> float:
         return float(self.position_error.max())
+
+    @property
+    def min_obstacle_distance_m(self) -> float:
+        """m, the closest the robot came to any obstacle over the replay (``inf`` without obstacles)."""
+        return min((d.min_distance for d in self.obstacle_distances), default=math.inf)
 
     @property
     def max_orientation_error_rad(self) -> float:
@@ -280,6 +329,21 @@ class BatchSimulationReport:
         return self._stack("simulated_q")
 
     @property
+    def obstacle_distances(self) -> list[tuple[int, ObstacleDistance]]:
+        """(flat batch index, closest approach to one obstacle) pairs."""
+        return [(i, d) for i, r in enumerate(self.reports) for d in r.obstacle_distances]
+
+    @property
+    def min_obstacle_distance(self) -> torch.Tensor:
+        """`(*B, T)` m."""
+        return self._stack("min_obstacle_distance")
+
+    @property
+    def min_obstacle_distance_m(self) -> float:
+        """m, the closest any trajectory came to any obstacle."""
+        return min((r.min_obstacle_distance_m for r in self.reports), default=math.inf)
+
+    @property
     def links_without_collision(self) -> tuple[str, ...]:
         """Links moved by the arm that have no collision geometry (the same for every trajectory)."""
         return self.reports[0].links_without_collision if self.reports else ()
@@ -308,10 +372,12 @@ class _Obstacle:
 class _World:
     """A PyBullet DIRECT client holding the robot (and obstacles); a context manager."""
 
-    def __init__(self, robot: Any, obstacles: Sequence[Any] = (), physics_hz: float = PHYSICS_HZ):
+    def __init__(self, robot: Any, obstacles: Sequence[Any] = (), physics_hz: float = PHYSICS_HZ,
+                 query_distance: float = DEFAULT_OBSTACLE_QUERY_DISTANCE):
         self.p = _pybullet()
         self.robot = robot
         self.physics_hz = float(physics_hz)
+        self.query_distance = float(query_distance)
         self.obstacle_specs = list(obstacles)
         self.client = -1
 
@@ -337,6 +403,7 @@ class _World:
         self._hold_other_joints()
         self.self_pairs = self._self_collision_pairs()
         self.obstacles = [self._load_obstacle(spec, i) for i, spec in enumerate(self.obstacle_specs)]
+        self.link_columns = {link: column for column, link in enumerate(sorted(self.link_names))}
         effort = torch.nan_to_num(self.robot.effort_limit.double(), posinf=_UNLIMITED_FORCE).abs()
         self.effort = torch.where(effort > 0, effort, torch.full_like(effort, _UNLIMITED_FORCE)).tolist()
 
@@ -423,7 +490,17 @@ class _World:
         return [(a, b) for a in links for b in links if a < b and abs(k(a) - k(b)) >= 2]
 
     def _load_obstacle(self, spec: Any, index: int) -> _Obstacle:
+        from torchpwlfd.obstacles.shapes import Obstacle
+
         p, c = self.p, self.client
+        if isinstance(spec, Obstacle):
+            from torchpwlfd.obstacles.pybullet_bodies import create_body
+
+            try:
+                body = create_body(spec, c)
+            except ValueError as error:
+                raise ValueError(f"obstacles[{index}]: {error}") from None
+            return _Obstacle(body, f"{type(spec).__name__.lower()}{index}", {-1: "base"})
         if isinstance(spec, (str, os.PathLike)):
             spec = (spec,)
         if isinstance(spec, tuple) and spec and isinstance(spec[0], (str, os.PathLike)):
@@ -440,8 +517,8 @@ class _World:
             return obstacle
         if not isinstance(spec, (tuple, list)) or len(spec) != 3:
             raise TypeError(
-                f"obstacles[{index}] must be a box (half_extents, position, quaternion) or a URDF path "
-                f"(or (path, position, quaternion)), got {type(spec).__name__}"
+                f"obstacles[{index}] must be a tp.obstacles Sphere, Box or Capsule, a box (half_extents, position, "
+                f"quaternion) or a URDF path (or (path, position, quaternion)), got {type(spec).__name__}"
             )
         half_extents = _pose_part(spec[0], 3, f"obstacles[{index}] half_extents")
         if min(half_extents) <= 0:
@@ -502,30 +579,44 @@ class _World:
         )
         return list(position), list(quaternion)
 
-    def contacts(self) -> list[tuple[str, str, str, str, float]]:
-        """(kind, link, other, other_link, distance) for every pair at distance <= 0 now."""
+    def contacts(self) -> tuple[list[tuple[str, str, str, str, float]], np.ndarray]:
+        """(kind, link, other, other_link, distance) for every pair at distance <= 0 now, and the
+        closest distance `(O, L)` of every robot link (columns :attr:`link_columns`) to each
+        obstacle (``inf`` beyond the query distance)."""
         p, c, found = self.p, self.client, []
+        distances = np.full((len(self.obstacles), len(self.link_columns)), np.inf)
         for a, b in self.self_pairs:
             # Queried with a small margin and filtered: between links of one body, Bullet's query
             # with distance 0 misses deep penetrations (a link pushed through another branch's box).
             points = p.getClosestPoints(
                 self.body, self.body, _QUERY_MARGIN, linkIndexA=a, linkIndexB=b, physicsClientId=c
             )
-            distances = [point[8] for point in points if point[8] <= 0.0]
-            if distances:
-                found.append(("self", self.link_names[a], "robot", self.link_names[b], min(distances)))
-        for obstacle in self.obstacles:
-            for point in p.getClosestPoints(self.body, obstacle.body, 0.0, physicsClientId=c):
-                found.append(
-                    (
-                        "obstacle",
-                        self.link_names[point[3]],
-                        obstacle.name,
-                        obstacle.link_names.get(point[4], str(point[4])),
-                        point[8],
+            touching = [point[8] for point in points if point[8] <= 0.0]
+            if touching:
+                found.append(("self", self.link_names[a], "robot", self.link_names[b], min(touching)))
+        for k, obstacle in enumerate(self.obstacles):
+            for point in p.getClosestPoints(self.body, obstacle.body, self.query_distance, physicsClientId=c):
+                column = self.link_columns[point[3]]
+                distances[k, column] = min(distances[k, column], point[8])
+                if point[8] <= 0.0:
+                    found.append(
+                        ("obstacle", self.link_names[point[3]], obstacle.name,
+                         obstacle.link_names.get(point[4], str(point[4])), point[8])
                     )
-                )
-        return found
+        return found, distances
+
+
+def _obstacle_list(obstacles: Any) -> list[Any]:
+    """``obstacles`` as a list: one shape or one URDF path alone counts as a list of one."""
+    from torchpwlfd.obstacles.shapes import Obstacle
+
+    if obstacles is None:
+        return []
+    if isinstance(obstacles, (Obstacle, str, os.PathLike)):
+        return [obstacles]
+    if not isinstance(obstacles, (list, tuple)):
+        raise TypeError(f"obstacles must be an obstacle or a list of them, got {type(obstacles).__name__}")
+    return list(obstacles)
 
 
 def _pose_part(value: Any, size: int, name: str) -> list[float]:
@@ -574,6 +665,37 @@ def _aggregate_collisions(events: list[tuple[float, tuple]]) -> list[Collision]:
     return [Collision(*key, *value) for key, value in pairs.items()]
 
 
+def _obstacle_distances(world: _World, step_times: np.ndarray, distances: np.ndarray) -> list[ObstacleDistance]:
+    """Per obstacle, the closest approach over the physics steps ``distances (steps, O, L)``."""
+    names = [world.link_names[link] for link in sorted(world.link_columns, key=world.link_columns.get)]
+    tool = world.link_columns[world.ee_link]
+    others = [column for column in range(len(names)) if column != tool]
+    out = []
+    for k, obstacle in enumerate(world.obstacles):
+        d = distances[:, k, :]  # (steps, L)
+        step, column = np.unravel_index(int(np.argmin(d)), d.shape)
+        reached = bool(np.isfinite(d[step, column]))
+        per_link = d.min(0)
+        out.append(ObstacleDistance(
+            obstacle=obstacle.name,
+            min_distance=float(d[step, column]),
+            link=names[column] if reached else "",
+            time=float(step_times[step]) if reached else math.nan,
+            tool_link_min_distance=float(per_link[tool]),
+            other_links_min_distance=float(per_link[others].min()) if others else math.inf,
+            link_min_distance={names[j]: float(per_link[j]) for j in range(len(names)) if np.isfinite(per_link[j])},
+        ))
+    return out
+
+
+def _nearest_step_minimum(step_times: np.ndarray, distances: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """`(T,)` the smallest robot-obstacle distance at the physics step nearest each sample time
+    (``inf`` without obstacles: a minimum over nothing)."""
+    per_step = distances.reshape(distances.shape[0], -1).min(-1) if distances[0].size else np.full(len(step_times), np.inf)
+    nearest = np.clip(np.rint((times - step_times[0]) / (step_times[1] - step_times[0])).astype(int), 0, len(step_times) - 1)
+    return per_step[nearest]
+
+
 def _limit_violations(
     source: str, times: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray, names: list[str], atol: float
 ) -> list[JointLimitViolation]:
@@ -615,14 +737,16 @@ def _replay(
     step_times = times[0] + np.arange(n_steps + 1) / hz
     targets = _interpolate_rows(times, q, np.minimum(step_times, times[-1]))
     world.reset(q[0])
-    joints, positions, quaternions, events = [], [], [], []
+    joints, positions, quaternions, events, distances = [], [], [], [], []
 
     def record(time: float) -> None:
         joints.append(world.joint_positions())
         position, quaternion = world.tool_pose()
         positions.append(position)
         quaternions.append(quaternion)
-        events.extend((time, contact) for contact in world.contacts())
+        contacts, obstacle_distances = world.contacts()
+        events.extend((time, contact) for contact in contacts)
+        distances.append(obstacle_distances)
 
     record(float(step_times[0]))
     for k in range(1, n_steps + 1):
@@ -635,6 +759,7 @@ def _replay(
         "position": np.asarray(positions),
         "quaternion": np.asarray(quaternions),
         "events": events,
+        "distances": np.asarray(distances).reshape(len(distances), len(world.obstacles), len(world.link_columns)),
     }
 
 
@@ -763,6 +888,8 @@ def _report(record, times, q, commanded_p, commanded_q, vias, limits, tolerance,
         via_point_orientation_error=tensor(via_orientation_error),
         tolerance=(float(tolerance[0]), float(tolerance[1])),
         links_without_collision=world.links_without_collision,
+        obstacle_distances=_obstacle_distances(world, step_times, record["distances"]),
+        min_obstacle_distance=tensor(_nearest_step_minimum(step_times, record["distances"], times)),
     )
 
 
@@ -780,6 +907,7 @@ def check_in_pybullet(
     position_gain: float = 1.0,
     velocity_gain: float = 1.0,
     physics_hz: float = PHYSICS_HZ,
+    obstacle_query_distance: float = DEFAULT_OBSTACLE_QUERY_DISTANCE,
 ) -> SimulationReport | BatchSimulationReport:
     """Replay joint targets in PyBullet and report tracking error, limits, collisions and via-points.
 
@@ -795,8 +923,12 @@ def check_in_pybullet(
         times: `(T,)` or `(*B, T)` strictly increasing sample times (s); default
             ``0.01 * arange(T)``. The replay follows this clock; targets between samples are
             interpolated linearly.
-        obstacles: boxes ``(half_extents (3,), position (3,), quaternion (4,))`` (m, xyzw) and/or
-            URDF paths (or ``(path, position, quaternion)``), all fixed in the world.
+        obstacles: an obstacle or a sequence of them, all fixed in the world: unbatched 3-D
+            :class:`~torchpwlfd.obstacles.Sphere` / :class:`~torchpwlfd.obstacles.Box` /
+            :class:`~torchpwlfd.obstacles.Capsule` (m, the shapes ``model.adapt(...,
+            obstacles=...)`` avoids), boxes ``(half_extents (3,), position (3,), quaternion (4,))``
+            (m, xyzw) and/or URDF paths (or ``(path, position, quaternion)``). Contacts with them
+            are in ``collisions``, the closest approach to each in ``obstacle_distances``.
         via_points: an object with ``.t (M,)|(*B, M)``, ``.position (*B, M, 3)``,
             ``.quaternion (*B, M, 4)`` (e.g. ``tp.PoseViaPoints``; NaN = that part free) or a
             sequence of ``(time, position, quaternion)``; each is checked against the simulated
@@ -805,6 +937,8 @@ def check_in_pybullet(
         joint_limit_tolerance: rad; values beyond a limit by more than this are violations.
         position_gain, velocity_gain: PyBullet motor gains (see the module docstring).
         physics_hz: physics rate (Hz).
+        obstacle_query_distance: m, robot-obstacle distances up to this are resolved (farther
+            ones are reported as ``inf``); larger costs more per physics step.
 
     Returns:
         A :class:`SimulationReport` for `(T, J)` input, a :class:`BatchSimulationReport` for a batch.
@@ -830,6 +964,10 @@ def check_in_pybullet(
         raise ValueError(f"tolerance must be positive (m, rad), got {tolerance}")
     if physics_hz <= 0:
         raise ValueError(f"physics_hz must be positive, got {physics_hz}")
+    if not (isinstance(obstacle_query_distance, (int, float)) and math.isfinite(obstacle_query_distance)
+            and obstacle_query_distance > 0):
+        raise ValueError(f"obstacle_query_distance must be a positive number of metres, got {obstacle_query_distance!r}")
+    obstacles = _obstacle_list(obstacles)
     q64 = q.detach().to(device="cpu", dtype=torch.float64)
     commanded_p, commanded_q = _commanded_poses(robot, q64, position, quaternion, batch, T)
     times_t = _sample_times(times, batch, T)
@@ -849,7 +987,7 @@ def check_in_pybullet(
     lower, upper = robot.joint_lower.double().cpu().numpy(), robot.joint_upper.double().cpu().numpy()
 
     reports = []
-    with _World(robot, obstacles, physics_hz) as world:
+    with _World(robot, obstacles, physics_hz, obstacle_query_distance) as world:
         for i in range(n):
             record = _replay(world, q_np[i], times_np[i], position_gain, velocity_gain)
             limits = (lower, upper, robot.joint_names, joint_limit_tolerance)
