@@ -18,6 +18,9 @@ given)::
     world/{name}[/b]/marker            its position at each grid time
     world/{name}[/b]/frame             its orientation axes at each grid time (if quaternions)
     world/{name}[/b]/axes              orientation axes every few samples along it (static)
+    world/{name}[/b]/clearance         the path in segments coloured by its clearance (log_clearance)
+    world/obstacles/k                  obstacle k (its batch entries as instances): solid shapes
+    world/obstacles/k/clearance        the points within the clearance of it: a wireframe shell
     world/via/{name}[/b]               via-points of a set (labelled with their times)
     world/via/{name}[/b]/axes          their orientation axes (if quaternions)
     world/via/{name}[/b]/direction     their prescribed direction of travel (if directions)
@@ -27,6 +30,8 @@ given)::
     plots/{dim}/{name}[/b]             a trajectory's dimension {dim}
     plots/{dim}/via/{name}[/b]         via-point values of dimension {dim} at the via-point times
     robot/{name}[/b]/joint_j           joint j (1..7 for the iiwa) in radians, one row per time
+    clearance/{name}[/b]               a path's smallest signed distance to any obstacle per time
+    clearance/required                 the clearance asked for, on the same times
     <path>                             anything logged with :meth:`Recording.log_scalars`
 
 Everything is drawn with 3-D archetypes in one 3-D view; 2-D data lies on the z = 0 plane and a
@@ -135,6 +140,15 @@ def _set_color(base: tuple[int, ...], index: int, *, batched: bool) -> tuple[int
     if not batched or base not in _PALETTE:
         return base
     return _PALETTE[(_PALETTE.index(base) + index) % len(_PALETTE)]
+
+
+def _clearance_colors(distance: np.ndarray, clearance: float) -> np.ndarray:
+    """`(K, 3)` uint8: red below ``clearance``, orange at it to green at three times it."""
+    red, orange, green = np.array([214, 39, 40]), np.array([255, 127, 14]), np.array([44, 160, 44])
+    scale = clearance if clearance > 0 else max(float(np.abs(distance[np.isfinite(distance)]).max(initial=0.0)), 1e-12)
+    mix = np.clip((distance - clearance) / (2 * scale), 0.0, 1.0)[:, None]
+    colors = orange * (1 - mix) + green * mix
+    return np.where((distance < clearance)[:, None], red, colors).round().astype(np.uint8)
 
 
 def axes_vectors(quaternion: Any, length: float) -> np.ndarray:
@@ -655,6 +669,119 @@ class Recording:
         """Log the simulated end-effector path `(*B, T, 3)` (and `(*B, T, 4)` xyzw) like a trajectory."""
         self.log_trajectory(name, t, position, quaternion)
 
+    def log_obstacles(
+        self,
+        obstacles: Any,
+        *,
+        clearance: float | None = None,
+        name: str = "obstacles",
+        color: Sequence[int] | None = None,
+        step: int | None = None,
+    ) -> None:
+        """Log obstacles in ``world``: spheres as ellipsoids, boxes, capsules (2-D ones flat on z = 0).
+
+        Entities ``world/{name}/k`` (obstacle ``k``, its batch entries as instances of one
+        primitive; solid) and, with ``clearance``, ``world/{name}/k/clearance``: the obstacle grown
+        by the clearance as a wireframe shell (see :mod:`torchpwlfd.viz.obstacle_geometry`).
+
+        Args:
+            obstacles: a :mod:`torchpwlfd.obstacles` shape or a sequence of them, 2-D or 3-D.
+            clearance: the distance the adaptation keeps (units of the obstacles), >= 0.
+            name: group name.
+            color: RGB(A) 0-255 (default grey).
+            step: log at tick ``step`` of the ``step`` timeline (moving obstacles) instead of statically.
+
+        Raises:
+            TypeError: something other than obstacle shapes.
+            ValueError: a negative clearance, 3-D obstacles in a 2-D recording, bad names.
+        """
+        from torchpwlfd.viz.obstacle_geometry import primitives
+
+        rr = _rerun()
+        _check_name(name)
+        step = self._check_step(step)
+        items = self._obstacle_items(obstacles)
+        base = tuple(int(c) for c in color) if color is not None else (127, 127, 127)
+        solid, shell = base[:3] + (base[3] if len(base) == 4 else 230,), base[:3] + (90,)
+        for k, obstacle in enumerate(items):
+            centre, radius = obstacle.bounding_sphere()
+            reach = radius.unsqueeze(-1) + (clearance or 0.0)
+            self._spatial(_numpy(torch.cat([centre - reach, centre + reach]), "obstacles").reshape(-1, obstacle.dim),
+                          name)
+            entity = f"world/{name}/{k}"
+            self._log_world(rr, entity, self._primitive(rr, *primitives(obstacle), solid, "solid"), step)
+            if clearance is not None:
+                self._log_world(rr, entity + "/clearance",
+                                self._primitive(rr, *primitives(obstacle, float(clearance)), shell, "majorwireframe"),
+                                step)
+
+    def log_clearance(
+        self,
+        t: Any,
+        path: Any,
+        obstacles: Any,
+        clearance: float,
+        *,
+        name: str = "adapted",
+        step: int | None = None,
+    ) -> torch.Tensor:
+        """Log a path's clearance: the path coloured by its distance to the nearest obstacle, and
+        that distance as a time series beside the clearance asked for.
+
+        Segment colours: red where the signed distance is below ``clearance``, from orange at
+        ``clearance`` to green at ``3 x clearance`` and beyond. Entities
+        ``world/{name}[/b]/clearance`` and ``clearance/{name}[/b]``, ``clearance/required`` (with
+        ``step``: the strip at that tick and the path's smallest distance as one value).
+
+        Args:
+            t: `(T,)` grid times, seconds.
+            path: `(*B, T, P)` positions (the obstacles' units, `P` their dimension).
+            obstacles: a :mod:`torchpwlfd.obstacles` shape or a sequence (batch dims broadcasting to `*B`).
+            clearance: the clearance asked for, >= 0.
+            name: the trajectory's name (as in :meth:`log_trajectory`).
+            step: log at tick ``step`` of the ``step`` timeline instead.
+
+        Returns:
+            `(*B, T)` the smallest signed distance to any obstacle at each grid time (``inf``
+            without obstacles).
+
+        Raises:
+            ValueError: shapes that do not agree, a negative clearance, bad times.
+        """
+        from torchpwlfd.obstacles import signed_distances
+
+        rr = _rerun()
+        _check_name(name)
+        step = self._check_step(step)
+        items = self._obstacle_items(obstacles)
+        if not (np.isfinite(clearance) and clearance >= 0):
+            raise ValueError(f"clearance must be a finite number >= 0, got {clearance!r}")
+        x = as_float_tensor(path, "path", dtype=torch.float64, device="cpu")
+        if x.dim() < 2 or (items and x.shape[-1] != items[0].dim):
+            raise ValueError(f"path must have shape (*B, T, P) with P the obstacles' dimension, got {tuple(x.shape)}")
+        times = _grid_times(t, "t", x.shape[-2])
+        distance = signed_distances([o.to(dtype=torch.float64, device="cpu") for o in items], x)[0].amin(-2)
+        flat_x, flat_d = x.reshape(-1, *x.shape[-2:]).numpy(), distance.reshape(-1, x.shape[-2]).numpy()
+        batched = x.dim() > 2
+        for b, suffix in enumerate(_set_suffixes(tuple(x.shape[:-2]))):
+            spatial = self._spatial(flat_x[b], name)
+            segment = np.minimum(flat_d[b][1:], flat_d[b][:-1])
+            strips = np.stack([spatial[:-1], spatial[1:]], 1)
+            self._log_world(rr, f"world/{name}{suffix}/clearance", rr.LineStrips3D(
+                strips, colors=_clearance_colors(segment, float(clearance)), radii=[self._radius(1.2)]), step)
+            entity = f"clearance/{name}{suffix}"
+            if step is None:
+                self._series(rr, entity, times, flat_d[b], color=_set_color(_PALETTE[1], b, batched=batched),
+                             label=f"{name}{suffix} clearance", width=1.5)
+            else:
+                self.log_scalars(entity, float(flat_d[b].min()), step=step)
+        if step is None:
+            self._series(rr, "clearance/required", times, np.full(times.shape, float(clearance)),
+                         color=(214, 39, 40), label="required clearance", width=1.0)
+        if "clearance" not in self._scalar_paths:
+            self._scalar_paths.append("clearance")
+        return distance
+
     def log_scalars(
         self,
         path: str,
@@ -820,6 +947,24 @@ class Recording:
                 f"path={str(self._path) if self._path is not None else None!r})")
 
     # ------------------------------------------------------------------ internals
+    def _obstacle_items(self, obstacles: Any) -> list[Any]:
+        """A checked list of obstacle shapes whose dimension suits this recording's world view."""
+        from torchpwlfd.obstacles.shapes import Obstacle
+
+        items = [obstacles] if isinstance(obstacles, Obstacle) else list(obstacles)
+        for k, obstacle in enumerate(items):
+            if not isinstance(obstacle, Obstacle):
+                raise TypeError(f"obstacles[{k}] must be a tp.obstacles Sphere, Box or Capsule, got {type(obstacle).__name__}")
+            if self._dim == 2 and obstacle.dim == 3:
+                raise ValueError(f"obstacles[{k}] is 3-D but this recording's world view is 2-D")
+        return items
+
+    @staticmethod
+    def _primitive(rr, kind: str, arguments: dict[str, np.ndarray], color: tuple[int, ...], fill_mode: str):
+        archetype = {"ellipsoids": rr.Ellipsoids3D, "boxes": rr.Boxes3D, "capsules": rr.Capsules3D}[kind]
+        n = next(iter(arguments.values())).shape[0]
+        return archetype(**arguments, colors=np.tile(np.array(color), (n, 1)), fill_mode=fill_mode)
+
     def _dim_name(self, d: int) -> str:
         name = self._dim_names[d] if self._dim_names is not None and d < len(self._dim_names) else f"dim_{d}"
         if name not in self._plot_dims:

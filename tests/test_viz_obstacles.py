@@ -1,0 +1,134 @@
+"""Rerun shows obstacles and the clearance: primitives against closed forms, and the entities
+written to an .rrd offline (read back with Rerun's own reader)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torchpwlfd.obstacles import Box, Capsule, Sphere, signed_distances
+from torchpwlfd.orientation import quaternion_to_matrix
+from torchpwlfd.viz.obstacle_geometry import primitives, rotation_z_to
+
+# quaternion <-> matrix round trips in float64 on unit-size shapes: a few eps
+ROUND_TRIP_TOL = 1e-12
+
+
+def _rotate(quaternion_xyzw: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return (quaternion_to_matrix(torch.from_numpy(quaternion_xyzw)) @ torch.from_numpy(v).unsqueeze(-1)).squeeze(-1).numpy()
+
+
+def test_capsule_runs_from_a_to_b():
+    a = torch.tensor([[0.1, 0.2, 0.3], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    b = torch.tensor([[0.4, -0.2, 0.9], [1.0, 0.0, -2.0], [0.0, 0.0, 3.0]], dtype=torch.float64)  # one along -z, one along +z
+    kind, args = primitives(Capsule(a, b, torch.tensor([0.05, 0.1, 0.2], dtype=torch.float64)), grow=0.01)
+    assert kind == "capsules"
+    # Rerun's capsule: from its translation along its local +z for its length
+    tips = args["translations"] + _rotate(args["quaternions"], np.array([0.0, 0.0, 1.0])) * args["lengths"][:, None]
+    np.testing.assert_allclose(tips, b.numpy(), atol=ROUND_TRIP_TOL)
+    np.testing.assert_allclose(args["radii"], [0.06, 0.11, 0.21], atol=ROUND_TRIP_TOL)
+    np.testing.assert_allclose(np.linalg.norm(rotation_z_to(np.zeros((1, 3))), axis=-1), 1.0)
+
+
+def test_box_and_sphere_keep_their_pose_and_size():
+    q = torch.tensor([0.2, -0.3, 0.4, 0.8], dtype=torch.float64)
+    box = Box([0.1, 0.2, 0.3], [1.0, 2.0, 3.0], q / q.norm())
+    kind, args = primitives(box, grow=0.05)
+    assert kind == "boxes"
+    np.testing.assert_allclose(args["half_sizes"], [[0.15, 0.25, 0.35]], atol=ROUND_TRIP_TOL)
+    rotation = quaternion_to_matrix(torch.from_numpy(args["quaternions"][0]))
+    torch.testing.assert_close(rotation, box.rotation, atol=ROUND_TRIP_TOL, rtol=0)
+    kind, args = primitives(Sphere(torch.zeros(2, 3, dtype=torch.float64), torch.tensor([1.0, 2.0], dtype=torch.float64)))
+    assert kind == "ellipsoids" and args["centers"].shape == (2, 3)
+    np.testing.assert_allclose(args["half_sizes"], [[1.0] * 3, [2.0] * 3])
+
+
+def test_2d_shapes_lie_flat_on_the_plane():
+    kind, args = primitives(Box([1.0, 0.5], [3.0, 4.0], angle=math.pi / 6))
+    assert kind == "boxes" and args["centers"].tolist() == [[3.0, 4.0, 0.0]]
+    corner = args["centers"][0] + _rotate(args["quaternions"][0], args["half_sizes"][0] * np.array([1.0, 1.0, 0.0]))
+    c, s = math.cos(math.pi / 6), math.sin(math.pi / 6)
+    np.testing.assert_allclose(corner, [3.0 + c * 1.0 - s * 0.5, 4.0 + s * 1.0 + c * 0.5, 0.0], atol=ROUND_TRIP_TOL)
+    assert args["half_sizes"][0, 2] < 1e-2 * args["half_sizes"][0, :2].min()
+    kind, args = primitives(Sphere([1.0, 2.0], 0.5))
+    assert args["centers"].tolist() == [[1.0, 2.0, 0.0]] and args["half_sizes"][0, 2] < 1e-2
+
+
+def test_bad_primitive_input():
+    with pytest.raises(TypeError, match="Sphere, Box or Capsule"):
+        primitives(((0.1, 0.1, 0.1), (0, 0, 0), (0, 0, 0, 1)))
+    with pytest.raises(ValueError, match="clearance"):
+        primitives(Sphere([0.0, 0.0, 0.0], 1.0), grow=-0.1)
+
+
+# ---------------------------------------------------------------------------------- recording
+@pytest.fixture
+def rerun_sdk():
+    return pytest.importorskip("rerun.chunk")
+
+
+def test_rrd_holds_obstacles_and_clearance(tmp_path, rerun_sdk):
+    from torchpwlfd.viz.rerun import Recording, read_rrd
+
+    t = torch.linspace(0, 1, 50, dtype=torch.float64)
+    path = torch.stack([torch.stack([t, 0.3 * torch.sin(math.pi * t), 0.1 * t], -1),
+                        torch.stack([t, -0.2 * t, 0.0 * t], -1)])  # (2, 50, 3)
+    obstacles = [Sphere([0.5, 0.3, 0.05], 0.1), Box([0.05, 0.05, 0.05], [0.8, -0.1, 0.0]),
+                 Capsule([0.2, -0.3, 0.0], [0.2, -0.3, 0.4], 0.05)]
+    rec = Recording("test-obstacles", dim=3)
+    rec.log_trajectory("adapted", t, path)
+    rec.log_obstacles(obstacles, clearance=0.02)
+    distance = rec.log_clearance(t, path, obstacles, 0.02)
+    saved = rec.save(tmp_path / "obstacles.rrd")
+    rec.close()
+
+    # the returned clearance is the closed-form minimum over the obstacles
+    expected = signed_distances(obstacles, path)[0].amin(-2)
+    assert distance.shape == (2, 50) and torch.equal(distance, expected)
+    index = read_rrd(saved)
+    kinds = {"world/obstacles/0": "Ellipsoids3D", "world/obstacles/1": "Boxes3D", "world/obstacles/2": "Capsules3D"}
+    for entity, archetype in kinds.items():
+        assert index[entity].static and any(c.startswith(archetype) for c in index[entity].components), index[entity]
+        assert index[entity + "/clearance"].static
+    for b in range(2):
+        assert index[f"world/adapted/{b}/clearance"].static
+        assert any(c.startswith("LineStrips3D") for c in index[f"world/adapted/{b}/clearance"].components)
+        assert index[f"clearance/adapted/{b}"].n_times() == 50
+    assert index["clearance/required"].n_times() == 50
+
+
+def test_moving_obstacles_on_the_step_timeline(tmp_path, rerun_sdk):
+    from torchpwlfd.viz.rerun import Recording, read_rrd
+
+    rec = Recording("test-moving", dim=2)
+    t = torch.linspace(0, 1, 20, dtype=torch.float64)
+    path = torch.stack([t, 0 * t], -1)
+    for k in range(3):
+        obstacle = Sphere([0.2 + 0.3 * k, 0.0], 0.05)
+        rec.log_obstacles(obstacle, clearance=0.01, step=k)
+        rec.log_clearance(t, path, obstacle, 0.01, step=k)
+    saved = rec.save(tmp_path / "moving.rrd")
+    rec.close()
+    index = read_rrd(saved)
+    assert index["world/obstacles/0"].n_times("step") == 3 and not index["world/obstacles/0"].static
+    assert index["clearance/adapted"].n_times("step") == 3
+
+
+def test_bad_recording_input(rerun_sdk):
+    from torchpwlfd.viz.rerun import Recording
+
+    rec = Recording("test-bad", dim=2)
+    t = torch.linspace(0, 1, 10, dtype=torch.float64)
+    with pytest.raises(ValueError, match="3-D but this recording"):
+        rec.log_obstacles([Sphere([0.0, 0.0, 0.0], 1.0)])
+    with pytest.raises(TypeError, match=r"obstacles\[0\]"):
+        rec.log_obstacles([42])
+    with pytest.raises(ValueError, match="clearance"):
+        rec.log_clearance(t, torch.zeros(10, 2), [Sphere([0.0, 0.0], 1.0)], -1.0)
+    with pytest.raises(ValueError, match="path"):
+        rec.log_clearance(t, torch.zeros(10, 3), [Sphere([0.0, 0.0], 1.0)], 0.1)
+    with pytest.raises(ValueError, match="t"):
+        rec.log_clearance(t[:5], torch.zeros(10, 2), [Sphere([0.0, 0.0], 1.0)], 0.1)
