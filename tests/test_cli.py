@@ -98,7 +98,7 @@ def test_quiet_demo_prints_nothing_but_its_result(tmp_path):
     assert result.returncode == 0, result.stderr
     assert "pybullet build time" not in result.stdout + result.stderr
     # nothing of the progress display (a library's warning on some machine may still reach stderr)
-    assert not re.search(r"^(\[\d+/13\]|torchpwlfd \S+ demo|demo passed)", result.stderr, re.M), result.stderr
+    assert not re.search(r"^(\[\d+/\d+\]|torchpwlfd \S+ demo|demo passed)", result.stderr, re.M), result.stderr
     lines = result.stdout.splitlines()
     assert len(lines) == 2 and lines[0].startswith("demo finished in ") and lines[1].startswith("open the recording")
     assert (tmp_path / "demo_lasa.png").is_file() and (tmp_path / "demo_iiwa.png").is_file()

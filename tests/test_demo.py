@@ -86,6 +86,13 @@ def test_recordings_hold_the_pipeline(smoke_run):
     robot = read_rrd(out / "recording.rrd")
     for entity in ("world/demos/0", "world/prior", "world/via/new/0", "plots/x/mean", "plots/z/upper"):
         assert entity in robot, entity
+    # the obstacle step: the pillar with its clearance shell, the path around it coloured by its
+    # clearance, the clearance and the PyBullet distance over time
+    for entity in ("world/obstacles/0", "world/obstacles/0/clearance", "world/around_obstacle",
+                   "world/around_obstacle/clearance", "clearance/required"):
+        assert entity in robot, entity
+    for entity in ("clearance/around_obstacle", "pybullet_obstacle_distance_mm"):
+        assert robot[entity].n_times() == metrics["sizes"]["iiwa_grid"], entity
     for b in range(n_sets):
         assert f"world/adapted/{b}" in robot and f"world/simulated/{b}" in robot
         assert robot[f"robot/joint_targets/{b}/joint_7"].n_times() == metrics["sizes"]["iiwa_grid"]
@@ -132,6 +139,41 @@ def test_targets_met(smoke_run):
     assert iiwa["mean_position_error_m"] < 2e-3
 
 
+def test_obstacle_step_goes_around_the_pillar_without_collision(smoke_run):
+    _, metrics, lines = smoke_run
+    obstacle = metrics["iiwa"]["obstacle"]
+    assert obstacle["solved"] and obstacle["clearance_m"] == demo.OBSTACLE_CLEARANCE_M["iiwa"]
+    assert obstacle["min_clearance_m"] >= obstacle["clearance_m"]
+    assert obstacle["via_position_error_m"] < 1e-6  # via-poses still exact observations
+    assert obstacle["max_acceleration_ratio"] <= 5.0
+    # the plain adaptation runs through the pillar; the result around it touches it with no link,
+    # and the tool's own link (the flange, ~5 cm around the tool point) stays clear by a margin
+    assert obstacle["plain_collisions"] > 0 and obstacle["collisions"] == 0 and obstacle["colliding_links"] == []
+    assert obstacle["pybullet_tool_link_min_distance_m"] > 0.01
+    assert obstacle["pybullet_other_links_min_distance_m"] > 0.01
+    assert obstacle["pybullet_min_distance_m"] <= obstacle["min_clearance_m"]  # the links reach past the tool point
+    assert obstacle["tracking_max_position_error_m"] <= 5e-3 and obstacle["ik_reachable_fraction"] == 1.0
+    for name in ("iiwa_obstacle_collisions", "iiwa_obstacle_clearance_ratio", "iiwa_obstacle_via_position_error_m"):
+        assert metrics["checks"][name]["passed"], name
+    assert re.fullmatch(r"\[12/14\] iiwa: adapting around a pillar \(8 cm clearance\).+: done in \d+\.\d\d s", lines[12]), lines[12]
+    assert "around the pillar: min clearance" in lines[-1] and "0 collisions in PyBullet" in lines[-1]
+
+
+def test_pillar_stands_under_the_path():
+    import torchpwlfd as tp
+
+    top = torch.tensor([0.6, 0.2, 0.37], dtype=torch.float64)
+    pillar = demo._pillar(tp, "iiwa", top)
+    half_width, above = demo.OBSTACLE_PILLAR["iiwa"]
+    torch.testing.assert_close(pillar.position[:2], top[:2], atol=0, rtol=0)
+    # from the floor to `above` over the path point: a closed form, exact up to one rounding
+    assert float(pillar.position[2] - pillar.half_extents[2]) == pytest.approx(0.0, abs=1e-15)
+    assert float(pillar.position[2] + pillar.half_extents[2]) == pytest.approx(0.37 + above, abs=1e-15)
+    phi, _ = pillar.signed_distance(top.reshape(1, 3))
+    assert float(phi) == pytest.approx(-above, abs=1e-15)
+    assert pillar.half_extents[:2].tolist() == [half_width, half_width]
+
+
 def test_kernels_and_timings_reported(smoke_run):
     _, metrics, _ = smoke_run
     one = metrics["lasa"]["one_demo"]
@@ -142,18 +184,18 @@ def test_kernels_and_timings_reported(smoke_run):
     assert metrics["lasa"]["all_demos"]["kernel"] == "matern52"  # smoke fixes the larger fits' kernel
     assert metrics["iiwa"]["kernel"] == "matern52"
     timings = metrics["timings_s"]
-    assert len(timings) == 13 and all(v >= 0 for v in timings.values())
+    assert len(timings) == 14 and all(v >= 0 for v in timings.values())
     assert 0 < sum(timings.values()) <= metrics["wall_time_s"] + 1e-6 < 120
     assert metrics["torch_threads"] == 1
 
 
 def test_progress_lines(smoke_run):
-    """One line per step, when it ends: a header, 13 steps in order, the verdict; nothing twice."""
+    """One line per step, when it ends: a header, 14 steps in order, the verdict; nothing twice."""
     _, _, lines = smoke_run
     assert lines[0].startswith("torchpwlfd ") and "(smoke)" in lines[0]
-    assert len(lines) == 15 and len(set(lines)) == 15
+    assert len(lines) == 16 and len(set(lines)) == 16
     for k, line in enumerate(lines[1:-1], start=1):
-        assert re.fullmatch(rf"\[{k}/13\] .+: done in \d+\.\d\d s", line), line
+        assert re.fullmatch(rf"\[{k}/14\] .+: done in \d+\.\d\d s", line), line
     assert lines[-1].startswith("demo passed in ")
 
 
@@ -166,8 +208,8 @@ def test_progress_is_shown_once_even_with_debug_logging(tmp_path, caplog, monkey
         demo.run_demo(tmp_path, progress=lines.append)
     logged = [record.getMessage() for record in caplog.records if record.name == "torchpwlfd.demo"]
     assert not set(lines) & set(logged)
-    assert logged == ["[1/13] LASA: a step: started"]
-    assert lines[-1].startswith("[1/13] LASA: a step: failed after ")
+    assert logged == ["[1/14] LASA: a step: started"]
+    assert lines[-1].startswith("[1/14] LASA: a step: failed after ")
 
 
 def _failing_lasa_part(tp, out, sizes, shape, steps, files):
@@ -197,10 +239,10 @@ def test_import_pybullet_quietly_silences_only_the_banner():
 
 def test_failed_step_raises_demo_error(tmp_path):
     lines: list[str] = []
-    with pytest.raises(demo.DemoError, match=r"\[1/13\] LASA NoSuchShape.*ValueError.*not a LASA shape") as info:
+    with pytest.raises(demo.DemoError, match=r"\[1/14\] LASA NoSuchShape.*ValueError.*not a LASA shape") as info:
         demo.run_demo(tmp_path, shape="NoSuchShape", progress=lines.append)
     assert isinstance(info.value.__cause__, ValueError)
-    assert re.fullmatch(r"\[1/13\] LASA NoSuchShape: .+: failed after \d+\.\d\d s", lines[-1]), lines[-1]
+    assert re.fullmatch(r"\[1/14\] LASA NoSuchShape: .+: failed after \d+\.\d\d s", lines[-1]), lines[-1]
 
 
 def test_missed_target_raises_after_writing_metrics(tmp_path, monkeypatch):
@@ -284,8 +326,11 @@ def test_panda_runs_end_to_end_on_the_recorded_iiwa_poses(tmp_path):
     # every link with a body has collision geometry (link8 and the grasp target are bare frames):
     # collisions were really checked on the Panda
     assert set(part["links_without_collision"]) <= {"panda_link8", "panda_grasptarget"}
-    assert len(lines) == 15 and "(panda)" in lines[0]
-    assert re.fullmatch(r"\[8/13\] panda: .+: done in \d+\.\d\d s", lines[8]), lines[8]
+    assert len(lines) == 16 and "(panda)" in lines[0]
+    assert re.fullmatch(r"\[8/14\] panda: .+: done in \d+\.\d\d s", lines[8]), lines[8]
+    # the pillar: no contact of the hand (fingers) or any other link; the grasp target itself is a bare frame
+    assert part["obstacle"]["collisions"] == 0 and part["obstacle"]["pybullet_other_links_min_distance_m"] > 0.01
+    assert part["obstacle"]["pybullet_tool_link_min_distance_m"] is None  # inf (no geometry) is not JSON
     assert lines[-1].startswith("demo passed in ") and "panda tracking error" in lines[-1]
 
 
@@ -308,6 +353,10 @@ def test_adam_runs_end_to_end_on_a_generated_demonstration(tmp_path, adam_urdf):
                               ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")]
     # the model ships without meshes: the report names the arm links it could not check for collisions
     assert "rb1_right_arm_forearm_link" in part["links_without_collision"]
+    # the obstacle step is reported, not checked: ADAM's end link reaches past the tool point's clearance
+    assert not any("obstacle" in name for name in metrics["checks"])
+    assert part["obstacle"]["min_clearance_m"] >= part["obstacle"]["clearance_m"]
+    assert part["obstacle"]["via_position_error_m"] < 1e-6
     assert re.search(r"; no collision geometry \(not checked\) on \d+ links$", lines[-1]), lines[-1]
 
 
