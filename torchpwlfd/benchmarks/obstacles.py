@@ -200,48 +200,180 @@ def bench_batched(shape: str = "Sshape", n_scenes: int = 256, n_obstacles: int =
                 max_difference=float((out_b - out_l).abs().max()))
 
 
-def bench_pose(n_scenes_per_demo: int = 20, seed: int = 3) -> dict[str, Any] | None:
-    """iiwa pose demonstrations with a box and a sphere on the adapted tool path."""
+#: Where the iiwa's base goes for the ``obstacle_*.csv`` recordings (m): they were made on a
+#: larger iiwa, and from the origin the pybullet_data iiwa reaches none of their poses; from here
+#: every recorded pose is reachable with every joint 11-79 % into its range.
+POSE_BASE_POSITION = (0.25, -0.08, 0.0)
+
+
+def _pose_scene(model, demo, grid, extent, clearance, g, below: bool = False):
+    """Via-poses (start and goal moved) and a box and a sphere on the adapted tool path, none
+    within ``sqrt(3) size + 3 clearance`` of a via-point; ``below``: each lowered until only its
+    top quarter (``size / 4`` in the box's case, over its highest point) stands above the path
+    point, an obstacle reaching up into the path from below."""
     import torchpwlfd as tp
-    from torchpwlfd.obstacles import Box, Sphere, adapt_pose
+    from torchpwlfd.obstacles import Box, Sphere
+
+    lo, hi = model.time_range
+    offsets = (torch.rand((2, 3), generator=g, dtype=torch.float64) * 2 - 1) * 0.1 * extent
+    pv = tp.PoseViaPoints(t=torch.tensor([lo, hi], dtype=torch.float64),
+                          position=torch.stack([demo.position[0], demo.position[-1]]) + offsets,
+                          quaternion=torch.stack([demo.quaternion[0], demo.quaternion[-1]]))
+    pos, _ = model.adapt(pv)(grid)
+    obstacles = []
+    for kind in ("box", "sphere"):
+        size = (0.04 + 0.06 * float(torch.rand((), generator=g))) * extent
+        far = ((pos.unsqueeze(1) - pv.position.unsqueeze(0)).norm(dim=-1) > math.sqrt(3) * size + 3 * clearance).all(-1)
+        cand = torch.nonzero(far).reshape(-1)
+        if cand.numel() == 0:
+            continue
+        centre = pos[cand[int(torch.randint(cand.numel(), (), generator=g))]].clone()
+        if kind == "sphere":
+            if below:
+                centre[2] -= 0.75 * size
+            obstacles.append(Sphere(centre, size))
+        else:
+            q = torch.randn(4, generator=g, dtype=torch.float64)
+            box = Box(torch.full((3,), size, dtype=torch.float64), centre, q / q.norm())
+            if below:  # the box's highest point is sum_j |R_zj| h_j above its centre
+                centre[2] -= float((box.rotation[2].abs() * box.half_extents).sum()) - 0.25 * size
+                box = Box(box.half_extents, centre, q / q.norm())
+            obstacles.append(box)
+    return pv, obstacles
+
+
+def tool_link_reach(arm, n_directions: int = 200) -> float:
+    """How far (m) the collision geometry of the arm's tool link reaches from the tool point: the
+    largest support distance ``h(u) = max_{x in link} u . (x - tool point)`` over ``n_directions``
+    Fibonacci directions, each measured in PyBullet as the distance from the link to a small
+    probe sphere 1 m away along ``u`` (the link's convex hull as Bullet sees it). A tool-point
+    clearance below this lets the link itself touch an obstacle the point avoids."""
+    from torchpwlfd._c_output import _import_pybullet_quietly
+
+    _import_pybullet_quietly()
+    import pybullet as p
+
+    client = p.connect(p.DIRECT)
+    try:
+        body = p.loadURDF(arm.urdf_path, useFixedBase=True, physicsClientId=client)
+        link = next(j for j in range(p.getNumJoints(body, physicsClientId=client))
+                    if p.getJointInfo(body, j, physicsClientId=client)[12].decode() == arm.end_effector_link)
+        state = p.getLinkState(body, link, computeForwardKinematics=True, physicsClientId=client)
+        tool, _ = p.multiplyTransforms(state[4], state[5], arm.tool_position.tolist(), arm.tool_quaternion.tolist())
+        probe_radius, distance = 1e-3, 1.0
+        probe = p.createMultiBody(0, p.createCollisionShape(p.GEOM_SPHERE, radius=probe_radius, physicsClientId=client),
+                                  physicsClientId=client)
+        k = torch.arange(n_directions, dtype=torch.float64) + 0.5
+        z = 1 - 2 * k / n_directions
+        angle = math.pi * (1 + math.sqrt(5)) * k
+        directions = torch.stack([(1 - z * z).sqrt() * angle.cos(), (1 - z * z).sqrt() * angle.sin(), z], -1)
+        reach = 0.0
+        for u in directions.tolist():
+            at = [tool[i] + distance * u[i] for i in range(3)]
+            p.resetBasePositionAndOrientation(probe, at, [0, 0, 0, 1], physicsClientId=client)
+            points = p.getClosestPoints(body, probe, 2 * distance, linkIndexA=link, physicsClientId=client)
+            if points:
+                reach = max(reach, distance - probe_radius - min(point[8] for point in points))
+        return reach
+    finally:
+        p.disconnect(client)
+
+
+def _replay(arm, results: list[tuple], grid: torch.Tensor, every: int) -> list[dict[str, Any]]:
+    """IK (one batched call) of every solved result on every ``every``-th grid point, each
+    replayed in PyBullet with its obstacles loaded: collisions of the tool's link and of the others."""
+    import torchpwlfd as tp
+    from torchpwlfd._c_output import _c_output_discarded
+
+    if not results:
+        return []
+    t = grid[::every]
+    poses = [result(t) for result, _ in results]
+    position, quaternion = torch.stack([pp for pp, _ in poses]), torch.stack([qq for _, qq in poses])
+    ik = arm.inverse_kinematics(position, quaternion, times=t)
+    rows = []
+    for b, (_, obstacles) in enumerate(results):
+        with _c_output_discarded():
+            report = tp.sim.check_in_pybullet(arm, ik.q[b], position=position[b], quaternion=quaternion[b],
+                                              times=t - t[0], obstacles=obstacles)
+        tool_hits = [c for c in report.obstacle_collisions if c.link == arm.end_effector_link]
+        rows.append(dict(collided=bool(report.obstacle_collisions), tool_link_collided=bool(tool_hits),
+                         other_links_collided=len(tool_hits) < len(report.obstacle_collisions),
+                         tool_link_min_distance=min(d.tool_link_min_distance for d in report.obstacle_distances),
+                         other_links_min_distance=min(d.other_links_min_distance for d in report.obstacle_distances),
+                         reachable=float(ik.reachable[b].double().mean()), tracking=report.max_position_error_m,
+                         links=sorted({c.link for c in report.obstacle_collisions})))
+    return rows
+
+
+def _replay_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    n = len(rows)
+
+    def percent(key: str) -> float | None:
+        return 100.0 * sum(r[key] for r in rows) / n if n else None
+
+    return dict(replayed=n, collision_percent=percent("collided"), tool_link_collision_percent=percent("tool_link_collided"),
+                other_links_collision_percent=percent("other_links_collided"),
+                tool_link_min_distance_m=min((r["tool_link_min_distance"] for r in rows), default=None),
+                other_links_min_distance_m=min((r["other_links_min_distance"] for r in rows), default=None),
+                ik_reachable_min=min((r["reachable"] for r in rows), default=None),
+                tracking_max_m=max((r["tracking"] for r in rows), default=None),
+                colliding_links=sorted({link for r in rows for link in r["links"]}))
+
+
+def bench_pose(n_scenes_per_demo: int = 20, seed: int = 3, replay: bool = True, replay_every: int = 5) -> dict[str, Any] | None:
+    """iiwa pose demonstrations with a box and a sphere on the adapted tool path.
+
+    Three settings, each on its own scenes: ``tool_point`` (clearance 2 % of the extent, kept by
+    the tool point only), ``tool_link`` (:func:`tool_link_reach` of the iiwa's last link plus 2 %
+    of the extent, so that link keeps 2 % too) and ``tool_link_below`` (that clearance, the
+    obstacles lowered to reach up into the path from below, see :func:`_pose_scene`: the arm
+    comes down to the tool from above, so this is the placement where the other links can stay
+    clear). With ``replay``, the IK of every solved result (on
+    every ``replay_every``-th point of the 1000-point grid) is replayed in PyBullet with the
+    obstacles loaded, the iiwa's base at :data:`POSE_BASE_POSITION`; collisions of the tool's
+    link and of the other links are counted apart.
+    """
+    import torchpwlfd as tp
+    from torchpwlfd.obstacles import adapt_pose
 
     paths = sorted((SHARED_DATA / "iiwa").glob("obstacle_*.csv")) if (SHARED_DATA / "iiwa").is_dir() else []
     if not paths:
         return None
-    g = torch.Generator().manual_seed(seed)
-    rows = []
-    for path in paths:
-        demo = tp.data.load_pose_csv(path)
-        model = tp.PoseMovementPrimitive().fit([demo])
-        lo, hi = model.time_range
-        grid = torch.linspace(lo, hi, 1000, dtype=torch.float64)
-        extent = float((demo.position.amax(0) - demo.position.amin(0)).norm())
-        clearance = 0.02 * extent
-        for _ in range(n_scenes_per_demo):
-            offsets = (torch.rand((2, 3), generator=g, dtype=torch.float64) * 2 - 1) * 0.1 * extent
-            pv = tp.PoseViaPoints(t=torch.tensor([lo, hi], dtype=torch.float64),
-                                  position=torch.stack([demo.position[0], demo.position[-1]]) + offsets,
-                                  quaternion=torch.stack([demo.quaternion[0], demo.quaternion[-1]]))
-            pos, _ = model.adapt(pv)(grid)
-            obstacles = []
-            for kind in ("box", "sphere"):
-                size = (0.04 + 0.06 * float(torch.rand((), generator=g))) * extent
-                far = ((pos.unsqueeze(1) - pv.position.unsqueeze(0)).norm(dim=-1) > math.sqrt(3) * size + 3 * clearance).all(-1)
-                cand = torch.nonzero(far).reshape(-1)
-                if cand.numel() == 0:
+    arm = tp.robots.IIWA(base_position=POSE_BASE_POSITION)
+    reach = tool_link_reach(arm)
+    out: dict[str, Any] = {"tool_link_reach_m": reach, "base_position_m": list(POSE_BASE_POSITION)}
+    for setting in ("tool_point", "tool_link", "tool_link_below"):
+        g = torch.Generator().manual_seed(seed)
+        rows, replays = [], []
+        for path in paths:
+            demo = tp.data.load_pose_csv(path)
+            model = tp.PoseMovementPrimitive().fit([demo])
+            lo, hi = model.time_range
+            grid = torch.linspace(lo, hi, 1000, dtype=torch.float64)
+            extent = float((demo.position.amax(0) - demo.position.amin(0)).norm())
+            clearance = 0.02 * extent + (reach if setting != "tool_point" else 0.0)
+            solved = []
+            for _ in range(n_scenes_per_demo):
+                pv, obstacles = _pose_scene(model, demo, grid, extent, clearance, g, below=setting == "tool_link_below")
+                begin = time.perf_counter()
+                try:
+                    result = adapt_pose(model, pv, obstacles, clearance, t=grid, on_failure="flag")
+                except ValueError:  # a via-point within the (larger) clearance: no scene
                     continue
-                centre = pos[cand[int(torch.randint(cand.numel(), (), generator=g))]].clone()
-                if kind == "sphere":
-                    obstacles.append(Sphere(centre, size))
-                else:
-                    q = torch.randn(4, generator=g, dtype=torch.float64)
-                    obstacles.append(Box(torch.full((3,), size, dtype=torch.float64), centre, q / q.norm()))
-            begin = time.perf_counter()
-            result = adapt_pose(model, pv, obstacles, clearance, t=grid, on_failure="flag")
-            result(grid)
-            rows.append(dict(solved=bool(result.report.solved), time_s=time.perf_counter() - begin,
-                             accel_ratio=float(result.report.max_acceleration_ratio), deviation=0.0))
-    return _summarise(rows)
+                result(grid)
+                rows.append(dict(solved=bool(result.report.solved), time_s=time.perf_counter() - begin,
+                                 accel_ratio=float(result.report.max_acceleration_ratio), deviation=0.0))
+                if bool(result.report.solved):
+                    solved.append((result, obstacles))
+            if replay:
+                replays += _replay(arm, solved, grid, replay_every)
+        out[setting] = {**_summarise(rows), "clearance": "2 % of the extent" + (" + tool link reach" if setting != "tool_point" else "")}
+        if replay:
+            out[setting]["pybullet"] = _replay_summary(replays)
+    # the earlier flat keys (the tool-point setting), for format_obstacles and older readers
+    out.update({k: v for k, v in out["tool_point"].items() if k != "clearance"})
+    return out
 
 
 def run_obstacle_benchmark(quick: bool = False) -> dict[str, Any]:
@@ -283,6 +415,22 @@ def format_obstacles(result: dict[str, Any]) -> list[str]:
     if p is not None:
         lines.append(f"  3-D iiwa pose, box + sphere: solved {p['solved_percent']:.1f} % of {p['scenes']}, median {_ms(p['median_s'])},"
                      f" p99 {_ms(p['p99_s'])}")
+        lines += _format_pose_replays(p)
+    return lines
+
+
+def _format_pose_replays(p: dict[str, Any]) -> list[str]:
+    """The PyBullet replay lines of :func:`bench_pose` (one per setting that was replayed)."""
+    lines = []
+    for setting in ("tool_point", "tool_link", "tool_link_below"):
+        r = p.get(setting, {})
+        b = r.get("pybullet")
+        if not b or not b["replayed"]:
+            continue
+        lines.append(f"    {setting:15s} ({r['clearance']}): solved {r['solved_percent']:5.1f} % of {r['scenes']}; PyBullet replay of"
+                     f" {b['replayed']}: collisions {b['collision_percent']:.0f} % (tool link {b['tool_link_collision_percent']:.0f} %,"
+                     f" other links {b['other_links_collision_percent']:.0f} %), closest tool link {1e3 * b['tool_link_min_distance_m']:.1f} mm,"
+                     f" other links {1e3 * b['other_links_min_distance_m']:.1f} mm")
     return lines
 
 
