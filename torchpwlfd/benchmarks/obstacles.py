@@ -345,7 +345,7 @@ def bench_pose(n_scenes_per_demo: int = 20, seed: int = 3, replay: bool = True, 
     out: dict[str, Any] = {"tool_link_reach_m": reach, "base_position_m": list(POSE_BASE_POSITION)}
     for setting in ("tool_point", "tool_link", "tool_link_below"):
         g = torch.Generator().manual_seed(seed)
-        rows, replays = [], []
+        rows, replays, skipped = [], [], 0
         for path in paths:
             demo = tp.data.load_pose_csv(path)
             model = tp.PoseMovementPrimitive().fit([demo])
@@ -356,10 +356,14 @@ def bench_pose(n_scenes_per_demo: int = 20, seed: int = 3, replay: bool = True, 
             solved = []
             for _ in range(n_scenes_per_demo):
                 pv, obstacles = _pose_scene(model, demo, grid, extent, clearance, g, below=setting == "tool_link_below")
+                if len(obstacles) < 2:  # no room for a box and a sphere that far from the via-points
+                    skipped += 1
+                    continue
                 begin = time.perf_counter()
                 try:
                     result = adapt_pose(model, pv, obstacles, clearance, t=grid, on_failure="flag")
-                except ValueError:  # a via-point within the (larger) clearance: no scene
+                except ValueError:  # a via-point within the (larger) clearance of an obstacle: no scene
+                    skipped += 1
                     continue
                 result(grid)
                 rows.append(dict(solved=bool(result.report.solved), time_s=time.perf_counter() - begin,
@@ -368,11 +372,12 @@ def bench_pose(n_scenes_per_demo: int = 20, seed: int = 3, replay: bool = True, 
                     solved.append((result, obstacles))
             if replay:
                 replays += _replay(arm, solved, grid, replay_every)
-        out[setting] = {**_summarise(rows), "clearance": "2 % of the extent" + (" + tool link reach" if setting != "tool_point" else "")}
+        out[setting] = {**_summarise(rows), "skipped_scenes": skipped,
+                        "clearance": "2 % of the extent" + (" + tool link reach" if setting != "tool_point" else "")}
         if replay:
             out[setting]["pybullet"] = _replay_summary(replays)
     # the earlier flat keys (the tool-point setting), for format_obstacles and older readers
-    out.update({k: v for k, v in out["tool_point"].items() if k != "clearance"})
+    out.update({k: v for k, v in out["tool_point"].items() if k not in ("clearance", "skipped_scenes")})
     return out
 
 

@@ -85,7 +85,7 @@ def primitives(obstacle: Any, grow: float = 0.0) -> tuple[str, dict[str, np.ndar
     if isinstance(flat, Box):
         half = numpy(flat.half_extents, dim) + grow
         if dim == 2:
-            rotation = torch.zeros(k, 3, 3, dtype=torch.float64)
+            rotation = flat.rotation.new_zeros(k, 3, 3)
             rotation[:, :2, :2] = flat.rotation.reshape(k, 2, 2)
             rotation[:, 2, 2] = 1.0
             half = np.concatenate([half, thin + _FLAT * half.max(-1, keepdims=True)], -1)
