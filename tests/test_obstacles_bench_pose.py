@@ -75,6 +75,7 @@ def test_format_lists_each_replayed_setting():
     assert "-2.0 mm" in line
 
 
+@pytest.mark.slow
 def test_quick_pose_benchmark_replays_in_pybullet(shared_data):
     pytest.importorskip("pybullet")
     if not list((shared_data / "iiwa").glob("obstacle_*.csv")):

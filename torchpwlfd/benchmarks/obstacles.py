@@ -307,12 +307,17 @@ def _replay(arm, results: list[tuple], grid: torch.Tensor, every: int) -> list[d
 
 
 def _replay_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Collision rates over the replays; ``reachable_*`` over those whose every pose IK reached
+    (an unreachable pose leaves the arm off the adapted path, so its collisions are not the path's)."""
     n = len(rows)
+    reachable = [r for r in rows if r["reachable"] == 1.0]
 
-    def percent(key: str) -> float | None:
-        return 100.0 * sum(r[key] for r in rows) / n if n else None
+    def percent(key: str, among: list[dict[str, Any]] = rows) -> float | None:
+        return 100.0 * sum(r[key] for r in among) / len(among) if among else None
 
-    return dict(replayed=n, collision_percent=percent("collided"), tool_link_collision_percent=percent("tool_link_collided"),
+    return dict(replayed=n, fully_reachable=len(reachable), reachable_collision_percent=percent("collided", reachable),
+                reachable_other_links_collision_percent=percent("other_links_collided", reachable),
+                collision_percent=percent("collided"), tool_link_collision_percent=percent("tool_link_collided"),
                 other_links_collision_percent=percent("other_links_collided"),
                 tool_link_min_distance_m=min((r["tool_link_min_distance"] for r in rows), default=None),
                 other_links_min_distance_m=min((r["other_links_min_distance"] for r in rows), default=None),
@@ -435,7 +440,9 @@ def _format_pose_replays(p: dict[str, Any]) -> list[str]:
         lines.append(f"    {setting:15s} ({r['clearance']}): solved {r['solved_percent']:5.1f} % of {r['scenes']}; PyBullet replay of"
                      f" {b['replayed']}: collisions {b['collision_percent']:.0f} % (tool link {b['tool_link_collision_percent']:.0f} %,"
                      f" other links {b['other_links_collision_percent']:.0f} %), closest tool link {1e3 * b['tool_link_min_distance_m']:.1f} mm,"
-                     f" other links {1e3 * b['other_links_min_distance_m']:.1f} mm")
+                     f" other links {1e3 * b['other_links_min_distance_m']:.1f} mm"
+                     + (f"; IK-reachable {b['fully_reachable']}: collisions {b['reachable_collision_percent']:.0f} %"
+                        if b.get("fully_reachable") else ""))
     return lines
 
 

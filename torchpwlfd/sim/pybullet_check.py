@@ -112,7 +112,8 @@ class ObstacleDistance:
         min_distance: m, the smallest distance between any robot link and the obstacle.
         link: the link where it was reached (``""`` if never within the query distance).
         time: s, the physics step where it was reached (NaN if never).
-        tool_link_min_distance: m, the same for the tool's link (the arm's end link) alone.
+        tool_link_min_distance: m, the same for the tool's link (the arm's end link) alone
+            (``inf`` when that link has no collision geometry, e.g. a bare tool frame).
         other_links_min_distance: m, the same over every other link of the robot.
         link_min_distance: link name -> m, each link's smallest distance (links never within the
             query distance are left out).
