@@ -149,8 +149,10 @@ class JointMovementPrimitive(nn.Module):
 
     def adapt(self, via_points: ViaPoints | PoseViaPoints, *, kernel: Any = "learned", extrapolate: bool = False,
               jitter: float | None = None, limit_margin: float = 1e-3, max_limit_iterations: int = 20,
-              ik_options: dict | None = None) -> "AdaptedJointPrimitive":
-        """Adapt to joint via-points or to Cartesian via-poses, inside the joint limits.
+              ik_options: dict | None = None, obstacles: Any = None, clearance: float | None = None,
+              link_geometry: Any = None, **obstacle_options: Any) -> "AdaptedJointPrimitive":
+        """Adapt to joint via-points or to Cartesian via-poses, inside the joint limits (and, with
+        ``obstacles``, with every link of the arm ``clearance`` away from them).
 
         Args:
             via_points: :class:`~torchpwlfd.ViaPoints` in joint space (`(M,)` or `(*B, M)` times,
@@ -164,9 +166,16 @@ class JointMovementPrimitive(nn.Module):
             limit_margin: rad; where a joint would leave a limit it is held this far inside it.
             max_limit_iterations: most rounds of added limit observations.
             ik_options: extra keyword arguments for ``arm.inverse_kinematics`` (e.g. ``n_restarts``).
+            obstacles: 3-D :mod:`torchpwlfd.obstacles` shapes every link keeps ``clearance`` (m) from
+                (:func:`torchpwlfd.obstacles.adapt_joint`, which takes ``obstacle_options`` such as
+                ``on_failure``, ``n_grid``, ``max_iterations``).
+            clearance: m, required with ``obstacles``.
+            link_geometry: the arm's :class:`~torchpwlfd.obstacles.LinkGeometry`; default capsules
+                fitted to the URDF's collision shapes.
 
         Returns:
             :class:`AdaptedJointPrimitive`; ``adapted(t)`` is `(*B, T, J)`. This model is unchanged.
+            With obstacles an :class:`~torchpwlfd.obstacles.ObstacleAdaptedJointPrimitive` (``.report``).
 
         Raises:
             ValueError: wrong joint count, via joints outside the limits, via times outside the range,
@@ -178,9 +187,19 @@ class JointMovementPrimitive(nn.Module):
             raise ValueError(f"limit_margin must be a finite non-negative number (rad), got {limit_margin!r}")
         if isinstance(max_limit_iterations, bool) or not isinstance(max_limit_iterations, int) or max_limit_iterations < 0:
             raise ValueError(f"max_limit_iterations must be a non-negative int, got {max_limit_iterations!r}")
-        return AdaptedJointPrimitive(self, via_points, kernel=kernel, extrapolate=extrapolate, jitter=jitter,
+        if obstacles is None and (clearance is not None or link_geometry is not None or obstacle_options):
+            raise ValueError(f"clearance, link_geometry and {sorted(obstacle_options) or 'obstacle options'} need obstacles=")
+        base = AdaptedJointPrimitive(self, via_points, kernel=kernel, extrapolate=extrapolate, jitter=jitter,
                                      limit_margin=float(limit_margin), max_limit_iterations=max_limit_iterations,
                                      ik_options=dict(ik_options or {}))
+        if obstacles is None:
+            return base
+        if clearance is None:
+            raise ValueError("obstacles need clearance= (the distance every link keeps, in metres)")
+        from torchpwlfd.obstacles.arm import adapt_joint
+
+        return adapt_joint(self, via_points, obstacles, clearance, link_geometry=link_geometry, base=base,
+                           limit_margin=float(limit_margin), **obstacle_options)
 
     # --- checks ----------------------------------------------------------------------------
     def _check_fitted(self) -> None:

@@ -6,6 +6,9 @@
   adaptation that meets the via-points exactly and keeps a clearance from every obstacle;
   :mod:`~torchpwlfd.obstacles.solver` its iterated QP, :mod:`~torchpwlfd.obstacles.qp` the
   batched non-negative QP.
+- :mod:`~torchpwlfd.obstacles.link_geometry`: :class:`LinkGeometry`, capsules on a robot's links
+  (fitted to the URDF's collision shapes); :mod:`~torchpwlfd.obstacles.arm`: :func:`adapt_joint`,
+  whole-arm clearance for joint-space primitives, and :func:`arm_signed_distances`.
 - :mod:`~torchpwlfd.obstacles.pybullet_bodies`: the obstacles as PyBullet bodies (lazy pybullet).
 """
 
@@ -15,13 +18,16 @@ from torchpwlfd.obstacles.shapes import Box, Capsule, Obstacle, Sphere, signed_d
 
 __all__ = ["Sphere", "Box", "Capsule", "Obstacle", "signed_distances", "adapt", "adapt_pose",
            "ObstacleAdaptedPrimitive", "ObstacleAdaptedPosePrimitive", "ObstacleReport", "ObstacleAvoidanceError",
-           "load_into_pybullet", "create_body", "write_urdf"]
+           "load_into_pybullet", "create_body", "write_urdf", "LinkGeometry", "adapt_joint", "arm_signed_distances",
+           "ObstacleAdaptedJointPrimitive", "ArmObstacleReport"]
 
 _LAZY = {
     "adapt": "adaptation", "adapt_pose": "adaptation", "ObstacleAdaptedPrimitive": "adaptation",
     "ObstacleAdaptedPosePrimitive": "adaptation", "ObstacleReport": "adaptation",
     "ObstacleAvoidanceError": "adaptation", "load_into_pybullet": "pybullet_bodies",
-    "create_body": "pybullet_bodies", "write_urdf": "pybullet_bodies",
+    "create_body": "pybullet_bodies", "write_urdf": "pybullet_bodies", "LinkGeometry": "link_geometry",
+    "adapt_joint": "arm", "arm_signed_distances": "arm", "ObstacleAdaptedJointPrimitive": "arm",
+    "ArmObstacleReport": "arm",
 }
 
 

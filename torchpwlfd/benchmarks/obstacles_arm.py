@@ -1,0 +1,223 @@
+"""Whole-arm obstacle benchmark (part of ``torchpwlfd bench --only obstacles``).
+
+Scenes, for the iiwa (its three joint demonstrations ``../shared/data/joint/iiwa/joint_gaussian_*.csv``
+at 100 Hz, learned with DTW) and the Panda (a smooth synthetic joint demonstration: a minimum-jerk
+move between two postures around Franka's ready posture): start and goal joints moved by up to
+0.1 rad; one box (a pillar: 3-5 cm square, 10-20 cm high, random yaw) placed against a link of
+the obstacle-free adapted motion, a link in the middle of the arm (not the base, not the tool
+links), at a random time in the middle half of the motion, overlapping that link's capsule by
+2-4 cm; scenes where the box comes within ``3 x clearance`` of the arm at a via-point or touches
+the tool links anywhere along the obstacle-free motion are drawn again. Clearance 2 cm,
+1000-point check grid.
+
+Per robot: the collision rate of the plain (obstacle-free) adaptation, by the capsule model and
+in PyBullet; solved rate, median / p99 time (one thread) and acceleration ratio of
+:func:`torchpwlfd.obstacles.adapt_joint`; obstacle collisions of the solved scenes replayed in
+PyBullet with the box loaded (``check_in_pybullet(..., obstacles=...)``).
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from torchpwlfd._validation import torch_threads
+
+__all__ = ["run_arm_obstacle_benchmark", "format_arm_obstacles", "make_arm_scene", "robot_model", "TOOL_LINKS",
+           "MIDDLE_LINKS"]
+
+SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+
+# links the box is placed against (the middle of the arm) and links it must not touch (the tool)
+MIDDLE_LINKS = {"iiwa": ("lbr_iiwa_link_3", "lbr_iiwa_link_4", "lbr_iiwa_link_5"),
+                "panda": ("panda_link3", "panda_link4", "panda_link5")}
+TOOL_LINKS = {"iiwa": ("lbr_iiwa_link_7",),
+              "panda": ("panda_link7", "panda_hand", "panda_leftfinger", "panda_rightfinger")}
+CLEARANCE = 0.02  # m
+N_GRID = 1000
+
+
+def _panda_demo():
+    """A minimum-jerk joint move over 10 s (200 samples) between two postures around the ready posture."""
+    import torchpwlfd as tp
+    from torchpwlfd.robots.presets import PANDA_REST
+
+    rest = torch.tensor(PANDA_REST, dtype=torch.float64)
+    start = rest + torch.tensor([-0.7, 0.2, 0.0, 0.3, 0.0, -0.2, 0.0], dtype=torch.float64)
+    goal = rest + torch.tensor([0.7, 0.4, 0.2, 0.6, 0.2, -0.3, 0.3], dtype=torch.float64)
+    t = torch.linspace(0.0, 10.0, 200, dtype=torch.float64)
+    s = t / 10.0
+    blend = (10 * s**3 - 15 * s**4 + 6 * s**5).unsqueeze(-1)
+    return tp.Demonstration(t, start + blend * (goal - start))
+
+
+def robot_model(robot: str, quick: bool = False):
+    """``(arm, fitted JointMovementPrimitive)`` for ``"iiwa"`` (None without the shared data) or ``"panda"``."""
+    import torchpwlfd as tp
+
+    if robot == "iiwa":
+        files = [SHARED_DATA / "joint" / "iiwa" / f"joint_gaussian_{i}.csv" for i in ((1,) if quick else (1, 2, 3))]
+        if not all(f.is_file() for f in files):
+            return None
+        arm = tp.robots.IIWA()
+        demos = [tp.data.load_joint_csv(f, rate_hz=100.0) for f in files]
+    else:
+        arm = tp.robots.panda()
+        demos = [_panda_demo()]
+    return arm, tp.JointMovementPrimitive(arm).fit(demos)
+
+
+def _uniform(generator, low, high, shape=()):
+    return low + (high - low) * torch.rand(shape, generator=generator, dtype=torch.float64)
+
+
+def make_arm_scene(robot: str, arm, model, generator: torch.Generator, grid: torch.Tensor, tries: int = 50):
+    """One random scene (see the module docstring): ``(vias, box, link)`` or None after ``tries`` draws."""
+    import torchpwlfd as tp
+    from torchpwlfd.obstacles import Box, LinkGeometry
+    from torchpwlfd.obstacles.arm import ArmKinematics, _default_geometry, arm_signed_distances
+    from torchpwlfd.orientation import quaternion_exp
+
+    geometry = _default_geometry(arm)
+    kin = ArmKinematics.of(arm, geometry, torch.float64, grid.device)
+    tool = LinkGeometry(*_subset(geometry, TOOL_LINKS[robot]))
+    lo, hi = model.time_range
+    t_v = torch.tensor([lo, hi], dtype=torch.float64)
+    mean = model.predict_derivative(t_v, 0)
+    for _ in range(tries):
+        y_v = (mean + _uniform(generator, -0.1, 0.1, mean.shape)).clamp(arm.joint_lower + 0.05, arm.joint_upper - 0.05)
+        vias = tp.ViaPoints(t=t_v, y=y_v)
+        q = model.adapt(vias)(grid)
+        a, b, _, _ = kin.capsules(q)
+        link = MIDDLE_LINKS[robot][int(torch.randint(len(MIDDLE_LINKS[robot]), (), generator=generator))]
+        e = geometry.links.index(link)
+        k = int(_uniform(generator, 0.25, 0.75) * (len(grid) - 1))
+        centre = 0.5 * (a[k, e] + b[k, e])
+        half = torch.stack([_uniform(generator, 0.015, 0.025), _uniform(generator, 0.015, 0.025), _uniform(generator, 0.05, 0.10)])
+        yaw = float(_uniform(generator, -math.pi, math.pi))
+        quaternion = quaternion_exp(torch.tensor([0.0, 0.0, yaw], dtype=torch.float64))
+        # beside the link, horizontally, its face 2-4 cm inside the capsule
+        direction = torch.tensor([math.cos(yaw + 1.0), math.sin(yaw + 1.0), 0.0], dtype=torch.float64)
+        overlap = float(_uniform(generator, 0.02, 0.04))
+        box = Box(half, centre + (float(geometry.radius[e]) + float(half[:2].min()) - overlap) * direction, quaternion)
+        at_vias, _ = arm_signed_distances(arm, y_v, [box])
+        at_tool, _ = arm_signed_distances(arm, q, [box], tool)
+        if float(at_vias.min()) > 3 * CLEARANCE and float(at_tool.min()) > CLEARANCE:
+            return vias, box, link
+    return None
+
+
+def _subset(geometry, links):
+    keep = [i for i, name in enumerate(geometry.links) if name in links]
+    index = torch.tensor(keep, dtype=torch.long)
+    return [geometry.links[i] for i in keep], geometry.a[index], geometry.b[index], geometry.radius[index]
+
+
+def _pybullet_collisions(arm, q: torch.Tensor, times: torch.Tensor, box) -> int | None:
+    """Obstacle collision events of ``q (T, J)`` replayed in PyBullet with ``box`` loaded (None without pybullet)."""
+    try:
+        from torchpwlfd.sim import check_in_pybullet
+        from torchpwlfd.orientation import matrix_to_quaternion
+    except ImportError:
+        return None
+    spec = (box.half_extents.tolist(), box.position.tolist(), matrix_to_quaternion(box.rotation).tolist())
+    try:
+        report = check_in_pybullet(arm, q, times=times, obstacles=[spec])
+    except ImportError:
+        return None
+    return len(report.obstacle_collisions)
+
+
+def _percentile(values: list[float], q: float) -> float | None:
+    if not values:
+        return None
+    values = sorted(values)
+    return values[min(len(values) - 1, max(0, math.ceil(q * len(values)) - 1))]
+
+
+def bench_robot(robot: str, n_scenes: int, seed: int = 0, quick: bool = False, replay: bool = True) -> dict[str, Any] | None:
+    """Scenes of one robot (see the module docstring); None where the iiwa's shared data is absent."""
+    from torchpwlfd.obstacles.arm import arm_signed_distances
+
+    built = robot_model(robot, quick)
+    if built is None:
+        return None
+    arm, model = built
+    grid = torch.linspace(*model.time_range, N_GRID, dtype=torch.float64)
+    generator = torch.Generator().manual_seed(seed)
+    rows = []
+    for _ in range(n_scenes):
+        scene = make_arm_scene(robot, arm, model, generator, grid)
+        if scene is None:
+            continue
+        vias, box, link = scene
+        plain = model.adapt(vias)
+        plain_q = plain(grid)
+        plain_phi, _ = arm_signed_distances(arm, plain_q, [box])
+        begin = time.perf_counter()
+        result = model.adapt(vias, obstacles=[box], clearance=CLEARANCE, t=grid, on_failure="flag")
+        q = result(grid)
+        elapsed = time.perf_counter() - begin
+        solved = bool(result.report.solved)
+        row = dict(link=link, plain_collides=bool(plain_phi.min() < 0), solved=solved, time_s=elapsed,
+                   accel_ratio=float(result.report.max_acceleration_ratio),
+                   min_clearance=float(result.report.min_clearance), via_error=float((result(vias.t) - vias.y).abs().max()))
+        if replay:
+            row["plain_sim_collisions"] = _pybullet_collisions(arm, plain_q, grid, box)
+            row["sim_collisions"] = _pybullet_collisions(arm, q, grid, box) if solved else None
+        rows.append(row)
+    return _summarise(rows)
+
+
+def _summarise(rows: list[dict]) -> dict[str, Any]:
+    n = len(rows)
+    solved = [r for r in rows if r["solved"]]
+    times = [r["time_s"] for r in rows]
+    sim_plain = [r.get("plain_sim_collisions") for r in rows if r.get("plain_sim_collisions") is not None]
+    sim_ours = [r.get("sim_collisions") for r in solved if r.get("sim_collisions") is not None]
+    return dict(
+        scenes=n,
+        plain_collision_percent=100.0 * sum(r["plain_collides"] for r in rows) / max(n, 1),
+        plain_sim_collision_percent=(100.0 * sum(c > 0 for c in sim_plain) / len(sim_plain)) if sim_plain else None,
+        solved_percent=100.0 * len(solved) / max(n, 1),
+        median_s=statistics.median(times) if times else None,
+        p99_s=_percentile(times, 0.99),
+        accel_ratio_max=max((r["accel_ratio"] for r in solved), default=None),
+        via_error_max=max((r["via_error"] for r in rows), default=None),
+        replayed=len(sim_ours),
+        replayed_with_collision=sum(c > 0 for c in sim_ours),
+    )
+
+
+def run_arm_obstacle_benchmark(quick: bool = False) -> dict[str, Any]:
+    """Both robots; ``quick``: 3 scenes each (one iiwa demonstration), else 20."""
+    n = 3 if quick else 20
+    with torch_threads(1):
+        return {"clearance_m": CLEARANCE, "iiwa": bench_robot("iiwa", n, seed=1, quick=quick),
+                "panda": bench_robot("panda", n, seed=2, quick=quick)}
+
+
+def _ms(x: float | None) -> str:
+    return "n/a" if x is None else f"{1e3 * x:.1f} ms"
+
+
+def format_arm_obstacles(result: dict[str, Any]) -> list[str]:
+    """Lines of the readable report."""
+    lines = [f"  whole arm (joint-space primitive, a box against a middle link, clearance {100 * result['clearance_m']:.0f} cm):"]
+    for robot in ("iiwa", "panda"):
+        r = result.get(robot)
+        if r is None:
+            lines.append(f"    {robot:5s} skipped (no ../shared/data)")
+            continue
+        sim = "n/a" if r["plain_sim_collision_percent"] is None else f"{r['plain_sim_collision_percent']:.0f} %"
+        accel = "n/a" if r["accel_ratio_max"] is None else f"x{r['accel_ratio_max']:.2f}"
+        lines.append(f"    {robot:5s} {r['scenes']} scenes: plain collides {r['plain_collision_percent']:.0f} % (PyBullet {sim}); "
+                     f"ours solved {r['solved_percent']:.0f} %, median {_ms(r['median_s'])}, p99 {_ms(r['p99_s'])}, "
+                     f"accel <= {accel}, via error <= {r['via_error_max']:.1e} rad; PyBullet replay: "
+                     f"{r['replayed_with_collision']}/{r['replayed']} solved scenes collide")
+    return lines

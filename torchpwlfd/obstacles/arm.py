@@ -1,0 +1,489 @@
+"""Whole-arm obstacle avoidance for joint-space primitives: every link keeps the clearance.
+
+The robot's body is a :class:`~torchpwlfd.obstacles.LinkGeometry` (capsules in the link frames,
+fitted to the URDF's collision shapes or given). At joints ``q`` the signed distance of the arm to
+obstacle ``o`` is the smallest over its capsules ``e``,
+
+    phi_o(q) = min_e min_{s in [0, 1]} phi_o(a_e(q) + s (b_e(q) - a_e(q))) - r_e,
+
+(the world segment ends ``a_e(q)``, ``b_e(q)`` by forward kinematics of every link at once,
+pytorch-kinematics' ``forward_kinematics_tensor``). For a convex obstacle the inner function is
+convex in ``s``, so a golden-section search finds its minimiser ``s*`` (30 steps: ``1e-6`` of the
+segment). By the envelope theorem the gradient in ``q`` is the obstacle's outward normal ``n`` at
+the closest point ``p`` times that point's geometric Jacobian: for each joint ``i`` between the
+root and the capsule's link, ``d phi / d q_i = (w_i x (p - o_i)) . n`` (revolute, world axis
+``w_i`` through ``o_i``) or ``w_i . n`` (prismatic).
+
+The adaptation (:func:`adapt_joint`, reached through ``JointMovementPrimitive.adapt(...,
+obstacles=...)``) is the method of :mod:`torchpwlfd.obstacles.adaptation` on the `J` joint
+outputs: the clearance correction of least RKHS norm orthogonal to every via observation (the
+joint via-points, the IK solutions of via-poses and the joint-limit observations of the
+obstacle-free adaptation), found by the same iterated QP. Two things differ from the position
+case and are handled here:
+
+- the distance is not convex in ``q``: every iteration re-linearises at the current path and the
+  final path is checked with the true kinematics on the dense grid (``report.clear``);
+- the joint limits are constraints of the same QP: joint ``j`` enters as one more "obstacle" whose
+  signed distance is ``clearance + min(q_j - lower_j, upper_j - q_j) - limit_margin`` (exactly
+  linear), so the correction stays inside the limits without clamping.
+
+Distances are handed to the solver in units of the arm's lever arm (divided by the median norm of
+the gradient at the obstacle-free path's closest points), so its normals and step sizes see unit
+gradients as they do for positions; the report is in metres.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import weakref
+from typing import Any, Sequence
+
+import pytorch_kinematics as pk
+import torch
+
+from torchpwlfd._validation import as_float_tensor
+from torchpwlfd.obstacles.adaptation import (
+    ObstacleReport,
+    _check_grid,
+    _check_number,
+    _check_obstacles,
+    _check_on_failure,
+    _correction_state,
+    _Correction,
+    _finish,
+    _ObstacleAdapted,
+    _unravel,
+)
+from torchpwlfd.obstacles.link_geometry import LinkGeometry
+from torchpwlfd.obstacles.shapes import Obstacle, _norm
+from torchpwlfd.obstacles.solver import _acceleration_ratio, _ClearanceSolver, _merge, _term_magnitude
+from torchpwlfd.orientation import quaternion_to_matrix
+
+__all__ = ["ArmKinematics", "arm_signed_distances", "adapt_joint", "ObstacleAdaptedJointPrimitive", "ArmObstacleReport"]
+
+_GOLDEN_STEPS = 30  # 0.618^30 ~ 5e-7 of a segment (< 0.3 m): sub-micrometre closest points
+_INV_PHI = (math.sqrt(5.0) - 1.0) / 2.0
+
+
+# --------------------------------------------------------------------------- kinematics of every link
+class ArmKinematics:
+    """World poses of every capsule of a :class:`LinkGeometry` and the joint axes, batched.
+
+    Built once per arm, geometry, dtype and device (:meth:`of`); the whole URDF tree is one
+    pytorch-kinematics chain, joints outside the arm (fingers, another arm) held where
+    :func:`~torchpwlfd.sim.check_in_pybullet` holds them (0, or the nearest limit).
+
+    Args:
+        arm: a :class:`~torchpwlfd.robots.Arm`.
+        geometry: the capsules (their links must be links of the arm's URDF).
+        dtype, device: of the computation.
+
+    Raises:
+        ValueError: a capsule on a link the URDF does not have (the links are listed).
+    """
+
+    _cache: "weakref.WeakKeyDictionary[Any, dict]" = weakref.WeakKeyDictionary()
+
+    def __init__(self, arm: Any, geometry: LinkGeometry, dtype: torch.dtype, device: torch.device):
+        from torchpwlfd.robots.ik import allocating_on
+        from torchpwlfd.robots.urdf import quiet_urdf_parser, read_urdf
+
+        with allocating_on("cpu"), quiet_urdf_parser():
+            chain = pk.build_chain_from_urdf(read_urdf(arm.urdf_path))
+        self.chain = chain.to(dtype=dtype, device=device)
+        kw = dict(dtype=dtype, device=device)
+        names = self.chain.get_joint_parameter_names()
+        self.arm_index = torch.tensor([names.index(n) for n in arm.joint_names], dtype=torch.long, device=device)
+        lower, upper = (torch.tensor(v, **kw) for v in self.chain.get_joint_limits())
+        self.held = torch.where(lower <= upper, torch.zeros_like(lower).clamp(lower, upper), torch.zeros_like(lower))
+        frames = self.chain.get_frame_names(exclude_fixed=False)
+        unknown = sorted(set(geometry.links) - set(frames))
+        if unknown:
+            raise ValueError(f"link_geometry: links {unknown} are not links of {arm.urdf_path}; its links are {frames}")
+        self.frame_index = self.chain.get_frame_indices(*geometry.links)
+        joint_frames = {self.chain.find_frame(f).joint.name: f for f in frames}
+        joint_frame_names = [joint_frames[n] for n in arm.joint_names]
+        self.joint_frame_index = self.chain.get_frame_indices(*joint_frame_names)
+        self.axis = torch.stack([self.chain.find_frame(f).joint.axis.to(**kw) for f in joint_frame_names])  # (J, 3)
+        self.prismatic = torch.tensor([self.chain.find_frame(f).joint.joint_type == "prismatic" for f in joint_frame_names],
+                                      device=device)
+        self.ancestor = self._ancestors(frames, joint_frame_names, geometry.links, device)  # (E, J)
+        r_base, r_root = quaternion_to_matrix(arm.base_quaternion.to(**kw)), quaternion_to_matrix(arm.root_quaternion.to(**kw))
+        self.rotation = r_base @ r_root  # world <- URDF root
+        self.translation = arm.base_position.to(**kw) + r_base @ arm.root_position.to(**kw)
+        g = geometry.to(**kw)
+        self.a, self.b, self.radius = g.a, g.b, g.radius
+        self.links = geometry.links
+        self.n_joints = len(arm.joint_names)
+
+    def _ancestors(self, frames, joint_frames, links, device) -> torch.Tensor:
+        parent = {child.name: f for f in frames for child in self.chain.find_frame(f).children}
+        mask = torch.zeros((len(links), len(joint_frames)), dtype=torch.bool, device=device)
+        for e, link in enumerate(links):
+            node = link
+            while node is not None:
+                if node in joint_frames:
+                    mask[e, joint_frames.index(node)] = True
+                node = parent.get(node)
+        return mask
+
+    @classmethod
+    def of(cls, arm: Any, geometry: LinkGeometry, dtype: torch.dtype, device: torch.device) -> "ArmKinematics":
+        """The kinematics of ``arm`` with ``geometry``, kept while the arm lives."""
+        per_arm = cls._cache.setdefault(arm, {})
+        key = (id(geometry), dtype, torch.device(device))
+        if key not in per_arm or per_arm[key][0] is not geometry:
+            per_arm[key] = (geometry, cls(arm, geometry, dtype, torch.device(device)))
+        return per_arm[key][1]
+
+    def capsules(self, q: torch.Tensor):
+        """``q (M, J)`` -> world ends ``a, b (M, E, 3)``, joint axes ``w (M, J, 3)`` and origins ``o (M, J, 3)``."""
+        full = self.held.expand(q.shape[0], -1).clone()
+        full[:, self.arm_index] = q
+        m = self.chain.forward_kinematics_tensor(full)  # (F, M, 4, 4) in the URDF root frame
+        rot = self.rotation @ m[..., :3, :3]
+        pos = (self.rotation @ m[..., :3, 3:]).squeeze(-1) + self.translation
+        r_l, p_l = rot[self.frame_index].transpose(0, 1), pos[self.frame_index].transpose(0, 1)  # (M, E, ...)
+        a = (r_l @ self.a.unsqueeze(-1)).squeeze(-1) + p_l
+        b = (r_l @ self.b.unsqueeze(-1)).squeeze(-1) + p_l
+        r_j = rot[self.joint_frame_index].transpose(0, 1)  # (M, J, 3, 3)
+        w = (r_j @ self.axis.unsqueeze(-1)).squeeze(-1)
+        return a, b, w, pos[self.joint_frame_index].transpose(0, 1)
+
+
+def _closest_on_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor):
+    """Golden-section minimisation of ``phi(a + s (b - a))`` over ``s in [0, 1]``; obstacle batch
+    `(A,)`, ends `(A, X, 3)` -> value `(A, X)`, point `(A, X, 3)`, outward normal `(A, X, 3)`."""
+    d = b - a
+    lo, hi = torch.zeros_like(a[..., 0]), torch.ones_like(a[..., 0])
+    value = lambda s: obstacle.signed_distance(a + s.unsqueeze(-1) * d)[0]
+    s1, s2 = hi - _INV_PHI, lo + _INV_PHI
+    f1, f2 = value(s1), value(s2)
+    for _ in range(_GOLDEN_STEPS):
+        left = f1 <= f2  # the minimum of a convex function lies in [lo, s2]
+        hi, lo = torch.where(left, s2, hi), torch.where(left, lo, s1)
+        s_new = torch.where(left, hi - _INV_PHI * (hi - lo), lo + _INV_PHI * (hi - lo))
+        f_new = value(s_new)
+        s2, f2, s1, f1 = (torch.where(left, s1, s_new), torch.where(left, f1, f_new),
+                          torch.where(left, s_new, s1), torch.where(left, f_new, f1))
+    candidates = torch.stack([0.5 * (lo + hi), torch.zeros_like(lo), torch.ones_like(lo)], -1)  # ends: kinks at the caps
+    points = a.unsqueeze(-2) + candidates.unsqueeze(-1) * d.unsqueeze(-2)  # (A, X, 3, 3)
+    phi, grad = obstacle.signed_distance(points.reshape(a.shape[0], -1, 3))
+    phi, grad = phi.reshape(*a.shape[:-1], 3), grad.reshape(*a.shape[:-1], 3, 3)
+    best = phi.argmin(-1, keepdim=True)
+    pick = lambda v: v.gather(-2, best.unsqueeze(-1).expand(*best.shape, 3)).squeeze(-2)
+    return phi.gather(-1, best).squeeze(-1), pick(points), pick(grad)
+
+
+def _distances(kin: ArmKinematics, obstacles: list[Obstacle], q: torch.Tensor):
+    """``q (A, T, J)``, obstacles of batch `(A,)` -> ``phi (A, O, T)`` m, ``grad (A, O, T, J)`` m/rad,
+    closest capsule ``(A, O, T)``."""
+    n_set, t_len, j = q.shape
+    a, b, w, o = kin.capsules(q.reshape(-1, j))
+    e = a.shape[1]
+    a, b = a.reshape(n_set, t_len * e, 3), b.reshape(n_set, t_len * e, 3)
+    radius = kin.radius.repeat(t_len)
+    phis, grads, links = [], [], []
+    for obstacle in obstacles:
+        phi, point, normal = _closest_on_segments(obstacle, a, b)
+        phi = (phi - radius).reshape(n_set, t_len, e)
+        link = phi.argmin(-1)  # (A, T)
+        take = lambda v: v.reshape(n_set, t_len, e, 3).gather(2, link[..., None, None].expand(n_set, t_len, 1, 3)).squeeze(2)
+        point, normal = take(point), take(normal)  # (A, T, 3)
+        w_, o_ = w.reshape(n_set, t_len, j, 3), o.reshape(n_set, t_len, j, 3)
+        lever = torch.linalg.cross(w_, point.unsqueeze(2) - o_, dim=-1)  # dp/dq_i of a revolute joint
+        dp = torch.where(kin.prismatic[:, None], w_, lever)
+        grad = (dp * normal.unsqueeze(2)).sum(-1) * kin.ancestor[link].to(q.dtype)  # (A, T, J)
+        phis.append(phi.gather(-1, link.unsqueeze(-1)).squeeze(-1))
+        grads.append(grad)
+        links.append(link)
+    if not obstacles:
+        return q.new_zeros((n_set, 0, t_len)), q.new_zeros((n_set, 0, t_len, j)), \
+            torch.zeros((n_set, 0, t_len), dtype=torch.long, device=q.device)
+    return torch.stack(phis, 1), torch.stack(grads, 1), torch.stack(links, 1)
+
+
+def arm_signed_distances(arm: Any, q: Any, obstacles: Obstacle | Sequence[Obstacle],
+                         link_geometry: LinkGeometry | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Signed distance of the arm's body to every obstacle and its gradient in the joints.
+
+    Args:
+        arm: a :class:`~torchpwlfd.robots.Arm`.
+        q: `(*B, T, J)` joints (rad; m for prismatic joints).
+        obstacles: unbatched 3-D :class:`~torchpwlfd.obstacles.Sphere` / ``Box`` / ``Capsule`` (or a list).
+        link_geometry: the capsules; default :meth:`LinkGeometry.of_arm`.
+
+    Returns:
+        ``phi (*B, O, T)`` m (negative: a link inside the obstacle) and ``grad (*B, O, T, J)`` m/rad,
+        in ``q``'s dtype.
+
+    Raises:
+        ValueError: ``q`` without `J` joints, batched or 2-D obstacles, unknown links.
+    """
+    q = arm.check_joints(as_float_tensor(q, "q"))
+    if q.dim() < 2:
+        raise ValueError(f"q must have shape (*B, T, J), got {tuple(q.shape)}")
+    dtype = torch.float64
+    obstacles = _check_obstacles(obstacles, 3, dtype, q.device)
+    for i, o in enumerate(obstacles):
+        if len(o.batch_shape):
+            raise ValueError(f"obstacles[{i}] is batched {tuple(o.batch_shape)}; pass unbatched obstacles")
+    geometry = link_geometry if link_geometry is not None else _default_geometry(arm)
+    kin = ArmKinematics.of(arm, geometry, dtype, q.device)
+    flat = q.reshape(-1, *q.shape[-2:]).to(dtype)
+    flat_obstacles = [o.expand_flat(torch.Size([flat.shape[0]])) for o in obstacles]
+    phi, grad, _ = _distances(kin, flat_obstacles, flat)
+    return phi.reshape(*q.shape[:-2], *phi.shape[1:]).to(q.dtype), grad.reshape(*q.shape[:-2], *grad.shape[1:]).to(q.dtype)
+
+
+_GEOMETRY: "weakref.WeakKeyDictionary[Any, LinkGeometry]" = weakref.WeakKeyDictionary()
+
+
+def _default_geometry(arm: Any) -> LinkGeometry:
+    """:meth:`LinkGeometry.of_arm`, fitted once per arm (reading meshes takes tens of ms)."""
+    if arm not in _GEOMETRY:
+        _GEOMETRY[arm] = LinkGeometry.of_arm(arm)
+    return _GEOMETRY[arm]
+
+
+# --------------------------------------------------------------------------- the solver's view
+def _rows_of(obstacle: Obstacle, rows: torch.Tensor | None) -> Obstacle:
+    if rows is None or rows.shape[0] == obstacle.batch_shape[0]:
+        return obstacle
+    return type(obstacle)._from_fields({k: v.index_select(0, rows) for k, v in obstacle._fields().items()})
+
+
+class _ArmGroups:
+    """The obstacles and the joint limits as the clearance solver sees them (``count`` = `O + L`):
+    ``signed_distance(q (A, T, J), rows)`` -> `(A, O + L, T)`, `(A, O + L, T, J)` in lever-arm units."""
+
+    def __init__(self, kin: ArmKinematics, obstacles: list[Obstacle], batch: torch.Size, lower, upper,
+                 limit_margin: float, clearance: float):
+        n = math.prod(batch)
+        self.kin, self.obstacles = kin, [o.expand_flat(batch) for o in obstacles]
+        limited = torch.isfinite(lower) & torch.isfinite(upper)
+        self.limited = torch.nonzero(limited).reshape(-1)
+        self.lower, self.upper = lower[self.limited], upper[self.limited]
+        self.limit_margin, self.clearance, self.n = limit_margin, clearance, n
+        self.n_obstacles = len(obstacles)
+        self.count = self.n_obstacles + self.limited.numel()
+        self.scale = 1.0
+
+    def true_distances(self, q: torch.Tensor, rows: torch.Tensor | None = None):
+        return _distances(self.kin, [_rows_of(o, rows) for o in self.obstacles], q)
+
+    def limit_distances(self, q: torch.Tensor):
+        """``min(q_j - lower_j, upper_j - q_j) - limit_margin`` `(A, L, T)` and its gradient `(A, L, T, J)`."""
+        qj = q[..., self.limited].transpose(1, 2)  # (A, L, T)
+        below, above = qj - self.lower[:, None], self.upper[:, None] - qj
+        d = torch.minimum(below, above) - self.limit_margin
+        sign = torch.where(below <= above, 1.0, -1.0).to(q.dtype)
+        grad = q.new_zeros((*d.shape, q.shape[-1]))
+        grad.scatter_(-1, self.limited[None, :, None, None].expand(*d.shape, 1), sign.unsqueeze(-1))
+        return d, grad
+
+    def signed_distance(self, q: torch.Tensor, rows: torch.Tensor | None = None):
+        phi, grad, _ = self.true_distances(q, rows)
+        d, g = self.limit_distances(q)
+        s = self.scale
+        return torch.cat([s * phi, s * self.clearance + d], 1), torch.cat([s * grad, g], 1)
+
+    def overlap(self, gap: float) -> torch.Tensor:
+        """`(N, O + L, O + L)`: obstacles whose bounding spheres are closer than ``gap`` (lever-arm units)."""
+        o_count, count = self.n_obstacles, self.count
+        out = torch.zeros((self.n, count, count), dtype=torch.bool, device=self.lower.device)
+        if o_count > 1:
+            centre, radius = zip(*(o.bounding_sphere() for o in self.obstacles))
+            centre, radius = torch.stack(centre, 1), torch.stack(radius, 1)
+            dist = _norm(centre.unsqueeze(2) - centre.unsqueeze(1))
+            close = dist < radius.unsqueeze(2) + radius.unsqueeze(1) + gap / self.scale
+            eye = torch.eye(o_count, dtype=torch.bool, device=close.device)
+            out[:, :o_count, :o_count] = close & ~eye
+        return out
+
+    def lever_scale(self, q0: torch.Tensor) -> float:
+        """1 / the median gradient norm (m/rad) at each obstacle's closest point of ``q0 (N, T, J)``."""
+        if not self.n_obstacles:
+            return 1.0
+        phi, grad, _ = self.true_distances(q0)
+        where = phi.argmin(-1, keepdim=True)  # (N, O, 1)
+        norm = grad.gather(2, where.unsqueeze(-1).expand(*where.shape, grad.shape[-1])).norm(dim=-1).reshape(-1)
+        norm = norm[norm > 0]
+        return 1.0 / float(norm.median()) if norm.numel() else 1.0
+
+
+# --------------------------------------------------------------------------- report and result
+class ArmObstacleReport(ObstacleReport):
+    """:class:`~torchpwlfd.obstacles.ObstacleReport` of a whole-arm adaptation (distances in m,
+    from the true kinematics of the final path on the check grid), plus:
+
+    Attributes:
+        within_limits: `(*B,)` bool, every joint inside its limits on the grid (``solved`` needs it).
+        closest_link: `(*B,)` the capsule (index into ``result.link_geometry.links``) that comes
+            closest to an obstacle on the final path.
+    """
+
+    def __init__(self, *, within_limits: torch.Tensor, closest_link: torch.Tensor, **fields: Any):
+        super().__init__(**fields)
+        self.within_limits = within_limits
+        self.closest_link = closest_link
+
+
+class ObstacleAdaptedJointPrimitive(_ObstacleAdapted):
+    """A joint-space primitive adapted to via-points whose every link keeps ``clearance``.
+
+    Built by :func:`adapt_joint` (``JointMovementPrimitive.adapt(..., obstacles=...)``).
+    ``adapted(t)`` with ``t (T,)`` -> joints `(*B, T, J)`; ``.base`` is the obstacle-free
+    :class:`~torchpwlfd.AdaptedJointPrimitive` (its ``via_joints`` are met), ``.report`` an
+    :class:`ArmObstacleReport`, ``.link_geometry`` the capsules used.
+    """
+
+    def __init__(self, base: Any, correction: _Correction, report: ArmObstacleReport, arm: Any,
+                 geometry: LinkGeometry, obstacles: list[Obstacle]):
+        super().__init__(base, correction, report)
+        self.__dict__.update(arm=arm, link_geometry=geometry, obstacles=obstacles)
+
+    @property
+    def via_joints(self) -> torch.Tensor:
+        """`(*B, M, J)` the joint via-points met (IK solutions for via-poses)."""
+        return self.base.via_joints
+
+    def forward(self, t: Any) -> torch.Tensor:
+        """Adapted joints `(*B, T, J)` (rad) in the dtype of ``t``."""
+        return self.derivative(t, 0)
+
+    def derivative(self, t: Any, order: int = 1) -> torch.Tensor:
+        """``d^order/dt^order`` of the adapted joints (order 0, 1 or 2): `(*B, T, J)`."""
+        t_in = as_float_tensor(t, "t")
+        ts = t_in.to(self._correction.s2.dtype)
+        base = self.base(ts) if order == 0 else self.base.derivative(ts, order)
+        return (base + self._correction.data(ts, order)).to(t_in.dtype)
+
+    def pose(self, t: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        """Forward kinematics of the adapted joints: tool `(*B, T, 3)` m and `(*B, T, 4)` xyzw."""
+        return self.arm.forward_kinematics(self(t))
+
+
+# --------------------------------------------------------------------------- entry point
+def _check_vias_clear(kin, groups: _ArmGroups, via_joints, times, clearance, batch) -> None:
+    """Raise when the arm at a via-point (rows of ``via_joints (N, M, J)`` without NaN) is inside an
+    obstacle or closer than ``clearance``."""
+    complete = ~torch.isnan(via_joints).any(-1)
+    if via_joints.shape[1] == 0 or not bool(complete.any()) or not groups.n_obstacles:
+        return
+    phi, _, link = groups.true_distances(torch.nan_to_num(via_joints))  # (N, O, M)
+    bad = (phi < clearance) & complete.unsqueeze(1)
+    if not bool(bad.any()):
+        return
+    n, o, m = (int(v) for v in torch.nonzero(bad)[0])
+    flat_t = times.reshape(-1, times.shape[-1])
+    where = f"the arm at via-point {m} (t = {float(flat_t[min(n, flat_t.shape[0] - 1), m]):.4g} s)"
+    if len(batch):
+        where += f" of set {_unravel(n, batch)}"
+    name, value = kin.links[int(link[n, o, m])], float(phi[n, o, m])
+    if value < 0:
+        raise ValueError(f"{where}: link {name} lies inside obstacles[{o}] (signed distance {value:.4g} m); move one of them")
+    raise ValueError(f"{where}: link {name} is {value:.4g} m from obstacles[{o}], closer than clearance {clearance:.4g} m; "
+                     "no path through it can keep the clearance")
+
+
+def _solve(solver, groups, clearance, target, max_iterations, tol, x0, max_ratio):
+    """Both sides (see :func:`torchpwlfd.obstacles.adaptation.adapt`), in lever-arm units."""
+    s = groups.scale
+    solution = solver.solve(groups, s * clearance, s * target, max_iterations, tol)
+    ok = lambda sol: (sol.phi_min >= s * clearance) & (_acceleration_ratio(sol.x, x0) <= max_ratio)
+    bad = ~ok(solution)
+    if bool(bad.any()):
+        second = solver.solve(groups, s * clearance, s * target, max_iterations, tol,
+                              sets=torch.nonzero(bad).reshape(-1), flip=True)
+        solution = _merge(solution, second, bad & ok(second))
+    return solution
+
+
+def _report(groups, solver, solution, x0, clearance, max_ratio, lower, upper, batch) -> ArmObstacleReport:
+    phi, _, link = groups.true_distances(solution.x)  # the final path, true kinematics: (N, O, T)
+    if phi.shape[1]:
+        flat = phi.reshape(phi.shape[0], -1)
+        min_clearance, where = flat.min(-1)
+        closest = link.reshape(link.shape[0], -1).gather(1, where.unsqueeze(-1)).squeeze(-1)
+    else:
+        min_clearance = x0.new_full((x0.shape[0],), math.inf)
+        closest = torch.zeros(x0.shape[0], dtype=torch.long, device=x0.device)
+    inside = ((solution.x >= lower) & (solution.x <= upper)).reshape(x0.shape[0], -1).all(-1)
+    ratio = _acceleration_ratio(solution.x, x0)
+    clear, smooth = min_clearance >= clearance, ratio <= max_ratio
+    shape = (lambda v: v.reshape(batch))
+    return ArmObstacleReport(
+        solved=shape(clear & smooth & inside), clear=shape(clear), smooth=shape(smooth),
+        min_clearance=shape(min_clearance), penetration=shape((clearance - min_clearance).clamp_min(0)),
+        iterations=shape(solution.iterations), n_constraints=shape(solution.n_constraints),
+        max_acceleration_ratio=shape(ratio), term_magnitude=shape(_term_magnitude(solver, solution)),
+        clearance=clearance, time_s=0.0, within_limits=shape(inside), closest_link=shape(closest))
+
+
+def adapt_joint(model: Any, via_points: Any, obstacles: Obstacle | Sequence[Obstacle], clearance: float, *,
+                link_geometry: LinkGeometry | None = None, t: Any = None, n_grid: int = 1000,
+                max_iterations: int = 20, margin: float = 0.05, max_acceleration_ratio: float = 5.0,
+                on_failure: str = "raise", base: Any = None, check_vias: bool = True,
+                **adapt_options: Any) -> ObstacleAdaptedJointPrimitive:
+    """Adapt a joint-space primitive so that every link of the arm keeps ``clearance`` from obstacles.
+
+    See the module docstring for the method. The via-points (joint via-points, or via-poses solved by
+    IK as in :meth:`~torchpwlfd.JointMovementPrimitive.adapt`) are met exactly, the joint limits kept.
+
+    Args:
+        model: a fitted :class:`~torchpwlfd.JointMovementPrimitive`.
+        via_points: :class:`~torchpwlfd.ViaPoints` (joints) or :class:`~torchpwlfd.PoseViaPoints` (tool).
+        obstacles: 3-D obstacles (or a sequence), batch dims broadcasting to the via-point batch `*B`.
+        clearance: m, required signed distance between every capsule and every obstacle, >= 0.
+        link_geometry: the arm's capsules; default fitted to the URDF (:meth:`LinkGeometry.of_arm`).
+        t: `(T,)` the check grid; default ``n_grid`` points over the demonstrated range.
+        n_grid, max_iterations, margin, max_acceleration_ratio, on_failure, check_vias: as in
+            :func:`torchpwlfd.obstacles.adapt`.
+        base: the obstacle-free ``model.adapt(via_points, ...)`` if already computed.
+        **adapt_options: passed to ``model.adapt`` (``kernel``, ``extrapolate``, ``jitter``,
+            ``limit_margin`` (rad, also the margin of the limit constraints here), ``max_limit_iterations``,
+            ``ik_options``).
+
+    Returns:
+        :class:`ObstacleAdaptedJointPrimitive`: ``result(t)`` `(*B, T, J)`, ``result.report``.
+
+    Raises:
+        ValueError: the arm at a via-point inside an obstacle or within ``clearance`` (naming the
+            via-point, the link and the obstacle); bad numbers; the errors of ``model.adapt``.
+        ObstacleAvoidanceError: no clear path within ``max_iterations`` (``on_failure="raise"``).
+    """
+    start = time.perf_counter()
+    _check_on_failure(on_failure)
+    clearance, margin = _check_number(clearance, "clearance"), _check_number(margin, "margin")
+    if not (isinstance(max_acceleration_ratio, (int, float)) and max_acceleration_ratio > 0):
+        raise ValueError(f"max_acceleration_ratio must be a positive number (inf allowed), got {max_acceleration_ratio!r}")
+    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 0:
+        raise ValueError(f"max_iterations must be a non-negative int, got {max_iterations!r}")
+    base = model.adapt(via_points, **adapt_options) if base is None else base
+    arm, dtype = model.arm, model.gp.dtype
+    device = model.arm.joint_lower.device
+    obstacles = _check_obstacles(obstacles, 3, dtype, device)
+    geometry = link_geometry if link_geometry is not None else _default_geometry(arm)
+    kin = ArmKinematics.of(arm, geometry, dtype, device)
+    grid = _check_grid(t, n_grid, model.time_range, dtype, device)
+    x0 = base(grid)  # (*Bv, T, J)
+    batch = torch.broadcast_shapes(x0.shape[:-2], *(o.batch_shape for o in obstacles))
+    n_set = math.prod(batch)
+    lower, upper = model._limits(grid)
+    groups = _ArmGroups(kin, obstacles, batch, lower, upper, float(adapt_options.get("limit_margin", 1e-3)), clearance)
+    vias = base.via_joints
+    if check_vias and vias is not None:
+        _check_vias_clear(kin, groups, vias.expand(*batch, *vias.shape[-2:]).reshape(n_set, *vias.shape[-2:]),
+                          base.joint_via_points.t, clearance, batch)
+    x0 = x0.expand(*batch, *x0.shape[-2:]).reshape(n_set, *x0.shape[-2:])
+    groups.scale = groups.lever_scale(x0)
+    solver = _ClearanceSolver(_correction_state(base.adapted), grid, x0, batch, arm.n_joints)
+    extent = float((x0.amax(1) - x0.amin(1)).norm(dim=-1).max()) if n_set else 1.0
+    # as in adapt: 1e-9 of the joints' extent (rad) is far below any clearance and above the QP's rounding
+    tol = 1e-9 * max(extent, 1e-300)
+    solution = _solve(solver, groups, clearance, clearance * (1.0 + margin), max_iterations, tol, x0, max_acceleration_ratio)
+    report = _report(groups, solver, solution, x0, clearance, max_acceleration_ratio, lower, upper, batch)
+    correction = _Correction(solver, solution, batch, arm.n_joints)
+    return _finish(ObstacleAdaptedJointPrimitive(base, correction, report, arm, geometry, obstacles), start, on_failure)
