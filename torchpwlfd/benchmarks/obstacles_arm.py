@@ -2,7 +2,7 @@
 
 Scenes, for the iiwa (its three joint demonstrations ``../shared/data/joint/iiwa/joint_gaussian_*.csv``
 at 100 Hz, learned with DTW) and the Panda (a smooth synthetic joint demonstration: a minimum-jerk
-move between two postures around Franka's ready posture): start and goal joints moved by up to
+move of the arm reaching forward, swinging around its base): start and goal joints moved by up to
 0.1 rad; one box (a pillar: 3-5 cm square, 10-20 cm high, random yaw) placed against a link of
 the obstacle-free adapted motion, a link in the middle of the arm (not the base, not the tool
 links), at a random time in the middle half of the motion, overlapping that link's capsule by
@@ -48,8 +48,9 @@ def _panda_demo():
     from torchpwlfd.robots.presets import PANDA_REST
 
     rest = torch.tensor(PANDA_REST, dtype=torch.float64)
-    start = rest + torch.tensor([-0.7, 0.2, 0.0, 0.3, 0.0, -0.2, 0.0], dtype=torch.float64)
-    goal = rest + torch.tensor([0.7, 0.4, 0.2, 0.6, 0.2, -0.3, 0.3], dtype=torch.float64)
+    # shoulder forward and elbow opened: the elbow links swing ~0.6 m around the base
+    start = rest + torch.tensor([-0.9, 1.0, 0.0, 0.6, 0.0, 0.5, 0.0], dtype=torch.float64)
+    goal = rest + torch.tensor([0.9, 1.2, 0.3, 0.9, 0.2, 0.4, 0.4], dtype=torch.float64)
     t = torch.linspace(0.0, 10.0, 200, dtype=torch.float64)
     s = t / 10.0
     blend = (10 * s**3 - 15 * s**4 + 6 * s**5).unsqueeze(-1)

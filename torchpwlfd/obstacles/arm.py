@@ -9,7 +9,7 @@ obstacle ``o`` is the smallest over its capsules ``e``,
 (the world segment ends ``a_e(q)``, ``b_e(q)`` by forward kinematics of every link at once,
 pytorch-kinematics' ``forward_kinematics_tensor``). For a convex obstacle the inner function is
 convex in ``s``, so a golden-section search finds its minimiser ``s*`` (30 steps: ``1e-6`` of the
-segment). By the envelope theorem the gradient in ``q`` is the obstacle's outward normal ``n`` at
+segment; a sphere's is the projection of its centre). By the envelope theorem the gradient in ``q`` is the obstacle's outward normal ``n`` at
 the closest point ``p`` times that point's geometric Jacobian: for each joint ``i`` between the
 root and the capsule's link, ``d phi / d q_i = (w_i x (p - o_i)) . n`` (revolute, world axis
 ``w_i`` through ``o_i``) or ``w_i . n`` (prismatic).
@@ -18,18 +18,22 @@ The adaptation (:func:`adapt_joint`, reached through ``JointMovementPrimitive.ad
 obstacles=...)``) is the method of :mod:`torchpwlfd.obstacles.adaptation` on the `J` joint
 outputs: the clearance correction of least RKHS norm orthogonal to every via observation (the
 joint via-points, the IK solutions of via-poses and the joint-limit observations of the
-obstacle-free adaptation), found by the same iterated QP. Two things differ from the position
+obstacle-free adaptation), found by the same iterated QP. Three things differ from the position
 case and are handled here:
 
 - the distance is not convex in ``q``: every iteration re-linearises at the current path and the
   final path is checked with the true kinematics on the dense grid (``report.clear``);
-- the joint limits are constraints of the same QP: joint ``j`` enters as one more "obstacle" whose
-  signed distance is ``clearance + min(q_j - lower_j, upper_j - q_j) - limit_margin`` (exactly
-  linear), so the correction stays inside the limits without clamping.
+- the solver's sideways normals and linearisations are built for unit gradients: distances are
+  handed to it in units of the arm's reach (a joint turned by 1 rad moves a far link about that
+  far), gradients shorter than ``GRADIENT_FLOOR`` lengthened (a closest point on a link the joints
+  barely move would ask for a huge step), and a set that ends unsolved tries the other side, then
+  half and twice that unit (the iteration of a non-convex problem can diverge; another step length
+  often does not). Each attempt is judged by the true kinematics.
+- the joint limits: the obstacle-free adaptation keeps them by its limit observations (which the
+  correction leaves unchanged); the corrected path is checked on the grid and a set that leaves them
+  counts as unsolved (``report.within_limits``), never clamped.
 
-Distances are handed to the solver in units of the arm's lever arm (divided by the median norm of
-the gradient at the obstacle-free path's closest points), so its normals and step sizes see unit
-gradients as they do for positions; the report is in metres.
+The report is in metres.
 """
 
 from __future__ import annotations
@@ -56,7 +60,7 @@ from torchpwlfd.obstacles.adaptation import (
     _unravel,
 )
 from torchpwlfd.obstacles.link_geometry import LinkGeometry
-from torchpwlfd.obstacles.shapes import Obstacle, _norm
+from torchpwlfd.obstacles.shapes import Box, Obstacle, Sphere, _norm
 from torchpwlfd.obstacles.solver import _acceleration_ratio, _ClearanceSolver, _merge, _term_magnitude
 from torchpwlfd.orientation import quaternion_to_matrix
 
@@ -64,6 +68,7 @@ __all__ = ["ArmKinematics", "arm_signed_distances", "adapt_joint", "ObstacleAdap
 
 _GOLDEN_STEPS = 30  # 0.618^30 ~ 5e-7 of a segment (< 0.3 m): sub-micrometre closest points
 _INV_PHI = (math.sqrt(5.0) - 1.0) / 2.0
+GRADIENT_FLOOR = 0.5  # solver units per rad: see the module docstring
 
 
 # --------------------------------------------------------------------------- kinematics of every link
@@ -152,22 +157,35 @@ class ArmKinematics:
         return a, b, w, pos[self.joint_frame_index].transpose(0, 1)
 
 
+def _segment_value(obstacle: Obstacle, a: torch.Tensor, d: torch.Tensor):
+    """``s (A, X) -> phi(a + s d)`` for the golden-section search: the value alone, the box in its
+    own frame (the ends turned once, not at every step); the generic signed distance otherwise."""
+    if isinstance(obstacle, Box):
+        rot, half = obstacle.rotation, obstacle.half_extents.unsqueeze(-2)  # (A, 3, 3), (A, 1, 3)
+        a_local = torch.einsum("axi,aij->axj", a - obstacle.position.unsqueeze(-2), rot)
+        d_local = torch.einsum("axi,aij->axj", d, rot)
+
+        def value(s):
+            q = (a_local + s.unsqueeze(-1) * d_local).abs() - half
+            return _norm(q.clamp_min(0)) + q.amax(-1).clamp_max(0)
+
+        return value
+    return lambda s: obstacle.signed_distance(a + s.unsqueeze(-1) * d)[0]
+
+
 def _closest_on_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor):
-    """Golden-section minimisation of ``phi(a + s (b - a))`` over ``s in [0, 1]``; obstacle batch
-    `(A,)`, ends `(A, X, 3)` -> value `(A, X)`, point `(A, X, 3)`, outward normal `(A, X, 3)`."""
+    """The point of each segment ``a-b`` closest to the obstacle: obstacle batch `(A,)`, ends
+    `(A, X, 3)` -> value `(A, X)`, point `(A, X, 3)`, outward normal `(A, X, 3)`. A sphere's is the
+    projection of its centre; other shapes by golden-section search of the convex ``phi(a + s d)``."""
     d = b - a
-    lo, hi = torch.zeros_like(a[..., 0]), torch.ones_like(a[..., 0])
-    value = lambda s: obstacle.signed_distance(a + s.unsqueeze(-1) * d)[0]
-    s1, s2 = hi - _INV_PHI, lo + _INV_PHI
-    f1, f2 = value(s1), value(s2)
-    for _ in range(_GOLDEN_STEPS):
-        left = f1 <= f2  # the minimum of a convex function lies in [lo, s2]
-        hi, lo = torch.where(left, s2, hi), torch.where(left, lo, s1)
-        s_new = torch.where(left, hi - _INV_PHI * (hi - lo), lo + _INV_PHI * (hi - lo))
-        f_new = value(s_new)
-        s2, f2, s1, f1 = (torch.where(left, s1, s_new), torch.where(left, f1, f_new),
-                          torch.where(left, s_new, s1), torch.where(left, f_new, f1))
-    candidates = torch.stack([0.5 * (lo + hi), torch.zeros_like(lo), torch.ones_like(lo)], -1)  # ends: kinks at the caps
+    if isinstance(obstacle, Sphere):
+        length2 = (d * d).sum(-1)
+        along = ((obstacle.center.unsqueeze(-2) - a) * d).sum(-1)
+        best_s = torch.where(length2 > 0, along / torch.where(length2 > 0, length2, torch.ones_like(length2)),
+                             torch.zeros_like(along)).clamp(0, 1)
+    else:
+        best_s = _golden_section(_segment_value(obstacle, a, d), torch.zeros_like(a[..., 0]))
+    candidates = torch.stack([best_s, torch.zeros_like(best_s), torch.ones_like(best_s)], -1)  # ends: kinks at the caps
     points = a.unsqueeze(-2) + candidates.unsqueeze(-1) * d.unsqueeze(-2)  # (A, X, 3, 3)
     phi, grad = obstacle.signed_distance(points.reshape(a.shape[0], -1, 3))
     phi, grad = phi.reshape(*a.shape[:-1], 3), grad.reshape(*a.shape[:-1], 3, 3)
@@ -176,9 +194,43 @@ def _closest_on_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor):
     return phi.gather(-1, best).squeeze(-1), pick(points), pick(grad)
 
 
-def _distances(kin: ArmKinematics, obstacles: list[Obstacle], q: torch.Tensor):
+def _golden_section(value, zeros: torch.Tensor) -> torch.Tensor:
+    """The minimiser in ``[0, 1]`` of the convex ``value (A, X) -> (A, X)``, to ``0.618^30``."""
+    lo, hi = zeros, torch.ones_like(zeros)
+    s1, s2 = hi - _INV_PHI, lo + _INV_PHI
+    f1, f2 = value(s1), value(s2)
+    for _ in range(_GOLDEN_STEPS):
+        left = f1 <= f2  # the minimum of a convex function lies in [lo, s2]
+        hi, lo = torch.where(left, s2, hi), torch.where(left, lo, s1)
+        s_new = torch.where(left, hi - _INV_PHI * (hi - lo), lo + _INV_PHI * (hi - lo))
+        f_new = value(s_new)
+        # left: the old s1 becomes s2 and s_new the new s1; right: the old s2 becomes s1, s_new s2
+        s1, f1, s2, f2 = (torch.where(left, s_new, s2), torch.where(left, f_new, f2),
+                          torch.where(left, s1, s_new), torch.where(left, f1, f_new))
+    return 0.5 * (lo + hi)
+
+
+def _near_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor, cutoff: float):
+    """:func:`_closest_on_segments` where a capsule may be closer than ``cutoff`` (m); elsewhere the
+    lower bound ``phi(midpoint) - half length`` (signed distances are 1-Lipschitz) at the midpoint,
+    which is all the solver needs of a capsule farther than any clearance."""
+    if math.isinf(cutoff):
+        return _closest_on_segments(obstacle, a, b)
+    mid = 0.5 * (a + b)
+    phi_mid, normal = obstacle.signed_distance(mid)
+    phi = phi_mid - 0.5 * _norm(b - a)
+    near = torch.nonzero(phi - radius < cutoff)  # (K, 2): set, segment
+    if near.shape[0]:
+        rows, cols = near[:, 0], near[:, 1]
+        exact = _closest_on_segments(_rows_of(obstacle, rows, force=True), a[rows, cols].unsqueeze(1), b[rows, cols].unsqueeze(1))
+        phi, mid, normal = phi.clone(), mid.clone(), normal.clone()
+        phi[rows, cols], mid[rows, cols], normal[rows, cols] = exact[0][:, 0], exact[1][:, 0], exact[2][:, 0]
+    return phi, mid, normal
+
+
+def _distances(kin: ArmKinematics, obstacles: list[Obstacle], q: torch.Tensor, cutoff: float = math.inf):
     """``q (A, T, J)``, obstacles of batch `(A,)` -> ``phi (A, O, T)`` m, ``grad (A, O, T, J)`` m/rad,
-    closest capsule ``(A, O, T)``."""
+    closest capsule ``(A, O, T)``; exact where ``phi < cutoff`` (see :func:`_near_segments`)."""
     n_set, t_len, j = q.shape
     a, b, w, o = kin.capsules(q.reshape(-1, j))
     e = a.shape[1]
@@ -186,7 +238,7 @@ def _distances(kin: ArmKinematics, obstacles: list[Obstacle], q: torch.Tensor):
     radius = kin.radius.repeat(t_len)
     phis, grads, links = [], [], []
     for obstacle in obstacles:
-        phi, point, normal = _closest_on_segments(obstacle, a, b)
+        phi, point, normal = _near_segments(obstacle, a, b, radius, cutoff)
         phi = (phi - radius).reshape(n_set, t_len, e)
         link = phi.argmin(-1)  # (A, T)
         take = lambda v: v.reshape(n_set, t_len, e, 3).gather(2, link[..., None, None].expand(n_set, t_len, 1, 3)).squeeze(2)
@@ -248,69 +300,54 @@ def _default_geometry(arm: Any) -> LinkGeometry:
 
 
 # --------------------------------------------------------------------------- the solver's view
-def _rows_of(obstacle: Obstacle, rows: torch.Tensor | None) -> Obstacle:
-    if rows is None or rows.shape[0] == obstacle.batch_shape[0]:
+def _rows_of(obstacle: Obstacle, rows: torch.Tensor | None, force: bool = False) -> Obstacle:
+    """Rows ``rows`` of an obstacle of batch `(N,)` (itself for all of them, unless ``force``)."""
+    if rows is None or (not force and rows.shape[0] == obstacle.batch_shape[0]):
         return obstacle
     return type(obstacle)._from_fields({k: v.index_select(0, rows) for k, v in obstacle._fields().items()})
 
 
 class _ArmGroups:
-    """The obstacles and the joint limits as the clearance solver sees them (``count`` = `O + L`):
-    ``signed_distance(q (A, T, J), rows)`` -> `(A, O + L, T)`, `(A, O + L, T, J)` in lever-arm units."""
+    """The obstacles as the clearance solver sees them: ``signed_distance(q (A, T, J), rows)`` ->
+    `(A, O, T)`, `(A, O, T, J)` in units of ``1 / scale`` metres, ``overlap(gap)``, ``count``."""
 
-    def __init__(self, kin: ArmKinematics, obstacles: list[Obstacle], batch: torch.Size, lower, upper,
-                 limit_margin: float, clearance: float):
-        n = math.prod(batch)
+    def __init__(self, kin: ArmKinematics, obstacles: list[Obstacle], batch: torch.Size, clearance: float):
         self.kin, self.obstacles = kin, [o.expand_flat(batch) for o in obstacles]
-        limited = torch.isfinite(lower) & torch.isfinite(upper)
-        self.limited = torch.nonzero(limited).reshape(-1)
-        self.lower, self.upper = lower[self.limited], upper[self.limited]
-        self.limit_margin, self.clearance, self.n = limit_margin, clearance, n
-        self.n_obstacles = len(obstacles)
-        self.count = self.n_obstacles + self.limited.numel()
+        self.n, self.count = math.prod(batch), len(obstacles)
         self.scale = 1.0
+        # capsules farther than this (m) need no exact distance: no constraint, no violation
+        self.cutoff = 2.0 * clearance + 0.05
 
     def true_distances(self, q: torch.Tensor, rows: torch.Tensor | None = None):
-        return _distances(self.kin, [_rows_of(o, rows) for o in self.obstacles], q)
-
-    def limit_distances(self, q: torch.Tensor):
-        """``min(q_j - lower_j, upper_j - q_j) - limit_margin`` `(A, L, T)` and its gradient `(A, L, T, J)`."""
-        qj = q[..., self.limited].transpose(1, 2)  # (A, L, T)
-        below, above = qj - self.lower[:, None], self.upper[:, None] - qj
-        d = torch.minimum(below, above) - self.limit_margin
-        sign = torch.where(below <= above, 1.0, -1.0).to(q.dtype)
-        grad = q.new_zeros((*d.shape, q.shape[-1]))
-        grad.scatter_(-1, self.limited[None, :, None, None].expand(*d.shape, 1), sign.unsqueeze(-1))
-        return d, grad
+        """Exact distances (m) where closer than ``cutoff``, lower bounds beyond (see :func:`_near_segments`)."""
+        return _distances(self.kin, [_rows_of(o, rows) for o in self.obstacles], q, self.cutoff)
 
     def signed_distance(self, q: torch.Tensor, rows: torch.Tensor | None = None):
         phi, grad, _ = self.true_distances(q, rows)
-        d, g = self.limit_distances(q)
-        s = self.scale
-        return torch.cat([s * phi, s * self.clearance + d], 1), torch.cat([s * grad, g], 1)
+        grad = self.scale * grad
+        # see the module docstring: one iteration moves at most 1 / GRADIENT_FLOOR times the missing distance
+        norm = grad.norm(dim=-1, keepdim=True)
+        grad = torch.where(norm > 0, grad * (norm.clamp_min(GRADIENT_FLOOR) / norm.clamp_min(1e-300)), grad)
+        return self.scale * phi, grad
 
     def overlap(self, gap: float) -> torch.Tensor:
-        """`(N, O + L, O + L)`: obstacles whose bounding spheres are closer than ``gap`` (lever-arm units)."""
-        o_count, count = self.n_obstacles, self.count
-        out = torch.zeros((self.n, count, count), dtype=torch.bool, device=self.lower.device)
-        if o_count > 1:
+        """`(N, O, O)`: obstacles whose bounding spheres are closer than ``gap`` (solver units)."""
+        out = torch.zeros((self.n, self.count, self.count), dtype=torch.bool, device=self.kin.radius.device)
+        if self.count > 1:
             centre, radius = zip(*(o.bounding_sphere() for o in self.obstacles))
             centre, radius = torch.stack(centre, 1), torch.stack(radius, 1)
             dist = _norm(centre.unsqueeze(2) - centre.unsqueeze(1))
             close = dist < radius.unsqueeze(2) + radius.unsqueeze(1) + gap / self.scale
-            eye = torch.eye(o_count, dtype=torch.bool, device=close.device)
-            out[:, :o_count, :o_count] = close & ~eye
+            out = close & ~torch.eye(self.count, dtype=torch.bool, device=close.device)
         return out
 
-    def lever_scale(self, q0: torch.Tensor) -> float:
-        """1 / the median gradient norm (m/rad) at each obstacle's closest point of ``q0 (N, T, J)``."""
-        if not self.n_obstacles:
-            return 1.0
-        phi, grad, _ = self.true_distances(q0)
-        where = phi.argmin(-1, keepdim=True)  # (N, O, 1)
-        norm = grad.gather(2, where.unsqueeze(-1).expand(*where.shape, grad.shape[-1])).norm(dim=-1).reshape(-1)
-        norm = norm[norm > 0]
-        return 1.0 / float(norm.median()) if norm.numel() else 1.0
+    def reach_scale(self, rest: torch.Tensor) -> float:
+        """1 / the arm's reach (m): the largest distance of a capsule end from the first joint's
+        axis origin at the posture ``rest (J,)``. A property of the arm, not of the scene, so every set
+        of a batch is solved as it would be alone."""
+        a, b, _, o = self.kin.capsules(rest.reshape(1, -1))
+        reach = float((torch.cat([a, b], 1)[0] - o[0, 0]).norm(dim=-1).max())
+        return 1.0 / reach if reach > 0 else 1.0
 
 
 # --------------------------------------------------------------------------- report and result
@@ -370,7 +407,7 @@ def _check_vias_clear(kin, groups: _ArmGroups, via_joints, times, clearance, bat
     """Raise when the arm at a via-point (rows of ``via_joints (N, M, J)`` without NaN) is inside an
     obstacle or closer than ``clearance``."""
     complete = ~torch.isnan(via_joints).any(-1)
-    if via_joints.shape[1] == 0 or not bool(complete.any()) or not groups.n_obstacles:
+    if via_joints.shape[1] == 0 or not bool(complete.any()) or not groups.count:
         return
     phi, _, link = groups.true_distances(torch.nan_to_num(via_joints))  # (N, O, M)
     bad = (phi < clearance) & complete.unsqueeze(1)
@@ -388,16 +425,23 @@ def _check_vias_clear(kin, groups: _ArmGroups, via_joints, times, clearance, bat
                      "no path through it can keep the clearance")
 
 
-def _solve(solver, groups, clearance, target, max_iterations, tol, x0, max_ratio):
-    """Both sides (see :func:`torchpwlfd.obstacles.adaptation.adapt`), in lever-arm units."""
-    s = groups.scale
-    solution = solver.solve(groups, s * clearance, s * target, max_iterations, tol)
-    ok = lambda sol: (sol.phi_min >= s * clearance) & (_acceleration_ratio(sol.x, x0) <= max_ratio)
-    bad = ~ok(solution)
-    if bool(bad.any()):
-        second = solver.solve(groups, s * clearance, s * target, max_iterations, tol,
-                              sets=torch.nonzero(bad).reshape(-1), flip=True)
-        solution = _merge(solution, second, bad & ok(second))
+_ATTEMPTS = ((1.0, False), (1.0, True), (0.5, False), (0.5, True), (2.0, False), (2.0, True))  # (unit x, flip)
+
+
+def _solve(solver, groups, clearance, target, max_iterations, tol, x0, max_ratio, lower, upper, unit):
+    """The attempts of the module docstring, each on the sets still unsolved; judged in metres."""
+    solution, bad = None, None
+    for multiple, flip in _ATTEMPTS:
+        groups.scale = multiple * unit
+        s = groups.scale
+        sets = None if bad is None else torch.nonzero(bad).reshape(-1)
+        attempt = solver.solve(groups, s * clearance, s * target, max_iterations, tol, sets=sets, flip=flip)
+        inside = ((attempt.x >= lower) & (attempt.x <= upper)).reshape(x0.shape[0], -1).all(-1)
+        ok = (attempt.phi_min >= s * clearance) & (_acceleration_ratio(attempt.x, x0) <= max_ratio) & inside
+        solution = attempt if solution is None else _merge(solution, attempt, bad & ok)
+        bad = ~ok if bad is None else bad & ~ok
+        if not bool(bad.any()):
+            break
     return solution
 
 
@@ -443,7 +487,7 @@ def adapt_joint(model: Any, via_points: Any, obstacles: Obstacle | Sequence[Obst
             :func:`torchpwlfd.obstacles.adapt`.
         base: the obstacle-free ``model.adapt(via_points, ...)`` if already computed.
         **adapt_options: passed to ``model.adapt`` (``kernel``, ``extrapolate``, ``jitter``,
-            ``limit_margin`` (rad, also the margin of the limit constraints here), ``max_limit_iterations``,
+            ``limit_margin``, ``max_limit_iterations``,
             ``ik_options``).
 
     Returns:
@@ -472,18 +516,19 @@ def adapt_joint(model: Any, via_points: Any, obstacles: Obstacle | Sequence[Obst
     batch = torch.broadcast_shapes(x0.shape[:-2], *(o.batch_shape for o in obstacles))
     n_set = math.prod(batch)
     lower, upper = model._limits(grid)
-    groups = _ArmGroups(kin, obstacles, batch, lower, upper, float(adapt_options.get("limit_margin", 1e-3)), clearance)
+    groups = _ArmGroups(kin, obstacles, batch, clearance)
     vias = base.via_joints
     if check_vias and vias is not None:
         _check_vias_clear(kin, groups, vias.expand(*batch, *vias.shape[-2:]).reshape(n_set, *vias.shape[-2:]),
                           base.joint_via_points.t, clearance, batch)
     x0 = x0.expand(*batch, *x0.shape[-2:]).reshape(n_set, *x0.shape[-2:])
-    groups.scale = groups.lever_scale(x0)
+    unit = groups.reach_scale(arm.rest_posture.to(dtype))
     solver = _ClearanceSolver(_correction_state(base.adapted), grid, x0, batch, arm.n_joints)
     extent = float((x0.amax(1) - x0.amin(1)).norm(dim=-1).max()) if n_set else 1.0
     # as in adapt: 1e-9 of the joints' extent (rad) is far below any clearance and above the QP's rounding
     tol = 1e-9 * max(extent, 1e-300)
-    solution = _solve(solver, groups, clearance, clearance * (1.0 + margin), max_iterations, tol, x0, max_acceleration_ratio)
+    solution = _solve(solver, groups, clearance, clearance * (1.0 + margin), max_iterations, tol, x0,
+                      max_acceleration_ratio, lower, upper, unit)
     report = _report(groups, solver, solution, x0, clearance, max_acceleration_ratio, lower, upper, batch)
     correction = _Correction(solver, solution, batch, arm.n_joints)
     return _finish(ObstacleAdaptedJointPrimitive(base, correction, report, arm, geometry, obstacles), start, on_failure)

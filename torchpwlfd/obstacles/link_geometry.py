@@ -256,9 +256,9 @@ def fit_capsule(vertices: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, tor
     axis = vectors[:, -1]
     s = centred @ axis
     rho = (centred - s.unsqueeze(-1) * axis).norm(dim=-1)
-    radius = rho.max() + _COVER_SLACK
+    radius = rho.max()
     w = (radius * radius - rho * rho).clamp_min(0).sqrt()
     start, end = (s + w).min(), (s - w).max()
     if start > end:  # every vertex within reach of one point between them
         start = end = 0.5 * (start + end)
-    return centre + start * axis, centre + end * axis, radius
+    return centre + start * axis, centre + end * axis, radius + _COVER_SLACK

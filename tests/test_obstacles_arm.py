@@ -1,0 +1,250 @@
+"""Whole-arm obstacle avoidance for joint-space primitives (torchpwlfd.obstacles.arm,
+torchpwlfd.obstacles.link_geometry): capsule fit covers the shapes, the arm's signed distance
+against a closed form and finite differences, and the adaptation on the iiwa (real joint
+demonstrations) and the Panda (a synthetic joint demonstration): via-points exact, clearance on a
+dense grid by the true kinematics, limits, smoothness, batch = loop, infeasible scenes flagged,
+PyBullet replays without collision."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+import torchpwlfd as tp
+from torchpwlfd.obstacles import Box, LinkGeometry, ObstacleAvoidanceError, Sphere, arm_signed_distances
+from torchpwlfd.obstacles.link_geometry import fit_capsule, read_mesh_vertices
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+EPS = torch.finfo(torch.float64).eps
+CLEARANCE = 0.02  # m
+DENSE = 5001  # check grid, 5x the solver's 1000 points
+
+
+def _segment_distance(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Distance of points ``p (..., 3)`` to segments ``a-b``: the clamped projection, written out."""
+    ab = b - a
+    s = (((p - a) * ab).sum(-1) / (ab * ab).sum(-1)).clamp(0, 1)
+    return (p - (a + s.unsqueeze(-1) * ab)).norm(dim=-1)
+
+
+# --------------------------------------------------------------------------- geometry
+def test_fitted_capsule_covers_every_vertex_and_is_tight():
+    g = torch.Generator().manual_seed(3)
+    # an elongated cloud: the capsule follows its long axis
+    vertices = torch.randn(500, 3, generator=g, dtype=torch.float64) * torch.tensor([0.2, 0.03, 0.02], dtype=torch.float64)
+    a, b, r = fit_capsule(vertices)
+    d = _segment_distance(vertices, a, b)
+    assert float(d.max()) <= float(r)  # covered (the radius carries a 1e-7 m slack)
+    assert float(r - d.max()) < 1e-6  # and touched: the widest vertex sets the radius
+    assert abs(float((b - a).norm())) > 0.5 * float(vertices[:, 0].max() - vertices[:, 0].min())
+
+
+def test_urdf_primitives_and_meshes(tmp_path):
+    urdf = tmp_path / "toy.urdf"
+    urdf.write_text("""<?xml version="1.0"?><robot name="toy">
+      <link name="base"><collision><origin xyz="0 0 0.5" rpy="0 0 0"/><geometry><sphere radius="0.1"/></geometry></collision></link>
+      <link name="arm"><collision><origin xyz="0.1 0 0" rpy="0 1.5707963267948966 0"/><geometry><cylinder radius="0.05" length="0.4"/></geometry></collision>
+        <collision><geometry><box size="0.2 0.1 0.1"/></geometry></collision></link>
+      <joint name="j" type="revolute"><parent link="base"/><child link="arm"/><axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+    </robot>""")
+    geom = LinkGeometry.from_urdf(urdf)
+    assert geom.links == ("base", "arm", "arm")
+    # the sphere exactly; the cylinder as its own axis (rotated onto x), length and radius
+    assert torch.allclose(geom.a[0], torch.tensor([0.0, 0.0, 0.5], dtype=torch.float64)) and float(geom.radius[0]) == 0.1
+    ends = torch.stack([geom.a[1], geom.b[1]]).sort(0).values
+    assert torch.allclose(ends[:, 0], torch.tensor([-0.1, 0.3], dtype=torch.float64), atol=1e-12)  # rounding of cos(pi/2)
+    corners = 0.5 * torch.tensor([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=torch.float64) \
+        * torch.tensor([0.2, 0.1, 0.1], dtype=torch.float64)
+    assert float(_segment_distance(corners, geom.a[2], geom.b[2]).max()) <= float(geom.radius[2])
+
+
+def test_mesh_reader_reads_obj_and_binary_stl():
+    pytest.importorskip("pybullet_data")
+    from torchpwlfd.robots.iiwa import pybullet_data_path
+
+    obj = read_mesh_vertices(pybullet_data_path("kuka_iiwa", "meshes", "link_3.obj"))
+    stl = read_mesh_vertices(pybullet_data_path("kuka_iiwa", "meshes", "link_3.stl"))
+    # the same link exported twice: the same bounding box to the files' float32 / 6-digit rounding
+    assert torch.allclose(obj.amin(0), stl.amin(0), atol=1e-4) and torch.allclose(obj.amax(0), stl.amax(0), atol=1e-4)
+
+
+# --------------------------------------------------------------------------- distances
+@pytest.fixture(scope="module")
+def iiwa():
+    pytest.importorskip("pybullet_data")
+    return tp.robots.IIWA()
+
+
+def test_distance_matches_the_closed_form_for_a_sphere(iiwa):
+    """One capsule on the flange (link 7, the tool frame of the default iiwa): the arm's distance to a
+    sphere is the sphere centre's distance to the segment in the world, from forward_kinematics."""
+    from torchpwlfd.orientation import quaternion_to_matrix
+
+    a_local = torch.tensor([[0.0, 0.0, 0.0]], dtype=torch.float64)
+    b_local = torch.tensor([[0.0, 0.0, 0.15]], dtype=torch.float64)
+    geom = LinkGeometry(["lbr_iiwa_link_7"], a_local, b_local, torch.tensor([0.04], dtype=torch.float64))
+    g = torch.Generator().manual_seed(0)
+    lower, upper = iiwa.joint_lower, iiwa.joint_upper
+    q = lower + (upper - lower) * torch.rand(64, 7, generator=g, dtype=torch.float64)
+    centre = torch.tensor([0.3, -0.2, 0.6], dtype=torch.float64)
+    phi, _ = arm_signed_distances(iiwa, q, Sphere(centre, 0.1), geom)
+    p, quat = iiwa.forward_kinematics(q)
+    rot = quaternion_to_matrix(quat)
+    a, b = p + rot @ a_local[0], p + rot @ b_local[0]
+    expected = _segment_distance(centre, a, b) - 0.1 - 0.04
+    # golden section: the closest point to 5e-7 of the 0.15 m segment; at an interior minimum the
+    # distance is off by its square, at a cap it is exact (the ends are evaluated too)
+    assert torch.allclose(phi[0], expected, atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("obstacle", [Sphere(torch.tensor([0.35, 0.1, 0.5], dtype=torch.float64), 0.08),
+                                      Box(torch.tensor([0.05, 0.08, 0.1], dtype=torch.float64),
+                                          torch.tensor([0.3, -0.25, 0.55], dtype=torch.float64),
+                                          torch.tensor([0.0, 0.0, math.sin(0.3), math.cos(0.3)], dtype=torch.float64))])
+def test_gradient_matches_finite_differences(iiwa, obstacle):
+    """A capsule on link 4 (moved by joints 1-4 only): the gradient against central differences."""
+    geom = LinkGeometry(["lbr_iiwa_link_4"], torch.tensor([[0.0, 0.1, 0.0]], dtype=torch.float64),
+                        torch.tensor([[0.0, 0.0, 0.05]], dtype=torch.float64), torch.tensor([0.07], dtype=torch.float64))
+    g = torch.Generator().manual_seed(1)
+    q = (iiwa.joint_lower + (iiwa.joint_upper - iiwa.joint_lower) * torch.rand(16, 7, generator=g, dtype=torch.float64)) * 0.6
+    phi, grad = arm_signed_distances(iiwa, q, obstacle, geom)
+    h = 1e-5  # rad: truncation h^2 |phi'''| ~ 1e-10 m, rounding eps/h ~ 2e-11, golden-section ~ 1e-9 / h ~ 1e-4 x |grad|
+    fd = torch.stack([(arm_signed_distances(iiwa, q + h * e, obstacle, geom)[0]
+                       - arm_signed_distances(iiwa, q - h * e, obstacle, geom)[0]) / (2 * h)
+                      for e in torch.eye(7, dtype=torch.float64)], -1)
+    assert torch.allclose(grad, fd, atol=1e-5, rtol=0)
+    assert bool((grad[..., 4:] == 0).all())  # the wrist joints do not move link 4
+
+
+# --------------------------------------------------------------------------- adaptation
+@pytest.fixture(scope="module")
+def iiwa_model(iiwa, shared_data):
+    from torchpwlfd.benchmarks.obstacles_arm import robot_model
+
+    return robot_model("iiwa", quick=True)
+
+
+@pytest.fixture(scope="module")
+def panda_model():
+    pytest.importorskip("pybullet_data")
+    from torchpwlfd.benchmarks.obstacles_arm import robot_model
+
+    return robot_model("panda")
+
+
+def _scene(robot, built, seed):
+    from torchpwlfd.benchmarks.obstacles_arm import make_arm_scene
+
+    arm, model = built
+    grid = torch.linspace(*model.time_range, 1000, dtype=torch.float64)
+    scene = make_arm_scene(robot, arm, model, torch.Generator().manual_seed(seed), grid)
+    assert scene is not None
+    return scene
+
+
+def _check_result(arm, model, vias, box, result):
+    dense = torch.linspace(*model.time_range, DENSE, dtype=torch.float64)
+    base = model.adapt(vias)
+    assert float(arm_signed_distances(arm, base(dense), box)[0].min()) < 0  # the plain adaptation collides
+    assert bool(result.report.solved)
+    # via-points: the obstacle-free accuracy plus eps x the correction's term magnitude (it cancels there)
+    base_error = float((base(vias.t) - vias.y).abs().max())
+    error = float((result(vias.t) - vias.y).abs().max())
+    assert error <= base_error + 64 * EPS * (1.0 + float(result.report.term_magnitude))
+    q = result(dense)
+    phi, _ = arm_signed_distances(arm, q, box)
+    assert float(phi.min()) >= CLEARANCE  # the true kinematics, 5x finer than the solver's grid
+    assert bool(arm.within_limits(q).all())
+    acc = result.derivative(dense, 2).norm(dim=-1).max()
+    assert float(acc) <= 5.0 * float(base.derivative(dense, 2).norm(dim=-1).max())
+    return q, dense
+
+
+@pytest.mark.parametrize("robot", ["iiwa", "panda"])
+def test_adapted_arm_keeps_the_clearance_and_meets_the_via_points(robot, request):
+    built = request.getfixturevalue("iiwa_model" if robot == "iiwa" else "panda_model")
+    arm, model = built
+    vias, box, _ = _scene(robot, built, seed=5)
+    result = model.adapt(vias, obstacles=[box], clearance=CLEARANCE)
+    _check_result(arm, model, vias, box, result)
+
+
+@pytest.mark.parametrize("robot", ["iiwa", "panda"])
+def test_solved_scene_replays_without_collision_in_pybullet(robot, request):
+    pytest.importorskip("pybullet")
+    from torchpwlfd.orientation import matrix_to_quaternion
+
+    built = request.getfixturevalue("iiwa_model" if robot == "iiwa" else "panda_model")
+    arm, model = built
+    vias, box, _ = _scene(robot, built, seed=8)
+    grid = torch.linspace(*model.time_range, 1000, dtype=torch.float64)
+    spec = (box.half_extents.tolist(), box.position.tolist(), matrix_to_quaternion(box.rotation).tolist())
+    plain = tp.sim.check_in_pybullet(arm, model.adapt(vias)(grid), times=grid, obstacles=[spec])
+    assert plain.obstacle_collisions  # the scene is a real one in PyBullet too
+    result = model.adapt(vias, obstacles=[box], clearance=CLEARANCE)
+    report = tp.sim.check_in_pybullet(arm, result(grid), times=grid, obstacles=[spec])
+    assert report.obstacle_collisions == []
+    assert report.self_collisions == []
+
+
+def test_batch_equals_loop(panda_model):
+    arm, model = panda_model
+    scenes = [_scene("panda", panda_model, seed) for seed in (11, 12)]
+    vias = tp.ViaPoints(t=scenes[0][0].t, y=torch.stack([s[0].y for s in scenes]))
+    boxes = Box(torch.stack([s[1].half_extents for s in scenes]), torch.stack([s[1].position for s in scenes]),
+                torch.stack([_quaternion(s[1]) for s in scenes]))
+    batched = model.adapt(vias, obstacles=[boxes], clearance=CLEARANCE)
+    t = torch.linspace(*model.time_range, 300, dtype=torch.float64)
+    loop = torch.stack([model.adapt(s[0], obstacles=[s[1]], clearance=CLEARANCE)(t) for s in scenes])
+    assert batched.report.solved.shape == (2,)
+    # the same per-set iteration in both (sets that are clear stop): equal up to the QP's rounding,
+    # ~eps x cond of the constraint Gram matrices (<1e6) x the joints' scale (rad)
+    assert torch.allclose(batched(t), loop, atol=1e-8, rtol=0)
+
+
+def _quaternion(box):
+    from torchpwlfd.orientation import matrix_to_quaternion
+
+    return matrix_to_quaternion(box.rotation)
+
+
+def test_out_of_budget_is_flagged_or_raised(panda_model):
+    arm, model = panda_model
+    vias, box, _ = _scene("panda", panda_model, seed=5)
+    flagged = model.adapt(vias, obstacles=[box], clearance=CLEARANCE, max_iterations=0, on_failure="flag")
+    assert not bool(flagged.report.solved) and float(flagged.report.penetration) > CLEARANCE
+    assert float(flagged.report.min_clearance) < 0
+    with pytest.raises(ObstacleAvoidanceError, match="no clear and smooth path"):
+        model.adapt(vias, obstacles=[box], clearance=CLEARANCE, max_iterations=0)
+
+
+def test_obstacle_at_a_via_point_raises_naming_it(panda_model):
+    arm, model = panda_model
+    vias, _, _ = _scene("panda", panda_model, seed=5)
+    from torchpwlfd.obstacles.arm import ArmKinematics, _default_geometry
+
+    kin = ArmKinematics.of(arm, _default_geometry(arm), torch.float64, torch.device("cpu"))
+    a, b, _, _ = kin.capsules(vias.y[:1])
+    e = kin.links.index("panda_link5")
+    inside = Sphere(0.5 * (a[0, e] + b[0, e]), 0.05)
+    with pytest.raises(ValueError, match=r"via-point 0 .*panda_link5.* inside obstacles\[0\]"):
+        model.adapt(vias, obstacles=[inside], clearance=CLEARANCE)
+
+
+def test_bad_arguments_are_named(panda_model):
+    arm, model = panda_model
+    vias, box, _ = _scene("panda", panda_model, seed=5)
+    with pytest.raises(ValueError, match="need obstacles="):
+        model.adapt(vias, clearance=CLEARANCE)
+    with pytest.raises(ValueError, match="clearance="):
+        model.adapt(vias, obstacles=[box])
+    with pytest.raises(ValueError, match="clearance must be"):
+        model.adapt(vias, obstacles=[box], clearance=-1.0)
+    with pytest.raises(ValueError, match="not links of"):
+        model.adapt(vias, obstacles=[box], clearance=CLEARANCE,
+                    link_geometry=LinkGeometry(["no_such_link"], torch.zeros(1, 3), torch.zeros(1, 3), torch.ones(1)))
+    with pytest.raises(ValueError, match="obstacles\\[0\\] is 2-D"):
+        model.adapt(vias, obstacles=[Sphere(torch.zeros(2, dtype=torch.float64), 0.1)], clearance=CLEARANCE)
