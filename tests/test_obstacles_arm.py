@@ -248,3 +248,22 @@ def test_bad_arguments_are_named(panda_model):
                     link_geometry=LinkGeometry(["no_such_link"], torch.zeros(1, 3), torch.zeros(1, 3), torch.ones(1)))
     with pytest.raises(ValueError, match="obstacles\\[0\\] is 2-D"):
         model.adapt(vias, obstacles=[Sphere(torch.zeros(2, dtype=torch.float64), 0.1)], clearance=CLEARANCE)
+
+
+def test_via_poses_are_met_by_forward_kinematics_with_obstacles(panda_model):
+    """Via-poses (the tool poses of the scene's joint via-points): IK, then the whole-arm
+    clearance; forward kinematics of the result meets them to the joint-space contract."""
+    from torchpwlfd.orientation import geodesic_distance
+
+    arm, model = panda_model
+    vias, box, _ = _scene("panda", panda_model, seed=6)
+    position, quaternion = arm.forward_kinematics(vias.y)
+    pose_vias = tp.PoseViaPoints(t=vias.t, position=position, quaternion=quaternion)
+    result = model.adapt(pose_vias, obstacles=[box], clearance=CLEARANCE, on_failure="flag")
+    reached_p, reached_q = result.pose(vias.t)
+    # 1e-6 m / 1e-5 rad: the joint-space primitive's via-pose contract (IK 10x tighter)
+    assert float((reached_p - position).norm(dim=-1).max()) <= 1e-6
+    assert float(geodesic_distance(reached_q, quaternion).max()) <= 1e-5
+    assert bool(result.report.solved)
+    dense = torch.linspace(*model.time_range, DENSE, dtype=torch.float64)
+    assert float(arm_signed_distances(arm, result(dense), box)[0].min()) >= CLEARANCE

@@ -392,6 +392,9 @@ def run_speed_benchmark(sections: tuple[str, ...] = ("fit", "adapt", "batched", 
             from torchpwlfd.benchmarks.obstacles import run_obstacle_benchmark
 
             out["obstacles"] = run_obstacle_benchmark(quick=quick)
+            from torchpwlfd.benchmarks.obstacles_arm import run_arm_obstacle_benchmark
+
+            out["obstacles_arm"] = run_arm_obstacle_benchmark(quick=quick)
         else:
             raise ValueError(f"unknown benchmark section {name!r}; choose from fit, adapt, batched, scaling, ik, online, obstacles")
         logger.info("benchmark section %s took %.1f s", name, time.perf_counter() - begin)
@@ -429,6 +432,10 @@ def format_speed(result: dict[str, Any]) -> str:
         from torchpwlfd.benchmarks.obstacles import format_obstacles
 
         lines += format_obstacles(result["obstacles"])
+    if "obstacles_arm" in result:
+        from torchpwlfd.benchmarks.obstacles_arm import format_arm_obstacles
+
+        lines += format_arm_obstacles(result["obstacles_arm"])
     if "fit" in result:
         f = result["fit"]
         lines += ["", f"fit (median, {f['torch_threads']} thread):",
