@@ -267,3 +267,19 @@ def test_via_poses_are_met_by_forward_kinematics_with_obstacles(panda_model):
     assert bool(result.report.solved)
     dense = torch.linspace(*model.time_range, DENSE, dtype=torch.float64)
     assert float(arm_signed_distances(arm, result(dense), box)[0].min()) >= CLEARANCE
+
+
+def test_inference_under_the_meta_default_device(panda_model):
+    arm, model = panda_model
+    vias, box, _ = _scene("panda", panda_model, seed=5)
+    expected = model.adapt(vias, obstacles=[box], clearance=CLEARANCE)
+    t = torch.linspace(*model.time_range, 50, dtype=torch.float64)
+    torch.set_default_device("meta")
+    try:
+        result = model.adapt(vias, obstacles=[box], clearance=CLEARANCE)
+        q = result(t)
+    finally:
+        torch.set_default_device(None)
+    assert q.device.type == "cpu"
+    # the same computation on the same device: equal to rounding of the same operations
+    assert torch.allclose(q, expected(t), atol=1e-12, rtol=0)

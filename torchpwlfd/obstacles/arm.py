@@ -144,9 +144,12 @@ class ArmKinematics:
 
     def capsules(self, q: torch.Tensor):
         """``q (M, J)`` -> world ends ``a, b (M, E, 3)``, joint axes ``w (M, J, 3)`` and origins ``o (M, J, 3)``."""
+        from torchpwlfd.robots.ik import allocating_on
+
         full = self.held.expand(q.shape[0], -1).clone()
         full[:, self.arm_index] = q
-        m = self.chain.forward_kinematics_tensor(full)  # (F, M, 4, 4) in the URDF root frame
+        with allocating_on(q.device):  # pytorch-kinematics allocates some intermediates on the default device
+            m = self.chain.forward_kinematics_tensor(full)  # (F, M, 4, 4) in the URDF root frame
         rot = self.rotation @ m[..., :3, :3]
         pos = (self.rotation @ m[..., :3, 3:]).squeeze(-1) + self.translation
         r_l, p_l = rot[self.frame_index].transpose(0, 1), pos[self.frame_index].transpose(0, 1)  # (M, E, ...)
