@@ -224,7 +224,7 @@ def test_out_of_budget_is_flagged_or_raised(panda_model):
 def test_obstacle_at_a_via_point_raises_naming_it(panda_model):
     arm, model = panda_model
     vias, _, _ = _scene("panda", panda_model, seed=5)
-    from torchpwlfd.obstacles.arm import ArmKinematics, _default_geometry
+    from torchpwlfd.obstacles.arm_distance import ArmKinematics, _default_geometry
 
     kin = ArmKinematics.of(arm, _default_geometry(arm), torch.float64, torch.device("cpu"))
     a, b, _, _ = kin.capsules(vias.y[:1])

@@ -81,7 +81,7 @@ def make_arm_scene(robot: str, arm, model, generator: torch.Generator, grid: tor
     """One random scene (see the module docstring): ``(vias, box, link)`` or None after ``tries`` draws."""
     import torchpwlfd as tp
     from torchpwlfd.obstacles import Box, LinkGeometry
-    from torchpwlfd.obstacles.arm import ArmKinematics, _default_geometry, arm_signed_distances
+    from torchpwlfd.obstacles.arm_distance import ArmKinematics, _default_geometry, arm_signed_distances
     from torchpwlfd.orientation import quaternion_exp
 
     geometry = _default_geometry(arm)
@@ -143,7 +143,7 @@ def _percentile(values: list[float], q: float) -> float | None:
 
 def bench_robot(robot: str, n_scenes: int, seed: int = 0, quick: bool = False, replay: bool = True) -> dict[str, Any] | None:
     """Scenes of one robot (see the module docstring); None where the iiwa's shared data is absent."""
-    from torchpwlfd.obstacles.arm import arm_signed_distances
+    from torchpwlfd.obstacles.arm_distance import arm_signed_distances
 
     built = robot_model(robot, quick)
     if built is None:

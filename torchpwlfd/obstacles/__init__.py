@@ -8,7 +8,8 @@
   batched non-negative QP.
 - :mod:`~torchpwlfd.obstacles.link_geometry`: :class:`LinkGeometry`, capsules on a robot's links
   (fitted to the URDF's collision shapes); :mod:`~torchpwlfd.obstacles.arm`: :func:`adapt_joint`,
-  whole-arm clearance for joint-space primitives, and :func:`arm_signed_distances`.
+  whole-arm clearance for joint-space primitives; :mod:`~torchpwlfd.obstacles.arm_distance`:
+  :func:`arm_signed_distances`, the arm's signed distance and its joint gradient.
 - :mod:`~torchpwlfd.obstacles.pybullet_bodies`: the obstacles as PyBullet bodies (lazy pybullet).
 """
 
@@ -26,7 +27,7 @@ _LAZY = {
     "ObstacleAdaptedPosePrimitive": "adaptation", "ObstacleReport": "adaptation",
     "ObstacleAvoidanceError": "adaptation", "load_into_pybullet": "pybullet_bodies",
     "create_body": "pybullet_bodies", "write_urdf": "pybullet_bodies", "LinkGeometry": "link_geometry",
-    "adapt_joint": "arm", "arm_signed_distances": "arm", "ObstacleAdaptedJointPrimitive": "arm",
+    "adapt_joint": "arm", "arm_signed_distances": "arm_distance", "ObstacleAdaptedJointPrimitive": "arm",
     "ArmObstacleReport": "arm",
 }
 

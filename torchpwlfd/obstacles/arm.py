@@ -1,18 +1,8 @@
 """Whole-arm obstacle avoidance for joint-space primitives: every link keeps the clearance.
 
 The robot's body is a :class:`~torchpwlfd.obstacles.LinkGeometry` (capsules in the link frames,
-fitted to the URDF's collision shapes or given). At joints ``q`` the signed distance of the arm to
-obstacle ``o`` is the smallest over its capsules ``e``,
-
-    phi_o(q) = min_e min_{s in [0, 1]} phi_o(a_e(q) + s (b_e(q) - a_e(q))) - r_e,
-
-(the world segment ends ``a_e(q)``, ``b_e(q)`` by forward kinematics of every link at once,
-pytorch-kinematics' ``forward_kinematics_tensor``). For a convex obstacle the inner function is
-convex in ``s``, so a golden-section search finds its minimiser ``s*`` (30 steps: ``1e-6`` of the
-segment; a sphere's is the projection of its centre). By the envelope theorem the gradient in ``q`` is the obstacle's outward normal ``n`` at
-the closest point ``p`` times that point's geometric Jacobian: for each joint ``i`` between the
-root and the capsule's link, ``d phi / d q_i = (w_i x (p - o_i)) . n`` (revolute, world axis
-``w_i`` through ``o_i``) or ``w_i . n`` (prismatic).
+fitted to the URDF's collision shapes or given); its signed distance to each obstacle and the
+gradient in the joints are :mod:`torchpwlfd.obstacles.arm_distance`.
 
 The adaptation (:func:`adapt_joint`, reached through ``JointMovementPrimitive.adapt(...,
 obstacles=...)``) is the method of :mod:`torchpwlfd.obstacles.adaptation` on the `J` joint
@@ -40,10 +30,8 @@ from __future__ import annotations
 
 import math
 import time
-import weakref
 from typing import Any, Sequence
 
-import pytorch_kinematics as pk
 import torch
 
 from torchpwlfd._validation import as_float_tensor
@@ -59,257 +47,17 @@ from torchpwlfd.obstacles.adaptation import (
     _ObstacleAdapted,
     _unravel,
 )
+from torchpwlfd.obstacles.arm_distance import ArmKinematics, _default_geometry, _distances, _rows_of
 from torchpwlfd.obstacles.link_geometry import LinkGeometry
-from torchpwlfd.obstacles.shapes import Box, Obstacle, Sphere, _norm
+from torchpwlfd.obstacles.shapes import Obstacle, _norm
 from torchpwlfd.obstacles.solver import _acceleration_ratio, _ClearanceSolver, _merge, _term_magnitude
-from torchpwlfd.orientation import quaternion_to_matrix
 
-__all__ = ["ArmKinematics", "arm_signed_distances", "adapt_joint", "ObstacleAdaptedJointPrimitive", "ArmObstacleReport"]
+__all__ = ["adapt_joint", "ObstacleAdaptedJointPrimitive", "ArmObstacleReport"]
 
-_GOLDEN_STEPS = 30  # 0.618^30 ~ 5e-7 of a segment (< 0.3 m): sub-micrometre closest points
-_INV_PHI = (math.sqrt(5.0) - 1.0) / 2.0
 GRADIENT_FLOOR = 0.5  # solver units per rad: see the module docstring
 
 
-# --------------------------------------------------------------------------- kinematics of every link
-class ArmKinematics:
-    """World poses of every capsule of a :class:`LinkGeometry` and the joint axes, batched.
-
-    Built once per arm, geometry, dtype and device (:meth:`of`); the whole URDF tree is one
-    pytorch-kinematics chain, joints outside the arm (fingers, another arm) held where
-    :func:`~torchpwlfd.sim.check_in_pybullet` holds them (0, or the nearest limit).
-
-    Args:
-        arm: a :class:`~torchpwlfd.robots.Arm`.
-        geometry: the capsules (their links must be links of the arm's URDF).
-        dtype, device: of the computation.
-
-    Raises:
-        ValueError: a capsule on a link the URDF does not have (the links are listed).
-    """
-
-    _cache: "weakref.WeakKeyDictionary[Any, dict]" = weakref.WeakKeyDictionary()
-
-    def __init__(self, arm: Any, geometry: LinkGeometry, dtype: torch.dtype, device: torch.device):
-        from torchpwlfd.robots.ik import allocating_on
-        from torchpwlfd.robots.urdf import quiet_urdf_parser, read_urdf
-
-        with allocating_on("cpu"), quiet_urdf_parser():
-            chain = pk.build_chain_from_urdf(read_urdf(arm.urdf_path))
-        self.chain = chain.to(dtype=dtype, device=device)
-        kw = dict(dtype=dtype, device=device)
-        names = self.chain.get_joint_parameter_names()
-        self.arm_index = torch.tensor([names.index(n) for n in arm.joint_names], dtype=torch.long, device=device)
-        lower, upper = (torch.tensor(v, **kw) for v in self.chain.get_joint_limits())
-        self.held = torch.where(lower <= upper, torch.zeros_like(lower).clamp(lower, upper), torch.zeros_like(lower))
-        frames = self.chain.get_frame_names(exclude_fixed=False)
-        unknown = sorted(set(geometry.links) - set(frames))
-        if unknown:
-            raise ValueError(f"link_geometry: links {unknown} are not links of {arm.urdf_path}; its links are {frames}")
-        self.frame_index = self.chain.get_frame_indices(*geometry.links)
-        joint_frames = {self.chain.find_frame(f).joint.name: f for f in frames}
-        joint_frame_names = [joint_frames[n] for n in arm.joint_names]
-        self.joint_frame_index = self.chain.get_frame_indices(*joint_frame_names)
-        self.axis = torch.stack([self.chain.find_frame(f).joint.axis.to(**kw) for f in joint_frame_names])  # (J, 3)
-        self.prismatic = torch.tensor([self.chain.find_frame(f).joint.joint_type == "prismatic" for f in joint_frame_names],
-                                      device=device)
-        self.ancestor = self._ancestors(frames, joint_frame_names, geometry.links, device)  # (E, J)
-        r_base, r_root = quaternion_to_matrix(arm.base_quaternion.to(**kw)), quaternion_to_matrix(arm.root_quaternion.to(**kw))
-        self.rotation = r_base @ r_root  # world <- URDF root
-        self.translation = arm.base_position.to(**kw) + r_base @ arm.root_position.to(**kw)
-        g = geometry.to(**kw)
-        self.a, self.b, self.radius = g.a, g.b, g.radius
-        self.links = geometry.links
-        self.n_joints = len(arm.joint_names)
-
-    def _ancestors(self, frames, joint_frames, links, device) -> torch.Tensor:
-        parent = {child.name: f for f in frames for child in self.chain.find_frame(f).children}
-        mask = torch.zeros((len(links), len(joint_frames)), dtype=torch.bool, device=device)
-        for e, link in enumerate(links):
-            node = link
-            while node is not None:
-                if node in joint_frames:
-                    mask[e, joint_frames.index(node)] = True
-                node = parent.get(node)
-        return mask
-
-    @classmethod
-    def of(cls, arm: Any, geometry: LinkGeometry, dtype: torch.dtype, device: torch.device) -> "ArmKinematics":
-        """The kinematics of ``arm`` with ``geometry``, kept while the arm lives."""
-        per_arm = cls._cache.setdefault(arm, {})
-        key = (id(geometry), dtype, torch.device(device))
-        if key not in per_arm or per_arm[key][0] is not geometry:
-            per_arm[key] = (geometry, cls(arm, geometry, dtype, torch.device(device)))
-        return per_arm[key][1]
-
-    def capsules(self, q: torch.Tensor):
-        """``q (M, J)`` -> world ends ``a, b (M, E, 3)``, joint axes ``w (M, J, 3)`` and origins ``o (M, J, 3)``."""
-        from torchpwlfd.robots.ik import allocating_on
-
-        full = self.held.expand(q.shape[0], -1).clone()
-        full[:, self.arm_index] = q
-        with allocating_on(q.device):  # pytorch-kinematics allocates some intermediates on the default device
-            m = self.chain.forward_kinematics_tensor(full)  # (F, M, 4, 4) in the URDF root frame
-        rot = self.rotation @ m[..., :3, :3]
-        pos = (self.rotation @ m[..., :3, 3:]).squeeze(-1) + self.translation
-        r_l, p_l = rot[self.frame_index].transpose(0, 1), pos[self.frame_index].transpose(0, 1)  # (M, E, ...)
-        a = (r_l @ self.a.unsqueeze(-1)).squeeze(-1) + p_l
-        b = (r_l @ self.b.unsqueeze(-1)).squeeze(-1) + p_l
-        r_j = rot[self.joint_frame_index].transpose(0, 1)  # (M, J, 3, 3)
-        w = (r_j @ self.axis.unsqueeze(-1)).squeeze(-1)
-        return a, b, w, pos[self.joint_frame_index].transpose(0, 1)
-
-
-def _segment_value(obstacle: Obstacle, a: torch.Tensor, d: torch.Tensor):
-    """``s (A, X) -> phi(a + s d)`` for the golden-section search: the value alone, the box in its
-    own frame (the ends turned once, not at every step); the generic signed distance otherwise."""
-    if isinstance(obstacle, Box):
-        rot, half = obstacle.rotation, obstacle.half_extents.unsqueeze(-2)  # (A, 3, 3), (A, 1, 3)
-        a_local = torch.einsum("axi,aij->axj", a - obstacle.position.unsqueeze(-2), rot)
-        d_local = torch.einsum("axi,aij->axj", d, rot)
-
-        def value(s):
-            q = (a_local + s.unsqueeze(-1) * d_local).abs() - half
-            return _norm(q.clamp_min(0)) + q.amax(-1).clamp_max(0)
-
-        return value
-    return lambda s: obstacle.signed_distance(a + s.unsqueeze(-1) * d)[0]
-
-
-def _closest_on_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor):
-    """The point of each segment ``a-b`` closest to the obstacle: obstacle batch `(A,)`, ends
-    `(A, X, 3)` -> value `(A, X)`, point `(A, X, 3)`, outward normal `(A, X, 3)`. A sphere's is the
-    projection of its centre; other shapes by golden-section search of the convex ``phi(a + s d)``."""
-    d = b - a
-    if isinstance(obstacle, Sphere):
-        length2 = (d * d).sum(-1)
-        along = ((obstacle.center.unsqueeze(-2) - a) * d).sum(-1)
-        best_s = torch.where(length2 > 0, along / torch.where(length2 > 0, length2, torch.ones_like(length2)),
-                             torch.zeros_like(along)).clamp(0, 1)
-    else:
-        best_s = _golden_section(_segment_value(obstacle, a, d), torch.zeros_like(a[..., 0]))
-    candidates = torch.stack([best_s, torch.zeros_like(best_s), torch.ones_like(best_s)], -1)  # ends: kinks at the caps
-    points = a.unsqueeze(-2) + candidates.unsqueeze(-1) * d.unsqueeze(-2)  # (A, X, 3, 3)
-    phi, grad = obstacle.signed_distance(points.reshape(a.shape[0], -1, 3))
-    phi, grad = phi.reshape(*a.shape[:-1], 3), grad.reshape(*a.shape[:-1], 3, 3)
-    best = phi.argmin(-1, keepdim=True)
-    pick = lambda v: v.gather(-2, best.unsqueeze(-1).expand(*best.shape, 3)).squeeze(-2)
-    return phi.gather(-1, best).squeeze(-1), pick(points), pick(grad)
-
-
-def _golden_section(value, zeros: torch.Tensor) -> torch.Tensor:
-    """The minimiser in ``[0, 1]`` of the convex ``value (A, X) -> (A, X)``, to ``0.618^30``."""
-    lo, hi = zeros, torch.ones_like(zeros)
-    s1, s2 = hi - _INV_PHI, lo + _INV_PHI
-    f1, f2 = value(s1), value(s2)
-    for _ in range(_GOLDEN_STEPS):
-        left = f1 <= f2  # the minimum of a convex function lies in [lo, s2]
-        hi, lo = torch.where(left, s2, hi), torch.where(left, lo, s1)
-        s_new = torch.where(left, hi - _INV_PHI * (hi - lo), lo + _INV_PHI * (hi - lo))
-        f_new = value(s_new)
-        # left: the old s1 becomes s2 and s_new the new s1; right: the old s2 becomes s1, s_new s2
-        s1, f1, s2, f2 = (torch.where(left, s_new, s2), torch.where(left, f_new, f2),
-                          torch.where(left, s1, s_new), torch.where(left, f1, f_new))
-    return 0.5 * (lo + hi)
-
-
-def _near_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor, cutoff: float):
-    """:func:`_closest_on_segments` where a capsule may be closer than ``cutoff`` (m); elsewhere the
-    lower bound ``phi(midpoint) - half length`` (signed distances are 1-Lipschitz) at the midpoint,
-    which is all the solver needs of a capsule farther than any clearance."""
-    if math.isinf(cutoff):
-        return _closest_on_segments(obstacle, a, b)
-    mid = 0.5 * (a + b)
-    phi_mid, normal = obstacle.signed_distance(mid)
-    phi = phi_mid - 0.5 * _norm(b - a)
-    near = torch.nonzero(phi - radius < cutoff)  # (K, 2): set, segment
-    if near.shape[0]:
-        rows, cols = near[:, 0], near[:, 1]
-        exact = _closest_on_segments(_rows_of(obstacle, rows, force=True), a[rows, cols].unsqueeze(1), b[rows, cols].unsqueeze(1))
-        phi, mid, normal = phi.clone(), mid.clone(), normal.clone()
-        phi[rows, cols], mid[rows, cols], normal[rows, cols] = exact[0][:, 0], exact[1][:, 0], exact[2][:, 0]
-    return phi, mid, normal
-
-
-def _distances(kin: ArmKinematics, obstacles: list[Obstacle], q: torch.Tensor, cutoff: float = math.inf):
-    """``q (A, T, J)``, obstacles of batch `(A,)` -> ``phi (A, O, T)`` m, ``grad (A, O, T, J)`` m/rad,
-    closest capsule ``(A, O, T)``; exact where ``phi < cutoff`` (see :func:`_near_segments`)."""
-    n_set, t_len, j = q.shape
-    a, b, w, o = kin.capsules(q.reshape(-1, j))
-    e = a.shape[1]
-    a, b = a.reshape(n_set, t_len * e, 3), b.reshape(n_set, t_len * e, 3)
-    radius = kin.radius.repeat(t_len)
-    phis, grads, links = [], [], []
-    for obstacle in obstacles:
-        phi, point, normal = _near_segments(obstacle, a, b, radius, cutoff)
-        phi = (phi - radius).reshape(n_set, t_len, e)
-        link = phi.argmin(-1)  # (A, T)
-        take = lambda v: v.reshape(n_set, t_len, e, 3).gather(2, link[..., None, None].expand(n_set, t_len, 1, 3)).squeeze(2)
-        point, normal = take(point), take(normal)  # (A, T, 3)
-        w_, o_ = w.reshape(n_set, t_len, j, 3), o.reshape(n_set, t_len, j, 3)
-        lever = torch.linalg.cross(w_, point.unsqueeze(2) - o_, dim=-1)  # dp/dq_i of a revolute joint
-        dp = torch.where(kin.prismatic[:, None], w_, lever)
-        grad = (dp * normal.unsqueeze(2)).sum(-1) * kin.ancestor[link].to(q.dtype)  # (A, T, J)
-        phis.append(phi.gather(-1, link.unsqueeze(-1)).squeeze(-1))
-        grads.append(grad)
-        links.append(link)
-    if not obstacles:
-        return q.new_zeros((n_set, 0, t_len)), q.new_zeros((n_set, 0, t_len, j)), \
-            torch.zeros((n_set, 0, t_len), dtype=torch.long, device=q.device)
-    return torch.stack(phis, 1), torch.stack(grads, 1), torch.stack(links, 1)
-
-
-def arm_signed_distances(arm: Any, q: Any, obstacles: Obstacle | Sequence[Obstacle],
-                         link_geometry: LinkGeometry | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Signed distance of the arm's body to every obstacle and its gradient in the joints.
-
-    Args:
-        arm: a :class:`~torchpwlfd.robots.Arm`.
-        q: `(*B, T, J)` joints (rad; m for prismatic joints).
-        obstacles: unbatched 3-D :class:`~torchpwlfd.obstacles.Sphere` / ``Box`` / ``Capsule`` (or a list).
-        link_geometry: the capsules; default :meth:`LinkGeometry.of_arm`.
-
-    Returns:
-        ``phi (*B, O, T)`` m (negative: a link inside the obstacle) and ``grad (*B, O, T, J)`` m/rad,
-        in ``q``'s dtype.
-
-    Raises:
-        ValueError: ``q`` without `J` joints, batched or 2-D obstacles, unknown links.
-    """
-    q = arm.check_joints(as_float_tensor(q, "q"))
-    if q.dim() < 2:
-        raise ValueError(f"q must have shape (*B, T, J), got {tuple(q.shape)}")
-    dtype = torch.float64
-    obstacles = _check_obstacles(obstacles, 3, dtype, q.device)
-    for i, o in enumerate(obstacles):
-        if len(o.batch_shape):
-            raise ValueError(f"obstacles[{i}] is batched {tuple(o.batch_shape)}; pass unbatched obstacles")
-    geometry = link_geometry if link_geometry is not None else _default_geometry(arm)
-    kin = ArmKinematics.of(arm, geometry, dtype, q.device)
-    flat = q.reshape(-1, *q.shape[-2:]).to(dtype)
-    flat_obstacles = [o.expand_flat(torch.Size([flat.shape[0]])) for o in obstacles]
-    phi, grad, _ = _distances(kin, flat_obstacles, flat)
-    return phi.reshape(*q.shape[:-2], *phi.shape[1:]).to(q.dtype), grad.reshape(*q.shape[:-2], *grad.shape[1:]).to(q.dtype)
-
-
-_GEOMETRY: "weakref.WeakKeyDictionary[Any, LinkGeometry]" = weakref.WeakKeyDictionary()
-
-
-def _default_geometry(arm: Any) -> LinkGeometry:
-    """:meth:`LinkGeometry.of_arm`, fitted once per arm (reading meshes takes tens of ms)."""
-    if arm not in _GEOMETRY:
-        _GEOMETRY[arm] = LinkGeometry.of_arm(arm)
-    return _GEOMETRY[arm]
-
-
 # --------------------------------------------------------------------------- the solver's view
-def _rows_of(obstacle: Obstacle, rows: torch.Tensor | None, force: bool = False) -> Obstacle:
-    """Rows ``rows`` of an obstacle of batch `(N,)` (itself for all of them, unless ``force``)."""
-    if rows is None or (not force and rows.shape[0] == obstacle.batch_shape[0]):
-        return obstacle
-    return type(obstacle)._from_fields({k: v.index_select(0, rows) for k, v in obstacle._fields().items()})
-
-
 class _ArmGroups:
     """The obstacles as the clearance solver sees them: ``signed_distance(q (A, T, J), rows)`` ->
     `(A, O, T)`, `(A, O, T, J)` in units of ``1 / scale`` metres, ``overlap(gap)``, ``count``."""
