@@ -283,3 +283,13 @@ def test_inference_under_the_meta_default_device(panda_model):
     assert q.device.type == "cpu"
     # the same computation on the same device: equal to rounding of the same operations
     assert torch.allclose(q, expected(t), atol=1e-12, rtol=0)
+
+
+def test_benchmark_section_measures_and_formats(panda_model):
+    from torchpwlfd.benchmarks.obstacles_arm import bench_robot, format_arm_obstacles
+
+    result = bench_robot("panda", 2, seed=4, replay=False)
+    assert result["scenes"] == 2 and result["plain_collision_percent"] == 100.0
+    assert result["solved_percent"] == 100.0 and result["median_s"] > 0
+    lines = format_arm_obstacles({"clearance_m": 0.02, "iiwa": None, "panda": result})
+    assert "iiwa  skipped" in lines[1] and "ours solved 100 %" in lines[2]

@@ -104,7 +104,8 @@ class _ArmGroups:
 # --------------------------------------------------------------------------- report and result
 class ArmObstacleReport(ObstacleReport):
     """:class:`~torchpwlfd.obstacles.ObstacleReport` of a whole-arm adaptation (distances in m,
-    from the true kinematics of the final path on the check grid), plus:
+    from the true kinematics of the final path on the check grid; ``min_clearance`` is exact below
+    ``2 x clearance + 5 cm`` and a lower bound beyond, where no capsule is near), plus:
 
     Attributes:
         within_limits: `(*B,)` bool, every joint inside its limits on the grid (``solved`` needs it).
