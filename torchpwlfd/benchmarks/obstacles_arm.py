@@ -28,8 +28,8 @@ import torch
 
 from torchpwlfd._validation import torch_threads
 
-__all__ = ["run_arm_obstacle_benchmark", "format_arm_obstacles", "make_arm_scene", "robot_model", "TOOL_LINKS",
-           "MIDDLE_LINKS"]
+__all__ = ["run_arm_obstacle_benchmark", "format_arm_obstacles", "make_arm_scene", "robot_model", "tool_geometry",
+           "bench_robot", "TOOL_LINKS", "MIDDLE_LINKS"]
 
 SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 
@@ -77,16 +77,26 @@ def _uniform(generator, low, high, shape=()):
     return low + (high - low) * torch.rand(shape, generator=generator, dtype=torch.float64)
 
 
-def make_arm_scene(robot: str, arm, model, generator: torch.Generator, grid: torch.Tensor, tries: int = 50):
-    """One random scene (see the module docstring): ``(vias, box, link)`` or None after ``tries`` draws."""
+def tool_geometry(robot: str, arm):
+    """The capsules of the tool links (the box must not touch them)."""
+    from torchpwlfd.obstacles import LinkGeometry
+    from torchpwlfd.obstacles.arm_distance import _default_geometry
+
+    return LinkGeometry(*_subset(_default_geometry(arm), TOOL_LINKS[robot]))
+
+
+def make_arm_scene(robot: str, arm, model, generator: torch.Generator, grid: torch.Tensor, tries: int = 50,
+                   tool=None):
+    """One random scene (see the module docstring): ``(vias, box, link)`` or None after ``tries`` draws;
+    ``tool``: :func:`tool_geometry` if already built."""
     import torchpwlfd as tp
-    from torchpwlfd.obstacles import Box, LinkGeometry
+    from torchpwlfd.obstacles import Box
     from torchpwlfd.obstacles.arm_distance import ArmKinematics, _default_geometry, arm_signed_distances
     from torchpwlfd.orientation import quaternion_exp
 
     geometry = _default_geometry(arm)
     kin = ArmKinematics.of(arm, geometry, torch.float64, grid.device)
-    tool = LinkGeometry(*_subset(geometry, TOOL_LINKS[robot]))
+    tool = tool_geometry(robot, arm) if tool is None else tool
     lo, hi = model.time_range
     t_v = torch.tensor([lo, hi], dtype=torch.float64)
     mean = model.predict_derivative(t_v, 0)
@@ -151,9 +161,10 @@ def bench_robot(robot: str, n_scenes: int, seed: int = 0, quick: bool = False, r
     arm, model = built
     grid = torch.linspace(*model.time_range, N_GRID, dtype=torch.float64)
     generator = torch.Generator().manual_seed(seed)
+    tool = tool_geometry(robot, arm)
     rows = []
     for _ in range(n_scenes):
-        scene = make_arm_scene(robot, arm, model, generator, grid)
+        scene = make_arm_scene(robot, arm, model, generator, grid, tool=tool)
         if scene is None:
             continue
         vias, box, link = scene

@@ -101,10 +101,12 @@ class ArmKinematics:
 
     @classmethod
     def of(cls, arm: Any, geometry: LinkGeometry, dtype: torch.dtype, device: torch.device) -> "ArmKinematics":
-        """The kinematics of ``arm`` with ``geometry``, kept while the arm lives."""
+        """The kinematics of ``arm`` with ``geometry``, kept while the arm lives (the last 8 geometries)."""
         per_arm = cls._cache.setdefault(arm, {})
         key = (id(geometry), dtype, torch.device(device))
         if key not in per_arm or per_arm[key][0] is not geometry:
+            if len(per_arm) >= 8:  # a few geometries per arm in use at a time; the oldest goes
+                per_arm.pop(next(iter(per_arm)))
             per_arm[key] = (geometry, cls(arm, geometry, dtype, torch.device(device)))
         return per_arm[key][1]
 
