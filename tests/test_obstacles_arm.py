@@ -293,3 +293,19 @@ def test_benchmark_section_measures_and_formats(panda_model):
     assert result["solved_percent"] == 100.0 and result["median_s"] > 0
     lines = format_arm_obstacles({"clearance_m": 0.02, "iiwa": None, "panda": result})
     assert "iiwa  skipped" in lines[1] and "ours solved 100 %" in lines[2]
+
+
+def test_given_link_geometry_is_the_one_kept_clear(panda_model):
+    """A user's geometry (the fitted capsules 1 cm fatter) is what the result keeps clear of."""
+    from torchpwlfd.obstacles.arm_distance import _default_geometry
+
+    arm, model = panda_model
+    vias, box, _ = _scene("panda", panda_model, seed=7)
+    fatter = _default_geometry(arm).inflated(0.01)
+    result = model.adapt(vias, obstacles=[box], clearance=CLEARANCE, link_geometry=fatter)
+    assert result.link_geometry is fatter and bool(result.report.solved)
+    q = result(torch.linspace(*model.time_range, DENSE, dtype=torch.float64))
+    assert float(arm_signed_distances(arm, q, box, fatter)[0].min()) >= CLEARANCE
+    # the fitted capsules are then 1 cm farther still (a radius is a distance offset: the same closest
+    # points, the values 0.01 apart up to the rounding of metre-scale sums, 64 eps m)
+    assert float(arm_signed_distances(arm, q, box)[0].min()) >= CLEARANCE + 0.01 - 64 * EPS
