@@ -281,8 +281,8 @@ def test_inference_under_the_meta_default_device(panda_model):
     finally:
         torch.set_default_device(None)
     assert q.device.type == "cpu"
-    # the same computation on the same device: equal to rounding of the same operations
-    assert torch.allclose(q, expected(t), atol=1e-12, rtol=0)
+    # the same operations on the same device: bit for bit, like every meta-device check
+    assert torch.equal(q, expected(t))
 
 
 def test_benchmark_section_measures_and_formats(panda_model):

@@ -894,6 +894,37 @@ def _report(record, times, q, commanded_p, commanded_q, vias, limits, tolerance,
     )
 
 
+def _check_arguments(robot: Any, q: Any, tolerance: tuple[float, float], physics_hz: float,
+                     obstacle_query_distance: float) -> torch.Tensor:
+    """``q`` as a float tensor `(*B, T, J)`, after the scalar arguments are checked."""
+    q = as_float_tensor(q, "q")
+    J = robot.n_joints
+    if q.dim() < 2 or q.shape[-1] != J:
+        raise ValueError(
+            f"q must have shape (*B, T, J) with J = {J} (the joints {robot.joint_names}), got {tuple(q.shape)}"
+        )
+    if q.shape[-2] < 2:
+        raise ValueError(f"q must hold at least 2 samples (T >= 2), got {q.shape[-2]}")
+    if not (tolerance[0] > 0 and tolerance[1] > 0):
+        raise ValueError(f"tolerance must be positive (m, rad), got {tolerance}")
+    if physics_hz <= 0:
+        raise ValueError(f"physics_hz must be positive, got {physics_hz}")
+    if not (isinstance(obstacle_query_distance, (int, float)) and math.isfinite(obstacle_query_distance)
+            and obstacle_query_distance > 0):
+        raise ValueError(f"obstacle_query_distance must be a positive number of metres, got {obstacle_query_distance!r}")
+    return q
+
+
+def _check_via_times(via_t: Any, times_np: Any) -> None:
+    """Every via time `(n, M)` inside its trajectory's time range `(n, T)` (1 ns slack for rounding)."""
+    for i in range(times_np.shape[0]):
+        if via_t.shape[1] and (via_t[i].min() < times_np[i, 0] - 1e-9 or via_t[i].max() > times_np[i, -1] + 1e-9):
+            raise ValueError(
+                f"via_points.t must lie in the trajectory's time range [{times_np[i, 0]}, {times_np[i, -1]}] s, "
+                f"got {via_t[i].tolist()}"
+            )
+
+
 def check_in_pybullet(
     robot: Any,
     q: Any,
@@ -951,23 +982,9 @@ def check_in_pybullet(
         TypeError: non-numeric input, malformed obstacles or via-points.
         ImportError: pybullet is not installed.
     """
-    q = as_float_tensor(q, "q")
-    out_dtype = q.dtype
-    J = robot.n_joints
-    if q.dim() < 2 or q.shape[-1] != J:
-        raise ValueError(
-            f"q must have shape (*B, T, J) with J = {J} (the joints {robot.joint_names}), got {tuple(q.shape)}"
-        )
+    q = _check_arguments(robot, q, tolerance, physics_hz, obstacle_query_distance)
+    out_dtype, J = q.dtype, robot.n_joints
     batch, T = tuple(q.shape[:-2]), q.shape[-2]
-    if T < 2:
-        raise ValueError(f"q must hold at least 2 samples (T >= 2), got {T}")
-    if not (tolerance[0] > 0 and tolerance[1] > 0):
-        raise ValueError(f"tolerance must be positive (m, rad), got {tolerance}")
-    if physics_hz <= 0:
-        raise ValueError(f"physics_hz must be positive, got {physics_hz}")
-    if not (isinstance(obstacle_query_distance, (int, float)) and math.isfinite(obstacle_query_distance)
-            and obstacle_query_distance > 0):
-        raise ValueError(f"obstacle_query_distance must be a positive number of metres, got {obstacle_query_distance!r}")
     obstacles = _obstacle_list(obstacles)
     q64 = q.detach().to(device="cpu", dtype=torch.float64)
     commanded_p, commanded_q = _commanded_poses(robot, q64, position, quaternion, batch, T)
@@ -977,12 +994,7 @@ def check_in_pybullet(
     n = math.prod(batch)
     q_np = q64.reshape(n, T, J).numpy()
     times_np = times_t.reshape(n, T).numpy()
-    for i in range(n):
-        if via_t.shape[1] and (via_t[i].min() < times_np[i, 0] - 1e-9 or via_t[i].max() > times_np[i, -1] + 1e-9):
-            raise ValueError(
-                f"via_points.t must lie in the trajectory's time range [{times_np[i, 0]}, {times_np[i, -1]}] s, "
-                f"got {via_t[i].tolist()}"
-            )
+    _check_via_times(via_t, times_np)
     cp_np = commanded_p.reshape(n, T, 3).numpy()
     cq_np = commanded_q.reshape(n, T, 4).numpy()
     lower, upper = robot.joint_lower.double().cpu().numpy(), robot.joint_upper.double().cpu().numpy()
