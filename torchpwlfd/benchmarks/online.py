@@ -53,6 +53,9 @@ _MIN_MARKER_DISTANCE = 0.26  # m between marker centres, so quiet zones never ov
 _SCENE_ATTEMPTS = 20
 _MARKER_LENGTH = 0.15  # m, the markers' side (the distance above is for it; it scales with the side)
 _ADAM_MARKER_LENGTH = 0.12  # m (0.10: the detected turn of the via-0 marker, 0.09 rad on a 0.15 m lever arm, put that via 1.1 cm off)
+# px: one adaptive-threshold pass sized for these markers (60-95 px sides, 10-16 px cells) finds
+# every marker OpenCV's three-window sweep finds in these images, at the same corners, in half the time
+_THRESHOLD_WINDOW = 23
 # Elbow up, tool down, in front of the robot (the shipped recording starts here).
 _HOME = (0.0, 0.55, 0.0, -1.45, 0.0, 1.15, 0.0)
 
@@ -448,7 +451,7 @@ def _run_ticks(
     from torchpwlfd.perception import MarkerDetector, render_markers
 
     t_start, t_end, K = scene.t_start, scene.t_end, scene.K
-    detector = MarkerDetector(K, None, marker_length)
+    detector = MarkerDetector(K, None, marker_length, adaptive_threshold_window=_THRESHOLD_WINDOW)
     loop = OnlineAdaptationLoop(
         scene.primitive, scene.robot, detector=detector, mapper=scene.mapper, time_range=(t_start, t_end),
         control_period=1.0 / control_hz, horizon_points=horizon_points, ik_iterations=ik_iterations,

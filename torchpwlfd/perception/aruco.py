@@ -246,6 +246,12 @@ class MarkerDetector:
         max_reprojection_error: markers whose best pose reprojects their corners worse than
             this (RMS, pixels) are dropped (a partly hidden marker gives a non-square quad);
             ``None`` keeps all.
+        adaptive_threshold_window: one window size (odd, pixels, >= 3) of the adaptive threshold
+            the candidates are found in, instead of OpenCV's sweep over 3, 13 and 23: one
+            thresholding pass instead of three, about half the detection time. Fit for markers
+            whose cells span roughly the window or more (23 px finds 10-15 cm markers 0.7-1 m from
+            a 640x480, 60 degree camera, as in the online benchmark); the sweep finds a wider
+            range of sizes. ``None``: the sweep.
 
     Raises:
         ValueError / TypeError: bad intrinsics, marker length or dictionary (naming the argument).
@@ -260,6 +266,7 @@ class MarkerDetector:
         *,
         corner_refinement_window: int = 5,
         max_reprojection_error: float | None = 1.5,
+        adaptive_threshold_window: int | None = None,
     ):
         cv2 = _cv2()
         self.camera_matrix, self.dist_coeffs = check_camera(camera_matrix, dist_coeffs)
@@ -279,6 +286,11 @@ class MarkerDetector:
         # the perimeter; its default (0.125) drops a close marker in favour of the outline of its
         # own white quiet zone, which is then rejected as not a marker.
         parameters.minMarkerDistanceRate = 0.05
+        if adaptive_threshold_window is not None:
+            window = adaptive_threshold_window
+            if isinstance(window, bool) or not isinstance(window, int) or window < 3 or window % 2 == 0:
+                raise ValueError(f"adaptive_threshold_window must be an odd int >= 3 (pixels) or None, got {window!r}")
+            parameters.adaptiveThreshWinSizeMin = parameters.adaptiveThreshWinSizeMax = window
         self._detector = cv2.aruco.ArucoDetector(marker_dictionary(dictionary), parameters)
         half = self.marker_length / 2
         self._object_points = np.array(

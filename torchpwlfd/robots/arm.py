@@ -34,7 +34,7 @@ from torchpwlfd.robots import ik as _ik
 from torchpwlfd.robots.ik import allocating_on
 from torchpwlfd.robots.urdf import PyBulletURDF, pybullet_urdf, quiet_urdf_parser, read_urdf
 
-__all__ = ["Arm"]
+__all__ = ["Arm", "SerialKinematics"]
 
 _MOVABLE = ("revolute", "continuous", "prismatic")
 
@@ -46,6 +46,78 @@ def _skew(v: torch.Tensor) -> torch.Tensor:
     return torch.stack(
         [torch.stack([zero, -z, y], -1), torch.stack([z, zero, -x], -1), torch.stack([-y, x, zero], -1)], -2
     )
+
+
+class SerialKinematics:
+    """Forward kinematics and geometric Jacobian of a pytorch-kinematics serial chain, joint by joint.
+
+    Written by hand, on the chain's own transforms, because pytorch-kinematics'
+    ``forward_kinematics_tensor`` composes a `(frames, N, 4, 4)` stack over every frame, fixed ones
+    included, and its ``jacobian_tensor`` gathers from it: at the 10-20 configurations of a control
+    tick the call is dominated by its ~50 tensor operations, and at thousands (batched IK) by
+    intermediates larger than the cache. Here each movable joint ``i`` is the static transform
+    ``(S_i, s_i)`` from the previous joint frame (fixed joints folded in) followed by its motion:
+
+        R_i = R_{i-1} S_i Rot(a_i, q_i),   p_i = p_{i-1} + R_{i-1} (s_i + S_i a_i d_i)
+
+    with ``Rot(a, q) = I + sin q [a]x + (1 - cos q) [a]x^2`` (revolute; identity for prismatic) and
+    ``d_i = q_i`` for a prismatic joint (0 else), then the fixed transform to the end frame. The
+    static transforms are read from pytorch-kinematics' own forward kinematics at ``q = 0`` (where
+    every joint motion is the identity), so both agree to rounding. Jacobian columns: ``(a_w x (p_e -
+    p_i), a_w)`` for a revolute joint, ``(a_w, 0)`` for a prismatic one, ``a_w = R_i a_i``.
+
+    Args:
+        chain: the serial chain (``base_link`` to ``end_link``), in the dtype and device wanted.
+        joint_names: `(J,)` the chain's joint order.
+        end_frame: the name of the chain's end frame.
+    """
+
+    def __init__(self, chain: pk.SerialChain, joint_names: list[str], end_frame: str):
+        frames = {}
+        for name in chain.get_frame_names(exclude_fixed=False):
+            frame = chain.find_frame(name)
+            if frame.joint.joint_type != "fixed":
+                frames[frame.joint.name] = frame
+        zero = torch.zeros(1, len(joint_names), dtype=chain.dtype, device=chain.device)
+        world = chain.forward_kinematics_tensor(zero)[:, 0]  # (frames, 4, 4) at q = 0
+        index = [chain.frame_to_idx[frames[name].name] for name in joint_names]
+        chained = torch.cat([torch.eye(4, dtype=chain.dtype, device=chain.device).unsqueeze(0), world[index]])
+        static = torch.linalg.solve(chained[:-1], chained[1:])  # T_{i-1}^-1 T_i at q = 0, (J, 4, 4)
+        end = torch.linalg.solve(chained[-1], world[chain.frame_to_idx[end_frame]])
+        axis = torch.stack([frames[name].joint.axis.to(world) for name in joint_names])
+        axis = axis / axis.norm(dim=-1, keepdim=True)
+        self.prismatic = torch.tensor([frames[name].joint.joint_type == "prismatic" for name in joint_names],
+                                      device=world.device)
+        self.revolute_factor = (~self.prismatic).to(world.dtype)
+        self.static_rotation, self.static_translation = static[:, :3, :3].contiguous(), static[:, :3, 3].contiguous()
+        self.static_axis = (self.static_rotation @ axis.unsqueeze(-1)).squeeze(-1)  # S_i a_i, (J, 3)
+        self.axis = axis
+        cross = _skew(axis)
+        self.cross, self.cross2 = cross, cross @ cross
+        self.end_rotation, self.end_translation = end[:3, :3].contiguous(), end[:3, 3].contiguous()
+
+    def __call__(self, q: torch.Tensor, with_jacobian: bool = True):
+        """``q (N, J)`` -> end-frame rotation `(N, 3, 3)`, position `(N, 3)` in the chain's base frame
+        and, ``with_jacobian``, the Jacobian `(N, 6, J)` of the end frame's origin (else None)."""
+        angle = (q * self.revolute_factor).unsqueeze(-1).unsqueeze(-1)
+        motion = self.cross * torch.sin(angle) + self.cross2 * (1 - torch.cos(angle))
+        local_rotation = self.static_rotation + self.static_rotation @ motion  # S_i Rot(a_i, q_i), (N, J, 3, 3)
+        local_translation = self.static_translation + self.static_axis * (q * (1 - self.revolute_factor)).unsqueeze(-1)
+        rotations, positions = [local_rotation[:, 0]], [local_translation[:, 0]]
+        for i in range(1, q.shape[-1]):
+            previous = rotations[-1]
+            positions.append(positions[-1] + (previous @ local_translation[:, i].unsqueeze(-1)).squeeze(-1))
+            rotations.append(previous @ local_rotation[:, i])
+        R_last, p_last = rotations[-1], positions[-1]
+        R = R_last @ self.end_rotation
+        p = p_last + (R_last @ self.end_translation.unsqueeze(-1)).squeeze(-1)
+        if not with_jacobian:
+            return R, p, None
+        axes = (torch.stack(rotations, 1) @ self.axis.unsqueeze(-1)).squeeze(-1)  # (N, J, 3) world axes
+        lever = p.unsqueeze(1) - torch.stack(positions, 1)
+        linear = torch.where(self.prismatic.unsqueeze(-1), axes, torch.linalg.cross(axes, lever))
+        angular = axes * self.revolute_factor.unsqueeze(-1)
+        return R, p, torch.cat([linear, angular], -1).transpose(-1, -2)
 
 
 def _vector(value: Any, name: str, size: int, dtype: torch.dtype) -> torch.Tensor:
@@ -189,6 +261,7 @@ class Arm(torch.nn.Module):
         self._register_root(dtype)
         # pytorch-kinematics chains are not nn.Modules; one copy per (dtype, device) in use.
         self._chains: dict[tuple[torch.dtype, torch.device], pk.SerialChain] = {}
+        self._kinematics: dict[tuple[torch.dtype, torch.device], SerialKinematics] = {}
         self._frame_cache: dict[tuple[torch.dtype, torch.device], tuple] = {}
         self._pybullet: PyBulletURDF | None = None
 
@@ -324,6 +397,15 @@ class Arm(torch.nn.Module):
                 self._chains[key] = self._build_chain().to(dtype=dtype, device=key[1])
         return self._chains[key]
 
+    def kinematics(self, dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu") -> SerialKinematics:
+        """The chain's :class:`SerialKinematics` on ``device`` (what every FK and Jacobian here evaluates)."""
+        key = (dtype, torch.device(device))
+        if key not in self._kinematics:
+            chain = self.chain(dtype, key[1])
+            with allocating_on(key[1]):
+                self._kinematics[key] = SerialKinematics(chain, self.joint_names, self.end_link)
+        return self._kinematics[key]
+
     def check_joints(self, q: Any, name: str = "q") -> torch.Tensor:
         """``q`` as a float tensor whose last dimension is `J`.
 
@@ -365,16 +447,8 @@ class Arm(torch.nn.Module):
         Returns ``R (N, 3, 3)``, ``p (N, 3)`` and ``J (N, 6, J)`` (rows: linear velocity of the
         tool point, angular velocity, both in the world frame), or ``J = None``.
         """
-        chain = self.chain(q.dtype, q.device)
-        # pytorch-kinematics allocates some intermediates on the default device: make it q's.
-        with allocating_on(q.device):
-            if with_jacobian:
-                J, m = chain.jacobian(q, ret_eef_pose=True)
-            else:
-                m = chain.forward_kinematics(q).get_matrix()
-                J = None
+        R_e, p_e, J = self.kinematics(q.dtype, q.device)(q, with_jacobian)
         R_b, p_b, R_t, p_t = self._frames(q)
-        R_e, p_e = m[:, :3, :3], m[:, :3, 3]
         offset = R_e @ p_t  # tool point relative to the end link, base frame
         R = R_b @ R_e @ R_t
         p = p_b + (R_b @ (p_e + offset).unsqueeze(-1)).squeeze(-1)
