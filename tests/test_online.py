@@ -251,3 +251,27 @@ def test_online_benchmarks_run_the_panda_in_its_reach():
     panda = result["robots"]["panda"]
     assert panda["robot"] == "panda" and set(panda["tick_ms"]) == {"p50", "p90", "p99", "max"}
     assert panda["ik_failures"] == 0 and panda["targets_within_limits"]
+
+
+def test_the_anchor_read_from_the_ik_residual_is_the_plans_forward_kinematics(primitive, robot):
+    """Each tick starts at a knot of the last plan; its pose there comes from the IK core's final
+    residual instead of another FK pass, and must be that FK (a step off the knot falls back to FK)."""
+    from torchpwlfd.orientation import geodesic_distance
+
+    loop = OnlineAdaptationLoop(primitive, robot, VIA_TIMES)
+    p, q = nominal_vias(primitive)
+    checked = 0
+    for k in range(12):
+        t = k / 30
+        if loop._safe is not None and loop._safe.residual is not None:
+            for at in (t, t + 0.25 / 30):  # the knot, and between knots
+                position, quaternion = loop._planned_pose(at)
+                joints = interpolate_joints(loop._safe.t, loop._safe.q, torch.tensor([at], dtype=torch.float64))
+                fk_p, fk_q = robot.forward_kinematics(joints)
+                # rounding of p* - e and exp(e)^-1 q* against a 7-joint FK, all of order 1 m / 1 rad
+                tolerance = 100 * torch.finfo(torch.float64).eps
+                assert float((position - fk_p[0]).norm()) <= tolerance
+                assert float(geodesic_distance(quaternion, fk_q[0])) <= 10 * tolerance
+            checked += 1
+        loop.step(t, Observation(p + 0.01 * math.sin(k / 3), q))
+    assert checked >= 10

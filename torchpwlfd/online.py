@@ -45,7 +45,7 @@ from typing import Any
 import torch
 
 from torchpwlfd._validation import as_float_tensor, check_last_dim
-from torchpwlfd.orientation import geodesic_distance
+from torchpwlfd.orientation import geodesic_distance, quaternion_exp, quaternion_inverse, quaternion_multiply
 
 __all__ = ["OnlineAdaptationLoop", "TickResult", "TickReport", "LoopEvent", "interpolate_joints"]
 
@@ -155,12 +155,15 @@ class TickResult:
 
 @dataclass(frozen=True, eq=False)
 class _Plan:
-    """Knot times `(K,)`, joints `(K, 7)` and planned tool poses `(K, 3)`, `(K, 4)` of one plan."""
+    """Knot times `(K,)`, joints `(K, 7)` and planned tool poses `(K, 3)`, `(K, 4)` of one plan, and
+    where the IK core tracked it, its final pose residual `(K, 6)` (planned - reached position, world
+    rotation vector ``log(q_planned q_reached^-1)``): the reached poses without another FK pass."""
 
     t: torch.Tensor
     q: torch.Tensor
     position: torch.Tensor
     quaternion: torch.Tensor
+    residual: torch.Tensor | None = None
 
 
 def _primitive_time_range(primitive: Any) -> tuple[float, float] | None:
@@ -369,6 +372,7 @@ class OnlineAdaptationLoop:
         self._candidate_quaternion = torch.full((m, 4), nan, **self._f64)
         self._candidate_count = [0] * m
         self._safe: _Plan | None = None  # the plan being executed
+        self._tracked_residual: torch.Tensor | None = None  # of the horizon the IK core last tracked
         self._warm: tuple[torch.Tensor, torch.Tensor] | None = None  # (t, q) of the latest IK attempt
         self._via_joints = torch.full((m, self.robot.n_joints), nan, **self._f64)  # joint-space path
 
@@ -558,11 +562,15 @@ class OnlineAdaptationLoop:
         fault)``; ``fault`` is the report's suffix, ``""`` without one.
         """
         start = time.perf_counter()
-        lower, upper = self.robot.joint_lower.to(torch.float64), self.robot.joint_upper.to(torch.float64)
-        fallback = interpolate_joints(*self._warm, horizon) if self._warm is not None else (
-            (0.5 * (lower + upper)).expand(horizon.numel(), -1)
-        )
+
+        def fallback() -> torch.Tensor:  # only computed on a fault: most ticks never need it
+            if self._warm is not None:
+                return interpolate_joints(*self._warm, horizon)
+            lower, upper = self.robot.joint_lower.to(torch.float64), self.robot.joint_upper.to(torch.float64)
+            return (0.5 * (lower + upper)).expand(horizon.numel(), -1)
+
         fault = ""
+        self._tracked_residual = None  # set by _pose_ik when the IK core tracked the horizon
         try:
             if adapt_error is not None:
                 raise adapt_error
@@ -579,7 +587,7 @@ class OnlineAdaptationLoop:
             # reached and the last safe plan is kept.
             stage = "adaptation" if error is adapt_error else "IK"
             fault = f" ({stage} raised {type(error).__name__}: {error})"
-            q = fallback
+            q = fallback()
             position_error = orientation_error = torch.full((horizon.numel(),), math.inf, **self._f64)
         if position is None:  # the joint-space plan failed: the fallback's poses
             position, quaternion = self.robot.forward_kinematics(q)
@@ -587,7 +595,8 @@ class OnlineAdaptationLoop:
         finite = torch.isfinite(q).all(-1) & torch.isfinite(position_error) & torch.isfinite(orientation_error)
         if not bool(finite.all()):
             fault = fault or " (IK returned non-finite values)"
-            q = torch.where(finite.unsqueeze(-1), q, fallback.to(q))
+            self._tracked_residual = None
+            q = torch.where(finite.unsqueeze(-1), q, fallback().to(q))
             position_error = torch.where(finite, position_error, torch.full_like(position_error, math.inf))
         q = torch.maximum(torch.minimum(q, self.robot.joint_upper.to(q)), self.robot.joint_lower.to(q))
         ik_s = time.perf_counter() - start - (adaptation_s if self._joint_space else 0.0)
@@ -603,7 +612,7 @@ class OnlineAdaptationLoop:
         q_init = interpolate_joints(*self._warm, horizon)
         if joints is not None:
             q_init[0] = joints
-        q, position_error, orientation_error = self._track(q_init, position, quaternion)
+        q, position_error, orientation_error, residual = self._track(q_init, position, quaternion)
         if self._warm[1] is not self._safe.q and not self._within(position_error, orientation_error):
             # The last attempt failed too, so its joints may sit in a stretched or flipped
             # configuration (a via that was out of reach and came back): also try from the
@@ -612,8 +621,9 @@ class OnlineAdaptationLoop:
             if joints is not None:
                 q_safe[0] = joints
             retry = self._track(q_safe, position, quaternion)
-            if self._badness(*retry[1:]) < self._badness(position_error, orientation_error):
-                q, position_error, orientation_error = retry
+            if self._badness(*retry[1:3]) < self._badness(position_error, orientation_error):
+                q, position_error, orientation_error, residual = retry
+        self._tracked_residual = residual
         return q, position_error, orientation_error
 
     def _keep_plan(self, t_now, joints, horizon, q, position, quaternion, position_error, reached, fault, events):
@@ -621,7 +631,7 @@ class OnlineAdaptationLoop:
         (the first time: the held current joints, else the closest in-limit solution)."""
         if not (fault and self._warm is None):  # a cold start that faulted is retried next tick
             self._warm = (horizon, q)
-        plan = _Plan(horizon, q, position, quaternion)
+        plan = _Plan(horizon, q, position, quaternion, None if fault else self._tracked_residual)
         if reached:
             self._safe = plan
         elif self._safe is None and joints is not None:
@@ -731,8 +741,19 @@ class OnlineAdaptationLoop:
         return torch.maximum(torch.minimum(q, upper), lower)
 
     def _planned_pose(self, t: float) -> tuple[torch.Tensor, torch.Tensor]:
-        """The executed plan's pose at ``t``: forward kinematics of its interpolated joints."""
-        q = interpolate_joints(self._safe.t, self._safe.q, torch.tensor([t], **self._f64))
+        """The executed plan's pose at ``t``: forward kinematics of its interpolated joints. At a
+        knot of a tracked plan (each tick starts at the last one's next control time, a knot) that
+        is the pose the IK core reached there, read from its residual."""
+        safe = self._safe
+        if safe.residual is not None:
+            k = min(int(torch.searchsorted(safe.t, torch.tensor([t], **self._f64))), safe.t.numel() - 1)
+            # a nanosecond off the knot moves the joints by ~1e-9 rad: the knot's pose it is
+            if abs(float(safe.t[k]) - t) <= 1e-9:
+                e = safe.residual[k]
+                # e = (p* - p, log(q* q^-1)): p = p* - e_p, q = exp(e_r)^-1 q*
+                turn = quaternion_inverse(quaternion_exp(e[3:]))
+                return safe.position[k] - e[:3], quaternion_multiply(turn, safe.quaternion[k])
+        q = interpolate_joints(safe.t, safe.q, torch.tensor([t], **self._f64))
         position, quaternion = self.robot.forward_kinematics(q)
         return position[0], quaternion[0]
 
@@ -836,7 +857,7 @@ class OnlineAdaptationLoop:
             q_via[cold] = result.q[:, 0]
             position_error[cold], orientation_error[cold] = result.position_error[:, 0], result.orientation_error[:, 0]
         if bool((~cold).any()):
-            q_via[~cold], position_error[~cold], orientation_error[~cold] = self._track(
+            q_via[~cold], position_error[~cold], orientation_error[~cold], _ = self._track(
                 warm[~cold], p_solve[~cold], q_solve[~cold])
         self._via_joints[ahead] = q_via[1:] if with_anchor else q_via  # the next tick's warm start
         return t_solve, q_via, position_error, orientation_error
@@ -870,12 +891,13 @@ class OnlineAdaptationLoop:
 
     def _track(
         self, q: torch.Tensor, target_p: torch.Tensor, target_q: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Warm-started steps of the robot's IK core on all horizon poses at once, inside the limits
         (:meth:`~torchpwlfd.robots.Arm.track`: at most ``ik_iterations`` steps from the previous
         tick's solution, each pose stopping within 0.1x the tolerances).
 
-        Returns the joints and the final position (m) and orientation (rad) errors `(K,)`.
+        Returns the joints, the final position (m) and orientation (rad) errors `(K,)` and the
+        residual `(K, 6)` they are the norms of.
         """
         return self.robot.track(
             q,
@@ -886,6 +908,7 @@ class OnlineAdaptationLoop:
             orientation_tolerance=self.orientation_tolerance,
             damping=self.damping,
             lm_damping=self.lm_damping,
+            return_residual=True,
         )
 
     def _hold(self, t: float, events: list[LoopEvent], detection_s: float, tick_start: float) -> TickResult:

@@ -193,7 +193,8 @@ def run_online_benchmark(
         horizon_points: coarse horizon samples per tick (see the loop).
         ik_iterations: most DLS steps per tick.
         replay: replay the executed targets in PyBullet (needs pybullet).
-        num_threads: torch threads during the run (restored afterwards); ``None`` leaves them.
+        num_threads: torch and OpenCV threads during the run (restored afterwards); ``None``
+            leaves them.
         seed: seed of the marker motion and the image noise.
         robot: a preset of :data:`torchpwlfd.robots.PRESETS`: ``"iiwa"`` (base at the origin),
             ``"panda"`` (placed as the demo places it, :data:`torchpwlfd.demo.PANDA_BASE_POSITION`,
@@ -276,14 +277,20 @@ def run_online_benchmarks(robots: Any = None, *, quick: bool = False, adam_urdf_
 
 @contextlib.contextmanager
 def _torch_threads(num_threads: int | None):
-    """Run with ``num_threads`` torch threads (``None``: unchanged), restoring the count afterwards."""
-    previous_threads = torch.get_num_threads()
+    """Run with ``num_threads`` torch and OpenCV threads (``None``: unchanged), restoring the counts
+    afterwards. OpenCV's detection otherwise splits each image over every core: on a machine shared
+    with other work, a tick then waits for the slowest of them."""
+    import cv2  # the benchmark's camera needs it anyway
+
+    previous_threads, previous_cv = torch.get_num_threads(), cv2.getNumThreads()
     if num_threads is not None:
         torch.set_num_threads(num_threads)
+        cv2.setNumThreads(num_threads)
     try:
         yield
     finally:
         torch.set_num_threads(previous_threads)
+        cv2.setNumThreads(previous_cv)
 
 
 @dataclass
@@ -448,7 +455,7 @@ def _run_ticks(
 ) -> _Run:
     """Tick the online loop on rendered camera images; collect its reports and the executed path."""
     from torchpwlfd.online import OnlineAdaptationLoop
-    from torchpwlfd.perception import MarkerDetector, render_markers
+    from torchpwlfd.perception import MarkerDetector
 
     t_start, t_end, K = scene.t_start, scene.t_end, scene.K
     detector = MarkerDetector(K, None, marker_length, adaptive_threshold_window=_THRESHOLD_WINDOW)
@@ -463,6 +470,38 @@ def _run_ticks(
     exec_t: list[float] = []
     exec_q: list[torch.Tensor] = []
     joints = scene.home.clone()  # the robot waits at home before the start
+    with _frozen_heap():
+        tick = _tick_all(scene, loop, n_ticks, dt, control_hz, image_size, marker_length, noise_std, hide_marker,
+                         glitch, generator, joints, reports, render_s, exec_t, exec_q)
+    if exec_t[-1] < tick.t_next - 1e-9:
+        exec_t.append(tick.t_next)
+        exec_q.append(tick.q_next.clone())
+    return _Run(reports, render_s, torch.tensor(exec_t, dtype=torch.float64), torch.stack(exec_q))
+
+
+@contextlib.contextmanager
+def _frozen_heap():
+    """Collect once and freeze the heap built so far (``gc.freeze``) for the timed ticks, as a
+    real-time Python loop would: the collector then only scans what the ticks allocate, not the
+    model, the robot and the libraries loaded before (whose full collections take milliseconds). The
+    collector stays on."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
+def _tick_all(scene, loop, n_ticks, dt, control_hz, image_size, marker_length, noise_std, hide_marker, glitch,
+              generator, joints, reports, render_s, exec_t, exec_q) -> Any:
+    """The ticks of :func:`_run_ticks`: render the camera image, step the loop, record; returns the
+    last tick's result."""
+    from torchpwlfd.perception import render_markers
+
+    t_start, K = scene.t_start, scene.K
     for k in range(n_ticks):
         t = t_start + k * dt
         marker_p, marker_q, visible = _observed_markers(scene, k, t, control_hz, image_size, marker_length, hide_marker, glitch)
@@ -478,10 +517,7 @@ def _run_ticks(
             logger.debug("t=%.3f s %s", t, [(e.kind, e.via_index, e.message) for e in tick.report.events])
         _append_executed(tick, t, exec_t, exec_q)
         joints = tick.q_next
-    if exec_t[-1] < tick.t_next - 1e-9:
-        exec_t.append(tick.t_next)
-        exec_q.append(tick.q_next.clone())
-    return _Run(reports, render_s, torch.tensor(exec_t, dtype=torch.float64), torch.stack(exec_q))
+    return tick
 
 
 def _observed_markers(scene, k, t, control_hz, image_size, marker_length, hide_marker, glitch):
@@ -512,6 +548,12 @@ def _append_executed(tick: Any, t: float, exec_t: list[float], exec_q: list[torc
             exec_q.append(q_knot.clone())
 
 
+def _opencv_threads() -> int:
+    import cv2
+
+    return int(cv2.getNumThreads())
+
+
 def _stats(values, quantiles=(50, 99)) -> dict[str, float]:
     array = 1e3 * np.asarray(values, dtype=np.float64)
     result = {f"p{p}": float(np.percentile(array, p)) for p in quantiles}
@@ -533,6 +575,7 @@ def _summarise(scene: _Scene, run: _Run, control_hz: float, replay: bool) -> dic
     result: dict[str, Any] = {
         "device": "cpu",
         "torch_threads": torch.get_num_threads(),
+        "opencv_threads": _opencv_threads(),
         "ticks": len(reports),
         "control_hz": control_hz,
         "fit_s": scene.fit_s,

@@ -312,13 +312,18 @@ class MarkerDetector:
             TypeError: ``image`` is not uint8 array-like.
             ValueError: ``image`` has another shape.
         """
-        cv2 = _cv2()
         gray = as_gray_image(image)
         corners, ids, _ = self._detector.detectMarkers(gray)
         if ids is None or len(ids) == 0:
             return []
-        observations = []
-        for marker_corners, marker_id in _drop_nested_duplicates(corners, ids.reshape(-1)):
+        return self._observe(list(corners), ids.reshape(-1))
+
+    def _observe(self, corners: list[np.ndarray], ids: np.ndarray) -> list[MarkerObservation]:
+        """Poses of the detected quads `(1, 4, 2)` with ids `(K,)`: IPPE, the better of its two
+        solutions, dropped above ``max_reprojection_error``; sorted by id."""
+        cv2 = _cv2()
+        kept = []
+        for marker_corners, marker_id in _drop_nested_duplicates(corners, ids):
             image_points = np.ascontiguousarray(marker_corners.reshape(4, 2), dtype=np.float64)
             count, rvecs, tvecs, errors = cv2.solvePnPGeneric(
                 self._object_points,
@@ -336,17 +341,17 @@ class MarkerDetector:
                 logger.debug("marker %d dropped: reprojection error %.2f px", int(marker_id), errors[best])
                 continue
             rotation, _ = cv2.Rodrigues(rvecs[best])
-            position = torch.from_numpy(np.asarray(tvecs[best], dtype=np.float64).reshape(3).copy())
-            quaternion = matrix_to_quaternion(torch.from_numpy(rotation.copy()))
-            observations.append(
-                MarkerObservation(
-                    id=int(marker_id),
-                    position=position,
-                    quaternion=quaternion,
-                    corners=torch.from_numpy(image_points.copy()),
-                    reprojection_error=float(errors[best]),
-                )
-            )
+            kept.append((int(marker_id), np.asarray(tvecs[best], dtype=np.float64).reshape(3), rotation, image_points,
+                         float(errors[best])))
+        if not kept:
+            return []
+        # one conversion for all markers: the quaternion conversion costs as much as a PnP solve
+        quaternions = matrix_to_quaternion(torch.from_numpy(np.stack([item[2] for item in kept])))
+        observations = [
+            MarkerObservation(id=marker_id, position=torch.from_numpy(position.copy()), quaternion=quaternion.clone(),
+                              corners=torch.from_numpy(points.copy()), reprojection_error=error)
+            for (marker_id, position, _, points, error), quaternion in zip(kept, quaternions)
+        ]
         observations.sort(key=lambda obs: obs.id)
         return observations
 

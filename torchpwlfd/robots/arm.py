@@ -552,7 +552,8 @@ class Arm(torch.nn.Module):
         lm_damping: float = 0.1,
         max_step: float = 0.5,
         null_space_gain: float = 0.0,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return_residual: bool = False,
+    ) -> tuple[torch.Tensor, ...]:
         """A few warm-started steps of the IK core from ``q`` (e.g. the previous solution), no restarts.
 
         Each pose stops once within ``0.1 x`` the tolerances; at most ``iterations`` steps. No
@@ -566,9 +567,13 @@ class Arm(torch.nn.Module):
             iterations: most steps.
             position_tolerance, orientation_tolerance: m, rad; each pose stops within 0.1x them.
             damping, lm_damping, max_step, null_space_gain: as for :meth:`inverse_kinematics`.
+            return_residual: also return the residual ``e (N, 6)`` at ``q``: target - reached
+                position (m) and the world rotation vector ``log(q_target q_reached^-1)`` (rad), from
+                which the reached poses follow without another forward-kinematics pass.
 
         Returns:
-            ``q (N, J)`` inside the limits, ``position_error (N,)`` m, ``orientation_error (N,)`` rad (float64).
+            ``q (N, J)`` inside the limits, ``position_error (N,)`` m, ``orientation_error (N,)`` rad
+            (float64), and with ``return_residual`` ``e (N, 6)``.
 
         Raises:
             ValueError: shapes that do not agree, fewer than 6 joints, NaN.
@@ -586,6 +591,8 @@ class Arm(torch.nn.Module):
         converged = (0.1 * position_tolerance, 0.1 * orientation_tolerance)
         with torch.no_grad():
             q, e = _ik.solve(self, q, position, quaternion, step, iterations, converged, stall_iterations=None)
+        if return_residual:
+            return q, e[:, :3].norm(dim=-1), e[:, 3:].norm(dim=-1), e
         return q, e[:, :3].norm(dim=-1), e[:, 3:].norm(dim=-1)
 
     def _reference(self, q0: Any, batch: tuple[int, ...], like: torch.Tensor) -> torch.Tensor:

@@ -151,6 +151,10 @@ class IKStep:
     null_space_scale: float = 1e-2
 
 
+#: Most problems :func:`solve` iterates on at once (see there).
+SOLVE_BLOCK = 512
+
+
 def dls_step(q: torch.Tensor, e: torch.Tensor, J: torch.Tensor, step: IKStep) -> torch.Tensor:
     """One step from ``q (N, J)`` with residual ``e (N, 6)`` and Jacobian ``J (N, 6, J)`` (module docstring)."""
     lower, upper = step.lower, step.upper
@@ -193,21 +197,38 @@ def solve(
     or, with ``stall_iterations``, after that many iterations without a (relative 1e-9)
     improvement (an unreachable target). At most ``iterations`` steps.
 
+    Problems are independent, so more than :data:`SOLVE_BLOCK` of them are solved block by block:
+    the same answer, with every intermediate of an iteration small enough to stay in the cache (a
+    batch of thousands of poses is otherwise bound by memory traffic, and slowed most by whatever
+    else shares the machine).
+
     Returns:
         ``q (N, J)`` and the residual ``e (N, 6)`` at it.
     """
+    if q.shape[0] > SOLVE_BLOCK:
+        blocks = [
+            solve(arm, q[i:i + SOLVE_BLOCK], target_p[i:i + SOLVE_BLOCK], target_q[i:i + SOLVE_BLOCK], step,
+                  iterations, converged, stall_iterations)
+            for i in range(0, q.shape[0], SOLVE_BLOCK)
+        ]
+        return torch.cat([b[0] for b in blocks]), torch.cat([b[1] for b in blocks])
     q = q.clone()
     e_out = torch.zeros(q.shape[0], 6, dtype=q.dtype, device=q.device)
     active = torch.arange(q.shape[0], device=q.device)
     best = torch.full((q.shape[0],), math.inf, dtype=q.dtype, device=q.device)
     no_progress = torch.zeros(q.shape[0], dtype=torch.long, device=q.device)
+    everyone = True  # no problem frozen yet: no gathers (the common case of a warm-started tick)
     for iteration in range(iterations + 1):
         if active.numel() == 0:
             break
-        qa = q[active]
+        qa = q if everyone else q[active]
         last = iteration == iterations
-        e, J = arm.pose_error(qa, target_p[active], target_q[active], with_jacobian=not last)
-        e_out[active] = e
+        if everyone:
+            e, J = arm.pose_error(qa, target_p, target_q, with_jacobian=not last)
+            e_out = e
+        else:
+            e, J = arm.pose_error(qa, target_p[active], target_q[active], with_jacobian=not last)
+            e_out[active] = e
         if last:
             break
         pos, rot = e[:, :3].norm(dim=-1), e[:, 3:].norm(dim=-1)
@@ -219,6 +240,14 @@ def solve(
             best[active] = torch.minimum(best[active], err)
             done = done | (no_progress[active] >= stall_iterations)
         keep = ~done
+        if bool(keep.all()):
+            moved = dls_step(qa, e, J, step)
+            if everyone:
+                q = moved
+            else:
+                q[active] = moved
+            continue
+        everyone = False
         if bool(keep.any()):
             moved = dls_step(qa[keep], e[keep], J[keep], step)
             q[active[keep]] = moved
