@@ -649,8 +649,8 @@ class Arm(torch.nn.Module):
 
         Four stages of the IK core (:mod:`torchpwlfd.robots.ik`), all batched over the trajectories `*B`:
 
-        1. **First pose**: pytorch-kinematics' ``PseudoInverseIK`` from ``q0`` plus ``n_restarts``
-           random in-limit configurations (the same random set for every trajectory, so a
+        1. **First pose**: the core's steps from ``q0`` and from ``n_restarts``
+           random in-limit configurations, all at once (the same random set for every trajectory, so a
            trajectory's answer does not depend on its batch); the converged candidate nearest
            ``q0`` (default: ``rest_posture``, the middle of the joint ranges unless given) is
            kept, then refined.
@@ -681,7 +681,7 @@ class Arm(torch.nn.Module):
             position_tolerance: m, a pose counts as reachable below it (default 1 mm).
             orientation_tolerance: rad (default 0.01 rad).
             n_restarts: random restarts for the first pose.
-            restart_iterations: iterations of pk's solver for the first pose.
+            restart_iterations: most steps from each restart for the first pose.
             chunk_size: samples solved jointly per tracking chunk.
             tracking_iterations: steps per chunk in the tracking pass.
             max_iterations: most steps of the refinement.

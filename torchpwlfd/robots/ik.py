@@ -15,11 +15,14 @@ joints) pulls the self-motion toward a rest posture without moving the tool to f
 fades with the residual (``s``), because its second-order effect on the pose would otherwise keep
 a converging solve from ever getting below the tolerance.
 
-pytorch-kinematics' ``PseudoInverseIK`` (0.10, read from its source) is used where it is strong:
-many random restarts of one problem in one batch (:func:`initial_solutions`). It is not used for
-the iterations themselves: it keeps, per problem, the first iterate inside the tolerance (no
-refinement), iterates all problems in lockstep, and clamps at the limits, which stalls when a
-joint sits there.
+pytorch-kinematics' ``PseudoInverseIK`` (0.10, read from its source) batches random restarts of
+many problems well, but is not used: it keeps, per problem, the first iterate inside the
+tolerance (no refinement), clamps at the limits (which stalls when a joint sits there), and
+iterates every problem and restart in lockstep for its whole iteration budget, so a batch of `B`
+trajectories pays for the slowest restart of each step (the first poses of 32 iiwa trajectories
+took 2.3x as long through it as through :func:`solve`, whose converged candidates drop out). The
+restarts (:func:`initial_solutions`) therefore run through :func:`solve` too; pytorch-kinematics
+provides the chain the kinematics are read from (:class:`~torchpwlfd.robots.arm.SerialKinematics`).
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-import pytorch_kinematics as pk
+import pytorch_kinematics as pk  # the chain type only
 import torch
 
 from torchpwlfd._validation import as_float_tensor, check_times
@@ -268,9 +271,10 @@ def initial_solutions(
     sample_lower: torch.Tensor,
     sample_upper: torch.Tensor,
 ) -> torch.Tensor:
-    """Solve isolated poses from ``q_reference (N, J)`` plus random restarts with pytorch-kinematics'
-    batched ``PseudoInverseIK``; pick per problem the converged candidate nearest ``q_reference``
-    (normalised by the joint ranges), else the one with the least residual.
+    """Solve isolated poses from ``q_reference (N, J)`` plus random restarts, all candidates of all
+    problems in one :func:`solve` (each candidate frozen once within ``tolerance`` or stalled); pick
+    per problem the converged candidate nearest ``q_reference`` (normalised by the joint ranges),
+    else the one with the least residual.
 
     Restarts are drawn uniformly in ``[sample_lower, sample_upper]`` (the joint limits, or +-pi for
     unlimited joints), the same set for every problem, so a problem's answer does not depend on
@@ -281,33 +285,11 @@ def initial_solutions(
     random = sample_lower + (sample_upper - sample_lower) * random
     candidates = torch.cat([q_reference.unsqueeze(1), random.unsqueeze(0).expand(n, -1, -1)], dim=1)
     n_candidates = candidates.shape[1]
-    with allocating_on(target_p.device):
-        solver = pk.PseudoInverseIK(
-            arm.chain(target_p.dtype, target_p.device),
-            retry_configs=candidates[0],
-            joint_limits=torch.stack([step.lower, step.upper], dim=-1),
-            pos_tolerance=tolerance[0],
-            rot_tolerance=tolerance[1],
-            max_iterations=iterations,
-            early_stopping_any_converged=False,
-            early_stopping_no_improvement=None,
-            clamp_to_limits=True,
-        )
-    # Per-problem initial configurations: pk's solve() accepts (problems, retries, dof) but its
-    # constructor only validates a shared (retries, dof) set, so the batch is set afterwards.
-    solver.initial_config = candidates
-    goal = arm.flange_goal(target_p, target_q)
-    with allocating_on(target_p.device):  # pk allocates some intermediates on the default device
-        solution = solver.solve(pk.Transform3d(matrix=goal, device=target_p.device, dtype=target_p.dtype))
-    q_all = solution.solutions.reshape(n, n_candidates, dof)
-    q_all = torch.maximum(torch.minimum(q_all, step.upper), step.lower)
-    # Residuals measured here (in the tool frame), not pk's sticky bookkeeping.
-    e, _ = arm.pose_error(
-        q_all.reshape(-1, dof),
-        target_p.repeat_interleave(n_candidates, 0),
-        target_q.repeat_interleave(n_candidates, 0),
-        with_jacobian=False,
+    q_all, e = solve(
+        arm, candidates.reshape(-1, dof), target_p.repeat_interleave(n_candidates, 0),
+        target_q.repeat_interleave(n_candidates, 0), step, iterations, tolerance,
     )
+    q_all = q_all.reshape(n, n_candidates, dof)
     pos = e[:, :3].norm(dim=-1).reshape(n, n_candidates)
     rot = e[:, 3:].norm(dim=-1).reshape(n, n_candidates)
     ok = (pos <= tolerance[0]) & (rot <= tolerance[1])
