@@ -153,3 +153,24 @@ def test_inference_follows_the_inputs_device_under_a_meta_default():
         torch.set_default_device("cpu")
     assert position.device.type == result.q.device.type == tracked.device.type == "cpu"
     assert result.all_reachable
+
+
+def test_solve_block_by_block_equals_one_batch_and_the_loop(iiwa, monkeypatch):
+    """Problems are independent: blocks of any size, one batch and one-by-one give the same joints
+    (some problems converge early, some stall at an unreachable target, some at a limit)."""
+    generator = torch.Generator().manual_seed(3)
+    n = 23
+    q_goal = iiwa.clamp(torch.tensor(BENT, dtype=torch.float64) + 0.8 * (torch.rand(n, 7, generator=generator, dtype=torch.float64) - 0.5))
+    target_p, target_q = iiwa.forward_kinematics(q_goal)
+    target_p[::5] += torch.tensor([2.0, 0.0, 0.0], dtype=torch.float64)  # out of reach: these stall
+    start = iiwa.clamp(q_goal + 0.3 * (torch.rand(n, 7, generator=generator, dtype=torch.float64) - 0.5))
+    step = iiwa.ik_step(start)
+    whole = ik.solve(iiwa, start, target_p, target_q, step, 30, (1e-9, 1e-8))
+    monkeypatch.setattr(ik, "SOLVE_BLOCK", 4)
+    blocks = ik.solve(iiwa, start, target_p, target_q, step, 30, (1e-9, 1e-8))
+    single = [ik.solve(iiwa, start[i:i + 1], target_p[i:i + 1], target_q[i:i + 1], step, 30, (1e-9, 1e-8)) for i in range(n)]
+    # the same arithmetic per problem; batched small solves may round differently: 1e3 eps on O(1) joints
+    tolerance = 1e3 * torch.finfo(torch.float64).eps
+    torch.testing.assert_close(blocks[0], whole[0], atol=tolerance, rtol=0)
+    torch.testing.assert_close(torch.cat([s[0] for s in single]), whole[0], atol=tolerance, rtol=0)
+    torch.testing.assert_close(blocks[1], whole[1], atol=tolerance, rtol=0)

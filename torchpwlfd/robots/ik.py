@@ -155,7 +155,7 @@ class IKStep:
 
 
 #: Most problems :func:`solve` iterates on at once (see there).
-SOLVE_BLOCK = 512
+SOLVE_BLOCK = 1024
 
 
 def dls_step(q: torch.Tensor, e: torch.Tensor, J: torch.Tensor, step: IKStep) -> torch.Tensor:
@@ -201,9 +201,8 @@ def solve(
     improvement (an unreachable target). At most ``iterations`` steps.
 
     Problems are independent, so more than :data:`SOLVE_BLOCK` of them are solved block by block:
-    the same answer, with every intermediate of an iteration small enough to stay in the cache (a
-    batch of thousands of poses is otherwise bound by memory traffic, and slowed most by whatever
-    else shares the machine).
+    the same answer, with the intermediates of an iteration (a few `(N, J, 3, 3)` stacks) of cache
+    size rather than megabytes for the thousands of poses of a batched trajectory solve.
 
     Returns:
         ``q (N, J)`` and the residual ``e (N, 6)`` at it.
