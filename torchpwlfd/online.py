@@ -26,12 +26,11 @@ Targets are always inside the joint limits. Only the first segment of each plan 
 before the next tick re-plans, so the coarse far horizon only serves warm starts and the
 feasibility check; the executed path is solved exactly at every tick and every via time.
 
-Measured (``torchpwlfd.benchmarks.online.run_online_benchmark()``, 3 moving markers, 640x480
-images, one torch thread on a 2-core CPU shared with other jobs, 127 ticks): a tick takes
-11-17 ms at the median and 17-32 ms at p99 over repeated runs (detection 3.6-4.4 ms, adaptation
-~3 ms, IK ~3 ms at the median), i.e. >= 30 Hz; the cold start (full IK with restarts) takes
-0.05-0.2 s once. Ten horizon samples and at most four DLS steps suffice because each tick
-starts from the previous solution.
+A tick costs one kinematics pass with Jacobian per DLS step and one without after the last (the
+next tick's anchor is read from that pass's residual), one pathwise adaptation and its evaluation
+on the horizon, and the marker detection; the tick times the benchmark measures
+(:mod:`torchpwlfd.benchmarks.online`) are in the README. Ten horizon samples and at most four DLS
+steps suffice because each tick starts from the previous solution.
 """
 
 from __future__ import annotations

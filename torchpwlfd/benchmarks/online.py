@@ -12,7 +12,10 @@ the loop must reject). The executed joint targets are finally replayed in PyBull
 markers' final poses at the via times.
 
 The tick time counts detection, adaptation and IK; rendering the simulated camera image is the
-camera's work and is reported apart. The robot is kinematic during the run (it reaches each
+camera's work (a real camera delivers the image) and is reported apart (``render_ms_p50``). The
+ticks run on one torch and one OpenCV thread, with the heap built before them frozen
+(``gc.freeze``, the collector still on), as a real-time loop would; the detector thresholds with one
+window sized for these markers (``_THRESHOLD_WINDOW``) instead of OpenCV's sweep of three. The robot is kinematic during the run (it reaches each
 target), so the replay is what measures the dynamics.
 
 :func:`run_online_benchmarks` runs the same measurement for each robot preset
