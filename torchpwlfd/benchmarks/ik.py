@@ -61,32 +61,39 @@ def smooth_joint_paths(robot: Any, posture: Any, B: int, T: int, generator: torc
     return robot.clamp(start + amplitude * torch.sin(2 * math.pi * s))
 
 
-def _median_s(function, repeats: int) -> tuple[float, Any]:
-    function()  # warm-up: chain construction, allocator
-    durations, result = [], None
+def _interleaved_s(functions: list[Any], repeats: int) -> tuple[list[list[float]], list[Any]]:
+    """Wall times `(F, repeats)` of ``functions`` run in turn, ``repeats`` rounds after one untimed
+    warm-up round, and each function's last result: every round sees the same load on a shared
+    machine, so ratios within a round compare like with like."""
+    for function in functions:
+        function()  # warm-up: chain construction, allocator
+    durations: list[list[float]] = [[] for _ in functions]
+    results: list[Any] = [None] * len(functions)
     for _ in range(repeats):
-        start = time.perf_counter()
-        result = function()
-        durations.append(time.perf_counter() - start)
-    return statistics.median(durations), result
+        for i, function in enumerate(functions):
+            start = time.perf_counter()
+            results[i] = function()
+            durations[i].append(time.perf_counter() - start)
+    return durations, results
 
 
 def bench_arm(robot: Any, position: torch.Tensor, quaternion: torch.Tensor, q_source: torch.Tensor, repeats: int, **ik_options: Any) -> dict[str, Any]:
-    """Time one trajectory, the `(B, T)` batch and the loop over `B` for ``robot``; see :func:`run_ik_benchmark`."""
+    """Time one trajectory, the `(B, T)` batch and the loop over `B` for ``robot``, in turn in each
+    round (:func:`_interleaved_s`); see :func:`run_ik_benchmark`."""
     B, T = position.shape[:2]
-    single_s, _ = _median_s(lambda: robot.inverse_kinematics(position[0], quaternion[0], **ik_options), repeats)
-    batched_s, batch_result = _median_s(lambda: robot.inverse_kinematics(position, quaternion, **ik_options), repeats)
-    looped_s, loop_results = _median_s(
-        lambda: [robot.inverse_kinematics(position[b], quaternion[b], **ik_options) for b in range(B)], repeats
-    )
+    (single, batched, looped), (_, batch_result, loop_results) = _interleaved_s([
+        lambda: robot.inverse_kinematics(position[0], quaternion[0], **ik_options),
+        lambda: robot.inverse_kinematics(position, quaternion, **ik_options),
+        lambda: [robot.inverse_kinematics(position[b], quaternion[b], **ik_options) for b in range(B)],
+    ], repeats)
     q_loop = torch.stack([r.q for r in loop_results])
     return {
         "n_joints": robot.n_joints,
-        "single_trajectory_median_s": single_s,
-        "batched_median_s": batched_s,
-        "looped_median_s": looped_s,
-        "speedup": looped_s / batched_s,
-        "poses_per_second_batched": B * T / batched_s,
+        "single_trajectory_median_s": statistics.median(single),
+        "batched_median_s": statistics.median(batched),
+        "looped_median_s": statistics.median(looped),
+        "speedup": statistics.median(loop / batch for loop, batch in zip(looped, batched)),
+        "poses_per_second_batched": B * T / statistics.median(batched),
         "max_joint_difference_rad": float((batch_result.q - q_loop).abs().max()),
         "max_position_error_m": float(batch_result.position_error.max()),
         "max_orientation_error_rad": float(batch_result.orientation_error.max()),
@@ -120,7 +127,8 @@ def run_ik_benchmark(
     Args:
         B: number of trajectories.
         T: poses per trajectory.
-        repeats: timed runs of each variant (after one untimed warm-up run); medians are reported.
+        repeats: timed rounds (after one untimed warm-up round); each round runs the single
+            trajectory, the batch and the loop in turn; medians are reported.
         seed: seed of the trajectories.
         presets: any of ``"iiwa"``, ``"panda"``, ``"adam"`` (ADAM's right arm).
         adam_urdf: the ADAM model (see :func:`_adam_urdf`); ADAM is skipped, with the reason in
@@ -131,7 +139,8 @@ def run_ik_benchmark(
         A JSON-serialisable dict: ``B``, ``T``, ``repeats``, ``torch_threads`` and per preset a
         dict with ``n_joints``, ``single_trajectory_median_s`` (one `T`-pose trajectory),
         ``batched_median_s``, ``looped_median_s`` (wall seconds for all `B x T` poses),
-        ``speedup`` (looped / batched), ``poses_per_second_batched``,
+        ``speedup`` (the median over rounds of looped / batched in the same round),
+        ``poses_per_second_batched``,
         ``max_joint_difference_rad`` (batched vs looped), ``max_position_error_m``,
         ``max_orientation_error_rad``, ``reachable_fraction``, ``max_joint_step_rad`` (largest
         change of a joint between neighbouring poses, batched) and ``source_max_joint_step_rad``
