@@ -361,3 +361,23 @@ def test_detection_rendering_and_mapping_under_a_meta_default_device():
     for a, b in zip(got, expected):
         assert a.device.type == "cpu"
         torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)
+
+
+def test_one_threshold_window_finds_the_markers_of_the_sweep_at_the_same_corners():
+    """``adaptive_threshold_window=23``: one thresholding pass instead of OpenCV's 3/13/23 sweep
+    finds these 80-100 px markers too, their corners refined to the same place."""
+    generator = torch.Generator().manual_seed(3)
+    ids = [17, 4, 42]
+    position = torch.tensor([[-0.3, -0.1, 0.95], [0.3, -0.12, 1.0], [0.02, 0.17, 0.9]], dtype=torch.float64)
+    tilt = torch.tensor([[0.3, 0.0, 0.0], [0.0, -0.4, 0.0], [0.2, 0.2, 0.0]], dtype=torch.float64)
+    quaternion = quaternion_multiply(quaternion_exp(tilt), FACING.expand(3, 4))
+    image = render_markers((position, quaternion), K, IMAGE_SIZE, LENGTH, ids, noise_std=3.0, generator=generator)
+    sweep = {obs.id: obs for obs in MarkerDetector(K, None, LENGTH)(image)}
+    single = {obs.id: obs for obs in MarkerDetector(K, None, LENGTH, adaptive_threshold_window=23)(image)}
+    assert sorted(single) == sorted(sweep) == sorted(ids)
+    for marker_id in ids:
+        # sub-pixel refinement converges to within its 0.01 px accuracy from either pass's start
+        assert float((single[marker_id].corners - sweep[marker_id].corners).abs().max()) <= 0.05
+    for bad in (2, 22, 1.5, True):
+        with pytest.raises(ValueError, match="adaptive_threshold_window"):
+            MarkerDetector(K, None, LENGTH, adaptive_threshold_window=bad)
