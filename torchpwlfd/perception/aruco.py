@@ -246,6 +246,12 @@ class MarkerDetector:
         max_reprojection_error: markers whose best pose reprojects their corners worse than
             this (RMS, pixels) are dropped (a partly hidden marker gives a non-square quad);
             ``None`` keeps all.
+        adaptive_threshold_window: one window size (odd, pixels, >= 3) of the adaptive threshold
+            the candidates are found in, instead of OpenCV's sweep over 3, 13 and 23: one
+            thresholding pass instead of three, about half the detection time. Fit for markers
+            whose cells span roughly the window or more (23 px finds 10-15 cm markers 0.7-1 m from
+            a 640x480, 60 degree camera, as in the online benchmark); the sweep finds a wider
+            range of sizes. ``None``: the sweep.
 
     Raises:
         ValueError / TypeError: bad intrinsics, marker length or dictionary (naming the argument).
@@ -260,6 +266,7 @@ class MarkerDetector:
         *,
         corner_refinement_window: int = 5,
         max_reprojection_error: float | None = 1.5,
+        adaptive_threshold_window: int | None = None,
     ):
         cv2 = _cv2()
         self.camera_matrix, self.dist_coeffs = check_camera(camera_matrix, dist_coeffs)
@@ -279,6 +286,11 @@ class MarkerDetector:
         # the perimeter; its default (0.125) drops a close marker in favour of the outline of its
         # own white quiet zone, which is then rejected as not a marker.
         parameters.minMarkerDistanceRate = 0.05
+        if adaptive_threshold_window is not None:
+            window = adaptive_threshold_window
+            if isinstance(window, bool) or not isinstance(window, int) or window < 3 or window % 2 == 0:
+                raise ValueError(f"adaptive_threshold_window must be an odd int >= 3 (pixels) or None, got {window!r}")
+            parameters.adaptiveThreshWinSizeMin = parameters.adaptiveThreshWinSizeMax = window
         self._detector = cv2.aruco.ArucoDetector(marker_dictionary(dictionary), parameters)
         half = self.marker_length / 2
         self._object_points = np.array(
@@ -300,13 +312,18 @@ class MarkerDetector:
             TypeError: ``image`` is not uint8 array-like.
             ValueError: ``image`` has another shape.
         """
-        cv2 = _cv2()
         gray = as_gray_image(image)
         corners, ids, _ = self._detector.detectMarkers(gray)
         if ids is None or len(ids) == 0:
             return []
-        observations = []
-        for marker_corners, marker_id in _drop_nested_duplicates(corners, ids.reshape(-1)):
+        return self._observe(list(corners), ids.reshape(-1))
+
+    def _observe(self, corners: list[np.ndarray], ids: np.ndarray) -> list[MarkerObservation]:
+        """Poses of the detected quads `(1, 4, 2)` with ids `(K,)`: IPPE, the better of its two
+        solutions, dropped above ``max_reprojection_error``; sorted by id."""
+        cv2 = _cv2()
+        kept = []
+        for marker_corners, marker_id in _drop_nested_duplicates(corners, ids):
             image_points = np.ascontiguousarray(marker_corners.reshape(4, 2), dtype=np.float64)
             count, rvecs, tvecs, errors = cv2.solvePnPGeneric(
                 self._object_points,
@@ -324,17 +341,17 @@ class MarkerDetector:
                 logger.debug("marker %d dropped: reprojection error %.2f px", int(marker_id), errors[best])
                 continue
             rotation, _ = cv2.Rodrigues(rvecs[best])
-            position = torch.from_numpy(np.asarray(tvecs[best], dtype=np.float64).reshape(3).copy())
-            quaternion = matrix_to_quaternion(torch.from_numpy(rotation.copy()))
-            observations.append(
-                MarkerObservation(
-                    id=int(marker_id),
-                    position=position,
-                    quaternion=quaternion,
-                    corners=torch.from_numpy(image_points.copy()),
-                    reprojection_error=float(errors[best]),
-                )
-            )
+            kept.append((int(marker_id), np.asarray(tvecs[best], dtype=np.float64).reshape(3), rotation, image_points,
+                         float(errors[best])))
+        if not kept:
+            return []
+        # one conversion for all markers: the quaternion conversion costs as much as a PnP solve
+        quaternions = matrix_to_quaternion(torch.from_numpy(np.stack([item[2] for item in kept])))
+        observations = [
+            MarkerObservation(id=marker_id, position=torch.from_numpy(position.copy()), quaternion=quaternion.clone(),
+                              corners=torch.from_numpy(points.copy()), reprojection_error=error)
+            for (marker_id, position, _, points, error), quaternion in zip(kept, quaternions)
+        ]
         observations.sort(key=lambda obs: obs.id)
         return observations
 
