@@ -206,13 +206,38 @@ def bench_batched(shape: str = "Sshape", n_scenes: int = 256, n_obstacles: int =
 POSE_BASE_POSITION = (0.25, -0.08, 0.0)
 
 
-def _pose_scene(model, demo, grid, extent, clearance, g, below: bool = False):
+def _draw_obstacle(kind: str, pos, pv, extent: float, clearance: float, g, below: bool):
+    """One box or sphere of size 4-10 % of ``extent`` centred on a point of the tool path ``pos (T, 3)``
+    at least ``sqrt(3) size + 3 clearance`` from every via-position (None where no point is that far)."""
+    from torchpwlfd.obstacles import Box, Sphere
+
+    size = (0.04 + 0.06 * float(torch.rand((), generator=g))) * extent
+    far = ((pos.unsqueeze(1) - pv.position.unsqueeze(0)).norm(dim=-1) > math.sqrt(3) * size + 3 * clearance).all(-1)
+    cand = torch.nonzero(far).reshape(-1)
+    if cand.numel() == 0:
+        return None
+    centre = pos[cand[int(torch.randint(cand.numel(), (), generator=g))]].clone()
+    if kind == "sphere":
+        if below:
+            centre[2] -= 0.75 * size
+        return Sphere(centre, size)
+    q = torch.randn(4, generator=g, dtype=torch.float64)
+    box = Box(torch.full((3,), size, dtype=torch.float64), centre, q / q.norm())
+    if below:  # the box's highest point is sum_j |R_zj| h_j above its centre
+        centre[2] -= float((box.rotation[2].abs() * box.half_extents).sum()) - 0.25 * size
+        box = Box(box.half_extents, centre, q / q.norm())
+    return box
+
+
+def _pose_scene(model, demo, grid, extent, clearance, g, below: bool = False, keep_clear=None, tries: int = 30):
     """Via-poses (start and goal moved) and a box and a sphere on the adapted tool path, none
     within ``sqrt(3) size + 3 clearance`` of a via-point; ``below``: each lowered until only its
     top quarter (``size / 4`` in the box's case, over its highest point) stands above the path
-    point, an obstacle reaching up into the path from below."""
+    point, an obstacle reaching up into the path from below. ``keep_clear(pv)``: a test
+    ``obstacle -> bool`` for these via-poses (see :func:`_arm_keeps_clear`); each obstacle is drawn
+    again, up to ``tries`` times, until it passes (left out if none does). Without it the draws,
+    and so the scenes of a seed, are those of the tool-point settings."""
     import torchpwlfd as tp
-    from torchpwlfd.obstacles import Box, Sphere
 
     lo, hi = model.time_range
     offsets = (torch.rand((2, 3), generator=g, dtype=torch.float64) * 2 - 1) * 0.1 * extent
@@ -220,25 +245,16 @@ def _pose_scene(model, demo, grid, extent, clearance, g, below: bool = False):
                           position=torch.stack([demo.position[0], demo.position[-1]]) + offsets,
                           quaternion=torch.stack([demo.quaternion[0], demo.quaternion[-1]]))
     pos, _ = model.adapt(pv)(grid)
+    accept = None if keep_clear is None else keep_clear(pv)
     obstacles = []
     for kind in ("box", "sphere"):
-        size = (0.04 + 0.06 * float(torch.rand((), generator=g))) * extent
-        far = ((pos.unsqueeze(1) - pv.position.unsqueeze(0)).norm(dim=-1) > math.sqrt(3) * size + 3 * clearance).all(-1)
-        cand = torch.nonzero(far).reshape(-1)
-        if cand.numel() == 0:
-            continue
-        centre = pos[cand[int(torch.randint(cand.numel(), (), generator=g))]].clone()
-        if kind == "sphere":
-            if below:
-                centre[2] -= 0.75 * size
-            obstacles.append(Sphere(centre, size))
-        else:
-            q = torch.randn(4, generator=g, dtype=torch.float64)
-            box = Box(torch.full((3,), size, dtype=torch.float64), centre, q / q.norm())
-            if below:  # the box's highest point is sum_j |R_zj| h_j above its centre
-                centre[2] -= float((box.rotation[2].abs() * box.half_extents).sum()) - 0.25 * size
-                box = Box(box.half_extents, centre, q / q.norm())
-            obstacles.append(box)
+        for _ in range(1 if accept is None else tries):
+            obstacle = _draw_obstacle(kind, pos, pv, extent, clearance, g, below)
+            if obstacle is None or accept is None or accept(obstacle):
+                break
+            obstacle = None
+        if obstacle is not None:
+            obstacles.append(obstacle)
     return pv, obstacles
 
 
@@ -279,6 +295,91 @@ def tool_link_reach(arm, n_directions: int = 200) -> float:
         p.disconnect(client)
 
 
+#: samples of the IK'd pose recording the joint-space primitive learns from (evenly spaced, both
+#: ends kept): the recordings have ~1300, and a third of them keeps the fit under a second here
+JOINT_DEMO_SAMPLES = 450
+
+
+def _joint_model(arm, demo, n_samples: int = JOINT_DEMO_SAMPLES):
+    """The pose demonstration as a joint demonstration: the IK of every recorded pose (one call,
+    continuous along the recording), a :class:`~torchpwlfd.JointMovementPrimitive` learned from
+    ``n_samples`` of them. Returns ``(model, fraction of the recorded poses the IK reached)``."""
+    import torchpwlfd as tp
+
+    ik = arm.inverse_kinematics(demo.position, demo.quaternion, times=demo.t)
+    n = demo.t.shape[0]
+    index = torch.linspace(0, n - 1, min(n_samples, n), dtype=torch.float64).round().long()
+    model = tp.JointMovementPrimitive(arm).fit([tp.Demonstration(demo.t[index], ik.q[index])])
+    return model, float(ik.reachable.double().mean())
+
+
+def _arm_keeps_clear(joint_model, clearance: float):
+    """``pv -> (obstacle -> bool)``: the arm at the via-poses (the IK solutions the whole-arm route
+    meets, those of the obstacle-free joint adaptation) more than ``3 x clearance`` from the
+    obstacle, the whole-arm counterpart of the scenes' ``3 x clearance`` from a via-point."""
+    from torchpwlfd.obstacles.arm_distance import arm_signed_distances
+
+    def for_vias(pv):
+        via_joints = joint_model.adapt(pv).via_joints
+
+        def accept(obstacle) -> bool:
+            phi, _ = arm_signed_distances(joint_model.arm, via_joints, [obstacle])
+            return bool(phi.min() > 3 * clearance)
+
+        return accept
+
+    return for_vias
+
+
+def _via_errors(position, quaternion, pv) -> dict[str, float]:
+    """Largest distance (m) and geodesic angle (rad) between the poses at ``pv.t`` and the via-poses."""
+    from torchpwlfd.orientation import geodesic_distance
+
+    return dict(via_error_m=float((position - pv.position).norm(dim=-1).max()),
+                via_error_rad=float(geodesic_distance(quaternion, pv.quaternion).max()))
+
+
+def _tool_route(model, pv, obstacles, clearance: float, grid):
+    """``adapt_pose`` (tool-point clearance): ``(row, result)``, None where a via-point is within the clearance."""
+    from torchpwlfd.obstacles import adapt_pose
+
+    begin = time.perf_counter()
+    try:
+        result = adapt_pose(model, pv, obstacles, clearance, t=grid, on_failure="flag")
+    except ValueError:  # a via-point within the (larger) clearance of an obstacle: no scene
+        return None
+    result(grid)
+    row = dict(solved=bool(result.report.solved), time_s=time.perf_counter() - begin,
+               accel_ratio=float(result.report.max_acceleration_ratio), deviation=0.0, **_via_errors(*result(pv.t), pv))
+    return row, result
+
+
+def _arm_route(joint_model, pv, obstacles, clearance: float, grid):
+    """The joint-space primitive adapted to the via-poses with every link ``clearance`` away:
+    ``(row, joints (T, J) on grid)``, None where the arm at a via-pose is within the clearance."""
+    begin = time.perf_counter()
+    try:
+        result = joint_model.adapt(pv, obstacles=obstacles, clearance=clearance, t=grid, on_failure="flag")
+    except ValueError:  # the arm at a via-pose inside an obstacle or within the clearance
+        return None
+    q = result(grid)
+    row = dict(solved=bool(result.report.solved), time_s=time.perf_counter() - begin,
+               accel_ratio=float(result.report.max_acceleration_ratio), deviation=0.0,
+               min_clearance=float(result.report.min_clearance), **_via_errors(*result.pose(pv.t), pv))
+    return row, q
+
+
+def _replay_row(arm, report, reachable: float) -> dict[str, Any]:
+    """What one PyBullet replay says about the obstacles: tool link and other links apart."""
+    tool_hits = [c for c in report.obstacle_collisions if c.link == arm.end_effector_link]
+    return dict(collided=bool(report.obstacle_collisions), tool_link_collided=bool(tool_hits),
+                other_links_collided=len(tool_hits) < len(report.obstacle_collisions),
+                tool_link_min_distance=min(d.tool_link_min_distance for d in report.obstacle_distances),
+                other_links_min_distance=min(d.other_links_min_distance for d in report.obstacle_distances),
+                reachable=reachable, tracking=report.max_position_error_m,
+                links=sorted({c.link for c in report.obstacle_collisions}))
+
+
 def _replay(arm, results: list[tuple], grid: torch.Tensor, every: int) -> list[dict[str, Any]]:
     """IK (one batched call) of every solved result on every ``every``-th grid point, each
     replayed in PyBullet with its obstacles loaded: collisions of the tool's link and of the others."""
@@ -296,14 +397,20 @@ def _replay(arm, results: list[tuple], grid: torch.Tensor, every: int) -> list[d
         with _c_output_discarded():
             report = tp.sim.check_in_pybullet(arm, ik.q[b], position=position[b], quaternion=quaternion[b],
                                               times=t - t[0], obstacles=obstacles)
-        tool_hits = [c for c in report.obstacle_collisions if c.link == arm.end_effector_link]
-        rows.append(dict(collided=bool(report.obstacle_collisions), tool_link_collided=bool(tool_hits),
-                         other_links_collided=len(tool_hits) < len(report.obstacle_collisions),
-                         tool_link_min_distance=min(d.tool_link_min_distance for d in report.obstacle_distances),
-                         other_links_min_distance=min(d.other_links_min_distance for d in report.obstacle_distances),
-                         reachable=float(ik.reachable[b].double().mean()), tracking=report.max_position_error_m,
-                         links=sorted({c.link for c in report.obstacle_collisions})))
+        rows.append(_replay_row(arm, report, float(ik.reachable[b].double().mean())))
     return rows
+
+
+def _replay_joints(arm, q: torch.Tensor, grid: torch.Tensor, every: int, obstacles) -> dict[str, Any]:
+    """The whole-arm result's joints ``q (T, J)`` on every ``every``-th grid point replayed in
+    PyBullet with the obstacles loaded (no IK: the joints are the result; reachable = 1)."""
+    import torchpwlfd as tp
+    from torchpwlfd._c_output import _c_output_discarded
+
+    t = grid[::every]
+    with _c_output_discarded():
+        report = tp.sim.check_in_pybullet(arm, q[::every], times=t - t[0], obstacles=obstacles)
+    return _replay_row(arm, report, 1.0)
 
 
 def _replay_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -326,63 +433,113 @@ def _replay_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
                 colliding_links=sorted({link for r in rows for link in r["links"]}))
 
 
-def bench_pose(n_scenes_per_demo: int = 20, seed: int = 3, replay: bool = True, replay_every: int = 5) -> dict[str, Any] | None:
+#: the settings of :func:`bench_pose` in order; the whole-arm route runs on the first and the last
+POSE_SETTINGS = ("tool_point", "tool_link", "tool_link_below", "arm_clear")
+
+
+def _pose_demos(arm, paths, whole_arm: bool) -> list[dict[str, Any]]:
+    """Per recording: the demonstration, its pose primitive, the 1000-point grid, the extent and
+    (``whole_arm``) the joint-space primitive learned from its IK (:func:`_joint_model`)."""
+    import torchpwlfd as tp
+
+    demos = []
+    for path in paths:
+        demo = tp.data.load_pose_csv(path)
+        model = tp.PoseMovementPrimitive().fit([demo])
+        grid = torch.linspace(*model.time_range, 1000, dtype=torch.float64)
+        extent = float((demo.position.amax(0) - demo.position.amin(0)).norm())
+        joint_model, ik_reached = _joint_model(arm, demo) if whole_arm else (None, None)
+        demos.append(dict(demo=demo, model=model, grid=grid, extent=extent, joint_model=joint_model,
+                          ik_reached=ik_reached))
+    return demos
+
+
+def _route_summary(rows: list[dict], replays: list[dict] | None) -> dict[str, Any]:
+    out = {**_summarise(rows), "via_error_max_m": max((r["via_error_m"] for r in rows), default=None),
+           "via_error_max_rad": max((r["via_error_rad"] for r in rows), default=None)}
+    if rows and "min_clearance" in rows[0]:
+        out["min_clearance_min_m"] = min((r["min_clearance"] for r in rows if r["solved"]), default=None)
+    if replays is not None:
+        out["pybullet"] = _replay_summary(replays)
+    return out
+
+
+def _pose_setting(arm, demos, setting: str, reach: float, n_scenes: int, seed: int, replay: bool, every: int,
+                  whole_arm: bool) -> dict[str, Any]:
+    """One setting of :func:`bench_pose`: its scenes, the tool-point route on each (and the whole-arm
+    route on the same scenes where ``whole_arm`` and the setting is ``tool_point`` or ``arm_clear``)."""
+    g = torch.Generator().manual_seed(seed)
+    arm_too = whole_arm and setting in ("tool_point", "arm_clear")
+    rows, replays = {"tool": [], "arm": []}, {"tool": [], "arm": []}
+    skipped = blocked = 0
+    for d in demos:
+        clearance = 0.02 * d["extent"] + (reach if setting in ("tool_link", "tool_link_below") else 0.0)
+        keep_clear = _arm_keeps_clear(d["joint_model"], clearance) if setting == "arm_clear" else None
+        solved = []
+        for _ in range(n_scenes):
+            pv, obstacles = _pose_scene(d["model"], d["demo"], d["grid"], d["extent"], clearance, g,
+                                        below=setting == "tool_link_below", keep_clear=keep_clear)
+            tool = _tool_route(d["model"], pv, obstacles, clearance, d["grid"]) if len(obstacles) == 2 else None
+            if tool is None:  # no room for a box and a sphere that far from the via-points
+                skipped += 1
+                continue
+            rows["tool"].append(tool[0])
+            if tool[0]["solved"]:
+                solved.append((tool[1], obstacles))
+            arm_result = _arm_route(d["joint_model"], pv, obstacles, clearance, d["grid"]) if arm_too else None
+            if arm_too and arm_result is None:
+                blocked += 1
+            if arm_result is not None:
+                rows["arm"].append(arm_result[0])
+                if replay and arm_result[0]["solved"]:
+                    replays["arm"].append(_replay_joints(arm, arm_result[1], d["grid"], every, obstacles))
+        if replay:
+            replays["tool"] += _replay(arm, solved, d["grid"], every)
+    out = {**_route_summary(rows["tool"], replays["tool"] if replay else None), "skipped_scenes": skipped,
+           "clearance": "2 % of the extent" + (" + tool link reach" if setting in ("tool_link", "tool_link_below") else "")}
+    if arm_too:
+        out["whole_arm"] = {**_route_summary(rows["arm"], replays["arm"] if replay else None),
+                            "blocked_at_via_scenes": blocked}
+    return out
+
+
+def bench_pose(n_scenes_per_demo: int = 20, seed: int = 3, replay: bool = True, replay_every: int = 5,
+               whole_arm: bool = True) -> dict[str, Any] | None:
     """iiwa pose demonstrations with a box and a sphere on the adapted tool path.
 
-    Three settings, each on its own scenes: ``tool_point`` (clearance 2 % of the extent, kept by
-    the tool point only), ``tool_link`` (:func:`tool_link_reach` of the iiwa's last link plus 2 %
-    of the extent, so that link keeps 2 % too) and ``tool_link_below`` (that clearance, the
-    obstacles lowered to reach up into the path from below, see :func:`_pose_scene`: the arm
-    comes down to the tool from above, so this is the placement where the other links can stay
-    clear). With ``replay``, the IK of every solved result (on
-    every ``replay_every``-th point of the 1000-point grid) is replayed in PyBullet with the
-    obstacles loaded, the iiwa's base at :data:`POSE_BASE_POSITION`; collisions of the tool's
-    link and of the other links are counted apart.
+    Four settings, each on its own scenes (:data:`POSE_SETTINGS`): ``tool_point`` (clearance 2 %
+    of the extent, kept by the tool point only), ``tool_link`` (:func:`tool_link_reach` of the
+    iiwa's last link plus 2 % of the extent, so that link keeps 2 % too), ``tool_link_below``
+    (that clearance, the obstacles lowered to reach up into the path from below, see
+    :func:`_pose_scene`) and ``arm_clear`` (clearance 2 %, each obstacle drawn again until the arm
+    at the via-poses is more than 3 clearances from it, :func:`_arm_keeps_clear`: obstacles on
+    the tool path leave the arm at a via-pose inside them in most ``tool_point`` scenes).
+
+    Two routes: the tool point (``adapt_pose`` of the pose primitive; its IK replayed) on every
+    setting, and, with ``whole_arm``, the whole arm on the ``tool_point`` and ``arm_clear`` scenes:
+    the recording turned into joints by the arm's IK, a joint-space primitive learned from them
+    (:func:`_joint_model`), adapted to the same via-poses with every link of the arm keeping the
+    clearance (``JointMovementPrimitive.adapt(pv, obstacles=..., clearance=...)``); its joints
+    replayed directly. With ``replay``, every solved result (on every ``replay_every``-th point of
+    the 1000-point grid) is replayed in PyBullet with the obstacles loaded
+    (``check_in_pybullet(..., obstacles=...)``), the iiwa's base at :data:`POSE_BASE_POSITION`;
+    collisions of the tool's link and of the other links are counted apart.
     """
     import torchpwlfd as tp
-    from torchpwlfd.obstacles import adapt_pose
 
     paths = sorted((SHARED_DATA / "iiwa").glob("obstacle_*.csv")) if (SHARED_DATA / "iiwa").is_dir() else []
     if not paths:
         return None
     arm = tp.robots.IIWA(base_position=POSE_BASE_POSITION)
     reach = tool_link_reach(arm)
+    demos = _pose_demos(arm, paths, whole_arm)
     out: dict[str, Any] = {"tool_link_reach_m": reach, "base_position_m": list(POSE_BASE_POSITION)}
-    for setting in ("tool_point", "tool_link", "tool_link_below"):
-        g = torch.Generator().manual_seed(seed)
-        rows, replays, skipped = [], [], 0
-        for path in paths:
-            demo = tp.data.load_pose_csv(path)
-            model = tp.PoseMovementPrimitive().fit([demo])
-            lo, hi = model.time_range
-            grid = torch.linspace(lo, hi, 1000, dtype=torch.float64)
-            extent = float((demo.position.amax(0) - demo.position.amin(0)).norm())
-            clearance = 0.02 * extent + (reach if setting != "tool_point" else 0.0)
-            solved = []
-            for _ in range(n_scenes_per_demo):
-                pv, obstacles = _pose_scene(model, demo, grid, extent, clearance, g, below=setting == "tool_link_below")
-                if len(obstacles) < 2:  # no room for a box and a sphere that far from the via-points
-                    skipped += 1
-                    continue
-                begin = time.perf_counter()
-                try:
-                    result = adapt_pose(model, pv, obstacles, clearance, t=grid, on_failure="flag")
-                except ValueError:  # a via-point within the (larger) clearance of an obstacle: no scene
-                    skipped += 1
-                    continue
-                result(grid)
-                rows.append(dict(solved=bool(result.report.solved), time_s=time.perf_counter() - begin,
-                                 accel_ratio=float(result.report.max_acceleration_ratio), deviation=0.0))
-                if bool(result.report.solved):
-                    solved.append((result, obstacles))
-            if replay:
-                replays += _replay(arm, solved, grid, replay_every)
-        out[setting] = {**_summarise(rows), "skipped_scenes": skipped,
-                        "clearance": "2 % of the extent" + (" + tool link reach" if setting != "tool_point" else "")}
-        if replay:
-            out[setting]["pybullet"] = _replay_summary(replays)
+    if whole_arm:
+        out["joint_demo_ik_reached_min"] = min(d["ik_reached"] for d in demos)
+    for setting in POSE_SETTINGS if whole_arm else POSE_SETTINGS[:-1]:  # arm_clear's scenes need the joint model
+        out[setting] = _pose_setting(arm, demos, setting, reach, n_scenes_per_demo, seed, replay, replay_every, whole_arm)
     # the earlier flat keys (the tool-point setting), for format_obstacles and older readers
-    out.update({k: v for k, v in out["tool_point"].items() if k not in ("clearance", "skipped_scenes")})
+    out.update({k: v for k, v in out["tool_point"].items() if k not in ("clearance", "skipped_scenes", "whole_arm")})
     return out
 
 
@@ -429,20 +586,35 @@ def format_obstacles(result: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _format_replay(b: dict[str, Any]) -> str:
+    return (f"PyBullet replay of {b['replayed']}: collisions {b['collision_percent']:.0f} % (tool link {b['tool_link_collision_percent']:.0f} %,"
+            f" other links {b['other_links_collision_percent']:.0f} %), closest tool link {1e3 * b['tool_link_min_distance_m']:.1f} mm,"
+            f" other links {1e3 * b['other_links_min_distance_m']:.1f} mm")
+
+
 def _format_pose_replays(p: dict[str, Any]) -> list[str]:
-    """The PyBullet replay lines of :func:`bench_pose` (one per setting that was replayed)."""
+    """The PyBullet replay lines of :func:`bench_pose`: per setting that was replayed the tool-point
+    route, and the whole-arm route where it ran on that setting's scenes."""
     lines = []
-    for setting in ("tool_point", "tool_link", "tool_link_below"):
+    for setting in POSE_SETTINGS:
         r = p.get(setting, {})
         b = r.get("pybullet")
-        if not b or not b["replayed"]:
+        if b and b["replayed"]:
+            lines.append(f"    {setting:15s} ({r['clearance']}): tool point solved {r['solved_percent']:5.1f} % of {r['scenes']}; "
+                         + _format_replay(b)
+                         + (f"; IK-reachable {b['fully_reachable']}: collisions {b['reachable_collision_percent']:.0f} %"
+                            if b.get("fully_reachable") else ""))
+        a = r.get("whole_arm")
+        if a is None:
             continue
-        lines.append(f"    {setting:15s} ({r['clearance']}): solved {r['solved_percent']:5.1f} % of {r['scenes']}; PyBullet replay of"
-                     f" {b['replayed']}: collisions {b['collision_percent']:.0f} % (tool link {b['tool_link_collision_percent']:.0f} %,"
-                     f" other links {b['other_links_collision_percent']:.0f} %), closest tool link {1e3 * b['tool_link_min_distance_m']:.1f} mm,"
-                     f" other links {1e3 * b['other_links_min_distance_m']:.1f} mm"
-                     + (f"; IK-reachable {b['fully_reachable']}: collisions {b['reachable_collision_percent']:.0f} %"
-                        if b.get("fully_reachable") else ""))
+        line = (f"    {'':15s} whole arm, same scenes: {a['blocked_at_via_scenes']} with the arm at a via-pose within the clearance"
+                f" (raise); solved {a['solved_percent']:5.1f} % of {a['scenes']}")
+        if a["scenes"]:
+            line += (f", median {_ms(a['median_s'])}, p99 {_ms(a['p99_s'])}, via error <= {a['via_error_max_m']:.1e} m /"
+                     f" {a['via_error_max_rad']:.1e} rad")
+        if a.get("pybullet") and a["pybullet"]["replayed"]:
+            line += "; " + _format_replay(a["pybullet"])
+        lines.append(line)
     return lines
 
 
