@@ -295,6 +295,25 @@ def test_benchmark_section_measures_and_formats(panda_model):
     assert "iiwa  skipped" in lines[1] and "ours solved 100 %" in lines[2]
 
 
+def test_sphere_scene_is_avoided_and_replays_without_collision(panda_model):
+    """A sphere against a middle link: the plain adaptation collides, ours keeps every capsule clear,
+    and its replay in PyBullet with the sphere loaded (the obstacle object itself) touches nothing."""
+    pytest.importorskip("pybullet")
+    from torchpwlfd.benchmarks.obstacles_arm import _pybullet_collisions, make_arm_scene
+    from torchpwlfd.obstacles import Sphere
+
+    arm, model = panda_model
+    grid = torch.linspace(*model.time_range, 1000, dtype=torch.float64)
+    vias, sphere, _ = make_arm_scene("panda", arm, model, torch.Generator().manual_seed(3), grid, kind="sphere")
+    assert isinstance(sphere, Sphere) and 0.03 <= float(sphere.radius) <= 0.05
+    result = model.adapt(vias, obstacles=[sphere], clearance=CLEARANCE)
+    q, _ = _check_result(arm, model, vias, sphere, result)
+    assert _pybullet_collisions(arm, model.adapt(vias)(grid), grid, sphere) > 0  # Bullet sees the plain path hit it
+    assert _pybullet_collisions(arm, result(grid), grid, sphere) == 0
+    with pytest.raises(ValueError, match="kind"):
+        make_arm_scene("panda", arm, model, torch.Generator().manual_seed(3), grid, kind="cylinder")
+
+
 def test_given_link_geometry_is_the_one_kept_clear(panda_model):
     """A user's geometry (the fitted capsules 1 cm fatter) is what the result keeps clear of."""
     from torchpwlfd.obstacles.arm_distance import _default_geometry

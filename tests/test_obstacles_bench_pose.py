@@ -1,5 +1,6 @@
 """The 3-D part of the obstacle benchmark: the tool link's reach (closed form on a one-sphere
-link), the lowered scenes, the PyBullet replay and its report lines."""
+link), the lowered scenes, the scenes redrawn clear of the arm, the PyBullet replay of both routes
+(tool point, whole arm) and its report lines."""
 
 from __future__ import annotations
 
@@ -65,6 +66,48 @@ def test_lowered_obstacles_reach_into_the_path_from_below():
                 assert float(corners[:, 2].max()) == pytest.approx(float(centre[2]) + 0.25 * size, abs=1e-12)
 
 
+def _line_demo():
+    t = torch.linspace(0, 2, 100, dtype=torch.float64)
+    position = torch.stack([0.5 + 0.1 * t, 0.2 * t, 0.3 + 0.02 * torch.sin(t)], -1)
+    quaternion = torch.tensor([[0.0, 1.0, 0.0, 0.0]], dtype=torch.float64).expand(100, 4)
+    demo = tp.PoseDemonstration(t, position, quaternion)
+    return demo, tp.PoseMovementPrimitive(kernel="matern52").fit([demo])
+
+
+def _same(a, b) -> bool:
+    return type(a) is type(b) and all(torch.equal(x, y) for x, y in zip(vars(a).values(), vars(b).values())
+                                      if isinstance(x, torch.Tensor))
+
+
+def test_redrawn_scenes_keep_the_draws_of_an_accepting_test_and_pass_the_test():
+    demo, model = _line_demo()
+    grid = torch.linspace(0, 2, 300, dtype=torch.float64)
+    extent = float((demo.position.amax(0) - demo.position.amin(0)).norm())
+    for seed in range(3):
+        pv, plain = _pose_scene(model, demo, grid, extent, 0.01, torch.Generator().manual_seed(seed))
+        # a test that accepts everything consumes the same random numbers: the tool-point scenes
+        pv_all, accepted = _pose_scene(model, demo, grid, extent, 0.01, torch.Generator().manual_seed(seed),
+                                       keep_clear=lambda pv: (lambda o: True))
+        torch.testing.assert_close(pv_all.position, pv.position, atol=0, rtol=0)
+        assert len(accepted) == len(plain) == 2 and all(_same(a, b) for a, b in zip(accepted, plain))
+        # a test that rejects the first draw of each kind: other obstacles, every one passing it
+        seen = []
+
+        def second_onwards(pv):
+            def accept(o):
+                seen.append(o)
+                return len(seen) % 2 == 0
+            return accept
+
+        _, redrawn = _pose_scene(model, demo, grid, extent, 0.01, torch.Generator().manual_seed(seed), keep_clear=second_onwards)
+        assert [type(o) for o in redrawn] == [type(o) for o in plain] and not any(_same(a, b) for a, b in zip(redrawn, plain))
+        assert all(any(o is s for s in seen[1::2]) for o in redrawn)
+        # nothing passes: the obstacle is left out after `tries` draws
+        _, none = _pose_scene(model, demo, grid, extent, 0.01, torch.Generator().manual_seed(seed),
+                              keep_clear=lambda pv: (lambda o: False), tries=4)
+        assert none == []
+
+
 def test_format_lists_each_replayed_setting():
     replay = dict(replayed=4, collision_percent=25.0, tool_link_collision_percent=0.0, other_links_collision_percent=25.0,
                   tool_link_min_distance_m=0.0123, other_links_min_distance_m=-0.002)
@@ -73,6 +116,11 @@ def test_format_lists_each_replayed_setting():
     (line,) = _format_pose_replays(p)
     assert "tool_point" in line and "collisions 25 %" in line and "tool link 0 %" in line and "12.3 mm" in line
     assert "-2.0 mm" in line
+    p["tool_point"]["whole_arm"] = dict(blocked_at_via_scenes=3, scenes=1, solved_percent=100.0, median_s=0.5, p99_s=0.7,
+                                        via_error_max_m=1e-15, via_error_max_rad=2e-15, pybullet=dict(replay, replayed=1))
+    tool, arm = _format_pose_replays(p)
+    assert tool == line and "whole arm" in arm and "3 with the arm at a via-pose" in arm and "of 1" in arm
+    assert "500.00 ms" in arm and "PyBullet replay of 1" in arm
 
 
 @pytest.mark.slow
@@ -82,7 +130,8 @@ def test_quick_pose_benchmark_replays_in_pybullet(shared_data):
         pytest.skip("no iiwa obstacle_*.csv recordings")
     result = bench_pose(n_scenes_per_demo=1, replay_every=10)
     assert 0.03 < result["tool_link_reach_m"] < 0.1  # the iiwa's flange link: a few centimetres
-    for setting in ("tool_point", "tool_link", "tool_link_below"):
+    assert result["joint_demo_ik_reached_min"] > 0.9  # the recordings as joints: (nearly) every pose reached
+    for setting in ("tool_point", "tool_link", "tool_link_below", "arm_clear"):
         r = result[setting]
         solved = round(r["scenes"] * r["solved_percent"] / 100)
         assert r["pybullet"]["replayed"] == solved
@@ -91,3 +140,17 @@ def test_quick_pose_benchmark_replays_in_pybullet(shared_data):
             assert 0 <= b["collision_percent"] <= 100 and b["ik_reachable_min"] > 0
             assert (b["collision_percent"] > 0) == bool(b["colliding_links"])
     assert result["scenes"] == result["tool_point"]["scenes"]  # the flat keys are the tool-point setting's
+    for setting in ("tool_point", "arm_clear"):  # the whole-arm route on the same scenes
+        r, a = result[setting], result[setting]["whole_arm"]
+        assert a["scenes"] + a["blocked_at_via_scenes"] == r["scenes"]
+        solved = round(a["scenes"] * a["solved_percent"] / 100)
+        assert a["pybullet"]["replayed"] == solved
+        if a["scenes"]:
+            # via-poses met as the IK of the via-poses meets them: far inside its 1 mm / 0.01 rad tolerance
+            assert a["via_error_max_m"] < 1e-3 and a["via_error_max_rad"] < 1e-2
+        if solved:
+            assert a["min_clearance_min_m"] >= 0.0
+            # a solved whole-arm scene keeps every capsule clear: no link touches an obstacle in PyBullet
+            assert a["pybullet"]["collision_percent"] == 0 and a["pybullet"]["colliding_links"] == []
+    # scenes drawn clear of the arm at the via-poses never raise at a via-pose
+    assert result["arm_clear"]["whole_arm"]["blocked_at_via_scenes"] == 0

@@ -3,17 +3,18 @@
 Scenes, for the iiwa (its three joint demonstrations ``../shared/data/joint/iiwa/joint_gaussian_*.csv``
 at 100 Hz, learned with DTW) and the Panda (a smooth synthetic joint demonstration: a minimum-jerk
 move of the arm reaching forward, swinging around its base): start and goal joints moved by up to
-0.1 rad; one box (a pillar: 3-5 cm square, 10-20 cm high, random yaw) placed against a link of
-the obstacle-free adapted motion, a link in the middle of the arm (not the base, not the tool
-links), at a random time in the middle half of the motion, overlapping that link's capsule by
-2-4 cm; scenes where the box comes within ``3 x clearance`` of the arm at a via-point or touches
-the tool links anywhere along the obstacle-free motion are drawn again. Clearance 2 cm,
-1000-point check grid.
+0.1 rad; one obstacle placed against a link of the obstacle-free adapted motion, a link in the
+middle of the arm (not the base, not the tool links), at a random time in the middle half of the
+motion, overlapping that link's capsule by 2-4 cm: in even scenes a box (a pillar: 3-5 cm square,
+10-20 cm high, random yaw), in odd ones a sphere (radius 3-5 cm); scenes where the obstacle comes
+within ``3 x clearance`` of the arm at a via-point or touches the tool links anywhere along the
+obstacle-free motion are drawn again. Clearance 2 cm, 1000-point check grid.
 
 Per robot: the collision rate of the plain (obstacle-free) adaptation, by the capsule model and
 in PyBullet; solved rate, median / p99 time (one thread) and acceleration ratio of
 :func:`torchpwlfd.obstacles.adapt_joint`; obstacle collisions of the solved scenes replayed in
-PyBullet with the box loaded (``check_in_pybullet(..., obstacles=...)``).
+PyBullet with the obstacle loaded (``check_in_pybullet(..., obstacles=[box or sphere])``, the
+:mod:`torchpwlfd.obstacles` shape itself).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ __all__ = ["run_arm_obstacle_benchmark", "format_arm_obstacles", "make_arm_scene
 
 SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 
-# links the box is placed against (the middle of the arm) and links it must not touch (the tool)
+# links the obstacle is placed against (the middle of the arm) and links it must not touch (the tool)
 MIDDLE_LINKS = {"iiwa": ("lbr_iiwa_link_3", "lbr_iiwa_link_4", "lbr_iiwa_link_5"),
                 "panda": ("panda_link3", "panda_link4", "panda_link5")}
 TOOL_LINKS = {"iiwa": ("lbr_iiwa_link_7",),
@@ -78,7 +79,7 @@ def _uniform(generator, low, high, shape=()):
 
 
 def tool_geometry(robot: str, arm):
-    """The capsules of the tool links (the box must not touch them)."""
+    """The capsules of the tool links (the obstacle must not touch them)."""
     from torchpwlfd.obstacles import LinkGeometry
     from torchpwlfd.obstacles.arm_distance import _default_geometry
 
@@ -86,11 +87,14 @@ def tool_geometry(robot: str, arm):
 
 
 def make_arm_scene(robot: str, arm, model, generator: torch.Generator, grid: torch.Tensor, tries: int = 50,
-                   tool=None):
-    """One random scene (see the module docstring): ``(vias, box, link)`` or None after ``tries`` draws;
-    ``tool``: :func:`tool_geometry` if already built."""
+                   tool=None, kind: str = "box"):
+    """One random scene (see the module docstring): ``(vias, obstacle, link)`` or None after ``tries``
+    draws; ``tool``: :func:`tool_geometry` if already built; ``kind``: ``"box"`` (a pillar) or ``"sphere"``."""
     import torchpwlfd as tp
-    from torchpwlfd.obstacles import Box
+    from torchpwlfd.obstacles import Box, Sphere
+
+    if kind not in ("box", "sphere"):
+        raise ValueError(f"kind must be 'box' or 'sphere', got {kind!r}")
     from torchpwlfd.obstacles.arm_distance import ArmKinematics, _default_geometry, arm_signed_distances
     from torchpwlfd.orientation import quaternion_exp
 
@@ -115,11 +119,15 @@ def make_arm_scene(robot: str, arm, model, generator: torch.Generator, grid: tor
         # beside the link, horizontally, its face 2-4 cm inside the capsule
         direction = torch.tensor([math.cos(yaw + 1.0), math.sin(yaw + 1.0), 0.0], dtype=torch.float64)
         overlap = float(_uniform(generator, 0.02, 0.04))
-        box = Box(half, centre + (float(geometry.radius[e]) + float(half[:2].min()) - overlap) * direction, quaternion)
-        at_vias, _ = arm_signed_distances(arm, y_v, [box])
-        at_tool, _ = arm_signed_distances(arm, q, [box], tool)
+        if kind == "box":
+            obstacle = Box(half, centre + (float(geometry.radius[e]) + float(half[:2].min()) - overlap) * direction, quaternion)
+        else:  # the same random numbers drawn; the radius from the pillar's first half-width
+            radius = 2.0 * float(half[0])
+            obstacle = Sphere(centre + (float(geometry.radius[e]) + radius - overlap) * direction, radius)
+        at_vias, _ = arm_signed_distances(arm, y_v, [obstacle])
+        at_tool, _ = arm_signed_distances(arm, q, [obstacle], tool)
         if float(at_vias.min()) > 3 * CLEARANCE and float(at_tool.min()) > CLEARANCE:
-            return vias, box, link
+            return vias, obstacle, link
     return None
 
 
@@ -129,16 +137,13 @@ def _subset(geometry, links):
     return [geometry.links[i] for i in keep], geometry.a[index], geometry.b[index], geometry.radius[index]
 
 
-def _pybullet_collisions(arm, q: torch.Tensor, times: torch.Tensor, box) -> int | None:
-    """Obstacle collision events of ``q (T, J)`` replayed in PyBullet with ``box`` loaded (None without pybullet)."""
+def _pybullet_collisions(arm, q: torch.Tensor, times: torch.Tensor, obstacle) -> int | None:
+    """Obstacle collision events of ``q (T, J)`` replayed in PyBullet with ``obstacle`` (a 3-D
+    :mod:`torchpwlfd.obstacles` shape) loaded; None without pybullet."""
+    from torchpwlfd.sim import check_in_pybullet
+
     try:
-        from torchpwlfd.sim import check_in_pybullet
-        from torchpwlfd.orientation import matrix_to_quaternion
-    except ImportError:
-        return None
-    spec = (box.half_extents.tolist(), box.position.tolist(), matrix_to_quaternion(box.rotation).tolist())
-    try:
-        report = check_in_pybullet(arm, q, times=times, obstacles=[spec])
+        report = check_in_pybullet(arm, q, times=times, obstacles=[obstacle])
     except ImportError:
         return None
     return len(report.obstacle_collisions)
@@ -163,25 +168,26 @@ def bench_robot(robot: str, n_scenes: int, seed: int = 0, quick: bool = False, r
     generator = torch.Generator().manual_seed(seed)
     tool = tool_geometry(robot, arm)
     rows = []
-    for _ in range(n_scenes):
-        scene = make_arm_scene(robot, arm, model, generator, grid, tool=tool)
+    for i in range(n_scenes):
+        scene = make_arm_scene(robot, arm, model, generator, grid, tool=tool, kind="sphere" if i % 2 else "box")
         if scene is None:
             continue
-        vias, box, link = scene
+        vias, obstacle, link = scene
         plain = model.adapt(vias)
         plain_q = plain(grid)
-        plain_phi, _ = arm_signed_distances(arm, plain_q, [box])
+        plain_phi, _ = arm_signed_distances(arm, plain_q, [obstacle])
         begin = time.perf_counter()
-        result = model.adapt(vias, obstacles=[box], clearance=CLEARANCE, t=grid, on_failure="flag")
+        result = model.adapt(vias, obstacles=[obstacle], clearance=CLEARANCE, t=grid, on_failure="flag")
         q = result(grid)
         elapsed = time.perf_counter() - begin
         solved = bool(result.report.solved)
-        row = dict(link=link, plain_collides=bool(plain_phi.min() < 0), solved=solved, time_s=elapsed,
+        row = dict(link=link, kind=type(obstacle).__name__.lower(), plain_collides=bool(plain_phi.min() < 0), solved=solved,
+                   time_s=elapsed,
                    accel_ratio=float(result.report.max_acceleration_ratio),
                    min_clearance=float(result.report.min_clearance), via_error=float((result(vias.t) - vias.y).abs().max()))
         if replay:
-            row["plain_sim_collisions"] = _pybullet_collisions(arm, plain_q, grid, box)
-            row["sim_collisions"] = _pybullet_collisions(arm, q, grid, box) if solved else None
+            row["plain_sim_collisions"] = _pybullet_collisions(arm, plain_q, grid, obstacle)
+            row["sim_collisions"] = _pybullet_collisions(arm, q, grid, obstacle) if solved else None
         rows.append(row)
     return _summarise(rows)
 
@@ -193,7 +199,7 @@ def _summarise(rows: list[dict]) -> dict[str, Any]:
     sim_plain = [r.get("plain_sim_collisions") for r in rows if r.get("plain_sim_collisions") is not None]
     sim_ours = [r.get("sim_collisions") for r in solved if r.get("sim_collisions") is not None]
     return dict(
-        scenes=n,
+        scenes=n, sphere_scenes=sum(r.get("kind") == "sphere" for r in rows),
         plain_collision_percent=100.0 * sum(r["plain_collides"] for r in rows) / max(n, 1),
         plain_sim_collision_percent=(100.0 * sum(c > 0 for c in sim_plain) / len(sim_plain)) if sim_plain else None,
         solved_percent=100.0 * len(solved) / max(n, 1),
@@ -220,7 +226,7 @@ def _ms(x: float | None) -> str:
 
 def format_arm_obstacles(result: dict[str, Any]) -> list[str]:
     """Lines of the readable report."""
-    lines = [f"  whole arm (joint-space primitive, a box against a middle link, clearance {100 * result['clearance_m']:.0f} cm):"]
+    lines = [f"  whole arm (joint-space primitive, a pillar or a sphere against a middle link, clearance {100 * result['clearance_m']:.0f} cm):"]
     for robot in ("iiwa", "panda"):
         r = result.get(robot)
         if r is None:
@@ -228,7 +234,7 @@ def format_arm_obstacles(result: dict[str, Any]) -> list[str]:
             continue
         sim = "n/a" if r["plain_sim_collision_percent"] is None else f"{r['plain_sim_collision_percent']:.0f} %"
         accel = "n/a" if r["accel_ratio_max"] is None else f"x{r['accel_ratio_max']:.2f}"
-        lines.append(f"    {robot:5s} {r['scenes']} scenes: plain collides {r['plain_collision_percent']:.0f} % (PyBullet {sim}); "
+        lines.append(f"    {robot:5s} {r['scenes']} scenes ({r.get('sphere_scenes', 0)} with a sphere): plain collides {r['plain_collision_percent']:.0f} % (PyBullet {sim}); "
                      f"ours solved {r['solved_percent']:.0f} %, median {_ms(r['median_s'])}, p99 {_ms(r['p99_s'])}, "
                      f"accel <= {accel}, via error <= {r['via_error_max']:.1e} rad; PyBullet replay: "
                      f"{r['replayed_with_collision']}/{r['replayed']} solved scenes collide")
