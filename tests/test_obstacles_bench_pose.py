@@ -117,10 +117,11 @@ def test_format_lists_each_replayed_setting():
     assert "tool_point" in line and "collisions 25 %" in line and "tool link 0 %" in line and "12.3 mm" in line
     assert "-2.0 mm" in line
     p["tool_point"]["whole_arm"] = dict(blocked_at_via_scenes=3, scenes=1, solved_percent=100.0, median_s=0.5, p99_s=0.7,
-                                        via_error_max_m=1e-15, via_error_max_rad=2e-15, pybullet=dict(replay, replayed=1))
+                                        via_error_max_m=1e-15, via_error_max_rad=2e-15, iterations_median=2, iterations_max=5,
+                                        pybullet=dict(replay, replayed=1))
     tool, arm = _format_pose_replays(p)
     assert tool == line and "whole arm" in arm and "3 with the arm at a via-pose" in arm and "of 1" in arm
-    assert "500.00 ms" in arm and "PyBullet replay of 1" in arm
+    assert "500.00 ms" in arm and "iterations 2 median / 5 max" in arm and "PyBullet replay of 1" in arm
 
 
 @pytest.mark.slow
@@ -148,6 +149,8 @@ def test_quick_pose_benchmark_replays_in_pybullet(shared_data):
         if a["scenes"]:
             # via-poses met as the IK of the via-poses meets them: far inside its 1 mm / 0.01 rad tolerance
             assert a["via_error_max_m"] < 1e-3 and a["via_error_max_rad"] < 1e-2
+        if a["scenes"]:
+            assert 0 <= a["iterations_median"] <= a["iterations_max"]
         if solved:
             assert a["min_clearance_min_m"] >= 0.0
             # a solved whole-arm scene keeps every capsule clear: no link touches an obstacle in PyBullet

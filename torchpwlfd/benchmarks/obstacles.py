@@ -350,7 +350,8 @@ def _tool_route(model, pv, obstacles, clearance: float, grid):
         return None
     result(grid)
     row = dict(solved=bool(result.report.solved), time_s=time.perf_counter() - begin,
-               accel_ratio=float(result.report.max_acceleration_ratio), deviation=0.0, **_via_errors(*result(pv.t), pv))
+               accel_ratio=float(result.report.max_acceleration_ratio), deviation=0.0,
+               iterations=int(result.report.iterations), **_via_errors(*result(pv.t), pv))
     return row, result
 
 
@@ -365,7 +366,8 @@ def _arm_route(joint_model, pv, obstacles, clearance: float, grid):
     q = result(grid)
     row = dict(solved=bool(result.report.solved), time_s=time.perf_counter() - begin,
                accel_ratio=float(result.report.max_acceleration_ratio), deviation=0.0,
-               min_clearance=float(result.report.min_clearance), **_via_errors(*result.pose(pv.t), pv))
+               min_clearance=float(result.report.min_clearance), iterations=int(result.report.iterations),
+               **_via_errors(*result.pose(pv.t), pv))
     return row, q
 
 
@@ -457,6 +459,8 @@ def _pose_demos(arm, paths, whole_arm: bool) -> list[dict[str, Any]]:
 def _route_summary(rows: list[dict], replays: list[dict] | None) -> dict[str, Any]:
     out = {**_summarise(rows), "via_error_max_m": max((r["via_error_m"] for r in rows), default=None),
            "via_error_max_rad": max((r["via_error_rad"] for r in rows), default=None)}
+    if rows:  # over every attempt of the arm's ladder (see torchpwlfd.obstacles.arm)
+        out["iterations_median"] = _percentile([r["iterations"] for r in rows], 0.5)
     if rows and "min_clearance" in rows[0]:
         out["min_clearance_min_m"] = min((r["min_clearance"] for r in rows if r["solved"]), default=None)
     if replays is not None:
@@ -610,8 +614,8 @@ def _format_pose_replays(p: dict[str, Any]) -> list[str]:
         line = (f"    {'':15s} whole arm, same scenes: {a['blocked_at_via_scenes']} with the arm at a via-pose within the clearance"
                 f" (raise); solved {a['solved_percent']:5.1f} % of {a['scenes']}")
         if a["scenes"]:
-            line += (f", median {_ms(a['median_s'])}, p99 {_ms(a['p99_s'])}, via error <= {a['via_error_max_m']:.1e} m /"
-                     f" {a['via_error_max_rad']:.1e} rad")
+            line += (f", median {_ms(a['median_s'])}, p99 {_ms(a['p99_s'])}, iterations {a['iterations_median']:.0f} median /"
+                     f" {a['iterations_max']} max, via error <= {a['via_error_max_m']:.1e} m / {a['via_error_max_rad']:.1e} rad")
         if a.get("pybullet") and a["pybullet"]["replayed"]:
             line += "; " + _format_replay(a["pybullet"])
         lines.append(line)
