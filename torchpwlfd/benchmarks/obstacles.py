@@ -308,7 +308,7 @@ def _joint_model(arm, demo, n_samples: int = JOINT_DEMO_SAMPLES):
 
     ik = arm.inverse_kinematics(demo.position, demo.quaternion, times=demo.t)
     n = demo.t.shape[0]
-    index = torch.linspace(0, n - 1, min(n_samples, n), dtype=torch.float64).round().long()
+    index = torch.linspace(0, n - 1, min(n_samples, n), dtype=torch.float64, device=demo.t.device).round().long()
     model = tp.JointMovementPrimitive(arm).fit([tp.Demonstration(demo.t[index], ik.q[index])])
     return model, float(ik.reachable.double().mean())
 
