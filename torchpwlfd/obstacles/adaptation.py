@@ -201,19 +201,29 @@ class _Correction(nn.Module):
 
     def __init__(self, solver: _ClearanceSolver, solution: _Solution, batch: torch.Size, n_dims: int):
         super().__init__()
+        # the solver's path on its check grid is f0 + g there already: kept, so evaluating the
+        # result on that grid (the usual next step) costs no kernel evaluation
         self.__dict__.update(kc=solver.kc, state=solver.state, p=solver.p, s2=solver.s2, vias_t=solver.times,
-                             solution=solution, batch_shape=batch, n_dims=n_dims)
+                             solution=solution, batch_shape=batch, n_dims=n_dims, grid=solver.grid,
+                             on_grid=solution.x - solver.x0)
 
     def data(self, t: torch.Tensor, order: int = 0) -> torch.Tensor:
         """``d^order g / dt^order`` in data units on ``t (T,)``: `(*B, T, D)` (zero beyond the position dims)."""
+        if order == 0 and t.shape == self.grid.shape and t.dtype == self.grid.dtype and torch.equal(t, self.grid):
+            g = self.on_grid
+        else:
+            g = self._expansion(t, order)
+        if self.n_dims > self.p:
+            g = torch.cat([g, g.new_zeros((*g.shape[:-1], self.n_dims - self.p))], -1)
+        return g.reshape(*self.batch_shape, t.shape[0], self.n_dims)
+
+    def _expansion(self, t: torch.Tensor, order: int) -> torch.Tensor:
+        """``g``'s kernel expansion on any ``t (T,)``: `(N, T, P)`."""
         sol = self.solution
         k_c = self.kc(t, sol.t_c, order, 0)[:, :self.p]  # (N, P, T, C)
         k_v = self.kc(t, self.vias_t, order, self.state.orders)[:, :self.p]  # (1|N, P, T, K)
         g = torch.einsum("nptc,ncp->ntp", k_c, sol.a) - torch.einsum("nptk,npk->ntp", k_v, sol.e)
-        g = g * self.s2
-        if self.n_dims > self.p:
-            g = torch.cat([g, g.new_zeros((*g.shape[:-1], self.n_dims - self.p))], -1)
-        return g.reshape(*self.batch_shape, t.shape[0], self.n_dims)
+        return g * self.s2
 
 
 class _ObstacleAdapted(nn.Module):

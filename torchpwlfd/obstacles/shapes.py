@@ -96,6 +96,11 @@ class Obstacle(abc.ABC):
     def signed_distance(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Signed distance `(*B, T)` (negative inside) and its unit gradient `(*B, T, P)` at ``x (*B, T, P)``."""
 
+    def distance(self, x: torch.Tensor) -> torch.Tensor:
+        """The signed distance alone `(*B, T)` at ``x (*B, T, P)`` (a shape with a cheaper
+        value than value-and-gradient overrides it)."""
+        return self.signed_distance(x)[0]
+
     @abc.abstractmethod
     def bounding_sphere(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Centre `(*B, P)` and radius `(*B,)` of a sphere that contains the obstacle."""
@@ -171,6 +176,10 @@ class Sphere(Obstacle):
         fallback = torch.zeros((d.shape[-1],), dtype=d.dtype, device=d.device)
         fallback[0] = 1.0
         return norm - r, _unit_or_fallback(d, norm, fallback, r)
+
+    def distance(self, x: torch.Tensor) -> torch.Tensor:
+        # the same operations as the value of signed_distance, so both agree bit for bit
+        return _norm(x - self.center.unsqueeze(-2)) - self.radius.unsqueeze(-1)
 
     def bounding_sphere(self) -> tuple[torch.Tensor, torch.Tensor]:
         return self.center, self.radius.expand(self.center.shape[:-1])

@@ -41,12 +41,16 @@ class _Obstacles:
         self.count = len(obstacles)
         self.device = device
 
-    def signed_distance(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """``x (A, T, P)`` of sets ``rows (A,)`` (default all) -> `(A, O, T)`, `(A, O, T, P)`."""
-        phis, grads = [], []
+    def _stacked(self, rows: torch.Tensor | None):
         for _, _, stacked in self.groups:
             if rows is not None and rows.shape[0] != stacked.batch_shape[0]:
                 stacked = type(stacked)._from_fields({k: v.index_select(0, rows) for k, v in stacked._fields().items()})
+            yield stacked
+
+    def signed_distance(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``x (A, T, P)`` of sets ``rows (A,)`` (default all) -> `(A, O, T)`, `(A, O, T, P)`."""
+        phis, grads = [], []
+        for stacked in self._stacked(rows):
             phi, grad = stacked.signed_distance(x.unsqueeze(1))  # batch (A, O_t) against (A, 1, T, P)
             phis.append(phi)
             grads.append(grad)
@@ -54,6 +58,13 @@ class _Obstacles:
             return phis[0], grads[0]
         inv = self.inverse.to(x.device)
         return torch.cat(phis, 1)[:, inv], torch.cat(grads, 1)[:, inv]
+
+    def distance(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """The values of :meth:`signed_distance` alone: `(A, O, T)` (no gradient on the dense grid)."""
+        phis = [stacked.distance(x.unsqueeze(1)) for stacked in self._stacked(rows)]
+        if len(phis) == 1:
+            return phis[0]
+        return torch.cat(phis, 1)[:, self.inverse.to(x.device)]
 
     def overlap(self, gap: float) -> torch.Tensor:
         """`(N, O, O)` bool: bounding spheres closer than ``gap`` (no path fits between them)."""
@@ -77,6 +88,28 @@ def _flat(x: torch.Tensor, batch: torch.Size, event: int) -> torch.Tensor:
     if len(lead) == 0 or math.prod(lead) == 1:
         return x.reshape(1, *x.shape[x.dim() - event:])
     return x.expand(*batch, *x.shape[x.dim() - event:]).reshape(-1, *x.shape[x.dim() - event:])
+
+
+# k(grid, grid) is kept as a table only up to this many grid points (P x 16000^2 float64 = 2 GB is not)
+_TABLE_MAX_GRID = 4096
+
+
+def _distance(groups, x: torch.Tensor, rows: torch.Tensor | None) -> torch.Tensor:
+    """``groups``' signed distances `(A, O, T)` at ``x (A, T, P)``: by their ``distance`` where
+    they have one (values only), else the values of ``signed_distance``."""
+    if hasattr(groups, "distance"):
+        return groups.distance(x, rows)
+    return groups.signed_distance(x, rows)[0]
+
+
+def _at_points(groups, x: torch.Tensor, idx: torch.Tensor, obs: torch.Tensor, rows: torch.Tensor | None):
+    """Distance `(A, C)` and gradient `(A, C, P)` of obstacle ``obs (A, C)`` at grid points ``idx (A, C)`` of ``x (A, T, P)``."""
+    a, c = idx.shape
+    p = x.shape[-1]
+    phi, grad = groups.signed_distance(x.gather(1, idx.unsqueeze(-1).expand(a, c, p)), rows)  # (A, O, C), (A, O, C, P)
+    phi = phi.gather(1, obs.unsqueeze(1)).squeeze(1)
+    grad = grad.gather(1, obs[:, None, :, None].expand(a, 1, c, p)).squeeze(1)
+    return phi, grad
 
 
 @dataclass
@@ -119,8 +152,8 @@ class _Rows:
 
 class _State:
     """The growing constraint set of :meth:`_ClearanceSolver.solve`, for every set `(N, ...)`:
-    grid indices, obstacles, normals, multipliers, the kernel columns `(N, P, T, c)` per
-    iteration and ``s^2 kp`` at the constraint times `(N, P, C, C)`."""
+    grid indices, obstacles, normals, multipliers, the kernel columns `(P, A, c, T)` per
+    iteration (``A`` its active sets) and ``s^2 kp`` at the constraint times `(N, P, C, C)`."""
 
     def __init__(self, x0: torch.Tensor, o_count: int):
         n, _, p = x0.shape
@@ -135,7 +168,7 @@ class _State:
         self.used = x0.new_zeros((n, 0, p))
         self.lam = x0.new_zeros((n, 0))
         self.kpc = x0.new_zeros((n, p, 0, 0))
-        self.blocks: list[tuple[torch.Tensor, torch.Tensor]] = []  # (sets, kernel columns (A, P, T, c))
+        self.blocks: list[tuple[torch.Tensor, torch.Tensor]] = []  # (sets, kernel columns (P, A, c, T))
         self.iterations = torch.zeros(n, **long)
         self.worst = x0.new_full((n, o_count), math.inf)
         self.ref = x0.new_zeros((n, o_count, p))
@@ -162,7 +195,8 @@ class _State:
         self.blocks.append((rows.act, block))
         # kp between the new and all constraints (symmetric): the new block at every constraint time
         idx = rows.take(self.idx)
-        cross = block.gather(2, idx[:, None, :, None].expand(idx.shape[0], self.p, idx.shape[1], c))  # (A, P, C, c)
+        cross = block.gather(3, idx[None, :, None, :].expand(self.p, idx.shape[0], c, idx.shape[1]))  # (P, A, c, C)
+        cross = cross.permute(1, 0, 3, 2)  # (A, P, C, c)
         n_old = self.kpc.shape[-1]
         grown = torch.cat([torch.cat([rows.take(self.kpc), cross[:, :, :n_old]], -1), cross.transpose(-1, -2)], -2)
         if not rows.full:
@@ -175,10 +209,10 @@ class _State:
         """``sum_j s^2 kp(grid, t_j) w_j`` `(A, T, P)` for the active sets and weights `(A, C, P)`."""
         g, start = 0, 0
         for act, b in self.blocks:
-            width = b.shape[-1]
+            width = b.shape[2]
             if act.shape[0] != rows.act.shape[0]:
-                b = b.index_select(0, torch.searchsorted(act, rows.act))
-            g = g + torch.einsum("nptc,ncp->ntp", b, weights[:, start:start + width])
+                b = b.index_select(1, torch.searchsorted(act, rows.act))
+            g = g + torch.einsum("pact,acp->atp", b, weights[:, start:start + width])
             start += width
         return g
 
@@ -197,13 +231,28 @@ class _ClearanceSolver:
         self.cross = torch.where(active.unsqueeze(-1), cross, torch.zeros_like(cross))
         chol = _flat(state.chol, batch, 3)[:, :p]  # (1|N, P, K, K)
         self.z = torch.cholesky_solve(self.cross, chol)  # G^-1 k(V, grid)
-        self.cross_t = self.cross.transpose(-1, -2)  # (1|N, P, T, K)
+        self.table = None  # k(grid, grid) (P, T, T), built by columns() once enough columns are asked for
 
     def columns(self, idx: torch.Tensor, rows: _Rows) -> torch.Tensor:
-        """``s_d^2 kp_d(grid, grid[idx])`` `(A, P, T, O)` for grid indices ``idx (A, O)`` of the active sets."""
-        k = self.kc(self.grid, self.grid[idx], 0, 0)[:, :self.p]  # (A, P, T, O)
-        z = self._z_at(idx, rows)  # (A, P, K, O)
-        return (k - rows.take(self.cross_t) @ z) * self.s2[:, None, None]
+        """``s_d^2 kp_d(grid[idx], grid)`` `(P, A, O, T)` for grid indices ``idx (A, O)`` of the active sets."""
+        a, o = idx.shape
+        t_len, p = self.grid.shape[0], self.p
+        flat = idx.reshape(-1)
+        if self.table is None and flat.shape[0] >= t_len // 2 and t_len <= _TABLE_MAX_GRID:
+            # a batch asks for more columns than the grid has points: the whole k(grid, grid)
+            # once, then rows of it, is cheaper than evaluating the kernel for every column
+            table = self.kc(self.grid, self.grid, 0, 0)
+            self.table = table[..., :p, :, :].reshape(p, t_len, t_len)
+        if self.table is not None:
+            k = self.table.index_select(1, flat).view(p, a, o, t_len)  # symmetric: rows are columns
+        else:
+            k = self.kc(self.grid[idx], self.grid, 0, 0)[:, :p].transpose(0, 1)  # (P, A, O, T)
+        if self.z.shape[0] == 1:  # via times shared by every set: one product per dimension
+            zc = self.z[0].index_select(-1, flat).transpose(-1, -2) @ self.cross[0]  # (P, A O, T)
+            zc = zc.view(p, a, o, t_len)
+        else:
+            zc = (self._z_at(idx, rows).transpose(-1, -2) @ rows.take(self.cross)).transpose(0, 1)
+        return (k - zc) * self.s2[:, None, None, None]
 
     def _z_at(self, idx: torch.Tensor, rows: _Rows | None = None) -> torch.Tensor:
         n = idx.shape[0]
@@ -276,7 +325,7 @@ class _ClearanceSolver:
         rows = _Rows(act, n_set)
         for it in range(max_iterations + 1):
             xa = rows.take(st.x)
-            phi, grad = groups.signed_distance(xa, None if rows.full else act)  # (A, O, T), (A, O, T, P)
+            phi = _distance(groups, xa, None if rows.full else act)  # (A, O, T)
             worst = phi.amin(-1)  # (A, O)
             st.worst = rows.put(st.worst, worst)
             violated = worst < clearance
@@ -285,22 +334,26 @@ class _ClearanceSolver:
                 break
             if not bool(going.all()):
                 keep_rows = torch.nonzero(going).reshape(-1)
-                act, xa, phi, grad = act[keep_rows], xa[keep_rows], phi[keep_rows], grad[keep_rows]
+                act, xa, phi = act[keep_rows], xa[keep_rows], phi[keep_rows]
                 rows = _Rows(act, n_set)
             st.iterations.index_add_(0, act, torch.ones_like(act))
             where, new = self._new_constraints(phi, clearance, k, st, rows)
-            lin = st.slot_ids[:1].expand(act.shape[0], -1) * t_len + where
-            new_grad = grad.reshape(act.shape[0], -1, p).gather(1, lin.unsqueeze(-1).expand(*lin.shape, p))
-            new_normals, ref, has_ref = self._sideways(xa, where, new_grad, rows.take(st.ref), rows.take(st.has_ref),
-                                                       new, rows.take(overlap_all), k)
+            # the distance and its gradient at the constraints so far and the candidates only
+            n_old = st.idx.shape[1]
+            slots = st.slot_ids[:1].expand(act.shape[0], -1)
+            phi_p, grad_p = _at_points(groups, xa, torch.cat([rows.take(st.idx), where], 1),
+                                       torch.cat([rows.take(st.obs), slots], 1), None if rows.full else act)
+            new_normals, ref, has_ref = self._sideways(xa, where, grad_p[:, n_old:], rows.take(st.ref),
+                                                       rows.take(st.has_ref), new, rows.take(overlap_all), k)
             st.ref, st.has_ref = rows.put(st.ref, ref), rows.put(st.has_ref, has_ref)
             # only slots that some set uses (all of them for one set) enter the QP
             keep = torch.nonzero(new.any(0)).reshape(-1)
             where, new, new_normals = where[:, keep], new[:, keep], new_normals[:, keep]
             ids = st.slot_ids[:1, keep].expand(act.shape[0], -1)
             st.grow(rows, where, ids, new, new_normals, self.columns(where, rows))
+            keep_p = torch.cat([torch.arange(n_old, device=dev), n_old + keep])
             take = rows.take
-            lam, free, used = self._qp(take(st.kpc), xa, take(x0), take(st.idx), take(st.obs), phi, grad,
+            lam, free, used = self._qp(take(st.kpc), xa, take(x0), take(st.idx), phi_p[:, keep_p], grad_p[:, keep_p],
                                        take(st.normals), take(st.valid), take(st.free), target, tol)
             st.lam, st.free, st.used = rows.put(st.lam, lam), rows.put(st.free, free), rows.put(st.used, used)
             st.x = rows.put(st.x, take(x0) + st.correction(rows, lam.unsqueeze(-1) * used))
@@ -327,16 +380,13 @@ class _ClearanceSolver:
                 & valid.unsqueeze(1)).any(-1)
         return where, torch.isfinite(depth) & ~seen
 
-    def _qp(self, rows, x, x0, idx_all, obs_all, phi, grad, normals, valid, free, target, tol):
+    def _qp(self, rows, x, x0, idx_all, phi_c, grad_c, normals, valid, free, target, tol):
         """Re-linearise every constraint along its (fixed) normal at the current path and solve the
-        dual; ``rows (N, P, C, C)`` is ``s^2 kp`` at the constraint times."""
+        dual; ``rows (N, P, C, C)`` is ``s^2 kp`` at the constraint times, ``phi_c (N, C)`` and
+        ``grad_c (N, C, P)`` the constraint's obstacle's distance and gradient there."""
         n_set, p, c, _ = rows.shape
-        t_len = x.shape[1]
         gather = (lambda v: v.gather(1, idx_all.unsqueeze(-1).expand(n_set, c, p)))
         x_c, x0_c = gather(x), gather(x0)
-        lin = obs_all * t_len + idx_all
-        phi_c = phi.reshape(n_set, -1).gather(1, lin)
-        grad_c = grad.reshape(n_set, -1, p).gather(1, lin.unsqueeze(-1).expand(n_set, c, p))
         # Where the path is clear of the constraint's obstacle, or its gradient agrees with the
         # chosen side, the constraint is the signed distance linearised at the current path,
         # grad . (x - x_k) >= target - phi(x_k): a lower bound (convexity), so it holds for the
