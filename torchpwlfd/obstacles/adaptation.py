@@ -56,6 +56,7 @@ from torchpwlfd._validation import as_float_tensor, check_times
 from torchpwlfd.obstacles.shapes import Obstacle
 from torchpwlfd.obstacles.solver import (
     _acceleration_ratio,
+    _largest_acceleration,
     _ClearanceSolver,
     _CorrectionState,
     _merge,
@@ -145,7 +146,8 @@ def _check_obstacles(obstacles: Any, dim: int, dtype: torch.dtype, device: torch
             raise TypeError(f"obstacles[{i}] must be a Sphere, Box or Capsule, got {type(o).__name__}")
         if o.dim != dim:
             raise ValueError(f"obstacles[{i}] is {o.dim}-D but the trajectory's positions are {dim}-D")
-        out.append(o.to(dtype=dtype, device=device))
+        same = all(v.dtype == dtype and v.device == torch.device(device) for v in o._fields().values())
+        out.append(o if same else o.to(dtype=dtype, device=device))
     return out
 
 
@@ -307,13 +309,18 @@ def _run(base_traj, state, n_dims, p, vias_t, via_points, obstacles, clearance, 
     target = clearance * (1.0 + margin)
     tol = 1e-9 * max(extent, clearance, 1e-300)
     solution = solver.solve(groups, clearance, target, max_iterations, tol)
-    bad = ~_acceptable(solution, x0, clearance, max_acceleration_ratio)
+    base_acc = _largest_acceleration(x0)
+    ratio = _acceleration_ratio(solution.x, base_acc)
+    bad = ~((solution.phi_min >= clearance) & (ratio <= max_acceleration_ratio))
     if bool(bad.any()):
         # a side chosen from the deepest point can box the path in (a sharp turn, or no way
         # round): the unsolved sets try every obstacle cluster's other side once
         second = solver.solve(groups, clearance, target, max_iterations, tol, sets=torch.nonzero(bad).reshape(-1), flip=True)
-        solution = _merge(solution, second, bad & _acceptable(second, x0, clearance, max_acceleration_ratio))
-    ratio = _acceleration_ratio(solution.x, x0).reshape(batch)
+        ratio_2 = _acceleration_ratio(second.x, base_acc)
+        use = bad & (second.phi_min >= clearance) & (ratio_2 <= max_acceleration_ratio)
+        solution = _merge(solution, second, use)
+        ratio = torch.where(use, ratio_2, ratio)
+    ratio = ratio.reshape(batch)
     clear = (solution.phi_min >= clearance).reshape(batch)
     smooth = ratio <= max_acceleration_ratio
     report = ObstacleReport(
@@ -330,10 +337,6 @@ def _run(base_traj, state, n_dims, p, vias_t, via_points, obstacles, clearance, 
         time_s=0.0,
     )
     return _Correction(solver, solution, batch, n_dims), report
-
-
-def _acceptable(solution: _Solution, x0: torch.Tensor, clearance: float, max_ratio: float) -> torch.Tensor:
-    return (solution.phi_min >= clearance) & (_acceleration_ratio(solution.x, x0) <= max_ratio)
 
 
 def _finish(result, start: float, on_failure: str):

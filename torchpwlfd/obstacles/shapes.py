@@ -57,6 +57,9 @@ def _positive(value: Any, name: str, like: torch.Tensor) -> torch.Tensor:
 
 
 def _batch(name_shapes: dict[str, torch.Size]) -> torch.Size:
+    shapes = list(name_shapes.values())
+    if all(s == shapes[0] for s in shapes):  # the common case, without torch.broadcast_shapes' Python
+        return torch.Size(shapes[0])
     try:
         return torch.broadcast_shapes(*name_shapes.values())
     except RuntimeError:
@@ -65,9 +68,12 @@ def _batch(name_shapes: dict[str, torch.Size]) -> torch.Size:
 
 
 def _norm(v: torch.Tensor) -> torch.Tensor:
-    """``|v|`` over the last (2 or 3 long) dim; a sum of squares is several times faster than
-    ``vector_norm`` on such short rows, and no length here is near overflow."""
-    return (v * v).sum(-1).sqrt()
+    """``|v|`` over the last (2 or 3 long) dim: the squares summed coordinate by coordinate, several
+    times faster than ``vector_norm`` or ``sum(-1)`` on such short rows; no length here is near overflow."""
+    sq = v[..., 0] * v[..., 0]
+    for i in range(1, v.shape[-1]):
+        sq = sq.addcmul(v[..., i], v[..., i])
+    return sq.sqrt()
 
 
 def _unit_or_fallback(v: torch.Tensor, norm: torch.Tensor, fallback: torch.Tensor, scale: torch.Tensor):
@@ -178,8 +184,13 @@ class Sphere(Obstacle):
         return norm - r, _unit_or_fallback(d, norm, fallback, r)
 
     def distance(self, x: torch.Tensor) -> torch.Tensor:
-        # the same operations as the value of signed_distance, so both agree bit for bit
-        return _norm(x - self.center.unsqueeze(-2)) - self.radius.unsqueeze(-1)
+        # coordinate by coordinate, without the (*B, T, P) difference: the value of
+        # signed_distance to rounding at a fraction of its memory traffic
+        sq = None
+        for i in range(x.shape[-1]):
+            d = x[..., i] - self.center[..., i, None]
+            sq = d * d if sq is None else sq.addcmul_(d, d)
+        return sq.sqrt_() - self.radius.unsqueeze(-1)
 
     def bounding_sphere(self) -> tuple[torch.Tensor, torch.Tensor]:
         return self.center, self.radius.expand(self.center.shape[:-1])

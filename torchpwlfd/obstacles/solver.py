@@ -207,14 +207,25 @@ class _State:
 
     def correction(self, rows: _Rows, weights):
         """``sum_j s^2 kp(grid, t_j) w_j`` `(A, T, P)` for the active sets and weights `(A, C, P)`."""
-        g, start = 0, 0
-        for act, b in self.blocks:
+        g, start = None, 0
+        for i, (act, b) in enumerate(self.blocks):
             width = b.shape[2]
-            if act.shape[0] != rows.act.shape[0]:
-                b = b.index_select(1, torch.searchsorted(act, rows.act))
-            g = g + torch.einsum("pact,acp->atp", b, weights[:, start:start + width])
+            w = weights[:, start:start + width].permute(2, 0, 1).unsqueeze(2)  # (P, A, 1, c)
             start += width
-        return g
+            pos = None
+            if act.shape[0] != rows.act.shape[0]:
+                pos = torch.searchsorted(act, rows.act)
+                if 2 * pos.shape[0] <= act.shape[0]:
+                    # most sets of this block are done: keep only the others' columns from now on
+                    b = b.index_select(1, pos)
+                    self.blocks[i] = (rows.act, b)
+                    pos = None
+                else:  # a product over the finished sets too (zero weights) is cheaper than a copy
+                    w = w.new_zeros((w.shape[0], act.shape[0], 1, width)).index_copy_(1, pos, w)
+            part = (w @ b).squeeze(2)  # (P, A_b, T)
+            part = part if pos is None else part.index_select(1, pos)
+            g = part if g is None else g + part
+        return g.permute(1, 2, 0)
 
 
 class _ClearanceSolver:
@@ -226,37 +237,48 @@ class _ClearanceSolver:
         self.per_obstacle = 2  # violated local minima added per obstacle and iteration
         self.s2 = state.y_scale[:p].pow(2)  # (P,)
         self.times = _flat(state.times, batch, 1)  # (1|N, K)
-        active = _flat(state.active, batch, 2)[:, :p]  # (1|N, P, K)
-        cross = kc(self.times, grid, state.orders, 0)[:, :p]  # (1|N, P, K, T): k(V, grid)
-        self.cross = torch.where(active.unsqueeze(-1), cross, torch.zeros_like(cross))
-        chol = _flat(state.chol, batch, 3)[:, :p]  # (1|N, P, K, K)
-        self.z = torch.cholesky_solve(self.cross, chol)  # G^-1 k(V, grid)
-        self.table = None  # k(grid, grid) (P, T, T), built by columns() once enough columns are asked for
+        self.batch = batch
+        self._via = None  # (z, s^2 k(V, grid)), made by the first column: a clear path needs neither
+        self.table = None  # s^2 k(grid, grid) (P, T, T), built by columns() once enough columns are asked for
+
+    def _via_terms(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``z = G^-1 k(V, grid)`` and ``s^2 k(V, grid)``, both `(1|N, P, K, T)` (inactive vias zero)."""
+        if self._via is None:
+            state, p = self.state, self.p
+            active = _flat(state.active, self.batch, 2)[:, :p]  # (1|N, P, K)
+            cross = self.kc(self.times, self.grid, state.orders, 0)[:, :p]  # (1|N, P, K, T): k(V, grid)
+            cross = torch.where(active.unsqueeze(-1), cross, torch.zeros_like(cross))
+            chol = _flat(state.chol, self.batch, 3)[:, :p]  # (1|N, P, K, K)
+            self._via = (torch.cholesky_solve(cross, chol), cross * self.s2[:, None, None])
+        return self._via
 
     def columns(self, idx: torch.Tensor, rows: _Rows) -> torch.Tensor:
         """``s_d^2 kp_d(grid[idx], grid)`` `(P, A, O, T)` for grid indices ``idx (A, O)`` of the active sets."""
         a, o = idx.shape
         t_len, p = self.grid.shape[0], self.p
         flat = idx.reshape(-1)
+        s2 = self.s2[:, None, None]
         if self.table is None and flat.shape[0] >= t_len // 2 and t_len <= _TABLE_MAX_GRID:
             # a batch asks for more columns than the grid has points: the whole k(grid, grid)
             # once, then rows of it, is cheaper than evaluating the kernel for every column
             table = self.kc(self.grid, self.grid, 0, 0)
-            self.table = table[..., :p, :, :].reshape(p, t_len, t_len)
+            self.table = table[..., :p, :, :].reshape(p, t_len, t_len) * s2
         if self.table is not None:
-            k = self.table.index_select(1, flat).view(p, a, o, t_len)  # symmetric: rows are columns
+            k = self.table.index_select(1, flat)  # (P, A O, T); symmetric: rows are columns
         else:
-            k = self.kc(self.grid[idx], self.grid, 0, 0)[:, :p].transpose(0, 1)  # (P, A, O, T)
-        if self.z.shape[0] == 1:  # via times shared by every set: one product per dimension
-            zc = self.z[0].index_select(-1, flat).transpose(-1, -2) @ self.cross[0]  # (P, A O, T)
-            zc = zc.view(p, a, o, t_len)
+            k = self.kc(self.grid[idx], self.grid, 0, 0)[:, :p].transpose(0, 1).reshape(p, a * o, t_len) * s2
+        z, cross_s = self._via_terms()
+        if z.shape[0] == 1:  # via times shared by every set: one product per dimension
+            col = torch.baddbmm(k, z[0].index_select(-1, flat).transpose(-1, -2), cross_s[0], alpha=-1)
         else:
-            zc = (self._z_at(idx, rows).transpose(-1, -2) @ rows.take(self.cross)).transpose(0, 1)
-        return (k - zc) * self.s2[:, None, None, None]
+            zc = self._z_at(idx, rows).transpose(-1, -2) @ rows.take(cross_s)  # (A, P, O, T)
+            col = k - zc.transpose(0, 1).reshape(p, a * o, t_len)
+        return col.view(p, a, o, t_len)
 
     def _z_at(self, idx: torch.Tensor, rows: _Rows | None = None) -> torch.Tensor:
         n = idx.shape[0]
-        z = self.z if rows is None else rows.take(self.z)
+        z = self._via_terms()[0]
+        z = z if rows is None else rows.take(z)
         z = z.expand(n, *z.shape[1:]) if z.shape[0] == 1 else z
         return z.gather(-1, idx[:, None, None, :].expand(n, z.shape[1], z.shape[2], idx.shape[1]))
 
@@ -321,7 +343,7 @@ class _ClearanceSolver:
         k = min(self.per_obstacle, t_len)
         st.slot_ids = torch.arange(o_count, device=dev).repeat_interleave(k).unsqueeze(0)  # (1, O k)
         act = torch.arange(n_set, device=dev) if sets is None else sets
-        overlap_all = _clusters(groups.overlap(2 * target))  # (N|1, O, O)
+        overlap_all = None  # (N|1, O, O) clusters, made when a set first needs a side
         rows = _Rows(act, n_set)
         for it in range(max_iterations + 1):
             xa = rows.take(st.x)
@@ -337,6 +359,8 @@ class _ClearanceSolver:
                 act, xa, phi = act[keep_rows], xa[keep_rows], phi[keep_rows]
                 rows = _Rows(act, n_set)
             st.iterations.index_add_(0, act, torch.ones_like(act))
+            if overlap_all is None:
+                overlap_all = _clusters(groups.overlap(2 * target))
             where, new = self._new_constraints(phi, clearance, k, st, rows)
             # the distance and its gradient at the constraints so far and the candidates only
             n_old = st.idx.shape[1]
@@ -425,13 +449,18 @@ def _merge(first: _Solution, second: _Solution, use: torch.Tensor) -> _Solution:
 
 def _term_magnitude(solver: _ClearanceSolver, solution: _Solution) -> torch.Tensor:
     """``max_d s_d^2 k_d(0) (sum_j |a_jd| + sum_o |e_od|)``: `(N,)` (see :class:`ObstacleReport`)."""
+    if solution.a.shape[1] == 0:  # no constraint anywhere: no correction
+        return solution.phi_min.new_zeros(solution.phi_min.shape)
     k0 = solver.kc.diag(solver.grid[:1], 0)[..., :solver.p, 0]  # (P,) prior variance, standardised
     total = solution.a.abs().sum(1) + solution.e.abs().sum(-1)  # (N, P)
     return (total * k0 * solver.s2).amax(-1)
 
 
-def _acceleration_ratio(x: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
-    """Largest second difference of ``x (N, T, P)`` over that of ``x0``: `(N,)`."""
-    acc = lambda y: _norm(y[:, 2:] - 2 * y[:, 1:-1] + y[:, :-2]).amax(-1)
-    base = acc(x0)
-    return acc(x) / torch.where(base > 0, base, torch.ones_like(base))
+def _largest_acceleration(x: torch.Tensor) -> torch.Tensor:
+    """Largest second difference of ``x (N, T, P)`` on the grid: `(N,)`."""
+    return _norm(x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]).amax(-1)
+
+
+def _acceleration_ratio(x: torch.Tensor, base: torch.Tensor) -> torch.Tensor:
+    """:func:`_largest_acceleration` of ``x (N, T, P)`` over ``base (N,)``, that of the obstacle-free path: `(N,)`."""
+    return _largest_acceleration(x) / torch.where(base > 0, base, torch.ones_like(base))
