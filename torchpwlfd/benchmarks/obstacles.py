@@ -172,8 +172,10 @@ def _summarise(rows: list[dict]) -> dict[str, Any]:
 
 
 def bench_batched(shape: str = "Sshape", n_scenes: int = 256, n_obstacles: int = 3, seed: int = 7,
-                  models: dict | None = None) -> dict[str, Any]:
-    """256 scenes of one shape (same via times, values and obstacles batched) in one call vs a loop."""
+                  models: dict | None = None, repeats: int = 3) -> dict[str, Any]:
+    """``n_scenes`` scenes of one shape (same via times; via values and obstacles batched) in one
+    call against a Python loop of the same public call over the same scenes, each timed
+    ``repeats`` times, alternating, in this process: medians (evaluation on the grid included)."""
     import torchpwlfd as tp
     from torchpwlfd.obstacles import Sphere, adapt
 
@@ -186,15 +188,25 @@ def bench_batched(shape: str = "Sshape", n_scenes: int = 256, n_obstacles: int =
     vias = tp.ViaPoints(t=scenes[0][0].t, y=torch.stack([s[0].y for s in scenes]))
     obstacles = [Sphere(torch.stack([s[1][k].center for s in scenes]), torch.stack([s[1][k].radius for s in scenes]))
                  for k in range(n_obstacles)]
-    begin = time.perf_counter()
-    batched = adapt(model, vias, obstacles, clearance, t=grid, on_failure="flag")
-    out_b = batched(grid)
-    batch_s = time.perf_counter() - begin
-    begin = time.perf_counter()
-    loop = [adapt(model, s[0], s[1], clearance, t=grid, on_failure="flag") for s in scenes]
-    out_l = torch.stack([r(grid) for r in loop])
-    loop_s = time.perf_counter() - begin
-    return dict(scenes=len(scenes), batched_s=batch_s, loop_s=loop_s, speedup=loop_s / batch_s,
+
+    def batched_call():
+        result = adapt(model, vias, obstacles, clearance, t=grid, on_failure="flag")
+        return result, result(grid)
+
+    def loop_call():
+        results = [adapt(model, s[0], s[1], clearance, t=grid, on_failure="flag") for s in scenes]
+        return results, torch.stack([r(grid) for r in results])
+
+    batch_times, loop_times = [], []
+    for _ in range(max(1, repeats)):
+        begin = time.perf_counter()
+        batched, out_b = batched_call()
+        batch_times.append(time.perf_counter() - begin)
+        begin = time.perf_counter()
+        loop, out_l = loop_call()
+        loop_times.append(time.perf_counter() - begin)
+    batch_s, loop_s = statistics.median(batch_times), statistics.median(loop_times)
+    return dict(scenes=len(scenes), batched_s=batch_s, loop_s=loop_s, speedup=loop_s / batch_s, repeats=len(batch_times),
                 batched_solved_percent=100.0 * float(batched.report.solved.double().mean()),
                 loop_solved_percent=100.0 * sum(bool(r.report.solved) for r in loop) / len(loop),
                 max_difference=float((out_b - out_l).abs().max()))
@@ -259,7 +271,8 @@ def run_obstacle_benchmark(quick: bool = False) -> dict[str, Any]:
         out: dict[str, Any] = {"shapes": len(shapes), "scenes_per_shape": per_shape, "torch_threads": 1}
         out["three_obstacles"] = bench_2d(3, shapes, per_shape, models=models)
         out["five_obstacles"] = bench_2d(5, shapes, per_shape, models=models)
-        out["batched"] = bench_batched(shapes[0] if quick else "Sshape", 32 if quick else 256, models=models)
+        out["batched"] = bench_batched(shapes[0] if quick else "Sshape", 32 if quick else 256, models=models,
+                                       repeats=1 if quick else 3)
         out["pose_3d"] = bench_pose(2 if quick else 20)
     return out
 
@@ -277,7 +290,8 @@ def format_obstacles(result: dict[str, Any]) -> list[str]:
             acc = "" if r["accel_ratio_max"] is None else f", accel x{r['accel_ratio_median']:.2f} median / x{r['accel_ratio_max']:.1f} max"
             lines.append(f"    {name:6s} solved {r['solved_percent']:5.1f} %  median {_ms(r['median_s'])}  p99 {_ms(r['p99_s'])}{acc}")
     b = result["batched"]
-    lines.append(f"  batched {b['scenes']} scenes: {_ms(b['batched_s'])} vs loop {_ms(b['loop_s'])} (x{b['speedup']:.1f}),"
+    lines.append(f"  batched {b['scenes']} scenes: {_ms(b['batched_s'])} vs loop {_ms(b['loop_s'])} (x{b['speedup']:.1f},"
+                 f" medians of {b.get('repeats', 1)}),"
                  f" solved {b['batched_solved_percent']:.1f} %, max difference {b['max_difference']:.1e}")
     p = result.get("pose_3d")
     if p is not None:

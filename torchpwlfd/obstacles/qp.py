@@ -63,19 +63,40 @@ def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: 
     # such steps; a batch that has not after 8 (block pivoting can cycle) finishes with
     # Lawson-Hanson's single pivots from where it is, which terminate.
     free = (r > tol) & valid if free is None else (free | (r > tol)) & valid
+    lam_out, free_out = torch.zeros_like(r), free
+    rows = None  # the rows still pivoting (None: all of them)
     for _ in range(8):
         z = _solve_free(q, r, free, jitter)
         w = r - (q @ z.unsqueeze(-1)).squeeze(-1)
         drop = free & (z <= 0)
         add = valid & ~free & (w > tol)
-        if not bool((drop | add).any()):
-            return z, free
+        change = (drop | add).any(-1)
+        n_change = int(change.sum())
+        if n_change < change.shape[0]:  # rows that settled keep their answer; the others go on alone
+            done = torch.nonzero(~change).reshape(-1)
+            at = done if rows is None else rows[done]
+            lam_out = lam_out.index_copy(0, at, z[done])
+            free_out = free_out.index_copy(0, at, free[done])
+        if n_change == 0:
+            return lam_out, free_out
         free = (free & ~drop) | add
+        if n_change < change.shape[0]:
+            keep = torch.nonzero(change).reshape(-1)
+            rows = keep if rows is None else rows[keep]
+            q, r, valid, free, jitter = q[keep], r[keep], valid[keep], free[keep], jitter[keep]
+    lam, free = _lawson_hanson(q, r, valid, free, jitter, tol, 2 * c + 4 if max_steps is None else max_steps)
+    if rows is None:
+        return lam, free
+    return lam_out.index_copy(0, rows, lam), free_out.index_copy(0, rows, free)
+
+
+def _lawson_hanson(q, r, valid, free, jitter, tol, steps):
+    """Lawson-Hanson's single pivots from the free set ``free`` (made feasible first): `(lam, free)`."""
+    c = r.shape[-1]
     lam = torch.zeros_like(r)
     free = free & valid
     if bool(free.any()):  # from lam = 0 (feasible) towards the current free set's solution
         free, lam = _step_back(q, r, free, lam, _solve_free(q, r, free, jitter), jitter)
-    steps = 2 * c + 4 if max_steps is None else max_steps
     for _ in range(steps):
         w = r - (q @ lam.unsqueeze(-1)).squeeze(-1)
         candidates = valid & ~free & (w > tol)

@@ -246,6 +246,8 @@ class _ClearanceSolver:
         if self._via is None:
             state, p = self.state, self.p
             active = _flat(state.active, self.batch, 2)[:, :p]  # (1|N, P, K)
+            if active.shape[0] > 1 and self.times.shape[0] == 1 and bool((active == active[:1]).all()):
+                active = active[:1]  # the same vias for every set: one z shared by all
             cross = self.kc(self.times, self.grid, state.orders, 0)[:, :p]  # (1|N, P, K, T): k(V, grid)
             cross = torch.where(active.unsqueeze(-1), cross, torch.zeros_like(cross))
             chol = _flat(state.chol, self.batch, 3)[:, :p]  # (1|N, P, K, K)
@@ -392,9 +394,9 @@ class _ClearanceSolver:
         deepest first) that is not a constraint yet: grid indices `(A, O k)` and which are new."""
         # a push at one minimum leaves the shoulders beside it for the next iteration, so taking
         # them together saves iterations
-        left = torch.cat([phi[..., :1], phi[..., :-1]], -1)
-        right = torch.cat([phi[..., 1:], phi[..., -1:]], -1)
-        minimum = (phi < clearance) & (phi <= left) & (phi <= right)
+        minimum = phi < clearance
+        minimum[..., 1:] &= phi[..., 1:] <= phi[..., :-1]
+        minimum[..., :-1] &= phi[..., :-1] <= phi[..., 1:]
         depth, where = torch.where(minimum, phi, torch.full_like(phi, math.inf)).topk(k, dim=-1, largest=False)
         n_act = phi.shape[0]
         where, depth = where.reshape(n_act, -1), depth.reshape(n_act, -1)  # (A, O k)
