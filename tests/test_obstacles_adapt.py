@@ -254,3 +254,53 @@ def test_headings_and_free_coordinates_are_kept(model_2d, grid):
     assert float((result(vias.t) - plain(vias.t))[given].abs().max()) <= floor
     assert float((result.derivative(vias.t[:2], 1) - plain.derivative(vias.t[:2], 1)).abs().max()) <= 10 * floor
     assert float((result.derivative(vias.t[:2], 2) - plain.derivative(vias.t[:2], 2)).abs().max()) <= 100 * floor
+
+
+def test_a_large_batch_equals_the_loop(model_2d):
+    # enough sets that the solver takes k(grid, grid) as a table, shares the via terms and the QP
+    # pivots on shrinking sets of rows: every set still gets what it gets alone
+    grid = torch.linspace(0, 2, 200, dtype=torch.float64)
+    g = torch.Generator().manual_seed(5)
+    base = _vias()
+    n = 60
+    y = base.y + (torch.rand((n, 2, 2), generator=g, dtype=torch.float64) - 0.5) * 4
+    vias = tp.ViaPoints(t=base.t, y=y)
+    paths = model_2d.adapt(vias)(grid)  # (n, T, 2)
+    centers = torch.stack([paths[:, 60], paths[:, 135]])  # (2, n, 2)
+    radii = 3.0 + torch.rand((2, n), generator=g, dtype=torch.float64) * 2
+    batched = adapt(model_2d, vias, [Sphere(centers[k], radii[k]) for k in range(2)], 1.0, t=grid, on_failure="flag")
+    out = batched(grid)
+    assert bool(batched.report.solved.all())
+    scale = float(out.abs().max())
+    t_dense = torch.linspace(0, 2, 777, dtype=torch.float64)
+    dense = batched(t_dense)
+    for i in range(n):
+        single = adapt(model_2d, tp.ViaPoints(t=base.t, y=y[i]), [Sphere(centers[k, i], radii[k, i]) for k in range(2)],
+                       1.0, t=grid, on_failure="flag")
+        assert int(batched.report.iterations[i]) == int(single.report.iterations)
+        assert int(batched.report.n_constraints[i]) == int(single.report.n_constraints)
+        # the same constraints and pivots; the columns come from the table (batch) or the kernel
+        # (one set), equal to rounding, through a few QP solves: 1e-8 relative of the path's size
+        assert torch.allclose(out[i], single(grid), atol=1e-8 * scale, rtol=0)
+        assert torch.allclose(dense[i], single(t_dense), atol=1e-8 * scale, rtol=0)
+
+
+def test_kernel_columns_from_the_table_equal_the_direct_ones(model_2d):
+    from torchpwlfd.obstacles.adaptation import _correction_state
+    from torchpwlfd.obstacles.solver import _ClearanceSolver, _Rows
+
+    grid = torch.linspace(0, 2, 400, dtype=torch.float64)
+    vias = _vias()
+    base = model_2d.adapt(vias)
+    x0 = base(grid).unsqueeze(0)
+    solver = _ClearanceSolver(_correction_state(base), grid, x0, torch.Size([]), 2)
+    idx = torch.tensor([[3, 150, 399]])
+    rows = _Rows(torch.arange(1), 1)
+    direct = solver.columns(idx, rows)
+    assert solver.table is None
+    solver.columns(torch.arange(400).reshape(1, 400), rows)  # enough columns to build the table
+    assert solver.table is not None
+    tabled = solver.columns(idx, rows)
+    # the same kernel values (k symmetric in its arguments) minus the same via term: a few
+    # roundings of terms no larger than s^2 k(0), the table's largest entry
+    assert torch.allclose(tabled, direct, atol=16 * EPS * float(solver.table.abs().max()), rtol=0)

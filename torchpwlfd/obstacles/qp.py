@@ -21,17 +21,19 @@ __all__ = ["nonnegative_qp"]
 
 def _solve_free(q: torch.Tensor, r: torch.Tensor, free: torch.Tensor, jitter: torch.Tensor) -> torch.Tensor:
     """``Q_FF z_F = r_F``, ``z = 0`` off the free set ``F``: `(N, C)`."""
-    both = free.unsqueeze(-1) & free.unsqueeze(-2)
-    diag = torch.where(free, jitter.unsqueeze(-1), torch.ones_like(r))
-    qm = torch.where(both, q, torch.zeros_like(q)) + torch.diag_embed(diag)
+    # the free set as 0/1 weights: Q masked to F x F with jitter on F's diagonal and 1 off it, in
+    # as few tensor operations as the masks allow (these problems are small: calls dominate)
+    f = free.to(q.dtype)
+    fc = f.unsqueeze(-1)
+    qm = q * (fc * f.unsqueeze(-2))
+    qm.diagonal(dim1=-2, dim2=-1).add_(torch.addcmul(1 - f, f, jitter.unsqueeze(-1)))
     chol, info = torch.linalg.cholesky_ex(qm)
     if bool((info > 0).any()):
         # nearly parallel constraints at neighbouring times: a larger relative jitter only
         # perturbs the multipliers, the dense-grid check decides whether the path is clear
-        qm = qm + torch.diag_embed(torch.where(free, 1e3 * jitter.unsqueeze(-1), torch.zeros_like(r)))
+        qm.diagonal(dim1=-2, dim2=-1).add_(f * (1e3 * jitter.unsqueeze(-1)))
         chol = torch.linalg.cholesky(qm)
-    z = torch.cholesky_solve(torch.where(free, r, torch.zeros_like(r)).unsqueeze(-1), chol).squeeze(-1)
-    return torch.where(free, z, torch.zeros_like(z))
+    return (torch.cholesky_solve(r.unsqueeze(-1) * fc, chol) * fc).squeeze(-1)
 
 
 def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: torch.Tensor | None = None,
@@ -50,7 +52,7 @@ def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: 
         ``lam`` `(N, C)` (non-negative, 0 where not valid) and the free set `(N, C)` bool.
     """
     n, c = r.shape
-    width = int(valid.sum(-1).max()) if n else 0
+    width = (int(valid.sum()) if n == 1 else int(valid.sum(-1).max())) if n else 0
     if width < c:
         return _packed(q, r, valid, free, tol, max_steps, width)
     # a relative jitter of 1e-10 of the largest diagonal: duplicate constraints stay solvable and
@@ -67,9 +69,9 @@ def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: 
     rows = None  # the rows still pivoting (None: all of them)
     for _ in range(8):
         z = _solve_free(q, r, free, jitter)
-        w = r - (q @ z.unsqueeze(-1)).squeeze(-1)
+        w = torch.baddbmm(r.unsqueeze(-1), q, z.unsqueeze(-1), alpha=-1).squeeze(-1)  # r - Q z
         drop = free & (z <= 0)
-        add = valid & ~free & (w > tol)
+        add = (w > tol) & valid & ~free
         change = (drop | add).any(-1)
         n_change = int(change.sum())
         if n_change < change.shape[0]:  # rows that settled keep their answer; the others go on alone
