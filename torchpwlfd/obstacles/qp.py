@@ -28,7 +28,7 @@ def _solve_free(q: torch.Tensor, r: torch.Tensor, free: torch.Tensor, jitter: to
     qm = q * (fc * f.unsqueeze(-2))
     qm.diagonal(dim1=-2, dim2=-1).add_(torch.addcmul(1 - f, f, jitter.unsqueeze(-1)))
     chol, info = torch.linalg.cholesky_ex(qm)
-    if bool((info > 0).any()):
+    if bool(info.any()):  # info > 0: not positive definite (it is never negative for valid input)
         # nearly parallel constraints at neighbouring times: a larger relative jitter only
         # perturbs the multipliers, the dense-grid check decides whether the path is clear
         qm.diagonal(dim1=-2, dim2=-1).add_(f * (1e3 * jitter.unsqueeze(-1)))

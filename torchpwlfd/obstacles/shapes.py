@@ -67,9 +67,16 @@ def _batch(name_shapes: dict[str, torch.Size]) -> torch.Size:
         raise ValueError(f"batch dimensions do not broadcast: {text}") from None
 
 
+# from this many elements on, a pass over memory costs more than a tensor call's overhead
+_LARGE = 1 << 15
+
+
 def _norm(v: torch.Tensor) -> torch.Tensor:
-    """``|v|`` over the last (2 or 3 long) dim: the squares summed coordinate by coordinate, several
-    times faster than ``vector_norm`` or ``sum(-1)`` on such short rows; no length here is near overflow."""
+    """``|v|`` over the last (2 or 3 long) dim: a large ``v`` coordinate by coordinate, several times
+    faster than ``vector_norm`` or ``sum(-1)`` on such short rows, a small one in the fewest calls;
+    no length here is near overflow."""
+    if v.numel() < _LARGE:
+        return (v * v).sum(-1).sqrt()
     sq = v[..., 0] * v[..., 0]
     for i in range(1, v.shape[-1]):
         sq = sq.addcmul(v[..., i], v[..., i])
@@ -184,8 +191,10 @@ class Sphere(Obstacle):
         return norm - r, _unit_or_fallback(d, norm, fallback, r)
 
     def distance(self, x: torch.Tensor) -> torch.Tensor:
-        # coordinate by coordinate, without the (*B, T, P) difference: the value of
-        # signed_distance to rounding at a fraction of its memory traffic
+        # a large batch coordinate by coordinate, without the (*B, T, P) difference: the value
+        # of signed_distance to rounding at a fraction of its memory traffic
+        if x.numel() < _LARGE:
+            return _norm(x - self.center.unsqueeze(-2)) - self.radius.unsqueeze(-1)
         sq = None
         for i in range(x.shape[-1]):
             d = x[..., i] - self.center[..., i, None]

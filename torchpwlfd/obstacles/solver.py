@@ -94,6 +94,10 @@ def _flat(x: torch.Tensor, batch: torch.Size, event: int) -> torch.Tensor:
 _TABLE_MAX_GRID = 4096
 
 
+# kernel-column blocks of the same sets are joined up to this many elements (a copy that saves a product per iteration)
+_MERGE_BLOCKS = 1 << 18
+
+
 def _distance(groups, x: torch.Tensor, rows: torch.Tensor | None) -> torch.Tensor:
     """``groups``' signed distances `(A, O, T)` at ``x (A, T, P)``: by their ``distance`` where
     they have one (values only), else the values of ``signed_distance``."""
@@ -192,7 +196,12 @@ class _State:
         self.used = pad(self.used, torch.zeros_like(normals))
         self.lam = pad(self.lam, torch.zeros_like(where, dtype=self.lam.dtype))
         # kept for the sets that computed it only: the active sets only shrink, so later ones are a subset
-        self.blocks.append((rows.act, block))
+        last = self.blocks[-1] if self.blocks else None
+        if last is not None and last[0].shape[0] == rows.act.shape[0] and last[1].numel() + block.numel() <= _MERGE_BLOCKS:
+            # the same sets as the last block (a subset of the same size): one product instead of two
+            self.blocks[-1] = (rows.act, torch.cat([last[1], block], 2))
+        else:
+            self.blocks.append((rows.act, block))
         # kp between the new and all constraints (symmetric): the new block at every constraint time
         idx = rows.take(self.idx)
         cross = block.gather(3, idx[None, :, None, :].expand(self.p, idx.shape[0], c, idx.shape[1]))  # (P, A, c, C)
@@ -305,28 +314,33 @@ class _ClearanceSolver:
             a_norm = _norm(across).unsqueeze(-1)
             # a gradient (nearly) along the path: the path runs through the centre or the axis
             cand = torch.where(a_norm > 0.1, across / a_norm.clamp_min(1e-300), _perpendicular(unit_v))
-        # an obstacle's first side: the candidate of its deepest new constraint (slot 0 of its k)
-        deepest = cand.reshape(n_set, o_count, k, p)[:, :, 0]
         new_o = new.reshape(n_set, o_count, k).any(-1)
-        if getattr(self, "flip", False):
-            deepest = -deepest
-        own = torch.where(has_ref.unsqueeze(-1), ref, deepest)
-        # each cluster (``reach``: see :func:`_clusters`) takes the side of its leader, the
-        # lowest-index member that has a side already, else the lowest-index member new now
-        reach = overlap
-        index = torch.arange(o_count, device=x.device, dtype=x.dtype)
-        score = torch.where(has_ref, 2 * o_count - index, torch.where(new_o, o_count - index, torch.full_like(index, -1.0)))
-        leader = torch.where(reach, score.unsqueeze(1), torch.full_like(reach, -math.inf, dtype=x.dtype)).argmax(-1)
-        inherited = own.gather(1, leader.unsqueeze(-1).expand(n_set, o_count, p))
         first = new_o & ~has_ref
-        ref = torch.where(first.unsqueeze(-1), inherited, ref)
-        has_ref = has_ref | new_o
+        if bool(first.any()):  # else every obstacle with a new constraint has its side already
+            ref, has_ref = self._first_sides(cand, ref, has_ref, new_o, first, overlap, k)
         ref_slots = ref.repeat_interleave(k, dim=1)  # (N, O K, P)
         if p == 2:
             n = side * torch.where((side * ref_slots).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(x.dtype)
         else:
             n = cand * torch.where((cand * ref_slots).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(x.dtype)
         return n, ref, has_ref
+
+    def _first_sides(self, cand, ref, has_ref, new_o, first, overlap, k):
+        """Sides `(N, O, P)` for the obstacles constrained ``first`` now, and the new ``has_ref``."""
+        n_set, o_count = first.shape
+        p = cand.shape[-1]
+        # an obstacle's first side: the candidate of its deepest new constraint (slot 0 of its k)
+        deepest = cand.reshape(n_set, o_count, k, p)[:, :, 0]
+        if getattr(self, "flip", False):
+            deepest = -deepest
+        own = torch.where(has_ref.unsqueeze(-1), ref, deepest)
+        # each cluster (``overlap``: see :func:`_clusters`) takes the side of its leader, the
+        # lowest-index member that has a side already, else the lowest-index member new now
+        index = torch.arange(o_count, device=cand.device, dtype=cand.dtype)
+        score = torch.where(has_ref, 2 * o_count - index, torch.where(new_o, o_count - index, torch.full_like(index, -1.0)))
+        leader = torch.where(overlap, score.unsqueeze(1), torch.full_like(overlap, -math.inf, dtype=cand.dtype)).argmax(-1)
+        inherited = own.gather(1, leader.unsqueeze(-1).expand(n_set, o_count, p))
+        return torch.where(first.unsqueeze(-1), inherited, ref), has_ref | new_o
 
     def solve(self, groups: "_Obstacles", clearance: float, target: float, max_iterations: int, tol: float,
               sets: torch.Tensor | None = None, flip: bool = False) -> _Solution:
