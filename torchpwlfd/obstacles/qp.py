@@ -74,6 +74,8 @@ def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: 
         add = (w > tol) & valid & ~free
         change = (drop | add).any(-1)
         n_change = int(change.sum())
+        if n_change == 0 and rows is None:  # all settled at once (always so for a single problem)
+            return z, free
         if n_change < change.shape[0]:  # rows that settled keep their answer; the others go on alone
             done = torch.nonzero(~change).reshape(-1)
             at = done if rows is None else rows[done]

@@ -150,8 +150,9 @@ class _Rows:
         return v if self.full or v.shape[0] == 1 else v.index_select(0, self.act)
 
     def put(self, v: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
-        """``v`` with its active rows replaced by ``value``."""
-        return value if self.full else v.index_copy(0, self.act, value)
+        """``v`` with its active rows replaced by ``value``: in place (``v`` is the solver's own
+        state, never an input or a view of one), so the finished sets' rows are not copied."""
+        return value if self.full else v.index_copy_(0, self.act, value)
 
 
 class _State:
