@@ -20,18 +20,19 @@ __all__ = ["nonnegative_qp"]
 
 
 def _solve_free(q: torch.Tensor, r: torch.Tensor, free: torch.Tensor, jitter: torch.Tensor) -> torch.Tensor:
-    """``Q_FF z_F = r_F``, ``z = 0`` off the free set ``F``: `(N, C)`."""
+    """``Q_FF z_F = r_F``, ``z = 0`` off the free set ``F``: `(N, C)` (``jitter (N,)`` or `(N, 1)`)."""
     # the free set as 0/1 weights: Q masked to F x F with jitter on F's diagonal and 1 off it, in
     # as few tensor operations as the masks allow (these problems are small: calls dominate)
     f = free.to(q.dtype)
     fc = f.unsqueeze(-1)
     qm = q * (fc * f.unsqueeze(-2))
-    qm.diagonal(dim1=-2, dim2=-1).add_(torch.addcmul(1 - f, f, jitter.unsqueeze(-1)))
+    jitter = jitter if jitter.dim() == 2 else jitter.unsqueeze(-1)
+    qm.diagonal(dim1=-2, dim2=-1).add_(torch.addcmul(1 - f, f, jitter))
     chol, info = torch.linalg.cholesky_ex(qm)
     if bool(info.any()):  # info > 0: not positive definite (it is never negative for valid input)
         # nearly parallel constraints at neighbouring times: a larger relative jitter only
         # perturbs the multipliers, the dense-grid check decides whether the path is clear
-        qm.diagonal(dim1=-2, dim2=-1).add_(f * (1e3 * jitter.unsqueeze(-1)))
+        qm.diagonal(dim1=-2, dim2=-1).add_(f * (1e3 * jitter))
         chol = torch.linalg.cholesky(qm)
     return (torch.cholesky_solve(r.unsqueeze(-1) * fc, chol) * fc).squeeze(-1)
 
@@ -58,7 +59,7 @@ def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: 
     # a relative jitter of 1e-10 of the largest diagonal: duplicate constraints stay solvable and
     # the multipliers move by ~1e-10 relative, far below the clearance tolerances
     diag = q.diagonal(dim1=-2, dim2=-1).abs()
-    jitter = 1e-10 * torch.where(valid, diag, torch.zeros_like(diag)).amax(-1).clamp_min(torch.finfo(q.dtype).tiny)
+    jitter = 1e-10 * torch.where(valid, diag, torch.zeros_like(diag)).amax(-1, keepdim=True).clamp_min(torch.finfo(q.dtype).tiny)
     # Block principal pivoting (Judice and Pires, 1994) from the warm start plus every constraint
     # violated at lam = 0: solve on the free set, then at once drop the free multipliers that came
     # out negative and add the bound ones whose gradient is positive. These problems settle in 2-3

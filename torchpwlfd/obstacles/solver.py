@@ -367,11 +367,11 @@ class _ClearanceSolver:
             phi = _distance(groups, xa, None if rows.full else act)  # (A, O, T)
             worst = phi.amin(-1)  # (A, O)
             st.worst = rows.put(st.worst, worst)
-            violated = worst < clearance
-            going = violated.any(-1)
-            if it == max_iterations or not bool(going.any()):
+            going = (worst < clearance).any(-1)
+            n_going = int(going.sum())
+            if it == max_iterations or n_going == 0:
                 break
-            if not bool(going.all()):
+            if n_going < going.shape[0]:
                 keep_rows = torch.nonzero(going).reshape(-1)
                 act, xa, phi = act[keep_rows], xa[keep_rows], phi[keep_rows]
                 rows = _Rows(act, n_set)
