@@ -10,7 +10,7 @@ from typing import Any
 import torch
 
 from torchpwlfd.obstacles.qp import nonnegative_qp
-from torchpwlfd.obstacles.shapes import Obstacle, _norm, _perpendicular
+from torchpwlfd.obstacles.shapes import _LARGE, Obstacle, _norm, _perpendicular
 
 
 @dataclass
@@ -98,18 +98,25 @@ _TABLE_MAX_GRID = 4096
 _MERGE_BLOCKS = 1 << 18
 
 
-def _distance(groups, x: torch.Tensor, rows: torch.Tensor | None) -> torch.Tensor:
-    """``groups``' signed distances `(A, O, T)` at ``x (A, T, P)``: by their ``distance`` where
-    they have one (values only), else the values of ``signed_distance``."""
-    if hasattr(groups, "distance"):
-        return groups.distance(x, rows)
-    return groups.signed_distance(x, rows)[0]
+def _distance(groups, x: torch.Tensor, rows: torch.Tensor | None):
+    """``groups``' signed distances `(A, O, T)` at ``x (A, T, P)`` and their gradients `(A, O, T, P)`,
+    or None for the gradients where ``groups`` has a ``distance`` (values only) and ``x`` is large:
+    then the gradients are taken at the few points that need them (:func:`_at_points`). A small
+    problem (one set) or groups without ``distance`` take both in one call."""
+    if hasattr(groups, "distance") and x.numel() >= _LARGE:
+        return groups.distance(x, rows), None
+    return groups.signed_distance(x, rows)
 
 
-def _at_points(groups, x: torch.Tensor, idx: torch.Tensor, obs: torch.Tensor, rows: torch.Tensor | None):
-    """Distance `(A, C)` and gradient `(A, C, P)` of obstacle ``obs (A, C)`` at grid points ``idx (A, C)`` of ``x (A, T, P)``."""
+def _at_points(groups, x: torch.Tensor, idx: torch.Tensor, obs: torch.Tensor, rows: torch.Tensor | None,
+               phi: torch.Tensor | None = None, grad: torch.Tensor | None = None):
+    """Distance `(A, C)` and gradient `(A, C, P)` of obstacle ``obs (A, C)`` at grid points ``idx (A, C)``
+    of ``x (A, T, P)``: gathered from ``phi (A, O, T)``, ``grad (A, O, T, P)`` where given, else evaluated there."""
     a, c = idx.shape
     p = x.shape[-1]
+    if grad is not None:
+        lin = obs * x.shape[1] + idx
+        return phi.reshape(a, -1).gather(1, lin), grad.reshape(a, -1, p).gather(1, lin.unsqueeze(-1).expand(a, c, p))
     phi, grad = groups.signed_distance(x.gather(1, idx.unsqueeze(-1).expand(a, c, p)), rows)  # (A, O, C), (A, O, C, P)
     phi = phi.gather(1, obs.unsqueeze(1)).squeeze(1)
     grad = grad.gather(1, obs[:, None, :, None].expand(a, 1, c, p)).squeeze(1)
@@ -309,7 +316,7 @@ class _ClearanceSolver:
         unit_v = v / torch.where(v_norm > 0, v_norm, torch.ones_like(v_norm))
         if p == 2:
             side = torch.stack([-unit_v[..., 1], unit_v[..., 0]], -1)
-            cand = side * torch.where((grad * side).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(x.dtype)
+            cand = None  # the side the gradient points to: made only for an obstacle's first constraint
         else:
             across = grad - (grad * unit_v).sum(-1, keepdim=True) * unit_v
             a_norm = _norm(across).unsqueeze(-1)
@@ -318,6 +325,8 @@ class _ClearanceSolver:
         new_o = new.reshape(n_set, o_count, k).any(-1)
         first = new_o & ~has_ref
         if bool(first.any()):  # else every obstacle with a new constraint has its side already
+            if cand is None:
+                cand = side * torch.where((grad * side).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(x.dtype)
             ref, has_ref = self._first_sides(cand, ref, has_ref, new_o, first, overlap, k)
         ref_slots = ref.repeat_interleave(k, dim=1)  # (N, O K, P)
         if p == 2:
@@ -364,7 +373,7 @@ class _ClearanceSolver:
         rows = _Rows(act, n_set)
         for it in range(max_iterations + 1):
             xa = rows.take(st.x)
-            phi = _distance(groups, xa, None if rows.full else act)  # (A, O, T)
+            phi, grad = _distance(groups, xa, None if rows.full else act)  # (A, O, T), (A, O, T, P) or None
             worst = phi.amin(-1)  # (A, O)
             st.worst = rows.put(st.worst, worst)
             going = (worst < clearance).any(-1)
@@ -374,6 +383,7 @@ class _ClearanceSolver:
             if n_going < going.shape[0]:
                 keep_rows = torch.nonzero(going).reshape(-1)
                 act, xa, phi = act[keep_rows], xa[keep_rows], phi[keep_rows]
+                grad = None if grad is None else grad[keep_rows]
                 rows = _Rows(act, n_set)
             st.iterations.index_add_(0, act, torch.ones_like(act))
             if overlap_all is None:
@@ -383,7 +393,7 @@ class _ClearanceSolver:
             n_old = st.idx.shape[1]
             slots = st.slot_ids[:1].expand(act.shape[0], -1)
             phi_p, grad_p = _at_points(groups, xa, torch.cat([rows.take(st.idx), where], 1),
-                                       torch.cat([rows.take(st.obs), slots], 1), None if rows.full else act)
+                                       torch.cat([rows.take(st.obs), slots], 1), None if rows.full else act, phi, grad)
             new_normals, ref, has_ref = self._sideways(xa, where, grad_p[:, n_old:], rows.take(st.ref),
                                                        rows.take(st.has_ref), new, rows.take(overlap_all), k)
             st.ref, st.has_ref = rows.put(st.ref, ref), rows.put(st.has_ref, has_ref)
