@@ -310,13 +310,13 @@ def _run(base_traj, state, n_dims, p, vias_t, via_points, obstacles, clearance, 
     tol = 1e-9 * max(extent, clearance, 1e-300)
     solution = solver.solve(groups, clearance, target, max_iterations, tol)
     base_acc = _largest_acceleration(x0)
-    ratio = _acceleration_ratio(solution.x, base_acc)
+    ratio = _acceleration_ratio(solution.x, x0, base_acc)
     bad = ~((solution.phi_min >= clearance) & (ratio <= max_acceleration_ratio))
     if bool(bad.any()):
         # a side chosen from the deepest point can box the path in (a sharp turn, or no way
         # round): the unsolved sets try every obstacle cluster's other side once
         second = solver.solve(groups, clearance, target, max_iterations, tol, sets=torch.nonzero(bad).reshape(-1), flip=True)
-        ratio_2 = _acceleration_ratio(second.x, base_acc)
+        ratio_2 = _acceleration_ratio(second.x, x0, base_acc)
         use = bad & (second.phi_min >= clearance) & (ratio_2 <= max_acceleration_ratio)
         solution = _merge(solution, second, use)
         ratio = torch.where(use, ratio_2, ratio)

@@ -488,6 +488,8 @@ def _largest_acceleration(x: torch.Tensor) -> torch.Tensor:
     return _norm(x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]).amax(-1)
 
 
-def _acceleration_ratio(x: torch.Tensor, base: torch.Tensor) -> torch.Tensor:
-    """:func:`_largest_acceleration` of ``x (N, T, P)`` over ``base (N,)``, that of the obstacle-free path: `(N,)`."""
+def _acceleration_ratio(x: torch.Tensor, x0: torch.Tensor, base: torch.Tensor | None = None) -> torch.Tensor:
+    """Largest second difference of ``x (N, T, P)`` over that of ``x0``, the obstacle-free path:
+    `(N,)`; ``base (N,)``: :func:`_largest_acceleration` of ``x0`` if already computed."""
+    base = _largest_acceleration(x0) if base is None else base
     return _largest_acceleration(x) / torch.where(base > 0, base, torch.ones_like(base))
