@@ -357,6 +357,10 @@ class _ClearanceSolver:
         """The iteration of the module docstring. Sets that are clear stop (they keep the solution
         they would have alone) and later iterations work on the others only (``act``).
 
+        ``groups``: ``signed_distance(x (A, T, P), rows) -> (A, O, T), (A, O, T, P)`` (also called
+        with a few points in place of the grid's ``T``), ``overlap(gap) -> (N|1, O, O)``, ``count``
+        (``O``), and optionally ``distance(x, rows) -> (A, O, T)``, the values alone, which a large
+        batch then takes on the grid (gradients only where constraints are);
         ``sets``: solve only these flat indices (the others stay the obstacle-free path);
         ``flip``: every obstacle cluster starts on the other side than its deepest point suggests.
         """
