@@ -165,7 +165,8 @@ class _Rows:
 class _State:
     """The growing constraint set of :meth:`_ClearanceSolver.solve`, for every set `(N, ...)`:
     grid indices, obstacles, normals, multipliers, the kernel columns `(P, A, c, T)` per
-    iteration (``A`` its active sets) and ``s^2 kp`` at the constraint times `(N, P, C, C)`."""
+    iteration (``A`` its active sets) and ``s^2 kp`` at the constraint times `(A, P, C, C)`, kept
+    for the sets ``kpc_act`` only (a finished set never needs it again)."""
 
     def __init__(self, x0: torch.Tensor, o_count: int):
         n, _, p = x0.shape
@@ -180,6 +181,7 @@ class _State:
         self.used = x0.new_zeros((n, 0, p))
         self.lam = x0.new_zeros((n, 0))
         self.kpc = x0.new_zeros((n, p, 0, 0))
+        self.kpc_act = None  # the flat sets of kpc's rows (None: all N)
         self.blocks: list[tuple[torch.Tensor, torch.Tensor]] = []  # (sets, kernel columns (P, A, c, T))
         self.iterations = torch.zeros(n, **long)
         self.worst = x0.new_full((n, o_count), math.inf)
@@ -215,12 +217,14 @@ class _State:
         cross = block.gather(3, idx[None, :, None, :].expand(self.p, idx.shape[0], c, idx.shape[1]))  # (P, A, c, C)
         cross = cross.permute(1, 0, 3, 2)  # (A, P, C, c)
         n_old = self.kpc.shape[-1]
-        grown = torch.cat([torch.cat([rows.take(self.kpc), cross[:, :, :n_old]], -1), cross.transpose(-1, -2)], -2)
-        if not rows.full:
-            padded = self.kpc.new_zeros((n, self.p, n_old + c, n_old + c))
-            padded[:, :, :n_old, :n_old] = self.kpc
-            grown = rows.put(padded, grown)
-        self.kpc = grown
+        if self.kpc_act is None:
+            old = rows.take(self.kpc)
+        elif self.kpc_act.shape[0] != rows.act.shape[0]:
+            old = self.kpc.index_select(0, torch.searchsorted(self.kpc_act, rows.act))
+        else:
+            old = self.kpc
+        self.kpc = torch.cat([torch.cat([old, cross[:, :, :n_old]], -1), cross.transpose(-1, -2)], -2)
+        self.kpc_act = rows.act
 
     def correction(self, rows: _Rows, weights):
         """``sum_j s^2 kp(grid, t_j) w_j`` `(A, T, P)` for the active sets and weights `(A, C, P)`."""
@@ -408,7 +412,7 @@ class _ClearanceSolver:
             st.grow(rows, where, ids, new, new_normals, self.columns(where, rows))
             keep_p = torch.cat([torch.arange(n_old, device=dev), n_old + keep])
             take = rows.take
-            lam, free, used = self._qp(take(st.kpc), xa, take(x0), take(st.idx), phi_p[:, keep_p], grad_p[:, keep_p],
+            lam, free, used = self._qp(st.kpc, xa, take(x0), take(st.idx), phi_p[:, keep_p], grad_p[:, keep_p],
                                        take(st.normals), take(st.valid), take(st.free), target, tol)
             st.lam, st.free, st.used = rows.put(st.lam, lam), rows.put(st.free, free), rows.put(st.used, used)
             st.x = rows.put(st.x, take(x0) + st.correction(rows, lam.unsqueeze(-1) * used))
