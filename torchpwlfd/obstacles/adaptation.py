@@ -56,6 +56,7 @@ from torchpwlfd._validation import as_float_tensor, check_times
 from torchpwlfd.obstacles.shapes import Obstacle
 from torchpwlfd.obstacles.solver import (
     _acceleration_ratio,
+    _largest_acceleration,
     _ClearanceSolver,
     _CorrectionState,
     _merge,
@@ -145,7 +146,8 @@ def _check_obstacles(obstacles: Any, dim: int, dtype: torch.dtype, device: torch
             raise TypeError(f"obstacles[{i}] must be a Sphere, Box or Capsule, got {type(o).__name__}")
         if o.dim != dim:
             raise ValueError(f"obstacles[{i}] is {o.dim}-D but the trajectory's positions are {dim}-D")
-        out.append(o.to(dtype=dtype, device=device))
+        same = all(v.dtype == dtype and v.device == torch.device(device) for v in o._fields().values())
+        out.append(o if same else o.to(dtype=dtype, device=device))
     return out
 
 
@@ -201,19 +203,29 @@ class _Correction(nn.Module):
 
     def __init__(self, solver: _ClearanceSolver, solution: _Solution, batch: torch.Size, n_dims: int):
         super().__init__()
+        # the solver's path on its check grid is f0 + g there already: kept, so evaluating the
+        # result on that grid (the usual next step) costs no kernel evaluation
         self.__dict__.update(kc=solver.kc, state=solver.state, p=solver.p, s2=solver.s2, vias_t=solver.times,
-                             solution=solution, batch_shape=batch, n_dims=n_dims)
+                             solution=solution, batch_shape=batch, n_dims=n_dims, grid=solver.grid,
+                             on_grid=solution.x - solver.x0)
 
     def data(self, t: torch.Tensor, order: int = 0) -> torch.Tensor:
         """``d^order g / dt^order`` in data units on ``t (T,)``: `(*B, T, D)` (zero beyond the position dims)."""
+        if order == 0 and t.shape == self.grid.shape and t.dtype == self.grid.dtype and torch.equal(t, self.grid):
+            g = self.on_grid
+        else:
+            g = self._expansion(t, order)
+        if self.n_dims > self.p:
+            g = torch.cat([g, g.new_zeros((*g.shape[:-1], self.n_dims - self.p))], -1)
+        return g.reshape(*self.batch_shape, t.shape[0], self.n_dims)
+
+    def _expansion(self, t: torch.Tensor, order: int) -> torch.Tensor:
+        """``g``'s kernel expansion on any ``t (T,)``: `(N, T, P)`."""
         sol = self.solution
         k_c = self.kc(t, sol.t_c, order, 0)[:, :self.p]  # (N, P, T, C)
         k_v = self.kc(t, self.vias_t, order, self.state.orders)[:, :self.p]  # (1|N, P, T, K)
         g = torch.einsum("nptc,ncp->ntp", k_c, sol.a) - torch.einsum("nptk,npk->ntp", k_v, sol.e)
-        g = g * self.s2
-        if self.n_dims > self.p:
-            g = torch.cat([g, g.new_zeros((*g.shape[:-1], self.n_dims - self.p))], -1)
-        return g.reshape(*self.batch_shape, t.shape[0], self.n_dims)
+        return g * self.s2
 
 
 class _ObstacleAdapted(nn.Module):
@@ -297,13 +309,18 @@ def _run(base_traj, state, n_dims, p, vias_t, via_points, obstacles, clearance, 
     target = clearance * (1.0 + margin)
     tol = 1e-9 * max(extent, clearance, 1e-300)
     solution = solver.solve(groups, clearance, target, max_iterations, tol)
-    bad = ~_acceptable(solution, x0, clearance, max_acceleration_ratio)
+    base_acc = _largest_acceleration(x0)
+    ratio = _acceleration_ratio(solution.x, x0, base_acc)
+    bad = ~((solution.phi_min >= clearance) & (ratio <= max_acceleration_ratio))
     if bool(bad.any()):
         # a side chosen from the deepest point can box the path in (a sharp turn, or no way
         # round): the unsolved sets try every obstacle cluster's other side once
         second = solver.solve(groups, clearance, target, max_iterations, tol, sets=torch.nonzero(bad).reshape(-1), flip=True)
-        solution = _merge(solution, second, bad & _acceptable(second, x0, clearance, max_acceleration_ratio))
-    ratio = _acceleration_ratio(solution.x, x0).reshape(batch)
+        ratio_2 = _acceleration_ratio(second.x, x0, base_acc)
+        use = bad & (second.phi_min >= clearance) & (ratio_2 <= max_acceleration_ratio)
+        solution = _merge(solution, second, use)
+        ratio = torch.where(use, ratio_2, ratio)
+    ratio = ratio.reshape(batch)
     clear = (solution.phi_min >= clearance).reshape(batch)
     smooth = ratio <= max_acceleration_ratio
     report = ObstacleReport(
@@ -320,10 +337,6 @@ def _run(base_traj, state, n_dims, p, vias_t, via_points, obstacles, clearance, 
         time_s=0.0,
     )
     return _Correction(solver, solution, batch, n_dims), report
-
-
-def _acceptable(solution: _Solution, x0: torch.Tensor, clearance: float, max_ratio: float) -> torch.Tensor:
-    return (solution.phi_min >= clearance) & (_acceleration_ratio(solution.x, x0) <= max_ratio)
 
 
 def _finish(result, start: float, on_failure: str):

@@ -20,18 +20,21 @@ __all__ = ["nonnegative_qp"]
 
 
 def _solve_free(q: torch.Tensor, r: torch.Tensor, free: torch.Tensor, jitter: torch.Tensor) -> torch.Tensor:
-    """``Q_FF z_F = r_F``, ``z = 0`` off the free set ``F``: `(N, C)`."""
-    both = free.unsqueeze(-1) & free.unsqueeze(-2)
-    diag = torch.where(free, jitter.unsqueeze(-1), torch.ones_like(r))
-    qm = torch.where(both, q, torch.zeros_like(q)) + torch.diag_embed(diag)
+    """``Q_FF z_F = r_F``, ``z = 0`` off the free set ``F``: `(N, C)` (``jitter (N,)`` or `(N, 1)`)."""
+    # the free set as 0/1 weights: Q masked to F x F with jitter on F's diagonal and 1 off it, in
+    # as few tensor operations as the masks allow (these problems are small: calls dominate)
+    f = free.to(q.dtype)
+    fc = f.unsqueeze(-1)
+    qm = q * (fc * f.unsqueeze(-2))
+    jitter = jitter if jitter.dim() == 2 else jitter.unsqueeze(-1)
+    qm.diagonal(dim1=-2, dim2=-1).add_(torch.addcmul(1 - f, f, jitter))
     chol, info = torch.linalg.cholesky_ex(qm)
-    if bool((info > 0).any()):
+    if bool(info.any()):  # info > 0: not positive definite (it is never negative for valid input)
         # nearly parallel constraints at neighbouring times: a larger relative jitter only
         # perturbs the multipliers, the dense-grid check decides whether the path is clear
-        qm = qm + torch.diag_embed(torch.where(free, 1e3 * jitter.unsqueeze(-1), torch.zeros_like(r)))
+        qm.diagonal(dim1=-2, dim2=-1).add_(f * (1e3 * jitter))
         chol = torch.linalg.cholesky(qm)
-    z = torch.cholesky_solve(torch.where(free, r, torch.zeros_like(r)).unsqueeze(-1), chol).squeeze(-1)
-    return torch.where(free, z, torch.zeros_like(z))
+    return (torch.cholesky_solve(r.unsqueeze(-1) * fc, chol) * fc).squeeze(-1)
 
 
 def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: torch.Tensor | None = None,
@@ -50,32 +53,55 @@ def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: 
         ``lam`` `(N, C)` (non-negative, 0 where not valid) and the free set `(N, C)` bool.
     """
     n, c = r.shape
-    width = int(valid.sum(-1).max()) if n else 0
+    width = (int(valid.sum()) if n == 1 else int(valid.sum(-1).max())) if n else 0
     if width < c:
         return _packed(q, r, valid, free, tol, max_steps, width)
     # a relative jitter of 1e-10 of the largest diagonal: duplicate constraints stay solvable and
     # the multipliers move by ~1e-10 relative, far below the clearance tolerances
     diag = q.diagonal(dim1=-2, dim2=-1).abs()
-    jitter = 1e-10 * torch.where(valid, diag, torch.zeros_like(diag)).amax(-1).clamp_min(torch.finfo(q.dtype).tiny)
+    jitter = 1e-10 * torch.where(valid, diag, torch.zeros_like(diag)).amax(-1, keepdim=True).clamp_min(torch.finfo(q.dtype).tiny)
     # Block principal pivoting (Judice and Pires, 1994) from the warm start plus every constraint
     # violated at lam = 0: solve on the free set, then at once drop the free multipliers that came
     # out negative and add the bound ones whose gradient is positive. These problems settle in 2-3
     # such steps; a batch that has not after 8 (block pivoting can cycle) finishes with
     # Lawson-Hanson's single pivots from where it is, which terminate.
     free = (r > tol) & valid if free is None else (free | (r > tol)) & valid
+    lam_out, free_out = torch.zeros_like(r), free
+    rows = None  # the rows still pivoting (None: all of them)
     for _ in range(8):
         z = _solve_free(q, r, free, jitter)
-        w = r - (q @ z.unsqueeze(-1)).squeeze(-1)
+        w = torch.baddbmm(r.unsqueeze(-1), q, z.unsqueeze(-1), alpha=-1).squeeze(-1)  # r - Q z
         drop = free & (z <= 0)
-        add = valid & ~free & (w > tol)
-        if not bool((drop | add).any()):
+        add = (w > tol) & valid & ~free
+        change = (drop | add).any(-1)
+        n_change = int(change.sum())
+        if n_change == 0 and rows is None:  # all settled at once (always so for a single problem)
             return z, free
+        if n_change < change.shape[0]:  # rows that settled keep their answer; the others go on alone
+            done = torch.nonzero(~change).reshape(-1)
+            at = done if rows is None else rows[done]
+            lam_out = lam_out.index_copy(0, at, z[done])
+            free_out = free_out.index_copy(0, at, free[done])
+        if n_change == 0:
+            return lam_out, free_out
         free = (free & ~drop) | add
+        if n_change < change.shape[0]:
+            keep = torch.nonzero(change).reshape(-1)
+            rows = keep if rows is None else rows[keep]
+            q, r, valid, free, jitter = q[keep], r[keep], valid[keep], free[keep], jitter[keep]
+    lam, free = _lawson_hanson(q, r, valid, free, jitter, tol, 2 * c + 4 if max_steps is None else max_steps)
+    if rows is None:
+        return lam, free
+    return lam_out.index_copy(0, rows, lam), free_out.index_copy(0, rows, free)
+
+
+def _lawson_hanson(q, r, valid, free, jitter, tol, steps):
+    """Lawson-Hanson's single pivots from the free set ``free`` (made feasible first): `(lam, free)`."""
+    c = r.shape[-1]
     lam = torch.zeros_like(r)
     free = free & valid
     if bool(free.any()):  # from lam = 0 (feasible) towards the current free set's solution
         free, lam = _step_back(q, r, free, lam, _solve_free(q, r, free, jitter), jitter)
-    steps = 2 * c + 4 if max_steps is None else max_steps
     for _ in range(steps):
         w = r - (q @ lam.unsqueeze(-1)).squeeze(-1)
         candidates = valid & ~free & (w > tol)

@@ -57,6 +57,9 @@ def _positive(value: Any, name: str, like: torch.Tensor) -> torch.Tensor:
 
 
 def _batch(name_shapes: dict[str, torch.Size]) -> torch.Size:
+    shapes = list(name_shapes.values())
+    if all(s == shapes[0] for s in shapes):  # the common case, without torch.broadcast_shapes' Python
+        return torch.Size(shapes[0])
     try:
         return torch.broadcast_shapes(*name_shapes.values())
     except RuntimeError:
@@ -64,10 +67,20 @@ def _batch(name_shapes: dict[str, torch.Size]) -> torch.Size:
         raise ValueError(f"batch dimensions do not broadcast: {text}") from None
 
 
+# from this many elements on, a pass over memory costs more than a tensor call's overhead
+_LARGE = 1 << 15
+
+
 def _norm(v: torch.Tensor) -> torch.Tensor:
-    """``|v|`` over the last (2 or 3 long) dim; a sum of squares is several times faster than
-    ``vector_norm`` on such short rows, and no length here is near overflow."""
-    return (v * v).sum(-1).sqrt()
+    """``|v|`` over the last (2 or 3 long) dim: a large ``v`` coordinate by coordinate, several times
+    faster than ``vector_norm`` or ``sum(-1)`` on such short rows, a small one in the fewest calls;
+    no length here is near overflow."""
+    if v.numel() < _LARGE:
+        return (v * v).sum(-1).sqrt()
+    sq = v[..., 0] * v[..., 0]
+    for i in range(1, v.shape[-1]):
+        sq = sq.addcmul(v[..., i], v[..., i])
+    return sq.sqrt()
 
 
 def _unit_or_fallback(v: torch.Tensor, norm: torch.Tensor, fallback: torch.Tensor, scale: torch.Tensor):
@@ -95,6 +108,11 @@ class Obstacle(abc.ABC):
     @abc.abstractmethod
     def signed_distance(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Signed distance `(*B, T)` (negative inside) and its unit gradient `(*B, T, P)` at ``x (*B, T, P)``."""
+
+    def distance(self, x: torch.Tensor) -> torch.Tensor:
+        """The signed distance alone `(*B, T)` at ``x (*B, T, P)`` (a shape with a cheaper
+        value than value-and-gradient overrides it)."""
+        return self.signed_distance(x)[0]
 
     @abc.abstractmethod
     def bounding_sphere(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -171,6 +189,17 @@ class Sphere(Obstacle):
         fallback = torch.zeros((d.shape[-1],), dtype=d.dtype, device=d.device)
         fallback[0] = 1.0
         return norm - r, _unit_or_fallback(d, norm, fallback, r)
+
+    def distance(self, x: torch.Tensor) -> torch.Tensor:
+        # a large batch coordinate by coordinate, without the (*B, T, P) difference: the value
+        # of signed_distance to rounding at a fraction of its memory traffic
+        if x.numel() < _LARGE:
+            return _norm(x - self.center.unsqueeze(-2)) - self.radius.unsqueeze(-1)
+        sq = None
+        for i in range(x.shape[-1]):
+            d = x[..., i] - self.center[..., i, None]
+            sq = d * d if sq is None else sq.addcmul_(d, d)
+        return sq.sqrt_() - self.radius.unsqueeze(-1)
 
     def bounding_sphere(self) -> tuple[torch.Tensor, torch.Tensor]:
         return self.center, self.radius.expand(self.center.shape[:-1])

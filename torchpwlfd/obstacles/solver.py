@@ -10,7 +10,7 @@ from typing import Any
 import torch
 
 from torchpwlfd.obstacles.qp import nonnegative_qp
-from torchpwlfd.obstacles.shapes import Obstacle, _norm, _perpendicular
+from torchpwlfd.obstacles.shapes import _LARGE, Obstacle, _norm, _perpendicular
 
 
 @dataclass
@@ -41,12 +41,16 @@ class _Obstacles:
         self.count = len(obstacles)
         self.device = device
 
-    def signed_distance(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """``x (A, T, P)`` of sets ``rows (A,)`` (default all) -> `(A, O, T)`, `(A, O, T, P)`."""
-        phis, grads = [], []
+    def _stacked(self, rows: torch.Tensor | None):
         for _, _, stacked in self.groups:
             if rows is not None and rows.shape[0] != stacked.batch_shape[0]:
                 stacked = type(stacked)._from_fields({k: v.index_select(0, rows) for k, v in stacked._fields().items()})
+            yield stacked
+
+    def signed_distance(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``x (A, T, P)`` of sets ``rows (A,)`` (default all) -> `(A, O, T)`, `(A, O, T, P)`."""
+        phis, grads = [], []
+        for stacked in self._stacked(rows):
             phi, grad = stacked.signed_distance(x.unsqueeze(1))  # batch (A, O_t) against (A, 1, T, P)
             phis.append(phi)
             grads.append(grad)
@@ -54,6 +58,13 @@ class _Obstacles:
             return phis[0], grads[0]
         inv = self.inverse.to(x.device)
         return torch.cat(phis, 1)[:, inv], torch.cat(grads, 1)[:, inv]
+
+    def distance(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """The values of :meth:`signed_distance` alone: `(A, O, T)` (no gradient on the dense grid)."""
+        phis = [stacked.distance(x.unsqueeze(1)) for stacked in self._stacked(rows)]
+        if len(phis) == 1:
+            return phis[0]
+        return torch.cat(phis, 1)[:, self.inverse.to(x.device)]
 
     def overlap(self, gap: float) -> torch.Tensor:
         """`(N, O, O)` bool: bounding spheres closer than ``gap`` (no path fits between them)."""
@@ -77,6 +88,39 @@ def _flat(x: torch.Tensor, batch: torch.Size, event: int) -> torch.Tensor:
     if len(lead) == 0 or math.prod(lead) == 1:
         return x.reshape(1, *x.shape[x.dim() - event:])
     return x.expand(*batch, *x.shape[x.dim() - event:]).reshape(-1, *x.shape[x.dim() - event:])
+
+
+# k(grid, grid) is kept as a table only up to this many grid points (P x 16000^2 float64 = 2 GB is not)
+_TABLE_MAX_GRID = 4096
+
+
+# kernel-column blocks of the same sets are joined up to this many elements (a copy that saves a product per iteration)
+_MERGE_BLOCKS = 1 << 18
+
+
+def _distance(groups, x: torch.Tensor, rows: torch.Tensor | None):
+    """``groups``' signed distances `(A, O, T)` at ``x (A, T, P)`` and their gradients `(A, O, T, P)`,
+    or None for the gradients where ``groups`` has a ``distance`` (values only) and ``x`` is large:
+    then the gradients are taken at the few points that need them (:func:`_at_points`). A small
+    problem (one set) or groups without ``distance`` take both in one call."""
+    if hasattr(groups, "distance") and x.numel() >= _LARGE:
+        return groups.distance(x, rows), None
+    return groups.signed_distance(x, rows)
+
+
+def _at_points(groups, x: torch.Tensor, idx: torch.Tensor, obs: torch.Tensor, rows: torch.Tensor | None,
+               phi: torch.Tensor | None = None, grad: torch.Tensor | None = None):
+    """Distance `(A, C)` and gradient `(A, C, P)` of obstacle ``obs (A, C)`` at grid points ``idx (A, C)``
+    of ``x (A, T, P)``: gathered from ``phi (A, O, T)``, ``grad (A, O, T, P)`` where given, else evaluated there."""
+    a, c = idx.shape
+    p = x.shape[-1]
+    if grad is not None:
+        lin = obs * x.shape[1] + idx
+        return phi.reshape(a, -1).gather(1, lin), grad.reshape(a, -1, p).gather(1, lin.unsqueeze(-1).expand(a, c, p))
+    phi, grad = groups.signed_distance(x.gather(1, idx.unsqueeze(-1).expand(a, c, p)), rows)  # (A, O, C), (A, O, C, P)
+    phi = phi.gather(1, obs.unsqueeze(1)).squeeze(1)
+    grad = grad.gather(1, obs[:, None, :, None].expand(a, 1, c, p)).squeeze(1)
+    return phi, grad
 
 
 @dataclass
@@ -113,14 +157,16 @@ class _Rows:
         return v if self.full or v.shape[0] == 1 else v.index_select(0, self.act)
 
     def put(self, v: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
-        """``v`` with its active rows replaced by ``value``."""
-        return value if self.full else v.index_copy(0, self.act, value)
+        """``v`` with its active rows replaced by ``value``: in place (``v`` is the solver's own
+        state, never an input or a view of one), so the finished sets' rows are not copied."""
+        return value if self.full else v.index_copy_(0, self.act, value)
 
 
 class _State:
     """The growing constraint set of :meth:`_ClearanceSolver.solve`, for every set `(N, ...)`:
-    grid indices, obstacles, normals, multipliers, the kernel columns `(N, P, T, c)` per
-    iteration and ``s^2 kp`` at the constraint times `(N, P, C, C)`."""
+    grid indices, obstacles, normals, multipliers, the kernel columns `(P, A, c, T)` per
+    iteration (``A`` its active sets) and ``s^2 kp`` at the constraint times `(A, P, C, C)`, kept
+    for the sets ``kpc_act`` only (a finished set never needs it again)."""
 
     def __init__(self, x0: torch.Tensor, o_count: int):
         n, _, p = x0.shape
@@ -135,7 +181,8 @@ class _State:
         self.used = x0.new_zeros((n, 0, p))
         self.lam = x0.new_zeros((n, 0))
         self.kpc = x0.new_zeros((n, p, 0, 0))
-        self.blocks: list[tuple[torch.Tensor, torch.Tensor]] = []  # (sets, kernel columns (A, P, T, c))
+        self.kpc_act = None  # the flat sets of kpc's rows (None: all N)
+        self.blocks: list[tuple[torch.Tensor, torch.Tensor]] = []  # (sets, kernel columns (P, A, c, T))
         self.iterations = torch.zeros(n, **long)
         self.worst = x0.new_full((n, o_count), math.inf)
         self.ref = x0.new_zeros((n, o_count, p))
@@ -159,28 +206,47 @@ class _State:
         self.used = pad(self.used, torch.zeros_like(normals))
         self.lam = pad(self.lam, torch.zeros_like(where, dtype=self.lam.dtype))
         # kept for the sets that computed it only: the active sets only shrink, so later ones are a subset
-        self.blocks.append((rows.act, block))
+        last = self.blocks[-1] if self.blocks else None
+        if last is not None and last[0].shape[0] == rows.act.shape[0] and last[1].numel() + block.numel() <= _MERGE_BLOCKS:
+            # the same sets as the last block (a subset of the same size): one product instead of two
+            self.blocks[-1] = (rows.act, torch.cat([last[1], block], 2))
+        else:
+            self.blocks.append((rows.act, block))
         # kp between the new and all constraints (symmetric): the new block at every constraint time
         idx = rows.take(self.idx)
-        cross = block.gather(2, idx[:, None, :, None].expand(idx.shape[0], self.p, idx.shape[1], c))  # (A, P, C, c)
+        cross = block.gather(3, idx[None, :, None, :].expand(self.p, idx.shape[0], c, idx.shape[1]))  # (P, A, c, C)
+        cross = cross.permute(1, 0, 3, 2)  # (A, P, C, c)
         n_old = self.kpc.shape[-1]
-        grown = torch.cat([torch.cat([rows.take(self.kpc), cross[:, :, :n_old]], -1), cross.transpose(-1, -2)], -2)
-        if not rows.full:
-            padded = self.kpc.new_zeros((n, self.p, n_old + c, n_old + c))
-            padded[:, :, :n_old, :n_old] = self.kpc
-            grown = rows.put(padded, grown)
-        self.kpc = grown
+        if self.kpc_act is None:
+            old = rows.take(self.kpc)
+        elif self.kpc_act.shape[0] != rows.act.shape[0]:
+            old = self.kpc.index_select(0, torch.searchsorted(self.kpc_act, rows.act))
+        else:
+            old = self.kpc
+        self.kpc = torch.cat([torch.cat([old, cross[:, :, :n_old]], -1), cross.transpose(-1, -2)], -2)
+        self.kpc_act = rows.act
 
     def correction(self, rows: _Rows, weights):
         """``sum_j s^2 kp(grid, t_j) w_j`` `(A, T, P)` for the active sets and weights `(A, C, P)`."""
-        g, start = 0, 0
-        for act, b in self.blocks:
-            width = b.shape[-1]
-            if act.shape[0] != rows.act.shape[0]:
-                b = b.index_select(0, torch.searchsorted(act, rows.act))
-            g = g + torch.einsum("nptc,ncp->ntp", b, weights[:, start:start + width])
+        g, start = None, 0
+        for i, (act, b) in enumerate(self.blocks):
+            width = b.shape[2]
+            w = weights[:, start:start + width].permute(2, 0, 1).unsqueeze(2)  # (P, A, 1, c)
             start += width
-        return g
+            pos = None
+            if act.shape[0] != rows.act.shape[0]:
+                pos = torch.searchsorted(act, rows.act)
+                if 2 * pos.shape[0] <= act.shape[0]:
+                    # most sets of this block are done: keep only the others' columns from now on
+                    b = b.index_select(1, pos)
+                    self.blocks[i] = (rows.act, b)
+                    pos = None
+                else:  # a product over the finished sets too (zero weights) is cheaper than a copy
+                    w = w.new_zeros((w.shape[0], act.shape[0], 1, width)).index_copy_(1, pos, w)
+            part = (w @ b).squeeze(2)  # (P, A_b, T)
+            part = part if pos is None else part.index_select(1, pos)
+            g = part if g is None else g + part
+        return g.permute(1, 2, 0)
 
 
 class _ClearanceSolver:
@@ -192,22 +258,50 @@ class _ClearanceSolver:
         self.per_obstacle = 2  # violated local minima added per obstacle and iteration
         self.s2 = state.y_scale[:p].pow(2)  # (P,)
         self.times = _flat(state.times, batch, 1)  # (1|N, K)
-        active = _flat(state.active, batch, 2)[:, :p]  # (1|N, P, K)
-        cross = kc(self.times, grid, state.orders, 0)[:, :p]  # (1|N, P, K, T): k(V, grid)
-        self.cross = torch.where(active.unsqueeze(-1), cross, torch.zeros_like(cross))
-        chol = _flat(state.chol, batch, 3)[:, :p]  # (1|N, P, K, K)
-        self.z = torch.cholesky_solve(self.cross, chol)  # G^-1 k(V, grid)
-        self.cross_t = self.cross.transpose(-1, -2)  # (1|N, P, T, K)
+        self.batch = batch
+        self._via = None  # (z, s^2 k(V, grid)), made by the first column: a clear path needs neither
+        self.table = None  # s^2 k(grid, grid) (P, T, T), built by columns() once enough columns are asked for
+
+    def _via_terms(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``z = G^-1 k(V, grid)`` and ``s^2 k(V, grid)``, both `(1|N, P, K, T)` (inactive vias zero)."""
+        if self._via is None:
+            state, p = self.state, self.p
+            active = _flat(state.active, self.batch, 2)[:, :p]  # (1|N, P, K)
+            if active.shape[0] > 1 and self.times.shape[0] == 1 and bool((active == active[:1]).all()):
+                active = active[:1]  # the same vias for every set: one z shared by all
+            cross = self.kc(self.times, self.grid, state.orders, 0)[:, :p]  # (1|N, P, K, T): k(V, grid)
+            cross = torch.where(active.unsqueeze(-1), cross, torch.zeros_like(cross))
+            chol = _flat(state.chol, self.batch, 3)[:, :p]  # (1|N, P, K, K)
+            self._via = (torch.cholesky_solve(cross, chol), cross * self.s2[:, None, None])
+        return self._via
 
     def columns(self, idx: torch.Tensor, rows: _Rows) -> torch.Tensor:
-        """``s_d^2 kp_d(grid, grid[idx])`` `(A, P, T, O)` for grid indices ``idx (A, O)`` of the active sets."""
-        k = self.kc(self.grid, self.grid[idx], 0, 0)[:, :self.p]  # (A, P, T, O)
-        z = self._z_at(idx, rows)  # (A, P, K, O)
-        return (k - rows.take(self.cross_t) @ z) * self.s2[:, None, None]
+        """``s_d^2 kp_d(grid[idx], grid)`` `(P, A, O, T)` for grid indices ``idx (A, O)`` of the active sets."""
+        a, o = idx.shape
+        t_len, p = self.grid.shape[0], self.p
+        flat = idx.reshape(-1)
+        s2 = self.s2[:, None, None]
+        if self.table is None and flat.shape[0] >= t_len // 2 and t_len <= _TABLE_MAX_GRID:
+            # a batch asks for more columns than the grid has points: the whole k(grid, grid)
+            # once, then rows of it, is cheaper than evaluating the kernel for every column
+            table = self.kc(self.grid, self.grid, 0, 0)
+            self.table = table[..., :p, :, :].reshape(p, t_len, t_len) * s2
+        if self.table is not None:
+            k = self.table.index_select(1, flat)  # (P, A O, T); symmetric: rows are columns
+        else:
+            k = self.kc(self.grid[idx], self.grid, 0, 0)[:, :p].transpose(0, 1).reshape(p, a * o, t_len) * s2
+        z, cross_s = self._via_terms()
+        if z.shape[0] == 1:  # via times shared by every set: one product per dimension
+            col = torch.baddbmm(k, z[0].index_select(-1, flat).transpose(-1, -2), cross_s[0], alpha=-1)
+        else:
+            zc = self._z_at(idx, rows).transpose(-1, -2) @ rows.take(cross_s)  # (A, P, O, T)
+            col = k - zc.transpose(0, 1).reshape(p, a * o, t_len)
+        return col.view(p, a, o, t_len)
 
     def _z_at(self, idx: torch.Tensor, rows: _Rows | None = None) -> torch.Tensor:
         n = idx.shape[0]
-        z = self.z if rows is None else rows.take(self.z)
+        z = self._via_terms()[0]
+        z = z if rows is None else rows.take(z)
         z = z.expand(n, *z.shape[1:]) if z.shape[0] == 1 else z
         return z.gather(-1, idx[:, None, None, :].expand(n, z.shape[1], z.shape[2], idx.shape[1]))
 
@@ -226,28 +320,18 @@ class _ClearanceSolver:
         unit_v = v / torch.where(v_norm > 0, v_norm, torch.ones_like(v_norm))
         if p == 2:
             side = torch.stack([-unit_v[..., 1], unit_v[..., 0]], -1)
-            cand = side * torch.where((grad * side).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(x.dtype)
+            cand = None  # the side the gradient points to: made only for an obstacle's first constraint
         else:
             across = grad - (grad * unit_v).sum(-1, keepdim=True) * unit_v
             a_norm = _norm(across).unsqueeze(-1)
             # a gradient (nearly) along the path: the path runs through the centre or the axis
             cand = torch.where(a_norm > 0.1, across / a_norm.clamp_min(1e-300), _perpendicular(unit_v))
-        # an obstacle's first side: the candidate of its deepest new constraint (slot 0 of its k)
-        deepest = cand.reshape(n_set, o_count, k, p)[:, :, 0]
         new_o = new.reshape(n_set, o_count, k).any(-1)
-        if getattr(self, "flip", False):
-            deepest = -deepest
-        own = torch.where(has_ref.unsqueeze(-1), ref, deepest)
-        # each cluster (``reach``: see :func:`_clusters`) takes the side of its leader, the
-        # lowest-index member that has a side already, else the lowest-index member new now
-        reach = overlap
-        index = torch.arange(o_count, device=x.device, dtype=x.dtype)
-        score = torch.where(has_ref, 2 * o_count - index, torch.where(new_o, o_count - index, torch.full_like(index, -1.0)))
-        leader = torch.where(reach, score.unsqueeze(1), torch.full_like(reach, -math.inf, dtype=x.dtype)).argmax(-1)
-        inherited = own.gather(1, leader.unsqueeze(-1).expand(n_set, o_count, p))
         first = new_o & ~has_ref
-        ref = torch.where(first.unsqueeze(-1), inherited, ref)
-        has_ref = has_ref | new_o
+        if bool(first.any()):  # else every obstacle with a new constraint has its side already
+            if cand is None:
+                cand = side * torch.where((grad * side).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(x.dtype)
+            ref, has_ref = self._first_sides(cand, ref, has_ref, new_o, first, overlap, k)
         ref_slots = ref.repeat_interleave(k, dim=1)  # (N, O K, P)
         if p == 2:
             n = side * torch.where((side * ref_slots).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(x.dtype)
@@ -255,11 +339,32 @@ class _ClearanceSolver:
             n = cand * torch.where((cand * ref_slots).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(x.dtype)
         return n, ref, has_ref
 
+    def _first_sides(self, cand, ref, has_ref, new_o, first, overlap, k):
+        """Sides `(N, O, P)` for the obstacles constrained ``first`` now, and the new ``has_ref``."""
+        n_set, o_count = first.shape
+        p = cand.shape[-1]
+        # an obstacle's first side: the candidate of its deepest new constraint (slot 0 of its k)
+        deepest = cand.reshape(n_set, o_count, k, p)[:, :, 0]
+        if getattr(self, "flip", False):
+            deepest = -deepest
+        own = torch.where(has_ref.unsqueeze(-1), ref, deepest)
+        # each cluster (``overlap``: see :func:`_clusters`) takes the side of its leader, the
+        # lowest-index member that has a side already, else the lowest-index member new now
+        index = torch.arange(o_count, device=cand.device, dtype=cand.dtype)
+        score = torch.where(has_ref, 2 * o_count - index, torch.where(new_o, o_count - index, torch.full_like(index, -1.0)))
+        leader = torch.where(overlap, score.unsqueeze(1), torch.full_like(overlap, -math.inf, dtype=cand.dtype)).argmax(-1)
+        inherited = own.gather(1, leader.unsqueeze(-1).expand(n_set, o_count, p))
+        return torch.where(first.unsqueeze(-1), inherited, ref), has_ref | new_o
+
     def solve(self, groups: "_Obstacles", clearance: float, target: float, max_iterations: int, tol: float,
               sets: torch.Tensor | None = None, flip: bool = False) -> _Solution:
         """The iteration of the module docstring. Sets that are clear stop (they keep the solution
         they would have alone) and later iterations work on the others only (``act``).
 
+        ``groups``: ``signed_distance(x (A, T, P), rows) -> (A, O, T), (A, O, T, P)`` (also called
+        with a few points in place of the grid's ``T``), ``overlap(gap) -> (N|1, O, O)``, ``count``
+        (``O``), and optionally ``distance(x, rows) -> (A, O, T)``, the values alone, which a large
+        batch then takes on the grid (gradients only where constraints are);
         ``sets``: solve only these flat indices (the others stay the obstacle-free path);
         ``flip``: every obstacle cluster starts on the other side than its deepest point suggests.
         """
@@ -272,35 +377,42 @@ class _ClearanceSolver:
         k = min(self.per_obstacle, t_len)
         st.slot_ids = torch.arange(o_count, device=dev).repeat_interleave(k).unsqueeze(0)  # (1, O k)
         act = torch.arange(n_set, device=dev) if sets is None else sets
-        overlap_all = _clusters(groups.overlap(2 * target))  # (N|1, O, O)
+        overlap_all = None  # (N|1, O, O) clusters, made when a set first needs a side
         rows = _Rows(act, n_set)
         for it in range(max_iterations + 1):
             xa = rows.take(st.x)
-            phi, grad = groups.signed_distance(xa, None if rows.full else act)  # (A, O, T), (A, O, T, P)
+            phi, grad = _distance(groups, xa, None if rows.full else act)  # (A, O, T), (A, O, T, P) or None
             worst = phi.amin(-1)  # (A, O)
             st.worst = rows.put(st.worst, worst)
-            violated = worst < clearance
-            going = violated.any(-1)
-            if it == max_iterations or not bool(going.any()):
+            going = (worst < clearance).any(-1)
+            n_going = int(going.sum())
+            if it == max_iterations or n_going == 0:
                 break
-            if not bool(going.all()):
+            if n_going < going.shape[0]:
                 keep_rows = torch.nonzero(going).reshape(-1)
-                act, xa, phi, grad = act[keep_rows], xa[keep_rows], phi[keep_rows], grad[keep_rows]
+                act, xa, phi = act[keep_rows], xa[keep_rows], phi[keep_rows]
+                grad = None if grad is None else grad[keep_rows]
                 rows = _Rows(act, n_set)
             st.iterations.index_add_(0, act, torch.ones_like(act))
+            if overlap_all is None:
+                overlap_all = _clusters(groups.overlap(2 * target))
             where, new = self._new_constraints(phi, clearance, k, st, rows)
-            lin = st.slot_ids[:1].expand(act.shape[0], -1) * t_len + where
-            new_grad = grad.reshape(act.shape[0], -1, p).gather(1, lin.unsqueeze(-1).expand(*lin.shape, p))
-            new_normals, ref, has_ref = self._sideways(xa, where, new_grad, rows.take(st.ref), rows.take(st.has_ref),
-                                                       new, rows.take(overlap_all), k)
+            # the distance and its gradient at the constraints so far and the candidates only
+            n_old = st.idx.shape[1]
+            slots = st.slot_ids[:1].expand(act.shape[0], -1)
+            phi_p, grad_p = _at_points(groups, xa, torch.cat([rows.take(st.idx), where], 1),
+                                       torch.cat([rows.take(st.obs), slots], 1), None if rows.full else act, phi, grad)
+            new_normals, ref, has_ref = self._sideways(xa, where, grad_p[:, n_old:], rows.take(st.ref),
+                                                       rows.take(st.has_ref), new, rows.take(overlap_all), k)
             st.ref, st.has_ref = rows.put(st.ref, ref), rows.put(st.has_ref, has_ref)
             # only slots that some set uses (all of them for one set) enter the QP
             keep = torch.nonzero(new.any(0)).reshape(-1)
             where, new, new_normals = where[:, keep], new[:, keep], new_normals[:, keep]
             ids = st.slot_ids[:1, keep].expand(act.shape[0], -1)
             st.grow(rows, where, ids, new, new_normals, self.columns(where, rows))
+            keep_p = torch.cat([torch.arange(n_old, device=dev), n_old + keep])
             take = rows.take
-            lam, free, used = self._qp(take(st.kpc), xa, take(x0), take(st.idx), take(st.obs), phi, grad,
+            lam, free, used = self._qp(st.kpc, xa, take(x0), take(st.idx), phi_p[:, keep_p], grad_p[:, keep_p],
                                        take(st.normals), take(st.valid), take(st.free), target, tol)
             st.lam, st.free, st.used = rows.put(st.lam, lam), rows.put(st.free, free), rows.put(st.used, used)
             st.x = rows.put(st.x, take(x0) + st.correction(rows, lam.unsqueeze(-1) * used))
@@ -315,9 +427,9 @@ class _ClearanceSolver:
         deepest first) that is not a constraint yet: grid indices `(A, O k)` and which are new."""
         # a push at one minimum leaves the shoulders beside it for the next iteration, so taking
         # them together saves iterations
-        left = torch.cat([phi[..., :1], phi[..., :-1]], -1)
-        right = torch.cat([phi[..., 1:], phi[..., -1:]], -1)
-        minimum = (phi < clearance) & (phi <= left) & (phi <= right)
+        minimum = phi < clearance
+        minimum[..., 1:] &= phi[..., 1:] <= phi[..., :-1]
+        minimum[..., :-1] &= phi[..., :-1] <= phi[..., 1:]
         depth, where = torch.where(minimum, phi, torch.full_like(phi, math.inf)).topk(k, dim=-1, largest=False)
         n_act = phi.shape[0]
         where, depth = where.reshape(n_act, -1), depth.reshape(n_act, -1)  # (A, O k)
@@ -327,16 +439,13 @@ class _ClearanceSolver:
                 & valid.unsqueeze(1)).any(-1)
         return where, torch.isfinite(depth) & ~seen
 
-    def _qp(self, rows, x, x0, idx_all, obs_all, phi, grad, normals, valid, free, target, tol):
+    def _qp(self, rows, x, x0, idx_all, phi_c, grad_c, normals, valid, free, target, tol):
         """Re-linearise every constraint along its (fixed) normal at the current path and solve the
-        dual; ``rows (N, P, C, C)`` is ``s^2 kp`` at the constraint times."""
+        dual; ``rows (N, P, C, C)`` is ``s^2 kp`` at the constraint times, ``phi_c (N, C)`` and
+        ``grad_c (N, C, P)`` the constraint's obstacle's distance and gradient there."""
         n_set, p, c, _ = rows.shape
-        t_len = x.shape[1]
         gather = (lambda v: v.gather(1, idx_all.unsqueeze(-1).expand(n_set, c, p)))
         x_c, x0_c = gather(x), gather(x0)
-        lin = obs_all * t_len + idx_all
-        phi_c = phi.reshape(n_set, -1).gather(1, lin)
-        grad_c = grad.reshape(n_set, -1, p).gather(1, lin.unsqueeze(-1).expand(n_set, c, p))
         # Where the path is clear of the constraint's obstacle, or its gradient agrees with the
         # chosen side, the constraint is the signed distance linearised at the current path,
         # grad . (x - x_k) >= target - phi(x_k): a lower bound (convexity), so it holds for the
@@ -375,13 +484,20 @@ def _merge(first: _Solution, second: _Solution, use: torch.Tensor) -> _Solution:
 
 def _term_magnitude(solver: _ClearanceSolver, solution: _Solution) -> torch.Tensor:
     """``max_d s_d^2 k_d(0) (sum_j |a_jd| + sum_o |e_od|)``: `(N,)` (see :class:`ObstacleReport`)."""
+    if solution.a.shape[1] == 0:  # no constraint anywhere: no correction
+        return solution.phi_min.new_zeros(solution.phi_min.shape)
     k0 = solver.kc.diag(solver.grid[:1], 0)[..., :solver.p, 0]  # (P,) prior variance, standardised
     total = solution.a.abs().sum(1) + solution.e.abs().sum(-1)  # (N, P)
     return (total * k0 * solver.s2).amax(-1)
 
 
-def _acceleration_ratio(x: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
-    """Largest second difference of ``x (N, T, P)`` over that of ``x0``: `(N,)`."""
-    acc = lambda y: _norm(y[:, 2:] - 2 * y[:, 1:-1] + y[:, :-2]).amax(-1)
-    base = acc(x0)
-    return acc(x) / torch.where(base > 0, base, torch.ones_like(base))
+def _largest_acceleration(x: torch.Tensor) -> torch.Tensor:
+    """Largest second difference of ``x (N, T, P)`` on the grid: `(N,)`."""
+    return _norm(x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]).amax(-1)
+
+
+def _acceleration_ratio(x: torch.Tensor, x0: torch.Tensor, base: torch.Tensor | None = None) -> torch.Tensor:
+    """Largest second difference of ``x (N, T, P)`` over that of ``x0``, the obstacle-free path:
+    `(N,)`; ``base (N,)``: :func:`_largest_acceleration` of ``x0`` if already computed."""
+    base = _largest_acceleration(x0) if base is None else base
+    return _largest_acceleration(x) / torch.where(base > 0, base, torch.ones_like(base))
