@@ -94,6 +94,14 @@ def test_clear_scene_is_the_plain_adaptation(model_2d, grid):
     assert torch.equal(result(grid), model_2d.adapt(vias)(grid))
 
 
+def test_no_obstacles_is_the_plain_adaptation(model_2d, grid):
+    # an obstacle set can be empty (a moving set with nothing near this tick): nothing to clear
+    vias = _vias()
+    result = model_2d.adapt(vias, obstacles=[], clearance=1.0, t=grid)
+    assert int(result.report.iterations) == 0 and math.isinf(float(result.report.min_clearance))
+    assert torch.equal(result(grid), model_2d.adapt(vias)(grid))
+
+
 def test_via_point_inside_an_obstacle_raises_naming_both(model_2d, grid):
     vias = _vias()
     blocker = Sphere(vias.y[1], 2.0)

@@ -54,6 +54,8 @@ class _Obstacles:
             phi, grad = stacked.signed_distance(x.unsqueeze(1))  # batch (A, O_t) against (A, 1, T, P)
             phis.append(phi)
             grads.append(grad)
+        if not phis:  # no obstacles (e.g. a moving set that is empty this tick): nothing to keep clear of
+            return x.new_zeros((x.shape[0], 0, x.shape[1])), x.new_zeros((x.shape[0], 0, *x.shape[1:]))
         if len(phis) == 1:
             return phis[0], grads[0]
         inv = self.inverse.to(x.device)
@@ -62,6 +64,8 @@ class _Obstacles:
     def distance(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
         """The values of :meth:`signed_distance` alone: `(A, O, T)` (no gradient on the dense grid)."""
         phis = [stacked.distance(x.unsqueeze(1)) for stacked in self._stacked(rows)]
+        if not phis:
+            return x.new_zeros((x.shape[0], 0, x.shape[1]))
         if len(phis) == 1:
             return phis[0]
         return torch.cat(phis, 1)[:, self.inverse.to(x.device)]
