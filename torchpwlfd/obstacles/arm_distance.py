@@ -5,10 +5,10 @@ At joints ``q`` the signed distance of the arm to obstacle ``o`` is the smallest
 
     phi_o(q) = min_e min_{s in [0, 1]} phi_o(a_e(q) + s (b_e(q) - a_e(q))) - r_e,
 
-(the world segment ends ``a_e(q)``, ``b_e(q)`` by forward kinematics of every link at once,
-pytorch-kinematics' ``forward_kinematics_tensor``). For a convex obstacle the inner function is
-convex in ``s``, so a golden-section search finds its minimiser ``s*`` (30 steps: ``1e-6`` of the
-segment; a sphere's is the projection of its centre). By the envelope theorem the gradient in ``q``
+(the world segment ends ``a_e(q)``, ``b_e(q)`` from the arm's joint frames and one fixed transform
+per capsule, see :meth:`ArmKinematics.capsules`). For a convex obstacle the inner function is
+convex in ``s``, so a bracketing search finds its minimiser ``s*`` (7 rounds of 17 samples: ``5e-7``
+of the segment; a sphere's is the projection of its centre). By the envelope theorem the gradient in ``q``
 is the obstacle's outward normal ``n`` at the closest point ``p`` times that point's geometric
 Jacobian: for each joint ``i`` between the root and the capsule's link,
 ``d phi / d q_i = (w_i x (p - o_i)) . n`` (revolute, world axis ``w_i`` through ``o_i``) or
@@ -33,8 +33,7 @@ from torchpwlfd.orientation import quaternion_to_matrix
 
 __all__ = ["ArmKinematics", "arm_signed_distances"]
 
-_GOLDEN_STEPS = 30  # 0.618^30 ~ 5e-7 of a segment (< 0.3 m): sub-micrometre closest points
-_INV_PHI = (math.sqrt(5.0) - 1.0) / 2.0
+_SAMPLES, _ROUNDS = 17, 7  # (2 / 16)^7 ~ 5e-7 of a segment (< 0.3 m): sub-micrometre closest points
 
 
 # --------------------------------------------------------------------------- kinematics of every link
@@ -87,6 +86,30 @@ class ArmKinematics:
         self.a, self.b, self.radius = g.a, g.b, g.radius
         self.links = geometry.links
         self.n_joints = len(arm.joint_names)
+        self._place(arm, dtype, device)
+
+    def _place(self, arm: Any, dtype: torch.dtype, device: torch.device) -> None:
+        """Every capsule as a segment fixed in the frame of its deepest arm joint (or the base):
+        the joints outside the arm are held, so the transform between the two is constant, read from
+        pytorch-kinematics at the arm's zero posture. :meth:`capsules` then needs only the arm's
+        :meth:`~torchpwlfd.robots.SerialKinematics.joint_frames` (see :meth:`capsules`)."""
+        from torchpwlfd.robots.ik import allocating_on
+
+        self.serial = arm.kinematics(dtype, device)
+        full = self.held.clone()
+        full[self.arm_index] = 0
+        with allocating_on(device):
+            m = self.chain.forward_kinematics_tensor(full.unsqueeze(0))[:, 0]  # (F, 4, 4) root frame
+        base = m[self.chain.get_frame_indices(arm.base_link)][0]
+        # frame 0: the base link; frame i + 1: the child frame of joint i
+        frames = torch.cat([base.unsqueeze(0), m[self.joint_frame_index]])
+        depth = torch.arange(1, self.n_joints + 1, device=device)
+        self.attach = (self.ancestor.long() * depth).amax(-1)  # (E,) deepest ancestor joint + 1, 0: none
+        local = torch.linalg.solve(frames[self.attach], m[self.frame_index])  # (E, 4, 4) link in its frame
+        ends = torch.stack([self.a, self.b], 1)  # (E, 2, 3) in the link frames
+        self.ends_local = (local[:, None, :3, :3] @ ends.unsqueeze(-1)).squeeze(-1) + local[:, None, :3, 3]
+        world_base = self.translation + self.rotation @ base[:3, 3]
+        self.world_rotation, self.world_translation = self.rotation @ base[:3, :3], world_base  # world <- base
 
     def _ancestors(self, frames, joint_frames, links, device) -> torch.Tensor:
         parent = {child.name: f for f in frames for child in self.chain.find_frame(f).children}
@@ -111,43 +134,49 @@ class ArmKinematics:
         return per_arm[key][1]
 
     def capsules(self, q: torch.Tensor):
-        """``q (M, J)`` -> world ends ``a, b (M, E, 3)``, joint axes ``w (M, J, 3)`` and origins ``o (M, J, 3)``."""
-        from torchpwlfd.robots.ik import allocating_on
+        """``q (M, J)`` -> world ends ``a, b (M, E, 3)``, joint axes ``w (M, J, 3)`` and origins ``o (M, J, 3)``.
 
-        full = self.held.expand(q.shape[0], -1).clone()
-        full[:, self.arm_index] = q
-        with allocating_on(q.device):  # pytorch-kinematics allocates some intermediates on the default device
-            m = self.chain.forward_kinematics_tensor(full)  # (F, M, 4, 4) in the URDF root frame
-        rot = self.rotation @ m[..., :3, :3]
-        pos = (self.rotation @ m[..., :3, 3:]).squeeze(-1) + self.translation
-        r_l, p_l = rot[self.frame_index].transpose(0, 1), pos[self.frame_index].transpose(0, 1)  # (M, E, ...)
-        a = (r_l @ self.a.unsqueeze(-1)).squeeze(-1) + p_l
-        b = (r_l @ self.b.unsqueeze(-1)).squeeze(-1) + p_l
-        r_j = rot[self.joint_frame_index].transpose(0, 1)  # (M, J, 3, 3)
-        w = (r_j @ self.axis.unsqueeze(-1)).squeeze(-1)
-        return a, b, w, pos[self.joint_frame_index].transpose(0, 1)
+        From the joint frames of the arm's :class:`~torchpwlfd.robots.SerialKinematics` (seven
+        chained 3x3 products) and one fixed transform per capsule (:meth:`_place`), not from
+        pytorch-kinematics' ``forward_kinematics_tensor``, which composes every frame of the URDF
+        (fixed ones, fingers) at every call and dominated the adaptation's time."""
+        rot, pos = self.serial.joint_frames(q)  # (M, J, 3, 3), (M, J, 3) in the base frame
+        m = q.shape[0]
+        eye = torch.eye(3, dtype=q.dtype, device=q.device).expand(m, 1, 3, 3)
+        rot = torch.cat([eye, rot], 1)
+        pos = torch.cat([pos.new_zeros((m, 1, 3)), pos], 1)
+        ends = torch.einsum("meij,ekj->meki", rot[:, self.attach], self.ends_local) + pos[:, self.attach].unsqueeze(2)
+        ends = ends @ self.world_rotation.transpose(0, 1) + self.world_translation  # (M, E, 2, 3) world
+        w = (rot[:, 1:] @ self.serial.axis.unsqueeze(-1)).squeeze(-1) @ self.world_rotation.transpose(0, 1)
+        o = pos[:, 1:] @ self.world_rotation.transpose(0, 1) + self.world_translation
+        return ends[:, :, 0], ends[:, :, 1], w, o
 
 
 def _segment_value(obstacle: Obstacle, a: torch.Tensor, d: torch.Tensor):
-    """``s (A, X) -> phi(a + s d)`` for the golden-section search: the value alone, the box in its
-    own frame (the ends turned once, not at every step); the generic signed distance otherwise."""
+    """``s (A, X, S) -> phi(a + s d)`` for the bracketing search: the value alone, the box in its
+    own frame (the ends turned once, not at every round); the generic signed distance otherwise."""
     if isinstance(obstacle, Box):
-        rot, half = obstacle.rotation, obstacle.half_extents.unsqueeze(-2)  # (A, 3, 3), (A, 1, 3)
-        a_local = torch.einsum("axi,aij->axj", a - obstacle.position.unsqueeze(-2), rot)
-        d_local = torch.einsum("axi,aij->axj", d, rot)
+        rot, half = obstacle.rotation, obstacle.half_extents[:, None, None]  # (A, 3, 3), (A, 1, 1, 3)
+        a_local = torch.einsum("axi,aij->axj", a - obstacle.position.unsqueeze(-2), rot).unsqueeze(-2)
+        d_local = torch.einsum("axi,aij->axj", d, rot).unsqueeze(-2)
 
         def value(s):
             q = (a_local + s.unsqueeze(-1) * d_local).abs() - half
             return _norm(q.clamp_min(0)) + q.amax(-1).clamp_max(0)
 
         return value
-    return lambda s: obstacle.signed_distance(a + s.unsqueeze(-1) * d)[0]
+
+    def generic(s):
+        points = a.unsqueeze(-2) + s.unsqueeze(-1) * d.unsqueeze(-2)  # (A, X, S, 3)
+        return obstacle.signed_distance(points.reshape(a.shape[0], -1, 3))[0].reshape(s.shape)
+
+    return generic
 
 
 def _closest_on_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor):
     """The point of each segment ``a-b`` closest to the obstacle: obstacle batch `(A,)`, ends
     `(A, X, 3)` -> value `(A, X)`, point `(A, X, 3)`, outward normal `(A, X, 3)`. A sphere's is the
-    projection of its centre; other shapes by golden-section search of the convex ``phi(a + s d)``."""
+    projection of its centre; other shapes by a bracketing search of the convex ``phi(a + s d)``."""
     d = b - a
     if isinstance(obstacle, Sphere):
         length2 = (d * d).sum(-1)
@@ -155,7 +184,7 @@ def _closest_on_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor):
         best_s = torch.where(length2 > 0, along / torch.where(length2 > 0, length2, torch.ones_like(length2)),
                              torch.zeros_like(along)).clamp(0, 1)
     else:
-        best_s = _golden_section(_segment_value(obstacle, a, d), torch.zeros_like(a[..., 0]))
+        best_s = _bracket_search(_segment_value(obstacle, a, d), torch.zeros_like(a[..., 0]))
     candidates = torch.stack([best_s, torch.zeros_like(best_s), torch.ones_like(best_s)], -1)  # ends: kinks at the caps
     points = a.unsqueeze(-2) + candidates.unsqueeze(-1) * d.unsqueeze(-2)  # (A, X, 3, 3)
     phi, grad = obstacle.signed_distance(points.reshape(a.shape[0], -1, 3))
@@ -165,20 +194,23 @@ def _closest_on_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor):
     return phi.gather(-1, best).squeeze(-1), pick(points), pick(grad)
 
 
-def _golden_section(value, zeros: torch.Tensor) -> torch.Tensor:
-    """The minimiser in ``[0, 1]`` of the convex ``value (A, X) -> (A, X)``, to ``0.618^30``."""
-    lo, hi = zeros, torch.ones_like(zeros)
-    s1, s2 = hi - _INV_PHI, lo + _INV_PHI
-    f1, f2 = value(s1), value(s2)
-    for _ in range(_GOLDEN_STEPS):
-        left = f1 <= f2  # the minimum of a convex function lies in [lo, s2]
-        hi, lo = torch.where(left, s2, hi), torch.where(left, lo, s1)
-        s_new = torch.where(left, hi - _INV_PHI * (hi - lo), lo + _INV_PHI * (hi - lo))
-        f_new = value(s_new)
-        # left: the old s1 becomes s2 and s_new the new s1; right: the old s2 becomes s1, s_new s2
-        s1, f1, s2, f2 = (torch.where(left, s_new, s2), torch.where(left, f_new, f2),
-                          torch.where(left, s1, s_new), torch.where(left, f1, f_new))
-    return 0.5 * (lo + hi)
+def _bracket_search(value, zeros: torch.Tensor) -> torch.Tensor:
+    """The minimiser in ``[0, 1]`` of the convex ``value (A, X, S) -> (A, X, S)``, to ``(2 / 16)^7``.
+
+    Each round samples ``_SAMPLES`` evenly spaced points of the bracket in one evaluation; a convex
+    function's minimiser lies between the neighbours of the smallest sample, so the bracket shrinks
+    by ``2 / (_SAMPLES - 1)`` a round: the accuracy of 30 golden-section steps in 7 batched
+    evaluations instead of 31 sequential ones (the search is most of a distance's tensor operations)."""
+    lo, width = zeros, torch.ones_like(zeros)
+    steps = torch.linspace(0.0, 1.0, _SAMPLES, dtype=zeros.dtype, device=zeros.device)
+    for _ in range(_ROUNDS):
+        s = lo.unsqueeze(-1) + width.unsqueeze(-1) * steps  # (A, X, S)
+        k = value(s).argmin(-1)
+        h = width / (_SAMPLES - 1)
+        hi = s.gather(-1, (k + 1).clamp_max(_SAMPLES - 1).unsqueeze(-1)).squeeze(-1)
+        lo = lo + (k - 1).clamp_min(0).to(lo.dtype) * h
+        width = hi - lo
+    return lo + 0.5 * width
 
 
 def _near_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor, cutoff: float):

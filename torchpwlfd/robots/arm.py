@@ -96,9 +96,8 @@ class SerialKinematics:
         self.cross, self.cross2 = cross, cross @ cross
         self.end_rotation, self.end_translation = end[:3, :3].contiguous(), end[:3, 3].contiguous()
 
-    def __call__(self, q: torch.Tensor, with_jacobian: bool = True):
-        """``q (N, J)`` -> end-frame rotation `(N, 3, 3)`, position `(N, 3)` in the chain's base frame
-        and, ``with_jacobian``, the Jacobian `(N, 6, J)` of the end frame's origin (else None)."""
+    def _chained(self, q: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """``q (N, J)`` -> the joint frames ``R_i`` `(N, 3, 3)` and ``p_i`` `(N, 3)`, one per joint."""
         angle = (q * self.revolute_factor).unsqueeze(-1).unsqueeze(-1)
         motion = self.cross * torch.sin(angle) + self.cross2 * (1 - torch.cos(angle))
         local_rotation = self.static_rotation + self.static_rotation @ motion  # S_i Rot(a_i, q_i), (N, J, 3, 3)
@@ -108,6 +107,20 @@ class SerialKinematics:
             previous = rotations[-1]
             positions.append(positions[-1] + (previous @ local_translation[:, i].unsqueeze(-1)).squeeze(-1))
             rotations.append(previous @ local_rotation[:, i])
+        return rotations, positions
+
+    def joint_frames(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``q (N, J)`` -> every joint's child frame in the chain's base frame: rotations
+        `(N, J, 3, 3)` and origins `(N, J, 3)` (pytorch-kinematics' frame of joint ``i``; a link
+        rigidly attached to it is one fixed transform away, which is how every link of the arm is
+        placed without the forward kinematics of every frame)."""
+        rotations, positions = self._chained(q)
+        return torch.stack(rotations, 1), torch.stack(positions, 1)
+
+    def __call__(self, q: torch.Tensor, with_jacobian: bool = True):
+        """``q (N, J)`` -> end-frame rotation `(N, 3, 3)`, position `(N, 3)` in the chain's base frame
+        and, ``with_jacobian``, the Jacobian `(N, 6, J)` of the end frame's origin (else None)."""
+        rotations, positions = self._chained(q)
         R_last, p_last = rotations[-1], positions[-1]
         R = R_last @ self.end_rotation
         p = p_last + (R_last @ self.end_translation.unsqueeze(-1)).squeeze(-1)
