@@ -8,6 +8,7 @@ PyBullet replays without collision."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -328,3 +329,100 @@ def test_given_link_geometry_is_the_one_kept_clear(panda_model):
     # the fitted capsules are then 1 cm farther still (a radius is a distance offset: the same closest
     # points, the values 0.01 apart up to the rounding of metre-scale sums, 64 eps m)
     assert float(arm_signed_distances(arm, q, box)[0].min()) >= CLEARANCE + 0.01 - 64 * EPS
+
+
+# --------------------------------------------------------------------------- fast kinematics, coarse iterations
+def _arm_of(preset: str):
+    pytest.importorskip("pybullet_data")
+    if preset == "iiwa":
+        return tp.robots.IIWA()
+    if preset == "panda":
+        return tp.robots.panda()
+    urdf = Path(__file__).resolve().parents[1].parent / "shared" / "robots" / "adam" / "robotDummy.urdf"
+    if not urdf.is_file():
+        pytest.skip(f"ADAM URDF not found at {urdf}")
+    return tp.robots.adam(arm=preset.split("-")[1], urdf_path=urdf)
+
+
+@pytest.mark.parametrize("preset", ["iiwa", "panda", "adam-right", "adam-left"])
+def test_capsules_match_pytorch_kinematics_of_every_frame(preset):
+    """:meth:`ArmKinematics.capsules` (the arm's joint frames and one fixed transform per capsule)
+    against pytorch-kinematics' forward kinematics of every frame of the URDF, the joints outside
+    the arm held, at random postures."""
+    from torchpwlfd.obstacles.arm_distance import ArmKinematics, _default_geometry
+
+    arm = _arm_of(preset)
+    kin = ArmKinematics.of(arm, _default_geometry(arm), torch.float64, torch.device("cpu"))
+    lower, upper = arm.sample_range()
+    q = lower + (upper - lower) * torch.rand(40, arm.n_joints, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    a, b, w, o = kin.capsules(q)
+    full = kin.held.expand(q.shape[0], -1).clone()
+    full[:, kin.arm_index] = q
+    m = kin.chain.forward_kinematics_tensor(full)  # (F, M, 4, 4) URDF root frame
+    rot = kin.rotation @ m[..., :3, :3]
+    pos = (kin.rotation @ m[..., :3, 3:]).squeeze(-1) + kin.translation
+    r_l, p_l = rot[kin.frame_index].transpose(0, 1), pos[kin.frame_index].transpose(0, 1)
+    r_j = rot[kin.joint_frame_index].transpose(0, 1)
+    axis = kin.axis / kin.axis.norm(dim=-1, keepdim=True)
+    expected = ((r_l @ kin.a.unsqueeze(-1)).squeeze(-1) + p_l, (r_l @ kin.b.unsqueeze(-1)).squeeze(-1) + p_l,
+                (r_j @ axis.unsqueeze(-1)).squeeze(-1), pos[kin.joint_frame_index].transpose(0, 1))
+    # two products of ~10 rotations of metre-scale offsets in another order: ~10 eps x 2 m each
+    for got, want in zip((a, b, w, o), expected):
+        assert torch.allclose(got, want, atol=64 * EPS, rtol=0)
+
+
+def test_joint_frames_end_in_the_forward_kinematics(iiwa):
+    """The last joint frame of :meth:`SerialKinematics.joint_frames` times the chain's fixed end
+    transform is the end frame of its ``__call__`` (the other frames: the capsule test above)."""
+    kin = iiwa.kinematics()
+    q = torch.rand(16, 7, generator=torch.Generator().manual_seed(4), dtype=torch.float64) * 4 - 2
+    rot, pos = kin.joint_frames(q)
+    R, p, _ = kin(q, with_jacobian=False)
+    assert rot.shape == (16, 7, 3, 3) and pos.shape == (16, 7, 3)
+    # one extra product of unit-scale matrices: a few eps
+    assert torch.allclose(rot[:, -1] @ kin.end_rotation, R, atol=16 * EPS, rtol=0)
+    assert torch.allclose(pos[:, -1] + (rot[:, -1] @ kin.end_translation.unsqueeze(-1)).squeeze(-1), p, atol=16 * EPS, rtol=0)
+
+
+def test_bracket_search_finds_the_minimiser_of_convex_functions():
+    """The search behind the box distances against the closed-form minimiser of ``2|s - c| + (s - c)^2``
+    clamped to [0, 1] (kinked, like a box's distance along a segment), and of a function flat at its minimum."""
+    from torchpwlfd.obstacles.arm_distance import _bracket_search
+
+    c = torch.rand(3, 40, generator=torch.Generator().manual_seed(5), dtype=torch.float64) * 1.6 - 0.3
+    s = _bracket_search(lambda x: 2 * (x - c.unsqueeze(-1)).abs() + (x - c.unsqueeze(-1)) ** 2, torch.zeros_like(c))
+    # the bracket after 7 rounds is (2/16)^7 ~ 4.8e-7 wide; the midpoint is within half of it
+    assert float((s - c.clamp(0, 1)).abs().max()) <= 0.5 * (2 / 16) ** 7 + 16 * EPS
+    flat = _bracket_search(lambda x: (x - 0.6).clamp_min(0) + (0.3 - x).clamp_min(0), torch.zeros_like(c))
+    assert bool(((flat >= 0.3 - 1e-6) & (flat <= 0.6 + 1e-6)).all())  # anywhere on the flat bottom [0.3, 0.6]
+
+
+@pytest.mark.parametrize("coarse", [12, 200])
+def test_coarse_iterations_are_judged_on_the_check_grid(panda_model, monkeypatch, coarse):
+    """Iterating on a sub-grid never loosens the guarantee: the result keeps the clearance on the
+    check grid by the true kinematics, its report is that grid's, and a sub-grid far too coarse
+    (12 points: the dips between them are missed) is caught and solved again on the check grid."""
+    import torchpwlfd.obstacles.arm as arm_module
+
+    monkeypatch.setattr(arm_module, "COARSE_POINTS", coarse)
+    built_dense = []
+    original = arm_module._Grids.dense.fget
+
+    def dense(self):
+        if self._dense is None:
+            built_dense.append(True)
+        return original(self)
+
+    monkeypatch.setattr(arm_module._Grids, "dense", property(dense))
+    arm, model = panda_model
+    vias, box, _ = _scene("panda", panda_model, seed=5)
+    grid = torch.linspace(*model.time_range, 1000, dtype=torch.float64)
+    result = model.adapt(vias, obstacles=[box], clearance=CLEARANCE, t=grid, on_failure="flag")
+    assert bool(result.report.solved)
+    phi, _ = arm_signed_distances(arm, result(grid), box)
+    # the report's minimum is the check grid's, by the same kinematics (summed in another order: 64 eps m)
+    assert abs(float(phi.min()) - float(result.report.min_clearance)) <= 64 * EPS
+    assert float(phi.min()) >= CLEARANCE
+    if coarse == 12:
+        assert built_dense  # the coarse solution left the clearance between its points
+    _check_result(arm, model, vias, box, result)
