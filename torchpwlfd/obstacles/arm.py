@@ -23,6 +23,12 @@ case and are handled here:
   correction leaves unchanged); the corrected path is checked on the grid and a set that leaves them
   counts as unsolved (``report.within_limits``), never clamped.
 
+The iterations run on a sub-grid of the check grid (``COARSE_POINTS``, both ends included): the
+kinematics of every link at every point is most of an iteration's cost. Nothing is judged there:
+each attempt's path is evaluated on the check grid by the true kinematics (the correction is a
+kernel expansion, defined at any time) and a set clear on the sub-grid but not between its points
+is solved again on the check grid (:class:`_Grids`, :func:`_attempt`).
+
 The report is in metres.
 """
 
@@ -223,31 +229,34 @@ class _Grids:
 
 
 def _judge(groups, x: torch.Tensor, rows: torch.Tensor, x0, clearance, max_ratio, lower, upper):
-    """``ok (A,)`` and the distances (m) and closest links `(A, O, T)` of the paths ``x (A, T, J)``
-    of the sets ``rows`` on the check grid, by the true kinematics."""
+    """``ok (A,)``, ``tame (A,)`` (smooth and inside the limits), the distances (m) and closest
+    links `(A, O, T)` of the paths ``x (A, T, J)`` of the sets ``rows`` on the check grid, by the
+    true kinematics."""
     phi, _, link = groups.true_distances(x, rows)
     phi_min = phi.reshape(phi.shape[0], -1).amin(-1) if phi.shape[1] else x.new_full((x.shape[0],), math.inf)
     inside = ((x >= lower) & (x <= upper)).reshape(x.shape[0], -1).all(-1)
-    ok = (phi_min >= clearance) & (_acceleration_ratio(x, x0.index_select(0, rows)) <= max_ratio) & inside
-    return ok, phi, link
+    tame = (_acceleration_ratio(x, x0.index_select(0, rows)) <= max_ratio) & inside
+    return (phi_min >= clearance) & tame, tame, phi, link
 
 
-def _attempt(grids: _Grids, groups, clearance, target, max_iterations, tol, sets, flip, max_ratio, lower, upper):
-    """One attempt of the ladder on the sets ``sets (A,)``: iterated on the coarse grid, judged on
-    the check grid, solved again on the check grid where only the coarse points were clear.
-    Returns the solution (``x`` `(N, T, J)` on the check grid), ``ok (A,)``, distances and links `(A, O, T)`."""
+def _attempt(grids: _Grids, solver, groups, clearance, target, max_iterations, tol, sets, flip, max_ratio, lower, upper):
+    """One attempt of the ladder on the sets ``sets (A,)`` with ``solver`` (either grid's), judged on
+    the check grid. A set the coarse iteration left clear at its points, smooth and inside the
+    limits, but not clear between them (a dip between sub-grid points) is solved again on the check
+    grid; one it left wild (a diverged iteration) goes on to the next attempt. Returns the solution
+    (``x`` `(N, T, J)` on the check grid), ``ok (A,)``, distances and links `(A, O, T)`."""
     s = groups.scale
-    attempt = grids.iterate.solve(groups, s * clearance, s * target, max_iterations, tol, sets=sets, flip=flip)
-    x = grids.path(attempt, sets)
-    ok, phi, link = _judge(groups, x, sets, grids.x0, clearance, max_ratio, lower, upper)
-    missed = (attempt.phi_min.index_select(0, sets) >= s * clearance) & ~ok
+    attempt = solver.solve(groups, s * clearance, s * target, max_iterations, tol, sets=sets, flip=flip)
+    x = grids.path(attempt, sets) if solver is grids.iterate else attempt.x.index_select(0, sets)
+    ok, tame, phi, link = _judge(groups, x, sets, grids.x0, clearance, max_ratio, lower, upper)
     attempt = replace(attempt, x=grids.x0.index_copy(0, sets, x))
-    if grids.iterate is not grids._dense and bool(missed.any()):
-        again = torch.nonzero(missed).reshape(-1)
+    dip = (attempt.phi_min.index_select(0, sets) >= s * clearance) & tame & ~ok
+    if solver is not grids.dense and bool(dip.any()):
+        again = torch.nonzero(dip).reshape(-1)
         rows = sets.index_select(0, again)
         redo = grids.dense.solve(groups, s * clearance, s * target, max_iterations, tol, sets=rows, flip=flip)
         x_r = redo.x.index_select(0, rows)
-        ok_r, phi_r, link_r = _judge(groups, x_r, rows, grids.x0, clearance, max_ratio, lower, upper)
+        ok_r, _, phi_r, link_r = _judge(groups, x_r, rows, grids.x0, clearance, max_ratio, lower, upper)
         chosen = torch.zeros(attempt.x.shape[0], dtype=torch.bool, device=ok.device).index_fill(0, rows, True)
         attempt = _merge(attempt, redo, chosen)
         ok = ok.index_copy(0, again, ok_r)
@@ -256,25 +265,28 @@ def _attempt(grids: _Grids, groups, clearance, target, max_iterations, tol, sets
 
 
 def _solve(grids: _Grids, groups, clearance, target, max_iterations, tol, max_ratio, lower, upper, unit):
-    """The attempts of the module docstring, each on the sets still unsolved, judged in metres on
-    the check grid: the solution (``x`` on the check grid) and its distances and links `(N, O, T)`."""
+    """The attempts of the module docstring on the coarse grid, then (for the sets still unsolved)
+    on the check grid, each on the sets still unsolved and judged in metres on the check grid: the
+    solution (``x`` on the check grid) and its distances and links `(N, O, T)`."""
     n_set = grids.x0.shape[0]
     solution, bad, phi_all, link_all = None, None, None, None
-    for multiple, flip in _ATTEMPTS:
-        groups.scale = multiple * unit
-        sets = torch.arange(n_set, device=grids.x0.device) if bad is None else torch.nonzero(bad).reshape(-1)
-        attempt, ok_rows, phi, link = _attempt(grids, groups, clearance, target, max_iterations, tol, sets, flip,
-                                               max_ratio, lower, upper)
-        if solution is None:
-            solution, phi_all, link_all, bad = attempt, phi, link, ~ok_rows
-        else:
-            ok = torch.zeros_like(bad).index_copy(0, sets, ok_rows)
-            take = sets[ok_rows]
-            solution = _merge(solution, attempt, ok)
-            phi_all, link_all = phi_all.index_copy(0, take, phi[ok_rows]), link_all.index_copy(0, take, link[ok_rows])
-            bad = bad & ~ok
-        if not bool(bad.any()):
-            break
+    ladders = [grids.iterate] if grids.iterate is grids._dense else [grids.iterate, None]
+    for solver in ladders:
+        for multiple, flip in _ATTEMPTS:
+            groups.scale = multiple * unit
+            sets = torch.arange(n_set, device=grids.x0.device) if bad is None else torch.nonzero(bad).reshape(-1)
+            attempt, ok_rows, phi, link = _attempt(grids, solver or grids.dense, groups, clearance, target,
+                                                   max_iterations, tol, sets, flip, max_ratio, lower, upper)
+            if solution is None:
+                solution, phi_all, link_all, bad = attempt, phi, link, ~ok_rows
+            else:
+                ok = torch.zeros_like(bad).index_copy(0, sets, ok_rows)
+                take = sets[ok_rows]
+                solution = _merge(solution, attempt, ok)
+                phi_all, link_all = phi_all.index_copy(0, take, phi[ok_rows]), link_all.index_copy(0, take, link[ok_rows])
+                bad = bad & ~ok
+            if not bool(bad.any()):
+                return solution, phi_all, link_all
     return solution, phi_all, link_all
 
 

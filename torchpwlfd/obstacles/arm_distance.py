@@ -213,22 +213,32 @@ def _bracket_search(value, zeros: torch.Tensor) -> torch.Tensor:
     return lo + 0.5 * width
 
 
+_BOUND_SAMPLES = 5  # points along a segment for the lower bound of :func:`_near_segments`
+
+
 def _near_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor, cutoff: float):
-    """:func:`_closest_on_segments` where a capsule may be closer than ``cutoff`` (m); elsewhere the
-    lower bound ``phi(midpoint) - half length`` (signed distances are 1-Lipschitz) at the midpoint,
-    which is all the solver needs of a capsule farther than any clearance."""
+    """:func:`_closest_on_segments` where a capsule may be closer than ``cutoff`` (m); elsewhere a
+    lower bound, which is all the solver needs of a capsule farther than any clearance: ``phi`` at
+    ``_BOUND_SAMPLES`` evenly spaced points ``f_i`` of the segment (length ``L``, pieces of length
+    ``l = L / 4``) and, a signed distance being 1-Lipschitz, ``min_i (f_i + f_{i+1} - l) / 2`` (the
+    lowest a 1-Lipschitz function can dip between two samples), with the lowest sample's point and
+    normal. A quarter of the midpoint bound's slack ``L / 2``: far fewer capsules need the search."""
     if math.isinf(cutoff):
         return _closest_on_segments(obstacle, a, b)
-    mid = 0.5 * (a + b)
-    phi_mid, normal = obstacle.signed_distance(mid)
-    phi = phi_mid - 0.5 * _norm(b - a)
+    s = torch.linspace(0.0, 1.0, _BOUND_SAMPLES, dtype=a.dtype, device=a.device)
+    points = a.unsqueeze(-2) + s.unsqueeze(-1) * (b - a).unsqueeze(-2)  # (A, X, S, 3)
+    f, normals = obstacle.signed_distance(points.reshape(a.shape[0], -1, 3))
+    f, normals = f.reshape(points.shape[:-1]), normals.reshape(points.shape)
+    piece = _norm(b - a) / (_BOUND_SAMPLES - 1)
+    phi = (0.5 * (f[..., 1:] + f[..., :-1] - piece.unsqueeze(-1))).amin(-1)
+    lowest = f.argmin(-1, keepdim=True).unsqueeze(-1).expand(*f.shape[:-1], 1, 3)
+    point, normal = points.gather(-2, lowest).squeeze(-2), normals.gather(-2, lowest).squeeze(-2)
     near = torch.nonzero(phi - radius < cutoff)  # (K, 2): set, segment
     if near.shape[0]:
         rows, cols = near[:, 0], near[:, 1]
         exact = _closest_on_segments(_rows_of(obstacle, rows, force=True), a[rows, cols].unsqueeze(1), b[rows, cols].unsqueeze(1))
-        phi, mid, normal = phi.clone(), mid.clone(), normal.clone()
-        phi[rows, cols], mid[rows, cols], normal[rows, cols] = exact[0][:, 0], exact[1][:, 0], exact[2][:, 0]
-    return phi, mid, normal
+        phi[rows, cols], point[rows, cols], normal[rows, cols] = exact[0][:, 0], exact[1][:, 0], exact[2][:, 0]
+    return phi, point, normal
 
 
 def _distances(kin: ArmKinematics, obstacles: list[Obstacle], q: torch.Tensor, cutoff: float = math.inf):
