@@ -220,6 +220,8 @@ class _Grids:
 
     def path(self, solution: _Solution, rows: torch.Tensor) -> torch.Tensor:
         """The corrected path of the sets ``rows (A,)`` on the check grid: `(A, T, J)`."""
+        # the correction of the selected sets only: _Correction reads these fields of a solver and a
+        # solution, given here for the rows (a batch with one unsolved set pays for that set alone)
         solver = self.iterate
         times = solver.times if solver.times.shape[0] == 1 else solver.times.index_select(0, rows)
         view = SimpleNamespace(kc=solver.kc, state=solver.state, p=solver.p, s2=solver.s2, times=times)

@@ -225,14 +225,12 @@ def _near_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor, radius:
     normal. A quarter of the midpoint bound's slack ``L / 2``: far fewer capsules need the search."""
     if math.isinf(cutoff):
         return _closest_on_segments(obstacle, a, b)
-    s = torch.linspace(0.0, 1.0, _BOUND_SAMPLES, dtype=a.dtype, device=a.device)
-    points = a.unsqueeze(-2) + s.unsqueeze(-1) * (b - a).unsqueeze(-2)  # (A, X, S, 3)
-    f, normals = obstacle.signed_distance(points.reshape(a.shape[0], -1, 3))
-    f, normals = f.reshape(points.shape[:-1]), normals.reshape(points.shape)
-    piece = _norm(b - a) / (_BOUND_SAMPLES - 1)
-    phi = (0.5 * (f[..., 1:] + f[..., :-1] - piece.unsqueeze(-1))).amin(-1)
-    lowest = f.argmin(-1, keepdim=True).unsqueeze(-1).expand(*f.shape[:-1], 1, 3)
-    point, normal = points.gather(-2, lowest).squeeze(-2), normals.gather(-2, lowest).squeeze(-2)
+    d = b - a
+    s = torch.linspace(0.0, 1.0, _BOUND_SAMPLES, dtype=a.dtype, device=a.device).expand(*a.shape[:-1], -1)
+    f = _segment_value(obstacle, a, d)(s)  # (A, X, S), values only
+    phi = (0.5 * (f[..., 1:] + f[..., :-1] - (_norm(d) / (_BOUND_SAMPLES - 1)).unsqueeze(-1))).amin(-1)
+    point = a + s.gather(-1, f.argmin(-1, keepdim=True)) * d  # the lowest sample
+    _, normal = obstacle.signed_distance(point)
     near = torch.nonzero(phi - radius < cutoff)  # (K, 2): set, segment
     if near.shape[0]:
         rows, cols = near[:, 0], near[:, 1]
