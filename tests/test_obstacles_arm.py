@@ -423,8 +423,9 @@ def test_coarse_iterations_are_judged_on_the_check_grid(panda_model, monkeypatch
     # the report's minimum is the check grid's, by the same kinematics (summed in another order: 64 eps m)
     assert abs(float(phi.min()) - float(result.report.min_clearance)) <= 64 * EPS
     assert float(phi.min()) >= CLEARANCE
-    if coarse == 12:
-        assert built_dense  # the coarse solution left the clearance between its points
+    # 12 points: the sub-grid answer is not clear between its points, the check grid's solver is
+    # built; 200 points: the sub-grid answer passes the check grid's test and no check-grid solver is built
+    assert bool(built_dense) == (coarse == 12)
     _check_result(arm, model, vias, box, result)
 
 

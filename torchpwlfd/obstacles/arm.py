@@ -253,7 +253,7 @@ def _attempt(grids: _Grids, solver, groups, clearance, target, max_iterations, t
     ok, tame, phi, link = _judge(groups, x, sets, grids.x0, clearance, max_ratio, lower, upper)
     attempt = replace(attempt, x=grids.x0.index_copy(0, sets, x))
     dip = (attempt.phi_min.index_select(0, sets) >= s * clearance) & tame & ~ok
-    if solver is not grids.dense and bool(dip.any()):
+    if solver is not grids._dense and bool(dip.any()):  # not grids.dense: that would build it
         again = torch.nonzero(dip).reshape(-1)
         rows = sets.index_select(0, again)
         redo = grids.dense.solve(groups, s * clearance, s * target, max_iterations, tol, sets=rows, flip=flip)
