@@ -201,13 +201,16 @@ def _check_vias_clear(points: torch.Tensor, times: torch.Tensor, groups: "_Obsta
 class _Correction(nn.Module):
     """The clearance correction ``g`` on any grid (shared by the position and pose results)."""
 
-    def __init__(self, solver: _ClearanceSolver, solution: _Solution, batch: torch.Size, n_dims: int):
+    def __init__(self, solver: _ClearanceSolver, solution: _Solution, batch: torch.Size, n_dims: int,
+                 path_grid: tuple[torch.Tensor, torch.Tensor] | None = None):
         super().__init__()
-        # the solver's path on its check grid is f0 + g there already: kept, so evaluating the
-        # result on that grid (the usual next step) costs no kernel evaluation
+        # the solution's path ``x`` is f0 + g on its grid already (the solver's, or ``path_grid``'s
+        # ``(grid (T,), f0 there (N, T, P))`` when the iterations ran on another): kept, so
+        # evaluating the result on that grid (the usual next step) costs no kernel evaluation
+        grid, x0 = path_grid if path_grid is not None else (solver.grid, solver.x0)
         self.__dict__.update(kc=solver.kc, state=solver.state, p=solver.p, s2=solver.s2, vias_t=solver.times,
-                             solution=solution, batch_shape=batch, n_dims=n_dims, grid=solver.grid,
-                             on_grid=solution.x - solver.x0)
+                             solution=solution, batch_shape=batch, n_dims=n_dims, grid=grid,
+                             on_grid=solution.x - x0)
 
     def data(self, t: torch.Tensor, order: int = 0) -> torch.Tensor:
         """``d^order g / dt^order`` in data units on ``t (T,)``: `(*B, T, D)` (zero beyond the position dims)."""

@@ -224,8 +224,10 @@ class _Grids:
         # solution, given here for the rows (a batch with one unsolved set pays for that set alone)
         solver = self.iterate
         times = solver.times if solver.times.shape[0] == 1 else solver.times.index_select(0, rows)
-        view = SimpleNamespace(kc=solver.kc, state=solver.state, p=solver.p, s2=solver.s2, times=times)
-        part = SimpleNamespace(**{k: getattr(solution, k).index_select(0, rows) for k in ("t_c", "a", "e")})
+        x0 = solver.x0 if solver.x0.shape[0] == 1 else solver.x0.index_select(0, rows)
+        view = SimpleNamespace(kc=solver.kc, state=solver.state, p=solver.p, s2=solver.s2, times=times,
+                               grid=solver.grid, x0=x0)
+        part = SimpleNamespace(**{k: getattr(solution, k).index_select(0, rows) for k in ("t_c", "a", "e", "x")})
         correction = _Correction(view, part, torch.Size([rows.shape[0]]), self.n_joints)
         return self.x0.index_select(0, rows) + correction.data(self.grid)
 
@@ -377,5 +379,5 @@ def adapt_joint(model: Any, via_points: Any, obstacles: Obstacle | Sequence[Obst
     solution, phi, link = _solve(grids, groups, clearance, clearance * (1.0 + margin), max_iterations, tol,
                                  max_acceleration_ratio, lower, upper, unit)
     report = _report(grids.iterate, solution, phi, link, x0, clearance, max_acceleration_ratio, lower, upper, batch)
-    correction = _Correction(grids.iterate, solution, batch, arm.n_joints)
+    correction = _Correction(grids.iterate, solution, batch, arm.n_joints, path_grid=(grids.grid, grids.x0))
     return _finish(ObstacleAdaptedJointPrimitive(base, correction, report, arm, geometry, obstacles), start, on_failure)
