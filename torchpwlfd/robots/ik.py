@@ -363,17 +363,26 @@ def _track_chunks(arm, target_p, target_q, q_first, step: IKStep, options: Traje
     return torch.cat(trajectory, dim=1)
 
 
+def _out_of_tolerance(e: torch.Tensor, tol: tuple[float, float]) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Poses of ``e (n, T, 6)`` out of tolerance `(n, T)`, and for each pose the index of the last
+    pose at or before it within tolerance `(n, T)` (-1: none); ``None`` for it when all are within."""
+    bad = (e[..., :3].norm(dim=-1) > tol[0]) | (e[..., 3:].norm(dim=-1) > tol[1])
+    if not bool(bad.any()):
+        return bad, None
+    n, T = bad.shape
+    index = torch.arange(T, device=e.device).expand(n, T)
+    return bad, torch.where(~bad, index, -1).cummax(dim=-1).values
+
+
 def _retry_unreachable(arm, q, e, target_p, target_q, q_reference, step: IKStep, options: TrajectoryOptions):
     """Re-solve poses still out of tolerance (``q (n, T, J)``, ``e (n, T, 6)``) from random restarts,
     nearest the solution of the last reachable pose before each (so poses after a gap share one
     branch); a new solution replaces the old only where it is within tolerance."""
     n, T, dof = q.shape
     tol = options.tolerance
-    bad = (e[..., :3].norm(dim=-1) > tol[0]) | (e[..., 3:].norm(dim=-1) > tol[1])
-    if not bool(bad.any()):
+    bad, last_good = _out_of_tolerance(e, tol)
+    if last_good is None:
         return q, e
-    index = torch.arange(T, device=q.device).expand(n, T)
-    last_good = torch.where(~bad, index, -1).cummax(dim=-1).values
     reference = torch.where(
         (last_good >= 0).unsqueeze(-1),
         q[torch.arange(n, device=q.device).unsqueeze(-1), last_good.clamp(min=0)],
@@ -451,11 +460,9 @@ def _retry_within_tolerance(arm, q, e, target_p, target_q, step: IKStep, options
     """
     n, T, dof = q.shape
     tol = options.tolerance
-    bad = (e[..., :3].norm(dim=-1) > tol[0]) | (e[..., 3:].norm(dim=-1) > tol[1])
-    if not bool(bad.any()):
+    bad, last_good = _out_of_tolerance(e, tol)
+    if last_good is None:
         return q, e
-    index = torch.arange(T, device=q.device).expand(n, T)
-    last_good = torch.where(~bad, index, -1).cummax(dim=-1).values
     rows, cols = bad.nonzero(as_tuple=True)
     starts = torch.cat([q[rows, last_good[rows, cols].clamp(min=0)], q[rows, cols]])
     p2, q2 = target_p[rows, cols].repeat(2, 1), target_q[rows, cols].repeat(2, 1)
