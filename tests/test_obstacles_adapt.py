@@ -312,3 +312,28 @@ def test_kernel_columns_from_the_table_equal_the_direct_ones(model_2d):
     # the same kernel values (k symmetric in its arguments) minus the same via term: a few
     # roundings of terms no larger than s^2 k(0), the table's largest entry
     assert torch.allclose(tabled, direct, atol=16 * EPS * float(solver.table.abs().max()), rtol=0)
+
+
+@pytest.mark.parametrize("uniform", [True, False])
+def test_the_toeplitz_table_equals_the_direct_kernel_table(model_2d, uniform):
+    from torchpwlfd.obstacles.adaptation import _correction_state
+    from torchpwlfd.obstacles.solver import _ClearanceSolver
+
+    grid = torch.linspace(0, 2, 300, dtype=torch.float64)
+    if not uniform:  # one point off the uniform step by far more than rounding: the direct table
+        grid[150] += 1e-3
+    base = model_2d.adapt(_vias())
+    solver = _ClearanceSolver(_correction_state(base), grid, base(grid).unsqueeze(0), torch.Size([]), 2)
+    table, flipped = solver._build_table()
+    assert flipped == uniform
+    rows = table.flip(1) if flipped else table  # row i of k at row T - 1 - i of a flipped table
+    direct = base.kc(grid, grid, 0, 0)[:2] * solver.s2[:, None, None]
+    kc = base.kc
+    # the Toeplitz values take |i - j| h for t_i - t_j: the grid is uniform to 8 eps max|t|
+    # (uniform_step), so r differs by ~16 eps max|t| and k by that times its largest slope,
+    # at most s^2 sqrt(5) / l for these families, plus a few roundings of s^2 k(0)
+    s2k0 = float(direct.abs().max())
+    slope = math.sqrt(5) / float(kc.lengthscale.min())
+    tol = s2k0 * (16 * EPS + 16 * EPS * float(grid.abs().max()) * slope)
+    assert torch.allclose(rows, direct, atol=tol, rtol=0)
+    assert bool((rows == rows.transpose(-1, -2)).all())

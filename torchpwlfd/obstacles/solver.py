@@ -9,6 +9,7 @@ from typing import Any
 
 import torch
 
+from torchpwlfd.kernels import TimeKernel, uniform_step
 from torchpwlfd.obstacles.qp import nonnegative_qp
 from torchpwlfd.obstacles.shapes import _LARGE, Obstacle, _norm, _perpendicular
 
@@ -265,6 +266,7 @@ class _ClearanceSolver:
         self.batch = batch
         self._via = None  # (z, s^2 k(V, grid)), made by the first column: a clear path needs neither
         self.table = None  # s^2 k(grid, grid) (P, T, T), built by columns() once enough columns are asked for
+        self._table_flipped = False  # see _build_table
 
     def _via_terms(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``z = G^-1 k(V, grid)`` and ``s^2 k(V, grid)``, both `(1|N, P, K, T)` (inactive vias zero)."""
@@ -288,10 +290,10 @@ class _ClearanceSolver:
         if self.table is None and flat.shape[0] >= t_len // 2 and t_len <= _TABLE_MAX_GRID:
             # a batch asks for more columns than the grid has points: the whole k(grid, grid)
             # once, then rows of it, is cheaper than evaluating the kernel for every column
-            table = self.kc(self.grid, self.grid, 0, 0)
-            self.table = table[..., :p, :, :].reshape(p, t_len, t_len) * s2
+            self.table, self._table_flipped = self._build_table()
         if self.table is not None:
-            k = self.table.index_select(1, flat)  # (P, A O, T); symmetric: rows are columns
+            rows_at = (t_len - 1 - flat) if self._table_flipped else flat
+            k = self.table.index_select(1, rows_at)  # (P, A O, T); symmetric: rows are columns
         else:
             k = self.kc(self.grid[idx], self.grid, 0, 0)[:, :p].transpose(0, 1).reshape(p, a * o, t_len) * s2
         z, cross_s = self._via_terms()
@@ -301,6 +303,22 @@ class _ClearanceSolver:
             zc = self._z_at(idx, rows).transpose(-1, -2) @ rows.take(cross_s)  # (A, P, O, T)
             col = k - zc.transpose(0, 1).reshape(p, a * o, t_len)
         return col.view(p, a, o, t_len)
+
+    def _build_table(self) -> tuple[torch.Tensor, bool]:
+        """``s^2 k(grid, grid)`` `(P, T, T)` and whether its rows run backwards (row ``i`` of
+        k at row ``T - 1 - i`` of the tensor). A stationary kernel (no linear part) on a uniform
+        grid is Toeplitz, ``k(t_i, t_j) = k(t_0, t_0 + |i - j| h)``: one row of ``T`` values and a
+        strided view of it (row ``i`` reads ``ext[T - 1 - i:][:T]``, ``ext`` that row
+        mirrored), copied, in place of ``T^2`` kernel evaluations; any other kernel or grid takes the direct table."""
+        grid, p, t_len = self.grid, self.p, self.grid.shape[0]
+        s2 = self.s2[:, None, None]
+        if isinstance(self.kc, TimeKernel) and not self.kc.linear and uniform_step(grid, min_length=3) is not None:
+            row = self.kc(grid[:1], grid, 0, 0)[..., :p, 0, :].reshape(p, t_len) * s2[:, 0]  # (P, T): k(|i - j| h)
+            ext = torch.cat([row[:, 1:].flip(-1), row], -1)  # (P, 2T - 1): ext[m] = row[|m - (T - 1)|]
+            # [s, j] = ext[s + j] = k(|j - (T - 1 - s)| h); a copy, as rows of the strided view are slow to gather
+            return ext.unfold(-1, t_len, 1).contiguous(), True
+        table = self.kc(grid, grid, 0, 0)
+        return table[..., :p, :, :].reshape(p, t_len, t_len) * s2, False
 
     def _z_at(self, idx: torch.Tensor, rows: _Rows | None = None) -> torch.Tensor:
         n = idx.shape[0]
