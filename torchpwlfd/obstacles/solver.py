@@ -298,7 +298,8 @@ class _ClearanceSolver:
             k = self.kc(self.grid[idx], self.grid, 0, 0)[:, :p].transpose(0, 1).reshape(p, a * o, t_len) * s2
         z, cross_s = self._via_terms()
         if z.shape[0] == 1:  # via times shared by every set: one product per dimension
-            col = torch.baddbmm(k, z[0].index_select(-1, flat).transpose(-1, -2), cross_s[0], alpha=-1)
+            # in place: k is a fresh copy (table rows or kernel values), a second buffer this large costs page faults
+            col = k.baddbmm_(z[0].index_select(-1, flat).transpose(-1, -2), cross_s[0], alpha=-1)
         else:
             zc = self._z_at(idx, rows).transpose(-1, -2) @ rows.take(cross_s)  # (A, P, O, T)
             col = k - zc.transpose(0, 1).reshape(p, a * o, t_len)
