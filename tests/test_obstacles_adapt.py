@@ -337,3 +337,21 @@ def test_the_toeplitz_table_equals_the_direct_kernel_table(model_2d, uniform):
     tol = s2k0 * (16 * EPS + 16 * EPS * float(grid.abs().max()) * slope)
     assert torch.allclose(rows, direct, atol=tol, rtol=0)
     assert bool((rows == rows.transpose(-1, -2)).all())
+
+
+@pytest.mark.parametrize("radius_shape", [(4, 1), (1, 3)])
+def test_the_large_batch_sphere_distance_equals_signed_distance(radius_shape):
+    # the values-only path (coordinate by coordinate, in place) of a batch above _LARGE elements,
+    # also where the radius batch is wider than the centre's (the result cannot be its buffer)
+    from torchpwlfd.obstacles.shapes import _LARGE
+
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn((4, 1, _LARGE // 4, 2), generator=g, dtype=torch.float64)
+    center = torch.randn((4, 1, 2), generator=g, dtype=torch.float64) if radius_shape[0] == 4 else \
+        torch.randn((2,), generator=g, dtype=torch.float64)
+    sphere = Sphere(center, 0.5 + torch.rand(radius_shape, generator=g, dtype=torch.float64))
+    values = sphere.distance(x)
+    assert values.shape == (4, radius_shape[1], _LARGE // 4)
+    # the same differences, squares and square root, summed in the same order: equal to rounding
+    # of the last place of values of order |x - c| ~ 3 (EPS x 4 covers a different summation order)
+    assert torch.allclose(values, sphere.signed_distance(x)[0], atol=4 * EPS * float(values.abs().max()), rtol=0)

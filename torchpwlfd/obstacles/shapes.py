@@ -195,11 +195,15 @@ class Sphere(Obstacle):
         # of signed_distance to rounding at a fraction of its memory traffic
         if x.numel() < _LARGE:
             return _norm(x - self.center.unsqueeze(-2)) - self.radius.unsqueeze(-1)
+        # in place where the buffer is fresh: every new (*B, T) buffer this large costs page faults
         sq = None
         for i in range(x.shape[-1]):
             d = x[..., i] - self.center[..., i, None]
-            sq = d * d if sq is None else sq.addcmul_(d, d)
-        return sq.sqrt_() - self.radius.unsqueeze(-1)
+            sq = d.square_() if sq is None else sq.addcmul_(d, d)
+        r = self.radius.unsqueeze(-1)
+        sq = sq.sqrt_()
+        # a radius batch larger than the centre's broadcasts the result wider: not in place then
+        return sq.sub_(r) if torch.broadcast_shapes(sq.shape, r.shape) == sq.shape else sq - r
 
     def bounding_sphere(self) -> tuple[torch.Tensor, torch.Tensor]:
         return self.center, self.radius.expand(self.center.shape[:-1])

@@ -419,7 +419,8 @@ class _ClearanceSolver:
             st.iterations.index_add_(0, act, torch.ones_like(act))
             if overlap_all is None:
                 overlap_all = _clusters(groups.overlap(2 * target))
-            where, new = self._new_constraints(phi, clearance, k, st, rows)
+            # phi is the solver's own buffer, needed later only with the gradients (small problems)
+            where, new = self._new_constraints(phi, clearance, k, st, rows, overwrite=grad is None)
             # the distance and its gradient at the constraints so far and the candidates only
             n_old = st.idx.shape[1]
             slots = st.slot_ids[:1].expand(act.shape[0], -1)
@@ -445,15 +446,18 @@ class _ClearanceSolver:
         phi_min = st.worst.amin(-1) if o_count else x0.new_full((n_set,), math.inf)
         return _Solution(self.grid[st.idx], a, e, st.x, phi_min, st.iterations, st.valid.sum(-1))
 
-    def _new_constraints(self, phi, clearance, k, st, rows):
+    def _new_constraints(self, phi, clearance, k, st, rows, overwrite=False):
         """Every violated local minimum of each obstacle's distance along the path (up to ``k``, the
-        deepest first) that is not a constraint yet: grid indices `(A, O k)` and which are new."""
+        deepest first) that is not a constraint yet: grid indices `(A, O k)` and which are new
+        (``overwrite``: ``phi`` may be overwritten, saving a buffer of its size)."""
         # a push at one minimum leaves the shoulders beside it for the next iteration, so taking
         # them together saves iterations
         minimum = phi < clearance
         minimum[..., 1:] &= phi[..., 1:] <= phi[..., :-1]
         minimum[..., :-1] &= phi[..., :-1] <= phi[..., 1:]
-        depth, where = torch.where(minimum, phi, torch.full_like(phi, math.inf)).topk(k, dim=-1, largest=False)
+        masked = phi.masked_fill_(~minimum, math.inf) if overwrite else \
+            torch.where(minimum, phi, torch.full_like(phi, math.inf))
+        depth, where = masked.topk(k, dim=-1, largest=False)
         n_act = phi.shape[0]
         where, depth = where.reshape(n_act, -1), depth.reshape(n_act, -1)  # (A, O k)
         idx, obs, valid = rows.take(st.idx), rows.take(st.obs), rows.take(st.valid)
@@ -516,7 +520,12 @@ def _term_magnitude(solver: _ClearanceSolver, solution: _Solution) -> torch.Tens
 
 def _largest_acceleration(x: torch.Tensor) -> torch.Tensor:
     """Largest second difference of ``x (N, T, P)`` on the grid: `(N,)`."""
-    return _norm(x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]).amax(-1)
+    # one buffer, updated in place, and the square root of the largest square only (sqrt is monotone)
+    d2 = torch.add(x[:, 2:], x[:, :-2]).sub_(x[:, 1:-1], alpha=2)
+    sq = d2[..., 0].square()
+    for i in range(1, d2.shape[-1]):
+        sq.addcmul_(d2[..., i], d2[..., i])
+    return sq.amax(-1).sqrt_()
 
 
 def _acceleration_ratio(x: torch.Tensor, x0: torch.Tensor, base: torch.Tensor | None = None) -> torch.Tensor:
