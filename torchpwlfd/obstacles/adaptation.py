@@ -308,7 +308,11 @@ def _run(base_traj, state, n_dims, p, vias_t, via_points, obstacles, clearance, 
     solver = _ClearanceSolver(state, grid, x0, batch, p)
     # the solver's tolerances: the data's extent on the grid x eps-level, 1e-9 of it is far
     # below any clearance a user asks for and far above float64 rounding of the QP
-    extent = float((x0.amax(1) - x0.amin(1)).norm(dim=-1).max()) if n_set else 1.0
+    if n_set:
+        low, high = torch.aminmax(x0, dim=1)  # one pass over the batch's paths
+        extent = float((high - low).norm(dim=-1).max())
+    else:
+        extent = 1.0
     target = clearance * (1.0 + margin)
     tol = 1e-9 * max(extent, clearance, 1e-300)
     solution = solver.solve(groups, clearance, target, max_iterations, tol)

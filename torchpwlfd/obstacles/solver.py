@@ -436,10 +436,11 @@ class _ClearanceSolver:
             st.grow(rows, where, ids, new, new_normals, self.columns(where, rows))
             keep_p = torch.cat([torch.arange(n_old, device=dev), n_old + keep])
             take = rows.take
-            lam, free, used = self._qp(st.kpc, xa, take(x0), take(st.idx), phi_p[:, keep_p], grad_p[:, keep_p],
+            x0a = take(x0)  # once: the QP and the new path both read it
+            lam, free, used = self._qp(st.kpc, xa, x0a, take(st.idx), phi_p[:, keep_p], grad_p[:, keep_p],
                                        take(st.normals), take(st.valid), take(st.free), target, tol)
             st.lam, st.free, st.used = rows.put(st.lam, lam), rows.put(st.free, free), rows.put(st.used, used)
-            st.x = rows.put(st.x, take(x0) + st.correction(rows, lam.unsqueeze(-1) * used))
+            st.x = rows.put(st.x, st.correction(rows, lam.unsqueeze(-1) * used).add_(x0a))
         a = st.lam.unsqueeze(-1) * st.used * st.valid.unsqueeze(-1)
         e = torch.einsum("npkc,ncp->npk", self._z_at(st.idx), a) if st.idx.shape[1] else \
             x0.new_zeros((n_set, p, self.times.shape[-1]))
