@@ -402,8 +402,10 @@ class _ClearanceSolver:
         act = torch.arange(n_set, device=dev) if sets is None else sets
         overlap_all = None  # (N|1, O, O) clusters, made when a set first needs a side
         rows = _Rows(act, n_set)
+        # the active sets' paths are carried from one iteration to the next; a set's row of st.x
+        # is written once, when it stops (no scatter and gather of every active path per iteration)
+        xa = rows.take(st.x)
         for it in range(max_iterations + 1):
-            xa = rows.take(st.x)
             phi, grad = _distance(groups, xa, None if rows.full else act)  # (A, O, T), (A, O, T, P) or None
             worst = phi.amin(-1)  # (A, O)
             st.worst = rows.put(st.worst, worst)
@@ -412,6 +414,8 @@ class _ClearanceSolver:
             if it == max_iterations or n_going == 0:
                 break
             if n_going < going.shape[0]:
+                done = torch.nonzero(~going).reshape(-1)
+                st.x.index_copy_(0, act[done], xa[done])  # st.x: the solver's own copy of x0
                 keep_rows = torch.nonzero(going).reshape(-1)
                 act, xa, phi = act[keep_rows], xa[keep_rows], phi[keep_rows]
                 grad = None if grad is None else grad[keep_rows]
@@ -440,7 +444,8 @@ class _ClearanceSolver:
             lam, free, used = self._qp(st.kpc, xa, x0a, take(st.idx), phi_p[:, keep_p], grad_p[:, keep_p],
                                        take(st.normals), take(st.valid), take(st.free), target, tol)
             st.lam, st.free, st.used = rows.put(st.lam, lam), rows.put(st.free, free), rows.put(st.used, used)
-            st.x = rows.put(st.x, st.correction(rows, lam.unsqueeze(-1) * used).add_(x0a))
+            xa = st.correction(rows, lam.unsqueeze(-1) * used).add_(x0a)
+        st.x = rows.put(st.x, xa)
         a = st.lam.unsqueeze(-1) * st.used * st.valid.unsqueeze(-1)
         e = torch.einsum("npkc,ncp->npk", self._z_at(st.idx), a) if st.idx.shape[1] else \
             x0.new_zeros((n_set, p, self.times.shape[-1]))
