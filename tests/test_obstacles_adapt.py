@@ -312,3 +312,46 @@ def test_kernel_columns_from_the_table_equal_the_direct_ones(model_2d):
     # the same kernel values (k symmetric in its arguments) minus the same via term: a few
     # roundings of terms no larger than s^2 k(0), the table's largest entry
     assert torch.allclose(tabled, direct, atol=16 * EPS * float(solver.table.abs().max()), rtol=0)
+
+
+@pytest.mark.parametrize("uniform", [True, False])
+def test_the_toeplitz_table_equals_the_direct_kernel_table(model_2d, uniform):
+    from torchpwlfd.obstacles.adaptation import _correction_state
+    from torchpwlfd.obstacles.solver import _ClearanceSolver
+
+    grid = torch.linspace(0, 2, 300, dtype=torch.float64)
+    if not uniform:  # one point off the uniform step by far more than rounding: the direct table
+        grid[150] += 1e-3
+    base = model_2d.adapt(_vias())
+    solver = _ClearanceSolver(_correction_state(base), grid, base(grid).unsqueeze(0), torch.Size([]), 2)
+    table, flipped = solver._build_table()
+    assert flipped == uniform
+    rows = table.flip(1) if flipped else table  # row i of k at row T - 1 - i of a flipped table
+    direct = base.kc(grid, grid, 0, 0)[:2] * solver.s2[:, None, None]
+    kc = base.kc
+    # the Toeplitz values take |i - j| h for t_i - t_j: the grid is uniform to 8 eps max|t|
+    # (uniform_step), so r differs by ~16 eps max|t| and k by that times its largest slope,
+    # at most s^2 sqrt(5) / l for these families, plus a few roundings of s^2 k(0)
+    s2k0 = float(direct.abs().max())
+    slope = math.sqrt(5) / float(kc.lengthscale.min())
+    tol = s2k0 * (16 * EPS + 16 * EPS * float(grid.abs().max()) * slope)
+    assert torch.allclose(rows, direct, atol=tol, rtol=0)
+    assert bool((rows == rows.transpose(-1, -2)).all())
+
+
+@pytest.mark.parametrize("radius_shape", [(4, 1), (1, 3)])
+def test_the_large_batch_sphere_distance_equals_signed_distance(radius_shape):
+    # the values-only path (coordinate by coordinate, in place) of a batch above _LARGE elements,
+    # also where the radius batch is wider than the centre's (the result cannot be its buffer)
+    from torchpwlfd.obstacles.shapes import _LARGE
+
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn((4, 1, _LARGE // 4, 2), generator=g, dtype=torch.float64)
+    center = torch.randn((4, 1, 2), generator=g, dtype=torch.float64) if radius_shape[0] == 4 else \
+        torch.randn((2,), generator=g, dtype=torch.float64)
+    sphere = Sphere(center, 0.5 + torch.rand(radius_shape, generator=g, dtype=torch.float64))
+    values = sphere.distance(x)
+    assert values.shape == (4, radius_shape[1], _LARGE // 4)
+    # the same differences, squares and square root, summed in the same order: equal to rounding
+    # of the last place of values of order |x - c| ~ 3 (EPS x 4 covers a different summation order)
+    assert torch.allclose(values, sphere.signed_distance(x)[0], atol=4 * EPS * float(values.abs().max()), rtol=0)

@@ -9,6 +9,7 @@ from typing import Any
 
 import torch
 
+from torchpwlfd.kernels import TimeKernel, uniform_step
 from torchpwlfd.obstacles.qp import nonnegative_qp
 from torchpwlfd.obstacles.shapes import _LARGE, Obstacle, _norm, _perpendicular
 
@@ -265,6 +266,7 @@ class _ClearanceSolver:
         self.batch = batch
         self._via = None  # (z, s^2 k(V, grid)), made by the first column: a clear path needs neither
         self.table = None  # s^2 k(grid, grid) (P, T, T), built by columns() once enough columns are asked for
+        self._table_flipped = False  # see _build_table
 
     def _via_terms(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``z = G^-1 k(V, grid)`` and ``s^2 k(V, grid)``, both `(1|N, P, K, T)` (inactive vias zero)."""
@@ -288,19 +290,36 @@ class _ClearanceSolver:
         if self.table is None and flat.shape[0] >= t_len // 2 and t_len <= _TABLE_MAX_GRID:
             # a batch asks for more columns than the grid has points: the whole k(grid, grid)
             # once, then rows of it, is cheaper than evaluating the kernel for every column
-            table = self.kc(self.grid, self.grid, 0, 0)
-            self.table = table[..., :p, :, :].reshape(p, t_len, t_len) * s2
+            self.table, self._table_flipped = self._build_table()
         if self.table is not None:
-            k = self.table.index_select(1, flat)  # (P, A O, T); symmetric: rows are columns
+            rows_at = (t_len - 1 - flat) if self._table_flipped else flat
+            k = self.table.index_select(1, rows_at)  # (P, A O, T); symmetric: rows are columns
         else:
             k = self.kc(self.grid[idx], self.grid, 0, 0)[:, :p].transpose(0, 1).reshape(p, a * o, t_len) * s2
         z, cross_s = self._via_terms()
         if z.shape[0] == 1:  # via times shared by every set: one product per dimension
-            col = torch.baddbmm(k, z[0].index_select(-1, flat).transpose(-1, -2), cross_s[0], alpha=-1)
+            # in place: k is a fresh copy (table rows or kernel values), a second buffer this large costs page faults
+            col = k.baddbmm_(z[0].index_select(-1, flat).transpose(-1, -2), cross_s[0], alpha=-1)
         else:
             zc = self._z_at(idx, rows).transpose(-1, -2) @ rows.take(cross_s)  # (A, P, O, T)
             col = k - zc.transpose(0, 1).reshape(p, a * o, t_len)
         return col.view(p, a, o, t_len)
+
+    def _build_table(self) -> tuple[torch.Tensor, bool]:
+        """``s^2 k(grid, grid)`` `(P, T, T)` and whether its rows run backwards (row ``i`` of
+        k at row ``T - 1 - i`` of the tensor). A stationary kernel (no linear part) on a uniform
+        grid is Toeplitz, ``k(t_i, t_j) = k(t_0, t_0 + |i - j| h)``: one row of ``T`` values and a
+        strided view of it (row ``i`` reads ``ext[T - 1 - i:][:T]``, ``ext`` that row
+        mirrored), copied, in place of ``T^2`` kernel evaluations; any other kernel or grid takes the direct table."""
+        grid, p, t_len = self.grid, self.p, self.grid.shape[0]
+        s2 = self.s2[:, None, None]
+        if isinstance(self.kc, TimeKernel) and not self.kc.linear and uniform_step(grid, min_length=3) is not None:
+            row = self.kc(grid[:1], grid, 0, 0)[..., :p, 0, :].reshape(p, t_len) * s2[:, 0]  # (P, T): k(|i - j| h)
+            ext = torch.cat([row[:, 1:].flip(-1), row], -1)  # (P, 2T - 1): ext[m] = row[|m - (T - 1)|]
+            # [s, j] = ext[s + j] = k(|j - (T - 1 - s)| h); a copy, as rows of the strided view are slow to gather
+            return ext.unfold(-1, t_len, 1).contiguous(), True
+        table = self.kc(grid, grid, 0, 0)
+        return table[..., :p, :, :].reshape(p, t_len, t_len) * s2, False
 
     def _z_at(self, idx: torch.Tensor, rows: _Rows | None = None) -> torch.Tensor:
         n = idx.shape[0]
@@ -383,8 +402,10 @@ class _ClearanceSolver:
         act = torch.arange(n_set, device=dev) if sets is None else sets
         overlap_all = None  # (N|1, O, O) clusters, made when a set first needs a side
         rows = _Rows(act, n_set)
+        # the active sets' paths are carried from one iteration to the next; a set's row of st.x
+        # is written once, when it stops (no scatter and gather of every active path per iteration)
+        xa = rows.take(st.x)
         for it in range(max_iterations + 1):
-            xa = rows.take(st.x)
             phi, grad = _distance(groups, xa, None if rows.full else act)  # (A, O, T), (A, O, T, P) or None
             worst = phi.amin(-1)  # (A, O)
             st.worst = rows.put(st.worst, worst)
@@ -393,6 +414,8 @@ class _ClearanceSolver:
             if it == max_iterations or n_going == 0:
                 break
             if n_going < going.shape[0]:
+                done = torch.nonzero(~going).reshape(-1)
+                st.x.index_copy_(0, act[done], xa[done])  # st.x: the solver's own copy of x0
                 keep_rows = torch.nonzero(going).reshape(-1)
                 act, xa, phi = act[keep_rows], xa[keep_rows], phi[keep_rows]
                 grad = None if grad is None else grad[keep_rows]
@@ -400,7 +423,8 @@ class _ClearanceSolver:
             st.iterations.index_add_(0, act, torch.ones_like(act))
             if overlap_all is None:
                 overlap_all = _clusters(groups.overlap(2 * target))
-            where, new = self._new_constraints(phi, clearance, k, st, rows)
+            # phi is the solver's own buffer, needed later only with the gradients (small problems)
+            where, new = self._new_constraints(phi, clearance, k, st, rows, overwrite=grad is None)
             # the distance and its gradient at the constraints so far and the candidates only
             n_old = st.idx.shape[1]
             slots = st.slot_ids[:1].expand(act.shape[0], -1)
@@ -416,25 +440,30 @@ class _ClearanceSolver:
             st.grow(rows, where, ids, new, new_normals, self.columns(where, rows))
             keep_p = torch.cat([torch.arange(n_old, device=dev), n_old + keep])
             take = rows.take
-            lam, free, used = self._qp(st.kpc, xa, take(x0), take(st.idx), phi_p[:, keep_p], grad_p[:, keep_p],
+            x0a = take(x0)  # once: the QP and the new path both read it
+            lam, free, used = self._qp(st.kpc, xa, x0a, take(st.idx), phi_p[:, keep_p], grad_p[:, keep_p],
                                        take(st.normals), take(st.valid), take(st.free), target, tol)
             st.lam, st.free, st.used = rows.put(st.lam, lam), rows.put(st.free, free), rows.put(st.used, used)
-            st.x = rows.put(st.x, take(x0) + st.correction(rows, lam.unsqueeze(-1) * used))
+            xa = st.correction(rows, lam.unsqueeze(-1) * used).add_(x0a)
+        st.x = rows.put(st.x, xa)
         a = st.lam.unsqueeze(-1) * st.used * st.valid.unsqueeze(-1)
         e = torch.einsum("npkc,ncp->npk", self._z_at(st.idx), a) if st.idx.shape[1] else \
             x0.new_zeros((n_set, p, self.times.shape[-1]))
         phi_min = st.worst.amin(-1) if o_count else x0.new_full((n_set,), math.inf)
         return _Solution(self.grid[st.idx], a, e, st.x, phi_min, st.iterations, st.valid.sum(-1))
 
-    def _new_constraints(self, phi, clearance, k, st, rows):
+    def _new_constraints(self, phi, clearance, k, st, rows, overwrite=False):
         """Every violated local minimum of each obstacle's distance along the path (up to ``k``, the
-        deepest first) that is not a constraint yet: grid indices `(A, O k)` and which are new."""
+        deepest first) that is not a constraint yet: grid indices `(A, O k)` and which are new
+        (``overwrite``: ``phi`` may be overwritten, saving a buffer of its size)."""
         # a push at one minimum leaves the shoulders beside it for the next iteration, so taking
         # them together saves iterations
         minimum = phi < clearance
         minimum[..., 1:] &= phi[..., 1:] <= phi[..., :-1]
         minimum[..., :-1] &= phi[..., :-1] <= phi[..., 1:]
-        depth, where = torch.where(minimum, phi, torch.full_like(phi, math.inf)).topk(k, dim=-1, largest=False)
+        masked = phi.masked_fill_(~minimum, math.inf) if overwrite else \
+            torch.where(minimum, phi, torch.full_like(phi, math.inf))
+        depth, where = masked.topk(k, dim=-1, largest=False)
         n_act = phi.shape[0]
         where, depth = where.reshape(n_act, -1), depth.reshape(n_act, -1)  # (A, O k)
         idx, obs, valid = rows.take(st.idx), rows.take(st.obs), rows.take(st.valid)
@@ -497,7 +526,12 @@ def _term_magnitude(solver: _ClearanceSolver, solution: _Solution) -> torch.Tens
 
 def _largest_acceleration(x: torch.Tensor) -> torch.Tensor:
     """Largest second difference of ``x (N, T, P)`` on the grid: `(N,)`."""
-    return _norm(x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]).amax(-1)
+    # one buffer, updated in place, and the square root of the largest square only (sqrt is monotone)
+    d2 = torch.add(x[:, 2:], x[:, :-2]).sub_(x[:, 1:-1], alpha=2)
+    sq = d2[..., 0].square()
+    for i in range(1, d2.shape[-1]):
+        sq.addcmul_(d2[..., i], d2[..., i])
+    return sq.amax(-1).sqrt_()
 
 
 def _acceleration_ratio(x: torch.Tensor, x0: torch.Tensor, base: torch.Tensor | None = None) -> torch.Tensor:
