@@ -42,8 +42,8 @@ from typing import Any, Sequence
 
 import torch
 
-from torchpwlfd._validation import as_float_tensor
 from torchpwlfd.obstacles.adaptation import (
+    ObstacleAdaptedPrimitive,
     ObstacleReport,
     _check_grid,
     _check_number,
@@ -52,7 +52,6 @@ from torchpwlfd.obstacles.adaptation import (
     _correction_state,
     _Correction,
     _finish,
-    _ObstacleAdapted,
     _unravel,
 )
 from torchpwlfd.obstacles.arm_distance import ArmKinematics, _default_geometry, _distances, _rows_of
@@ -127,8 +126,9 @@ class ArmObstacleReport(ObstacleReport):
         self.closest_link = closest_link
 
 
-class ObstacleAdaptedJointPrimitive(_ObstacleAdapted):
-    """A joint-space primitive adapted to via-points whose every link keeps ``clearance``.
+class ObstacleAdaptedJointPrimitive(ObstacleAdaptedPrimitive):
+    """A joint-space primitive adapted to via-points whose every link keeps ``clearance``: the
+    position result's ``f0 + g`` (``adapted(t)``, ``derivative``, ``correction``) on the joints.
 
     Built by :func:`adapt_joint` (``JointMovementPrimitive.adapt(..., obstacles=...)``).
     ``adapted(t)`` with ``t (T,)`` -> joints `(*B, T, J)`; ``.base`` is the obstacle-free
@@ -145,17 +145,6 @@ class ObstacleAdaptedJointPrimitive(_ObstacleAdapted):
     def via_joints(self) -> torch.Tensor:
         """`(*B, M, J)` the joint via-points met (IK solutions for via-poses)."""
         return self.base.via_joints
-
-    def forward(self, t: Any) -> torch.Tensor:
-        """Adapted joints `(*B, T, J)` (rad) in the dtype of ``t``."""
-        return self.derivative(t, 0)
-
-    def derivative(self, t: Any, order: int = 1) -> torch.Tensor:
-        """``d^order/dt^order`` of the adapted joints (order 0, 1 or 2): `(*B, T, J)`."""
-        t_in = as_float_tensor(t, "t")
-        ts = t_in.to(self._correction.s2.dtype)
-        base = self.base(ts) if order == 0 else self.base.derivative(ts, order)
-        return (base + self._correction.data(ts, order)).to(t_in.dtype)
 
     def pose(self, t: Any) -> tuple[torch.Tensor, torch.Tensor]:
         """Forward kinematics of the adapted joints: tool `(*B, T, 3)` m and `(*B, T, 4)` xyzw."""
