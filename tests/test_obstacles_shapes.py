@@ -155,3 +155,20 @@ def test_degenerate_points_get_a_unit_gradient():
 def test_bad_input_names_the_argument(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_sphere_distance_of_a_large_batch_equals_signed_distance(dim):
+    # the solver's layout, paths (A, 1, T, P) against centres (A, O, P), large enough to take the
+    # value-only fast path (cdist) and the coordinate-wise one (centres broadcast over sets)
+    g = torch.Generator().manual_seed(5)
+    a, o, t = 64, 3, 400
+    x = torch.randn((a, 1, t, dim), generator=g, dtype=torch.float64) * 3
+    for centre in (torch.randn((a, o, dim), generator=g, dtype=torch.float64),
+                   torch.randn((o, dim), generator=g, dtype=torch.float64)):
+        sphere = Sphere(centre, torch.rand(centre.shape[:-1], generator=g, dtype=torch.float64) + 0.1)
+        expected = sphere.signed_distance(x)[0]
+        got = sphere.distance(x)
+        assert got.shape == expected.shape == (a, o, t)
+        # the same |x - c| - r summed in another order: a few roundings of lengths ~10
+        assert torch.allclose(got, expected, atol=50 * EPS * 10, rtol=0)

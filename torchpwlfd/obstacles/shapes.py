@@ -195,6 +195,12 @@ class Sphere(Obstacle):
         # of signed_distance to rounding at a fraction of its memory traffic
         if x.numel() < _LARGE:
             return _norm(x - self.center.unsqueeze(-2)) - self.radius.unsqueeze(-1)
+        c = self.center
+        if x.dim() == c.dim() + 1 and x.shape[-3] == 1 and x.shape[:-3] == c.shape[:-2]:
+            # the solver's layout, points (*B, 1, T, P) against centres (*B, O, P): cdist's direct
+            # (not matrix-product) distances, one pass and no (*B, O, T) temporaries
+            d = torch.cdist(c, x.squeeze(-3), compute_mode="donot_use_mm_for_euclid_dist")
+            return d.sub_(self.radius.unsqueeze(-1))
         # in place where the buffer is fresh: every new (*B, T) buffer this large costs page faults
         sq = None
         for i in range(x.shape[-1]):

@@ -433,15 +433,13 @@ class _ClearanceSolver:
             new_normals, ref, has_ref = self._sideways(xa, where, grad_p[:, n_old:], rows.take(st.ref),
                                                        rows.take(st.has_ref), new, rows.take(overlap_all), k)
             st.ref, st.has_ref = rows.put(st.ref, ref), rows.put(st.has_ref, has_ref)
-            # only slots that some set uses (all of them for one set) enter the QP
-            keep = torch.nonzero(new.any(0)).reshape(-1)
-            where, new, new_normals = where[:, keep], new[:, keep], new_normals[:, keep]
-            ids = st.slot_ids[:1, keep].expand(act.shape[0], -1)
+            # each set's new constraints first, cut to the busiest set's count: only those enter the QP
+            where, new, new_normals, ids, pos = _compact(where, new, new_normals, st.slot_ids, n_old)
             st.grow(rows, where, ids, new, new_normals, self.columns(where, rows))
-            keep_p = torch.cat([torch.arange(n_old, device=dev), n_old + keep])
             take = rows.take
             x0a = take(x0)  # once: the QP and the new path both read it
-            lam, free, used = self._qp(st.kpc, xa, x0a, take(st.idx), phi_p[:, keep_p], grad_p[:, keep_p],
+            lam, free, used = self._qp(st.kpc, xa, x0a, take(st.idx), phi_p.gather(1, pos),
+                                       grad_p.gather(1, pos.unsqueeze(-1).expand(*pos.shape, p)),
                                        take(st.normals), take(st.valid), take(st.free), target, tol)
             st.lam, st.free, st.used = rows.put(st.lam, lam), rows.put(st.free, free), rows.put(st.used, used)
             xa = st.correction(rows, lam.unsqueeze(-1) * used).add_(x0a)
@@ -495,6 +493,25 @@ class _ClearanceSolver:
         r = torch.where(valid, r, torch.zeros_like(r))
         lam, free = nonnegative_qp(q, r, valid, free, tol=tol)
         return lam, free, used
+
+
+def _compact(where, new, normals, slot_ids, n_old):
+    """The new constraints of each active set moved to the front of its candidate slots `(A, O k)`
+    (in slot order) and the slots no set uses cut: ``where``, ``new``, ``normals`` and obstacle
+    ``ids`` `(A, c)`, and the positions `(A, C)` of the old and kept constraints among the
+    ``n_old + O k`` of the distance gathered at them. A batch whose sets hit different
+    obstacles then stores (and multiplies) as many columns as its busiest set needs."""
+    a, slots = new.shape
+    width = int(new.sum(-1).max()) if a > 1 else int(new.sum())
+    if a == 1:  # one set: its new slots in order, no sort
+        order = torch.nonzero(new[0]).reshape(1, -1)
+    else:
+        order = torch.sort((~new).to(torch.int8), dim=-1, stable=True).indices[:, :width]
+    take = (lambda v: v.gather(1, order))
+    p = normals.shape[-1]
+    old = torch.arange(n_old, device=new.device).expand(a, n_old)
+    return (take(where), take(new), normals.gather(1, order.unsqueeze(-1).expand(a, width, p)),
+            take(slot_ids.expand(a, slots)), torch.cat([old, n_old + order], 1))
 
 
 def _merge(first: _Solution, second: _Solution, use: torch.Tensor) -> _Solution:
