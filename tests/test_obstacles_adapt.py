@@ -121,9 +121,11 @@ def test_an_enclosed_via_point_is_flagged_or_raises(model_2d, grid):
     result = adapt(model_2d, vias, ring, 0.3, t=grid, on_failure="flag", max_iterations=8)
     assert not result.report.all_solved
     assert float(result.report.penetration) > 0
-    assert int(result.report.iterations) == 8 and result.report.time_s > 0
+    # the kept attempt's iterations: the budget, or fewer where the coarse grid's iteration stopped
+    # clear at its points but not between them (then judged wild, and left to the other attempts)
+    assert 0 < int(result.report.iterations) <= 8 and result.report.time_s > 0
     phi, _ = signed_distances(ring, result(grid))
-    # the report's path is the solver's sum over kernel columns, result(grid) the kernel expansion:
+    # the report's path is the sum over kernel rows on the grid, result(grid) the kernel expansion:
     # the same function, rounded differently; an infeasible QP has large multipliers (~1e3) times
     # kernel values ~1e2 cancelling, so ~1e5 x eps x 50 apart
     assert float(phi.min()) == pytest.approx(float(result.report.min_clearance), abs=1e-6)
@@ -227,7 +229,9 @@ def test_bad_arguments_raise_naming_them(model_2d, kwargs, error, match):
 def test_a_smoothness_bound_flags_a_clear_but_sharp_path(model_2d, grid):
     vias, obstacles, clearance = _scene(model_2d, grid)
     ratio = float(adapt(model_2d, vias, obstacles, clearance, t=grid).report.max_acceleration_ratio)
-    result = adapt(model_2d, vias, obstacles, clearance, t=grid, on_failure="flag", max_acceleration_ratio=0.99 * ratio)
+    # half the ratio of the default answer: the later attempts (other sides, the check grid) find
+    # other paths, none of them that much smoother
+    result = adapt(model_2d, vias, obstacles, clearance, t=grid, on_failure="flag", max_acceleration_ratio=0.5 * ratio)
     assert bool(result.report.clear)
     assert not bool(result.report.smooth) and not result.report.all_solved
 

@@ -403,17 +403,18 @@ def test_coarse_iterations_are_judged_on_the_check_grid(panda_model, monkeypatch
     check grid by the true kinematics, its report is that grid's, and a sub-grid far too coarse
     (12 points: the dips between them are missed) is caught and solved again on the check grid."""
     import torchpwlfd.obstacles.arm as arm_module
+    from torchpwlfd.obstacles.solver import _ClearanceSolver
 
     monkeypatch.setattr(arm_module, "COARSE_POINTS", coarse)
-    built_dense = []
-    original = arm_module._Grids.dense.fget
+    dense_solves = []
+    original = _ClearanceSolver.solve
 
-    def dense(self):
-        if self._dense is None:
-            built_dense.append(True)
-        return original(self)
+    def solve(self, *args, **kwargs):
+        if self.check_index is None:  # the check grid's own solver
+            dense_solves.append(True)
+        return original(self, *args, **kwargs)
 
-    monkeypatch.setattr(arm_module._Grids, "dense", property(dense))
+    monkeypatch.setattr(_ClearanceSolver, "solve", solve)
     arm, model = panda_model
     vias, box, _ = _scene("panda", panda_model, seed=5)
     grid = torch.linspace(*model.time_range, 1000, dtype=torch.float64)
@@ -423,9 +424,9 @@ def test_coarse_iterations_are_judged_on_the_check_grid(panda_model, monkeypatch
     # the report's minimum is the check grid's, by the same kinematics (summed in another order: 64 eps m)
     assert abs(float(phi.min()) - float(result.report.min_clearance)) <= 64 * EPS
     assert float(phi.min()) >= CLEARANCE
-    # 12 points: the sub-grid answer is not clear between its points, the check grid's solver is
-    # built; 200 points: the sub-grid answer passes the check grid's test and no check-grid solver is built
-    assert bool(built_dense) == (coarse == 12)
+    # 12 points: the sub-grid answer is not clear between its points and is solved again on the
+    # check grid; 200 points: the sub-grid answer passes the check grid's test, no check-grid solve
+    assert bool(dense_solves) == (coarse == 12)
     _check_result(arm, model, vias, box, result)
 
 

@@ -54,12 +54,12 @@ from torch import nn
 
 from torchpwlfd._validation import as_float_tensor, check_times
 from torchpwlfd.obstacles.shapes import Obstacle
+from torchpwlfd.obstacles.grids import _Grids, attempt, ladder
 from torchpwlfd.obstacles.solver import (
     _acceleration_ratio,
     _largest_acceleration,
     _ClearanceSolver,
     _CorrectionState,
-    _merge,
     _Obstacles,
     _Solution,
     _term_magnitude,
@@ -285,6 +285,36 @@ class ObstacleAdaptedPosePrimitive(_ObstacleAdapted):
 
 
 # --------------------------------------------------------------------------- entry points
+def _solve(grids: _Grids, groups: _Obstacles, clearance, target, max_iterations, tol, max_ratio):
+    """The attempts on the check grid: the deepest points' sides, then, for the sets still
+    unsolved, every cluster's other side (a side chosen from the deepest point can box the path in,
+    by a sharp turn or no way round). The solution and the acceleration ratios `(N,)`.
+
+    The position case iterates on the check grid itself (``grids.iterate is grids.check``): on a
+    sub-grid its constraints sit beside the deepest points, and the iterations that adds cost more
+    than the cheaper grid saves (measured: 40 % more iterations at a quarter of the points)."""
+    base_acc = _largest_acceleration(grids.x0)
+
+    def judge(x, rows, phi_min=None):
+        if phi_min is None:
+            phi = groups.distance(x, rows)  # (A, O, T)
+            phi_min = phi.amin(-1).amin(-1) if groups.count else x.new_full((x.shape[0],), math.inf)
+        ratio = _acceleration_ratio(x, grids.x0.index_select(0, rows), base_acc.index_select(0, rows))
+        smooth = ratio <= max_ratio
+        return (phi_min >= clearance) & smooth, smooth, phi_min, (ratio,)
+
+    def run(step, sets):
+        solver, flip = step
+
+        def solve(on, rows):
+            return on.solve(groups, clearance, target, max_iterations, tol, sets=rows, flip=flip)
+
+        return attempt(grids, solver, sets, solve, judge, clearance, exact_check=True)
+
+    solution, (ratio,), _ = ladder(grids, [(grids.check, False), (grids.check, True)], run)
+    return solution, ratio
+
+
 def _run(base_traj, state, n_dims, p, vias_t, via_points, obstacles, clearance, t, n_grid, time_range,
          max_iterations, margin, max_acceleration_ratio, check_vias, dtype, device):
     """Shared steps of :func:`adapt` and :func:`adapt_pose`; returns ``(correction, report)``."""
@@ -305,7 +335,7 @@ def _run(base_traj, state, n_dims, p, vias_t, via_points, obstacles, clearance, 
         _check_vias_clear(via_points.to(dtype).expand(*batch, *via_points.shape[-2:]).reshape(n_set, *via_points.shape[-2:]),
                           vias_t, groups, clearance, batch)
     x0 = x0.expand(*batch, *x0.shape[-2:]).reshape(n_set, *x0.shape[-2:])
-    solver = _ClearanceSolver(state, grid, x0, batch, p)
+    grids = _Grids(state, grid, x0, batch, p, coarse_points=grid.shape[0])
     # the solver's tolerances: the data's extent on the grid x eps-level, 1e-9 of it is far
     # below any clearance a user asks for and far above float64 rounding of the QP
     if n_set:
@@ -315,18 +345,7 @@ def _run(base_traj, state, n_dims, p, vias_t, via_points, obstacles, clearance, 
         extent = 1.0
     target = clearance * (1.0 + margin)
     tol = 1e-9 * max(extent, clearance, 1e-300)
-    solution = solver.solve(groups, clearance, target, max_iterations, tol)
-    base_acc = _largest_acceleration(x0)
-    ratio = _acceleration_ratio(solution.x, x0, base_acc)
-    bad = ~((solution.phi_min >= clearance) & (ratio <= max_acceleration_ratio))
-    if bool(bad.any()):
-        # a side chosen from the deepest point can box the path in (a sharp turn, or no way
-        # round): the unsolved sets try every obstacle cluster's other side once
-        second = solver.solve(groups, clearance, target, max_iterations, tol, sets=torch.nonzero(bad).reshape(-1), flip=True)
-        ratio_2 = _acceleration_ratio(second.x, x0, base_acc)
-        use = bad & (second.phi_min >= clearance) & (ratio_2 <= max_acceleration_ratio)
-        solution = _merge(solution, second, use)
-        ratio = torch.where(use, ratio_2, ratio)
+    solution, ratio = _solve(grids, groups, clearance, target, max_iterations, tol, max_acceleration_ratio)
     ratio = ratio.reshape(batch)
     clear = (solution.phi_min >= clearance).reshape(batch)
     smooth = ratio <= max_acceleration_ratio
@@ -339,11 +358,11 @@ def _run(base_traj, state, n_dims, p, vias_t, via_points, obstacles, clearance, 
         iterations=solution.iterations.reshape(batch),
         n_constraints=solution.n_constraints.reshape(batch),
         max_acceleration_ratio=ratio,
-        term_magnitude=_term_magnitude(solver, solution).reshape(batch),
+        term_magnitude=_term_magnitude(grids.iterate, solution).reshape(batch),
         clearance=clearance,
         time_s=0.0,
     )
-    return _Correction(solver, solution, batch, n_dims), report
+    return _Correction(grids.iterate, solution, batch, n_dims, path_grid=(grid, x0)), report
 
 
 def _finish(result, start: float, on_failure: str):

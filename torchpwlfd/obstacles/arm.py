@@ -27,7 +27,7 @@ The iterations run on a sub-grid of the check grid (``COARSE_POINTS``, both ends
 kinematics of every link at every point is most of an iteration's cost. Nothing is judged there:
 each attempt's path is evaluated on the check grid by the true kinematics (the correction is a
 kernel expansion, defined at any time) and a set clear on the sub-grid but not between its points
-is solved again on the check grid (:class:`_Grids`, :func:`_attempt`).
+is solved again on the check grid (:mod:`torchpwlfd.obstacles.grids`).
 
 The report is in metres.
 """
@@ -36,8 +36,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import replace
-from types import SimpleNamespace
 from typing import Any, Sequence
 
 import torch
@@ -57,7 +55,8 @@ from torchpwlfd.obstacles.adaptation import (
 from torchpwlfd.obstacles.arm_distance import ArmKinematics, _default_geometry, _distances, _rows_of
 from torchpwlfd.obstacles.link_geometry import LinkGeometry
 from torchpwlfd.obstacles.shapes import Obstacle, _norm
-from torchpwlfd.obstacles.solver import _acceleration_ratio, _ClearanceSolver, _merge, _Solution, _term_magnitude
+from torchpwlfd.obstacles.grids import _Grids, attempt, ladder
+from torchpwlfd.obstacles.solver import _acceleration_ratio, _term_magnitude
 
 __all__ = ["adapt_joint", "ObstacleAdaptedJointPrimitive", "ArmObstacleReport"]
 
@@ -175,50 +174,7 @@ def _check_vias_clear(kin, groups: _ArmGroups, via_joints, times, clearance, bat
 
 
 _ATTEMPTS = ((1.0, False), (1.0, True), (0.5, False), (0.5, True), (2.0, False), (2.0, True))  # (unit x, flip)
-COARSE_POINTS = 200  # points of the iteration grid (see _Grids)
-
-
-class _Grids:
-    """The check grid and the grid the iterations run on, with a solver for each.
-
-    The iterations evaluate the true kinematics of every link at every grid point; on a coarse
-    sub-grid (every ``stride``-th check point, both ends included) that costs a fraction of the
-    check grid's. The result is never judged there: every attempt's path is evaluated on the check
-    grid (the correction is a kernel expansion, defined at any time), and a set that is clear on the
-    coarse points but not between them is solved again on the check grid (:func:`_attempt`)."""
-
-    def __init__(self, state, grid: torch.Tensor, x0: torch.Tensor, batch: torch.Size, n_joints: int):
-        self.grid, self.x0, self.n_joints = grid, x0, n_joints
-        self._args, self._dense = (state, batch, n_joints), None
-        stride = max(1, (grid.shape[0] - 1) // (COARSE_POINTS - 1))
-        if stride > 1:
-            index = torch.arange(0, grid.shape[0], stride, device=grid.device)
-            if int(index[-1]) != grid.shape[0] - 1:
-                index = torch.cat([index, index.new_full((1,), grid.shape[0] - 1)])
-            self.iterate = _ClearanceSolver(state, grid[index], x0[:, index], batch, n_joints)
-        else:
-            self.iterate = self.dense
-
-    @property
-    def dense(self) -> _ClearanceSolver:
-        """The solver on the check grid, built on first use (only a dip between coarse points needs it)."""
-        if self._dense is None:
-            state, batch, n_joints = self._args
-            self._dense = _ClearanceSolver(state, self.grid, self.x0, batch, n_joints)
-        return self._dense
-
-    def path(self, solution: _Solution, rows: torch.Tensor) -> torch.Tensor:
-        """The corrected path of the sets ``rows (A,)`` on the check grid: `(A, T, J)`."""
-        # the correction of the selected sets only: _Correction reads these fields of a solver and a
-        # solution, given here for the rows (a batch with one unsolved set pays for that set alone)
-        solver = self.iterate
-        times = solver.times if solver.times.shape[0] == 1 else solver.times.index_select(0, rows)
-        x0 = solver.x0 if solver.x0.shape[0] == 1 else solver.x0.index_select(0, rows)
-        view = SimpleNamespace(kc=solver.kc, state=solver.state, p=solver.p, s2=solver.s2, times=times,
-                               grid=solver.grid, x0=x0)
-        part = SimpleNamespace(**{k: getattr(solution, k).index_select(0, rows) for k in ("t_c", "a", "e", "x")})
-        correction = _Correction(view, part, torch.Size([rows.shape[0]]), self.n_joints)
-        return self.x0.index_select(0, rows) + correction.data(self.grid)
+COARSE_POINTS = 200  # points of the iteration grid (see torchpwlfd.obstacles.grids)
 
 
 def _judge(groups, x: torch.Tensor, rows: torch.Tensor, x0, clearance, max_ratio, lower, upper):
@@ -232,55 +188,37 @@ def _judge(groups, x: torch.Tensor, rows: torch.Tensor, x0, clearance, max_ratio
     return (phi_min >= clearance) & tame, tame, phi, link
 
 
-def _attempt(grids: _Grids, solver, groups, clearance, target, max_iterations, tol, sets, flip, max_ratio, lower, upper):
-    """One attempt of the ladder on the sets ``sets (A,)`` with ``solver`` (either grid's), judged on
-    the check grid. A set the coarse iteration left clear at its points, smooth and inside the
-    limits, but not clear between them (a dip between sub-grid points) is solved again on the check
-    grid; one it left wild (a diverged iteration) goes on to the next attempt. Returns the solution
-    (``x`` `(N, T, J)` on the check grid), ``ok (A,)``, distances and links `(A, O, T)`."""
-    s = groups.scale
-    attempt = solver.solve(groups, s * clearance, s * target, max_iterations, tol, sets=sets, flip=flip)
-    x = grids.path(attempt, sets) if solver is grids.iterate else attempt.x.index_select(0, sets)
-    ok, tame, phi, link = _judge(groups, x, sets, grids.x0, clearance, max_ratio, lower, upper)
-    attempt = replace(attempt, x=grids.x0.index_copy(0, sets, x))
-    dip = (attempt.phi_min.index_select(0, sets) >= s * clearance) & tame & ~ok
-    if solver is not grids._dense and bool(dip.any()):  # not grids.dense: that would build it
-        again = torch.nonzero(dip).reshape(-1)
-        rows = sets.index_select(0, again)
-        redo = grids.dense.solve(groups, s * clearance, s * target, max_iterations, tol, sets=rows, flip=flip)
-        x_r = redo.x.index_select(0, rows)
-        ok_r, _, phi_r, link_r = _judge(groups, x_r, rows, grids.x0, clearance, max_ratio, lower, upper)
-        chosen = torch.zeros(attempt.x.shape[0], dtype=torch.bool, device=ok.device).index_fill(0, rows, True)
-        attempt = _merge(attempt, redo, chosen)
-        ok = ok.index_copy(0, again, ok_r)
-        phi, link = phi.index_copy(0, again, phi_r), link.index_copy(0, again, link_r)
-    return attempt, ok, phi, link
+def _attempt(grids: _Grids, solver, groups, clearance, target, max_iterations, tol, sets, multiple, flip, max_ratio,
+             lower, upper, unit):
+    """One attempt of the module docstring's ladder (:func:`~torchpwlfd.obstacles.grids.attempt`),
+    at ``multiple`` times the distance unit: the solution, ``ok (A,)``, distances and links `(A, O, T)`."""
+    groups.scale = s = multiple * unit
+
+    def solve(on, rows):
+        return on.solve(groups, s * clearance, s * target, max_iterations, tol, sets=rows, flip=flip)
+
+    def judge(x, rows):
+        ok, tame, phi, link = _judge(groups, x, rows, grids.x0, clearance, max_ratio, lower, upper)
+        phi_min = phi.reshape(phi.shape[0], -1).amin(-1) if phi.shape[1] else x.new_full((x.shape[0],), math.inf)
+        return ok, tame, phi_min, (phi, link)
+
+    return attempt(grids, solver, sets, solve, judge, s * clearance)
 
 
 def _solve(grids: _Grids, groups, clearance, target, max_iterations, tol, max_ratio, lower, upper, unit):
     """The attempts of the module docstring on the coarse grid, then (for the sets still unsolved)
     on the check grid, each on the sets still unsolved and judged in metres on the check grid: the
     solution (``x`` on the check grid) and its distances and links `(N, O, T)`."""
-    n_set = grids.x0.shape[0]
-    solution, bad, phi_all, link_all = None, None, None, None
-    ladders = [grids.iterate] if grids.iterate is grids._dense else [grids.iterate, None]
-    for solver in ladders:
-        for multiple, flip in _ATTEMPTS:
-            groups.scale = multiple * unit
-            sets = torch.arange(n_set, device=grids.x0.device) if bad is None else torch.nonzero(bad).reshape(-1)
-            attempt, ok_rows, phi, link = _attempt(grids, solver or grids.dense, groups, clearance, target,
-                                                   max_iterations, tol, sets, flip, max_ratio, lower, upper)
-            if solution is None:
-                solution, phi_all, link_all, bad = attempt, phi, link, ~ok_rows
-            else:
-                ok = torch.zeros_like(bad).index_copy(0, sets, ok_rows)
-                take = sets[ok_rows]
-                solution = _merge(solution, attempt, ok)
-                phi_all, link_all = phi_all.index_copy(0, take, phi[ok_rows]), link_all.index_copy(0, take, link[ok_rows])
-                bad = bad & ~ok
-            if not bool(bad.any()):
-                return solution, phi_all, link_all
-    return solution, phi_all, link_all
+    solvers = [grids.iterate] if grids.iterate is grids.check else [grids.iterate, grids.check]
+    steps = [(solver, multiple, flip) for solver in solvers for multiple, flip in _ATTEMPTS]
+
+    def run(step, sets):
+        solver, multiple, flip = step
+        return _attempt(grids, solver, groups, clearance, target, max_iterations, tol, sets, multiple, flip,
+                        max_ratio, lower, upper, unit)
+
+    solution, (phi, link), _ = ladder(grids, steps, run)
+    return solution, phi, link
 
 
 def _report(solver, solution, phi, link, x0, clearance, max_ratio, lower, upper, batch) -> ArmObstacleReport:
@@ -361,7 +299,7 @@ def adapt_joint(model: Any, via_points: Any, obstacles: Obstacle | Sequence[Obst
                           base.joint_via_points.t, clearance, batch)
     x0 = x0.expand(*batch, *x0.shape[-2:]).reshape(n_set, *x0.shape[-2:])
     unit = groups.reach_scale(arm.rest_posture.to(dtype))
-    grids = _Grids(_correction_state(base.adapted), grid, x0, batch, arm.n_joints)
+    grids = _Grids(_correction_state(base.adapted), grid, x0, batch, arm.n_joints, COARSE_POINTS)
     extent = float((x0.amax(1) - x0.amin(1)).norm(dim=-1).max()) if n_set else 1.0
     # as in adapt: 1e-9 of the joints' extent (rad) is far below any clearance and above the QP's rounding
     tol = 1e-9 * max(extent, 1e-300)

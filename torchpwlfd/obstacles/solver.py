@@ -137,6 +137,7 @@ class _Solution:
     phi_min: torch.Tensor  # (N,)
     iterations: torch.Tensor  # (N,)
     n_constraints: torch.Tensor  # (N,)
+    idx: torch.Tensor  # (N, C) long: the constraint times' indices in the check grid (see _ClearanceSolver.check_index)
 
 
 def _clusters(overlap: torch.Tensor) -> torch.Tensor:
@@ -267,6 +268,7 @@ class _ClearanceSolver:
         self._via = None  # (z, s^2 k(V, grid)), made by the first column: a clear path needs neither
         self.table = None  # s^2 k(grid, grid) (P, T, T), built by columns() once enough columns are asked for
         self._table_flipped = False  # see _build_table
+        self.check_index = None  # (T,) where this grid's points are in the check grid (None: it is the check grid)
 
     def _via_terms(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``z = G^-1 k(V, grid)`` and ``s^2 k(V, grid)``, both `(1|N, P, K, T)` (inactive vias zero)."""
@@ -304,6 +306,31 @@ class _ClearanceSolver:
             zc = self._z_at(idx, rows).transpose(-1, -2) @ rows.take(cross_s)  # (A, P, O, T)
             col = k - zc.transpose(0, 1).reshape(p, a * o, t_len)
         return col.view(p, a, o, t_len)
+
+    def expand(self, solution: _Solution, rows: torch.Tensor) -> torch.Tensor:
+        """The corrected path ``x0 + g`` on this solver's grid of the sets ``rows (A,)`` of a
+        ``solution`` found on any sub-grid of it (``solution.idx`` indexes this grid): `(A, T, P)`.
+
+        ``g = s^2 (sum_j a_j k(grid, t_j) - k(grid, V) e)``: the kernel rows of the constraints that
+        carry a multiplier only (a batch's sets have different counts; none is padded to the
+        largest), from the ``k(grid, grid)`` table where a batch asks for many."""
+        t_len, p = self.grid.shape[0], self.p
+        a = solution.a.index_select(0, rows)  # (A, C, P)
+        n_id, c_id = torch.nonzero((a != 0).any(-1), as_tuple=True)  # (M,), (M,)
+        at = solution.idx.index_select(0, rows)[n_id, c_id]  # (M,) grid indices
+        if self.table is None and at.shape[0] >= t_len // 2 and t_len <= _TABLE_MAX_GRID:
+            self.table, self._table_flipped = self._build_table()
+        if self.table is not None:
+            k = self.table.index_select(1, (t_len - 1 - at) if self._table_flipped else at)  # (P, M, T)
+        else:
+            k = self.kc(self.grid[at], self.grid, 0, 0)[..., :p, :, :].reshape(p, at.shape[0], t_len) * self.s2[:, None, None]
+        k.mul_(a[n_id, c_id].transpose(0, 1).unsqueeze(-1))
+        g = k.new_zeros((p, rows.shape[0], t_len)).index_add_(1, n_id, k)  # (P, A, T)
+        cross_s = self._via_terms()[1]  # (1|N, P, K, T): s^2 k(V, grid)
+        cross_s = cross_s if cross_s.shape[0] == 1 else cross_s.index_select(0, rows)
+        g.sub_(torch.einsum("npkt,npk->pnt", cross_s, solution.e.index_select(0, rows)))
+        x0 = self.x0 if self.x0.shape[0] == 1 else self.x0.index_select(0, rows)
+        return (x0 + g.permute(1, 2, 0)).contiguous()
 
     def _build_table(self) -> tuple[torch.Tensor, bool]:
         """``s^2 k(grid, grid)`` `(P, T, T)` and whether its rows run backwards (row ``i`` of
@@ -448,7 +475,8 @@ class _ClearanceSolver:
         e = torch.einsum("npkc,ncp->npk", self._z_at(st.idx), a) if st.idx.shape[1] else \
             x0.new_zeros((n_set, p, self.times.shape[-1]))
         phi_min = st.worst.amin(-1) if o_count else x0.new_full((n_set,), math.inf)
-        return _Solution(self.grid[st.idx], a, e, st.x, phi_min, st.iterations, st.valid.sum(-1))
+        idx = st.idx if self.check_index is None else self.check_index[st.idx]
+        return _Solution(self.grid[st.idx], a, e, st.x, phi_min, st.iterations, st.valid.sum(-1), idx)
 
     def _new_constraints(self, phi, clearance, k, st, rows, overwrite=False):
         """Every violated local minimum of each obstacle's distance along the path (up to ``k``, the
@@ -529,7 +557,7 @@ def _merge(first: _Solution, second: _Solution, use: torch.Tensor) -> _Solution:
                           pad(second.t_c, float(second.t_c.reshape(-1)[0]) if second.t_c.numel() else 0.0)),
                      pick(pad(first.a), pad(second.a)), pick(first.e, second.e), pick(first.x, second.x),
                      pick(first.phi_min, second.phi_min), first.iterations + torch.where(use, second.iterations, 0),
-                     pick(first.n_constraints, second.n_constraints))
+                     pick(first.n_constraints, second.n_constraints), pick(pad(first.idx, 0), pad(second.idx, 0)))
 
 
 def _term_magnitude(solver: _ClearanceSolver, solution: _Solution) -> torch.Tensor:
