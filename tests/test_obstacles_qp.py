@@ -55,3 +55,33 @@ def test_batch_equals_loop_and_warm_start_gives_the_same_answer():
         assert torch.allclose(single[0], lam[i], atol=solve_tol(cond, lam, n=q.shape[-1], paths=2), rtol=0)  # batched vs single Cholesky solves: two c x c solves of cond(Q), each off by c eps cond |lam|
     warm, _ = nonnegative_qp(q, r, valid, free=free)
     assert torch.allclose(warm, lam, atol=solve_tol(cond, lam, n=q.shape[-1], paths=2), rtol=0)  # the same final free set reached by other pivots: two solves of cond(Q), each off by c eps cond |lam|
+
+
+def test_single_pivots_from_a_previous_answer_reach_the_same_optimum(monkeypatch):
+    """Ill-conditioned problems (near-parallel constraints, as neighbouring grid times give) that
+    block pivoting does not settle: the Lawson-Hanson finish from a previous problem's multipliers
+    ``lam0`` (feasible, but not this problem's optimum) reaches the optimum the cold start reaches."""
+    import torchpwlfd.obstacles.qp as qp_module
+
+    g = torch.Generator().manual_seed(3)
+    n, c = 16, 24
+    base = torch.randn((n, c // 3, 6), generator=g, dtype=torch.float64)
+    a = base.repeat_interleave(3, dim=1) + 1e-2 * torch.randn((n, c, 6), generator=g, dtype=torch.float64)
+    q = a @ a.transpose(-1, -2) + 1e-3 * torch.eye(c, dtype=torch.float64)
+    r = torch.randn((n, c), generator=g, dtype=torch.float64)
+    valid = torch.ones((n, c), dtype=torch.bool)
+    previous, _ = nonnegative_qp(q, r + 0.3 * torch.randn((n, c), generator=g, dtype=torch.float64), valid)
+    finishes = []
+    original = qp_module._lawson_hanson
+    monkeypatch.setattr(qp_module, "_lawson_hanson", lambda *args, **kw: finishes.append(1) or original(*args, **kw))
+    cold, _ = nonnegative_qp(q, r, valid)
+    warm, free = nonnegative_qp(q, r, valid, lam0=previous)
+    assert len(finishes) == 2  # both calls needed the single pivots (else this tests nothing)
+    assert bool((warm >= 0).all())
+    w = r - (q @ warm.unsqueeze(-1)).squeeze(-1)
+    # KKT up to the relative diagonal jitter (1e-10 x max diag Q) times the multipliers
+    scale = float(q.diagonal(dim1=-2, dim2=-1).max() * warm.abs().max().clamp_min(1.0)) * 1e-9
+    assert float(w[free].abs().max()) <= scale and float(w[~free].max()) <= scale
+    # the same optimum: the objective is strictly convex (Q >= 1e-3 I), so lam is unique; its
+    # error is at most the KKT residual / lambda_min(Q)
+    assert torch.allclose(warm, cold, atol=scale / 1e-3, rtol=0)

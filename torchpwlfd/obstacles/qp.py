@@ -38,7 +38,8 @@ def _solve_free(q: torch.Tensor, r: torch.Tensor, free: torch.Tensor, jitter: to
 
 
 def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: torch.Tensor | None = None,
-                   tol: float = 0.0, max_steps: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                   tol: float = 0.0, max_steps: int | None = None,
+                   lam0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Solve ``min 1/2 lam^T Q lam - r^T lam, lam >= 0`` for a batch.
 
     Args:
@@ -48,6 +49,8 @@ def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: 
         free: `(N, C)` bool warm start: the free set of a previous, similar problem.
         tol: a multiplier is added while ``r - Q lam`` exceeds ``tol`` (units of ``r``).
         max_steps: most additions (default ``2 C + 4``).
+        lam0: `(N, C)` non-negative multipliers of a previous, similar problem: where block pivoting
+            has not settled, the single pivots start from them (a feasible point) instead of zero.
 
     Returns:
         ``lam`` `(N, C)` (non-negative, 0 where not valid) and the free set `(N, C)` bool.
@@ -55,7 +58,7 @@ def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: 
     n, c = r.shape
     width = (int(valid.sum()) if n == 1 else int(valid.sum(-1).max())) if n else 0
     if width < c:
-        return _packed(q, r, valid, free, tol, max_steps, width)
+        return _packed(q, r, valid, free, tol, max_steps, width, lam0)
     # a relative jitter of 1e-10 of the largest diagonal: duplicate constraints stay solvable and
     # the multipliers move by ~1e-10 relative, far below the clearance tolerances
     diag = q.diagonal(dim1=-2, dim2=-1).abs()
@@ -63,12 +66,13 @@ def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: 
     # Block principal pivoting (Judice and Pires, 1994) from the warm start plus every constraint
     # violated at lam = 0: solve on the free set, then at once drop the free multipliers that came
     # out negative and add the bound ones whose gradient is positive. These problems settle in 2-3
-    # such steps; a batch that has not after 8 (block pivoting can cycle) finishes with
-    # Lawson-Hanson's single pivots from where it is, which terminate.
+    # such steps; a batch that has not after _BLOCK_STEPS (block pivoting can cycle) finishes with
+    # Lawson-Hanson's single pivots, which terminate, from ``lam0`` (the previous iteration's
+    # answer: most of its free set carries over) or from where the block steps are.
     free = (r > tol) & valid if free is None else (free | (r > tol)) & valid
     lam_out, free_out = torch.zeros_like(r), free
     rows = None  # the rows still pivoting (None: all of them)
-    for _ in range(8):
+    for _ in range(_BLOCK_STEPS):
         z = _solve_free(q, r, free, jitter)
         w = torch.baddbmm(r.unsqueeze(-1), q, z.unsqueeze(-1), alpha=-1).squeeze(-1)  # r - Q z
         drop = free & (z <= 0)
@@ -89,18 +93,23 @@ def nonnegative_qp(q: torch.Tensor, r: torch.Tensor, valid: torch.Tensor, free: 
             keep = torch.nonzero(change).reshape(-1)
             rows = keep if rows is None else rows[keep]
             q, r, valid, free, jitter = q[keep], r[keep], valid[keep], free[keep], jitter[keep]
-    lam, free = _lawson_hanson(q, r, valid, free, jitter, tol, 2 * c + 4 if max_steps is None else max_steps)
+            lam0 = None if lam0 is None else lam0[keep]
+    lam, free = _lawson_hanson(q, r, valid, free, jitter, tol, 2 * c + 4 if max_steps is None else max_steps, lam0)
     if rows is None:
         return lam, free
     return lam_out.index_copy(0, rows, lam), free_out.index_copy(0, rows, free)
 
 
-def _lawson_hanson(q, r, valid, free, jitter, tol, steps):
-    """Lawson-Hanson's single pivots from the free set ``free`` (made feasible first): `(lam, free)`."""
+def _lawson_hanson(q, r, valid, free, jitter, tol, steps, lam0=None):
+    """Lawson-Hanson's single pivots from the free set ``free``, or from the feasible point ``lam0``
+    and its support where given (made feasible first): `(lam, free)`."""
     c = r.shape[-1]
     lam = torch.zeros_like(r)
     free = free & valid
-    if bool(free.any()):  # from lam = 0 (feasible) towards the current free set's solution
+    if lam0 is not None:
+        lam = torch.where(valid, lam0.clamp_min(0), lam)
+        free = lam > 0
+    if bool(free.any()):  # from a feasible lam (zero, or lam0) towards the current free set's solution
         free, lam = _step_back(q, r, free, lam, _solve_free(q, r, free, jitter), jitter)
     for _ in range(steps):
         w = r - (q @ lam.unsqueeze(-1)).squeeze(-1)
@@ -113,17 +122,23 @@ def _lawson_hanson(q, r, valid, free, jitter, tol, steps):
     return lam.clamp_min(0), free
 
 
-def _packed(q, r, valid, free, tol, max_steps, width):
+def _packed(q, r, valid, free, tol, max_steps, width, lam0=None):
     """The same problem with each row's valid constraints moved to the front and the rest cut:
     a batch whose members use different slots solves `(N, C', C')` with ``C'`` the largest count."""
     n, c = r.shape
     order = torch.sort((~valid).to(torch.int8), dim=-1, stable=True).indices[:, :width]  # (N, C')
     take = (lambda v: v.gather(1, order))
     q_p = q.gather(1, order.unsqueeze(-1).expand(n, width, c)).gather(2, order.unsqueeze(1).expand(n, width, width))
-    lam_p, free_p = nonnegative_qp(q_p, take(r), take(valid), None if free is None else take(free), tol, max_steps)
+    lam_p, free_p = nonnegative_qp(q_p, take(r), take(valid), None if free is None else take(free), tol, max_steps,
+                                   None if lam0 is None else take(lam0))
     lam = torch.zeros_like(r).scatter(1, order, lam_p)
     free_out = torch.zeros_like(valid).scatter(1, order, free_p)
     return lam, free_out
+
+
+# block-pivoting steps before the single pivots (measured on the clearance problems: 6 leaves the
+# fewest, hardest rows to them)
+_BLOCK_STEPS = 6
 
 
 def _step_back(q, r, free, lam, z, jitter, max_inner: int | None = None):

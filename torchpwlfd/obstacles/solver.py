@@ -151,6 +151,19 @@ def _clusters(overlap: torch.Tensor) -> torch.Tensor:
     return reach
 
 
+def _violated_minima(phi: torch.Tensor, clearance: float, k: int, overwrite: bool):
+    """The ``k`` deepest local minima below ``clearance`` along the last dim of ``phi (..., T)``:
+    depths (inf where there are fewer) and indices `(..., k)` (``overwrite``: ``phi`` may be overwritten)."""
+    # a push at one minimum leaves the shoulders beside it for the next iteration, so taking
+    # them together saves iterations
+    minimum = phi < clearance
+    minimum[..., 1:] &= phi[..., 1:] <= phi[..., :-1]
+    minimum[..., :-1] &= phi[..., :-1] <= phi[..., 1:]
+    masked = phi.masked_fill_(~minimum, math.inf) if overwrite else \
+        torch.where(minimum, phi, torch.full_like(phi, math.inf))
+    return masked.topk(k, dim=-1, largest=False)
+
+
 class _Rows:
     """The sets still iterating (``act``, indices into the flat batch `N`); ``full`` when all are,
     so a single set (the latency case) pays no gathers and scatters."""
@@ -444,14 +457,14 @@ class _ClearanceSolver:
                 done = torch.nonzero(~going).reshape(-1)
                 st.x.index_copy_(0, act[done], xa[done])  # st.x: the solver's own copy of x0
                 keep_rows = torch.nonzero(going).reshape(-1)
-                act, xa, phi = act[keep_rows], xa[keep_rows], phi[keep_rows]
+                act, xa, phi, worst = act[keep_rows], xa[keep_rows], phi[keep_rows], worst[keep_rows]
                 grad = None if grad is None else grad[keep_rows]
                 rows = _Rows(act, n_set)
             st.iterations.index_add_(0, act, torch.ones_like(act))
             if overlap_all is None:
                 overlap_all = _clusters(groups.overlap(2 * target))
             # phi is the solver's own buffer, needed later only with the gradients (small problems)
-            where, new = self._new_constraints(phi, clearance, k, st, rows, overwrite=grad is None)
+            where, new = self._new_constraints(phi, clearance, k, st, rows, overwrite=grad is None, worst=worst)
             # the distance and its gradient at the constraints so far and the candidates only
             n_old = st.idx.shape[1]
             slots = st.slot_ids[:1].expand(act.shape[0], -1)
@@ -467,7 +480,7 @@ class _ClearanceSolver:
             x0a = take(x0)  # once: the QP and the new path both read it
             lam, free, used = self._qp(st.kpc, xa, x0a, take(st.idx), phi_p.gather(1, pos),
                                        grad_p.gather(1, pos.unsqueeze(-1).expand(*pos.shape, p)),
-                                       take(st.normals), take(st.valid), take(st.free), target, tol)
+                                       take(st.normals), take(st.valid), take(st.free), target, tol, take(st.lam))
             st.lam, st.free, st.used = rows.put(st.lam, lam), rows.put(st.free, free), rows.put(st.used, used)
             xa = st.correction(rows, lam.unsqueeze(-1) * used).add_(x0a)
         st.x = rows.put(st.x, xa)
@@ -478,18 +491,21 @@ class _ClearanceSolver:
         idx = st.idx if self.check_index is None else self.check_index[st.idx]
         return _Solution(self.grid[st.idx], a, e, st.x, phi_min, st.iterations, st.valid.sum(-1), idx)
 
-    def _new_constraints(self, phi, clearance, k, st, rows, overwrite=False):
+    def _new_constraints(self, phi, clearance, k, st, rows, overwrite=False, worst=None):
         """Every violated local minimum of each obstacle's distance along the path (up to ``k``, the
         deepest first) that is not a constraint yet: grid indices `(A, O k)` and which are new
-        (``overwrite``: ``phi`` may be overwritten, saving a buffer of its size)."""
-        # a push at one minimum leaves the shoulders beside it for the next iteration, so taking
-        # them together saves iterations
-        minimum = phi < clearance
-        minimum[..., 1:] &= phi[..., 1:] <= phi[..., :-1]
-        minimum[..., :-1] &= phi[..., :-1] <= phi[..., 1:]
-        masked = phi.masked_fill_(~minimum, math.inf) if overwrite else \
-            torch.where(minimum, phi, torch.full_like(phi, math.inf))
-        depth, where = masked.topk(k, dim=-1, largest=False)
+        (``overwrite``: ``phi`` may be overwritten, saving a buffer of its size; ``worst (A, O)``:
+        ``phi``'s minima, where known)."""
+        n_act, o_count, t_len = phi.shape
+        violated = None if worst is None or n_act == 1 else worst < clearance  # (A, O)
+        if violated is not None and 2 * int(violated.sum()) < violated.numel():
+            # most obstacles of most sets are clear: the minima of the violated rows only
+            depth = phi.new_full((n_act, o_count, k), math.inf)
+            where = torch.zeros((n_act, o_count, k), dtype=torch.long, device=phi.device)
+            d_v, w_v = _violated_minima(phi[violated], clearance, k, overwrite=True)  # a copy: overwritable
+            depth[violated], where[violated] = d_v, w_v
+        else:
+            depth, where = _violated_minima(phi, clearance, k, overwrite)
         n_act = phi.shape[0]
         where, depth = where.reshape(n_act, -1), depth.reshape(n_act, -1)  # (A, O k)
         idx, obs, valid = rows.take(st.idx), rows.take(st.obs), rows.take(st.valid)
@@ -498,7 +514,7 @@ class _ClearanceSolver:
                 & valid.unsqueeze(1)).any(-1)
         return where, torch.isfinite(depth) & ~seen
 
-    def _qp(self, rows, x, x0, idx_all, phi_c, grad_c, normals, valid, free, target, tol):
+    def _qp(self, rows, x, x0, idx_all, phi_c, grad_c, normals, valid, free, target, tol, lam0):
         """Re-linearise every constraint along its (fixed) normal at the current path and solve the
         dual; ``rows (N, P, C, C)`` is ``s^2 kp`` at the constraint times, ``phi_c (N, C)`` and
         ``grad_c (N, C, P)`` the constraint's obstacle's distance and gradient there."""
@@ -519,7 +535,7 @@ class _ClearanceSolver:
         q = torch.einsum("npij,nip,njp->nij", rows, used, used)
         r = (used * (x_c - x0_c)).sum(-1) + (target - phi_c) / slope
         r = torch.where(valid, r, torch.zeros_like(r))
-        lam, free = nonnegative_qp(q, r, valid, free, tol=tol)
+        lam, free = nonnegative_qp(q, r, valid, free, tol=tol, lam0=lam0)
         return lam, free, used
 
 
