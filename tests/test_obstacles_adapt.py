@@ -308,14 +308,24 @@ def test_kernel_columns_from_the_table_equal_the_direct_ones(model_2d):
     solver = _ClearanceSolver(_correction_state(base), grid, x0, torch.Size([]), 2)
     idx = torch.tensor([[3, 150, 399]])
     rows = _Rows(torch.arange(1), 1)
-    direct = solver.columns(idx, rows)
-    assert solver.table is None
-    solver.columns(torch.arange(400).reshape(1, 400), rows)  # enough columns to build the table
+    direct = solver.columns(idx, rows)  # (P, 1, 3, T) from kernel evaluations
+    assert solver.table is None and not solver._table_mode(10)
+    assert solver._table_mode(400)  # enough columns to build the table
     assert solver.table is not None
     tabled = solver.columns(idx, rows)
     # the same kernel values (k symmetric in its arguments) minus the same via term: a few
     # roundings of terms no larger than s^2 k(0), the table's largest entry
-    assert torch.allclose(tabled, direct, atol=16 * EPS * float(solver.table.abs().max()), rtol=0)
+    tol = 16 * EPS * float(solver.table.abs().max())
+    assert torch.allclose(tabled, direct, atol=tol, rtol=0)
+    # the table mode's Gram entries and weighted sums against the direct columns
+    at = torch.tensor([[7, 150, 260, 399]])
+    kp = solver._kp_from_table(idx, at, rows)  # (1, P, 3, 4)
+    assert torch.allclose(kp, direct[:, :, :, at[0]].permute(1, 0, 2, 3), atol=tol, rtol=0)
+    w = torch.randn((1, 3, 2), generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    summed = solver._correction_from_table(idx, w, rows)  # (1, T, P)
+    expected = torch.einsum("pact,acp->atp", direct, w)
+    # three weighted terms of the above, each weight ~1
+    assert torch.allclose(summed, expected, atol=3 * tol * float(w.abs().max()), rtol=0)
 
 
 @pytest.mark.parametrize("uniform", [True, False])

@@ -184,7 +184,8 @@ class _Rows:
 class _State:
     """The growing constraint set of :meth:`_ClearanceSolver.solve`, for every set `(N, ...)`:
     grid indices, obstacles, normals, multipliers, the kernel columns `(P, A, c, T)` per
-    iteration (``A`` its active sets) and ``s^2 kp`` at the constraint times `(A, P, C, C)`, kept
+    iteration (``A`` its active sets; none in the table mode, where the solver reads them from
+    its ``k(grid, grid)`` table) and ``s^2 kp`` at the constraint times `(A, P, C, C)`, kept
     for the sets ``kpc_act`` only (a finished set never needs it again)."""
 
     def __init__(self, x0: torch.Tensor, o_count: int):
@@ -208,8 +209,10 @@ class _State:
         self.has_ref = torch.zeros((n, o_count), dtype=torch.bool, device=dev)
         self.slot_ids = None  # set by the solver: obstacle of each of the O k candidate slots
 
-    def grow(self, rows: _Rows, where, ids, new, normals, block):
-        """Append constraints ``where (A, c)`` of the active sets (zeros, invalid, for the others)."""
+    def grow(self, rows: _Rows, where, ids, new, normals, block, cross=None):
+        """Append constraints ``where (A, c)`` of the active sets (zeros, invalid, for the others),
+        with their kernel columns ``block (P, A, c, T)``, or (the table mode, no columns kept)
+        ``cross (A, P, C, c)``, ``s^2 kp`` between every constraint and the new ones."""
         n = self.x.shape[0]
         c = where.shape[1]
 
@@ -224,17 +227,12 @@ class _State:
         self.normals = pad(self.normals, normals)
         self.used = pad(self.used, torch.zeros_like(normals))
         self.lam = pad(self.lam, torch.zeros_like(where, dtype=self.lam.dtype))
-        # kept for the sets that computed it only: the active sets only shrink, so later ones are a subset
-        last = self.blocks[-1] if self.blocks else None
-        if last is not None and last[0].shape[0] == rows.act.shape[0] and last[1].numel() + block.numel() <= _MERGE_BLOCKS:
-            # the same sets as the last block (a subset of the same size): one product instead of two
-            self.blocks[-1] = (rows.act, torch.cat([last[1], block], 2))
-        else:
-            self.blocks.append((rows.act, block))
-        # kp between the new and all constraints (symmetric): the new block at every constraint time
-        idx = rows.take(self.idx)
-        cross = block.gather(3, idx[None, :, None, :].expand(self.p, idx.shape[0], c, idx.shape[1]))  # (P, A, c, C)
-        cross = cross.permute(1, 0, 3, 2)  # (A, P, C, c)
+        if block is not None:
+            self._keep(rows, block)
+            # kp between the new and all constraints (symmetric): the new block at every constraint time
+            idx = rows.take(self.idx)
+            cross = block.gather(3, idx[None, :, None, :].expand(self.p, idx.shape[0], c, idx.shape[1]))  # (P, A, c, C)
+            cross = cross.permute(1, 0, 3, 2)  # (A, P, C, c)
         n_old = self.kpc.shape[-1]
         if self.kpc_act is None:
             old = rows.take(self.kpc)
@@ -244,6 +242,16 @@ class _State:
             old = self.kpc
         self.kpc = torch.cat([torch.cat([old, cross[:, :, :n_old]], -1), cross.transpose(-1, -2)], -2)
         self.kpc_act = rows.act
+
+    def _keep(self, rows: _Rows, block):
+        """Keep the kernel columns ``block`` for the sets that computed them only: the active sets
+        only shrink, so later ones are a subset."""
+        last = self.blocks[-1] if self.blocks else None
+        if last is not None and last[0].shape[0] == rows.act.shape[0] and last[1].numel() + block.numel() <= _MERGE_BLOCKS:
+            # the same sets as the last block (a subset of the same size): one product instead of two
+            self.blocks[-1] = (rows.act, torch.cat([last[1], block], 2))
+        else:
+            self.blocks.append((rows.act, block))
 
     def correction(self, rows: _Rows, weights):
         """``sum_j s^2 kp(grid, t_j) w_j`` `(A, T, P)` for the active sets and weights `(A, C, P)`."""
@@ -302,13 +310,8 @@ class _ClearanceSolver:
         t_len, p = self.grid.shape[0], self.p
         flat = idx.reshape(-1)
         s2 = self.s2[:, None, None]
-        if self.table is None and flat.shape[0] >= t_len // 2 and t_len <= _TABLE_MAX_GRID:
-            # a batch asks for more columns than the grid has points: the whole k(grid, grid)
-            # once, then rows of it, is cheaper than evaluating the kernel for every column
-            self.table, self._table_flipped = self._build_table()
         if self.table is not None:
-            rows_at = (t_len - 1 - flat) if self._table_flipped else flat
-            k = self.table.index_select(1, rows_at)  # (P, A O, T); symmetric: rows are columns
+            k = self.table.index_select(1, self._table_rows(flat))  # (P, A O, T); symmetric: rows are columns
         else:
             k = self.kc(self.grid[idx], self.grid, 0, 0)[:, :p].transpose(0, 1).reshape(p, a * o, t_len) * s2
         z, cross_s = self._via_terms()
@@ -319,6 +322,47 @@ class _ClearanceSolver:
             zc = self._z_at(idx, rows).transpose(-1, -2) @ rows.take(cross_s)  # (A, P, O, T)
             col = k - zc.transpose(0, 1).reshape(p, a * o, t_len)
         return col.view(p, a, o, t_len)
+
+    def _table_mode(self, n_columns: int) -> bool:
+        """Whether a solve that may ask for ``n_columns`` kernel columns at once reads them from the
+        ``s^2 k(grid, grid)`` table (built now if needed) instead of keeping its own columns: when
+        they outnumber half the grid's points, the table is cheaper than evaluating them."""
+        t_len = self.grid.shape[0]
+        if self.table is None and n_columns >= t_len // 2 and t_len <= _TABLE_MAX_GRID:
+            self.table, self._table_flipped = self._build_table()
+        return self.table is not None
+
+    def _table_rows(self, idx: torch.Tensor) -> torch.Tensor:
+        """The table's row index of each grid index in ``idx`` (see :meth:`_build_table`)."""
+        return (self.grid.shape[0] - 1 - idx) if self._table_flipped else idx
+
+    def _kp_from_table(self, idx_a: torch.Tensor, idx_b: torch.Tensor, rows: _Rows) -> torch.Tensor:
+        """``s^2 kp(grid[idx_a], grid[idx_b])`` `(A, P, C, c)` for grid indices ``idx_a (A, C)``,
+        ``idx_b (A, c)`` of the active sets, from the table and the via terms."""
+        (a, c_a), c_b = idx_a.shape, idx_b.shape[1]
+        t_len, p = self.grid.shape[0], self.p
+        lin = (self._table_rows(idx_a).unsqueeze(-1) * t_len + idx_b.unsqueeze(-2)).reshape(-1)  # (A C c,)
+        k = self.table.reshape(p, t_len * t_len).index_select(1, lin).view(p, a, c_a, c_b).transpose(0, 1)
+        cross_s = rows.take(self._via_terms()[1])  # (1|A, P, K, T)
+        cross_b = cross_s.expand(a, *cross_s.shape[1:]).gather(-1, idx_b[:, None, None, :].expand(a, p, cross_s.shape[2], c_b))
+        return k - torch.einsum("apkC,apkc->apCc", self._z_at(idx_a, rows), cross_b)
+
+    def _correction_from_table(self, idx: torch.Tensor, weights: torch.Tensor, rows: _Rows) -> torch.Tensor:
+        """``sum_j s^2 kp(grid, t_j) w_j`` `(A, T, P)` for the active sets' constraints at grid
+        indices ``idx (A, C)`` with weights `(A, C, P)`: each dimension's table rows summed with
+        their weights by ``embedding_bag`` (no copy of the rows), less the via term."""
+        a, c = idx.shape
+        t_len, p = self.grid.shape[0], self.p
+        if c == 0:
+            return weights.new_zeros((a, t_len, p))
+        at = self._table_rows(idx)
+        g = torch.stack([torch.nn.functional.embedding_bag(at, self.table[d], per_sample_weights=weights[..., d], mode="sum")
+                         for d in range(p)], -1)  # (A, T, P)
+        e = torch.einsum("apkc,acp->apk", self._z_at(idx, rows), weights)  # (A, P, K)
+        cross_s = rows.take(self._via_terms()[1])  # (1|A, P, K, T)
+        if cross_s.shape[0] == 1:
+            return g.sub_(torch.einsum("apk,pkt->atp", e, cross_s[0]))
+        return g.sub_(torch.einsum("apk,apkt->atp", e, cross_s))
 
     def expand(self, solution: _Solution, rows: torch.Tensor) -> torch.Tensor:
         """The corrected path ``x0 + g`` on this solver's grid of the sets ``rows (A,)`` of a
@@ -331,10 +375,8 @@ class _ClearanceSolver:
         a = solution.a.index_select(0, rows)  # (A, C, P)
         n_id, c_id = torch.nonzero((a != 0).any(-1), as_tuple=True)  # (M,), (M,)
         at = solution.idx.index_select(0, rows)[n_id, c_id]  # (M,) grid indices
-        if self.table is None and at.shape[0] >= t_len // 2 and t_len <= _TABLE_MAX_GRID:
-            self.table, self._table_flipped = self._build_table()
-        if self.table is not None:
-            k = self.table.index_select(1, (t_len - 1 - at) if self._table_flipped else at)  # (P, M, T)
+        if self._table_mode(at.shape[0]):
+            k = self.table.index_select(1, self._table_rows(at))  # (P, M, T)
         else:
             k = self.kc(self.grid[at], self.grid, 0, 0)[..., :p, :, :].reshape(p, at.shape[0], t_len) * self.s2[:, None, None]
         k.mul_(a[n_id, c_id].transpose(0, 1).unsqueeze(-1))
@@ -442,6 +484,7 @@ class _ClearanceSolver:
         act = torch.arange(n_set, device=dev) if sets is None else sets
         overlap_all = None  # (N|1, O, O) clusters, made when a set first needs a side
         rows = _Rows(act, n_set)
+        table_mode = self._table_mode(act.shape[0] * o_count * k)
         # the active sets' paths are carried from one iteration to the next; a set's row of st.x
         # is written once, when it stops (no scatter and gather of every active path per iteration)
         xa = rows.take(st.x)
@@ -475,14 +518,20 @@ class _ClearanceSolver:
             st.ref, st.has_ref = rows.put(st.ref, ref), rows.put(st.has_ref, has_ref)
             # each set's new constraints first, cut to the busiest set's count: only those enter the QP
             where, new, new_normals, ids, pos = _compact(where, new, new_normals, st.slot_ids, n_old)
-            st.grow(rows, where, ids, new, new_normals, self.columns(where, rows))
+            if table_mode:
+                cross = self._kp_from_table(torch.cat([rows.take(st.idx), where], 1), where, rows)
+                st.grow(rows, where, ids, new, new_normals, None, cross)
+            else:
+                st.grow(rows, where, ids, new, new_normals, self.columns(where, rows))
             take = rows.take
             x0a = take(x0)  # once: the QP and the new path both read it
             lam, free, used = self._qp(st.kpc, xa, x0a, take(st.idx), phi_p.gather(1, pos),
                                        grad_p.gather(1, pos.unsqueeze(-1).expand(*pos.shape, p)),
                                        take(st.normals), take(st.valid), take(st.free), target, tol, take(st.lam))
             st.lam, st.free, st.used = rows.put(st.lam, lam), rows.put(st.free, free), rows.put(st.used, used)
-            xa = st.correction(rows, lam.unsqueeze(-1) * used).add_(x0a)
+            weights = lam.unsqueeze(-1) * used
+            g = self._correction_from_table(take(st.idx), weights, rows) if table_mode else st.correction(rows, weights)
+            xa = g.add_(x0a)
         st.x = rows.put(st.x, xa)
         a = st.lam.unsqueeze(-1) * st.used * st.valid.unsqueeze(-1)
         e = torch.einsum("npkc,ncp->npk", self._z_at(st.idx), a) if st.idx.shape[1] else \
