@@ -353,6 +353,34 @@ def test_the_toeplitz_table_equals_the_direct_kernel_table(model_2d, uniform):
     assert bool((rows == rows.transpose(-1, -2)).all())
 
 
+def test_a_toeplitz_table_is_reused_only_for_the_same_kernel_row(model_2d):
+    """The table a solver built is handed to the next solver of the same kernel on the same grid
+    (a control loop's ticks), and never to one whose row differs (another grid or output scale)."""
+    from dataclasses import replace
+
+    from torchpwlfd.obstacles.adaptation import _correction_state
+    from torchpwlfd.obstacles.solver import _ClearanceSolver
+
+    base = model_2d.adapt(_vias())
+    state = _correction_state(base)
+
+    def table_of(grid, state=state):
+        solver = _ClearanceSolver(state, grid, base(grid).unsqueeze(0), torch.Size([]), 2)
+        return solver._build_table()[0]
+
+    grid = torch.linspace(0, 2, 300, dtype=torch.float64)
+    first = table_of(grid)
+    assert table_of(grid.clone()) is first
+    longer = torch.linspace(0, 1.5, 300, dtype=torch.float64)  # another step
+    other = table_of(longer)
+    assert other is not first
+    assert not torch.equal(other, first)
+    scaled = table_of(longer, replace(state, y_scale=2 * state.y_scale))
+    assert scaled is not other
+    # twice the output scale: four times the table, exactly (a power of two)
+    assert torch.equal(scaled, 4 * other)
+
+
 @pytest.mark.parametrize("radius_shape", [(4, 1), (1, 3)])
 def test_the_large_batch_sphere_distance_equals_signed_distance(radius_shape):
     # the values-only path (coordinate by coordinate, in place) of a batch above _LARGE elements,

@@ -4,6 +4,7 @@ the method): obstacle groups, the growing constraint set and the iterated QP, on
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 from typing import Any
 
@@ -97,6 +98,13 @@ def _flat(x: torch.Tensor, batch: torch.Size, event: int) -> torch.Tensor:
 
 # k(grid, grid) is kept as a table only up to this many grid points (P x 16000^2 float64 = 2 GB is not)
 _TABLE_MAX_GRID = 4096
+
+
+# the last Toeplitz table per correction kernel (no solver writes to a table): a control loop or a
+# batch re-adapted tick after tick uses one model on one grid. A table is reused only when its
+# row of T kernel values, recomputed each time, is equal, so a refitted kernel, another output
+# scale or another grid never reads a stale one; it goes with the kernel.
+_TOEPLITZ_TABLES: "weakref.WeakKeyDictionary[Any, tuple[torch.Tensor, torch.Tensor]]" = weakref.WeakKeyDictionary()
 
 
 # kernel-column blocks of the same sets are joined up to this many elements (a copy that saves a product per iteration)
@@ -397,9 +405,16 @@ class _ClearanceSolver:
         s2 = self.s2[:, None, None]
         if isinstance(self.kc, TimeKernel) and not self.kc.linear and uniform_step(grid, min_length=3) is not None:
             row = self.kc(grid[:1], grid, 0, 0)[..., :p, 0, :].reshape(p, t_len) * s2[:, 0]  # (P, T): k(|i - j| h)
+            cached = _TOEPLITZ_TABLES.get(self.kc)
+            if cached is not None and cached[0].shape == row.shape and cached[0].dtype == row.dtype \
+                    and cached[0].device == row.device and torch.equal(cached[0], row):
+                return cached[1], True  # the table is a function of its row alone
             ext = torch.cat([row[:, 1:].flip(-1), row], -1)  # (P, 2T - 1): ext[m] = row[|m - (T - 1)|]
             # [s, j] = ext[s + j] = k(|j - (T - 1 - s)| h); a copy, as rows of the strided view are slow to gather
-            return ext.unfold(-1, t_len, 1).contiguous(), True
+            table = ext.unfold(-1, t_len, 1).contiguous()
+            if not row.requires_grad:  # never keep an autograd graph alive
+                _TOEPLITZ_TABLES[self.kc] = (row, table)
+            return table, True
         table = self.kc(grid, grid, 0, 0)
         return table[..., :p, :, :].reshape(p, t_len, t_len) * s2, False
 
