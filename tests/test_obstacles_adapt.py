@@ -299,7 +299,8 @@ def test_a_large_batch_equals_the_loop(model_2d):
 
 def test_kernel_columns_from_the_table_equal_the_direct_ones(model_2d):
     from torchpwlfd.obstacles.adaptation import _correction_state
-    from torchpwlfd.obstacles.solver import _ClearanceSolver, _Rows
+    from torchpwlfd.obstacles.constraints import _Rows
+    from torchpwlfd.obstacles.solver import _ClearanceSolver
 
     grid = torch.linspace(0, 2, 400, dtype=torch.float64)
     vias = _vias()

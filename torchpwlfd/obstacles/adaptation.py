@@ -53,15 +53,14 @@ import torch
 from torch import nn
 
 from torchpwlfd._validation import as_float_tensor, check_times
-from torchpwlfd.obstacles.shapes import Obstacle
+from torchpwlfd.obstacles.constraints import _Obstacles, _Solution
 from torchpwlfd.obstacles.grids import _Grids, attempt, ladder
+from torchpwlfd.obstacles.shapes import Obstacle
 from torchpwlfd.obstacles.solver import (
     _acceleration_ratio,
     _largest_acceleration,
     _ClearanceSolver,
     _CorrectionState,
-    _Obstacles,
-    _Solution,
     _term_magnitude,
 )
 

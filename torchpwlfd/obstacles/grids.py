@@ -16,7 +16,8 @@ from typing import Any, Callable, Sequence
 
 import torch
 
-from torchpwlfd.obstacles.solver import _ClearanceSolver, _merge, _Solution
+from torchpwlfd.obstacles.constraints import _merge, _Solution
+from torchpwlfd.obstacles.solver import _ClearanceSolver
 
 # judge(x (A, T, P) on the check grid, rows (A,)) -> ok (A,), acceptable but for the clearance (A,),
 # the check grid's minimum clearance (A,) and any per-set tensors (A, ...) the caller reports
