@@ -297,6 +297,44 @@ def test_a_large_batch_equals_the_loop(model_2d):
         assert torch.allclose(dense[i], single(t_dense), atol=1e-8 * scale, rtol=0)
 
 
+def test_a_large_batch_reads_the_table_and_equals_the_loop_also_under_a_meta_default_device(model_2d, monkeypatch):
+    """Enough sets that the solver takes its table mode (kernel rows summed from the k(grid, grid)
+    table, no columns kept) while every single set keeps its own columns: the same paths, and
+    no tensor made without the inputs' device."""
+    from torchpwlfd.obstacles.solver import _ClearanceSolver
+
+    grid = torch.linspace(0, 2, 300, dtype=torch.float64)
+    g = torch.Generator().manual_seed(4)
+    base = _vias()
+    n = 48
+    vias = tp.ViaPoints(t=base.t, y=base.y + (torch.rand((n, 2, 2), generator=g, dtype=torch.float64) - 0.5) * 4)
+    paths = model_2d.adapt(vias)(grid)  # (n, T, 2)
+    obstacles = [Sphere(paths[:, i], 3.0 + torch.rand(n, generator=g, dtype=torch.float64) * 2) for i in (90, 180)]
+    tabled = []
+    original = _ClearanceSolver._correction_from_table
+    monkeypatch.setattr(_ClearanceSolver, "_correction_from_table",
+                        lambda self, *args: tabled.append(1) or original(self, *args))
+    batched = adapt(model_2d, vias, obstacles, 1.0, t=grid, on_failure="flag")
+    out = batched(grid)
+    assert tabled, "the batch did not take the table mode"
+    assert bool(batched.report.solved.all())
+    scale = float(out.abs().max())
+    tabled.clear()
+    for i in range(0, n, 7):
+        single = adapt(model_2d, tp.ViaPoints(t=base.t, y=vias.y[i]), [Sphere(o.center[i], o.radius[i]) for o in obstacles],
+                       1.0, t=grid, on_failure="flag")
+        assert int(batched.report.iterations[i]) == int(single.report.iterations)
+        # table rows (batch) or kernel values (one set), equal to rounding, through a few QP solves
+        assert torch.allclose(out[i], single(grid), atol=1e-8 * scale, rtol=0)
+    assert not tabled  # one set keeps its own columns
+    torch.set_default_device("meta")
+    try:
+        on_meta = adapt(model_2d, vias, obstacles, 1.0, t=grid, on_failure="flag")(grid)
+    finally:
+        torch.set_default_device(None)
+    assert on_meta.device.type == "cpu" and torch.equal(on_meta, out)
+
+
 def test_kernel_columns_from_the_table_equal_the_direct_ones(model_2d):
     from torchpwlfd.obstacles.adaptation import _correction_state
     from torchpwlfd.obstacles.constraints import _Rows
