@@ -152,19 +152,20 @@ class ArmKinematics:
         return ends[:, :, 0], ends[:, :, 1], w, o
 
 
+def _box_frame(obstacle: Box, a: torch.Tensor, d: torch.Tensor):
+    """Segment starts and directions `(A, X, 3)` in the frame of the box batch `(A,)` (the ends
+    turned once, not at every evaluation) and its half extents `(A, 1, 3)`."""
+    rot = obstacle.rotation  # (A, 3, 3)
+    a_local = torch.einsum("axi,aij->axj", a - obstacle.position.unsqueeze(-2), rot)
+    return a_local, torch.einsum("axi,aij->axj", d, rot), obstacle.half_extents.unsqueeze(-2)
+
+
 def _segment_value(obstacle: Obstacle, a: torch.Tensor, d: torch.Tensor):
-    """``s (A, X, S) -> phi(a + s d)`` for the bracketing search: the value alone, the box in its
-    own frame (the ends turned once, not at every round); the generic signed distance otherwise."""
+    """``s (A, X, S) -> phi(a + s d)``: the value alone, the box in its own frame; the generic
+    signed distance otherwise."""
     if isinstance(obstacle, Box):
-        rot, half = obstacle.rotation, obstacle.half_extents[:, None, None]  # (A, 3, 3), (A, 1, 1, 3)
-        a_local = torch.einsum("axi,aij->axj", a - obstacle.position.unsqueeze(-2), rot).unsqueeze(-2)
-        d_local = torch.einsum("axi,aij->axj", d, rot).unsqueeze(-2)
-
-        def value(s):
-            q = (a_local + s.unsqueeze(-1) * d_local).abs() - half
-            return _norm(q.clamp_min(0)) + q.amax(-1).clamp_max(0)
-
-        return value
+        a_local, d_local, half = _box_frame(obstacle, a, d)
+        return _box_value(a_local, d_local, half)
 
     def generic(s):
         points = a.unsqueeze(-2) + s.unsqueeze(-1) * d.unsqueeze(-2)  # (A, X, S, 3)
@@ -173,18 +174,118 @@ def _segment_value(obstacle: Obstacle, a: torch.Tensor, d: torch.Tensor):
     return generic
 
 
+def _box_value(a_local: torch.Tensor, d_local: torch.Tensor, half: torch.Tensor):
+    """``s (A, X, S) -> phi(a + s d)`` of a box, from the segments in its frame (:func:`_box_frame`)."""
+    a_local, d_local, half = a_local.unsqueeze(-2), d_local.unsqueeze(-2), half.unsqueeze(-2)
+
+    def value(s):
+        q = (a_local + s.unsqueeze(-1) * d_local).abs() - half
+        return _norm(q.clamp_min(0)) + q.amax(-1).clamp_max(0)
+
+    return value
+
+
+_BOX_TABLES: dict = {}
+
+
+def _box_tables(dtype: torch.dtype, device: torch.device):
+    """The fixed tables of :func:`_box_minimiser`, per dtype and device: the signs `(6,)` of the
+    pieces ``k = (axis, sign)``, the pairs `(15,)`, `(15,)` of pieces that cross, and the 26 outside
+    patterns `(3, 26)` (each axis above, below or within the box, not all within) as the piece of
+    each axis, 6 (a zero column) for an axis within."""
+    key = (dtype, torch.device(device))
+    if key not in _BOX_TABLES:
+        sign = torch.tensor([1.0, -1.0] * 3, dtype=dtype, device=device)
+        pairs = [(k, m) for k in range(6) for m in range(k + 1, 6)]
+        first = torch.tensor([k for k, _ in pairs], dtype=torch.long, device=device)
+        second = torch.tensor([m for _, m in pairs], dtype=torch.long, device=device)
+        states = [(i, j, k) for i in range(3) for j in range(3) for k in range(3) if (i, j, k) != (0, 0, 0)]
+        # choice 0: within, 1: above +h (piece 2 axis), 2: below -h (piece 2 axis + 1)
+        patterns = torch.tensor([[2 * axis + choice - 1 if choice else 6 for choice, axis in zip(state, range(3))]
+                                 for state in states], dtype=torch.long, device=device).T.contiguous()
+        _BOX_TABLES[key] = (sign, first, second, patterns)
+    return _BOX_TABLES[key]
+
+
+def _box_minimiser(a_local: torch.Tensor, d_local: torch.Tensor, half: torch.Tensor):
+    """The minimiser ``s* (A, X)`` in ``[0, 1]`` of a box's ``phi(a + s d)`` and the minimum
+    ``phi(a + s* d)`` `(A, X)`, in closed form.
+
+    Along the segment every ``q_i = |u_i(s)| - h_i`` is the larger of two affine pieces
+    ``l_k(s) = +-u_i(s) - h_i`` (six in all). Between the points where some ``l_k = 0`` the set of
+    positive pieces is fixed: none (inside: ``phi = max_k l_k``, piecewise affine, smallest at a
+    crossing ``l_k = l_m`` or an end of the interval) or some (``phi^2 = sum`` of their squares,
+    a quadratic, smallest at its vertex or an end of the interval). ``phi`` is convex, so its
+    minimiser is one of: the ends 0 and 1, the 6 zeros of the pieces, the 15 crossings and the
+    vertices of the 26 sets of positive pieces (at most one per axis); the smallest ``phi`` among
+    these 49 candidates, evaluated exactly, is the minimum. One evaluation of 49 points in place
+    of the 7 rounds of 17 of :func:`_bracket_search`, and exact instead of to ``5e-7``. Gathers and
+    elementwise sums, not matrix products: a set's result does not depend on the batch around it."""
+    sign, first, second, patterns = _box_tables(a_local.dtype, a_local.device)
+    start = a_local.repeat_interleave(2, -1) * sign - half.repeat_interleave(2, -1)  # l_k(0), (A, X, 6)
+    slope = d_local.repeat_interleave(2, -1) * sign
+    zeros = -start / slope
+    crossings = (start.index_select(-1, second) - start.index_select(-1, first)) / \
+        (slope.index_select(-1, first) - slope.index_select(-1, second))
+    pad = torch.zeros_like(start[..., :1])
+    moment, weight = torch.cat([start * slope, pad], -1), torch.cat([slope * slope, pad], -1)  # (A, X, 7)
+    pick = lambda v: v.index_select(-1, patterns[0]) + v.index_select(-1, patterns[1]) + v.index_select(-1, patterns[2])
+    vertices = -pick(moment) / pick(weight)
+    ends = torch.stack([torch.zeros_like(start[..., 0]), torch.ones_like(start[..., 0])], -1)
+    # a zero slope (a segment parallel to a face, or a point) has no such candidate: 0 stands in
+    s = torch.cat([ends, zeros, crossings, vertices], -1).nan_to_num_(0.0, 0.0, 0.0).clamp_(0.0, 1.0)
+    value = _box_value(a_local, d_local, half)(s)
+    lowest = value.amin(-1, keepdim=True)
+    # a flat minimum (a segment parallel to a face) has many minimisers: the first candidate within
+    # _TIE of the minimum, so that rounding (another batch around a set) does not pick another one
+    first = (value <= lowest + _TIE * _box_scale(a_local, d_local, half)).to(torch.int8).argmax(-1, keepdim=True)
+    return s.gather(-1, first).squeeze(-1), lowest.squeeze(-1)
+
+
+# relative tie between candidates (and faces): far above the rounding of metre-scale coordinates
+# (~1e-15 m) and of paths that differ by their batch, far below any clearance (1e-9 of the scale)
+_TIE = 1e-9
+
+
+def _box_scale(a_local: torch.Tensor, d_local: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
+    """`(A, X, 1)`: the size of the coordinates of a box problem (m), for its tie tolerance."""
+    return (a_local.abs().amax(-1, keepdim=True) + d_local.abs().amax(-1, keepdim=True) + half.amax(-1, keepdim=True))
+
+
+def _box_closest(obstacle: Box, a: torch.Tensor, d: torch.Tensor):
+    """:func:`_closest_on_segments` of a box: value `(A, X)`, point and outward normal `(A, X, 3)`.
+
+    The normal is the box's gradient at the point (``obstacle.signed_distance``'s), except that
+    inside, where faces tie (a closest point on the box's medial axis, as a crossing candidate is),
+    the first face within ``_TIE`` of the deepest is taken, not whichever rounding favours."""
+    a_local, d_local, half = _box_frame(obstacle, a, d)
+    s, phi = _box_minimiser(a_local, d_local, half)
+    u = a_local + s.unsqueeze(-1) * d_local
+    sign = torch.where(u >= 0, 1.0, -1.0).to(u.dtype)
+    q = u.abs() - half
+    outside = q.clamp_min(0)
+    out_norm = _norm(outside).unsqueeze(-1)
+    tol = _TIE * _box_scale(a_local, d_local, half)
+    face = (q >= q.amax(-1, keepdim=True) - tol).to(torch.int8).argmax(-1, keepdim=True)
+    inside = torch.zeros_like(u).scatter_(-1, face, 1.0) * sign
+    local = torch.where(out_norm > tol, outside * sign / out_norm.clamp_min(torch.finfo(u.dtype).tiny), inside)
+    normal = torch.einsum("aij,axj->axi", obstacle.rotation, local)
+    return phi, a + s.unsqueeze(-1) * d, normal
+
+
 def _closest_on_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor):
     """The point of each segment ``a-b`` closest to the obstacle: obstacle batch `(A,)`, ends
     `(A, X, 3)` -> value `(A, X)`, point `(A, X, 3)`, outward normal `(A, X, 3)`. A sphere's is the
-    projection of its centre; other shapes by a bracketing search of the convex ``phi(a + s d)``."""
+    projection of its centre, a box's :func:`_box_minimiser` (both exact); other shapes by a
+    bracketing search of the convex ``phi(a + s d)``."""
     d = b - a
+    if isinstance(obstacle, Box):
+        return _box_closest(obstacle, a, d)
     if isinstance(obstacle, Sphere):
-        length2 = (d * d).sum(-1)
-        along = ((obstacle.center.unsqueeze(-2) - a) * d).sum(-1)
-        best_s = torch.where(length2 > 0, along / torch.where(length2 > 0, length2, torch.ones_like(length2)),
-                             torch.zeros_like(along)).clamp(0, 1)
-    else:
-        best_s = _bracket_search(_segment_value(obstacle, a, d), torch.zeros_like(a[..., 0]))
+        point = a + _sphere_minimiser(obstacle.center, a, d).unsqueeze(-1) * d
+        phi, normal = obstacle.signed_distance(point)
+        return phi, point, normal
+    best_s = _bracket_search(_segment_value(obstacle, a, d), torch.zeros_like(a[..., 0]))
     candidates = torch.stack([best_s, torch.zeros_like(best_s), torch.ones_like(best_s)], -1)  # ends: kinks at the caps
     points = a.unsqueeze(-2) + candidates.unsqueeze(-1) * d.unsqueeze(-2)  # (A, X, 3, 3)
     phi, grad = obstacle.signed_distance(points.reshape(a.shape[0], -1, 3))
@@ -194,13 +295,22 @@ def _closest_on_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor):
     return phi.gather(-1, best).squeeze(-1), pick(points), pick(grad)
 
 
+def _sphere_minimiser(center: torch.Tensor, a: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+    """``s (A, X)``: the projection of ``center (A, 3)`` on the segments ``a + s d`` `(A, X, 3)`,
+    clamped to ``[0, 1]`` (0 for a segment of no length)."""
+    length2 = (d * d).sum(-1)
+    along = ((center.unsqueeze(-2) - a) * d).sum(-1)
+    return torch.where(length2 > 0, along / torch.where(length2 > 0, length2, torch.ones_like(length2)),
+                       torch.zeros_like(along)).clamp(0, 1)
+
+
 def _bracket_search(value, zeros: torch.Tensor) -> torch.Tensor:
     """The minimiser in ``[0, 1]`` of the convex ``value (A, X, S) -> (A, X, S)``, to ``(2 / 16)^7``.
 
     Each round samples ``_SAMPLES`` evenly spaced points of the bracket in one evaluation; a convex
     function's minimiser lies between the neighbours of the smallest sample, so the bracket shrinks
     by ``2 / (_SAMPLES - 1)`` a round: the accuracy of 30 golden-section steps in 7 batched
-    evaluations instead of 31 sequential ones (the search is most of a distance's tensor operations)."""
+    evaluations instead of 31 sequential ones (for the shapes without a closed form)."""
     lo, width = zeros, torch.ones_like(zeros)
     steps = torch.linspace(0.0, 1.0, _SAMPLES, dtype=zeros.dtype, device=zeros.device)
     for _ in range(_ROUNDS):
@@ -222,21 +332,45 @@ def _near_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor, radius:
     ``_BOUND_SAMPLES`` evenly spaced points ``f_i`` of the segment (length ``L``, pieces of length
     ``l = L / 4``) and, a signed distance being 1-Lipschitz, ``min_i (f_i + f_{i+1} - l) / 2`` (the
     lowest a 1-Lipschitz function can dip between two samples), with the lowest sample's point and
-    normal. A quarter of the midpoint bound's slack ``L / 2``: far fewer capsules need the search."""
-    if math.isinf(cutoff):
+    normal. A quarter of the midpoint bound's slack ``L / 2``: far fewer capsules need the exact
+    distance. A sphere's exact distance costs less than the bound: it is exact everywhere."""
+    if math.isinf(cutoff) or isinstance(obstacle, Sphere):
         return _closest_on_segments(obstacle, a, b)
-    d = b - a
-    s = torch.linspace(0.0, 1.0, _BOUND_SAMPLES, dtype=a.dtype, device=a.device).expand(*a.shape[:-1], -1)
-    f = _segment_value(obstacle, a, d)(s)  # (A, X, S), values only
-    phi = (0.5 * (f[..., 1:] + f[..., :-1] - (_norm(d) / (_BOUND_SAMPLES - 1)).unsqueeze(-1))).amin(-1)
-    point = a + s.gather(-1, f.argmin(-1, keepdim=True)) * d  # the lowest sample
-    _, normal = obstacle.signed_distance(point)
+    if isinstance(obstacle, Box):
+        phi, point, normal = _bounding_sphere_bound(obstacle, a, b)
+    else:
+        phi, point, normal = _sampled_bound(obstacle, a, b)
     near = torch.nonzero(phi - radius < cutoff)  # (K, 2): set, segment
     if near.shape[0]:
         rows, cols = near[:, 0], near[:, 1]
         exact = _closest_on_segments(_rows_of(obstacle, rows, force=True), a[rows, cols].unsqueeze(1), b[rows, cols].unsqueeze(1))
         phi[rows, cols], point[rows, cols], normal[rows, cols] = exact[0][:, 0], exact[1][:, 0], exact[2][:, 0]
     return phi, point, normal
+
+
+def _sampled_bound(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor):
+    """The 1-Lipschitz bound of :func:`_near_segments` from ``_BOUND_SAMPLES`` samples: value
+    `(A, X)`, the lowest sample `(A, X, 3)` and the obstacle's normal there."""
+    d = b - a
+    s = torch.linspace(0.0, 1.0, _BOUND_SAMPLES, dtype=a.dtype, device=a.device).expand(*a.shape[:-1], -1)
+    f = _segment_value(obstacle, a, d)(s)  # (A, X, S), values only
+    phi = (0.5 * (f[..., 1:] + f[..., :-1] - (_norm(d) / (_BOUND_SAMPLES - 1)).unsqueeze(-1))).amin(-1)
+    point = a + s.gather(-1, f.argmin(-1, keepdim=True)) * d  # the lowest sample
+    _, normal = obstacle.signed_distance(point)
+    return phi, point, normal
+
+
+def _bounding_sphere_bound(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor):
+    """A lower bound of the obstacle's distance along each segment: the distance `(A, X)` to its
+    bounding sphere (which contains it), with the segment's point closest to the sphere and the
+    sphere's normal there: the value and gradient of one function, in closed form."""
+    centre, radius = obstacle.bounding_sphere()  # (A, 3), (A,)
+    d = b - a
+    point = a + _sphere_minimiser(centre, a, d).unsqueeze(-1) * d
+    offset = point - centre.unsqueeze(-2)
+    length = _norm(offset)
+    normal = offset / length.clamp_min(torch.finfo(a.dtype).tiny).unsqueeze(-1)
+    return length - radius.unsqueeze(-1), point, normal
 
 
 def _distances(kin: ArmKinematics, obstacles: list[Obstacle], q: torch.Tensor, cutoff: float = math.inf):
