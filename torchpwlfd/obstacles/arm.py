@@ -75,9 +75,10 @@ class _ArmGroups:
         # capsules farther than this (m) need no exact distance: no constraint, no violation
         self.cutoff = 2.0 * clearance + 0.05
 
-    def true_distances(self, q: torch.Tensor, rows: torch.Tensor | None = None):
-        """Exact distances (m) where closer than ``cutoff``, lower bounds beyond (see :func:`_near_segments`)."""
-        return _distances(self.kin, [_rows_of(o, rows) for o in self.obstacles], q, self.cutoff)
+    def true_distances(self, q: torch.Tensor, rows: torch.Tensor | None = None, gradient: bool = True):
+        """Exact distances (m) where closer than ``cutoff``, lower bounds beyond (see :func:`_near_segments`);
+        the gradients only if ``gradient`` (else None)."""
+        return _distances(self.kin, [_rows_of(o, rows) for o in self.obstacles], q, self.cutoff, gradient)
 
     def signed_distance(self, q: torch.Tensor, rows: torch.Tensor | None = None):
         phi, grad, _ = self.true_distances(q, rows)
@@ -157,7 +158,7 @@ def _check_vias_clear(kin, groups: _ArmGroups, via_joints, times, clearance, bat
     complete = ~torch.isnan(via_joints).any(-1)
     if via_joints.shape[1] == 0 or not bool(complete.any()) or not groups.count:
         return
-    phi, _, link = groups.true_distances(torch.nan_to_num(via_joints))  # (N, O, M)
+    phi, _, link = groups.true_distances(torch.nan_to_num(via_joints), gradient=False)  # (N, O, M)
     bad = (phi < clearance) & complete.unsqueeze(1)
     if not bool(bad.any()):
         return
@@ -181,7 +182,7 @@ def _judge(groups, x: torch.Tensor, rows: torch.Tensor, x0, clearance, max_ratio
     """``ok (A,)``, ``tame (A,)`` (smooth and inside the limits), the distances (m) and closest
     links `(A, O, T)` of the paths ``x (A, T, J)`` of the sets ``rows`` on the check grid, by the
     true kinematics."""
-    phi, _, link = groups.true_distances(x, rows)
+    phi, _, link = groups.true_distances(x, rows, gradient=False)
     phi_min = phi.reshape(phi.shape[0], -1).amin(-1) if phi.shape[1] else x.new_full((x.shape[0],), math.inf)
     inside = ((x >= lower) & (x <= upper)).reshape(x.shape[0], -1).all(-1)
     tame = (_acceleration_ratio(x, x0.index_select(0, rows)) <= max_ratio) & inside

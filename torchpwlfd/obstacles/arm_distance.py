@@ -110,6 +110,33 @@ class ArmKinematics:
         self.ends_local = (local[:, None, :3, :3] @ ends.unsqueeze(-1)).squeeze(-1) + local[:, None, :3, 3]
         world_base = self.translation + self.rotation @ base[:3, 3]
         self.world_rotation, self.world_translation = self.rotation @ base[:3, :3], world_base  # world <- base
+        self._stack_points(dtype, device)
+
+    def _stack_points(self, dtype: torch.dtype, device: torch.device) -> None:
+        """Every point :meth:`capsules` returns as one linear map of the joint frames: row ``k`` of
+        ``self.lift (K, 4 J)`` holds, in the block of the frame it is fixed in, its coordinates there
+        and a 1 (a point) or a 0 (a direction), so that the ``K = 2 E + 2 J`` capsule ends, joint axes
+        and joint origins are one matrix product of the stacked ``[R_i^T; p_i^T]``; what is fixed in
+        the base (a capsule on the base link) and the world translation are ``self.offset (K, 3)``."""
+        e, j = self.ends_local.shape[0], self.n_joints
+        lift = torch.zeros((2 * e + 2 * j, 4 * j), dtype=dtype, device=device)
+        offset = torch.zeros((2 * e + 2 * j, 3), dtype=dtype, device=device)
+        for capsule in range(e):
+            frame = int(self.attach[capsule])
+            for end in range(2):
+                row, point = 2 * capsule + end, self.ends_local[capsule, end]
+                if frame == 0:  # on the base: fixed
+                    offset[row] = point
+                else:
+                    lift[row, 4 * (frame - 1):4 * frame - 1], lift[row, 4 * frame - 1] = point, 1.0
+        axis = self.serial.axis.to(dtype=dtype, device=device)
+        for joint in range(j):
+            lift[2 * e + joint, 4 * joint:4 * joint + 3] = axis[joint]
+            lift[2 * e + j + joint, 4 * joint + 3] = 1.0
+        is_point = torch.ones((2 * e + 2 * j, 1), dtype=dtype, device=device)
+        is_point[2 * e:2 * e + j] = 0.0
+        self.lift = lift
+        self.offset = offset @ self.world_rotation.transpose(0, 1) + is_point * self.world_translation
 
     def _ancestors(self, frames, joint_frames, links, device) -> torch.Tensor:
         parent = {child.name: f for f in frames for child in self.chain.find_frame(f).children}
@@ -139,16 +166,17 @@ class ArmKinematics:
         From the joint frames of the arm's :class:`~torchpwlfd.robots.SerialKinematics` (seven
         chained 3x3 products) and one fixed transform per capsule (:meth:`_place`), not from
         pytorch-kinematics' ``forward_kinematics_tensor``, which composes every frame of the URDF
-        (fixed ones, fingers) at every call and dominated the adaptation's time."""
+        (fixed ones, fingers) at every call and dominated the adaptation's time; every point is then
+        one row of one matrix product (:meth:`_stack_points`), not a gather of a rotation per capsule."""
         rot, pos = self.serial.joint_frames(q)  # (M, J, 3, 3), (M, J, 3) in the base frame
-        m = q.shape[0]
-        eye = torch.eye(3, dtype=q.dtype, device=q.device).expand(m, 1, 3, 3)
-        rot = torch.cat([eye, rot], 1)
-        pos = torch.cat([pos.new_zeros((m, 1, 3)), pos], 1)
-        ends = torch.einsum("meij,ekj->meki", rot[:, self.attach], self.ends_local) + pos[:, self.attach].unsqueeze(2)
-        ends = ends @ self.world_rotation.transpose(0, 1) + self.world_translation  # (M, E, 2, 3) world
-        w = (rot[:, 1:] @ self.serial.axis.unsqueeze(-1)).squeeze(-1) @ self.world_rotation.transpose(0, 1)
-        o = pos[:, 1:] @ self.world_rotation.transpose(0, 1) + self.world_translation
+        m, j = q.shape
+        frames = torch.cat([rot.transpose(-1, -2), pos.unsqueeze(-2)], -2)  # (M, J, 4, 3): [R^T; p^T]
+        frames = frames.permute(1, 2, 0, 3).reshape(4 * j, 3 * m)
+        points = (self.lift @ frames).view(-1, 3) @ self.world_rotation.transpose(0, 1)
+        points = points.view(-1, m, 3) + self.offset.unsqueeze(1)  # (K, M, 3) world
+        e = self.ends_local.shape[0]
+        ends = points[:2 * e].view(e, 2, m, 3).permute(2, 0, 1, 3)  # (M, E, 2, 3)
+        w, o = points[2 * e:2 * e + j].transpose(0, 1), points[2 * e + j:].transpose(0, 1)
         return ends[:, :, 0], ends[:, :, 1], w, o
 
 
@@ -373,10 +401,15 @@ def _bounding_sphere_bound(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor)
     return length - radius.unsqueeze(-1), point, normal
 
 
-def _distances(kin: ArmKinematics, obstacles: list[Obstacle], q: torch.Tensor, cutoff: float = math.inf):
-    """``q (A, T, J)``, obstacles of batch `(A,)` -> ``phi (A, O, T)`` m, ``grad (A, O, T, J)`` m/rad,
-    closest capsule ``(A, O, T)``; exact where ``phi < cutoff`` (see :func:`_near_segments`)."""
+def _distances(kin: ArmKinematics, obstacles: list[Obstacle], q: torch.Tensor, cutoff: float = math.inf,
+               gradient: bool = True):
+    """``q (A, T, J)``, obstacles of batch `(A,)` -> ``phi (A, O, T)`` m, ``grad (A, O, T, J)`` m/rad
+    (None unless ``gradient``: judging a path needs the values alone), closest capsule ``(A, O, T)``;
+    exact where ``phi < cutoff`` (see :func:`_near_segments`)."""
     n_set, t_len, j = q.shape
+    if not obstacles:
+        return q.new_zeros((n_set, 0, t_len)), q.new_zeros((n_set, 0, t_len, j)) if gradient else None, \
+            torch.zeros((n_set, 0, t_len), dtype=torch.long, device=q.device)
     a, b, w, o = kin.capsules(q.reshape(-1, j))
     e = a.shape[1]
     a, b = a.reshape(n_set, t_len * e, 3), b.reshape(n_set, t_len * e, 3)
@@ -384,21 +417,26 @@ def _distances(kin: ArmKinematics, obstacles: list[Obstacle], q: torch.Tensor, c
     phis, grads, links = [], [], []
     for obstacle in obstacles:
         phi, point, normal = _near_segments(obstacle, a, b, radius, cutoff)
-        phi = (phi - radius).reshape(n_set, t_len, e)
-        link = phi.argmin(-1)  # (A, T)
-        take = lambda v: v.reshape(n_set, t_len, e, 3).gather(2, link[..., None, None].expand(n_set, t_len, 1, 3)).squeeze(2)
-        point, normal = take(point), take(normal)  # (A, T, 3)
-        w_, o_ = w.reshape(n_set, t_len, j, 3), o.reshape(n_set, t_len, j, 3)
-        lever = torch.linalg.cross(w_, point.unsqueeze(2) - o_, dim=-1)  # dp/dq_i of a revolute joint
-        dp = torch.where(kin.prismatic[:, None], w_, lever)
-        grad = (dp * normal.unsqueeze(2)).sum(-1) * kin.ancestor[link].to(q.dtype)  # (A, T, J)
-        phis.append(phi.gather(-1, link.unsqueeze(-1)).squeeze(-1))
-        grads.append(grad)
+        phi, link = (phi - radius).reshape(n_set, t_len, e).min(-1)  # (A, T)
+        phis.append(phi)
         links.append(link)
-    if not obstacles:
-        return q.new_zeros((n_set, 0, t_len)), q.new_zeros((n_set, 0, t_len, j)), \
-            torch.zeros((n_set, 0, t_len), dtype=torch.long, device=q.device)
-    return torch.stack(phis, 1), torch.stack(grads, 1), torch.stack(links, 1)
+        if gradient:
+            grads.append(_joint_gradient(kin, link, point, normal, w, o))
+    return torch.stack(phis, 1), torch.stack(grads, 1) if gradient else None, torch.stack(links, 1)
+
+
+def _joint_gradient(kin: ArmKinematics, link: torch.Tensor, point: torch.Tensor, normal: torch.Tensor,
+                    w: torch.Tensor, o: torch.Tensor) -> torch.Tensor:
+    """``d phi / d q`` `(A, T, J)` of the closest capsules ``link (A, T)`` (the module docstring's
+    envelope theorem), from the closest points and normals `(A, T E, 3)` and the joint axes `(A T, J, 3)`."""
+    n_set, t_len = link.shape
+    j = w.shape[1]
+    take = lambda v: v.reshape(n_set, t_len, -1, 3).gather(2, link[..., None, None].expand(n_set, t_len, 1, 3)).squeeze(2)
+    point, normal = take(point), take(normal)  # (A, T, 3)
+    w_, o_ = w.reshape(n_set, t_len, j, 3), o.reshape(n_set, t_len, j, 3)
+    lever = torch.linalg.cross(w_, point.unsqueeze(2) - o_, dim=-1)  # dp/dq_i of a revolute joint
+    dp = torch.where(kin.prismatic[:, None], w_, lever)
+    return (dp * normal.unsqueeze(2)).sum(-1) * kin.ancestor[link].to(point.dtype)
 
 
 def arm_signed_distances(arm: Any, q: Any, obstacles: Obstacle | Sequence[Obstacle],
