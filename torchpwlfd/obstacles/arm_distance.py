@@ -28,7 +28,7 @@ import torch
 from torchpwlfd._validation import as_float_tensor
 from torchpwlfd.obstacles.adaptation import _check_obstacles
 from torchpwlfd.obstacles.link_geometry import LinkGeometry
-from torchpwlfd.obstacles.shapes import Box, Obstacle, Sphere, _norm
+from torchpwlfd.obstacles.shapes import _DEGENERATE, Box, Obstacle, Sphere, _norm
 from torchpwlfd.orientation import quaternion_to_matrix
 
 __all__ = ["ArmKinematics", "arm_signed_distances"]
@@ -208,7 +208,7 @@ def _box_value(a_local: torch.Tensor, d_local: torch.Tensor, half: torch.Tensor)
 
     def value(s):
         q = (a_local + s.unsqueeze(-1) * d_local).abs() - half
-        return _norm(q.clamp_min(0)) + q.amax(-1).clamp_max(0)
+        return _length(q.clamp_min(0)) + q.amax(-1).clamp_max(0)
 
     return value
 
@@ -292,7 +292,7 @@ def _box_closest(obstacle: Box, a: torch.Tensor, d: torch.Tensor):
     sign = torch.where(u >= 0, 1.0, -1.0).to(u.dtype)
     q = u.abs() - half
     outside = q.clamp_min(0)
-    out_norm = _norm(outside).unsqueeze(-1)
+    out_norm = _length(outside).unsqueeze(-1)
     tol = _TIE * _box_scale(a_local, d_local, half)
     face = (q >= q.amax(-1, keepdim=True) - tol).to(torch.int8).argmax(-1, keepdim=True)
     inside = torch.zeros_like(u).scatter_(-1, face, 1.0) * sign
@@ -310,9 +310,7 @@ def _closest_on_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor):
     if isinstance(obstacle, Box):
         return _box_closest(obstacle, a, d)
     if isinstance(obstacle, Sphere):
-        point = a + _sphere_minimiser(obstacle.center, a, d).unsqueeze(-1) * d
-        phi, normal = obstacle.signed_distance(point)
-        return phi, point, normal
+        return _sphere_closest(obstacle, a, d)
     best_s = _bracket_search(_segment_value(obstacle, a, d), torch.zeros_like(a[..., 0]))
     candidates = torch.stack([best_s, torch.zeros_like(best_s), torch.ones_like(best_s)], -1)  # ends: kinks at the caps
     points = a.unsqueeze(-2) + candidates.unsqueeze(-1) * d.unsqueeze(-2)  # (A, X, 3, 3)
@@ -323,11 +321,35 @@ def _closest_on_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor):
     return phi.gather(-1, best).squeeze(-1), pick(points), pick(grad)
 
 
+def _sphere_closest(obstacle: Sphere, a: torch.Tensor, d: torch.Tensor):
+    """:func:`_closest_on_segments` of a sphere: ``Sphere.signed_distance`` at the projection of its
+    centre (the same fallback normal, ``+x``, for a centre on the segment), in fewer tensor calls."""
+    point = a + _sphere_minimiser(obstacle.center, a, d).unsqueeze(-1) * d
+    offset = point - obstacle.center.unsqueeze(-2)
+    length = _length(offset)
+    radius = obstacle.radius.unsqueeze(-1)
+    resolved = (length > _DEGENERATE * radius).unsqueeze(-1)
+    fallback = torch.zeros_like(offset[:1, :1])
+    fallback[..., 0] = 1.0
+    normal = torch.where(resolved, offset / torch.where(resolved, length.unsqueeze(-1), torch.ones_like(offset)), fallback)
+    return length - radius, point, normal
+
+
+def _dot(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """``x . y`` over the last (3-long) dim as a batched product: fewer passes than ``(x * y).sum(-1)``."""
+    x, y = torch.broadcast_tensors(x, y)
+    return (x.unsqueeze(-2) @ y.unsqueeze(-1)).reshape(x.shape[:-1])
+
+
+def _length(v: torch.Tensor) -> torch.Tensor:
+    """``|v|`` over the last dim in one call (``vector_norm``: no square temporary)."""
+    return torch.linalg.vector_norm(v, dim=-1)
+
+
 def _sphere_minimiser(center: torch.Tensor, a: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
     """``s (A, X)``: the projection of ``center (A, 3)`` on the segments ``a + s d`` `(A, X, 3)`,
     clamped to ``[0, 1]`` (0 for a segment of no length)."""
-    length2 = (d * d).sum(-1)
-    along = ((center.unsqueeze(-2) - a) * d).sum(-1)
+    length2, along = _dot(d, d), _dot(center.unsqueeze(-2) - a, d)
     return torch.where(length2 > 0, along / torch.where(length2 > 0, length2, torch.ones_like(length2)),
                        torch.zeros_like(along)).clamp(0, 1)
 
@@ -396,7 +418,7 @@ def _bounding_sphere_bound(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor)
     d = b - a
     point = a + _sphere_minimiser(centre, a, d).unsqueeze(-1) * d
     offset = point - centre.unsqueeze(-2)
-    length = _norm(offset)
+    length = _length(offset)
     normal = offset / length.clamp_min(torch.finfo(a.dtype).tiny).unsqueeze(-1)
     return length - radius.unsqueeze(-1), point, normal
 
@@ -436,7 +458,7 @@ def _joint_gradient(kin: ArmKinematics, link: torch.Tensor, point: torch.Tensor,
     w_, o_ = w.reshape(n_set, t_len, j, 3), o.reshape(n_set, t_len, j, 3)
     lever = torch.linalg.cross(w_, point.unsqueeze(2) - o_, dim=-1)  # dp/dq_i of a revolute joint
     dp = torch.where(kin.prismatic[:, None], w_, lever)
-    return (dp * normal.unsqueeze(2)).sum(-1) * kin.ancestor[link].to(point.dtype)
+    return (dp @ normal.unsqueeze(-1)).squeeze(-1) * kin.ancestor[link].to(point.dtype)
 
 
 def arm_signed_distances(arm: Any, q: Any, obstacles: Obstacle | Sequence[Obstacle],
