@@ -14,8 +14,8 @@ case and are handled here:
 - the distance is not convex in ``q``: every iteration re-linearises at the current path and the
   final path is checked with the true kinematics on the dense grid (``report.clear``);
 - the solver's sideways normals and linearisations are built for unit gradients: distances are
-  handed to it in units of the arm's reach (a joint turned by 1 rad moves a far link about that
-  far), gradients shorter than ``GRADIENT_FLOOR`` lengthened (a closest point on a link the joints
+  handed to it in units of half the stretched arm's reach (a joint turned by 1 rad moves a link
+  in the middle of the arm about that far), gradients shorter than ``GRADIENT_FLOOR`` lengthened (a closest point on a link the joints
   barely move would ask for a huge step), and a set that ends unsolved tries the other side, then
   half and twice that unit (the iteration of a non-convex problem can diverge; another step length
   often does not). Each attempt is judged by the true kinematics.
@@ -100,12 +100,24 @@ class _ArmGroups:
         return out
 
     def reach_scale(self, rest: torch.Tensor) -> float:
-        """1 / the arm's reach (m): the largest distance of a capsule end from the first joint's
-        axis origin at the posture ``rest (J,)``. A property of the arm, not of the scene, so every set
-        of a batch is solved as it would be alone."""
+        """2 / the stretched arm's reach (m): the largest, over capsule ends, of the chain of joint
+        origins from the first joint to the end's link (each origin fixed in the frame before it,
+        so these lengths are the same at every posture, ``rest (J,)`` included) plus the end's
+        distance from its link's joint. Mid-arm, where an obstacle meets the body, a joint turned
+        by 1 rad moves a link by about half that: the gradients the solver sees are then about
+        unit. A property of the arm, not of the scene or of a posture (the reach at a posture
+        differs more than twofold between a stretched and a folded rest posture), so every set of
+        a batch is solved as it would be alone."""
         a, b, _, o = self.kin.capsules(rest.reshape(1, -1))
-        reach = float((torch.cat([a, b], 1)[0] - o[0, 0]).norm(dim=-1).max())
-        return 1.0 / reach if reach > 0 else 1.0
+        ends, origins = torch.cat([a, b], 1)[0], o[0]  # (2E, 3), (J, 3)
+        # chain[i]: the length of the chain of origins from joint 0 to joint i
+        chain = torch.cat([origins.new_zeros(1), (origins[1:] - origins[:-1]).norm(dim=-1).cumsum(0)])
+        attach = self.kin.attach.repeat(2)  # (2E,) 0: the base, i + 1: joint i
+        joint = (attach - 1).clamp_min(0)
+        from_joint = (ends - origins[joint]).norm(dim=-1)
+        along = torch.where(attach > 0, chain[joint] + from_joint, (ends - origins[0]).norm(dim=-1))
+        reach = float(along.max())
+        return 2.0 / reach if reach > 0 else 1.0
 
 
 # --------------------------------------------------------------------------- report and result
