@@ -432,24 +432,31 @@ def test_coarse_iterations_are_judged_on_the_check_grid(panda_model, monkeypatch
 
 def test_far_capsules_get_a_lower_bound_and_near_ones_the_exact_distance():
     """:func:`_near_segments`: below the cutoff the exact segment distance, beyond it a value never
-    above the exact one (the 1-Lipschitz bound between samples), for random segments and a box."""
+    above the exact one, for random segments: a box's bounding-sphere bound (slack at most the
+    sphere's radius less the box's smallest half extent) and a capsule obstacle's 1-Lipschitz
+    bound between samples (slack at most L / 8)."""
+    from torchpwlfd.obstacles import Capsule
     from torchpwlfd.obstacles.arm_distance import _closest_on_segments, _near_segments
 
     g = torch.Generator().manual_seed(6)
-    box = Box(torch.tensor([[0.03, 0.02, 0.1]], dtype=torch.float64), torch.tensor([[0.4, 0.0, 0.5]], dtype=torch.float64),
+    half = torch.tensor([[0.03, 0.02, 0.1]], dtype=torch.float64)
+    box = Box(half, torch.tensor([[0.4, 0.0, 0.5]], dtype=torch.float64),
               torch.tensor([[0.0, 0.0, math.sin(0.4), math.cos(0.4)]], dtype=torch.float64))
+    capsule = Capsule(torch.tensor([[0.35, 0.0, 0.4]], dtype=torch.float64), torch.tensor([[0.45, 0.05, 0.6]], dtype=torch.float64),
+                      torch.tensor([0.03], dtype=torch.float64))
     a = torch.rand(1, 300, 3, generator=g, dtype=torch.float64) * 0.8 + torch.tensor([0.0, -0.4, 0.1], dtype=torch.float64)
     b = a + (torch.rand(1, 300, 3, generator=g, dtype=torch.float64) - 0.5) * 0.6
     radius = torch.full((300,), 0.05, dtype=torch.float64)
-    exact, _, _ = _closest_on_segments(box, a, b)
-    bound, _, _ = _near_segments(box, a, b, radius, -math.inf)  # every capsule "far": all bounds
-    # the bound is a min of sums of exact point distances minus lengths: rounding of metre-scale sums
-    assert bool((bound <= exact + 16 * EPS).all())
-    # slack at most l / 2 = L / 8, L <= 0.3 sqrt(3) (each component of b - a within +-0.3)
-    assert float((exact - bound).max()) <= 0.3 * math.sqrt(3) / 8 + 16 * EPS
-    phi, _, _ = _near_segments(box, a, b, radius, 0.05)
-    near = phi - radius < 0.05
-    assert bool(near.any()) and bool((~near).any())
-    # the same search on the same segments, in another batch layout: a few eps of metre-scale values
-    assert torch.allclose(phi[near], exact[near], atol=16 * EPS, rtol=0)
-    assert bool((phi[~near] <= exact[~near] + 16 * EPS).all())
+    # slack: |p - c| - R <= box(p) <= |p - c| - min h; L / 8 with L <= 0.3 sqrt(3) (components of b - a within +-0.3)
+    for obstacle, slack in ((box, float(half.norm() - half.min())), (capsule, 0.3 * math.sqrt(3) / 8)):
+        exact, _, _ = _closest_on_segments(obstacle, a, b)
+        bound, _, _ = _near_segments(obstacle, a, b, radius, -math.inf)  # every capsule "far": all bounds
+        # the bounds are sums and differences of exact metre-scale distances: rounding, 16 eps m
+        assert bool((bound <= exact + 16 * EPS).all())
+        assert float((exact - bound).max()) <= slack + 16 * EPS
+        phi, _, _ = _near_segments(obstacle, a, b, radius, 0.05)
+        near = phi - radius < 0.05
+        assert bool(near.any()) and bool((~near).any())
+        # the same closest point on the same segments, in another batch layout: a few eps of metre-scale values
+        assert torch.allclose(phi[near], exact[near], atol=16 * EPS, rtol=0)
+        assert bool((phi[~near] <= exact[~near] + 16 * EPS).all())
