@@ -7,8 +7,10 @@ At joints ``q`` the signed distance of the arm to obstacle ``o`` is the smallest
 
 (the world segment ends ``a_e(q)``, ``b_e(q)`` from the arm's joint frames and one fixed transform
 per capsule, see :meth:`ArmKinematics.capsules`). For a convex obstacle the inner function is
-convex in ``s``, so a bracketing search finds its minimiser ``s*`` (7 rounds of 17 samples: ``5e-7``
-of the segment; a sphere's is the projection of its centre). By the envelope theorem the gradient in ``q``
+convex in ``s``; its minimiser ``s*`` is in closed form for a sphere (the projection of its centre)
+and a box (the best of 49 candidates, :func:`_box_minimiser`), and found by a bracketing search
+for other shapes (7 rounds of 17 samples: ``5e-7`` of the segment). Capsules farther than the
+solver's cutoff get a cheap lower bound instead (:func:`_near_segments`). By the envelope theorem the gradient in ``q``
 is the obstacle's outward normal ``n`` at the closest point ``p`` times that point's geometric
 Jacobian: for each joint ``i`` between the root and the capsule's link,
 ``d phi / d q_i = (w_i x (p - o_i)) . n`` (revolute, world axis ``w_i`` through ``o_i``) or
@@ -378,12 +380,13 @@ _BOUND_SAMPLES = 5  # points along a segment for the lower bound of :func:`_near
 
 def _near_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor, cutoff: float):
     """:func:`_closest_on_segments` where a capsule may be closer than ``cutoff`` (m); elsewhere a
-    lower bound, which is all the solver needs of a capsule farther than any clearance: ``phi`` at
+    lower bound, which is all the solver needs of a capsule farther than any clearance. A sphere's
+    exact distance costs less than any bound: it is exact everywhere. A box's bound is the distance
+    to its bounding sphere (:func:`_bounding_sphere_bound`, closed form); other shapes' is ``phi`` at
     ``_BOUND_SAMPLES`` evenly spaced points ``f_i`` of the segment (length ``L``, pieces of length
     ``l = L / 4``) and, a signed distance being 1-Lipschitz, ``min_i (f_i + f_{i+1} - l) / 2`` (the
     lowest a 1-Lipschitz function can dip between two samples), with the lowest sample's point and
-    normal. A quarter of the midpoint bound's slack ``L / 2``: far fewer capsules need the exact
-    distance. A sphere's exact distance costs less than the bound: it is exact everywhere."""
+    normal (:func:`_sampled_bound`)."""
     if math.isinf(cutoff) or isinstance(obstacle, Sphere):
         return _closest_on_segments(obstacle, a, b)
     if isinstance(obstacle, Box):
