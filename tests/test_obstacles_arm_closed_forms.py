@@ -134,3 +134,27 @@ def test_stretched_reach_bounds_every_posture():
             straight = (torch.cat([a, b], 1) - o[:, :1]).norm(dim=-1).max()
             # attained to 1 mm: the straight iiwa's tool capsule end sits ~0.1 mm off its line of joint origins
             assert 0.0 <= reach - float(straight) <= 1e-3
+
+
+@pytest.mark.parametrize("kind", ["box", "sphere"])
+def test_values_alone_are_the_values_with_gradients(kind):
+    """``_distances(..., gradient=False)`` (the check grid's judge) takes the values-only path: the
+    same closest capsules and the same distances as the path that also makes points and normals."""
+    pytest.importorskip("pybullet_data")
+    from torchpwlfd.obstacles.arm_distance import ArmKinematics, _default_geometry, _distances
+
+    arm = tp.robots.panda()
+    kin = ArmKinematics.of(arm, _default_geometry(arm), torch.float64, torch.device("cpu"))
+    lower, upper = arm.sample_range()
+    q = lower + (upper - lower) * torch.rand(1, 300, arm.n_joints, generator=torch.Generator().manual_seed(8), dtype=torch.float64)
+    a, b, _, _ = kin.capsules(q[0, :1])
+    centre = 0.5 * (a[0, 4] + b[0, 4])  # against a middle link at the first posture
+    obstacle = Box(torch.tensor([[0.03, 0.02, 0.1]], dtype=torch.float64), centre.unsqueeze(0)) if kind == "box" else \
+        Sphere(centre.unsqueeze(0), torch.tensor([0.05], dtype=torch.float64))
+    obstacle = obstacle.expand_flat(torch.Size([1]))  # the flat batch (A,) of _distances
+    phi, grad, link = _distances(kin, [obstacle], q, cutoff=0.09)
+    phi_v, grad_v, link_v = _distances(kin, [obstacle], q, cutoff=0.09, gradient=False)
+    assert grad_v is None and grad.shape == (1, 1, 300, arm.n_joints)
+    assert bool((phi < 0.09).any()) and bool((phi >= 0.09).any())  # exact and bounded capsules both
+    # the same arithmetic on the same inputs, the normals left out: equal to the bit
+    assert torch.equal(phi, phi_v) and torch.equal(link, link_v)

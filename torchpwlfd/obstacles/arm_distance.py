@@ -401,6 +401,26 @@ def _near_segments(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor, radius:
     return phi, point, normal
 
 
+def _near_values(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor, cutoff: float) -> torch.Tensor:
+    """The values `(A, X)` of :func:`_near_segments` alone (judging a path needs no point or
+    normal): the same closed forms and bounds without the steps that make the normals."""
+    d = b - a
+    if isinstance(obstacle, Sphere):
+        centre = obstacle.center.unsqueeze(-2)
+        return _length(a + _sphere_minimiser(obstacle.center, a, d).unsqueeze(-1) * d - centre) - obstacle.radius.unsqueeze(-1)
+    if not isinstance(obstacle, Box) or math.isinf(cutoff):
+        return _near_segments(obstacle, a, b, radius, cutoff)[0]
+    centre, bound_radius = obstacle.bounding_sphere()
+    point = a + _sphere_minimiser(centre, a, d).unsqueeze(-1) * d
+    phi = _length(point - centre.unsqueeze(-2)) - bound_radius.unsqueeze(-1)
+    near = torch.nonzero(phi - radius < cutoff)  # (K, 2): set, segment
+    if near.shape[0]:
+        rows, cols = near[:, 0], near[:, 1]
+        box = _rows_of(obstacle, rows, force=True)
+        phi[rows, cols] = _box_minimiser(*_box_frame(box, a[rows, cols].unsqueeze(1), d[rows, cols].unsqueeze(1)))[1][:, 0]
+    return phi
+
+
 def _sampled_bound(obstacle: Obstacle, a: torch.Tensor, b: torch.Tensor):
     """The 1-Lipschitz bound of :func:`_near_segments` from ``_BOUND_SAMPLES`` samples: value
     `(A, X)`, the lowest sample `(A, X, 3)` and the obstacle's normal there."""
@@ -441,7 +461,10 @@ def _distances(kin: ArmKinematics, obstacles: list[Obstacle], q: torch.Tensor, c
     radius = kin.radius.repeat(t_len)
     phis, grads, links = [], [], []
     for obstacle in obstacles:
-        phi, point, normal = _near_segments(obstacle, a, b, radius, cutoff)
+        if gradient:
+            phi, point, normal = _near_segments(obstacle, a, b, radius, cutoff)
+        else:
+            phi = _near_values(obstacle, a, b, radius, cutoff)
         phi, link = (phi - radius).reshape(n_set, t_len, e).min(-1)  # (A, T)
         phis.append(phi)
         links.append(link)
