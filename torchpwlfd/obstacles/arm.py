@@ -14,8 +14,8 @@ case and are handled here:
 - the distance is not convex in ``q``: every iteration re-linearises at the current path and the
   final path is checked with the true kinematics on the dense grid (``report.clear``);
 - the solver's sideways normals and linearisations are built for unit gradients: distances are
-  handed to it in units of the arm's reach (a joint turned by 1 rad moves a far link about that
-  far), gradients shorter than ``GRADIENT_FLOOR`` lengthened (a closest point on a link the joints
+  handed to it in units of half the stretched arm's reach (a joint turned by 1 rad moves a link
+  in the middle of the arm about that far), gradients shorter than ``GRADIENT_FLOOR`` lengthened (a closest point on a link the joints
   barely move would ask for a huge step), and a set that ends unsolved tries the other side, then
   half and twice that unit (the iteration of a non-convex problem can diverge; another step length
   often does not). Each attempt is judged by the true kinematics.
@@ -75,9 +75,10 @@ class _ArmGroups:
         # capsules farther than this (m) need no exact distance: no constraint, no violation
         self.cutoff = 2.0 * clearance + 0.05
 
-    def true_distances(self, q: torch.Tensor, rows: torch.Tensor | None = None):
-        """Exact distances (m) where closer than ``cutoff``, lower bounds beyond (see :func:`_near_segments`)."""
-        return _distances(self.kin, [_rows_of(o, rows) for o in self.obstacles], q, self.cutoff)
+    def true_distances(self, q: torch.Tensor, rows: torch.Tensor | None = None, gradient: bool = True):
+        """Exact distances (m) where closer than ``cutoff``, lower bounds beyond (see :func:`_near_segments`);
+        the gradients only if ``gradient`` (else None)."""
+        return _distances(self.kin, [_rows_of(o, rows) for o in self.obstacles], q, self.cutoff, gradient)
 
     def signed_distance(self, q: torch.Tensor, rows: torch.Tensor | None = None):
         phi, grad, _ = self.true_distances(q, rows)
@@ -99,12 +100,24 @@ class _ArmGroups:
         return out
 
     def reach_scale(self, rest: torch.Tensor) -> float:
-        """1 / the arm's reach (m): the largest distance of a capsule end from the first joint's
-        axis origin at the posture ``rest (J,)``. A property of the arm, not of the scene, so every set
-        of a batch is solved as it would be alone."""
+        """2 / the stretched arm's reach (m): the largest, over capsule ends, of the chain of joint
+        origins from the first joint to the end's link (each origin fixed in the frame before it,
+        so these lengths are the same at every posture, ``rest (J,)`` included) plus the end's
+        distance from its link's joint. Mid-arm, where an obstacle meets the body, a joint turned
+        by 1 rad moves a link by about half that: the gradients the solver sees are then about
+        unit. A property of the arm, not of the scene or of a posture (the reach at a posture
+        differs more than twofold between a stretched and a folded rest posture), so every set of
+        a batch is solved as it would be alone."""
         a, b, _, o = self.kin.capsules(rest.reshape(1, -1))
-        reach = float((torch.cat([a, b], 1)[0] - o[0, 0]).norm(dim=-1).max())
-        return 1.0 / reach if reach > 0 else 1.0
+        ends, origins = torch.cat([a, b], 1)[0], o[0]  # (2E, 3), (J, 3)
+        # chain[i]: the length of the chain of origins from joint 0 to joint i
+        chain = torch.cat([origins.new_zeros(1), (origins[1:] - origins[:-1]).norm(dim=-1).cumsum(0)])
+        attach = self.kin.attach.repeat(2)  # (2E,) 0: the base, i + 1: joint i
+        joint = (attach - 1).clamp_min(0)
+        from_joint = (ends - origins[joint]).norm(dim=-1)
+        along = torch.where(attach > 0, chain[joint] + from_joint, (ends - origins[0]).norm(dim=-1))
+        reach = float(along.max())
+        return 2.0 / reach if reach > 0 else 1.0
 
 
 # --------------------------------------------------------------------------- report and result
@@ -157,7 +170,7 @@ def _check_vias_clear(kin, groups: _ArmGroups, via_joints, times, clearance, bat
     complete = ~torch.isnan(via_joints).any(-1)
     if via_joints.shape[1] == 0 or not bool(complete.any()) or not groups.count:
         return
-    phi, _, link = groups.true_distances(torch.nan_to_num(via_joints))  # (N, O, M)
+    phi, _, link = groups.true_distances(torch.nan_to_num(via_joints), gradient=False)  # (N, O, M)
     bad = (phi < clearance) & complete.unsqueeze(1)
     if not bool(bad.any()):
         return
@@ -181,7 +194,7 @@ def _judge(groups, x: torch.Tensor, rows: torch.Tensor, x0, clearance, max_ratio
     """``ok (A,)``, ``tame (A,)`` (smooth and inside the limits), the distances (m) and closest
     links `(A, O, T)` of the paths ``x (A, T, J)`` of the sets ``rows`` on the check grid, by the
     true kinematics."""
-    phi, _, link = groups.true_distances(x, rows)
+    phi, _, link = groups.true_distances(x, rows, gradient=False)
     phi_min = phi.reshape(phi.shape[0], -1).amin(-1) if phi.shape[1] else x.new_full((x.shape[0],), math.inf)
     inside = ((x >= lower) & (x <= upper)).reshape(x.shape[0], -1).all(-1)
     tame = (_acceleration_ratio(x, x0.index_select(0, rows)) <= max_ratio) & inside
