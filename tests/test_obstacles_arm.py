@@ -294,6 +294,26 @@ def test_benchmark_section_measures_and_formats(panda_model):
     assert result["solved_percent"] == 100.0 and result["median_s"] > 0
     lines = format_arm_obstacles({"clearance_m": 0.02, "iiwa": None, "panda": result})
     assert "iiwa  skipped" in lines[1] and "ours solved 100 %" in lines[2]
+    assert 0 <= result["naive_solved_percent"] <= 100 and "naive loop solved" in lines[2]
+
+
+def test_the_naive_arm_loop_says_what_it_reached(panda_model):
+    """The reference loop's verdict is its path's: solved exactly when every capsule keeps the
+    clearance on the grid; the original via-points stay met."""
+    from torchpwlfd.benchmarks.obstacles_arm import CLEARANCE, make_arm_scene, naive_arm_loop
+
+    arm, model = panda_model
+    grid = torch.linspace(*model.time_range, 400, dtype=torch.float64)
+    g = torch.Generator().manual_seed(4)
+    for kind in ("box", "sphere"):
+        vias, obstacle, _ = make_arm_scene("panda", arm, model, g, grid, kind=kind)
+        q, solved, used = naive_arm_loop(model, vias, obstacle, CLEARANCE, grid)
+        phi, _ = arm_signed_distances(arm, q, obstacle)
+        assert solved == bool(phi.min() >= CLEARANCE) and 0 <= used <= 40
+        at_vias = torch.stack([q[int(torch.argmin((grid - t).abs()))] for t in vias.t])
+        # the grid holds the via times (both ends of the range): the adaptation meets them to rounding
+        print("VIAERR", float((at_vias - vias.y).abs().max()), used, solved)
+        assert torch.allclose(at_vias, vias.y, atol=1e-9, rtol=0)
 
 
 def test_sphere_scene_is_avoided_and_replays_without_collision(panda_model):

@@ -11,8 +11,9 @@ within ``3 x clearance`` of the arm at a via-point or touches the tool links any
 obstacle-free motion are drawn again. Clearance 2 cm, 1000-point check grid.
 
 Per robot: the collision rate of the plain (obstacle-free) adaptation, by the capsule model and
-in PyBullet; solved rate, median / p99 time (one thread) and acceleration ratio of
-:func:`torchpwlfd.obstacles.adapt_joint`; obstacle collisions of the solved scenes replayed in
+in PyBullet; the naive loop's solved rate and acceleration (:func:`naive_arm_loop`, the arm's
+counterpart of the 2-D reference); solved rate, median / p99 time (one thread) and acceleration
+ratio of :func:`torchpwlfd.obstacles.adapt_joint`; obstacle collisions of the solved scenes replayed in
 PyBullet with the obstacle loaded (``check_in_pybullet(..., obstacles=[box or sphere])``, the
 :mod:`torchpwlfd.obstacles` shape itself).
 """
@@ -22,15 +23,17 @@ from __future__ import annotations
 import math
 import statistics
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from torchpwlfd._validation import torch_threads
+from torchpwlfd.obstacles.solver import _largest_acceleration
 
 __all__ = ["run_arm_obstacle_benchmark", "format_arm_obstacles", "make_arm_scene", "robot_model", "tool_geometry",
-           "bench_robot", "TOOL_LINKS", "MIDDLE_LINKS"]
+           "bench_robot", "naive_arm_loop", "TOOL_LINKS", "MIDDLE_LINKS"]
 
 SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 
@@ -156,6 +159,39 @@ def _percentile(values: list[float], q: float) -> float | None:
     return values[min(len(values) - 1, max(0, math.ceil(q * len(values)) - 1))]
 
 
+def naive_arm_loop(model, vias, obstacle, clearance: float, grid: torch.Tensor, rounds: int = 40, margin: float = 0.05):
+    """The reference for the arm, as the 2-D one: at the deepest penetration of the arm's capsules
+    into ``obstacle``, push the joints along the distance's joint gradient by the Newton step of its
+    linearisation to ``clearance x (1 + margin)``, add those joints as a joint via-point, re-adapt;
+    up to ``rounds`` times. Returns ``(q (T, J), solved, rounds used)``; a push outside the joint
+    limits (the adaptation refuses the via-point) ends it unsolved."""
+    import torchpwlfd as tp
+    from torchpwlfd.obstacles.arm_distance import arm_signed_distances
+
+    t_v, y_v = vias.t, vias.y
+    adapted = model.adapt(vias)
+    for used in range(rounds + 1):
+        q = adapted(grid)
+        phi, grad = arm_signed_distances(model.arm, q, [obstacle])  # (1, T), (1, T, J)
+        i = int(phi[0].argmin())
+        if float(phi[0, i]) >= clearance:
+            return q, True, used
+        if used == rounds or bool((t_v == grid[i]).any()):
+            break  # out of rounds, or pushed here already: the re-adaptation cannot move it
+        g = grad[0, i]
+        pushed = q[i] + (clearance * (1 + margin) - phi[0, i]) * g / g.dot(g).clamp_min(1e-12)
+        order = torch.argsort(torch.cat([t_v, grid[i:i + 1]]))
+        t_v = torch.cat([t_v, grid[i:i + 1]])[order]
+        y_v = torch.cat([y_v, pushed.unsqueeze(0)])[order]
+        try:
+            with warnings.catch_warnings():  # pushes close in time make the via Gram ill-conditioned: expected here
+                warnings.simplefilter("ignore", UserWarning)
+                adapted = model.adapt(tp.ViaPoints(t=t_v, y=y_v))
+        except ValueError:
+            break
+    return q, False, used
+
+
 def bench_robot(robot: str, n_scenes: int, seed: int = 0, quick: bool = False, replay: bool = True) -> dict[str, Any] | None:
     """Scenes of one robot (see the module docstring); None where the iiwa's shared data is absent."""
     from torchpwlfd.obstacles.arm_distance import arm_signed_distances
@@ -177,12 +213,16 @@ def bench_robot(robot: str, n_scenes: int, seed: int = 0, quick: bool = False, r
         plain_q = plain(grid)
         plain_phi, _ = arm_signed_distances(arm, plain_q, [obstacle])
         begin = time.perf_counter()
+        naive_q, naive_solved, _ = naive_arm_loop(model, vias, obstacle, CLEARANCE, grid)
+        naive_s = time.perf_counter() - begin
+        begin = time.perf_counter()
         result = model.adapt(vias, obstacles=[obstacle], clearance=CLEARANCE, t=grid, on_failure="flag")
         q = result(grid)
         elapsed = time.perf_counter() - begin
         solved = bool(result.report.solved)
         row = dict(link=link, kind=type(obstacle).__name__.lower(), plain_collides=bool(plain_phi.min() < 0), solved=solved,
-                   time_s=elapsed,
+                   time_s=elapsed, naive_solved=naive_solved, naive_time_s=naive_s,
+                   naive_accel_ratio=float(_largest_acceleration(naive_q[None]) / _largest_acceleration(plain_q[None])),
                    accel_ratio=float(result.report.max_acceleration_ratio),
                    min_clearance=float(result.report.min_clearance), via_error=float((result(vias.t) - vias.y).abs().max()))
         if replay:
@@ -207,6 +247,9 @@ def _summarise(rows: list[dict]) -> dict[str, Any]:
         p99_s=_percentile(times, 0.99),
         accel_ratio_max=max((r["accel_ratio"] for r in solved), default=None),
         via_error_max=max((r["via_error"] for r in rows), default=None),
+        naive_solved_percent=100.0 * sum(r["naive_solved"] for r in rows) / max(n, 1),
+        naive_median_s=statistics.median(r["naive_time_s"] for r in rows) if rows else None,
+        naive_accel_ratio_max=max((r["naive_accel_ratio"] for r in rows if r["naive_solved"]), default=None),
         replayed=len(sim_ours),
         replayed_with_collision=sum(c > 0 for c in sim_ours),
     )
@@ -235,6 +278,8 @@ def format_arm_obstacles(result: dict[str, Any]) -> list[str]:
         sim = "n/a" if r["plain_sim_collision_percent"] is None else f"{r['plain_sim_collision_percent']:.0f} %"
         accel = "n/a" if r["accel_ratio_max"] is None else f"x{r['accel_ratio_max']:.2f}"
         lines.append(f"    {robot:5s} {r['scenes']} scenes ({r.get('sphere_scenes', 0)} with a sphere): plain collides {r['plain_collision_percent']:.0f} % (PyBullet {sim}); "
+                     f"naive loop solved {r['naive_solved_percent']:.0f} % (median {_ms(r['naive_median_s'])}, accel <= "
+                     f"{'n/a' if r['naive_accel_ratio_max'] is None else format(r['naive_accel_ratio_max'], '.2f')}); "
                      f"ours solved {r['solved_percent']:.0f} %, median {_ms(r['median_s'])}, p99 {_ms(r['p99_s'])}, "
                      f"accel <= {accel}, via error <= {r['via_error_max']:.1e} rad; PyBullet replay: "
                      f"{r['replayed_with_collision']}/{r['replayed']} solved scenes collide")
