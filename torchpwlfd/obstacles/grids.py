@@ -19,9 +19,10 @@ import torch
 from torchpwlfd.obstacles.constraints import _merge, _Solution
 from torchpwlfd.obstacles.solver import _ClearanceSolver
 
-# judge(x (A, T, P) on the check grid, rows (A,)) -> ok (A,), acceptable but for the clearance (A,),
-# the check grid's minimum clearance (A,) and any per-set tensors (A, ...) the caller reports
-Judge = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor, torch.Tensor, tuple]]
+# judge(x (A, T, P) on the check grid, rows (A,)[, phi_min (A,) where exact_check]) -> ok (A,),
+# acceptable but for the clearance (A,), the check grid's minimum clearance (A,) and any per-set
+# tensors (A, ...) the caller reports
+Judge = Callable[..., tuple[torch.Tensor, torch.Tensor, torch.Tensor, tuple]]
 # solve(solver, rows (A,)) -> the solver's solution for those flat sets
 Solve = Callable[[_ClearanceSolver, torch.Tensor], _Solution]
 
