@@ -24,7 +24,7 @@ pytest.importorskip("matplotlib")
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK_DIR = ROOT / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
-EXPECTED = ("01_learning.ipynb", "02_pathwise.ipynb", "03_pose_iiwa.ipynb", "04_comparison.ipynb")
+EXPECTED = ("01_learning.ipynb", "02_pathwise.ipynb", "03_pose_iiwa.ipynb", "04_comparison.ipynb", "05_obstacles.ipynb")
 SMOKE_CELL = 'import os; SMOKE = "CI" in os.environ'
 # per cell; a whole notebook takes 10-40 s in SMOKE mode on two shared cores
 CELL_TIMEOUT_S = 180
