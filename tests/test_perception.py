@@ -82,13 +82,19 @@ def test_pose_accuracy_on_noisy_tilted_markers():
     assert np.median(position_errors) <= 0.0025
 
 
-def test_several_markers_get_their_own_ids_and_poses():
+def three_marker_scene():
+    """Three tilted markers (ids 17, 4, 42) rendered with noise: ``(image, ids, position, quaternion)``."""
     generator = torch.Generator().manual_seed(3)
     ids = [17, 4, 42]
     position = torch.tensor([[-0.3, -0.1, 0.95], [0.3, -0.12, 1.0], [0.02, 0.17, 0.9]], dtype=torch.float64)
     tilt = torch.tensor([[0.3, 0.0, 0.0], [0.0, -0.4, 0.0], [0.2, 0.2, 0.0]], dtype=torch.float64)
     quaternion = quaternion_multiply(quaternion_exp(tilt), FACING.expand(3, 4))
     image = render_markers((position, quaternion), K, IMAGE_SIZE, LENGTH, ids, noise_std=3.0, generator=generator)
+    return image, ids, position, quaternion
+
+
+def test_several_markers_get_their_own_ids_and_poses():
+    image, ids, position, quaternion = three_marker_scene()
     observations = {obs.id: obs for obs in detect_markers(image, K, None, LENGTH)}
     assert sorted(observations) == sorted(ids)
     for i, marker_id in enumerate(ids):
@@ -366,12 +372,7 @@ def test_detection_rendering_and_mapping_under_a_meta_default_device():
 def test_one_threshold_window_finds_the_markers_of_the_sweep_at_the_same_corners():
     """``adaptive_threshold_window=23``: one thresholding pass instead of OpenCV's 3/13/23 sweep
     finds these 80-100 px markers too, their corners refined to the same place."""
-    generator = torch.Generator().manual_seed(3)
-    ids = [17, 4, 42]
-    position = torch.tensor([[-0.3, -0.1, 0.95], [0.3, -0.12, 1.0], [0.02, 0.17, 0.9]], dtype=torch.float64)
-    tilt = torch.tensor([[0.3, 0.0, 0.0], [0.0, -0.4, 0.0], [0.2, 0.2, 0.0]], dtype=torch.float64)
-    quaternion = quaternion_multiply(quaternion_exp(tilt), FACING.expand(3, 4))
-    image = render_markers((position, quaternion), K, IMAGE_SIZE, LENGTH, ids, noise_std=3.0, generator=generator)
+    image, ids, _, _ = three_marker_scene()
     sweep = {obs.id: obs for obs in MarkerDetector(K, None, LENGTH)(image)}
     single = {obs.id: obs for obs in MarkerDetector(K, None, LENGTH, adaptive_threshold_window=23)(image)}
     assert sorted(single) == sorted(sweep) == sorted(ids)
