@@ -145,13 +145,14 @@ def test_simulation_reports_links_without_collision_geometry(planar):
     assert report.max_position_error_m < 5e-3 and report.joint_limit_violations == []
 
 
-def test_material_tags_do_not_reach_stderr(planar_files, capfd, caplog):
+def test_material_tags_do_not_reach_stderr(planar_files, capfd):
+    """The URDF is parsed by torchpwlfd's own tree parser; pytorch-kinematics' parser (which
+    complains about a <material> inside a <collision>) only ever sees the validated tree's links and
+    joints, also where a pytorch-kinematics chain is asked for."""
     urdf, package_dirs = planar_files
-    with caplog.at_level(logging.DEBUG, logger="torchpwlfd.robots.urdf"):
-        tp.robots.Arm.from_urdf(urdf, "tool", package_dirs=package_dirs)
+    arm = tp.robots.Arm.from_urdf(urdf, "tool", package_dirs=package_dirs)
+    arm.chain()
     assert "Unknown tag" not in capfd.readouterr().err
-    # the parser's message is kept, at debug level
-    assert any("Unknown tag" in record.getMessage() for record in caplog.records)
 
 
 def test_bad_input_names_the_argument(planar_files, planar, tmp_path):

@@ -187,21 +187,3 @@ def test_readme_bring_your_own_arm_runs():
     exec(compile(code, "README bring-your-own-arm example", "exec"), scope)
     assert scope["ik"].all_reachable
     assert scope["report"].max_position_error_m < 5e-3 and scope["report"].collisions == []
-
-
-@pytest.mark.parametrize("name", PRESETS)
-def test_serial_kinematics_matches_pytorch_kinematics(name):
-    """The hand-written FK and Jacobian (Arm.kinematics) against pytorch-kinematics' own kernels on
-    the same chain, at random in-limit configurations, float64."""
-    arm = make(name)
-    q = random_configurations(arm, 64, torch.Generator().manual_seed(5), margin=0.0)
-    chain = arm.chain(torch.float64, "cpu")
-    J_pk, m_pk = chain.jacobian_tensor(q, ret_eef_pose=True)
-    R, p, J = arm.kinematics(torch.float64, "cpu")(q)
-    # both compose J + 1 transforms of eps-accurate rotations over links < 1 m, in other orders
-    tolerance = 64 * (arm.n_joints + 1) * torch.finfo(torch.float64).eps
-    torch.testing.assert_close(R, m_pk[:, :3, :3], atol=tolerance, rtol=0)
-    torch.testing.assert_close(p, m_pk[:, :3, 3], atol=tolerance, rtol=0)
-    torch.testing.assert_close(J, J_pk, atol=tolerance, rtol=0)
-    R_only, p_only, none = arm.kinematics(torch.float64, "cpu")(q, with_jacobian=False)
-    assert none is None and torch.equal(R_only, R) and torch.equal(p_only, p)

@@ -59,10 +59,15 @@ class ArmKinematics:
 
     def __init__(self, arm: Any, geometry: LinkGeometry, dtype: torch.dtype, device: torch.device):
         from torchpwlfd.robots.ik import allocating_on
-        from torchpwlfd.robots.urdf import quiet_urdf_parser, read_urdf
+        from torchpwlfd.robots.urdf import quiet_urdf_parser
 
+        if getattr(arm, "mimic_joints", ()):
+            raise ValueError(
+                f"arm: the mimic joints {[m[0] for m in arm.mimic_joints]} of its chain move links between the "
+                "arm's joints, which the capsule model does not follow; choose an end_link before them"
+            )
         with allocating_on("cpu"), quiet_urdf_parser():
-            chain = pk.build_chain_from_urdf(read_urdf(arm.urdf_path))
+            chain = pk.build_chain_from_urdf(arm.urdf_tree.kinematic_text())
         self.chain = chain.to(dtype=dtype, device=device)
         kw = dict(dtype=dtype, device=device)
         names = self.chain.get_joint_parameter_names()

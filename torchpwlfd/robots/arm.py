@@ -1,8 +1,12 @@
 """Any serial arm of a URDF: forward kinematics, Jacobian and batched inverse kinematics.
 
-The kinematic chain from ``base_link`` to ``end_link`` is built by pytorch-kinematics
-(``build_serial_chain_from_urdf``): revolute, continuous and prismatic joints are the arm's joints,
-fixed joints are folded into the link transforms. Poses are always world poses of the tool frame:
+The URDF is parsed and validated in float64 by :mod:`torchpwlfd.robots.urdf_tree` (the standard
+library's XML parser; see there why not pytorch-kinematics'), and the chain from ``base_link`` to
+``end_link`` is evaluated by :class:`~torchpwlfd.robots.serial.SerialKinematics`: revolute,
+continuous and prismatic joints are the arm's joints, fixed joints are folded into the link
+transforms, and mimic joints of the chain follow their master (they are not arm joints; PyBullet
+replays set them too). A pytorch-kinematics chain (:meth:`Arm.chain`) is still built, from the
+validated tree, for code that asks for one; nothing the arm computes depends on it. Poses are always world poses of the tool frame:
 
     T_world_tool(q) = T_world_base  T_base_end(q)  T_end_tool
 
@@ -16,7 +20,6 @@ from __future__ import annotations
 
 import math
 import os
-import xml.etree.ElementTree as ElementTree
 from typing import Any, Mapping
 
 import pytorch_kinematics as pk
@@ -32,106 +35,11 @@ from torchpwlfd.orientation import (
 )
 from torchpwlfd.robots import ik as _ik
 from torchpwlfd.robots.ik import allocating_on
+from torchpwlfd.robots.serial import SerialKinematics, _skew, fixed_transform
 from torchpwlfd.robots.urdf import PyBulletURDF, pybullet_urdf, quiet_urdf_parser, read_urdf
+from torchpwlfd.robots.urdf_tree import URDFTree, parse_urdf_tree
 
 __all__ = ["Arm", "SerialKinematics"]
-
-_MOVABLE = ("revolute", "continuous", "prismatic")
-
-
-def _skew(v: torch.Tensor) -> torch.Tensor:
-    """`(..., 3)` -> `(..., 3, 3)` cross-product matrices: ``skew(a) b = a x b``."""
-    zero = torch.zeros_like(v[..., 0])
-    x, y, z = v.unbind(-1)
-    return torch.stack(
-        [torch.stack([zero, -z, y], -1), torch.stack([z, zero, -x], -1), torch.stack([-y, x, zero], -1)], -2
-    )
-
-
-class SerialKinematics:
-    """Forward kinematics and geometric Jacobian of a pytorch-kinematics serial chain, joint by joint.
-
-    Written by hand, on the chain's own transforms, because pytorch-kinematics'
-    ``forward_kinematics_tensor`` composes a `(frames, N, 4, 4)` stack over every frame, fixed ones
-    included, and its ``jacobian_tensor`` gathers from it: at the 10-20 configurations of a control
-    tick the call is dominated by its ~50 tensor operations, and at thousands (batched IK) by
-    intermediates larger than the cache. Here each movable joint ``i`` is the static transform
-    ``(S_i, s_i)`` from the previous joint frame (fixed joints folded in) followed by its motion:
-
-        R_i = R_{i-1} S_i Rot(a_i, q_i),   p_i = p_{i-1} + R_{i-1} (s_i + S_i a_i d_i)
-
-    with ``Rot(a, q) = I + sin q [a]x + (1 - cos q) [a]x^2`` (revolute; identity for prismatic) and
-    ``d_i = q_i`` for a prismatic joint (0 else), then the fixed transform to the end frame. The
-    static transforms are read from pytorch-kinematics' own forward kinematics at ``q = 0`` (where
-    every joint motion is the identity), so both agree to rounding. Jacobian columns: ``(a_w x (p_e -
-    p_i), a_w)`` for a revolute joint, ``(a_w, 0)`` for a prismatic one, ``a_w = R_i a_i``.
-
-    Args:
-        chain: the serial chain (``base_link`` to ``end_link``), in the dtype and device wanted.
-        joint_names: `(J,)` the chain's joint order.
-        end_frame: the name of the chain's end frame.
-    """
-
-    def __init__(self, chain: pk.SerialChain, joint_names: list[str], end_frame: str):
-        frames = {}
-        for name in chain.get_frame_names(exclude_fixed=False):
-            frame = chain.find_frame(name)
-            if frame.joint.joint_type != "fixed":
-                frames[frame.joint.name] = frame
-        zero = torch.zeros(1, len(joint_names), dtype=chain.dtype, device=chain.device)
-        world = chain.forward_kinematics_tensor(zero)[:, 0]  # (frames, 4, 4) at q = 0
-        index = [chain.frame_to_idx[frames[name].name] for name in joint_names]
-        chained = torch.cat([torch.eye(4, dtype=chain.dtype, device=chain.device).unsqueeze(0), world[index]])
-        static = torch.linalg.solve(chained[:-1], chained[1:])  # T_{i-1}^-1 T_i at q = 0, (J, 4, 4)
-        end = torch.linalg.solve(chained[-1], world[chain.frame_to_idx[end_frame]])
-        axis = torch.stack([frames[name].joint.axis.to(world) for name in joint_names])
-        axis = axis / axis.norm(dim=-1, keepdim=True)
-        self.prismatic = torch.tensor([frames[name].joint.joint_type == "prismatic" for name in joint_names],
-                                      device=world.device)
-        self.revolute_factor = (~self.prismatic).to(world.dtype)
-        self.static_rotation, self.static_translation = static[:, :3, :3].contiguous(), static[:, :3, 3].contiguous()
-        self.static_axis = (self.static_rotation @ axis.unsqueeze(-1)).squeeze(-1)  # S_i a_i, (J, 3)
-        self.axis = axis
-        cross = _skew(axis)
-        self.cross, self.cross2 = cross, cross @ cross
-        self.end_rotation, self.end_translation = end[:3, :3].contiguous(), end[:3, 3].contiguous()
-
-    def _chained(self, q: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        """``q (N, J)`` -> the joint frames ``R_i`` `(N, 3, 3)` and ``p_i`` `(N, 3)`, one per joint."""
-        angle = (q * self.revolute_factor).unsqueeze(-1).unsqueeze(-1)
-        motion = self.cross * torch.sin(angle) + self.cross2 * (1 - torch.cos(angle))
-        local_rotation = self.static_rotation + self.static_rotation @ motion  # S_i Rot(a_i, q_i), (N, J, 3, 3)
-        local_translation = self.static_translation + self.static_axis * (q * (1 - self.revolute_factor)).unsqueeze(-1)
-        rotations, positions = [local_rotation[:, 0]], [local_translation[:, 0]]
-        for i in range(1, q.shape[-1]):
-            previous = rotations[-1]
-            positions.append(positions[-1] + (previous @ local_translation[:, i].unsqueeze(-1)).squeeze(-1))
-            rotations.append(previous @ local_rotation[:, i])
-        return rotations, positions
-
-    def joint_frames(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``q (N, J)`` -> every joint's child frame in the chain's base frame: rotations
-        `(N, J, 3, 3)` and origins `(N, J, 3)` (pytorch-kinematics' frame of joint ``i``; a link
-        rigidly attached to it is one fixed transform away, which is how every link of the arm is
-        placed without the forward kinematics of every frame)."""
-        rotations, positions = self._chained(q)
-        return torch.stack(rotations, 1), torch.stack(positions, 1)
-
-    def __call__(self, q: torch.Tensor, with_jacobian: bool = True):
-        """``q (N, J)`` -> end-frame rotation `(N, 3, 3)`, position `(N, 3)` in the chain's base frame
-        and, ``with_jacobian``, the Jacobian `(N, 6, J)` of the end frame's origin (else None)."""
-        rotations, positions = self._chained(q)
-        R_last, p_last = rotations[-1], positions[-1]
-        R = R_last @ self.end_rotation
-        p = p_last + (R_last @ self.end_translation.unsqueeze(-1)).squeeze(-1)
-        if not with_jacobian:
-            return R, p, None
-        axes = (torch.stack(rotations, 1) @ self.axis.unsqueeze(-1)).squeeze(-1)  # (N, J, 3) world axes
-        lever = p.unsqueeze(1) - torch.stack(positions, 1)
-        linear = torch.where(self.prismatic.unsqueeze(-1), axes, torch.linalg.cross(axes, lever))
-        angular = axes * self.revolute_factor.unsqueeze(-1)
-        return R, p, torch.cat([linear, angular], -1).transpose(-1, -2)
-
 
 def _vector(value: Any, name: str, size: int, dtype: torch.dtype) -> torch.Tensor:
     if value is None:
@@ -151,49 +59,26 @@ def _unit_quaternion(value: Any, name: str, dtype: torch.dtype) -> torch.Tensor:
     return check_unit_quaternion(tensor, name).detach().clone()
 
 
-def _tree(data: bytes) -> tuple[list[str], dict[str, tuple[str, str, str]]]:
-    """Link names and ``{child link: (joint name, joint type, parent link)}`` of a URDF."""
-    root = ElementTree.fromstring(data)
-    links = [link.get("name", "") for link in root.findall("link")]
-    parents = {}
-    for joint in root.findall("joint"):
-        parent, child = joint.find("parent"), joint.find("child")
-        if parent is not None and child is not None:
-            parents[child.get("link", "")] = (joint.get("name", ""), joint.get("type", ""), parent.get("link", ""))
-    return links, parents
-
-
-def _path_to_root(link: str, parents: dict[str, tuple[str, str, str]]) -> list[str]:
-    """Links from ``link`` up to the URDF root, ``link`` first."""
-    path = [link]
-    while path[-1] in parents and len(path) <= len(parents) + 1:
-        path.append(parents[path[-1]][2])
-    return path
-
-
-def _check_links(data: bytes, end_link: str, base_link: str | None) -> tuple[str, dict[str, tuple[str, str, str]]]:
-    """Validate ``end_link`` / ``base_link``; return the chain's root link and the joint tree."""
-    links, parents = _tree(data)
+def _check_links(tree: URDFTree, end_link: str, base_link: str | None) -> str:
+    """Validate ``end_link`` / ``base_link`` against the tree; return the URDF's root link."""
     for name, value in (("end_link", end_link), ("base_link", base_link)):
-        if value is not None and value not in links:
-            raise ValueError(f"{name} {value!r} is not a link of the URDF; its links are: {', '.join(links)}")
-    path = _path_to_root(end_link, parents)
-    root = path[-1]
-    if base_link is None or base_link == root:
-        return root, parents
+        if value is not None and value not in tree.links:
+            raise ValueError(f"{name} {value!r} is not a link of the URDF; its links are: {', '.join(tree.links)}")
+    path = tree.path_to_root(end_link)
+    if base_link is None or base_link == tree.root:
+        return tree.root
     if base_link not in path:
         raise ValueError(
             f"base_link {base_link!r} is not on the path from the URDF root to end_link {end_link!r}: "
             f"{' <- '.join(path)}"
         )
-    above = _path_to_root(base_link, parents)
-    movable = [parents[link][0] for link in above[:-1] if parents[link][1] in _MOVABLE]
+    movable = [joint.name for joint in tree.joints_between(tree.root, base_link) if joint.type != "fixed"]
     if movable:
         raise ValueError(
             f"base_link {base_link!r}: the joints {movable} between the URDF root and it are movable; "
             "choose a base_link fixed to the root (or the root itself)"
         )
-    return root, parents
+    return tree.root
 
 
 class Arm(torch.nn.Module):
@@ -208,6 +93,8 @@ class Arm(torch.nn.Module):
         joint_names: the `J` joint names, base to end; ``n_joints`` is `J`.
         joint_types: ``"revolute"``, ``"continuous"`` or ``"prismatic"`` per joint.
         link_names: every link of the URDF.
+        mimic_joints: ``(name, master, multiplier, offset)`` for each mimic joint of the chain:
+            ``q_name = multiplier * q_master + offset`` (the master an arm joint; not in ``joint_names``).
         package_dirs: ``{package: directory}`` for ``package://`` mesh URIs (PyBullet only).
 
     Buffers (``.to()`` moves them): ``joint_lower``, ``joint_upper`` `(J,)` (rad or m; +-inf for an
@@ -251,18 +138,23 @@ class Arm(torch.nn.Module):
             raise TypeError(f"base_link must be a link name (str) or None, got {type(base_link).__name__}")
         self.urdf_path = os.path.abspath(os.fspath(urdf_path))
         self._urdf = read_urdf(self.urdf_path)
-        root, parents = _check_links(self._urdf, end_link, base_link)
+        self._tree = parse_urdf_tree(self._urdf, "urdf_path")
+        root = _check_links(self._tree, end_link, base_link)
         self.end_link, self.base_link, self.root_link = end_link, base_link or root, root
         self.package_dirs = {str(k): os.fspath(v) for k, v in (package_dirs or {}).items()}
-        self.link_names = _tree(self._urdf)[0]
-        chain = self._build_chain()
-        self.joint_names: list[str] = list(chain.get_joint_parameter_names())
+        self.link_names = list(self._tree.links)
+        # pytorch-kinematics chains are not nn.Modules; one copy per (dtype, device) in use.
+        self._chains: dict[tuple[torch.dtype, torch.device], pk.SerialChain] = {}
+        self._kinematics: dict[tuple[torch.dtype, torch.device], SerialKinematics] = {}
+        serial = self.kinematics(torch.float64, "cpu")
+        self.joint_names: list[str] = list(serial.joint_names)
         self.n_joints = len(self.joint_names)
         if self.n_joints == 0:
             raise ValueError(f"end_link {end_link!r}: the chain from {self.base_link!r} has no movable joint")
-        types = {name: kind for name, kind, _ in parents.values()}
-        self.joint_types = [types.get(name, "revolute") for name in self.joint_names]
-        self._register_limits(chain, velocity_limit, dtype)
+        self.joint_types = [self._tree.joint(name).type for name in self.joint_names]
+        # (mimic joint, master, multiplier, offset): chain joints that follow an arm joint
+        self.mimic_joints = tuple((name, *relation) for name, relation in serial.mimics.items())
+        self._register_limits(velocity_limit, dtype)
         rest = self.sample_range()[0] * 0.5 + self.sample_range()[1] * 0.5
         if rest_posture is not None:
             rest = self.clamp(_vector(rest_posture, "rest_posture", self.n_joints, dtype))
@@ -272,9 +164,6 @@ class Arm(torch.nn.Module):
         self.register_buffer("tool_position", _vector(tool_position, "tool_position", 3, dtype))
         self.register_buffer("tool_quaternion", _unit_quaternion(tool_quaternion, "tool_quaternion", dtype))
         self._register_root(dtype)
-        # pytorch-kinematics chains are not nn.Modules; one copy per (dtype, device) in use.
-        self._chains: dict[tuple[torch.dtype, torch.device], pk.SerialChain] = {}
-        self._kinematics: dict[tuple[torch.dtype, torch.device], SerialKinematics] = {}
         self._frame_cache: dict[tuple[torch.dtype, torch.device], tuple] = {}
         self._pybullet: PyBulletURDF | None = None
 
@@ -331,22 +220,32 @@ class Arm(torch.nn.Module):
     # ------------------------------------------------------------------ construction helpers
     def _build_chain(self) -> pk.SerialChain:
         # pytorch-kinematics allocates on the default device; the chain is built on the CPU and moved.
+        # It reads the validated tree's minimal URDF, so tags its parser refuses never reach it.
         with allocating_on("cpu"), quiet_urdf_parser():
             root = "" if self.base_link == self.root_link else self.base_link
-            return pk.build_serial_chain_from_urdf(self._urdf, self.end_link, root)
+            return pk.build_serial_chain_from_urdf(self._tree.kinematic_text(), self.end_link, root)
 
-    def _register_limits(self, chain: pk.SerialChain, velocity_limit: Any, dtype: torch.dtype) -> None:
-        lower, upper = (torch.tensor(v, dtype=dtype, device="cpu") for v in chain.get_joint_limits())
-        # A continuous joint has no limits; URDFs often write lower = upper = 0 for it.
-        continuous = torch.tensor([kind == "continuous" for kind in self.joint_types], device="cpu")
-        unlimited = continuous & (lower >= upper)
-        lower = torch.where(unlimited, torch.full_like(lower, -math.inf), lower)
-        upper = torch.where(unlimited, torch.full_like(upper, math.inf), upper)
-        if bool((lower > upper).any()):
-            bad = [n for n, lo, up in zip(self.joint_names, lower.tolist(), upper.tolist()) if lo > up]
-            raise ValueError(f"urdf_path: joints {bad} have a lower limit above the upper limit")
-        _, velocity = chain.get_joint_velocity_limits()
-        _, effort = chain.get_joint_effort_limits()
+    def _urdf_limits(self) -> tuple[list[float], list[float], list[float], list[float]]:
+        """lower, upper, velocity, effort of the arm's joints from the URDF; a mimic joint's range,
+        mapped through its relation, narrows its master's."""
+        joints = [self._tree.joint(name) for name in self.joint_names]
+        lower, upper = [j.lower for j in joints], [j.upper for j in joints]
+        for name, master, multiplier, offset in self.mimic_joints:
+            mimic, i = self._tree.joint(name), self.joint_names.index(master)
+            if multiplier == 0:
+                continue
+            ends = sorted(((mimic.lower - offset) / multiplier, (mimic.upper - offset) / multiplier))
+            lower[i], upper[i] = max(lower[i], ends[0]), min(upper[i], ends[1])
+            if lower[i] > upper[i]:
+                raise ValueError(
+                    f"urdf_path: joint {name!r} mimics {master!r}, but no value of {master!r} keeps both within "
+                    "their limits; fix the limits or the <mimic> multiplier and offset"
+                )
+        return lower, upper, [j.velocity for j in joints], [j.effort for j in joints]
+
+    def _register_limits(self, velocity_limit: Any, dtype: torch.dtype) -> None:
+        lower, upper, velocity, effort = self._urdf_limits()
+        lower, upper = (torch.tensor(v, dtype=dtype, device="cpu") for v in (lower, upper))
         self.register_buffer("joint_lower", lower)
         self.register_buffer("joint_upper", upper)
         if velocity_limit is None:
@@ -363,11 +262,9 @@ class Arm(torch.nn.Module):
         position = torch.zeros(3, dtype=dtype, device="cpu")
         quaternion = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=dtype, device="cpu")
         if self.base_link != self.root_link:
-            with allocating_on("cpu"), quiet_urdf_parser():
-                to_base = pk.build_serial_chain_from_urdf(self._urdf, self.base_link).to(dtype=dtype)
-            m = to_base.forward_kinematics(torch.zeros(1, 0, dtype=dtype, device="cpu")).get_matrix()[0]
+            m = fixed_transform(self._tree.joints_between(self.root_link, self.base_link))  # float64
             R_inv = m[:3, :3].transpose(0, 1)
-            position, quaternion = -(R_inv @ m[:3, 3]), matrix_to_quaternion(R_inv)
+            position, quaternion = (-(R_inv @ m[:3, 3])).to(dtype), matrix_to_quaternion(R_inv).to(dtype)
         self.register_buffer("root_position", position)
         self.register_buffer("root_quaternion", quaternion)
 
@@ -382,6 +279,11 @@ class Arm(torch.nn.Module):
     def end_effector_link(self) -> str:
         """The chain's end link (the tool frame is it times the tool offset)."""
         return self.end_link
+
+    @property
+    def urdf_tree(self) -> URDFTree:
+        """The parsed, validated joint tree of the URDF (float64)."""
+        return self._tree
 
     def pybullet_urdf(self) -> PyBulletURDF:
         """The URDF prepared for PyBullet (meshes resolved through ``package_dirs``, missing ones dropped
@@ -403,7 +305,9 @@ class Arm(torch.nn.Module):
 
     # ------------------------------------------------------------------ kinematics
     def chain(self, dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu") -> pk.SerialChain:
-        """The pytorch-kinematics serial chain (``base_link`` to ``end_link``) on ``device``."""
+        """The pytorch-kinematics serial chain (``base_link`` to ``end_link``) on ``device``, built from
+        the validated tree (:attr:`urdf_tree`). pytorch-kinematics keeps origins in float32 and knows
+        no mimic joints (they are independent joints there); the arm's own FK, Jacobian and IK do not use it."""
         key = (dtype, torch.device(device))
         if key not in self._chains:
             with allocating_on("cpu"):
@@ -411,12 +315,12 @@ class Arm(torch.nn.Module):
         return self._chains[key]
 
     def kinematics(self, dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu") -> SerialKinematics:
-        """The chain's :class:`SerialKinematics` on ``device`` (what every FK and Jacobian here evaluates)."""
+        """The chain's :class:`SerialKinematics` on ``device`` (what every FK and Jacobian here
+        evaluates), composed in float64 from the URDF text."""
         key = (dtype, torch.device(device))
         if key not in self._kinematics:
-            chain = self.chain(dtype, key[1])
             with allocating_on(key[1]):
-                self._kinematics[key] = SerialKinematics(chain, self.joint_names, self.end_link)
+                self._kinematics[key] = SerialKinematics(self._tree, self.base_link, self.end_link, dtype, key[1])
         return self._kinematics[key]
 
     def check_joints(self, q: Any, name: str = "q") -> torch.Tensor:
