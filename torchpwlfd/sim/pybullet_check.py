@@ -441,10 +441,13 @@ class _World:
             self.link_names[j] = info[12].decode()
             self.parents[j] = info[16]
             self.joint_info[j] = info
-        missing = [name for name in robot.joint_names if name not in names]
+        mimic = getattr(robot, "mimic_joints", ())
+        missing = [name for name in list(robot.joint_names) + [m[0] for m in mimic] if name not in names]
         if missing:
             raise ValueError(f"robot: PyBullet's model of {robot.urdf_path} lacks the joints {missing}")
         self.joints = [names[name] for name in robot.joint_names]
+        # mimic joints of the chain (Arm.mimic_joints) follow their master: (index, master column, k, b)
+        self.mimic = [(names[m], list(robot.joint_names).index(master), k, b) for m, master, k, b in mimic]
         ee = [j for j, name in self.link_names.items() if name == robot.end_effector_link]
         if not ee:
             raise ValueError(f"robot: PyBullet's model lacks the link {robot.end_effector_link}")
@@ -458,7 +461,7 @@ class _World:
         (0, or the nearest limit) by stiff position motors; the chain's joints get no default motor
         (Bullet's velocity motors would fight the position motors set later)."""
         p, c = self.p, self.client
-        chain = set(self.joints)
+        chain = set(self.joints) | {m[0] for m in self.mimic}
         self.other_joints, self.other_values, self.other_forces = [], [], []
         for j, info in self.joint_info.items():
             if j in chain or info[2] == p.JOINT_FIXED:
@@ -537,8 +540,14 @@ class _World:
         return _Obstacle(body, f"box{index}", {-1: "base"})
 
     # ---------------------------------------------------------------- state
+    def _mimic_targets(self, q: np.ndarray) -> tuple[list[int], list[float]]:
+        """The chain's mimic joints and their positions ``k q_master + b`` for arm joints ``q``."""
+        return [m[0] for m in self.mimic], [m[2] * float(q[m[1]]) + m[3] for m in self.mimic]
+
     def reset(self, q: np.ndarray) -> None:
-        for joint, value in zip(self.joints + self.other_joints, list(q) + self.other_values):
+        mimic_joints, mimic_values = self._mimic_targets(q)
+        for joint, value in zip(self.joints + mimic_joints + self.other_joints,
+                                list(q) + mimic_values + self.other_values):
             self.p.resetJointState(self.body, joint, float(value), targetVelocity=0.0, physicsClientId=self.client)
         if self.other_joints:
             self.p.setJointMotorControlArray(
@@ -562,6 +571,14 @@ class _World:
             velocityGains=[velocity_gain] * len(self.joints),
             physicsClientId=self.client,
         )
+        if self.mimic:
+            joints, targets = self._mimic_targets(q)
+            self.p.setJointMotorControlArray(
+                self.body, joints, self.p.POSITION_CONTROL, targetPositions=targets,
+                forces=[self.joint_info[j][10] if self.joint_info[j][10] > 0 else _UNLIMITED_FORCE for j in joints],
+                positionGains=[position_gain] * len(joints), velocityGains=[velocity_gain] * len(joints),
+                physicsClientId=self.client,
+            )
 
     def step(self) -> None:
         self.p.stepSimulation(physicsClientId=self.client)
