@@ -387,9 +387,11 @@ def test_capsules_match_pytorch_kinematics_of_every_frame(preset):
     axis = kin.axis / kin.axis.norm(dim=-1, keepdim=True)
     expected = ((r_l @ kin.a.unsqueeze(-1)).squeeze(-1) + p_l, (r_l @ kin.b.unsqueeze(-1)).squeeze(-1) + p_l,
                 (r_j @ axis.unsqueeze(-1)).squeeze(-1), pos[kin.joint_frame_index].transpose(0, 1))
-    # two products of ~10 rotations of metre-scale offsets in another order: ~10 eps x 2 m each
+    # The arm's joint frames are composed in float64 from the URDF text, pytorch-kinematics' frames
+    # from origins it stores in float32: ~10 origins of relative error eps32 over a path <= 2 m.
+    tolerance = 10 * torch.finfo(torch.float32).eps * 2.0
     for got, want in zip((a, b, w, o), expected):
-        assert torch.allclose(got, want, atol=64 * EPS, rtol=0)
+        assert torch.allclose(got, want, atol=tolerance, rtol=0), float((got - want).abs().max())
 
 
 def test_joint_frames_end_in_the_forward_kinematics(iiwa):

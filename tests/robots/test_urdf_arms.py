@@ -241,3 +241,29 @@ def test_pytorch_kinematics_chain_is_still_available():
     arm = make("ufactory-xarm6")
     chain = arm.chain()
     assert list(chain.get_joint_parameter_names()) == arm.joint_names
+
+
+def _table() -> None:
+    """Print the largest FK differences per chain (ours and pytorch-kinematics' against the oracle)
+    over 64 random in-limit configurations: ``python tests/robots/test_urdf_arms.py``."""
+    print("| chain | J | ours: position m / rotation | pytorch-kinematics: position m / rotation |")
+    print("|---|---|---|---|")
+    for name in ARMS:
+        try:
+            arm = make(name)
+        except pytest.skip.Exception as skipped:
+            print(f"| {name} | skipped: {skipped} | | |")
+            continue
+        q = random_configurations(arm, 64, seed=1, margin=0.0)
+        position, rotation, _ = fk_differences(arm, q)
+        m = arm.chain(torch.float64, "cpu").forward_kinematics(arm.kinematics().chain_positions(q)).get_matrix().numpy()
+        pk_position = pk_rotation = 0.0
+        for row in range(q.shape[0]):
+            R_o, p_o = oracle_fk(arm.urdf_path, arm.base_link, arm.end_link, dict(zip(arm.joint_names, q[row].tolist())))
+            pk_position = max(pk_position, float(np.abs(m[row, :3, 3] - p_o).max()))
+            pk_rotation = max(pk_rotation, float(np.abs(m[row, :3, :3] - R_o).max()))
+        print(f"| {name} | {arm.n_joints} | {position:.1e} / {rotation:.1e} | {pk_position:.1e} / {pk_rotation:.1e} |")
+
+
+if __name__ == "__main__":
+    _table()
