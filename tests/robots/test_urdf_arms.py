@@ -235,6 +235,15 @@ def test_a_mimic_joint_of_the_chain_follows_its_master():
     assert position.shape == (4, 3)
 
 
+def test_a_chain_through_a_mimic_joint_whose_master_is_beside_it_is_refused_by_name():
+    """The PR2's ``r_gripper_l_finger_tip_frame`` hangs below the *right* finger, whose joints mimic
+    the left finger joint, which is not in that chain: no arm joint could drive them."""
+    source = ARMS["pr2-right"][0]
+    with pytest.raises(ValueError, match=r"joint 'r_gripper_r_finger_joint' .* mimics 'r_gripper_l_finger_joint', "
+                                         r"which is not in the chain"):
+        tp.robots.Arm.from_urdf(source(), "r_gripper_l_finger_tip_frame")
+
+
 def test_pytorch_kinematics_chain_is_still_available():
     """``Arm.chain`` (a pytorch-kinematics chain for code that wants one) builds for a file its
     own parser refuses (the xArm 6's transmission), from the validated tree."""

@@ -204,3 +204,11 @@ def test_pybullet_data_xarm6_loads():
     data = pytest.importorskip("pybullet_data")
     arm = tp.robots.Arm.from_urdf(os.path.join(data.getDataPath(), "xarm", "xarm6_robot.urdf"), "link6")
     assert arm.n_joints == 6 and math.isfinite(float(arm.joint_lower.sum()))
+
+
+def test_floating_joint_beside_the_chain_loads_and_in_the_chain_is_refused(tmp_path):
+    text = chain3().replace("</robot>", '<link name="world"/>' + joint("float", "world", "base", kind="floating") + "</robot>")
+    arm = load(tmp_path, text, base_link="base")
+    assert arm.joint_names == ["j1", "j2", "j3"]
+    with pytest.raises(ValueError, match=r"joint 'float' between 'world' and 'l3' is floating.*choose a base_link below it"):
+        load(tmp_path, text)

@@ -6,7 +6,8 @@ library's XML parser; see there why not pytorch-kinematics'), and the chain from
 continuous and prismatic joints are the arm's joints, fixed joints are folded into the link
 transforms, and mimic joints of the chain follow their master (they are not arm joints; PyBullet
 replays set them too). A pytorch-kinematics chain (:meth:`Arm.chain`) is still built, from the
-validated tree, for code that asks for one; nothing the arm computes depends on it. Poses are always world poses of the tool frame:
+validated tree, for code that asks for one; nothing the arm computes depends on it. Poses are
+always world poses of the tool frame:
 
     T_world_tool(q) = T_world_base  T_base_end(q)  T_end_tool
 
@@ -37,7 +38,7 @@ from torchpwlfd.robots import ik as _ik
 from torchpwlfd.robots.ik import allocating_on
 from torchpwlfd.robots.serial import SerialKinematics, _skew, fixed_transform
 from torchpwlfd.robots.urdf import PyBulletURDF, pybullet_urdf, quiet_urdf_parser, read_urdf
-from torchpwlfd.robots.urdf_tree import URDFTree, parse_urdf_tree
+from torchpwlfd.robots.urdf_tree import MOVABLE, URDFTree, parse_urdf_tree
 
 __all__ = ["Arm", "SerialKinematics"]
 
@@ -72,7 +73,8 @@ def _check_links(tree: URDFTree, end_link: str, base_link: str | None) -> str:
             f"base_link {base_link!r} is not on the path from the URDF root to end_link {end_link!r}: "
             f"{' <- '.join(path)}"
         )
-    movable = [joint.name for joint in tree.joints_between(tree.root, base_link) if joint.type != "fixed"]
+    # a floating or planar joint above the base (a mobile base's) is held at its origin, as PyBullet holds it
+    movable = [joint.name for joint in tree.joints_between(tree.root, base_link) if joint.type in MOVABLE]
     if movable:
         raise ValueError(
             f"base_link {base_link!r}: the joints {movable} between the URDF root and it are movable; "
@@ -205,10 +207,14 @@ class Arm(torch.nn.Module):
             An :class:`Arm`.
 
         Raises:
-            ValueError: no file at ``urdf_path`` or not a URDF; ``end_link`` / ``base_link`` not
-                links of it (the message lists the links); ``base_link`` not below the root on the
-                way to ``end_link`` or attached through movable joints; no movable joint in the
-                chain; bad shapes, NaN, non-unit quaternions, non-positive velocity limits.
+            ValueError: no file at ``urdf_path`` or not a URDF; a malformed joint tree (a link with
+                two parents, a missing link, a closed loop, a non-finite origin, a zero axis, an
+                unknown joint type, a bad ``<mimic>``: :mod:`torchpwlfd.robots.urdf_tree`, the
+                message names the joint or link); ``end_link`` / ``base_link`` not links of it (the
+                message lists the links); ``base_link`` not below the root on the way to
+                ``end_link`` or attached through movable joints; no movable joint in the chain; a
+                floating or planar joint in the chain, or a mimic joint of the chain whose master is
+                outside it; bad shapes, NaN, non-unit quaternions, non-positive velocity limits.
             TypeError: link names that are not strings, non-numeric poses.
         """
         return Arm(
