@@ -34,6 +34,7 @@ from typing import Any, Sequence
 import torch
 from torch import nn
 
+from torchpwlfd import model_files
 from torchpwlfd._validation import as_float_tensor
 from torchpwlfd.data.demonstration import Demonstration
 from torchpwlfd.orientation import geodesic_distance
@@ -200,6 +201,24 @@ class JointMovementPrimitive(nn.Module):
 
         return adapt_joint(self, via_points, obstacles, clearance, link_geometry=link_geometry, base=base,
                            limit_margin=float(limit_margin), **obstacle_options)
+
+    def save(self, path: Any) -> None:
+        """Save the fitted model to ``path`` (a file name or a binary buffer): its GP and the arm's
+        joint names and limits, tensors and plain data only (see :mod:`torchpwlfd.model_files`)."""
+        self._check_fitted()
+        model_files.write(model_files.joint_state(self), path)
+
+    @classmethod
+    def load(cls, path: Any, arm: Any, map_location: Any = None) -> "JointMovementPrimitive":
+        """Load a model saved by :meth:`save` onto ``arm``, the arm it was learned on
+        (``weights_only=True``: no code is unpickled).
+
+        Raises:
+            ValueError: ``arm``'s joints (names, count or limits) differ from the file's (both are
+                named), a file of another primitive (named, with the call that loads it), a damaged state.
+            TypeError: ``arm`` is not an arm.
+        """
+        return model_files.load_joint(cls, path, arm, map_location)
 
     # --- checks ----------------------------------------------------------------------------
     def _check_fitted(self) -> None:

@@ -24,6 +24,7 @@ from typing import Any, Sequence
 import torch
 from torch import nn
 
+from torchpwlfd import model_files
 from torchpwlfd._validation import as_float_tensor, warn_at_caller
 from torchpwlfd.data.demonstration import Demonstration, PoseDemonstration
 from torchpwlfd.orientation import (
@@ -319,21 +320,20 @@ class PoseMovementPrimitive(nn.Module):
         return adapt_pose(self, via_points, obstacles, clearance, base=adapted, **obstacle_options)
 
     def save(self, path: Any) -> None:
-        """Save the fitted pose model with ``torch.save``: tensors and plain metadata only (the
-        GP's training data, noise and hyperparameters; its factor is recomputed on :meth:`load`)."""
+        """Save the fitted pose model to ``path`` (a file name or a binary buffer) with
+        ``torch.save``: tensors and plain data only (the GP's training data, noise and
+        hyperparameters; its factor is recomputed on :meth:`load`; see :mod:`torchpwlfd.model_files`)."""
         self._check_fitted()
-        torch.save(self.state_dict(), path)
+        model_files.write(self.state_dict(), path)
 
     @classmethod
     def load(cls, path: Any, map_location: Any = None) -> "PoseMovementPrimitive":
-        """Load a model saved by :meth:`save` (``weights_only=True``: no code is unpickled)."""
-        state = torch.load(path, map_location=map_location, weights_only=True)
-        extra = state.get("_extra_state") if isinstance(state, dict) else None
-        if not isinstance(extra, dict) or extra.get("class") != "PoseMovementPrimitive":
-            raise ValueError("the file does not hold a PoseMovementPrimitive state")
-        model = cls(orientation=extra["orientation"])
-        model.load_state_dict(state)
-        return model
+        """Load a model saved by :meth:`save` (``weights_only=True``: no code is unpickled).
+
+        Raises:
+            ValueError: a file of another primitive (named, with the call that loads it), a damaged state.
+        """
+        return model_files.load_pose(cls, path, map_location)
 
     def get_extra_state(self) -> dict[str, Any]:
         return {"class": "PoseMovementPrimitive", "orientation": self.orientation}
@@ -344,24 +344,8 @@ class PoseMovementPrimitive(nn.Module):
         self.orientation = state["orientation"]
 
     def load_state_dict(self, state_dict: dict[str, Any], strict: bool = True, assign: bool = False):
-        extra = state_dict.get("_extra_state") if isinstance(state_dict, dict) else None
-        if not isinstance(extra, dict) or extra.get("class") != "PoseMovementPrimitive":
-            raise ValueError("state_dict is not from a PoseMovementPrimitive (missing or foreign '_extra_state')")
-        gp_state = {k[len("gp."):]: v for k, v in state_dict.items() if k.startswith("gp.")}
-        for key in ("q_ref", "position_speed_"):
-            if key not in state_dict:
-                raise ValueError(f"state_dict lacks {key!r}")
-        if tuple(state_dict["q_ref"].shape) != (4,):
-            raise ValueError(f"state_dict['q_ref'] must have shape (4,), got {tuple(state_dict['q_ref'].shape)}")
-        gp = GPMovementPrimitive()
-        gp.load_state_dict(gp_state)
-        expected_d = 6 if extra["orientation"] == "tangent" else 7
-        if gp.n_dims != expected_d:
-            raise ValueError(f"state_dict holds a D = {gp.n_dims} GP; a {extra['orientation']!r} pose model needs {expected_d}")
-        self.gp = gp
-        self.orientation = extra["orientation"]
-        self.q_ref = state_dict["q_ref"].clone()
-        self.position_speed_ = state_dict["position_speed_"].clone()
+        """Load a state saved from a fitted :class:`PoseMovementPrimitive` (checked before any change)."""
+        model_files.load_pose_state(self, state_dict)
         return torch.nn.modules.module._IncompatibleKeys([], [])
 
 

@@ -30,37 +30,18 @@ from typing import Any, Sequence
 import torch
 from torch import nn
 
-from torchpwlfd._version import __version__
+from torchpwlfd import model_files
 from torchpwlfd._validation import as_float_tensor, check_num_threads, torch_threads
 from torchpwlfd.data.demonstration import Demonstration
 from torchpwlfd.kernels import CANDIDATES, KernelSelection, TimeKernel, initial_hyperparameters, parse_spec, select_kernel
+from torchpwlfd.model_files import GP_DERIVED as _DERIVED, GP_PERSISTENT as _PERSISTENT, factorize as _factorize
 from torchpwlfd.pathwise import AdaptedPrimitive, Adapter
-from torchpwlfd.pathwise.solve import cholesky as _cholesky
 from torchpwlfd.posterior import PosteriorState
 from torchpwlfd.viapoints import ViaPoints
 
 logger = logging.getLogger(__name__)
 
 __all__ = ["GPMovementPrimitive"]
-
-# Saved-state format: 2 stores what defines the model (training data, noise, hyperparameters,
-# kernel choice, selection summary) and the (D, N) weights, and recomputes the N x N factor on
-# load; 1 also stored the factor (86 MB for a 1338-sample pose model). The weights are kept so the
-# loaded mean is the saved one to the last digit: a Cholesky of a Gram with cond ~1e10 recomputed
-# on other memory (or another CPU) differs by ~eps x cond, and the mean by 1e-12 of its size.
-_STATE_VERSION = 2
-_READABLE_VERSIONS = (1, 2)
-_PERSISTENT = ("train_t", "train_y", "train_noise", "alpha", "y_offset", "y_scale", "noise_", "demo_t", "mean_speed_",
-               "t_range_")
-_DERIVED = ("chol",)  # recomputed from the persistent state: not saved
-
-
-def _factorize(kernel: TimeKernel, t: torch.Tensor, y: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The exact posterior's factor ``chol(K_XX + R)`` `(D, N, N)` and weights ``(K_XX + R)^-1 y``
-    `(D, N)`: one computation for ``fit`` and for loading (which keeps the saved weights)."""
-    chol = _cholesky(kernel(t, t) + torch.diag_embed(noise))
-    return chol, torch.cholesky_solve(y.unsqueeze(-1), chol).squeeze(-1)
-
 
 
 def _mean_speed(state: PosteriorState) -> torch.Tensor:
@@ -466,105 +447,33 @@ class GPMovementPrimitive(nn.Module):
         return gp
 
     def save(self, path: Any) -> None:
-        """Save the fitted state (tensors and plain metadata only) with ``torch.save``."""
+        """Save the fitted model to ``path`` (a file name or a binary buffer) with ``torch.save``:
+        tensors and plain data only (see :mod:`torchpwlfd.model_files`)."""
         self._check_fitted()
-        torch.save(self.state_dict(), path)
+        model_files.write(self.state_dict(), path)
 
     @classmethod
     def load(cls, path: Any, map_location: Any = None) -> "GPMovementPrimitive":
-        """Load a model saved by :meth:`save`; never unpickles code (``weights_only=True``)."""
-        if isinstance(map_location, str):
-            try:
-                torch.device(map_location)
-            except RuntimeError:
-                raise ValueError(f"map_location {map_location!r} is not a device such as 'cpu' or 'cuda:0'") from None
-        state = torch.load(path, map_location=map_location, weights_only=True)
-        model = cls()
-        model.load_state_dict(state)
-        return model
+        """Load a model saved by :meth:`save`; never unpickles code (``weights_only=True``).
+        ``selection_`` is the saved one (None for files written before it was kept).
+
+        Raises:
+            ValueError: a file of another primitive (named, with the call that loads it), a
+                newer format (the version that saved it is named), a damaged state.
+        """
+        return model_files.load_gp(cls, path, map_location)
 
     # --- state -----------------------------------------------------------------------------
 
     def get_extra_state(self) -> dict[str, Any]:
-        return {
-            "version": _STATE_VERSION,
-            "library_version": __version__,
-            "class": type(self).__name__,
-            "fitted": self.is_fitted,
-            "kernel_spec": self.kernel_.spec if self.kernel_ is not None else None,
-            "selection": self.selection_summary_,
-            "config": {
-                "kernel": self.kernel_spec,
-                "candidates": list(self.candidates),
-                "via_noise": self.via_noise,
-                "envelope_k": self.envelope_k,
-                "envelope": self.envelope,
-                "align": self.align,
-                "max_hyperparameter_points": self.max_hyperparameter_points,
-                "optimizer_iterations": self.optimizer_iterations,
-                "seed": self.seed,
-            },
-        }
+        return model_files.gp_extra_state(self)
 
     def set_extra_state(self, state: Any) -> None:
         pass  # applied in load_state_dict, which must see it before the buffers
 
     def load_state_dict(self, state_dict: dict[str, Any], strict: bool = True, assign: bool = False):
         """Load a state saved from a fitted :class:`GPMovementPrimitive` (checked before any change)."""
-        extra = state_dict.get("_extra_state") if isinstance(state_dict, dict) else None
-        if not isinstance(extra, dict) or extra.get("class") != "GPMovementPrimitive":
-            raise ValueError("state_dict is not from a GPMovementPrimitive (missing or foreign '_extra_state')")
-        if extra.get("version") not in _READABLE_VERSIONS:
-            raise ValueError(
-                f"state_dict has version {extra.get('version')} (saved by torchpwlfd {extra.get('library_version', 'unknown')}); "
-                f"this torchpwlfd {__version__} reads versions {', '.join(map(str, _READABLE_VERSIONS))}: "
-                "load it with the version that saved it, or re-fit")
-        if not extra.get("fitted"):
-            raise ValueError("state_dict is from an unfitted model")
-        expected = {*_PERSISTENT, "kernel_.outputscale", "kernel_.lengthscale", "kernel_.linear_variance",
-                    "kernel_.center", "_extra_state"}
-        missing = expected - set(state_dict)
-        unexpected = set(state_dict) - expected - (set(_DERIVED) if extra["version"] == 1 else set())
-        if missing or (strict and unexpected):
-            raise ValueError(f"state_dict does not match GPMovementPrimitive: missing {sorted(missing)}, unexpected {sorted(unexpected)}")
-        n = state_dict["train_t"].shape[0]
-        d = state_dict["train_y"].shape[0]
-        shapes = {"train_y": (d, n), "train_noise": (d, n), "alpha": (d, n), "y_offset": (d,), "y_scale": (d,),
-                  "kernel_.outputscale": (d,), "kernel_.lengthscale": (d,)}
-        for key, shape in shapes.items():
-            if tuple(state_dict[key].shape) != shape:
-                raise ValueError(f"state_dict[{key!r}] has shape {tuple(state_dict[key].shape)}, expected {shape}")
-        for key in sorted(expected - {"_extra_state"}):  # a corrupted file must not give NaN predictions
-            value = state_dict[key]
-            if value.dtype != state_dict["train_t"].dtype or not bool(torch.isfinite(value).all()):
-                raise ValueError(f"state_dict[{key!r}] must be finite with the dtype of train_t, got {value.dtype}")
-        if not bool((state_dict["train_noise"] > 0).all()):
-            raise ValueError("state_dict['train_noise'] must be positive (noise variances)")
-        kernel = TimeKernel(
-            extra["kernel_spec"], state_dict["kernel_.outputscale"], state_dict["kernel_.lengthscale"],
-            state_dict["kernel_.linear_variance"], state_dict["kernel_.center"],
-        )
-        chol, _ = _factorize(kernel, state_dict["train_t"], state_dict["train_y"], state_dict["train_noise"])
-        # commit: nothing above touched the model
-        config = extra["config"]
-        self.kernel_spec = config["kernel"]
-        self.candidates = tuple(config["candidates"])
-        self.via_noise = config["via_noise"]
-        self.envelope_k = config["envelope_k"]
-        self.envelope = config["envelope"]
-        self.align = config["align"]
-        self.max_hyperparameter_points = config["max_hyperparameter_points"]
-        self.optimizer_iterations = config["optimizer_iterations"]
-        self.seed = config["seed"]
-        self.selection_summary_ = extra["selection"]
-        self.selection_ = None
-        dtype = state_dict["train_t"].dtype
-        self.dtype = dtype
-        self.kernel_ = kernel
-        for name in _PERSISTENT:
-            setattr(self, name, state_dict[name].clone())
-        self.chol = chol
-        self._reset_state()
+        model_files.load_gp_state(self, state_dict, strict)
         return torch.nn.modules.module._IncompatibleKeys([], [])
 
     def _apply(self, fn, recurse=True):
