@@ -15,11 +15,14 @@ from torchpwlfd.sim.pybullet_check import (
 )
 from torchpwlfd.sim.recorder import (
     DEFAULT_DEMONSTRATION_CSV,
+    DEFAULT_JOINT_DEMONSTRATION_CSV,
     DEFAULT_WAYPOINTS,
     default_demonstration,
+    default_joint_demonstration,
     minimum_jerk_path,
     record_demonstration,
     write_default_demonstration,
+    write_default_joint_demonstration,
 )
 
 __all__ = [
@@ -36,4 +39,7 @@ __all__ = [
     "write_default_demonstration",
     "DEFAULT_WAYPOINTS",
     "DEFAULT_DEMONSTRATION_CSV",
+    "default_joint_demonstration",
+    "write_default_joint_demonstration",
+    "DEFAULT_JOINT_DEMONSTRATION_CSV",
 ]

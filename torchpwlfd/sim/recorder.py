@@ -4,7 +4,10 @@ real arm would be.
 
 The shipped asset ``torchpwlfd/assets/iiwa_recorded_demo.csv`` (a reaching motion, 4.2 s, 505
 samples at 120 Hz, recorded with :class:`torchpwlfd.robots.IIWA` at its default base pose) is
-:func:`default_demonstration`, written by :func:`write_default_demonstration`.
+:func:`default_demonstration`, written by :func:`write_default_demonstration`. Its joint-space
+companion ``torchpwlfd/assets/iiwa_joint_demo.csv`` (:data:`DEFAULT_JOINT_DEMONSTRATION_CSV`, 253
+samples at 60 Hz) is :func:`default_joint_demonstration`, the inverse kinematics of every second
+recorded pose, written by :func:`write_default_joint_demonstration`.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import numpy as np
 import torch
 
 from torchpwlfd._validation import as_float_tensor
-from torchpwlfd.data.demonstration import PoseDemonstration
+from torchpwlfd.data.demonstration import Demonstration, PoseDemonstration
 from torchpwlfd.sim.pybullet_check import PHYSICS_HZ, _World
 
 __all__ = [
@@ -27,9 +30,13 @@ __all__ = [
     "write_default_demonstration",
     "DEFAULT_WAYPOINTS",
     "DEFAULT_DEMONSTRATION_CSV",
+    "default_joint_demonstration",
+    "write_default_joint_demonstration",
+    "DEFAULT_JOINT_DEMONSTRATION_CSV",
 ]
 
 DEFAULT_DEMONSTRATION_CSV = Path(__file__).resolve().parents[1] / "assets" / "iiwa_recorded_demo.csv"
+DEFAULT_JOINT_DEMONSTRATION_CSV = Path(__file__).resolve().parents[1] / "assets" / "iiwa_joint_demo.csv"
 
 # A reach from above the table in front of the robot to a point 0.3 m to its left and lower, the
 # tool pointing down; every joint stays at least 0.6 rad inside its limits.
@@ -184,4 +191,47 @@ def write_default_demonstration(path: str | Path = DEFAULT_DEMONSTRATION_CSV) ->
 
     path = Path(path)
     save_pose_csv(default_demonstration(), path)
+    return path
+
+
+def default_joint_demonstration() -> Demonstration:
+    """The shipped joint-space demonstration, regenerated: the iiwa's joint angles along the shipped
+    tool-pose recording (:data:`DEFAULT_DEMONSTRATION_CSV`), every second pose (253 samples at
+    60 Hz, 4.2 s), by the warm-started inverse kinematics of the default
+    :class:`~torchpwlfd.robots.IIWA` from the recording's first waypoint, solved to 1e-6 m and
+    1e-5 rad. The arm is redundant (7 joints for a 6-D pose): these are the joints the IK's
+    null-space pull picks, not the recorder's own joint path; their forward kinematics is the
+    recorded tool path.
+
+    Returns:
+        A :class:`~torchpwlfd.data.Demonstration`: ``t (253,)`` s from 0, ``y (253, 7)`` rad, the
+        arm's joint names.
+
+    Raises:
+        RuntimeError: a pose the IK did not reach to those tolerances (the recording is inside
+            the iiwa's workspace, so this means the IK changed).
+    """
+    from torchpwlfd.data import load_pose_csv
+    from torchpwlfd.robots import IIWA
+
+    pose = load_pose_csv(DEFAULT_DEMONSTRATION_CSV)
+    arm = IIWA()
+    t, position, quaternion = pose.t[::2], pose.position[::2], pose.quaternion[::2]
+    start = torch.tensor(DEFAULT_WAYPOINTS[0], dtype=torch.float64, device=t.device)
+    ik = arm.inverse_kinematics(position, quaternion, q0=start, times=t, position_tolerance=1e-6,
+                                orientation_tolerance=1e-5)
+    if not bool(ik.reachable.all()):
+        raise RuntimeError(f"the IK of the shipped recording missed {int((~ik.reachable).sum())} poses "
+                           f"(worst {float(ik.position_error.max()):.3g} m)")
+    return Demonstration(t, ik.q, names=arm.joint_names)
+
+
+def write_default_joint_demonstration(path: str | Path = DEFAULT_JOINT_DEMONSTRATION_CSV) -> Path:
+    """Write :func:`default_joint_demonstration` as a joint CSV (header ``time,<joint names>``),
+    the file :func:`torchpwlfd.data.load_joint_csv` reads back exactly."""
+    from torchpwlfd.data import save_joint_csv
+
+    demo = default_joint_demonstration()
+    path = Path(path)
+    save_joint_csv(path, demo.t, demo.y, list(demo.names))
     return path
