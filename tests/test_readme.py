@@ -68,6 +68,22 @@ def check_pose_example(scope: dict, output: str) -> None:
     assert output.strip()  # the printed report
 
 
+def check_joint_example(scope: dict, output: str) -> None:
+    from torchpwlfd.orientation import geodesic_distance
+
+    arm, demo, adapted, q = scope["arm"], scope["demo"], scope["adapted"], scope["q"]
+    assert demo.y.shape == (253, 7) and demo.names == tuple(arm.joint_names) and abs(float(demo.t[-1]) - 4.2) < 1e-12
+    assert q.shape == (253, 7) and bool(arm.within_limits(q).all())
+    # the via-poses are met to the joint primitive's contract (via joints solved to 1e-7 m / 1e-6 rad)
+    position, quaternion = adapted.pose(scope["t_v"])
+    assert float((position - scope["p_v"]).norm(dim=-1).max()) <= 1e-6
+    assert float(geodesic_distance(quaternion, scope["q_v"]).max()) <= 1e-5
+    loaded, jmodel = scope["loaded"], scope["jmodel"]
+    t = torch.linspace(*jmodel.time_range, 101, dtype=torch.float64)
+    assert torch.equal(loaded.predict(t)[0], jmodel.predict(t)[0])  # the saved weights: the same operations
+    assert "kernel selection (ABC)" in output and jmodel.gp.selection_.summary() in output
+
+
 def check_obstacle_example(scope: dict, output: str) -> None:
     from torchpwlfd.obstacles import signed_distances
 
@@ -94,7 +110,7 @@ def check_arm_example(scope: dict, output: str) -> None:
     assert report.ok and report.max_position_error_m < 5e-3 and not report.joint_limit_violations  # PyBullet replay
 
 
-CHECKS = [check_lasa_example, check_pose_example, check_obstacle_example, check_arm_example]
+CHECKS = [check_lasa_example, check_pose_example, check_joint_example, check_obstacle_example, check_arm_example]
 
 
 def test_every_block_has_a_check_and_uses_shipped_data_only():
