@@ -126,5 +126,6 @@ def test_demo_adam_without_urdf_says_where_to_get_it(capsys, tmp_path):
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("torchpwlfd demo: error: ValueError: --urdf PATH is required "
                                                    "for --robot adam"), captured.err
-    assert "shared/robots/adam/robotDummy.urdf" in lines[0] and "licence" in lines[0]
+    assert "your copy of robotDummy.urdf" in lines[0] and "licence" in lines[0]
+    assert "shared" not in lines[0]  # a user's install has no project folder beside it
     assert captured.out == "" and not out.exists()

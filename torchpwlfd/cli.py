@@ -50,7 +50,7 @@ def _demo(args: argparse.Namespace) -> int:
         raise ValueError(
             "--urdf PATH is required for --robot adam: ADAM's model robotDummy.urdf (from the "
             "pathwise-conditioning paper's authors) cannot ship with torchpwlfd, it has no stated licence; "
-            "in this project it lives in ../shared/robots/adam/robotDummy.urdf beside the repository")
+            "pass the path of your copy of robotDummy.urdf (its meshes are not needed)")
     begin = time.perf_counter()
     metrics = run_demo(Path(args.out), smoke=args.smoke, progress=True if not args.quiet else False,
                        robot=args.robot, urdf_path=args.urdf)

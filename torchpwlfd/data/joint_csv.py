@@ -59,9 +59,15 @@ def load_joint_csv(
 ) -> Demonstration:
     """Load one joint-space demonstration from a CSV file.
 
-    Example: the iiwa recordings in ``../shared/data/joint/iiwa`` have the header
-    ``joint_0,...,joint_6`` and no time column; ``load_joint_csv(path, rate_hz=100.0)`` gives
-    ``t (N,)`` 0, 0.01, ... s and ``y (N, 7)`` radians.
+    Example: the joint-space demonstration that ships with the package has the header
+    ``time,lbr_iiwa_joint_1,...,lbr_iiwa_joint_7``::
+
+        demo = tp.data.load_joint_csv(tp.sim.DEFAULT_JOINT_DEMONSTRATION_CSV)
+        demo.t, demo.y, demo.names      # (253,) s from 0, (253, 7) rad, the 7 joint names
+        model = tp.JointMovementPrimitive(tp.robots.IIWA()).fit(demo)
+
+    A file with the header ``joint_0,...,joint_6`` and no time column, recorded at 100 Hz:
+    ``load_joint_csv(path, rate_hz=100.0)`` gives ``t (N,)`` 0, 0.01, ... s and ``y (N, 7)``.
 
     Args:
         path: the CSV file.

@@ -23,8 +23,8 @@ PANDA_REST = (0.0, -0.785398163397, 0.0, -2.35619449019, 0.0, 1.57079632679, 0.7
 ADAM_TOOL_LINKS = {"left": "L_dummy_link", "right": "R_dummy_link"}
 ADAM_SOURCE = (
     "the ADAM model (robotDummy.urdf of the pathwise-conditioning paper's authors) cannot ship with "
-    "torchpwlfd (it has no stated licence); pass urdf_path= to your copy (in this project: "
-    "shared/robots/adam/robotDummy.urdf)"
+    "torchpwlfd (it has no stated licence); pass urdf_path= the path of your copy of robotDummy.urdf "
+    "(its meshes are not needed)"
 )
 
 
