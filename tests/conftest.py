@@ -13,6 +13,12 @@ import torch
 matplotlib.use("Agg")
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+# the benchmarks find the recordings and ADAM's model through these variables only (the package
+# never looks beside the repository); the tests point them at the project's copies where present
+if SHARED_DATA.is_dir():
+    os.environ.setdefault("TORCHPWLFD_DATA", str(SHARED_DATA))
+if (SHARED_DATA.parent / "robots" / "adam" / "robotDummy.urdf").is_file():
+    os.environ.setdefault("TORCHPWLFD_ADAM_URDF", str(SHARED_DATA.parent / "robots" / "adam" / "robotDummy.urdf"))
 
 
 @pytest.fixture(scope="session")

@@ -104,13 +104,11 @@ def bench_arm(robot: Any, position: torch.Tensor, quaternion: torch.Tensor, q_so
 
 
 def _adam_urdf(adam_urdf: str | os.PathLike | None) -> Path | None:
-    """The ADAM model: the argument, else ``$TORCHPWLFD_ADAM_URDF``, else ``../shared/robots/adam``
-    beside a development checkout; None where none exists (the model cannot ship with the package)."""
-    for candidate in (adam_urdf, os.environ.get(ADAM_URDF_ENV)):
-        if candidate:
-            return Path(candidate)
-    beside = Path(__file__).resolve().parents[2].parent / "shared" / "robots" / "adam" / "robotDummy.urdf"
-    return beside if beside.is_file() else None
+    """The ADAM model: the argument, else ``$TORCHPWLFD_ADAM_URDF``; None where neither is given
+    (the model cannot ship with the package)."""
+    from torchpwlfd.benchmarks.recordings import adam_urdf as find
+
+    return find(adam_urdf)
 
 
 def run_ik_benchmark(

@@ -12,7 +12,8 @@ via-point; clearance 2 % of the extent; a 1000-point check grid. Three methods o
 Per method: solved % (clear on the grid), median and p99 time per scene (one thread), the
 largest acceleration over the obstacle-free path's (median and worst over solved scenes).
 Batched: 256 scenes of one shape in one call against a loop over them. 3-D: the iiwa pose
-demonstrations (``../shared/data/iiwa/obstacle_*.csv``) with boxes and spheres on the tool path.
+demonstrations (``iiwa/obstacle_*.csv`` of the recordings folder ``$TORCHPWLFD_DATA``, see
+:mod:`torchpwlfd.benchmarks.recordings`; skipped without it) with boxes and spheres on the tool path.
 """
 
 from __future__ import annotations
@@ -32,7 +33,6 @@ logger = logging.getLogger(__name__)
 
 __all__ = ["run_obstacle_benchmark", "format_obstacles", "make_scene", "naive_loop", "lasa_model"]
 
-SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 
 
 def lasa_model(shape: str):
@@ -543,7 +543,10 @@ def bench_pose(n_scenes_per_demo: int = 20, seed: int = 3, replay: bool = True, 
     """
     import torchpwlfd as tp
 
-    paths = sorted((SHARED_DATA / "iiwa").glob("obstacle_*.csv")) if (SHARED_DATA / "iiwa").is_dir() else []
+    from torchpwlfd.benchmarks.recordings import data_dir
+
+    root = data_dir()
+    paths = sorted((root / "iiwa").glob("obstacle_*.csv")) if root is not None and (root / "iiwa").is_dir() else []
     if not paths:
         return None
     arm = tp.robots.IIWA(base_position=POSE_BASE_POSITION)

@@ -1,6 +1,7 @@
 """Whole-arm obstacle benchmark (part of ``torchpwlfd bench --only obstacles``).
 
-Scenes, for the iiwa (its three joint demonstrations ``../shared/data/joint/iiwa/joint_gaussian_*.csv``
+Scenes, for the iiwa (its three joint demonstrations ``joint/iiwa/joint_gaussian_*.csv`` of ``$TORCHPWLFD_DATA``,
+:mod:`torchpwlfd.benchmarks.recordings`,
 at 100 Hz, learned with DTW) and the Panda (a smooth synthetic joint demonstration: a minimum-jerk
 move of the arm reaching forward, swinging around its base): start and goal joints moved by up to
 0.1 rad; one obstacle placed against a link of the obstacle-free adapted motion, a link in the
@@ -24,7 +25,6 @@ import math
 import statistics
 import time
 import warnings
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -35,7 +35,6 @@ from torchpwlfd.obstacles.solver import _largest_acceleration
 __all__ = ["run_arm_obstacle_benchmark", "format_arm_obstacles", "make_arm_scene", "robot_model", "tool_geometry",
            "bench_robot", "naive_arm_loop", "TOOL_LINKS", "MIDDLE_LINKS"]
 
-SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 
 # links the obstacle is placed against (the middle of the arm) and links it must not touch (the tool)
 MIDDLE_LINKS = {"iiwa": ("lbr_iiwa_link_3", "lbr_iiwa_link_4", "lbr_iiwa_link_5"),
@@ -62,12 +61,15 @@ def _panda_demo():
 
 
 def robot_model(robot: str, quick: bool = False):
-    """``(arm, fitted JointMovementPrimitive)`` for ``"iiwa"`` (None without the shared data) or ``"panda"``."""
+    """``(arm, fitted JointMovementPrimitive)`` for ``"iiwa"`` (None without the recordings) or ``"panda"``."""
     import torchpwlfd as tp
 
     if robot == "iiwa":
-        files = [SHARED_DATA / "joint" / "iiwa" / f"joint_gaussian_{i}.csv" for i in ((1,) if quick else (1, 2, 3))]
-        if not all(f.is_file() for f in files):
+        from torchpwlfd.benchmarks.recordings import data_dir
+
+        root = data_dir()
+        files = [] if root is None else [root / "joint" / "iiwa" / f"joint_gaussian_{i}.csv" for i in ((1,) if quick else (1, 2, 3))]
+        if not files or not all(f.is_file() for f in files):
             return None
         arm = tp.robots.IIWA()
         demos = [tp.data.load_joint_csv(f, rate_hz=100.0) for f in files]
@@ -193,7 +195,7 @@ def naive_arm_loop(model, vias, obstacle, clearance: float, grid: torch.Tensor, 
 
 
 def bench_robot(robot: str, n_scenes: int, seed: int = 0, quick: bool = False, replay: bool = True) -> dict[str, Any] | None:
-    """Scenes of one robot (see the module docstring); None where the iiwa's shared data is absent."""
+    """Scenes of one robot (see the module docstring); None where the iiwa's recordings are absent."""
     from torchpwlfd.obstacles.arm_distance import arm_signed_distances
 
     built = robot_model(robot, quick)
@@ -273,7 +275,7 @@ def format_arm_obstacles(result: dict[str, Any]) -> list[str]:
     for robot in ("iiwa", "panda"):
         r = result.get(robot)
         if r is None:
-            lines.append(f"    {robot:5s} skipped (no ../shared/data)")
+            lines.append(f"    {robot:5s} skipped (no recordings: set $TORCHPWLFD_DATA)")
             continue
         sim = "n/a" if r["plain_sim_collision_percent"] is None else f"{r['plain_sim_collision_percent']:.0f} %"
         accel = "n/a" if r["accel_ratio_max"] is None else f"x{r['accel_ratio_max']:.2f}"

@@ -23,7 +23,8 @@ target), so the replay is what measures the dynamics.
 as the demo places it) learn the shipped iiwa recording; ADAM's right arm learns a reach generated
 from the demo's joint waypoints (its tool frame turned to point down at the reach's middle, smaller
 markers set around the via-points, the camera 0.88 m above them). ADAM is skipped, with a note,
-when its model (:data:`ADAM_URDF_RELATIVE`) is absent.
+when its model (``adam_urdf_path`` or ``$TORCHPWLFD_ADAM_URDF``, :mod:`torchpwlfd.benchmarks.recordings`)
+is not given.
 """
 
 from __future__ import annotations
@@ -42,14 +43,12 @@ import torch
 
 from torchpwlfd.orientation import quaternion_exp, quaternion_inverse, quaternion_log, quaternion_multiply
 
-__all__ = ["run_online_benchmark", "run_online_benchmarks", "moving_marker_scene", "ADAM_URDF_RELATIVE"]
+__all__ = ["run_online_benchmark", "run_online_benchmarks", "moving_marker_scene"]
 
 logger = logging.getLogger(__name__)
 
 _CAMERA_HEIGHT = 1.35  # m above the robot base (iiwa, Panda)
 _CAMERA_CLEARANCE = 0.88  # m above the markers' mean height, for ADAM (the iiwa scene: 1.35 - 0.47)
-#: ADAM's model, relative to the repository root (it cannot ship with the package).
-ADAM_URDF_RELATIVE = "../shared/robots/adam/robotDummy.urdf"
 _MARKER_IDS = (3, 8, 12, 21, 30)
 _MARKER_SIDE_OFFSET = 0.15  # m, markers beside the path
 _MIN_MARKER_DISTANCE = 0.26  # m between marker centres, so quiet zones never overlap in the image
@@ -230,12 +229,6 @@ def run_online_benchmark(
         return result
 
 
-def _repository_root() -> Any:
-    from pathlib import Path
-
-    return Path(__file__).resolve().parents[2]
-
-
 def run_online_benchmarks(robots: Any = None, *, quick: bool = False, adam_urdf_path: Any = None,
                           **kwargs: Any) -> dict[str, Any]:
     """:func:`run_online_benchmark` for each robot preset, with the same measurement.
@@ -244,7 +237,7 @@ def run_online_benchmarks(robots: Any = None, *, quick: bool = False, adam_urdf_
         robots: preset names (default every preset of :data:`torchpwlfd.robots.PRESETS`; ADAM is
             skipped, with a note, when its URDF is absent).
         quick: a short run (the first 2 s of each motion) for smoke tests.
-        adam_urdf_path: ADAM's URDF (default :data:`ADAM_URDF_RELATIVE` from the repository root).
+        adam_urdf_path: ADAM's URDF (default ``$TORCHPWLFD_ADAM_URDF``; it cannot ship with the package).
         **kwargs: passed to :func:`run_online_benchmark`.
 
     Returns:
@@ -263,10 +256,13 @@ def run_online_benchmarks(robots: Any = None, *, quick: bool = False, adam_urdf_
     for name in names:
         urdf_path = None
         if name == "adam":
-            path = _repository_root() / ADAM_URDF_RELATIVE if adam_urdf_path is None else adam_urdf_path
-            if not os.path.isfile(path):
-                per_robot[name] = {"skipped": f"ADAM's model is absent ({ADAM_URDF_RELATIVE} from the repository "
-                                              f"root, looked for {str(path)!r}); cannot ship with torchpwlfd"}
+            from torchpwlfd.benchmarks.recordings import ADAM_URDF_ENV, adam_urdf
+
+            path = adam_urdf(adam_urdf_path)
+            if path is None or not os.path.isfile(path):
+                where = f"looked for {str(path)!r}" if path is not None else f"pass adam_urdf_path or set ${ADAM_URDF_ENV}"
+                per_robot[name] = {"skipped": f"ADAM's model robotDummy.urdf is absent ({where}); it cannot ship "
+                                              "with torchpwlfd"}
                 logger.warning("online benchmark: %s", per_robot[name]["skipped"])
                 continue
             urdf_path = str(path)

@@ -3,8 +3,8 @@
 Sections (each returns a JSON-serialisable dict):
 
 - ``fit``: :meth:`GPMovementPrimitive.fit` on one 500-sample, 7-dimensional pose demonstration
-  (position + quaternion components as 7 outputs; ``../shared/data/iiwa/obstacle_1.csv`` resampled
-  where present, else the recording shipped in ``torchpwlfd/assets``) and on 7 LASA ``heee``
+  (position + quaternion components as 7 outputs; ``iiwa/obstacle_1.csv`` of ``$TORCHPWLFD_DATA``
+  (:mod:`torchpwlfd.benchmarks.recordings`) resampled where present, else the recording shipped in ``torchpwlfd/assets``) and on 7 LASA ``heee``
   demonstrations x 1000 samples x 2 dimensions, DTW alignment included.
 - ``adapt``: one via-point set, 2D, `T = 1000`, `M = 3`: the real-time :class:`Adapter`, a
   repeated via-time layout (the model's factor cache), new via times on every call (everything
@@ -32,7 +32,6 @@ import subprocess
 import sys
 import time
 import warnings
-from pathlib import Path
 from typing import Any, Callable
 
 import torch
@@ -43,7 +42,6 @@ logger = logging.getLogger(__name__)
 
 __all__ = ["run_speed_benchmark", "bench_fit", "bench_adapt", "bench_batched", "bench_scaling", "format_speed"]
 
-SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 
 
 def _median(call: Callable[[], Any], repeats: int, warmup: int = 2) -> tuple[float, float]:
@@ -86,9 +84,12 @@ def pose_demonstration_7d(n_samples: int = 500):
     """One pose demonstration as a 7-output :class:`Demonstration` (position + xyzw), resampled."""
     import torchpwlfd as tp
 
-    path = SHARED_DATA / "iiwa" / "obstacle_1.csv"
-    source = str(path) if path.is_file() else "shipped recording"
-    if path.is_file():
+    from torchpwlfd.benchmarks.recordings import data_dir
+
+    root = data_dir()
+    path = None if root is None else root / "iiwa" / "obstacle_1.csv"
+    source = str(path) if path is not None and path.is_file() else "shipped recording"
+    if path is not None and path.is_file():
         pose = tp.data.load_pose_csv(path)
     else:
         from torchpwlfd.sim.recorder import DEFAULT_DEMONSTRATION_CSV
