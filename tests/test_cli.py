@@ -88,20 +88,29 @@ def test_table1_runs_a_chosen_method(capsys):
 
 
 @pytest.mark.slow
-def test_quiet_demo_prints_nothing_but_its_result(tmp_path):
-    """``demo --quiet`` in a fresh process: no progress lines and no pybullet banner on either stream."""
+def test_quiet_demo_prints_nothing(tmp_path):
+    """``demo --quiet`` in a fresh process: exit 0, the files written, and not one byte on either
+    stream (no progress, no closing lines, no pybullet banner, no warning)."""
     pytest.importorskip("pybullet")
     pytest.importorskip("rerun")
     pytest.importorskip("matplotlib")
     result = subprocess.run([sys.executable, "-m", "torchpwlfd.cli", "demo", "--smoke", "--quiet", "--out",
                              str(tmp_path)], capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert result.returncode == 0, result.stderr
-    assert "pybullet build time" not in result.stdout + result.stderr
-    # nothing of the progress display (a library's warning on some machine may still reach stderr)
-    assert not re.search(r"^(\[\d+/\d+\]|torchpwlfd \S+ demo|demo passed)", result.stderr, re.M), result.stderr
-    lines = result.stdout.splitlines()
-    assert len(lines) == 2 and lines[0].startswith("demo finished in ") and lines[1].startswith("open the recording")
-    assert (tmp_path / "demo_lasa.png").is_file() and (tmp_path / "demo_iiwa.png").is_file()
+    assert result.stdout == "" and result.stderr == "", (result.stdout, result.stderr)
+    for name in ("demo_lasa.png", "demo_iiwa.png", "metrics.json", "recording.rrd"):
+        assert (tmp_path / name).is_file(), name
+
+
+def test_quiet_logs_errors_only():
+    """``--quiet`` raises the log threshold to ERROR (warnings silenced); ``-v`` overrides it."""
+    import logging
+
+    parser = cli.build_parser()
+    assert cli._log_level(parser.parse_args(["demo", "--out", "x", "--quiet"])) == logging.ERROR
+    assert cli._log_level(parser.parse_args(["-v", "demo", "--out", "x", "--quiet"])) == logging.INFO
+    assert cli._log_level(parser.parse_args(["demo", "--out", "x"])) == logging.WARNING
+    assert cli._log_level(parser.parse_args(["table1"])) == logging.WARNING
 
 
 def test_demo_help_lists_the_robots(capsys):

@@ -52,12 +52,13 @@ def _demo(args: argparse.Namespace) -> int:
             "pathwise-conditioning paper's authors) cannot ship with torchpwlfd, it has no stated licence; "
             "in this project it lives in ../shared/robots/adam/robotDummy.urdf beside the repository")
     begin = time.perf_counter()
-    metrics = run_demo(Path(args.out), smoke=args.smoke, progress=True if not args.quiet else False,
-                       robot=args.robot, urdf_path=args.urdf)
+    metrics = run_demo(Path(args.out), smoke=args.smoke, progress=not args.quiet, robot=args.robot,
+                       urdf_path=args.urdf)
     elapsed = time.perf_counter() - begin
     out = Path(args.out)
-    print(f"demo finished in {elapsed:.1f} s; wrote {out / 'recording.rrd'}, {out / 'metrics.json'} and figures in {out}")
-    print(f"open the recording with: rerun {out / 'recording.rrd'}")
+    if not args.quiet:  # --quiet: nothing at all on success (the files and the exit status say it)
+        print(f"demo finished in {elapsed:.1f} s; wrote {out / 'recording.rrd'}, {out / 'metrics.json'} and figures in {out}")
+        print(f"open the recording with: rerun {out / 'recording.rrd'}")
     if args.json:
         print(json.dumps(metrics, indent=2, default=str))
     return 0
@@ -115,7 +116,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="the robot's URDF; required for adam (robotDummy.urdf, not shipped: no stated "
                            "licence), default the preset's own for iiwa and panda")
     demo.add_argument("--smoke", action="store_true", help="shrink sizes for a quick check")
-    demo.add_argument("--quiet", action="store_true", help="no progress display")
+    demo.add_argument("--quiet", action="store_true",
+                      help="print nothing on success: no progress, no closing lines, no warnings (errors "
+                           "still print; -v still logs; --json still prints the metrics)")
     demo.add_argument("--json", action="store_true", help="also print the metrics as JSON")
     demo.set_defaults(run=_demo)
 
@@ -142,6 +145,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _log_level(args: argparse.Namespace) -> int:
+    """INFO with ``-v``; ERROR with ``demo --quiet`` (a warning, such as the meshes a URDF names but
+    PyBullet cannot find, would break the silence; metrics.json lists the links left without
+    collision geometry); WARNING otherwise."""
+    if args.verbose:
+        return logging.INFO
+    return logging.ERROR if getattr(args, "quiet", False) else logging.WARNING
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the console script: ``torchpwlfd demo --out DIR [--robot iiwa|panda|adam]``, ``table1 ...``, ``bench ...``.
 
@@ -154,8 +166,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         ``--version`` and bad arguments exit through ``SystemExit`` (status 0 / 0 / 2) as argparse does.
     """
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
-                        format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(level=_log_level(args), stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
+    if getattr(args, "quiet", False) and not args.verbose:
+        logging.captureWarnings(True)  # a library's warnings.warn goes through logging, under ERROR: not shown
     try:
         return int(args.run(args))
     except KeyboardInterrupt:
