@@ -157,6 +157,9 @@ def test_obstacle_step_goes_around_the_pillar_without_collision(smoke_run):
         assert metrics["checks"][name]["passed"], name
     assert re.fullmatch(r"\[12/14\] iiwa: adapting around a pillar \(8 cm clearance\).+: done in \d+\.\d\d s", lines[12]), lines[12]
     assert "around the pillar: min clearance" in lines[-1] and "0 collisions in PyBullet" in lines[-1]
+    # "solved" is the tool point's: the line says only it is kept clear and names the whole-arm route
+    assert obstacle["kept_clear"] == "tool point"
+    assert "of the tool point (only it is kept clear, not the links; whole-arm route: tp.obstacles.adapt_joint)" in lines[-1]
 
 
 def test_pillar_stands_under_the_path():

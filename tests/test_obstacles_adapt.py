@@ -205,6 +205,21 @@ def test_pose_primitive_tool_point_keeps_the_clearance():
     pos_v, quat_v = result(pv.t)
     plain_err = float((pmodel.adapt(pv)(pv.t)[0] - pv.position).abs().max())
     assert float((pos_v - pv.position).abs().max()) <= plain_err + 100 * EPS * float(result.report.term_magnitude)
+    # "solved" covers the tool point alone: the report and its summary say so and name the whole-arm route
+    assert result.report.solved and result.report.kept_clear == "tool point"
+    summary = result.report.summary()
+    assert "only the tool point is kept clear, not the arm's links" in summary
+    assert "JointMovementPrimitive.adapt(..., obstacles=...)" in summary and "torchpwlfd.obstacles.adapt_joint" in summary
+
+
+def test_position_report_says_the_path_is_kept_clear(model_2d, grid):
+    vias, obstacles, clearance = _scene(model_2d, grid)
+    report = adapt(model_2d, vias, obstacles, clearance, t=grid).report
+    assert report.kept_clear == "path"
+    assert report.summary().endswith("; the path's points are kept clear")
+    assert "tool point" not in report.summary() and "adapt_joint" not in report.summary()
+    with pytest.raises(ValueError, match="kept_clear must be 'path', 'tool point' or 'arm', got 'links'"):
+        type(report)(**{**report.__dict__, "kept_clear": "links"})
 
 
 @pytest.mark.parametrize("kwargs, error, match", [

@@ -171,6 +171,7 @@ def test_adapted_arm_keeps_the_clearance_and_meets_the_via_points(robot, request
     vias, box, _ = _scene(robot, built, seed=5)
     result = model.adapt(vias, obstacles=[box], clearance=CLEARANCE)
     _check_result(arm, model, vias, box, result)
+    assert result.report.kept_clear == "arm" and result.report.summary().endswith("; every link of the arm is kept clear")
 
 
 @pytest.mark.parametrize("robot", ["iiwa", "panda"])

@@ -314,7 +314,8 @@ def _obstacle_note(part: dict[str, Any]) -> str:
     if not obstacle:
         return ""
     links = f" ({', '.join(obstacle['colliding_links'])})" if obstacle["colliding_links"] else ""
-    return (f", around the pillar: min clearance {1e3 * obstacle['min_clearance_m']:.0f} mm (tool point), "
+    return (f", around the pillar: min clearance {1e3 * obstacle['min_clearance_m']:.0f} mm of the tool point (only it is "
+            "kept clear, not the links; whole-arm route: tp.obstacles.adapt_joint), "
             f"{obstacle['collisions']} collisions in PyBullet{links} (plain adaptation: {obstacle['plain_collisions']})")
 
 
@@ -862,8 +863,8 @@ def _obstacle_step(tp, setup: _RobotSetup, pose_model, adapted: dict[str, Any]) 
 
 
 def _plain_report(report) -> dict[str, Any]:
-    """The adaptation's own report (one via-pose set) as plain numbers."""
-    return {"solved": bool(report.solved), "min_clearance_m": float(report.min_clearance),
+    """The adaptation's own report (one via-pose set) as plain numbers; ``solved`` is the tool point's."""
+    return {"solved": bool(report.solved), "kept_clear": report.kept_clear, "min_clearance_m": float(report.min_clearance),
             "iterations": int(report.iterations), "max_acceleration_ratio": float(report.max_acceleration_ratio)}
 
 

@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Sequence
 
 import torch
@@ -82,7 +82,9 @@ class ObstacleReport:
     """How the obstacle-aware adaptation went, per via-point/obstacle set `(*B,)`.
 
     Attributes:
-        solved: `(*B,)` bool: ``clear`` and ``smooth``.
+        solved: `(*B,)` bool: ``clear`` and ``smooth``, for what ``kept_clear`` names and nothing
+            else: after :func:`adapt_pose` the tool point is clear, the arm's links may still hit
+            an obstacle (replay with ``tp.sim.check_in_pybullet(..., obstacles=...)`` to see).
         clear: `(*B,)` bool, the clearance holds on every point of the check grid.
         smooth: `(*B,)` bool, ``max_acceleration_ratio`` within the bound asked for (a clear path
             that swings far away to get there is no solution either).
@@ -98,6 +100,11 @@ class ObstacleReport:
             via-points, so they are met to ``eps x term_magnitude`` beyond the obstacle-free accuracy.
         clearance: the required clearance.
         time_s: wall time of the whole call (obstacle-free adaptation included), seconds.
+        kept_clear: what the clearance is kept for: ``"path"`` (:func:`adapt`: the adapted
+            path's points), ``"tool point"`` (:func:`adapt_pose`: the tool point only, not the
+            arm's links; the whole-arm route is :func:`torchpwlfd.obstacles.adapt_joint`, through
+            ``JointMovementPrimitive.adapt(..., obstacles=...)``) or ``"arm"`` (every link's capsules).
+            :meth:`summary` says it.
     """
 
     solved: torch.Tensor
@@ -111,16 +118,29 @@ class ObstacleReport:
     term_magnitude: torch.Tensor
     clearance: float
     time_s: float
+    kept_clear: str = "path"
+
+    def __post_init__(self) -> None:
+        if self.kept_clear not in ("path", "tool point", "arm"):
+            raise ValueError(f"kept_clear must be 'path', 'tool point' or 'arm', got {self.kept_clear!r}")
 
     @property
     def all_solved(self) -> bool:
         return bool(self.solved.all())
 
+    @property
+    def kept_clear_note(self) -> str:
+        """What ``solved`` covers, in words (the end of :meth:`summary`)."""
+        if self.kept_clear == "tool point":
+            return ("only the tool point is kept clear, not the arm's links: for every link use the whole-arm "
+                    "route, JointMovementPrimitive.adapt(..., obstacles=...) (torchpwlfd.obstacles.adapt_joint)")
+        return "every link of the arm is kept clear" if self.kept_clear == "arm" else "the path's points are kept clear"
+
     def summary(self) -> str:
         n = self.solved.numel()
         return (f"{int(self.solved.sum())}/{n} solved ({int(self.clear.sum())} clear, {int(self.smooth.sum())} smooth), min clearance {float(self.min_clearance.min()):.4g} "
                 f"(required {self.clearance:.4g}), worst penetration {float(self.penetration.max()):.4g}, "
-                f"iterations <= {int(self.iterations.max()) if n else 0}, {1e3 * self.time_s:.2f} ms")
+                f"iterations <= {int(self.iterations.max()) if n else 0}, {1e3 * self.time_s:.2f} ms; {self.kept_clear_note}")
 
 
 class ObstacleAvoidanceError(RuntimeError):
@@ -449,7 +469,11 @@ def adapt_pose(pose_model: Any, via_points: Any, obstacles: Obstacle | Sequence[
     """Adapt a pose primitive so that its tool position keeps ``clearance`` from 3-D obstacles.
 
     The same method as :func:`adapt` on the three position outputs of the pose GP; the
-    orientation is the obstacle-free adaptation's (via orientations met exactly as before).
+    orientation is the obstacle-free adaptation's (via orientations met exactly as before). Only
+    the tool point is kept clear: an arm's links reaching past it can still hit an obstacle while
+    ``report.solved`` is True (``report.kept_clear == "tool point"``, and the summary says so); the
+    whole-arm route is :func:`torchpwlfd.obstacles.adapt_joint`
+    (``JointMovementPrimitive.adapt(via_points, obstacles=..., clearance=...)``).
 
     Args:
         pose_model: a fitted :class:`~torchpwlfd.PoseMovementPrimitive`.
@@ -474,4 +498,5 @@ def adapt_pose(pose_model: Any, via_points: Any, obstacles: Obstacle | Sequence[
     position_of = (lambda grid: base(grid)[0])
     correction, report = _run(position_of, state, gp.n_dims, 3, via_points.t, y, obstacles, clearance, t, n_grid,
                               gp.time_range, max_iterations, margin, max_acceleration_ratio, check_vias, dtype, device)
+    report = replace(report, kept_clear="tool point")
     return _finish(ObstacleAdaptedPosePrimitive(base, correction, report), start, on_failure)

@@ -133,7 +133,7 @@ class ArmObstacleReport(ObstacleReport):
     """
 
     def __init__(self, *, within_limits: torch.Tensor, closest_link: torch.Tensor, **fields: Any):
-        super().__init__(**fields)
+        super().__init__(**{"kept_clear": "arm", **fields})
         self.within_limits = within_limits
         self.closest_link = closest_link
 
