@@ -293,7 +293,7 @@ def test_plot_trajectory_2d(tmp_path, session):
     _assert_png(tmp_path / "traj.png")
     ax = fig.axes[0]
     assert len(ax.lines) == 2 + 1 + 2 + 2  # demos, prior, adapted sets, U-frames
-    assert len(ax.collections) == 2  # one via-point scatter per set
+    assert len(ax.collections) == 2 + 2  # one via-point scatter per set; start, goal
     np.testing.assert_allclose(ax.lines[-1].get_xydata(), plots.u_frame(prior[-1], math.pi, 0.08 * 2.0), atol=0.05)
 
     fig = plots.plot_trajectory_2d([prior, adapted], frames=[[0.0, 1.0, 0.0]])
@@ -309,15 +309,108 @@ def test_plot_path_3d(tmp_path, session):
     _assert_png(tmp_path / "path3d.png")
     ax = fig.axes[0]
     assert len(ax.lines) == 1
-    assert len(ax.collections) == 3 + 1  # x, y, z axes; via-points
+    assert len(ax.collections) == 3 + 1 + 2  # x, y, z axes; via-points; start, goal
     assert len(ax.collections[0].get_segments()) == 5  # samples 0, 5, 10, 15, 20
 
-    fig = plots.plot_path_3d(position.expand(2, T, 3), labels=["a", "b"])
+    fig = plots.plot_path_3d(position.expand(2, T, 3), labels=["a", "b"], mark_ends=False)
     assert len(fig.axes[0].lines) == 2 and len(fig.axes[0].collections) == 0
     with pytest.raises(ValueError, match="quaternion must have shape"):
         plots.plot_path_3d(position, quaternion[:-1])
     with pytest.raises(ValueError, match="axes_every"):
         plots.plot_path_3d(position, quaternion, axes_every=0)
+
+
+def _drawn_labels(ax) -> set[str]:
+    """Labels of the visible artists of ``ax`` that a legend may list (not ``_``-prefixed)."""
+    artists = [*ax.lines, *ax.collections]
+    return {a.get_label() for a in artists if a.get_visible() and not a.get_label().startswith("_")}
+
+
+def _legend_texts(ax) -> list[str]:
+    legend = ax.get_legend()
+    assert legend is not None
+    return [text.get_text() for text in legend.get_texts()]
+
+
+def _assert_legend_is_what_is_drawn(ax) -> list[str]:
+    """The legend lists every labelled, visible artist once, and nothing else."""
+    texts = _legend_texts(ax)
+    assert len(texts) == len(set(texts)), texts
+    assert set(texts) == _drawn_labels(ax), (texts, _drawn_labels(ax))
+    return texts
+
+
+def _by_label(ax, label: str):
+    (artist,) = [c for c in ax.collections if c.get_label() == label]
+    return artist
+
+
+def test_sets_are_named_alike_in_every_figure(session):
+    """One set name, given once, in the per-dimension, 2-D and 3-D figures' legends."""
+    t, position, quaternion, _ = session
+    names = ["goal moved", "waypoint raised"]
+    adapted = position.expand(2, T, 3) + torch.tensor([[[0.1, 0, 0]], [[0, 0.1, 0]]], dtype=torch.float64)
+    dims = plots.plot_dimensions(t, position, corrected=adapted, set_names=names)
+    flat = plots.plot_trajectory_2d({"prior mean": position, **{n: adapted[b] for b, n in enumerate(names)}})
+    paths = plots.plot_path_3d(torch.cat([position[None], adapted]), labels=["prior mean", *names])
+    for ax in (dims.axes[2], flat.axes[0], paths.axes[0]):
+        texts = _assert_legend_is_what_is_drawn(ax)
+        assert [x for x in texts if x in names] == names
+    # unnamed: "set 0", "set 1" in both figures that name sets themselves
+    assert {"set 0", "set 1"} <= set(_legend_texts(plots.plot_dimensions(t, position, corrected=adapted).axes[2]))
+    assert {"set 0", "set 1"} <= set(_legend_texts(plots.plot_path_3d(adapted).axes[0]))
+    with pytest.raises(ValueError, match="set_names has 1 entries but corrected has 2 sets"):
+        plots.plot_dimensions(t, position, corrected=adapted, set_names=["one"])
+
+
+def test_start_and_goal_are_marked(session):
+    t, position, quaternion, _ = session
+    adapted = position[:, :2].expand(2, T, 2) + torch.tensor([[[0.1, 0.0]], [[0.0, 0.2]]], dtype=torch.float64)
+    ax = plots.plot_trajectory_2d({"prior mean": position[:, :2], "adapted": adapted}).axes[0]
+    assert {"start", "goal"} <= set(_assert_legend_is_what_is_drawn(ax))
+    every = torch.cat([position[None, :, :2], adapted]).numpy()  # the three drawn trajectories
+    np.testing.assert_array_equal(_by_label(ax, "start").get_offsets(), every[:, 0])  # the same numbers, copied
+    np.testing.assert_array_equal(_by_label(ax, "goal").get_offsets(), every[:, -1])  # the same numbers, copied
+    ax3 = plots.plot_path_3d(position, quaternion).axes[0]
+    assert {"start", "goal"} <= set(_assert_legend_is_what_is_drawn(ax3))
+    for label, row in (("start", 0), ("goal", -1)):
+        xyz = np.stack([np.asarray(c) for c in _by_label(ax3, label)._offsets3d], -1)
+        np.testing.assert_array_equal(xyz, position.numpy()[[row]])  # the same numbers, copied
+    unmarked = plots.plot_trajectory_2d(adapted, mark_ends=False).axes[0]
+    assert not {"start", "goal"} & _drawn_labels(unmarked)
+
+
+def test_orientation_axes_have_a_colour_key_and_the_axes_units(session):
+    from matplotlib.colors import to_rgba
+
+    t, position, quaternion, _ = session
+    ax = plots.plot_path_3d(position.expand(2, T, 3), quaternion.expand(2, T, 4), labels=["a", "b"]).axes[0]
+    texts = _assert_legend_is_what_is_drawn(ax)
+    handles = dict(zip(texts, ax.get_legend().legend_handles))
+    for label, colour in zip(("frame x axis", "frame y axis", "frame z axis"), ("#e62828", "#28c828", "#285ae6")):
+        assert label in texts  # once, though both paths draw their axes
+        np.testing.assert_array_equal(_by_label(ax, label).get_colors()[0], to_rgba(colour))
+        np.testing.assert_array_equal(to_rgba(handles[label].get_color()), to_rgba(colour))
+    assert (ax.get_xlabel(), ax.get_ylabel(), ax.get_zlabel()) == ("x [m]", "y [m]", "z [m]")
+    ax = plots.plot_path_3d(position, unit="mm").axes[0]
+    assert (ax.get_xlabel(), ax.get_zlabel()) == ("x [mm]", "z [mm]")
+    assert "frame x axis" not in _drawn_labels(ax)  # no quaternions, no axes, no key
+    ax = plots.plot_trajectory_2d(position[:, :2], unit="mm").axes[0]
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("x [mm]", "y [mm]")
+    dims = plots.plot_dimensions(t, position, dim_names=["x [m]", "y [m]", "z [m]"])
+    assert [a.get_ylabel() for a in dims.axes] == ["x [m]", "y [m]", "z [m]"] and dims.axes[-1].get_xlabel() == "t [s]"
+
+
+def test_a_band_or_demonstration_under_the_mean_is_not_listed(session):
+    """A band narrower than the mean line, and a demonstration it covers, are named by the mean's
+    entry; a wide band and demonstrations off the mean get entries of their own."""
+    t, position, _, _ = session
+    covered = plots.plot_dimensions(t, position, torch.full_like(position, 1e-12), demos=[(t, position)])
+    texts = _assert_legend_is_what_is_drawn(covered.axes[0])
+    assert [" ".join(x.split()) for x in texts] == ["prior mean (covers the demonstration and its ± 2 std band)"]
+    shown = plots.plot_dimensions(t, position, torch.full_like(position, 0.04),
+                                  demos=[(t, position + 0.3), (t, position - 0.3)])
+    assert _assert_legend_is_what_is_drawn(shown.axes[0]) == ["demonstrations", "prior mean", "prior ± 2 std"]
 
 
 def _rows():

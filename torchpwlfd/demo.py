@@ -60,6 +60,7 @@ import torch
 
 from torchpwlfd._c_output import _c_output_discarded, _import_pybullet_quietly  # noqa: F401
 from torchpwlfd._validation import check_num_threads, torch_threads
+from torchpwlfd.demo_figures import lasa_figures, robot_figures
 
 __all__ = ["run_demo", "DemoError", "DEFAULT_SHAPE", "LASA_SCENARIOS", "IIWA_SCENARIOS", "TARGETS", "ROBOTS",
            "PANDA_BASE_POSITION", "PANDA_TOOL_QUATERNION", "ADAM_SCENARIOS", "ADAM_JOINT_WAYPOINTS", "robot_targets",
@@ -449,7 +450,9 @@ def _lasa_part(tp, out: Path, sizes: _Sizes, shape: str, steps: _Steps, files: d
         run = _lasa_adapt(tp, model, sizes, result)
 
     with steps("lasa_figures", "LASA: figures"):
-        _lasa_figures(out, files, sizes, shape, result, len(demos), aligned, one, run)
+        lasa_figures(out, files, run, [s[0] for s in LASA_SCENARIOS], shape=shape, aligned=aligned,
+                     mean_one=one.predict(run.t)[0], n_samples=sizes.n_samples,
+                     kernels=(result["one_demo"]["kernel"], result["all_demos"]["kernel"]))
 
     with steps("lasa_rerun", "LASA: Rerun recording lasa.rrd"):
         _lasa_recording(out, files, aligned, run)
@@ -568,45 +571,6 @@ def _lasa_scenarios(adapted, y_via, d_via, via_error, direction_error) -> list[d
             "direction_error_rad": float(direction_error[b].max()),
         })
     return scenarios
-
-
-def _lasa_figures(out: Path, files: dict[str, str], sizes: _Sizes, shape: str, result: dict[str, Any], n_demos: int,
-                  aligned, one, run: _LasaAdaptation) -> None:
-    """The LASA part's four figures, saved under ``out`` and listed in ``files``."""
-    from torchpwlfd.viz import plots
-
-    t, mean, adapted, y_via, d_via, sample_set = run.t, run.mean, run.adapted, run.y_via, run.d_via, run.sample_set
-    frames = []
-    for b in range(len(LASA_SCENARIOS)):
-        # the start U opens along the heading; the end U opens against the exit direction
-        frames.append([*y_via[b, 0].tolist(), math.atan2(d_via[b, 0, 1], d_via[b, 0, 0])])
-        frames.append([*y_via[b, 1].tolist(), math.atan2(-d_via[b, 1, 1], -d_via[b, 1, 0])])
-    mean_one_grid, _ = one.predict(t)
-    adapted_sets = {"learned mean": mean}
-    adapted_sets.update({name: adapted[b] for b, (name, *_rest) in enumerate(LASA_SCENARIOS)})
-    samples_fig = plots.plot_trajectory_2d(
-        {"sample paths": run.samples, "adapted mean": adapted[sample_set]}, via_points=y_via[sample_set],
-        frames=frames[2 * sample_set: 2 * sample_set + 2],
-        title=f"{sizes.n_samples} adapted sample paths ({LASA_SCENARIOS[sample_set][0]})")
-    _one_legend_entry(samples_fig, sizes.n_samples)
-    figures = {
-        "demo_lasa_learning": plots.plot_trajectory_2d(
-            {"one demonstration": mean_one_grid, f"{n_demos} aligned demonstrations": mean},
-            demos=aligned, title=f"LASA {shape}: learned means (kernels {result['one_demo']['kernel']}, "
-                                 f"{result['all_demos']['kernel']})"),
-        "demo_lasa_dimensions": plots.plot_dimensions(
-            t, mean, run.var, adapted, run.t_via, y_via, demos=aligned, dim_names=["x [mm]", "y [mm]"]),
-        "demo_lasa": plots.plot_trajectory_2d(
-            adapted_sets, via_points=y_via, frames=frames, demos=aligned[:1],
-            title=f"LASA {shape}: {len(LASA_SCENARIOS)} via-point sets with headings, one batched update"),
-        "demo_lasa_samples": samples_fig,
-    }
-    for fig in (figures["demo_lasa_learning"], figures["demo_lasa"], samples_fig):
-        fig.axes[0].set_xlabel("x [mm]")
-        fig.axes[0].set_ylabel("y [mm]")
-    for name, fig in figures.items():
-        plots.save_figure(fig, out / f"{name}.png", dpi=110)
-        files[name] = f"{name}.png"
 
 
 def _lasa_recording(out: Path, files: dict[str, str], aligned, run: _LasaAdaptation) -> None:
@@ -795,7 +759,7 @@ def _robot_part(tp, out: Path, sizes: _Sizes, steps: _Steps, files: dict[str, st
         result["obstacle"] = around.summary
     names = [s[0] for s in scenarios]
     with steps(f"{robot}_figures", f"{robot}: figures"):
-        _robot_figures(out, files, setup, pose_model, adapted, names, sizes)
+        robot_figures(out, files, setup.name, setup.demo, pose_model, adapted, names, sizes.iiwa_grid)
 
     with steps(f"{robot}_rerun", f"{robot}: Rerun recording recording.rrd"):
         _robot_recording(out, files, setup, pose_model, adapted, ik, report, names, around)
@@ -913,27 +877,6 @@ def _joint_range_used(arm, q: torch.Tensor) -> dict[str, list[float]]:
     return {"joint_range_used_min": flat.min(0).values.tolist(), "joint_range_used_max": flat.max(0).values.tolist()}
 
 
-def _robot_figures(out: Path, files: dict[str, str], setup: _RobotSetup, pose_model, adapted, names, sizes) -> None:
-    from torchpwlfd.viz import plots
-
-    t, vias, demo = adapted["t"], adapted["vias"], setup.demo
-    prior_p, prior_q = pose_model.predict(t)
-    prior_var, _ = pose_model.predict_variance(t)
-    figures = {
-        f"demo_{setup.name}": plots.plot_path_3d(
-            torch.cat([prior_p[None], adapted["p"]]), torch.cat([prior_q[None], adapted["q"]]),
-            via_points=vias.position, labels=["learned mean", *names], axes_every=max(1, sizes.iiwa_grid // 6),
-            title=f"{setup.name}: learned and adapted tool poses"),
-        f"demo_{setup.name}_dimensions": plots.plot_dimensions(
-            t, prior_p, prior_var, adapted["p"], vias.t, vias.position, demos=[(demo.t, demo.position)],
-            dim_names=["x [m]", "y [m]", "z [m]"]),
-    }
-    figures[f"demo_{setup.name}"].axes[0].view_init(elev=20, azim=-30)
-    for name, fig in figures.items():
-        plots.save_figure(fig, out / f"{name}.png", dpi=110)
-        files[name] = f"{name}.png"
-
-
 def _robot_recording(out: Path, files: dict[str, str], setup: _RobotSetup, pose_model, adapted, ik, report,
                      names, around: _ObstacleRun) -> None:
     from torchpwlfd.viz.rerun import Recording
@@ -959,16 +902,6 @@ def _robot_recording(out: Path, files: dict[str, str], setup: _RobotSetup, pose_
     recording.save(out / "recording.rrd")
     recording.close()
     files["recording"] = "recording.rrd"
-
-
-def _one_legend_entry(fig, n_paths: int) -> None:
-    """Sample paths drawn thin and faint, with one legend entry for all of them."""
-    ax = fig.axes[0]
-    for k, line in enumerate(ax.lines[:n_paths]):
-        line.set_linewidth(1.0)
-        line.set_alpha(0.6)
-        line.set_label("sample paths" if k == 0 else "_nolegend_")
-    ax.legend(fontsize="small")
 
 
 # ---------------------------------------------------------------------------------------- checks

@@ -13,9 +13,12 @@ What each figure holds (so a figure can be checked by counting its artists):
   one line per set, one scatter per set with via-points. Corrected: the prior mean (dashed), one
   line per set, one band per set with ``corrected_var``, one scatter per set with via-points.
 - :func:`plot_trajectory_2d`: one line per demonstration, per trajectory, per U-shaped frame; one
-  scatter per via-point set.
+  scatter per via-point set; with ``mark_ends`` a start and a goal scatter.
 - :func:`plot_path_3d`: one line per path; with quaternions three line collections (x, y, z axes)
-  per path; one scatter for via-points.
+  per path; one scatter for via-points; with ``mark_ends`` a start and a goal scatter.
+
+Legends list what is drawn and can be seen, nothing else (:mod:`torchpwlfd.viz.marks`); sets are
+named by ``set_names`` / ``labels`` / the mapping's keys, the same in every figure of a session.
 - :func:`plot_method_comparison`: one bar axis per metric with one bar group per method, and a
   table of the means.
 """
@@ -24,13 +27,16 @@ from __future__ import annotations
 
 import logging
 import math
+import textwrap
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
 
-from torchpwlfd._validation import as_float_tensor
+from torchpwlfd.viz import marks
+from torchpwlfd.viz._arrays import numpy_of as _numpy
+from torchpwlfd.viz.u_frames import frames_of, u_frame
 
 __all__ = [
     "plot_dimensions",
@@ -54,30 +60,15 @@ _METRIC_TITLES = {
     "extent": "Extent",
     "time_s": "Time [s] (lower is better)",
 }
-_TAB10 = (
-    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd",
-    "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf",
-)
+_TAB10 = marks.TAB10
 _DEMO_COLOR = "#969696"
-_AXIS_COLORS = ("#e62828", "#28c828", "#285ae6")
-
-
-def _numpy(value: Any, name: str, *, allow_nan: bool = False) -> np.ndarray:
-    array = as_float_tensor(value, name, allow_nan=allow_nan).detach().cpu().to(torch.float64).numpy()
-    if array.ndim == 1 and array.shape[0] == 1 and np.ndim(value) == 0:
-        array = array.reshape(())  # as_float_tensor turns a bare number into shape (1,)
-    return array
+_MEAN_WIDTH = 1.8  # pt, the learned mean's line (a band or demonstration within it cannot be seen)
 
 
 def _figure(figsize: tuple[float, float]):
     from matplotlib.figure import Figure
 
     return Figure(figsize=figsize, layout="constrained")
-
-
-def _set_color(index: int) -> str:
-    """Colour of adapted set ``index`` (orange, green, red, ...)."""
-    return _TAB10[(1 + index) % len(_TAB10)]
 
 
 def _demo_arrays(demos: Any) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -138,6 +129,7 @@ def plot_dimensions(
     *,
     corrected_var: Any = None,
     dim_names: Sequence[str] | None = None,
+    set_names: Sequence[str] | None = None,
     n_std: float = 2.0,
     path: str | Path | None = None,
 ):
@@ -157,8 +149,11 @@ def plot_dimensions(
         y_v: `(M, D)` or `(*B, M, D)` via-point values; NaN = free (not drawn).
         demos: demonstrations (``Demonstration`` objects or ``(t, y)`` pairs), drawn in grey.
         corrected_var: `(*B, T, D)` variance of the corrected trajectories (a band per set).
-        dim_names: row titles (default ``dim 0``, ``dim 1``, ...).
-        n_std: band half-width in standard deviations.
+        dim_names: row titles, with units (``"x [m]"``; default ``dim 0``, ``dim 1``, ...).
+        set_names: one legend name per corrected set, as the session's other figures name them
+            (default ``set 0``, ``set 1``, ...; ``corrected`` for a single set).
+        n_std: band half-width in standard deviations (a band, or a demonstration, within the
+            mean line's width is not listed: the mean's legend entry says it covers it).
         path: also write the figure there (:func:`save_figure`).
 
     Returns:
@@ -172,7 +167,10 @@ def plot_dimensions(
     n_sets = 1 if sets is None else sets.shape[0]
     via_t, via_y = _check_via_points(t_v, y_v, mean.shape[1], n_sets)
     demo_arrays = _check_dimension_options(n_std, dim_names, mean.shape[1], demos)
-    fig = _dimensions_figure(times, mean, std, sets, corrected_std, via_t, via_y, demo_arrays, dim_names, n_std)
+    if set_names is not None and len(set_names) != n_sets:
+        raise ValueError(f"set_names has {len(set_names)} entries but corrected has {n_sets} sets")
+    names = list(set_names) if set_names is not None else (["corrected"] if n_sets == 1 else [f"set {b}" for b in range(n_sets)])
+    fig = _dimensions_figure(times, mean, std, (sets, names), corrected_std, via_t, via_y, demo_arrays, dim_names, n_std)
     if path is not None:
         save_figure(fig, path)
     return fig
@@ -274,7 +272,7 @@ def _dimensions_figure(
     times: np.ndarray,
     mean: np.ndarray,
     std: np.ndarray | None,
-    sets: np.ndarray | None,
+    named_sets: tuple[np.ndarray | None, list[str]],
     corrected_std: np.ndarray | None,
     via_t: np.ndarray | None,
     via_y: np.ndarray | None,
@@ -283,7 +281,7 @@ def _dimensions_figure(
     n_std: float,
 ):
     """One row per dimension: the prior column and, with corrected sets, correction and corrected."""
-    d = mean.shape[1]
+    (sets, names), d = named_sets, mean.shape[1]
     n_cols = 1 if sets is None else 3
     fig = _figure((4.0 * n_cols, 2.2 * d + 0.6))
     axes = fig.subplots(d, n_cols, squeeze=False, sharex=True)
@@ -291,13 +289,15 @@ def _dimensions_figure(
         label = dim_names[i] if dim_names is not None else f"dim {i}"
         _draw_prior_column(axes[i, 0], i, label, times, mean, std, demo_arrays, n_std)
         if sets is not None:
-            _draw_corrected_columns(axes[i, 1], axes[i, 2], i, times, mean, sets, corrected_std, via_t, via_y, n_std)
+            _draw_corrected_columns(axes[i, 1], axes[i, 2], i, times, mean, sets, corrected_std, via_t, via_y, n_std,
+                                    names)
     axes[0, 0].set_title("prior")
     if sets is not None:
         axes[0, 1].set_title("correction")
         axes[0, 2].set_title("corrected")
-        axes[0, 2].legend(fontsize="small")
-    axes[0, 0].legend(fontsize="small")
+        # beside the column, not over the paths
+        marks.legend(axes[0, 2], fontsize="small", loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    marks.legend(axes[0, 0], fontsize="small")
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     return fig
@@ -313,13 +313,34 @@ def _draw_prior_column(
     demo_arrays: list[tuple[np.ndarray, np.ndarray]],
     n_std: float,
 ) -> None:
-    for k, (dt, dy) in enumerate(demo_arrays):
-        ax.plot(dt, dy[:, i], color=_DEMO_COLOR, lw=0.8, label="demonstrations" if k == 0 else None)
-    ax.plot(times, mean[:, i], color=_TAB10[0], lw=1.8, label="prior mean")
+    demo_lines = [ax.plot(dt, dy[:, i], color=_DEMO_COLOR, lw=0.8)[0] for dt, dy in demo_arrays]
+    mean_line = ax.plot(times, mean[:, i], color=_TAB10[0], lw=_MEAN_WIDTH)[0]
+    band = None
     if std is not None:
-        ax.fill_between(times, mean[:, i] - n_std * std[:, i], mean[:, i] + n_std * std[:, i],
-                        color=_TAB10[0], alpha=0.2, lw=0, label=f"prior ± {n_std:g} std")
+        band = ax.fill_between(times, mean[:, i] - n_std * std[:, i], mean[:, i] + n_std * std[:, i],
+                               color=_TAB10[0], alpha=0.2, lw=0)
+    _label_prior(ax, i, times, mean, std, demo_arrays, n_std, (mean_line, demo_lines, band))
     ax.set_ylabel(label)
+
+
+def _label_prior(ax: Any, i: int, times: np.ndarray, mean: np.ndarray, std: np.ndarray | None,
+                 demo_arrays: list[tuple[np.ndarray, np.ndarray]], n_std: float, artists: tuple) -> None:
+    """Legend labels for what can be seen: a band or demonstrations within the mean line's width
+    are named in the mean's label instead ("covers ...")."""
+    mean_line, demo_lines, band = artists
+    covered = []
+    deviation = max((float(np.nanmax(np.abs(dy[:, i] - np.interp(dt, times, mean[:, i])))) for dt, dy in demo_arrays),
+                    default=math.nan)
+    if demo_lines and marks.hidden_under_line(ax, deviation, _MEAN_WIDTH):
+        covered.append("the demonstration" if len(demo_lines) == 1 else "the demonstrations")
+    elif demo_lines:
+        demo_lines[0].set_label("demonstrations" if len(demo_lines) > 1 else "demonstration")
+    if band is not None and marks.hidden_under_line(ax, float(n_std * np.nanmax(std[:, i])), _MEAN_WIDTH):
+        covered.append(f"its ± {n_std:g} std band")
+    elif band is not None:
+        band.set_label(f"prior ± {n_std:g} std")
+    # wrapped: a legend entry as wide as one column of axes
+    mean_line.set_label(textwrap.fill(f"prior mean (covers {' and '.join(covered)})", 26) if covered else "prior mean")
 
 
 def _draw_corrected_columns(
@@ -333,15 +354,15 @@ def _draw_corrected_columns(
     via_t: np.ndarray | None,
     via_y: np.ndarray | None,
     n_std: float,
+    names: list[str],
 ) -> None:
     """Dimension ``i`` of the correction (with the via-point residuals) and of the corrected sets."""
     ax_c.axhline(0.0, color="0.5", lw=0.8)
     ax_p.plot(times, mean[:, i], color=_TAB10[0], lw=1.2, ls="--", label="prior mean")
     for b in range(sets.shape[0]):
-        color = _set_color(b)
-        set_label = "corrected" if sets.shape[0] == 1 else f"corrected {b}"
+        color = marks.set_color(b)
         ax_c.plot(times, sets[b, :, i] - mean[:, i], color=color, lw=1.5)
-        ax_p.plot(times, sets[b, :, i], color=color, lw=1.8, label=set_label)
+        ax_p.plot(times, sets[b, :, i], color=color, lw=1.8, label=names[b])
         if corrected_std is not None:
             ax_p.fill_between(times, sets[b, :, i] - n_std * corrected_std[b, :, i],
                               sets[b, :, i] + n_std * corrected_std[b, :, i], color=color, alpha=0.2, lw=0)
@@ -352,52 +373,6 @@ def _draw_corrected_columns(
             ax_c.scatter(tv, residual, color=color, edgecolor="k", zorder=3, s=30)
             ax_p.scatter(tv, yv, color=color, edgecolor="k", zorder=3, s=30,
                          label="via-points" if b == 0 else None)
-
-
-def u_frame(position: Any, heading: float, size: float, depth: float | None = None) -> np.ndarray:
-    """Corners of a U-shaped frame: its closed base centred at ``position``, arms along ``heading``.
-
-    The U opens towards ``heading``: a trajectory leaving a start frame, or entering an end frame
-    (then pass the heading the opening faces), goes through the opening.
-
-    Args:
-        position: `(2,)` centre of the base.
-        heading: direction the U opens to, radians from the x axis (counter-clockwise).
-        size: width of the U (units of the positions).
-        depth: length of the arms (default ``0.7 * size``).
-
-    Returns:
-        `(4, 2)` polyline: arm tip, base corner, base corner, arm tip.
-    """
-    p = _numpy(position, "position").reshape(2)
-    depth = 0.7 * size if depth is None else depth
-    u = np.array([math.cos(heading), math.sin(heading)])
-    n = np.array([-u[1], u[0]])
-    half = 0.5 * size
-    return np.stack([p + half * n + depth * u, p + half * n, p - half * n, p - half * n + depth * u])
-
-
-def _frames(frames: Any) -> tuple[np.ndarray, np.ndarray]:
-    """``frames`` -> positions `(K, 2)`, headings `(K,)` radians."""
-    if isinstance(frames, Mapping):
-        if "position" not in frames or not ({"heading", "direction"} & set(frames)):
-            raise ValueError("frames as a mapping needs 'position' and 'heading' (radians) or 'direction'")
-        pos = _numpy(frames["position"], "frames['position']").reshape(-1, 2)
-        if "heading" in frames:
-            heading = _numpy(frames["heading"], "frames['heading']").reshape(-1)
-        else:
-            direction = _numpy(frames["direction"], "frames['direction']").reshape(-1, 2)
-            heading = np.arctan2(direction[:, 1], direction[:, 0])
-    else:
-        rows = _numpy(frames, "frames")
-        if rows.ndim == 1:
-            rows = rows[None]
-        if rows.ndim != 2 or rows.shape[1] != 3:
-            raise ValueError(f"frames must have shape (K, 3) rows [x, y, heading], got {rows.shape}")
-        pos, heading = rows[:, :2], rows[:, 2]
-    if pos.shape[0] != heading.shape[0]:
-        raise ValueError(f"frames have {pos.shape[0]} positions but {heading.shape[0]} headings")
-    return pos, heading
 
 
 def _groups(trajectories: Any, dim: int, name: str) -> list[tuple[str | None, np.ndarray]]:
@@ -426,6 +401,8 @@ def plot_trajectory_2d(
     *,
     demos: Any = None,
     frame_size: float | None = None,
+    unit: str | None = None,
+    mark_ends: bool = True,
     title: str | None = None,
     path: str | Path | None = None,
 ):
@@ -441,11 +418,13 @@ def plot_trajectory_2d(
             ``position`` `(K, 2)` and ``heading`` `(K,)` or ``direction`` `(K, 2)`; see :func:`u_frame`.
         demos: demonstrations, drawn in grey under the trajectories.
         frame_size: width of a U (default 8 % of the data's extent).
+        unit: of the positions, on the axis labels (``"mm"``: ``x [mm]``).
+        mark_ends: mark each trajectory's start (hollow square) and goal (hollow star).
         title: axes title.
         path: also write the figure there.
 
     Returns:
-        The ``matplotlib.figure.Figure`` (one axes, equal aspect).
+        The ``matplotlib.figure.Figure`` (one axes, equal aspect); its legend lists the drawn artists.
 
     Raises:
         ValueError: shapes that are not 2-D trajectories / via-points / frames.
@@ -456,12 +435,14 @@ def plot_trajectory_2d(
     ax = fig.add_subplot()
     _draw_lines_2d(ax, groups, demo_arrays)
     _draw_vias_and_frames_2d(ax, vias, frame_pos, frame_heading, size)
+    if mark_ends:
+        marks.mark_ends(ax, [paths[b] for _, paths in groups for b in range(paths.shape[0])])
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
+    ax.set_xlabel(marks.axis_label("x", unit))
+    ax.set_ylabel(marks.axis_label("y", unit))
     if title is not None:
         ax.set_title(title)
-    ax.legend(fontsize="small")
+    marks.legend(ax, fontsize="small")
     if path is not None:
         save_figure(fig, path)
     return fig
@@ -482,7 +463,7 @@ def _check_trajectory_2d(trajectories: Any, via_points: Any, frames: Any, demos:
         vias = vias[..., :2].reshape(-1, vias.shape[-2], 2)
     frame_pos = frame_heading = None
     if frames is not None:
-        frame_pos, frame_heading = _frames(frames)
+        frame_pos, frame_heading = frames_of(frames)
     return groups, demo_arrays, vias, frame_pos, frame_heading
 
 
@@ -503,7 +484,8 @@ def _frame_size(groups, demo_arrays, frame_pos, frame_size: float | None) -> flo
 def _draw_lines_2d(ax: Any, groups, demo_arrays) -> None:
     """Demonstrations in grey, then one coloured line per trajectory."""
     for k, (_, y) in enumerate(demo_arrays):
-        ax.plot(y[:, 0], y[:, 1], color=_DEMO_COLOR, lw=1.0, label="demonstration" if k == 0 else None)
+        label = None if k else ("demonstrations" if len(demo_arrays) > 1 else "demonstration")
+        ax.plot(y[:, 0], y[:, 1], color=_DEMO_COLOR, lw=1.0, label=label)
     line_index = 0
     for g, (label, paths) in enumerate(groups):
         for b in range(paths.shape[0]):
@@ -519,7 +501,7 @@ def _draw_vias_and_frames_2d(ax: Any, vias, frame_pos, frame_heading, size: floa
     if vias is not None:
         for b in range(vias.shape[0]):
             keep = np.isfinite(vias[b]).all(-1)
-            ax.scatter(vias[b, keep, 0], vias[b, keep, 1], color="k" if vias.shape[0] == 1 else _set_color(b),
+            ax.scatter(vias[b, keep, 0], vias[b, keep, 1], color="k" if vias.shape[0] == 1 else marks.set_color(b),
                        marker="o", s=36, zorder=4, edgecolor="k", label="via-points" if b == 0 else None)
     if frame_pos is not None:
         for k in range(frame_pos.shape[0]):
@@ -536,23 +518,28 @@ def plot_path_3d(
     axis_length: float | None = None,
     via_points: Any = None,
     labels: Sequence[str] | None = None,
+    unit: str | None = "m",
+    mark_ends: bool = True,
     title: str | None = None,
     path: str | Path | None = None,
 ):
-    """3-D end-effector path(s) with orientation axes (x red, y green, z blue).
+    """3-D end-effector path(s) with orientation axes (x red, y green, z blue, keyed in the legend).
 
     Args:
-        position: `(*B, T, 3)` positions (one line per set), metres.
+        position: `(*B, T, 3)` positions (one line per set), in ``unit``.
         quaternion: `(*B, T, 4)` unit quaternions, xyzw: axes drawn every ``axes_every`` samples.
         axes_every: spacing of the drawn frames in samples (default about 10 per path).
         axis_length: length of an axis (default 8 % of the path's extent).
         via_points: `(M, 3)` positions drawn as black dots (NaN rows not drawn).
-        labels: one legend label per set.
+        labels: one legend label per set (default ``set 0``, ``set 1``, ... for several).
+        unit: of the positions, on the axis labels (default ``"m"``: ``x [m]``; None: none).
+        mark_ends: mark each path's start (hollow square) and goal (hollow star).
         title: axes title.
         path: also write the figure there.
 
     Returns:
-        The ``matplotlib.figure.Figure`` (one 3-D axes, equal scaling).
+        The ``matplotlib.figure.Figure`` (one 3-D axes, equal scaling); its legend lists the
+        drawn artists, the orientation axes' colours among them.
 
     Raises:
         ValueError: shapes that do not agree, non-unit quaternions, ``axes_every < 1``.
@@ -569,11 +556,12 @@ def plot_path_3d(
     _draw_paths_3d(ax, paths, quats, every, length, labels)
     if vias is not None:
         ax.scatter(vias[:, 0], vias[:, 1], vias[:, 2], color="k", s=30, depthshade=False, label="via-points")
-    _set_cube_limits(ax, low, high, 0.5 * max(extent, 1e-9) + (length if quats is not None else 0.0))
+    if mark_ends:
+        marks.mark_ends(ax, list(paths))
+    marks.set_cube_limits(ax, low, high, 0.5 * max(extent, 1e-9) + (length if quats is not None else 0.0), unit)
     if title is not None:
         ax.set_title(title)
-    if labels is not None or paths.shape[0] > 1 or vias is not None:
-        ax.legend(fontsize="small")
+    marks.legend(ax, fontsize="small", loc="upper left")
     if path is not None:
         save_figure(fig, path)
     return fig
@@ -625,26 +613,15 @@ def _draw_paths_3d(
     from torchpwlfd.viz.rerun import axes_vectors
 
     for b in range(paths.shape[0]):
-        label = labels[b] if labels is not None else (None if paths.shape[0] == 1 else f"path {b}")
+        label = labels[b] if labels is not None else (None if paths.shape[0] == 1 else f"set {b}")
         ax.plot(paths[b, :, 0], paths[b, :, 1], paths[b, :, 2], color=_TAB10[b % len(_TAB10)], lw=1.8, label=label)
         if quats is not None:
             origins = paths[b, ::every]
             vectors = axes_vectors(quats[b, ::every], length)
-            for k in range(3):
+            for k in range(3):  # the colour key: the first path's axes carry the legend labels
                 segments = np.stack([origins, origins + vectors[:, k]], axis=1)
-                ax.add_collection3d(Line3DCollection(segments, colors=_AXIS_COLORS[k], linewidths=1.5))
-
-
-def _set_cube_limits(ax: Any, low: np.ndarray, high: np.ndarray, pad: float) -> None:
-    """Equal scaling: a cube of half-side ``pad`` around the box centre, axes labelled."""
-    center = (low + high) / 2
-    ax.set_xlim(center[0] - pad, center[0] + pad)
-    ax.set_ylim(center[1] - pad, center[1] + pad)
-    ax.set_zlim(center[2] - pad, center[2] + pad)
-    ax.set_box_aspect((1, 1, 1))
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
-    ax.set_zlabel("z")
+                ax.add_collection3d(Line3DCollection(segments, colors=marks.AXIS_COLORS[k], linewidths=1.5,
+                                                     label=marks.AXIS_LABELS[k] if b == 0 else None))
 
 
 def _metric_value(row: Mapping[str, Any], key: str, index: int) -> float:
