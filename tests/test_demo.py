@@ -24,14 +24,36 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 
 
 @pytest.fixture(scope="module")
-def smoke_run(tmp_path_factory):
-    """One smoke run for the whole module (about 15 s on two shared cores)."""
+def _smoke(tmp_path_factory):
+    """One smoke run for the whole module (about 15 s on two shared cores), its figures kept as
+    the Figure objects it saved."""
+    from torchpwlfd.viz import plots
+
     out = tmp_path_factory.mktemp("demo")
     lines: list[str] = []
+    figures: dict[str, object] = {}
+    save = plots.save_figure
+
+    def keep(fig, path, **options):
+        figures[Path(path).stem] = fig
+        return save(fig, path, **options)
+
     threads = torch.get_num_threads()
-    metrics = demo.run_demo(out, smoke=True, progress=lines.append)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(plots, "save_figure", keep)
+        metrics = demo.run_demo(out, smoke=True, progress=lines.append)
     assert torch.get_num_threads() == threads  # restored after the run (one thread during it)
-    return out, metrics, lines
+    return out, metrics, lines, figures
+
+
+@pytest.fixture(scope="module")
+def smoke_run(_smoke):
+    return _smoke[:3]
+
+
+@pytest.fixture(scope="module")
+def smoke_figures(_smoke):
+    return _smoke[3]
 
 
 def _numbers(value, path="metrics"):
@@ -73,9 +95,50 @@ def test_figures_are_not_blank(smoke_run):
         image = matplotlib.image.imread(path)
         assert image.shape[0] >= 400 and image.shape[1] >= 400, (name, image.shape)
         rgb = image[..., :3].reshape(-1, 3)
-        # a drawn figure: mostly white background, but a few per cent of clearly coloured pixels
+        # a drawn figure: mostly white background, but some clearly coloured pixels (0.45 % in the
+        # samples figure, its paths all in their set's one colour; a blank canvas has none)
         coloured = (rgb.max(-1) - rgb.min(-1)) > 0.3
-        assert 0.005 < float(coloured.mean()) < 0.5, (name, float(coloured.mean()))
+        assert 0.002 < float(coloured.mean()) < 0.5, (name, float(coloured.mean()))
+
+
+def _legend(ax) -> list[str]:
+    """The legend's texts, checked to be the labelled, visible artists of ``ax``, each once."""
+    drawn = {a.get_label() for a in [*ax.lines, *ax.collections] if a.get_visible() and not a.get_label().startswith("_")}
+    texts = [text.get_text() for text in ax.get_legend().get_texts()]
+    assert len(texts) == len(set(texts)) and set(texts) == drawn, (texts, drawn)
+    return texts
+
+
+def test_figures_name_the_sets_alike_and_mark_what_they_show(smoke_run, smoke_figures):
+    """The scenario names in every figure that shows the sets (never "corrected 0" or "set 0"),
+    start and goal marked, the orientation axes keyed, units on every position axis, and each
+    legend exactly the artists drawn."""
+    _, metrics, _ = smoke_run
+    assert set(smoke_figures) == set(FIGURES)
+    lasa = [s[0] for s in demo.LASA_SCENARIOS]
+    iiwa = [s[0] for s in demo.IIWA_SCENARIOS][: metrics["sizes"]["n_iiwa_sets"]]
+    legends = {name: [_legend(ax) for ax in fig.axes if ax.get_legend() is not None]
+               for name, fig in smoke_figures.items()}
+    for name, texts in legends.items():
+        assert not any(re.fullmatch(r"(corrected|set|path|trajectory) \d+", t) for ts in texts for t in ts), (name, texts)
+    assert [t for t in legends["demo_lasa"][0] if t in lasa] == lasa
+    assert [t for t in legends["demo_lasa_dimensions"][1] if t in lasa] == lasa  # the corrected column
+    assert [t for t in legends["demo_iiwa"][0] if t in iiwa] == iiwa
+    assert [t for t in legends["demo_iiwa_dimensions"][1] if t in iiwa] == iiwa
+    assert lasa[-1] in legends["demo_lasa_samples"][0]  # the sampled set, by its name
+    for name in ("demo_lasa", "demo_lasa_learning", "demo_lasa_samples", "demo_iiwa"):
+        assert {"start", "goal"} <= set(legends[name][0]), name
+    assert {"frame x axis", "frame y axis", "frame z axis"} <= set(legends["demo_iiwa"][0])
+    # the recorded demonstration and the prior's band lie under the mean line: named by its entry, not listed
+    assert legends["demo_iiwa_dimensions"][0] == ["prior mean (covers the\ndemonstration and its ± 2\nstd band)"]
+    ax3 = smoke_figures["demo_iiwa"].axes[0]
+    assert (ax3.get_xlabel(), ax3.get_ylabel(), ax3.get_zlabel()) == ("x [m]", "y [m]", "z [m]")
+    for name in ("demo_lasa", "demo_lasa_learning", "demo_lasa_samples"):
+        ax = smoke_figures[name].axes[0]
+        assert (ax.get_xlabel(), ax.get_ylabel()) == ("x [mm]", "y [mm]"), name
+    for name, unit in (("demo_lasa_dimensions", "mm"), ("demo_iiwa_dimensions", "m")):
+        axes = smoke_figures[name].axes
+        assert all(f"[{unit}]" in ax.get_ylabel() for ax in axes[::3]) and axes[-1].get_xlabel() == "t [s]", name
 
 
 def test_recordings_hold_the_pipeline(smoke_run):

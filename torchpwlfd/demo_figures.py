@@ -98,7 +98,7 @@ def _samples_in_their_set_colour(fig: Any, n_paths: int, index: int) -> None:
     ax = fig.axes[0]
     for k, line in enumerate(ax.lines[:n_paths]):
         line.set_linewidth(1.0)
-        line.set_alpha(0.45)
+        line.set_alpha(0.6)
         line.set_label("sample paths" if k == 0 else "_nolegend_")
         line.set_color(marks.set_color(index))
     ax.lines[n_paths].set_color(marks.set_color(index))
