@@ -132,3 +132,27 @@ def test_bad_recording_input(rerun_sdk):
         rec.log_clearance(t, torch.zeros(10, 3), [Sphere([0.0, 0.0], 1.0)], 0.1)
     with pytest.raises(ValueError, match="t"):
         rec.log_clearance(t[:5], torch.zeros(10, 2), [Sphere([0.0, 0.0], 1.0)], 0.1)
+
+
+def test_the_obstacle_scene_figure_keys_what_it_draws():
+    """The README's 2-D obstacle figure: start and goal of the adapted path marked, mm on both
+    axes, and the legend exactly the labelled artists (discs and clearance among them)."""
+    pytest.importorskip("matplotlib")
+    from types import SimpleNamespace
+
+    from torchpwlfd.benchmarks.obstacles_figure import scene_figure
+
+    s = torch.linspace(0.0, 1.0, 50, dtype=torch.float64)
+    ours = torch.stack([10 * s, 5 * torch.sin(math.pi * s)], -1)
+    paths = (ours - 1.0, ours - 0.5, ours)
+    report = SimpleNamespace(iterations=torch.tensor(2), min_clearance=torch.tensor(0.6))
+    fig = scene_figure(paths, ours[[0, -1]], [Sphere([5.0, 1.0], 1.0)], 0.5, report, "Sshape")
+    ax = fig.axes[0]
+    drawn = {a.get_label() for a in [*ax.lines, *ax.collections, *ax.patches] if not a.get_label().startswith("_")}
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert len(texts) == len(set(texts)) and set(texts) == drawn
+    assert {"obstacles", "clearance 0.50 mm", "start", "goal", "via-points"} <= set(texts)
+    ends = {c.get_label(): c.get_offsets() for c in ax.collections if c.get_label() in ("start", "goal")}
+    np.testing.assert_array_equal(ends["start"], ours[[0]].numpy())  # the same numbers, copied
+    np.testing.assert_array_equal(ends["goal"], ours[[-1]].numpy())  # the same numbers, copied
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("x [mm]", "y [mm]")

@@ -638,39 +638,16 @@ def _format_pose_replays(p: dict[str, Any]) -> list[str]:
 
 def save_figure(path: str | Path, shape: str = "Sshape", n_obstacles: int = 3, seed: int = 11) -> Path:
     """The README figure: a 2-D benchmark scene with the learned motion, the plain adaptation
-    through the obstacles and the obstacle-aware one around them (matplotlib, Agg)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    through the obstacles and the obstacle-aware one around them
+    (:func:`torchpwlfd.benchmarks.obstacles_figure.scene_figure`, matplotlib without pyplot)."""
+    from torchpwlfd.benchmarks.obstacles_figure import scene_figure
     from torchpwlfd.obstacles import adapt
 
     model, demo = lasa_model(shape)
     grid = torch.linspace(float(demo.t[0]), float(demo.t[-1]), 1000, dtype=demo.t.dtype)
     vias, obstacles, clearance, _ = make_scene(model, demo, n_obstacles, torch.Generator().manual_seed(seed), grid=grid)
     result = adapt(model, vias, obstacles, clearance, t=grid)
-    prior = model.predict(grid)[0]
-    plain = result.base(grid)
-    ours = result(grid)
-    fig, ax = plt.subplots(figsize=(6, 5.5), dpi=120)
-    for o in obstacles:
-        c, r = o.center.tolist(), float(o.radius)
-        ax.add_patch(plt.Circle(c, r, color="tab:gray", alpha=0.45, lw=0))
-        ax.add_patch(plt.Circle(c, r + clearance, fill=False, ls=":", color="tab:gray", lw=0.8))
-    ax.plot(*prior.T.tolist(), "k--", lw=1.2, label="learned motion (prior)")
-    ax.plot(*plain.T.tolist(), color="tab:red", lw=1.6, label="plain adaptation (collides)")
-    ax.plot(*ours.T.tolist(), color="tab:blue", lw=2.0, label="obstacle-aware adaptation")
-    ax.plot(*vias.y.T.tolist(), "o", color="tab:green", ms=7, label="via-points (start, goal)")
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (mm)")
-    ax.set_ylabel("y (mm)")
-    r = result.report
-    ax.set_title(f"LASA {shape}: {n_obstacles} obstacles, clearance {clearance:.2f} mm (dotted)\n"
-                 f"{int(r.iterations)} iterations, min clearance {float(r.min_clearance):.2f} mm", fontsize=9)
-    ax.legend(loc="upper left", fontsize=7, framealpha=0.85)
-    fig.tight_layout()
+    paths = (model.predict(grid)[0], result.base(grid), result(grid))
     path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
+    scene_figure(paths, vias.y, obstacles, clearance, result.report, shape).savefig(path)
     return path
