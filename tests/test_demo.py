@@ -130,7 +130,8 @@ def test_figures_name_the_sets_alike_and_mark_what_they_show(smoke_run, smoke_fi
         assert {"start", "goal"} <= set(legends[name][0]), name
     assert {"frame x axis", "frame y axis", "frame z axis"} <= set(legends["demo_iiwa"][0])
     # the recorded demonstration and the prior's band lie under the mean line: named by its entry, not listed
-    assert legends["demo_iiwa_dimensions"][0] == ["prior mean (covers the\ndemonstration and its ± 2\nstd band)"]
+    (entry,) = legends["demo_iiwa_dimensions"][0]
+    assert " ".join(entry.split()) == "prior mean (covers the demonstration and its ± 2 std band)", entry
     ax3 = smoke_figures["demo_iiwa"].axes[0]
     assert (ax3.get_xlabel(), ax3.get_ylabel(), ax3.get_zlabel()) == ("x [m]", "y [m]", "z [m]")
     for name in ("demo_lasa", "demo_lasa_learning", "demo_lasa_samples"):

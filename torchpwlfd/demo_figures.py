@@ -68,7 +68,7 @@ def lasa_figures(out: Path, files: dict[str, str], run: Any, names: Sequence[str
     # the one-demonstration mean in a colour no via-point set has
     learning = plots.plot_trajectory_2d(
         {f"prior mean, {len(aligned)} aligned demonstrations": mean, "prior mean, one demonstration": mean_one},
-        demos=aligned, unit="mm", title=f"LASA {shape}: learned means (kernel {kernels[1]}; from one: {kernels[0]})")
+        demos=aligned, unit="mm", title=f"LASA {shape}: learned means (kernels {kernels[1]} / {kernels[0]})")  # the legend's order
     _recolour(learning, {"prior mean, one demonstration": marks.TAB10[1 + len(names)]})
     _save(out, files, {
         "demo_lasa_learning": learning,

@@ -5,7 +5,8 @@
   paths, joint targets and the simulated end-effector path on a ``time`` timeline, with a
   blueprint, to a ``.rrd`` file; :func:`~torchpwlfd.viz.rerun.read_rrd` indexes one.
 - :mod:`torchpwlfd.viz.plots`: the paper's figures as ``matplotlib.figure.Figure`` objects
-  (no pyplot state, Agg-safe).
+  (no pyplot state, Agg-safe); :mod:`torchpwlfd.viz.marks` what they mark (start, goal, the
+  orientation axes' colours, units) and their legends, built from the artists drawn.
 
 Neither rerun nor matplotlib is imported by ``import torchpwlfd.viz``: the sub-modules and the
 names below load on first access.

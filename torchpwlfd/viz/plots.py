@@ -336,7 +336,7 @@ def _label_prior(ax: Any, i: int, times: np.ndarray, mean: np.ndarray, std: np.n
     elif demo_lines:
         demo_lines[0].set_label("demonstrations" if len(demo_lines) > 1 else "demonstration")
     if band is not None and marks.hidden_under_line(ax, float(n_std * np.nanmax(std[:, i])), _MEAN_WIDTH):
-        covered.append(f"its ± {n_std:g} std band")
+        covered.append(f"its ±\u00a0{n_std:g}\u00a0std band")  # no line break inside "± 2 std"
     elif band is not None:
         band.set_label(f"prior ± {n_std:g} std")
     # wrapped: a legend entry as wide as one column of axes
