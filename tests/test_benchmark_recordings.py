@@ -32,8 +32,7 @@ def test_the_variables_name_the_files(monkeypatch, tmp_path):
     assert recordings.data_dir() is None
 
 
-# demo.py's ADAM message is edited on the demo branch (issue 21 section 4); drop this entry once merged
-_ELSEWHERE = {"demo.py"}
+_ELSEWHERE: set[str] = set()  # package files allowed to name the paths (none)
 _MARKS = ("../shared", "shared/data", "shared/robots", '"shared"')
 
 

@@ -442,7 +442,7 @@ def test_adam_demonstration_stays_inside_the_limits_and_in_reach(adam_urdf):
 
 
 def test_adam_without_a_urdf_says_where_to_get_it(tmp_path):
-    with pytest.raises(ValueError, match=r"urdf_path is required for robot 'adam'.*shared/robots/adam/robotDummy.urdf"):
+    with pytest.raises(ValueError, match=r"urdf_path is required for robot 'adam'.*your copy of robotDummy.urdf"):
         demo.run_demo(tmp_path, robot="adam", progress=False)
     assert not any(tmp_path.iterdir())  # refused before anything ran
 

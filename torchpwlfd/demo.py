@@ -329,8 +329,8 @@ def _check_robot(robot: Any, urdf_path: Any) -> str | None:
             raise ValueError(
                 "urdf_path is required for robot 'adam' (torchpwlfd demo --robot adam --urdf PATH): ADAM's "
                 "model robotDummy.urdf, from the pathwise-conditioning paper's authors, cannot ship with "
-                "torchpwlfd (it has no stated licence); in this project it lives in "
-                "../shared/robots/adam/robotDummy.urdf beside the repository (see the README there)")
+                "torchpwlfd (it has no stated licence): pass the path of your copy of robotDummy.urdf (its meshes "
+                "are not needed)")
         return None
     if not isinstance(urdf_path, (str, os.PathLike)):
         raise TypeError(f"urdf_path must be a path (str or os.PathLike), got {type(urdf_path).__name__}")
