@@ -31,6 +31,7 @@ from torchpwlfd.orientation import (
     quaternion_to_matrix,
 )
 from torchpwlfd.robots import ik as _ik
+from torchpwlfd.robots import ik_targets as _targets
 from torchpwlfd.robots.ik import allocating_on
 from torchpwlfd.robots.urdf import PyBulletURDF, pybullet_urdf, quiet_urdf_parser, read_urdf
 
@@ -545,18 +546,15 @@ class Arm(torch.nn.Module):
             null_space_scale=10 * position_tolerance,
         )
 
-    def _check_full_pose(self) -> None:
-        if self.n_joints < 6:
-            raise ValueError(
-                f"inverse_kinematics: the chain {self.base_link!r} -> {self.end_link!r} has {self.n_joints} "
-                "joints; a full pose (position and orientation) needs at least 6"
-            )
+    def _check_full_pose(self, caller: str = "inverse_kinematics") -> None:
+        """Raise where the chain has fewer than 6 joints, naming the objectives it can hold instead."""
+        _targets.check_joint_count(self, _targets.POSE, caller)
 
     def track(
         self,
         q: Any,
         position: Any,
-        quaternion: Any,
+        quaternion: Any = None,
         *,
         iterations: int = 4,
         position_tolerance: float = 1e-3,
@@ -566,6 +564,8 @@ class Arm(torch.nn.Module):
         max_step: float = 0.5,
         null_space_gain: float = 0.0,
         return_residual: bool = False,
+        tool_axis: Any = None,
+        axis_direction: Any = None,
     ) -> tuple[torch.Tensor, ...]:
         """A few warm-started steps of the IK core from ``q`` (e.g. the previous solution), no restarts.
 
@@ -576,37 +576,39 @@ class Arm(torch.nn.Module):
         Args:
             q: `(N, J)` start configurations (clamped into the limits).
             position: `(N, 3)` world tool positions, m.
-            quaternion: `(N, 4)` unit xyzw.
+            quaternion: `(N, 4)` unit xyzw; None: the position alone (or, with ``tool_axis``, the
+                position and one tool axis), as for :meth:`inverse_kinematics`.
             iterations: most steps.
             position_tolerance, orientation_tolerance: m, rad; each pose stops within 0.1x them.
             damping, lm_damping, max_step, null_space_gain: as for :meth:`inverse_kinematics`.
-            return_residual: also return the residual ``e (N, 6)`` at ``q``: target - reached
-                position (m) and the world rotation vector ``log(q_target q_reached^-1)`` (rad), from
-                which the reached poses follow without another forward-kinematics pass.
+            return_residual: also return the residual ``e (N, m)`` at ``q``: target - reached
+                position (m) and (full pose, ``m = 6``) the world rotation vector
+                ``log(q_target q_reached^-1)`` (rad), from which the reached poses follow without
+                another forward-kinematics pass; ``m = 3`` (position) or 5 (position and axis).
+            tool_axis, axis_direction: `(3,)` and `(N, 3)`, as for :meth:`inverse_kinematics`.
 
         Returns:
             ``q (N, J)`` inside the limits, ``position_error (N,)`` m, ``orientation_error (N,)`` rad
-            (float64), and with ``return_residual`` ``e (N, 6)``.
+            (float64; NaN for the position alone), and with ``return_residual`` ``e (N, m)``.
 
         Raises:
-            ValueError: shapes that do not agree, fewer than 6 joints, NaN.
+            ValueError: shapes that do not agree, too few joints for the objective, NaN.
         """
-        self._check_full_pose()
         q = self.clamp(self.check_joints(q).to(torch.float64))
-        position = as_float_tensor(position, "position", dtype=torch.float64, device=q.device)
-        quaternion = as_float_tensor(quaternion, "quaternion", dtype=torch.float64, device=q.device)
-        if q.dim() != 2 or tuple(position.shape) != (q.shape[0], 3) or tuple(quaternion.shape) != (q.shape[0], 4):
-            raise ValueError(
-                f"track: q (N, J), position (N, 3), quaternion (N, 4) must agree, got {tuple(q.shape)}, "
-                f"{tuple(position.shape)}, {tuple(quaternion.shape)}"
-            )
+        position = as_float_tensor(position, "position", device=q.device)
+        if q.dim() != 2 or tuple(position.shape) != (q.shape[0], 3):
+            raise ValueError(f"track: q (N, J) and position (N, 3) must agree, got {tuple(q.shape)}, {tuple(position.shape)}")
+        targets = _targets.resolve_targets(self, position, quaternion, tool_axis, axis_direction, "track")
+        position, orientation = targets.position, targets.orientation
         step = self.ik_step(q, damping, lm_damping, max_step, null_space_gain, position_tolerance)
         converged = (0.1 * position_tolerance, 0.1 * orientation_tolerance)
         with torch.no_grad():
-            q, e = _ik.solve(self, q, position, quaternion, step, iterations, converged, stall_iterations=None)
+            q, e = _ik.solve(targets.objective, q, position, orientation, step, iterations, converged,
+                             stall_iterations=None)
+        rotation_error = e[:, 3:].norm(dim=-1) if targets.kind != _targets.POSITION else torch.full_like(e[:, 0], math.nan)
         if return_residual:
-            return q, e[:, :3].norm(dim=-1), e[:, 3:].norm(dim=-1), e
-        return q, e[:, :3].norm(dim=-1), e[:, 3:].norm(dim=-1)
+            return q, e[:, :3].norm(dim=-1), rotation_error, e
+        return q, e[:, :3].norm(dim=-1), rotation_error
 
     def _reference(self, q0: Any, batch: tuple[int, ...], like: torch.Tensor) -> torch.Tensor:
         n, J = math.prod(batch), self.n_joints
@@ -621,27 +623,10 @@ class Arm(torch.nn.Module):
             raise ValueError(f"q0 must have shape ({J},) or (*B, {J}) = {batch + (J,)}, got {tuple(q0.shape)}")
         return torch.maximum(torch.minimum(reference, self.joint_upper.to(like)), self.joint_lower.to(like))
 
-    def _check_targets(self, position: Any, quaternion: Any) -> tuple[torch.Tensor, torch.Tensor, torch.dtype]:
-        position = as_float_tensor(position, "position")
-        out_dtype = position.dtype
-        quaternion = as_float_tensor(quaternion, "quaternion", dtype=torch.float64, device=position.device)
-        position = position.to(torch.float64)
-        if position.dim() < 2 or position.shape[-1] != 3:
-            raise ValueError(f"position must have shape (*B, T, 3), got {tuple(position.shape)}")
-        if quaternion.shape[:-1] != position.shape[:-1] or quaternion.shape[-1] != 4:
-            raise ValueError(
-                f"quaternion must have shape (*B, T, 4) = {tuple(position.shape[:-1]) + (4,)} to match "
-                f"position, got {tuple(quaternion.shape)}"
-            )
-        quaternion = check_unit_quaternion(quaternion, "quaternion")
-        if position.shape[-2] == 0:
-            raise ValueError("position must hold at least one pose (T >= 1)")
-        return position, quaternion, out_dtype
-
     def inverse_kinematics(
         self,
         position: Any,
-        quaternion: Any,
+        quaternion: Any = None,
         q0: Any = None,
         times: Any = None,
         *,
@@ -657,8 +642,16 @@ class Arm(torch.nn.Module):
         max_step: float = 0.5,
         null_space_gain: float = 0.01,
         generator: torch.Generator | None = None,
+        tool_axis: Any = None,
+        axis_direction: Any = None,
     ) -> _ik.IKResult:
         """Joint targets for tool-pose trajectories, continuous along each trajectory, inside the limits.
+
+        What is solved (:mod:`~torchpwlfd.robots.ik_targets`): the full pose where ``quaternion`` is
+        given (6 joints or more); the position alone where it is None (any arm of 3 joints or
+        more, e.g. the 5-joint SO-100/SO-101; ``orientation_error`` is then NaN, not constrained);
+        the position and the direction of one tool axis, roll about it free, where ``tool_axis``
+        and ``axis_direction`` are given (5 joints or more).
 
         Five stages of the IK core (:mod:`torchpwlfd.robots.ik`), all batched over the trajectories `*B`:
 
@@ -684,14 +677,16 @@ class Arm(torch.nn.Module):
            solution, kept only where within both tolerances. Whatever is left is flagged
            ``reachable = False``; its ``q`` is the closest in-limit configuration found.
 
-        Every step respects the joint limits (an active set) and, for arms with more than six
-        joints, pulls the self-motion toward ``rest_posture`` with ``null_space_gain``. Near a
+        Every step respects the joint limits (an active set) and, for arms with more joints than the
+        objective has residuals (6, 3 or 5), pulls the self-motion toward ``rest_posture`` with
+        ``null_space_gain``. Near a
         singularity the solution stays continuous in the pose but joints may move fast;
         ``max_joint_step`` and, with ``times``, ``velocity_violations`` show it.
 
         Args:
             position: `(*B, T, 3)` tool positions in the world frame, m.
-            quaternion: `(*B, T, 4)` unit xyzw tool orientations.
+            quaternion: `(*B, T, 4)` unit xyzw tool orientations; None: the position alone (or, with
+                ``tool_axis``, the position and one tool axis).
             q0: `(J,)` or `(*B, J)` joint configuration to start from (e.g. the robot's current one).
             times: `(T,)` or `(*B, T)` sample times (s), strictly increasing; when given, joint
                 velocities are checked against the velocity limits.
@@ -707,18 +702,22 @@ class Arm(torch.nn.Module):
             max_step: longest joint step per iteration (rad).
             null_space_gain: pull toward ``rest_posture`` per step (redundant arms; 0 disables it).
             generator: random restarts; default a fixed seed, so results are reproducible.
+            tool_axis: `(3,)` a direction in the tool frame (normalised), e.g. the gripper's approach
+                axis; with ``axis_direction`` and no ``quaternion``.
+            axis_direction: `(*B, T, 3)` world directions (normalised) ``tool_axis`` must point along.
 
         Returns:
             :class:`~torchpwlfd.robots.IKResult`, tensors in ``position``'s dtype and device (solved in float64).
 
         Raises:
             ValueError: shapes that do not agree, fewer than 2 dimensions, NaN/Inf, non-unit
-                quaternions, bad ``times`` or ``q0``, non-positive tolerances, an arm with fewer
-                than 6 joints (a full pose cannot be reached).
+                quaternions, zero directions, bad ``times`` or ``q0``, non-positive tolerances, too
+                few joints for the objective (fewer than 6 for a full pose: the message names the
+                objectives the arm can hold), ``quaternion`` together with ``tool_axis``.
             TypeError: non-numeric input.
         """
-        self._check_full_pose()
-        position, quaternion, out_dtype = self._check_targets(position, quaternion)
+        targets = _targets.resolve_targets(self, position, quaternion, tool_axis, axis_direction, "inverse_kinematics")
+        position = targets.position
         if not (position_tolerance > 0 and orientation_tolerance > 0):
             raise ValueError("position_tolerance and orientation_tolerance must be positive")
         if n_restarts < 0 or tracking_iterations < 0:
@@ -727,7 +726,8 @@ class Arm(torch.nn.Module):
             raise ValueError("restart_iterations, max_iterations and chunk_size must be >= 1")
         batch, T = tuple(position.shape[:-2]), position.shape[-2]
         n = math.prod(batch)
-        target_p, target_q = position.reshape(n, T, 3), quaternion.reshape(n, T, 4)
+        target_p = position.reshape(n, T, 3)
+        target_q = targets.orientation.reshape(n, T, targets.orientation.shape[-1])
         q_reference = self._reference(q0, batch, target_p)
         sample_lower, sample_upper = (v.to(target_p) for v in self.sample_range())
         options = _ik.TrajectoryOptions(
@@ -737,35 +737,5 @@ class Arm(torch.nn.Module):
             sample_lower=sample_lower, sample_upper=sample_upper,
         )
         step = self.ik_step(target_p, damping, lm_damping, max_step, null_space_gain, position_tolerance)
-        q, e = _ik.solve_trajectories(self, target_p, target_q, q_reference, step, options)
-        return self._ik_result(q.reshape(*batch, T, self.n_joints), e, batch, T, times, options.tolerance, out_dtype)
-
-    def _ik_result(self, q, e, batch, T, times, tolerance, out_dtype) -> _ik.IKResult:
-        position_error = e[..., :3].norm(dim=-1).reshape(*batch, T)
-        orientation_error = e[..., 3:].norm(dim=-1).reshape(*batch, T)
-        reachable = (position_error <= tolerance[0]) & (orientation_error <= tolerance[1])
-        if T > 1:
-            max_joint_step = (q[..., 1:, :] - q[..., :-1, :]).abs().amax(dim=(-1, -2))
-        else:
-            max_joint_step = torch.zeros(batch, dtype=q.dtype, device=q.device)
-        joint_velocity = velocity_violations = None
-        velocity_limit = self.velocity_limit.to(q)
-        if times is not None:
-            joint_velocity, velocity_violations = _ik.joint_velocity(q, times, batch, T, velocity_limit)
-        if not bool(reachable.all()):
-            _ik.logger.warning(
-                "inverse_kinematics: %d of %d poses are unreachable (position error up to %.3g m)",
-                int((~reachable).sum()), reachable.numel(), float(position_error.max()),
-            )
-        return _ik.IKResult(
-            q=q.to(out_dtype),
-            position_error=position_error.to(out_dtype),
-            orientation_error=orientation_error.to(out_dtype),
-            reachable=reachable,
-            max_joint_step=max_joint_step.to(out_dtype),
-            position_tolerance=float(tolerance[0]),
-            orientation_tolerance=float(tolerance[1]),
-            joint_velocity=None if joint_velocity is None else joint_velocity.to(out_dtype),
-            velocity_limit=velocity_limit.to(out_dtype),
-            velocity_violations=velocity_violations,
-        )
+        q, e = _ik.solve_trajectories(targets.objective, target_p, target_q, q_reference, step, options)
+        return _targets.ik_result(self, q, e, batch, T, times, options.tolerance, targets)

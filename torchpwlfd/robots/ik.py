@@ -10,8 +10,10 @@ pose with it, and one step
 
 with ``e = (p* - p, log(q* q^-1))`` the world pose residual and ``J_a`` the Jacobian whose columns
 of joints sitting at a limit (and pushed past it) are zeroed: an active set, so the other joints
-take over instead of the step stalling against a clamp. The second term (arms with more than six
-joints) pulls the self-motion toward a rest posture without moving the tool to first order; it
+take over instead of the step stalling against a clamp. The same step solves the position alone
+(``e = p* - p``) or the position and one tool axis (5 residuals): those residuals are defined in
+:mod:`~torchpwlfd.robots.ik_targets`, the core only reads their width. The second term (arms with
+more joints than residuals) pulls the self-motion toward a rest posture without moving the tool to first order; it
 fades with the residual (``s``), because its second-order effect on the pose would otherwise keep
 a converging solve from ever getting below the tolerance.
 
@@ -74,9 +76,11 @@ class IKResult:
         q: `(*B, T, J)` joint positions (rad, m for prismatic joints), always inside the URDF limits.
         position_error: `(*B, T)` distance (m) between the tool position reached by ``q`` (forward
             kinematics) and the requested one.
-        orientation_error: `(*B, T)` geodesic angle (rad) between reached and requested orientation.
-        reachable: `(*B, T)` ``position_error <= position_tolerance`` and
-            ``orientation_error <= orientation_tolerance``. Where False, ``q`` is the closest
+        orientation_error: `(*B, T)` geodesic angle (rad) between reached and requested orientation;
+            for ``objective="position+axis"`` the angle between the tool axis and its target direction
+            (the roll about it is free); NaN for ``objective="position"`` (not constrained).
+        reachable: `(*B, T)` ``position_error <= position_tolerance`` and (unless the orientation is
+            free) ``orientation_error <= orientation_tolerance``. Where False, ``q`` is the closest
             in-limit configuration found, *not* a solution: do not send it to a robot unflagged.
         max_joint_step: `(*B,)` largest change of any joint between consecutive samples; a
             branch switch (elbow flip) shows up here as a jump.
@@ -87,6 +91,8 @@ class IKResult:
         velocity_limit: `(J,)` joint velocity limits.
         velocity_violations: `(*B, T - 1)` True where some joint exceeds its velocity limit on that
             interval, or None when no ``times`` were given.
+        objective: what was solved: ``"pose"`` (position and orientation), ``"position"`` (position
+            only) or ``"position+axis"`` (position and one tool axis), see :mod:`~torchpwlfd.robots.ik_targets`.
     """
 
     q: torch.Tensor
@@ -99,6 +105,7 @@ class IKResult:
     joint_velocity: torch.Tensor | None
     velocity_limit: torch.Tensor
     velocity_violations: torch.Tensor | None
+    objective: str = "pose"
 
     @property
     def all_reachable(self) -> bool:
@@ -123,8 +130,12 @@ class IKResult:
         text = (
             f"IKResult(q={shape}, reachable={reached}/{self.reachable.numel()}, "
             f"max_position_error={float(self.position_error.max()):.3g} m, "
-            f"max_orientation_error={float(self.orientation_error.max()):.3g} rad"
         )
+        if self.objective == "position":
+            text += "orientation free"
+        else:
+            text += f"max_orientation_error={float(self.orientation_error.max()):.3g} rad"
+            text += "" if self.objective == "pose" else f" ({self.objective})"
         if self.velocity_violations is not None:
             text += f", velocity_violations={int(self.velocity_violations.sum())}"
         return text + ")"
@@ -159,11 +170,13 @@ SOLVE_BLOCK = 1024
 
 
 def dls_step(q: torch.Tensor, e: torch.Tensor, J: torch.Tensor, step: IKStep) -> torch.Tensor:
-    """One step from ``q (N, J)`` with residual ``e (N, 6)`` and Jacobian ``J (N, 6, J)`` (module docstring)."""
+    """One step from ``q (N, J)`` with residual ``e (N, m)`` and Jacobian ``J (N, m, J)`` (module
+    docstring; ``m`` = 6 for a full pose, 3 or 5 for the objectives of :mod:`~torchpwlfd.robots.ik_targets`).
+    The null-space pull acts where the arm has more joints than residuals (``J > m``)."""
     lower, upper = step.lower, step.upper
-    eye = torch.eye(6, dtype=q.dtype, device=q.device)
+    eye = torch.eye(e.shape[-1], dtype=q.dtype, device=q.device)
     mu = (step.damping + step.lm_damping * (e * e).sum(-1)).reshape(-1, 1, 1)
-    pull = step.rest is not None and step.null_space_gain > 0 and q.shape[-1] > 6
+    pull = step.rest is not None and step.null_space_gain > 0 and q.shape[-1] > e.shape[-1]
 
     def direction(Jm: torch.Tensor) -> torch.Tensor:
         Jt = Jm.transpose(-1, -2)
@@ -205,7 +218,7 @@ def solve(
     size rather than megabytes for the thousands of poses of a batched trajectory solve.
 
     Returns:
-        ``q (N, J)`` and the residual ``e (N, 6)`` at it.
+        ``q (N, J)`` and the residual ``e (N, m)`` at it (``m`` = 6 for a full pose).
     """
     if q.shape[0] > SOLVE_BLOCK:
         blocks = [
@@ -215,7 +228,7 @@ def solve(
         ]
         return torch.cat([b[0] for b in blocks]), torch.cat([b[1] for b in blocks])
     q = q.clone()
-    e_out = torch.zeros(q.shape[0], 6, dtype=q.dtype, device=q.device)
+    e_out = None  # (N, m), set by the first iteration (every problem is active there)
     active = torch.arange(q.shape[0], device=q.device)
     best = torch.full((q.shape[0],), math.inf, dtype=q.dtype, device=q.device)
     no_progress = torch.zeros(q.shape[0], dtype=torch.long, device=q.device)
@@ -254,6 +267,8 @@ def solve(
             moved = dls_step(qa[keep], e[keep], J[keep], step)
             q[active[keep]] = moved
         active = active[keep]
+    if e_out is None:  # no problem at all: the residual's width from the arm
+        e_out, _ = arm.pose_error(q, target_p, target_q, with_jacobian=False)
     return q, e_out
 
 
@@ -346,7 +361,8 @@ def _track_chunks(arm, target_p, target_q, q_first, step: IKStep, options: Traje
         guess = last.unsqueeze(1) + (index - last_index) * velocity.unsqueeze(1)
         guess = torch.maximum(torch.minimum(guess, step.upper), step.lower).reshape(n * k, dof)
         q, e = solve(
-            arm, guess, target_p[:, start:stop].reshape(n * k, 3), target_q[:, start:stop].reshape(n * k, 4),
+            arm, guess, target_p[:, start:stop].reshape(n * k, 3),
+            target_q[:, start:stop].reshape(n * k, target_q.shape[-1]),
             step, options.tracking_iterations, options.converged, stall_iterations=None,
         )
         good = (e[:, :3].norm(dim=-1) <= good_p) & (e[:, 3:].norm(dim=-1) <= good_r)
@@ -364,7 +380,7 @@ def _track_chunks(arm, target_p, target_q, q_first, step: IKStep, options: Traje
 
 
 def _out_of_tolerance(e: torch.Tensor, tol: tuple[float, float]) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Poses of ``e (n, T, 6)`` out of tolerance `(n, T)`, and for each pose the index of the last
+    """Poses of ``e (n, T, m)`` out of tolerance `(n, T)`, and for each pose the index of the last
     pose at or before it within tolerance `(n, T)` (-1: none); ``None`` for it when all are within."""
     bad = (e[..., :3].norm(dim=-1) > tol[0]) | (e[..., 3:].norm(dim=-1) > tol[1])
     if not bool(bad.any()):
@@ -375,7 +391,7 @@ def _out_of_tolerance(e: torch.Tensor, tol: tuple[float, float]) -> tuple[torch.
 
 
 def _retry_unreachable(arm, q, e, target_p, target_q, q_reference, step: IKStep, options: TrajectoryOptions):
-    """Re-solve poses still out of tolerance (``q (n, T, J)``, ``e (n, T, 6)``) from random restarts,
+    """Re-solve poses still out of tolerance (``q (n, T, J)``, ``e (n, T, m)``) from random restarts,
     nearest the solution of the last reachable pose before each (so poses after a gap share one
     branch); a new solution replaces the old only where it is within tolerance."""
     n, T, dof = q.shape
@@ -407,7 +423,7 @@ class _ToleranceScaled:
 
     def pose_error(self, q: torch.Tensor, target_p: torch.Tensor, target_q: torch.Tensor, with_jacobian: bool = True):
         e, J = self.arm.pose_error(q, target_p, target_q, with_jacobian=with_jacobian)
-        w = torch.cat([e.new_full((3,), 1 / self.tolerance[0]), e.new_full((3,), 1 / self.tolerance[1])])
+        w = torch.cat([e.new_full((3,), 1 / self.tolerance[0]), e.new_full((e.shape[-1] - 3,), 1 / self.tolerance[1])])
         return e * w, (None if J is None else J * w.unsqueeze(-1))
 
 
@@ -425,11 +441,11 @@ def _levenberg_marquardt(
     overshoot back and forth across the singularity. Accepting only descending steps makes the
     damping as large as the curvature needs.
     """
-    eye = torch.eye(6, dtype=q.dtype, device=q.device)
     # Start close to Gauss-Newton (lam small against J J^T); the clamp only keeps lam positive
     # and finite, the acceptance test does the rest.
     lam = q.new_full((q.shape[0], 1, 1), 1e-2)
     e, J = arm.pose_error(q, target_p, target_q)
+    eye = torch.eye(e.shape[-1], dtype=q.dtype, device=q.device)
     cost = (e * e).sum(-1)
     for _ in range(iterations):
         Jt = J.transpose(-1, -2)
@@ -447,7 +463,7 @@ def _levenberg_marquardt(
 
 
 def _retry_within_tolerance(arm, q, e, target_p, target_q, step: IKStep, options: TrajectoryOptions):
-    """Re-solve poses still out of tolerance (``q (n, T, J)``, ``e (n, T, 6)``) by
+    """Re-solve poses still out of tolerance (``q (n, T, J)``, ``e (n, T, m)``) by
     :func:`_levenberg_marquardt` with the residual in units of the tolerances
     (:class:`_ToleranceScaled`); a new solution replaces the old only where it is within tolerance.
 
@@ -471,7 +487,7 @@ def _retry_within_tolerance(arm, q, e, target_p, target_q, step: IKStep, options
     within = ((e_new[:, :3].norm(dim=-1) <= tol[0]) & (e_new[:, 3:].norm(dim=-1) <= tol[1])).reshape(2, -1)
     pick = torch.where(within[0], 0, 1)  # the continuation start where both are within
     k = torch.arange(rows.numel(), device=q.device)
-    q_new, e_new = q_new.reshape(2, -1, dof)[pick, k], e_new.reshape(2, -1, 6)[pick, k]
+    q_new, e_new = q_new.reshape(2, -1, dof)[pick, k], e_new.reshape(2, -1, e_new.shape[-1])[pick, k]
     fixed = within.any(0)
     q, e = q.clone(), e.clone()
     q[rows[fixed], cols[fixed]], e[rows[fixed], cols[fixed]] = q_new[fixed], e_new[fixed]
@@ -487,7 +503,9 @@ def solve_trajectories(
     options: TrajectoryOptions,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The stages of :meth:`~torchpwlfd.robots.Arm.inverse_kinematics` on ``target_p (n, T, 3)``,
-    ``target_q (n, T, 4)`` from ``q_reference (n, J)``; returns ``q (n, T, J)``, ``e (n, T, 6)``."""
+    ``target_q (n, T, K)`` (``K`` = 4, a quaternion, for the arm's full pose; what ``arm``'s
+    ``pose_error`` reads, see :mod:`~torchpwlfd.robots.ik_targets`) from ``q_reference (n, J)``;
+    returns ``q (n, T, J)``, ``e (n, T, m)``."""
     n, T = target_p.shape[:2]
     # The null-space pull acts only while tracking, where every pose takes the same few steps from
     # its predecessor; in the solves to convergence the pull would differ with each pose's
@@ -498,11 +516,11 @@ def solve_trajectories(
         q = _track_chunks(arm, target_p, target_q, q_first, step, options)
         dof = q.shape[-1]
         q, e = solve(
-            arm, q.reshape(n * T, dof), target_p.reshape(n * T, 3), target_q.reshape(n * T, 4),
+            arm, q.reshape(n * T, dof), target_p.reshape(n * T, 3), target_q.reshape(n * T, target_q.shape[-1]),
             exact, options.max_iterations, options.converged,
         )
         q, e = _retry_unreachable(
-            arm, q.reshape(n, T, dof), e.reshape(n, T, 6), target_p, target_q, q_reference, exact, options
+            arm, q.reshape(n, T, dof), e.reshape(n, T, e.shape[-1]), target_p, target_q, q_reference, exact, options
         )
         return _retry_within_tolerance(arm, q, e, target_p, target_q, exact, options)
 
