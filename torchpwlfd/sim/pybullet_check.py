@@ -36,6 +36,8 @@ minimum distance ``min_obstacle_distance``.
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import math
 import os
 import tempfile
@@ -47,6 +49,7 @@ import torch
 
 from torchpwlfd._c_output import _import_pybullet_quietly
 from torchpwlfd._validation import as_float_tensor, check_last_dim, check_times, check_unit_quaternion
+from torchpwlfd.sim import trust as _trust
 
 __all__ = [
     "check_in_pybullet",
@@ -57,6 +60,8 @@ __all__ = [
     "ObstacleDistance",
     "PHYSICS_HZ",
 ]
+
+logger = logging.getLogger(__name__)
 
 PHYSICS_HZ = 240.0
 _QUERY_MARGIN = 0.01  # m, see _World.contacts
@@ -179,6 +184,13 @@ class SimulationReport:
         obstacle_distances: one :class:`ObstacleDistance` per obstacle, in the order given.
         min_obstacle_distance: `(T,)` m, the smallest robot-obstacle distance at the physics step
             nearest each sample time (``inf`` without obstacles or beyond the query distance).
+        mode: the replay that ran: ``"dynamic"`` (motors and physics) or ``"kinematic"`` (joints
+            set to the targets at every step), see :mod:`torchpwlfd.sim.trust`.
+        trustworthy: False where PyBullet's model of the arm lacks something the replay relies on
+            (links with mass but no collision geometry, degenerate inertias); ``warnings`` says what.
+        warnings: one sentence per problem (empty when ``trustworthy``).
+        links_with_degenerate_inertia: links moved by the arm whose PyBullet inertia is that of a
+            body under 1 mm across (no collision shapes to compute it from).
     """
 
     times: torch.Tensor
@@ -199,6 +211,10 @@ class SimulationReport:
     links_without_collision: tuple[str, ...] = ()
     obstacle_distances: list[ObstacleDistance] = field(default_factory=list)
     min_obstacle_distance: torch.Tensor | None = None
+    mode: str = "dynamic"
+    trustworthy: bool = True
+    warnings: tuple[str, ...] = ()
+    links_with_degenerate_inertia: tuple[str, ...] = ()
 
     @property
     def max_position_error_m(self) -> float:
@@ -246,8 +262,13 @@ class SimulationReport:
             f"max_position_error={self.max_position_error_m:.3g} m, "
             f"max_orientation_error={self.max_orientation_error_rad:.3g} rad, "
             f"joint_limit_violations={len(self.joint_limit_violations)}, collisions={len(self.collisions)}, "
-            f"via_points_reached={int(self.via_points_reached.sum())}/{self.via_points_reached.numel()})"
+            f"via_points_reached={int(self.via_points_reached.sum())}/{self.via_points_reached.numel()}, "
+            f"mode={self.mode!r}{_trust_summary(self.trustworthy, self.warnings)})"
         )
+
+
+def _trust_summary(trustworthy: bool, warnings: tuple[str, ...]) -> str:
+    return ", trustworthy=True" if trustworthy else f", trustworthy=False: {' '.join(w + '.' for w in warnings)}"
 
 
 @dataclass(frozen=True, eq=False)
@@ -353,12 +374,27 @@ class BatchSimulationReport:
     def ok(self) -> bool:
         return all(r.ok for r in self.reports)
 
+    @property
+    def mode(self) -> str:
+        """The replay that ran (the same for every trajectory)."""
+        return self.reports[0].mode if self.reports else "dynamic"
+
+    @property
+    def trustworthy(self) -> bool:
+        return all(r.trustworthy for r in self.reports)
+
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        """What makes the replays untrustworthy (the same model for every trajectory)."""
+        return self.reports[0].warnings if self.reports else ()
+
     def __repr__(self) -> str:
         n_ok = sum(r.ok for r in self.reports)
         return (
             f"BatchSimulationReport(batch_shape={self.batch_shape}, ok={n_ok}/{len(self.reports)}, "
             f"max_position_error={self.max_position_error_m:.3g} m, "
-            f"max_orientation_error={self.max_orientation_error_rad:.3g} rad)"
+            f"max_orientation_error={self.max_orientation_error_rad:.3g} rad, "
+            f"mode={self.mode!r}{_trust_summary(self.trustworthy, self.warnings)})"
         )
 
 
@@ -731,8 +767,10 @@ def _replay(
     times: np.ndarray,
     position_gain: float,
     velocity_gain: float,
+    mode: str = "dynamic",
 ) -> dict[str, np.ndarray | list]:
-    """Run the replay; return the physics-step records."""
+    """Run the replay (``mode``: ``"dynamic"`` or ``"kinematic"``, :mod:`torchpwlfd.sim.trust`);
+    return the physics-step records."""
     hz = world.physics_hz
     n_steps = int(math.ceil((times[-1] - times[0]) * hz - 1e-9))
     step_times = times[0] + np.arange(n_steps + 1) / hz
@@ -750,10 +788,13 @@ def _replay(
         distances.append(obstacle_distances)
 
     record(float(step_times[0]))
-    for k in range(1, n_steps + 1):
-        world.command(targets[k], position_gain, velocity_gain)
-        world.step()
-        record(float(step_times[k]))
+    if mode == "kinematic":
+        _trust.kinematic_steps(world, targets, step_times, record)
+    else:
+        for k in range(1, n_steps + 1):
+            world.command(targets[k], position_gain, velocity_gain)
+            world.step()
+            record(float(step_times[k]))
     return {
         "step_times": step_times,
         "q": np.asarray(joints),
@@ -925,6 +966,16 @@ def _check_via_times(via_t: Any, times_np: Any) -> None:
             )
 
 
+def _replay_trust(world: _World, mode: str) -> tuple[_trust.ReplayTrust, str]:
+    """What PyBullet's model of the arm lacks, the replay mode that runs, and one warning where
+    the replay cannot be trusted."""
+    trust = _trust.assess(world)
+    chosen = _trust.choose_mode(mode, trust)
+    if not trust.trustworthy:
+        logger.warning("check_in_pybullet (%s replay): %s", chosen, " ".join(w + "." for w in trust.warnings(chosen)))
+    return trust, chosen
+
+
 def check_in_pybullet(
     robot: Any,
     q: Any,
@@ -940,6 +991,7 @@ def check_in_pybullet(
     velocity_gain: float = 1.0,
     physics_hz: float = PHYSICS_HZ,
     obstacle_query_distance: float = DEFAULT_OBSTACLE_QUERY_DISTANCE,
+    mode: str = "auto",
 ) -> SimulationReport | BatchSimulationReport:
     """Replay joint targets in PyBullet and report tracking error, limits, collisions and via-points.
 
@@ -971,6 +1023,11 @@ def check_in_pybullet(
         physics_hz: physics rate (Hz).
         obstacle_query_distance: m, robot-obstacle distances up to this are resolved (farther
             ones are reported as ``inf``); larger costs more per physics step.
+        mode: ``"dynamic"`` (the motors above, physics stepped), ``"kinematic"`` (the joints set
+            to the interpolated targets at every physics step, then the same collision queries) or
+            ``"auto"``: kinematic where PyBullet's model has degenerate inertias (links whose
+            meshes were dropped: :mod:`torchpwlfd.sim.trust` explains why), else dynamic. The
+            report's ``mode``, ``trustworthy`` and ``warnings`` say what ran and what to doubt.
 
     Returns:
         A :class:`SimulationReport` for `(T, J)` input, a :class:`BatchSimulationReport` for a batch.
@@ -978,11 +1035,13 @@ def check_in_pybullet(
 
     Raises:
         ValueError: shapes that do not agree, T < 2, NaN/Inf, non-unit quaternions, bad times,
-            via-point times outside the trajectory's time range, bad obstacles, non-positive tolerances.
+            via-point times outside the trajectory's time range, bad obstacles, non-positive
+            tolerances, an unknown ``mode``.
         TypeError: non-numeric input, malformed obstacles or via-points.
         ImportError: pybullet is not installed.
     """
     q = _check_arguments(robot, q, tolerance, physics_hz, obstacle_query_distance)
+    _trust.choose_mode(mode, _trust.ReplayTrust((), ()))  # checks mode before PyBullet starts
     out_dtype, J = q.dtype, robot.n_joints
     batch, T = tuple(q.shape[:-2]), q.shape[-2]
     obstacles = _obstacle_list(obstacles)
@@ -1001,13 +1060,16 @@ def check_in_pybullet(
 
     reports = []
     with _World(robot, obstacles, physics_hz, obstacle_query_distance) as world:
+        trust, chosen = _replay_trust(world, mode)
         for i in range(n):
-            record = _replay(world, q_np[i], times_np[i], position_gain, velocity_gain)
+            record = _replay(world, q_np[i], times_np[i], position_gain, velocity_gain, chosen)
             limits = (lower, upper, robot.joint_names, joint_limit_tolerance)
             vias = (via_t[i], via_p[i], via_q[i])
-            reports.append(
-                _report(record, times_np[i], q_np[i], cp_np[i], cq_np[i], vias, limits, tolerance, world, out_dtype)
-            )
+            report = _report(record, times_np[i], q_np[i], cp_np[i], cq_np[i], vias, limits, tolerance, world, out_dtype)
+            reports.append(dataclasses.replace(
+                report, mode=chosen, trustworthy=trust.trustworthy, warnings=trust.warnings(chosen),
+                links_with_degenerate_inertia=trust.links_with_degenerate_inertia,
+            ))
     if not batch:
         return reports[0]
     return BatchSimulationReport(reports, batch)
