@@ -121,6 +121,11 @@ def test_ik_and_the_online_loop_step():
     q0 = robot.rest_posture.expand(20, -1).clone()
     same_on_meta(lambda: robot.forward_kinematics(q0))
     same_on_meta(lambda: robot.inverse_kinematics(pos, quat, q0=robot.rest_posture, n_restarts=2).q)
+    # the position alone and the position with one tool axis (torchpwlfd.robots.ik_targets)
+    same_on_meta(lambda: robot.inverse_kinematics(pos, None, q0=robot.rest_posture, n_restarts=2).q)
+    down = torch.tensor([0.0, 0.0, -1.0], dtype=F64).expand(20, 3)
+    same_on_meta(lambda: robot.inverse_kinematics(pos, None, q0=robot.rest_posture, n_restarts=2, tool_axis=[0, 0, 1],
+                                                  axis_direction=down).q)
     p, q = nominal_vias(primitive)
 
     def ticks():

@@ -175,8 +175,7 @@ def test_a_urdf_with_meshes_replays_as_before(arms):
     assert report.links_without_collision == ("tool",) and report.links_with_degenerate_inertia == ()
     assert "trustworthy=True" in repr(report)
     explicit = tp.sim.check_in_pybullet(arm, q, times=times, mode="dynamic")
-    # the same replay twice, each in a fresh DIRECT world: the same operations on the same data
-    assert torch.equal(report.simulated_q, explicit.simulated_q)
+    assert torch.equal(report.simulated_q, explicit.simulated_q)  # the same replay in a fresh world: same ops, same data
     assert report.max_position_error_m <= 5e-3
 
 
