@@ -27,6 +27,15 @@ bad("ik-q0-shape", VE, r"q0 must have shape", lambda c: c.robot.inverse_kinemati
 bad("ik-times-unsorted", VE, "times must be strictly increasing",
     lambda c: c.robot.inverse_kinematics(_P.expand(2, 3), _Q.expand(2, 4), times=torch.tensor([1.0, 0.0])))
 bad("ik-meta", VE, "position is on the 'meta' device", lambda c: c.robot.inverse_kinematics(_P.to("meta"), _Q))
+bad("ik-tool-axis-alone", VE, "tool_axis .* and axis_direction .* go together",
+    lambda c: c.robot.inverse_kinematics(_P, None, tool_axis=[0.0, 0.0, 1.0]))
+bad("ik-tool-axis-with-quaternion", VE, "not both",
+    lambda c: c.robot.inverse_kinematics(_P, _Q, tool_axis=[0.0, 0.0, 1.0], axis_direction=_P))
+bad("ik-tool-axis-zero", VE, "tool_axis must be a non-zero direction",
+    lambda c: c.robot.inverse_kinematics(_P, None, tool_axis=[0.0, 0.0, 0.0], axis_direction=_P))
+bad("ik-axis-direction-nan", VE, "axis_direction contains NaN",
+    lambda c: c.robot.inverse_kinematics(_P, None, tool_axis=[0.0, 0.0, 1.0], axis_direction=_P * NAN))
+bad("ik-position-only-nan", VE, "position contains NaN", lambda c: c.robot.inverse_kinematics(_P * NAN, None))
 bad("robot-base-quaternion", VE, "base_quaternion must hold unit quaternions", lambda c: tp.robots.IIWA(base_quaternion=[0, 0, 0, 2.0]))
 bad("robot-velocity-limit", VE, "velocity_limit must be positive", lambda c: tp.robots.IIWA(velocity_limit=-torch.ones(7)))
 bad("robot-tool-position-shape", VE, r"tool_position must have shape \(3,\)", lambda c: tp.robots.IIWA(tool_position=[0.0, 0.1]))

@@ -546,10 +546,6 @@ class Arm(torch.nn.Module):
             null_space_scale=10 * position_tolerance,
         )
 
-    def _check_full_pose(self, caller: str = "inverse_kinematics") -> None:
-        """Raise where the chain has fewer than 6 joints, naming the objectives it can hold instead."""
-        _targets.check_joint_count(self, _targets.POSE, caller)
-
     def track(
         self,
         q: Any,
@@ -597,7 +593,9 @@ class Arm(torch.nn.Module):
         q = self.clamp(self.check_joints(q).to(torch.float64))
         position = as_float_tensor(position, "position", device=q.device)
         if q.dim() != 2 or tuple(position.shape) != (q.shape[0], 3):
-            raise ValueError(f"track: q (N, J) and position (N, 3) must agree, got {tuple(q.shape)}, {tuple(position.shape)}")
+            raise ValueError(
+                f"track: q (N, J) and position (N, 3) must agree, got {tuple(q.shape)}, {tuple(position.shape)}"
+            )
         targets = _targets.resolve_targets(self, position, quaternion, tool_axis, axis_direction, "track")
         position, orientation = targets.position, targets.orientation
         step = self.ik_step(q, damping, lm_damping, max_step, null_space_gain, position_tolerance)
@@ -605,7 +603,8 @@ class Arm(torch.nn.Module):
         with torch.no_grad():
             q, e = _ik.solve(targets.objective, q, position, orientation, step, iterations, converged,
                              stall_iterations=None)
-        rotation_error = e[:, 3:].norm(dim=-1) if targets.kind != _targets.POSITION else torch.full_like(e[:, 0], math.nan)
+        free = targets.kind == _targets.POSITION  # the orientation is not constrained: NaN
+        rotation_error = torch.full_like(e[:, 0], math.nan) if free else e[:, 3:].norm(dim=-1)
         if return_residual:
             return q, e[:, :3].norm(dim=-1), rotation_error, e
         return q, e[:, :3].norm(dim=-1), rotation_error
@@ -716,7 +715,9 @@ class Arm(torch.nn.Module):
                 objectives the arm can hold), ``quaternion`` together with ``tool_axis``.
             TypeError: non-numeric input.
         """
-        targets = _targets.resolve_targets(self, position, quaternion, tool_axis, axis_direction, "inverse_kinematics")
+        targets = _targets.resolve_targets(
+            self, position, quaternion, tool_axis, axis_direction, "inverse_kinematics"
+        )
         position = targets.position
         if not (position_tolerance > 0 and orientation_tolerance > 0):
             raise ValueError("position_tolerance and orientation_tolerance must be positive")
