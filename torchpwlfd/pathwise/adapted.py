@@ -8,6 +8,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from torchpwlfd._threads import elements, latency_path
 from torchpwlfd.pathwise.correction_kernels import correction_kernel
 from torchpwlfd.pathwise.observations import Observations
 from torchpwlfd.pathwise.prepare import SPARE_GRID_LIMIT, AdaptOptions, Preparation, check_options, prepare
@@ -32,6 +33,11 @@ def _same_grid(grid: torch.Tensor | None, t: torch.Tensor) -> bool:
     return grid is not None and (grid is t or (grid.shape == t.shape and torch.equal(grid, t)))
 
 
+def _output_elements(adapted: "AdaptedPrimitive", t: Any, *rest: Any) -> int:
+    """`(S, *B, D) x T`: the size of an evaluation's output (the latency scope's estimate)."""
+    return elements(adapted._buffers["weights"].shape[:-1], t)
+
+
 class AdaptedPrimitive(nn.Module):
     """A primitive adapted to via-points; evaluate it on any time grid.
 
@@ -50,6 +56,7 @@ class AdaptedPrimitive(nn.Module):
     ``via_active`` `(*B, D, K)` the observations (``K`` scalar observations per dimension).
     """
 
+    @latency_path(lambda self, model, via_points, *, n_samples=None, **_: elements(via_points.y, n_samples))
     def __init__(self, model: Any, via_points: ViaPoints, *, n_samples: int | None = None,
                  generator: torch.Generator | None = None, kernel: Any = "learned", extrapolate: bool = False,
                  speed_factor: float = 2.0, jitter: float | None = None, n_features: int = 1024,
@@ -156,6 +163,7 @@ class AdaptedPrimitive(nn.Module):
 
     # --- evaluation ----------------------------------------------------------------------
 
+    @latency_path(_output_elements)
     def forward(self, t: Any) -> torch.Tensor:
         """Adapted trajectory at times ``t (T,)``: `(*B, T, D)` or `(S, *B, T, D)`.
 
@@ -171,10 +179,12 @@ class AdaptedPrimitive(nn.Module):
             out = apply_correction(cross_t.transpose(-1, -2), w, prior, self._blocks)
         return self._output(out, t_in)
 
+    @latency_path(_output_elements)
     def correction(self, t: Any) -> torch.Tensor:
         """The correction alone, standardised: `(*B, D, T)` or `(S, *B, D, T)`."""
         return (self.weights.unsqueeze(-2) @ self._on_grid(self._times(t)[1])[0]).squeeze(-2)
 
+    @latency_path(_output_elements)
     def prior(self, t: Any) -> torch.Tensor:
         """The prior being corrected, in data units: `(T, D)` (mean) or `(S, 1.., T, D)` (paths)."""
         ts = self._times(t)[1]
@@ -182,11 +192,13 @@ class AdaptedPrimitive(nn.Module):
             return self.state.mean_on_grid(ts, data_units=True)
         return self._on_grid(ts)[1]
 
+    @latency_path(_output_elements)
     def correction_data(self, t: Any) -> torch.Tensor:
         """The correction in data units: `(*B, T, D)` or `(S, *B, T, D)`."""
         cross_t = self._on_grid(self._times(t)[1])[0]
         return torch.einsum("...dkt,...dk->...td", cross_t, self.weights_data)
 
+    @latency_path(_output_elements)
     def derivative(self, t: Any, order: int = 1) -> torch.Tensor:
         """``d^order/dt^order`` of the adapted trajectory, same shapes as :meth:`forward`."""
         if isinstance(order, bool) or order not in (0, 1, 2):
@@ -204,6 +216,7 @@ class AdaptedPrimitive(nn.Module):
             prior = prior.reshape(prior.shape[0], *([1] * len(self.batch_shape)), *prior.shape[1:])
         return self._output(corr + state.to_data(prior, order), t_in)
 
+    @latency_path(_output_elements)
     def variance(self, t: Any) -> torch.Tensor:
         """``k_c(t, t) - k_c(t, t_o) G^-1 k_c(t_o, t)`` per dimension, `(*B, T, D)`, data units.
 

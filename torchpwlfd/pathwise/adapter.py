@@ -7,6 +7,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from torchpwlfd._threads import elements, latency_path
 from torchpwlfd._validation import as_float_tensor, warn_at_caller
 from torchpwlfd.pathwise.adapted import AdaptedPrimitive, posterior_state_of
 from torchpwlfd.pathwise.solve import MISFIT_WARNING
@@ -48,6 +49,7 @@ class Adapter(nn.Module):
         traj = adapter.update(y_new)          # y_new (*B, 2, D) -> (*B, 200, D)
     """
 
+    @latency_path(lambda self, model, t_via, t, *, n_samples=None, **_: elements(t_via, t, n_samples))
     def __init__(self, model: Any, t_via: Any, t: Any, *, direction: bool = False, kernel: Any = "learned",
                  speed_factor: float = 2.0, jitter: float | None = None, extrapolate: bool = False,
                  n_samples: int | None = None, generator: torch.Generator | None = None, n_features: int = 1024):
@@ -131,6 +133,7 @@ class Adapter(nn.Module):
         unit = direction / norm
         return torch.cat([y, unit * self.speed, torch.zeros_like(y)], dim=-2), direction, False
 
+    @latency_path(lambda self, y, *_, **__: elements(y, self._buffers["t"], self.n_samples) // max(self.n_via, 1))
     def update(self, y: Any, direction: Any = None) -> torch.Tensor:
         """New via values `(*B, M, D)` (and directions `(*B, M, D)`) -> trajectory `(*B, T, D)`
         (`(S, *B, T, D)` with sample paths). NaN: that coordinate is free for this call."""
