@@ -30,6 +30,7 @@ _LAZY_NAMES = {
     "AdaptedPosePrimitive": "pose",
     "JointMovementPrimitive": "joint",
     "AdaptedJointPrimitive": "joint",
+    "latency_single_thread": "_threads",
 }
 
 _LAZY_SUBMODULES = (
@@ -62,6 +63,7 @@ __all__ = [
     "AdaptedJointPrimitive",
     "Adapter",
     "pathwise_update",
+    "latency_single_thread",
     *_LAZY_SUBMODULES,
 ]
 

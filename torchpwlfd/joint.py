@@ -34,6 +34,7 @@ from typing import Any, Sequence
 import torch
 from torch import nn
 
+from torchpwlfd._threads import elements, latency_path
 from torchpwlfd._validation import as_float_tensor
 from torchpwlfd.data.demonstration import Demonstration
 from torchpwlfd.orientation import geodesic_distance
@@ -248,6 +249,8 @@ class AdaptedJointPrimitive(nn.Module):
         adapted: the underlying :class:`~torchpwlfd.AdaptedPrimitive`.
     """
 
+    @latency_path(lambda self, model, via_points, **_: elements(via_points.batch_shape, via_points.n_points,
+                                                                 model.n_joints))
     def __init__(self, model: JointMovementPrimitive, via_points: Any, *, kernel: Any, extrapolate: bool,
                  jitter: float | None, limit_margin: float, max_limit_iterations: int, ik_options: dict):
         super().__init__()
@@ -276,6 +279,7 @@ class AdaptedJointPrimitive(nn.Module):
         """Variance of the correction kernel given the via joints, `(*B, T, J)` (see AdaptedPrimitive)."""
         return self.adapted.variance(t)
 
+    @latency_path(lambda self, t: elements(self.adapted.weights.shape[:-1], t))
     def pose(self, t: Any) -> tuple[torch.Tensor, torch.Tensor]:
         """Forward kinematics of the adapted joints: `(*B, T, 3)` m and `(*B, T, 4)` xyzw."""
         return self.model.arm.forward_kinematics(self(t))

@@ -43,6 +43,7 @@ from typing import Any
 
 import torch
 
+from torchpwlfd._threads import latency_path
 from torchpwlfd._validation import as_float_tensor, check_last_dim
 from torchpwlfd.orientation import geodesic_distance, quaternion_exp, quaternion_inverse, quaternion_multiply
 
@@ -440,6 +441,7 @@ class OnlineAdaptationLoop:
                 events.append(LoopEvent("jump_accepted", i, f"new place confirmed over {self.confirm_ticks} ticks"))
 
     # ------------------------------------------------------------------ the tick
+    @latency_path()  # a control tick: always one intra-op thread (see torchpwlfd.latency_single_thread)
     def step(
         self,
         t: float,

@@ -24,6 +24,7 @@ from typing import Any, Sequence
 import torch
 from torch import nn
 
+from torchpwlfd._threads import elements, latency_path
 from torchpwlfd._validation import as_float_tensor, warn_at_caller
 from torchpwlfd.data.demonstration import Demonstration, PoseDemonstration
 from torchpwlfd.orientation import (
@@ -404,6 +405,8 @@ class AdaptedPosePrimitive(nn.Module):
     """A pose primitive adapted to via-poses; ``adapted(t)`` -> position `(*B, T, 3)`, quaternion
     `(*B, T, 4)` (with ``n_samples``: `(S, *B, T, 3)`, `(S, *B, T, 4)`)."""
 
+    @latency_path(lambda self, pose_model, via_points, *, n_samples=None, **_:
+                  7 * elements(via_points.batch_shape, via_points.n_points, n_samples))
     def __init__(self, pose_model: PoseMovementPrimitive, via_points: PoseViaPoints, *, n_samples=None,
                  generator=None, kernel="learned", extrapolate=False, speed_factor=2.0, jitter=None):
         super().__init__()
@@ -471,6 +474,7 @@ class AdaptedPosePrimitive(nn.Module):
                                         extrapolate=extrapolate, speed_factor=speed_factor, jitter=jitter,
                                         residual_fn=residual_fn)
 
+    @latency_path(lambda self, t: elements(self.adapted.weights.shape[:-1], t))
     def forward(self, t: Any) -> tuple[torch.Tensor, torch.Tensor]:
         t_in = as_float_tensor(t, "t")
         t = t_in.to(self.pose_model.gp.dtype)

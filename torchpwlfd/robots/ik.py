@@ -37,6 +37,7 @@ from typing import Any, Protocol
 import pytorch_kinematics as pk  # the chain type only
 import torch
 
+from torchpwlfd._threads import elements, latency_path
 from torchpwlfd._validation import as_float_tensor, check_times
 
 __all__ = ["IKResult", "IKStep", "allocating_on", "dls_step", "solve", "initial_solutions", "solve_trajectories", "joint_velocity"]
@@ -184,6 +185,7 @@ def dls_step(q: torch.Tensor, e: torch.Tensor, J: torch.Tensor, step: IKStep) ->
     return torch.maximum(torch.minimum(q + scale * dq, upper), lower)
 
 
+@latency_path(lambda arm, q, *_, **__: 6 * elements(q))  # the Jacobians (N, 6, J)
 def solve(
     arm: _Kinematics,
     q: torch.Tensor,
@@ -478,6 +480,7 @@ def _retry_within_tolerance(arm, q, e, target_p, target_q, step: IKStep, options
     return q, e
 
 
+@latency_path(lambda arm, target_p, *_, **__: 14 * elements(target_p))  # Jacobians (n, T, 6, J), J ~ 7
 def solve_trajectories(
     arm: _Kinematics,
     target_p: torch.Tensor,
