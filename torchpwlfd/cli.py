@@ -137,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", action="store_true", help="print the result as JSON")
     bench.add_argument("--quick", action="store_true", help="fewer repetitions and smaller sizes")
     bench.add_argument("--only", default=None, help="comma-separated sections out of fit,adapt,batched,scaling,ik,online,"
-                       "obstacles (default: fit,adapt,batched,scaling)")
+                       "obstacles,threads (default: fit,adapt,batched,scaling)")
     bench.set_defaults(run=_bench)
     return parser
 

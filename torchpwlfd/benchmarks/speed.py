@@ -388,6 +388,10 @@ def run_speed_benchmark(sections: tuple[str, ...] = ("fit", "adapt", "batched", 
 
             with torch_threads(1):
                 out["online"] = run_online_benchmarks(quick=quick)
+        elif name == "threads":
+            from torchpwlfd.benchmarks.threads import run_thread_benchmark
+
+            out["threads"] = run_thread_benchmark(quick=quick)
         elif name == "obstacles":
             from torchpwlfd.benchmarks.obstacles import run_obstacle_benchmark
 
@@ -396,7 +400,7 @@ def run_speed_benchmark(sections: tuple[str, ...] = ("fit", "adapt", "batched", 
 
             out["obstacles_arm"] = run_arm_obstacle_benchmark(quick=quick)
         else:
-            raise ValueError(f"unknown benchmark section {name!r}; choose from fit, adapt, batched, scaling, ik, online, obstacles")
+            raise ValueError(f"unknown benchmark section {name!r}; choose from fit, adapt, batched, scaling, ik, online, obstacles, threads")
         logger.info("benchmark section %s took %.1f s", name, time.perf_counter() - begin)
     return out
 
@@ -488,4 +492,8 @@ def format_speed(result: dict[str, Any]) -> str:
         lines += ["", "ik:", "  " + json.dumps(result["ik"], default=str)[:2000]]
     if "online" in result:
         lines += ["", "online:"] + _format_online(result["online"])
+    if "threads" in result:
+        from torchpwlfd.benchmarks.threads import format_threads
+
+        lines += format_threads(result["threads"])
     return "\n".join(lines)
