@@ -18,6 +18,9 @@ Sections (each returns a JSON-serialisable dict):
   memory floor, the time of writing an output tensor of that size.
 - ``scaling``: from-scratch adaptation over `T`, `B`, `M`, `S`, float64 and float32.
 
+- ``threads`` (:mod:`torchpwlfd.benchmarks.threads`): each latency path beside a concurrent
+  process with torch's default threads (latency scope on and off) and with one thread.
+
 Latency sections run with ``torch.set_num_threads(1)`` (a control loop's own thread; on two
 cores intra-op threads cost more than they bring for `M x T` work); ``batched`` and ``fit`` use
 torch's default threads. Both counts are in the output.
