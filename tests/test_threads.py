@@ -173,7 +173,7 @@ def test_latency_paths_open_no_parallel_region():
 def test_switched_off_the_same_paths_do_open_regions():
     """The control that makes the test above mean something: without the scope, this torch build
     opens parallel regions on the adaptation paths (as the code before the scope did)."""
-    if torch.get_num_threads() < 1 or not torch.backends.openmp.is_available():
+    if not torch.backends.openmp.is_available():
         pytest.skip("torch without OpenMP")
     result = run_probe("off", robot=False)
     assert result.pop("control_exp_1e6")["wakeups"] > 0
