@@ -1,11 +1,14 @@
 """One intra-op thread on the latency paths, whatever the caller's torch thread setting.
 
 Why: at the sizes of a real-time call (3 via-points, a 1000-point grid, 7 joints) a few of the
-operations still open a parallel region: MKL's batched gemm behind ``bmm`` / ``baddbmm`` (it
-threads over a batch of 2), MKL's vector ``exp`` (ATen's grain for it is far below its usual
-32768 elements) and the LAPACK calls behind ``linalg.cholesky`` / ``cholesky_solve``. A region
-with two threads must wait until its worker is scheduled; beside other processes on a busy
-machine that is a time slice, milliseconds, against a tenth of a millisecond of arithmetic.
+operations still open a parallel region with two threads (measured on torch 2.13's wheel, MKL +
+OpenMP, by the pool's wake-ups): MKL's batched gemm behind ``bmm`` / ``baddbmm`` (a batch of 2),
+``exp`` (ATen splits vectorised math from 2048 elements, not its usual 32768, and MKL's vector
+``exp`` threads itself even below that) and the Cholesky path of ``linalg.cholesky``, even for
+one 3 x 3 matrix. The first and MKL's ``exp`` follow MKL's thread count, the others the OpenMP
+one. A region with two threads must wait until its worker is scheduled; beside other processes
+on a busy machine that is a time slice, milliseconds, against a tenth of a millisecond of
+arithmetic.
 
 What: the entry points of the latency paths (adaptation, :class:`~torchpwlfd.pathwise.Adapter`,
 pose and joint adaptation, IK, the online tick) run under :func:`latency_scope`, which gives the
