@@ -253,3 +253,24 @@ def test_results_identical_with_and_without_the_scope():
         torch.set_num_threads(threads)
     for a, b in zip(scoped, plain):
         assert torch.equal(a, b)  # bit-for-bit: the same operations on the same data, one thread each
+
+
+def test_bench_modes_and_report():
+    """The bench's three modes really are what they say, and its report names every path."""
+    from torchpwlfd.benchmarks.threads import MODES, _blocks, _in_mode, format_threads
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        # inside a latency call the scope gives one thread, unless the mode switched it off
+        probe = _threads.latency_path()(torch.get_num_threads)
+        seen = {mode: _in_mode(probe, mode)() for mode in MODES}
+        timings = _blocks(lambda: None, repeats=6, block=3)
+    finally:
+        torch.set_num_threads(threads)
+    assert seen == {"default": 1, "scope_off": 2, "one_thread": 1}
+    assert set(timings) == set(MODES) and all(v["p50_s"] >= 0 for v in timings.values())
+    row = {mode: {"p50_s": 1e-3, "p99_s": 2e-3} for mode in MODES}
+    row["ratio_p50"] = row["ratio_p99"] = {"default": 1.0, "scope_off": 9.0}
+    lines = format_threads({"torch_threads_default": 2, "mechanism": _threads.THREAD_LOCAL, "adapt": row})
+    assert any(line.strip().startswith("adapt ") and "x9.00" in line for line in lines)

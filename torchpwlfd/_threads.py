@@ -106,9 +106,11 @@ def _thread_local_counts() -> _ThreadLocalCounts | None:
         mkl_local = handle.MKL_Set_Num_Threads_Local if torch.backends.mkl.is_available() else None
     except (OSError, AttributeError):
         return None
-    omp_set.argtypes, omp_set.restype = [ctypes.c_int], None
+    # no argtypes: a Python int passes as a C int by default, and argtypes would double the
+    # cost of each call (about 1 us: four calls per latency call)
+    omp_set.restype = None
     if mkl_local is not None:
-        mkl_local.argtypes, mkl_local.restype = [ctypes.c_int], ctypes.c_int
+        mkl_local.restype = ctypes.c_int
     counts = _ThreadLocalCounts(omp_set, mkl_local)
     # torch.get_num_threads() must read what the setter wrote (it is omp_get_max_threads() with
     # the OpenMP backend); a build with another parallel backend would not, so check once
@@ -183,24 +185,34 @@ def latency_single_thread(enabled: bool | None = None, *, max_elements: int | No
     return before
 
 
+def _enter(work: int) -> tuple[Any, int, Any] | None:
+    """One thread for the calling thread if the scope applies to ``work``: what :func:`_exit`
+    needs to restore (mechanism, previous count, MKL's previous local count), or None."""
+    if not _STATE.enabled or work >= _STATE.max_elements:
+        return None
+    before = torch.get_num_threads()  # also runs torch's lazy per-thread initialisation first
+    if before == 1:
+        return None
+    mechanism = _STATE.mechanism or _STATE.resolve()
+    return mechanism, before, mechanism.enter()
+
+
+def _exit(entered: tuple[Any, int, Any] | None) -> None:
+    if entered is not None:
+        mechanism, before, token = entered
+        mechanism.exit(before, token)
+
+
 @contextmanager
 def latency_scope(work: int = 0) -> Iterator[None]:
     """Run the block with one intra-op thread on the calling thread if the scope is enabled and
-    ``work`` (estimated elements of the largest tensor made) is below ``max_elements``; restore
-    the previous count on exit. Nested scopes and callers already on one thread cost one read."""
-    if not _STATE.enabled or work >= _STATE.max_elements:
-        yield
-        return
-    before = torch.get_num_threads()  # also runs torch's lazy per-thread initialisation first
-    if before == 1:
-        yield
-        return
-    mechanism = _STATE.resolve()
-    token = mechanism.enter()
+    ``work`` (estimated elements of the output) is below ``max_elements``; restore the previous
+    count on exit. Nested scopes and callers already on one thread cost one read."""
+    entered = _enter(work)
     try:
         yield
     finally:
-        mechanism.exit(before, token)
+        _exit(entered)
 
 
 def elements(*parts: Any) -> int:
@@ -235,8 +247,13 @@ def latency_path(work: Callable[..., int] | None = None) -> Callable[[F], F]:
                     estimate = int(work(*args, **kwargs))
                 except Exception:  # noqa: BLE001 - the estimate never replaces the function's own checks
                     estimate = 0
-            with latency_scope(estimate):
+            entered = _enter(estimate)  # not latency_scope: a generator costs microseconds per call
+            if entered is None:
                 return function(*args, **kwargs)
+            try:
+                return function(*args, **kwargs)
+            finally:
+                _exit(entered)
 
         return run  # type: ignore[return-value]
 
