@@ -18,6 +18,9 @@ Sections (each returns a JSON-serialisable dict):
   memory floor, the time of writing an output tensor of that size.
 - ``scaling``: from-scratch adaptation over `T`, `B`, `M`, `S`, float64 and float32.
 
+- ``threads`` (:mod:`torchpwlfd.benchmarks.threads`): each latency path beside a concurrent
+  process with torch's default threads (latency scope on and off) and with one thread.
+
 Latency sections run with ``torch.set_num_threads(1)`` (a control loop's own thread; on two
 cores intra-op threads cost more than they bring for `M x T` work); ``batched`` and ``fit`` use
 torch's default threads. Both counts are in the output.
@@ -389,6 +392,10 @@ def run_speed_benchmark(sections: tuple[str, ...] = ("fit", "adapt", "batched", 
 
             with torch_threads(1):
                 out["online"] = run_online_benchmarks(quick=quick)
+        elif name == "threads":
+            from torchpwlfd.benchmarks.threads import run_thread_benchmark
+
+            out["threads"] = run_thread_benchmark(quick=quick)
         elif name == "obstacles":
             from torchpwlfd.benchmarks.obstacles import run_obstacle_benchmark
 
@@ -397,7 +404,7 @@ def run_speed_benchmark(sections: tuple[str, ...] = ("fit", "adapt", "batched", 
 
             out["obstacles_arm"] = run_arm_obstacle_benchmark(quick=quick)
         else:
-            raise ValueError(f"unknown benchmark section {name!r}; choose from fit, adapt, batched, scaling, ik, online, obstacles")
+            raise ValueError(f"unknown benchmark section {name!r}; choose from fit, adapt, batched, scaling, ik, online, obstacles, threads")
         logger.info("benchmark section %s took %.1f s", name, time.perf_counter() - begin)
     return out
 
@@ -489,4 +496,8 @@ def format_speed(result: dict[str, Any]) -> str:
         lines += ["", "ik:", "  " + json.dumps(result["ik"], default=str)[:2000]]
     if "online" in result:
         lines += ["", "online:"] + _format_online(result["online"])
+    if "threads" in result:
+        from torchpwlfd.benchmarks.threads import format_threads
+
+        lines += format_threads(result["threads"])
     return "\n".join(lines)
