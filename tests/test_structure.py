@@ -91,6 +91,23 @@ def test_no_module_imports_a_module_that_imports_it_back():
     assert _cycle(graph) is None, " -> ".join(_cycle(graph))
 
 
+# The demo is an application on top of the library: what it places or generates for the robots
+# lives in torchpwlfd.robots.presets, so nothing but the command line needs the demo itself.
+DEMO_MODULES = ("torchpwlfd.demo", "torchpwlfd.demo_figures", "torchpwlfd.apps.demo")
+
+
+def _is_demo(module: str) -> bool:
+    return any(module == m or module.startswith(m + ".") for m in DEMO_MODULES)
+
+
+def test_only_the_cli_imports_the_demo():
+    graph = import_graph()
+    assert "torchpwlfd.apps.demo" in graph["torchpwlfd.cli"]  # the graph sees the CLI's (lazy) import
+    importers = sorted(name for name, edges in graph.items()
+                       if name != "torchpwlfd.cli" and not _is_demo(name) and any(_is_demo(e) for e in edges))
+    assert not importers, f"modules importing the demo (import torchpwlfd.robots.presets instead): {importers}"
+
+
 def test_pathwise_files_are_of_reviewable_size():
     sizes = {p.name: len(p.read_text().splitlines()) for p in (PACKAGE / "pathwise").glob("*.py")}
     assert len(sizes) >= 8 and max(sizes.values()) <= 400, sizes
@@ -104,7 +121,7 @@ FACTORIES = {"tensor", "zeros", "ones", "full", "arange", "linspace", "eye", "em
 # needs no device. Keep each reason to one line.
 ALLOWED: dict[tuple[str, str, str], str] = {
     ("benchmarks/", "*", ""): "benchmarks build their own CPU scenes and inputs; nothing of a caller's is mixed in",
-    ("demo.py", "*", ""): "the demo builds its own CPU scene end to end from shipped data",
+    ("apps/demo/", "*", ""): "the demo builds its own CPU scene end to end from shipped data",
 }
 
 

@@ -44,7 +44,7 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from torchpwlfd.demo import run_demo
+    from torchpwlfd.apps.demo import run_demo
 
     if args.robot == "adam" and args.urdf is None:
         raise ValueError(
@@ -97,7 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The console script's parser: ``torchpwlfd [-v] {demo,table1,bench} ...`` (and ``--version``)."""
     # the method names come from the benchmark itself (16 ms on top of the package's torch import)
     from torchpwlfd.benchmarks.table1 import METHODS
-    from torchpwlfd.demo import ROBOTS
+    from torchpwlfd.apps.demo import ROBOTS
 
     parser = argparse.ArgumentParser(prog="torchpwlfd", description=DESCRIPTION, formatter_class=_HelpFormatter)
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")

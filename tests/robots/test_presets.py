@@ -176,6 +176,16 @@ def test_adam_without_a_path_says_where_to_get_it():
         tp.robots.adam("middle", "x.urdf")
 
 
+def test_adam_demonstration_rejects_other_arms():
+    """The generated ADAM demonstration (the demo's and the online benchmark's) needs ADAM's 6-joint arm."""
+    from torchpwlfd.robots.presets import adam_demonstration
+
+    with pytest.raises(TypeError, match="arm must be a torchpwlfd.robots.Arm"):
+        adam_demonstration("right")
+    with pytest.raises(ValueError, match="expected ADAM's right arm \\(6 joints\\), got 7"):
+        adam_demonstration(tp.robots.IIWA())
+
+
 def test_readme_bring_your_own_arm_runs():
     """The README's "Bring your own arm" example, as written (pybullet_data's Panda)."""
     import re

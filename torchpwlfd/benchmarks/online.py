@@ -199,10 +199,10 @@ def run_online_benchmark(
             leaves them.
         seed: seed of the marker motion and the image noise.
         robot: a preset of :data:`torchpwlfd.robots.PRESETS`: ``"iiwa"`` (base at the origin),
-            ``"panda"`` (placed as the demo places it, :data:`torchpwlfd.demo.PANDA_BASE_POSITION`,
-            :data:`~torchpwlfd.demo.PANDA_TOOL_QUATERNION`, for the same iiwa recording) or
+            ``"panda"`` (placed as the demo places it, :data:`torchpwlfd.robots.presets.PANDA_BASE_POSITION`,
+            :data:`~torchpwlfd.robots.presets.PANDA_TOOL_QUATERNION`, for the same iiwa recording) or
             ``"adam"`` (right arm; default demonstration generated from
-            :data:`torchpwlfd.demo.ADAM_JOINT_WAYPOINTS`, needs ``urdf_path``).
+            :data:`torchpwlfd.robots.presets.ADAM_JOINT_WAYPOINTS`, needs ``urdf_path``).
         urdf_path: the robot's URDF (required for ADAM; default the preset's).
 
     Returns:
@@ -361,7 +361,7 @@ def _robot_and_demonstration(tp, robot: str, urdf_path: str | None, demonstratio
     The robot waits at :data:`_HOME` (iiwa), else at the IK of the demonstration's first pose
     from the arm's rest posture (ADAM: the generated motion's first joints).
     """
-    from torchpwlfd import demo as demo_module
+    from torchpwlfd.robots import presets
     from torchpwlfd.sim import DEFAULT_DEMONSTRATION_CSV
 
     home = None
@@ -369,19 +369,19 @@ def _robot_and_demonstration(tp, robot: str, urdf_path: str | None, demonstratio
         arm = tp.robots.IIWA() if urdf_path is None else tp.robots.IIWA(urdf_path=urdf_path)
         home = torch.tensor(_HOME, dtype=torch.float64)
     elif robot == "panda":
-        arm = tp.robots.panda(base_position=demo_module.PANDA_BASE_POSITION,
-                              tool_quaternion=demo_module.PANDA_TOOL_QUATERNION, urdf_path=urdf_path)
+        arm = tp.robots.panda(base_position=presets.PANDA_BASE_POSITION,
+                              tool_quaternion=presets.PANDA_TOOL_QUATERNION, urdf_path=urdf_path)
     elif robot == "adam":
         # The tool frame turned so that its z axis points down at the middle of the generated
         # reach: the markers then lie flat under the camera, as in the iiwa scene.
         arm = tp.robots.adam(arm="right", urdf_path=urdf_path)
-        middle = torch.tensor(demo_module.ADAM_JOINT_WAYPOINTS[1], dtype=torch.float64)
+        middle = torch.tensor(presets.ADAM_JOINT_WAYPOINTS[1], dtype=torch.float64)
         _, hand_q = arm.forward_kinematics(middle)
         tool_down = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=torch.float64)  # pi about x
         arm = tp.robots.adam(arm="right", urdf_path=urdf_path,
                              tool_quaternion=quaternion_multiply(quaternion_inverse(hand_q), tool_down))
         if demonstration is None:
-            demonstration, q_demo = demo_module._adam_demonstration(tp, arm)
+            demonstration, q_demo = presets.adam_demonstration(arm)
             home = q_demo[0].clone()
     else:
         raise ValueError(f"robot must be one of {', '.join(tp.robots.PRESETS)}, got {robot!r}")

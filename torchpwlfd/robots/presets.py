@@ -4,10 +4,16 @@
 | ``IIWA()`` | pybullet_data ``kuka_iiwa/model.urdf`` | ``lbr_iiwa_link_0`` -> ``lbr_iiwa_link_7`` | 7 revolute |
 | ``panda()`` | pybullet_data ``franka_panda/panda.urdf`` | ``panda_link0`` -> ``panda_grasptarget`` | 7 revolute |
 | ``adam(arm)`` | the authors' ``robotDummy.urdf`` (not shipped) | ``rb1_base_footprint`` -> ``{L,R}_dummy_link`` | 6 revolute (UR3) |
+
+Placements for the shipped data (used by ``torchpwlfd demo`` and the benchmarks): the Panda's base
+and tool frame for the iiwa recording (:data:`PANDA_BASE_POSITION`, :data:`PANDA_TOOL_QUATERNION`)
+and ADAM's generated right-arm demonstration (:data:`ADAM_JOINT_WAYPOINTS`,
+:func:`adam_demonstration`).
 """
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Any, Mapping
 
@@ -16,7 +22,9 @@ import torch
 from torchpwlfd.robots.arm import Arm
 from torchpwlfd.robots.iiwa import IIWA, pybullet_data_path
 
-__all__ = ["panda", "adam", "panda_urdf_path", "PRESETS", "PANDA_REST", "ADAM_TOOL_LINKS"]
+__all__ = ["panda", "adam", "panda_urdf_path", "PRESETS", "PANDA_REST", "ADAM_TOOL_LINKS", "PANDA_BASE_POSITION",
+           "PANDA_TOOL_QUATERNION", "ADAM_JOINT_WAYPOINTS", "ADAM_DEMO_DURATION_S", "ADAM_DEMO_RATE_HZ",
+           "adam_demonstration"]
 
 # The Panda's "ready" posture (Franka's documentation): elbow up, hand pointing down.
 PANDA_REST = (0.0, -0.785398163397, 0.0, -2.35619449019, 0.0, 1.57079632679, 0.785398163397)
@@ -26,6 +34,35 @@ ADAM_SOURCE = (
     "torchpwlfd (it has no stated licence); pass urdf_path= the path of your copy of robotDummy.urdf "
     "(its meshes are not needed)"
 )
+
+#: World position (m) of the Panda's base (``panda_link0``) for the shipped iiwa recording. The
+#: recording was made with the iiwa's base at the origin; its tool moves from (0.58, 0.00, 0.47) to
+#: (0.61, 0.53, 0.47), pointing down. Where the tool points down the Panda reaches less far than the
+#: iiwa, so its base goes 0.5 m behind the middle of the recorded positions, (0.55, 0.26), and
+#: sideways under it: both ends (and the goals moved by up to 0.1 m) lie about equally far inside
+#: its reach, every adapted pose is IK-reachable (the demo checks it) and joints 1-6 stay within
+#: 35-60 % of their ranges.
+PANDA_BASE_POSITION = (0.05, 0.26, 0.0)
+
+#: Tool frame of the Panda: ``panda_grasptarget`` turned by -90 degrees about its z axis (xyzw).
+#: The recording's tool orientations are the iiwa flange's; with the hand's own frame they need
+#: the Panda's last joint within 1 % of its lower limit (-2.90 rad), a turn that the via-poses'
+#: goal turns push past it. Turned, joint 7 works in the middle of its range (28-48 %).
+PANDA_TOOL_QUATERNION = (0.0, 0.0, -math.sqrt(0.5), math.sqrt(0.5))
+
+#: ADAM's generated demonstration: joint waypoints (rad) of the right arm for
+#: :func:`torchpwlfd.sim.minimum_jerk_path`, around the posture (-2.82, -1.48, 1.86, -1.88, -1.17,
+#: 1.36): the hand 0.27 m in front of and 0.25 m below the shoulder, with a Jacobian far from
+#: singular (smallest singular value 0.14, near the best of 20000 random right-arm postures). The
+#: ends are 0.2-0.35 rad from it per joint, far inside the +-2 pi limits; the hand rises by about
+#: 0.18 m, inside the UR3's 0.5 m reach, so moved and turned goals stay reachable.
+ADAM_JOINT_WAYPOINTS = (
+    (-3.17, -1.23, 1.56, -1.68, -0.92, 1.06),
+    (-2.73, -1.555, 1.80, -1.79, -1.245, 1.465),
+    (-2.47, -1.73, 2.16, -2.08, -1.42, 1.66),
+)
+ADAM_DEMO_DURATION_S = 6.0
+ADAM_DEMO_RATE_HZ = 30.0
 
 
 def panda_urdf_path() -> str:
@@ -128,3 +165,37 @@ def adam(
 
 # Name -> constructor, for benchmarks and the CLI (ADAM needs its urdf_path).
 PRESETS = {"iiwa": IIWA, "panda": panda, "adam": adam}
+
+
+def adam_demonstration(arm: Arm) -> tuple[Any, torch.Tensor]:
+    """A pose demonstration of ADAM's right hand: :func:`torchpwlfd.sim.minimum_jerk_path` through
+    :data:`ADAM_JOINT_WAYPOINTS` over :data:`ADAM_DEMO_DURATION_S`, sampled at
+    :data:`ADAM_DEMO_RATE_HZ`, through forward kinematics (float64, on the arm's device).
+
+    Args:
+        arm: ``adam(arm="right", ...)`` (any tool offset).
+
+    Returns:
+        The :class:`~torchpwlfd.PoseDemonstration` (m, xyzw) and its joint trajectory `(N, 6)` rad.
+
+    Raises:
+        TypeError: ``arm`` is not an :class:`~torchpwlfd.robots.Arm`.
+        ValueError: ``arm`` has not 6 joints, or the generated motion leaves its joint limits.
+    """
+    # the minimum-jerk path is numpy and scipy only: importing torchpwlfd.sim loads no PyBullet
+    from torchpwlfd.data.demonstration import PoseDemonstration
+    from torchpwlfd.sim.recorder import minimum_jerk_path
+
+    if not isinstance(arm, Arm):
+        raise TypeError(f"arm must be a torchpwlfd.robots.Arm (ADAM's right arm), got {type(arm).__name__}")
+    if arm.n_joints != len(ADAM_JOINT_WAYPOINTS[0]):
+        raise ValueError(f"arm: expected ADAM's right arm (6 joints), got {arm.n_joints} joints")
+    device, dtype = arm.joint_lower.device, torch.float64
+    path = minimum_jerk_path(ADAM_JOINT_WAYPOINTS, ADAM_DEMO_DURATION_S)
+    n = int(round(ADAM_DEMO_DURATION_S * ADAM_DEMO_RATE_HZ)) + 1
+    t = torch.linspace(0.0, ADAM_DEMO_DURATION_S, n, dtype=dtype, device=device)
+    q = torch.stack([torch.as_tensor(path(float(s)), dtype=dtype, device=device) for s in t])
+    if not bool(arm.within_limits(q).all()):
+        raise ValueError("ADAM_JOINT_WAYPOINTS: the generated joint motion leaves ADAM's joint limits")
+    position, quaternion = arm.forward_kinematics(q)
+    return PoseDemonstration(t, position, quaternion), q

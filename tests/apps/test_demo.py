@@ -1,4 +1,4 @@
-"""tests for torchpwlfd/demo.py: the main job end to end (smoke sizes), its files, metrics and errors."""
+"""tests for torchpwlfd/apps/demo/: the main job end to end (smoke sizes), its files, metrics and errors."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchpwlfd import demo
+from torchpwlfd import demo  # the old path: it re-exports every step's names
+from torchpwlfd.apps.demo import run as demo_run
 
 pytest.importorskip("pybullet")
 pytest.importorskip("rerun")
@@ -20,7 +21,7 @@ pytest.importorskip("matplotlib")
 
 FIGURES = ("demo_lasa", "demo_lasa_learning", "demo_lasa_dimensions", "demo_lasa_samples", "demo_iiwa",
            "demo_iiwa_dimensions")
-README = Path(__file__).resolve().parents[1] / "README.md"
+README = Path(__file__).resolve().parents[2] / "README.md"
 
 
 @pytest.fixture(scope="module")
@@ -268,8 +269,8 @@ def test_progress_lines(smoke_run):
 
 def test_progress_is_shown_once_even_with_debug_logging(tmp_path, caplog, monkeypatch):
     """With progress shown, the logger carries only the DEBUG 'started' notes, never the same line."""
-    monkeypatch.setattr(demo, "_robot_part", lambda tp, out, sizes, steps, files, robot, urdf_path: {})
-    monkeypatch.setattr(demo, "_lasa_part", _failing_lasa_part)
+    monkeypatch.setattr(demo_run, "_robot_part", lambda tp, out, sizes, steps, files, robot, urdf_path: {})
+    monkeypatch.setattr(demo_run, "_lasa_part", _failing_lasa_part)
     lines: list[str] = []
     with caplog.at_level("DEBUG", logger="torchpwlfd.demo"), pytest.raises(demo.DemoError, match="boom"):
         demo.run_demo(tmp_path, progress=lines.append)
@@ -295,7 +296,7 @@ def test_import_pybullet_quietly_silences_only_the_banner():
             "print('out after'); print('err after', file=sys.stderr)\n"
             "os.write(1, b'fd1 after\\n'); os.write(2, b'fd2 after\\n')\n")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                            cwd=Path(__file__).resolve().parents[1])
+                            cwd=Path(__file__).resolve().parents[2])
     assert result.returncode == 0, result.stderr
     assert "pybullet build time" not in result.stdout + result.stderr
     # both streams restored, at the Python and the descriptor level (other lines, such as a
@@ -323,8 +324,8 @@ def test_missed_target_raises_after_writing_metrics(tmp_path, monkeypatch):
                 "tracking_max_position_error_m": 1e-3, "tracking_max_orientation_error_rad": float("nan"),
                 "joint_limit_violations": 0, "collisions": 0}
 
-    monkeypatch.setattr(demo, "_lasa_part", lasa_part)
-    monkeypatch.setattr(demo, "_robot_part", robot_part)
+    monkeypatch.setattr(demo_run, "_lasa_part", lasa_part)
+    monkeypatch.setattr(demo_run, "_robot_part", robot_part)
     with pytest.raises(demo.DemoError, match="lasa_via_error_mm = 0.5 .*iiwa_tracking_orientation_error_rad = nan"):
         demo.run_demo(tmp_path, progress=False)
     written = json.loads((tmp_path / "metrics.json").read_text())
