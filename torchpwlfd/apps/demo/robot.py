@@ -37,7 +37,7 @@ def _robot_setup(tp, robot: str, urdf_path: str | None) -> _RobotSetup:
     and the Panda (its base moved by :data:`PANDA_BASE_POSITION`), a generated one for ADAM."""
     if robot == "adam":
         arm = tp.robots.adam(arm="right", urdf_path=urdf_path)
-        demo, q_demo = _adam_demonstration(tp, arm)
+        demo, q_demo = adam_demonstration(arm)
         source = ("generated: minimum-jerk joint motion through ADAM_JOINT_WAYPOINTS "
                   f"({ADAM_DEMO_DURATION_S} s at {ADAM_DEMO_RATE_HZ} Hz), forward kinematics of ADAM's right arm")
         info = {"arm": "right", "joint_waypoints_rad": [list(w) for w in ADAM_JOINT_WAYPOINTS]}
@@ -53,8 +53,10 @@ def _robot_setup(tp, robot: str, urdf_path: str | None) -> _RobotSetup:
     info = {"base_position_m": arm.base_position.tolist(), "tool_quaternion_xyzw": arm.tool_quaternion.tolist()}
     return _RobotSetup(robot, arm, demo, source, IIWA_SCENARIOS, None, info)
 
+
 def _adam_demonstration(tp, arm) -> tuple[Any, torch.Tensor]:
-    """:func:`torchpwlfd.robots.presets.adam_demonstration` (the pose demonstration and its joints)."""
+    """:func:`torchpwlfd.robots.presets.adam_demonstration` (the pose demonstration and its joints),
+    under the name and signature the demo's callers used before the placements moved there."""
     return adam_demonstration(arm)
 
 
