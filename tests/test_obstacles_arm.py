@@ -365,33 +365,38 @@ def _arm_of(preset: str):
     return tp.robots.adam(arm=preset.split("-")[1], urdf_path=urdf)
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("preset", ["iiwa", "panda", "adam-right", "adam-left"])
-def test_capsules_match_pytorch_kinematics_of_every_frame(preset):
+def test_capsules_match_a_float64_evaluation_of_the_urdf(preset, dtype):
     """:meth:`ArmKinematics.capsules` (the arm's joint frames and one fixed transform per capsule)
-    against pytorch-kinematics' forward kinematics of every frame of the URDF, the joints outside
-    the arm held, at random postures."""
+    against the URDF's text evaluated in float64 (``tests/urdf_oracle.py``), every link's pose
+    composed from the root, the joints outside the arm held, at random postures. float32: the same
+    comparison inside the same formula at float32's eps (where the float64 bound was validated)."""
+    assert_capsules_match_the_oracle(_arm_of(preset), dtype, n=8)
+
+
+def assert_capsules_match_the_oracle(arm, dtype: torch.dtype, n: int, geometry: LinkGeometry | None = None) -> None:
+    from scipy.spatial.transform import Rotation
+    from urdf_oracle import oracle_capsules
+
     from torchpwlfd.obstacles.arm_distance import ArmKinematics, _default_geometry
 
-    arm = _arm_of(preset)
-    kin = ArmKinematics.of(arm, _default_geometry(arm), torch.float64, torch.device("cpu"))
+    geometry = _default_geometry(arm) if geometry is None else geometry
+    kin = ArmKinematics.of(arm, geometry, dtype, torch.device("cpu"))
     lower, upper = arm.sample_range()
-    q = lower + (upper - lower) * torch.rand(40, arm.n_joints, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
-    a, b, w, o = kin.capsules(q)
-    full = kin.held.expand(q.shape[0], -1).clone()
-    full[:, kin.arm_index] = q
-    m = kin.chain.forward_kinematics_tensor(full)  # (F, M, 4, 4) URDF root frame
-    rot = kin.rotation @ m[..., :3, :3]
-    pos = (kin.rotation @ m[..., :3, 3:]).squeeze(-1) + kin.translation
-    r_l, p_l = rot[kin.frame_index].transpose(0, 1), pos[kin.frame_index].transpose(0, 1)
-    r_j = rot[kin.joint_frame_index].transpose(0, 1)
-    axis = kin.axis / kin.axis.norm(dim=-1, keepdim=True)
-    expected = ((r_l @ kin.a.unsqueeze(-1)).squeeze(-1) + p_l, (r_l @ kin.b.unsqueeze(-1)).squeeze(-1) + p_l,
-                (r_j @ axis.unsqueeze(-1)).squeeze(-1), pos[kin.joint_frame_index].transpose(0, 1))
-    # The arm's joint frames are composed in float64 from the URDF text, pytorch-kinematics' frames
-    # from origins it stores in float32: ~10 origins of relative error eps32 over a path <= 2 m.
-    tolerance = 10 * torch.finfo(torch.float32).eps * 2.0
-    for got, want in zip((a, b, w, o), expected):
-        assert torch.allclose(got, want, atol=tolerance, rtol=0), float((got - want).abs().max())
+    q = lower + (upper - lower) * torch.rand(n, arm.n_joints, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    got = kin.capsules(q.to(dtype))
+    *expected, depth = oracle_capsules(arm.urdf_path, arm.base_link, arm.end_link, geometry.links, geometry.a.numpy(),
+                                       geometry.b.numpy(), q.numpy(), Rotation.from_quat(arm.base_quaternion.numpy()).as_matrix(),
+                                       arm.base_position.numpy())
+    scale = 1.0 + max(float(abs(x).max()) for x in expected)  # m: the largest coordinate, a bound on any lever
+    # each of the <= depth origins and motions from the root adds a few eps of relative error to the
+    # rotation and eps x lever to the position, in both evaluations: c n eps scale, c = 16
+    # (float64: 3.3e-16 m measured; pytorch-kinematics' float32 origins gave up to 4.4e-8 m on ADAM)
+    tolerance = 16 * depth * torch.finfo(dtype).eps * scale
+    for name, x, want in zip("abwo", got, expected):
+        error = float((x.double() - torch.from_numpy(want)).abs().max())
+        assert error <= tolerance, (name, error, tolerance)
 
 
 def test_joint_frames_end_in_the_forward_kinematics(iiwa):

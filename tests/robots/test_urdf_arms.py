@@ -12,15 +12,14 @@ from __future__ import annotations
 import importlib.metadata
 import math
 import os
-import xml.etree.ElementTree as ElementTree
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from scipy.spatial.transform import Rotation
 
 import torchpwlfd as tp
+from urdf_oracle import oracle_fk  # the float64 evaluation of the URDF text (tests/urdf_oracle.py)
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -78,46 +77,7 @@ def make(name: str) -> tp.robots.Arm:
     return tp.robots.Arm.from_urdf(source(), end, base_link=base)
 
 
-# ------------------------------------------------------------------------------------ the oracle
-def oracle_fk(urdf_path: str, base: str | None, end: str, values: dict[str, float], dtype=np.float64):
-    """The pose of ``end`` in ``base`` straight from the URDF text: walk the <joint> elements from
-    ``end`` up, compose ``origin(xyz, rpy) motion(axis, q)`` (scipy's extrinsic xyz Euler angles
-    for rpy, its rotation vector for a revolute motion), in ``dtype``. A mimic joint takes
-    ``multiplier * q_master + offset`` from its <mimic> tag. Returns ``(R (3, 3), p (3,))``."""
-    root = ElementTree.parse(urdf_path).getroot()
-    by_child = {j.find("child").get("link"): j for j in root.findall("joint")}
-    by_name = {j.get("name"): j for j in root.findall("joint")}
-
-    def value(joint) -> float:
-        mimic = joint.find("mimic")
-        if mimic is None:
-            return values[joint.get("name")]
-        return float(mimic.get("multiplier", 1)) * value(by_name[mimic.get("joint")]) + float(mimic.get("offset", 0))
-
-    chain, link = [], end
-    while link != base and link in by_child:
-        chain.append(by_child[link])
-        link = by_child[link].find("parent").get("link")
-    R, p = np.eye(3, dtype=dtype), np.zeros(3, dtype=dtype)
-    for joint in reversed(chain):
-        origin = joint.find("origin")
-        xyz = np.array((origin.get("xyz", "0 0 0") if origin is not None else "0 0 0").split(), dtype=np.float64)
-        rpy = np.array((origin.get("rpy", "0 0 0") if origin is not None else "0 0 0").split(), dtype=np.float64)
-        p = p + R @ xyz.astype(dtype)
-        R = R @ Rotation.from_euler("xyz", rpy).as_matrix().astype(dtype)
-        kind = joint.get("type")
-        if kind in ("revolute", "continuous", "prismatic"):
-            axis_element = joint.find("axis")
-            axis = np.array((axis_element.get("xyz") if axis_element is not None else "1 0 0").split(), dtype=np.float64)
-            axis = axis / np.linalg.norm(axis)
-            q = value(joint)
-            if kind == "prismatic":
-                p = p + R @ (axis * q).astype(dtype)
-            else:
-                R = R @ Rotation.from_rotvec(axis * q).as_matrix().astype(dtype)
-    return R, p
-
-
+# ------------------------------------------------------------------------------------ bounds and samples
 def reach(arm: tp.robots.Arm) -> float:
     """Sum of the chain's origin offsets and prismatic ranges (m): a bound on any lever arm."""
     joints = arm.urdf_tree.joints_between(arm.base_link, arm.end_link)

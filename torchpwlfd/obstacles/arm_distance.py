@@ -24,7 +24,6 @@ import math
 import weakref
 from typing import Any, Sequence
 
-import pytorch_kinematics as pk
 import torch
 
 from torchpwlfd._validation import as_float_tensor
@@ -42,14 +41,22 @@ _SAMPLES, _ROUNDS = 17, 7  # (2 / 16)^7 ~ 5e-7 of a segment (< 0.3 m): sub-micro
 class ArmKinematics:
     """World poses of every capsule of a :class:`LinkGeometry` and the joint axes, batched.
 
-    Built once per arm, geometry, dtype and device (:meth:`of`); the whole URDF tree is one
-    pytorch-kinematics chain, joints outside the arm (fingers, another arm) held where
-    :func:`~torchpwlfd.sim.check_in_pybullet` holds them (0, or the nearest limit).
+    Built once per arm, geometry, dtype and device (:meth:`of`), in float64 from the URDF's text
+    (:func:`~torchpwlfd.robots.serial.link_attachments`), not from pytorch-kinematics' float32
+    origins: joints outside the arm's chain (fingers, another arm) held where
+    :func:`~torchpwlfd.sim.check_in_pybullet` holds them (0, or the nearest limit), mimic joints
+    of the chain following their master.
 
     Args:
         arm: a :class:`~torchpwlfd.robots.Arm`.
         geometry: the capsules (their links must be links of the arm's URDF).
         dtype, device: of the computation.
+
+    Attributes:
+        attach: `(E,)` the frame each capsule is fixed in: 0 the base link, ``i + 1`` chain joint ``i``.
+        ancestor: `(E, Jc)` the chain joints that move each capsule.
+        prismatic: `(Jc,)` the chain's prismatic joints.
+        selection: `(Jc, J)` the chain's joints as linear in the arm's (mimic joints), or None without mimic joints.
 
     Raises:
         ValueError: a capsule on a link the URDF does not have (the links are listed).
@@ -59,73 +66,40 @@ class ArmKinematics:
 
     def __init__(self, arm: Any, geometry: LinkGeometry, dtype: torch.dtype, device: torch.device):
         from torchpwlfd.robots.ik import allocating_on
-        from torchpwlfd.robots.urdf import quiet_urdf_parser
+        from torchpwlfd.robots.serial import link_attachments
 
-        if getattr(arm, "mimic_joints", ()):
-            raise ValueError(
-                f"arm: the mimic joints {[m[0] for m in arm.mimic_joints]} of its chain move links between the "
-                "arm's joints, which the capsule model does not follow; choose an end_link before them"
-            )
-        with allocating_on("cpu"), quiet_urdf_parser():
-            chain = pk.build_chain_from_urdf(arm.urdf_tree.kinematic_text())
-        self.chain = chain.to(dtype=dtype, device=device)
-        kw = dict(dtype=dtype, device=device)
-        names = self.chain.get_joint_parameter_names()
-        self.arm_index = torch.tensor([names.index(n) for n in arm.joint_names], dtype=torch.long, device=device)
-        lower, upper = (torch.tensor(v, **kw) for v in self.chain.get_joint_limits())
-        self.held = torch.where(lower <= upper, torch.zeros_like(lower).clamp(lower, upper), torch.zeros_like(lower))
-        frames = self.chain.get_frame_names(exclude_fixed=False)
-        unknown = sorted(set(geometry.links) - set(frames))
+        links = list(arm.urdf_tree.links)
+        unknown = sorted(set(geometry.links) - set(links))
         if unknown:
-            raise ValueError(f"link_geometry: links {unknown} are not links of {arm.urdf_path}; its links are {frames}")
-        self.frame_index = self.chain.get_frame_indices(*geometry.links)
-        joint_frames = {self.chain.find_frame(f).joint.name: f for f in frames}
-        joint_frame_names = [joint_frames[n] for n in arm.joint_names]
-        self.joint_frame_index = self.chain.get_frame_indices(*joint_frame_names)
-        self.axis = torch.stack([self.chain.find_frame(f).joint.axis.to(**kw) for f in joint_frame_names])  # (J, 3)
-        self.prismatic = torch.tensor([self.chain.find_frame(f).joint.joint_type == "prismatic" for f in joint_frame_names],
-                                      device=device)
-        self.ancestor = self._ancestors(frames, joint_frame_names, geometry.links, device)  # (E, J)
-        r_base, r_root = quaternion_to_matrix(arm.base_quaternion.to(**kw)), quaternion_to_matrix(arm.root_quaternion.to(**kw))
-        self.rotation = r_base @ r_root  # world <- URDF root
-        self.translation = arm.base_position.to(**kw) + r_base @ arm.root_position.to(**kw)
-        g = geometry.to(**kw)
-        self.a, self.b, self.radius = g.a, g.b, g.radius
-        self.links = geometry.links
-        self.n_joints = len(arm.joint_names)
-        self._place(arm, dtype, device)
-
-    def _place(self, arm: Any, dtype: torch.dtype, device: torch.device) -> None:
-        """Every capsule as a segment fixed in the frame of its deepest arm joint (or the base):
-        the joints outside the arm are held, so the transform between the two is constant, read from
-        pytorch-kinematics at the arm's zero posture. :meth:`capsules` then needs only the arm's
-        :meth:`~torchpwlfd.robots.SerialKinematics.joint_frames` (see :meth:`capsules`)."""
-        from torchpwlfd.robots.ik import allocating_on
-
+            raise ValueError(f"link_geometry: links {unknown} are not links of {arm.urdf_path}; its links are {links}")
         self.serial = arm.kinematics(dtype, device)
-        full = self.held.clone()
-        full[self.arm_index] = 0
-        with allocating_on(device):
-            m = self.chain.forward_kinematics_tensor(full.unsqueeze(0))[:, 0]  # (F, 4, 4) root frame
-        base = m[self.chain.get_frame_indices(arm.base_link)][0]
-        # frame 0: the base link; frame i + 1: the child frame of joint i
-        frames = torch.cat([base.unsqueeze(0), m[self.joint_frame_index]])
-        depth = torch.arange(1, self.n_joints + 1, device=device)
-        self.attach = (self.ancestor.long() * depth).amax(-1)  # (E,) deepest ancestor joint + 1, 0: none
-        local = torch.linalg.solve(frames[self.attach], m[self.frame_index])  # (E, 4, 4) link in its frame
-        ends = torch.stack([self.a, self.b], 1)  # (E, 2, 3) in the link frames
-        self.ends_local = (local[:, None, :3, :3] @ ends.unsqueeze(-1)).squeeze(-1) + local[:, None, :3, 3]
-        world_base = self.translation + self.rotation @ base[:3, 3]
-        self.world_rotation, self.world_translation = self.rotation @ base[:3, :3], world_base  # world <- base
+        self.n_frames = len(self.serial.chain_joint_names)
+        with allocating_on("cpu"):
+            attach, local = link_attachments(arm.urdf_tree, arm.base_link, self.serial.chain_joint_names, geometry.links)
+            g64 = geometry.to(dtype=torch.float64, device="cpu")
+            ends = torch.stack([g64.a, g64.b], 1)  # (E, 2, 3) in the link frames
+            # in the frames they are fixed in, float64 (one rounding to dtype at the end)
+            ends_local = (local[:, None, :3, :3] @ ends.unsqueeze(-1)).squeeze(-1) + local[:, None, :3, 3]
+            world_rotation = quaternion_to_matrix(arm.base_quaternion.to(dtype=torch.float64, device="cpu"))
+        kw = dict(dtype=dtype, device=device)
+        self.attach = torch.tensor(attach, dtype=torch.long, device=device)
+        self.ancestor = torch.arange(self.n_frames, device=device) < self.attach.unsqueeze(-1)  # (E, Jc)
+        self.prismatic = self.serial.prismatic
+        self.selection = self.serial.selection if self.serial.mimics else None
+        self.ends_local = ends_local.to(**kw)
+        self.world_rotation = world_rotation.to(**kw)  # world <- base link
+        self.world_translation = arm.base_position.to(**kw)
+        self.radius = geometry.to(**kw).radius
+        self.links = geometry.links
         self._stack_points(dtype, device)
 
     def _stack_points(self, dtype: torch.dtype, device: torch.device) -> None:
         """Every point :meth:`capsules` returns as one linear map of the joint frames: row ``k`` of
-        ``self.lift (K, 4 J)`` holds, in the block of the frame it is fixed in, its coordinates there
-        and a 1 (a point) or a 0 (a direction), so that the ``K = 2 E + 2 J`` capsule ends, joint axes
+        ``self.lift (K, 4 Jc)`` holds, in the block of the frame it is fixed in, its coordinates there
+        and a 1 (a point) or a 0 (a direction), so that the ``K = 2 E + 2 Jc`` capsule ends, joint axes
         and joint origins are one matrix product of the stacked ``[R_i^T; p_i^T]``; what is fixed in
         the base (a capsule on the base link) and the world translation are ``self.offset (K, 3)``."""
-        e, j = self.ends_local.shape[0], self.n_joints
+        e, j = self.ends_local.shape[0], self.n_frames
         lift = torch.zeros((2 * e + 2 * j, 4 * j), dtype=dtype, device=device)
         offset = torch.zeros((2 * e + 2 * j, 3), dtype=dtype, device=device)
         for capsule in range(e):
@@ -145,17 +119,6 @@ class ArmKinematics:
         self.lift = lift
         self.offset = offset @ self.world_rotation.transpose(0, 1) + is_point * self.world_translation
 
-    def _ancestors(self, frames, joint_frames, links, device) -> torch.Tensor:
-        parent = {child.name: f for f in frames for child in self.chain.find_frame(f).children}
-        mask = torch.zeros((len(links), len(joint_frames)), dtype=torch.bool, device=device)
-        for e, link in enumerate(links):
-            node = link
-            while node is not None:
-                if node in joint_frames:
-                    mask[e, joint_frames.index(node)] = True
-                node = parent.get(node)
-        return mask
-
     @classmethod
     def of(cls, arm: Any, geometry: LinkGeometry, dtype: torch.dtype, device: torch.device) -> "ArmKinematics":
         """The kinematics of ``arm`` with ``geometry``, kept while the arm lives (the last 8 geometries)."""
@@ -168,16 +131,17 @@ class ArmKinematics:
         return per_arm[key][1]
 
     def capsules(self, q: torch.Tensor):
-        """``q (M, J)`` -> world ends ``a, b (M, E, 3)``, joint axes ``w (M, J, 3)`` and origins ``o (M, J, 3)``.
+        """``q (M, J)`` -> world ends ``a, b (M, E, 3)``, the chain joints' axes ``w (M, Jc, 3)`` and
+        origins ``o (M, Jc, 3)`` (``Jc = J`` without mimic joints).
 
         From the joint frames of the arm's :class:`~torchpwlfd.robots.SerialKinematics` (seven
-        chained 3x3 products) and one fixed transform per capsule (:meth:`_place`), not from
+        chained 3x3 products) and one fixed transform per capsule (``link_attachments``), not from
         pytorch-kinematics' ``forward_kinematics_tensor``, which composes every frame of the URDF
         (fixed ones, fingers) at every call and dominated the adaptation's time; every point is then
         one row of one matrix product (:meth:`_stack_points`), not a gather of a rotation per capsule."""
-        rot, pos = self.serial.joint_frames(q)  # (M, J, 3, 3), (M, J, 3) in the base frame
-        m, j = q.shape
-        frames = torch.cat([rot.transpose(-1, -2), pos.unsqueeze(-2)], -2)  # (M, J, 4, 3): [R^T; p^T]
+        rot, pos = self.serial.joint_frames(q)  # (M, Jc, 3, 3), (M, Jc, 3) in the base frame
+        m, j = q.shape[0], self.n_frames
+        frames = torch.cat([rot.transpose(-1, -2), pos.unsqueeze(-2)], -2)  # (M, Jc, 4, 3): [R^T; p^T]
         frames = frames.permute(1, 2, 0, 3).reshape(4 * j, 3 * m)
         points = (self.lift @ frames).view(-1, 3) @ self.world_rotation.transpose(0, 1)
         points = points.view(-1, m, 3) + self.offset.unsqueeze(1)  # (K, M, 3) world
@@ -292,15 +256,18 @@ def _box_closest(obstacle: Box, a: torch.Tensor, d: torch.Tensor):
 
     The normal is the box's gradient at the point (``obstacle.signed_distance``'s), except that
     inside, where faces tie (a closest point on the box's medial axis, as a crossing candidate is),
-    the first face within ``_TIE`` of the deepest is taken, not whichever rounding favours."""
+    the first face within ``_TIE`` of the deepest is taken, and its + side within ``_TIE`` of a
+    mid-plane, not whichever rounding favours."""
     a_local, d_local, half = _box_frame(obstacle, a, d)
     s, phi = _box_minimiser(a_local, d_local, half)
     u = a_local + s.unsqueeze(-1) * d_local
-    sign = torch.where(u >= 0, 1.0, -1.0).to(u.dtype)
+    tol = _TIE * _box_scale(a_local, d_local, half)
+    # a point on a mid-plane of the box (a crossing of an axis' two pieces: u_i = 0 up to rounding)
+    # is as close to both of that axis' faces: the + face within _TIE, not the side rounding picks
+    sign = torch.where(u >= -tol, 1.0, -1.0).to(u.dtype)
     q = u.abs() - half
     outside = q.clamp_min(0)
     out_norm = _length(outside).unsqueeze(-1)
-    tol = _TIE * _box_scale(a_local, d_local, half)
     face = (q >= q.amax(-1, keepdim=True) - tol).to(torch.int8).argmax(-1, keepdim=True)
     inside = torch.zeros_like(u).scatter_(-1, face, 1.0) * sign
     local = torch.where(out_norm > tol, outside * sign / out_norm.clamp_min(torch.finfo(u.dtype).tiny), inside)
@@ -481,7 +448,8 @@ def _distances(kin: ArmKinematics, obstacles: list[Obstacle], q: torch.Tensor, c
 def _joint_gradient(kin: ArmKinematics, link: torch.Tensor, point: torch.Tensor, normal: torch.Tensor,
                     w: torch.Tensor, o: torch.Tensor) -> torch.Tensor:
     """``d phi / d q`` `(A, T, J)` of the closest capsules ``link (A, T)`` (the module docstring's
-    envelope theorem), from the closest points and normals `(A, T E, 3)` and the joint axes `(A T, J, 3)`."""
+    envelope theorem), from the closest points and normals `(A, T E, 3)` and the chain joints' axes
+    `(A T, Jc, 3)`; a mimic joint's column goes to its master (``kin.selection``)."""
     n_set, t_len = link.shape
     j = w.shape[1]
     take = lambda v: v.reshape(n_set, t_len, -1, 3).gather(2, link[..., None, None].expand(n_set, t_len, 1, 3)).squeeze(2)
@@ -489,7 +457,8 @@ def _joint_gradient(kin: ArmKinematics, link: torch.Tensor, point: torch.Tensor,
     w_, o_ = w.reshape(n_set, t_len, j, 3), o.reshape(n_set, t_len, j, 3)
     lever = torch.linalg.cross(w_, point.unsqueeze(2) - o_, dim=-1)  # dp/dq_i of a revolute joint
     dp = torch.where(kin.prismatic[:, None], w_, lever)
-    return (dp @ normal.unsqueeze(-1)).squeeze(-1) * kin.ancestor[link].to(point.dtype)
+    grad = (dp @ normal.unsqueeze(-1)).squeeze(-1) * kin.ancestor[link].to(point.dtype)
+    return grad if kin.selection is None else grad @ kin.selection
 
 
 def arm_signed_distances(arm: Any, q: Any, obstacles: Obstacle | Sequence[Obstacle],

@@ -7,11 +7,13 @@ float32; so FK equals a float64 evaluation of the URDF to rounding.
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from torchpwlfd.robots.urdf_tree import MOVABLE, URDFJoint, URDFTree, rpy_matrix
 
-__all__ = ["SerialKinematics", "origin_matrix", "fixed_transform"]
+__all__ = ["SerialKinematics", "origin_matrix", "fixed_transform", "held_value", "link_attachments"]
 
 
 def _skew(v: torch.Tensor) -> torch.Tensor:
@@ -37,6 +39,71 @@ def fixed_transform(joints: list[URDFJoint]) -> torch.Tensor:
     for joint in joints:
         m = m @ origin_matrix(joint)
     return m
+
+
+def held_value(joint: URDFJoint) -> float:
+    """Where a joint outside the arm's chain is held: 0, or its nearest limit (as
+    :func:`~torchpwlfd.sim.check_in_pybullet` holds it; a mimic joint there is held too)."""
+    return min(max(0.0, joint.lower), joint.upper)
+
+
+def joint_matrix(joint: URDFJoint, value: float) -> torch.Tensor:
+    """`(4, 4)` float64 CPU: the joint's transform ``[R(rpy) | xyz] M(axis, value)`` (the module
+    :mod:`~torchpwlfd.robots.urdf_tree`'s convention; fixed, floating and planar joints: the origin)."""
+    m = origin_matrix(joint)
+    if joint.type not in MOVABLE or value == 0.0:
+        return m
+    axis = torch.tensor(joint.axis, dtype=torch.float64, device="cpu")
+    motion = torch.eye(4, dtype=torch.float64, device="cpu")
+    if joint.type == "prismatic":
+        motion[:3, 3] = axis * value
+    else:
+        k = _skew(axis)
+        motion[:3, :3] += math.sin(value) * k + (1.0 - math.cos(value)) * (k @ k)
+    return m @ motion
+
+
+def _held_transform(joints: list[URDFJoint]) -> torch.Tensor:
+    """`(4, 4)` float64 CPU: the product of the joints' transforms, each held (:func:`held_value`)."""
+    m = torch.eye(4, dtype=torch.float64, device="cpu")
+    for joint in joints:
+        m = m @ joint_matrix(joint, held_value(joint))
+    return m
+
+
+def link_attachments(tree: URDFTree, base_link: str, chain_joint_names: list[str],
+                     links: list[str]) -> tuple[list[int], torch.Tensor]:
+    """Where each link of the URDF is rigidly attached while the joints outside the chain are held.
+
+    Frame 0 is ``base_link``, frame ``i + 1`` the child frame of chain joint ``i`` (the frames of
+    :meth:`SerialKinematics.joint_frames`). A link below a chain joint is attached to the deepest
+    one above it, through the joints between them (none of the chain's); any other link (the base,
+    the torso, another arm) does not move with the chain and is attached to the base.
+
+    Returns:
+        ``attach`` `(E,)` (``0`` or ``i + 1``) and each link's pose in its frame `(E, 4, 4)`, float64 CPU,
+        composed from the URDF's float64 origins.
+    """
+    child_of = {tree.joint(name).child: index + 1 for index, name in enumerate(chain_joint_names)}
+    root_base = None
+    attach, local = [], []
+    for link in links:
+        path = tree.path_to_root(link)
+        frame = next((link_above for link_above in path if link_above in child_of), None)
+        if frame is not None:
+            attach.append(child_of[frame])
+            local.append(_held_transform(tree.joints_between(frame, link)))
+            continue
+        if root_base is None:
+            root_base = _held_transform(tree.joints_between(tree.root, base_link))
+        root_link = _held_transform(tree.joints_between(tree.root, link))
+        rotation = root_base[:3, :3].transpose(0, 1)  # rigid inverse: exact transpose, no solve
+        base_link_pose = torch.eye(4, dtype=torch.float64, device="cpu")
+        base_link_pose[:3, :3] = rotation @ root_link[:3, :3]
+        base_link_pose[:3, 3] = rotation @ (root_link[:3, 3] - root_base[:3, 3])
+        attach.append(0)
+        local.append(base_link_pose)
+    return attach, torch.stack(local) if local else torch.zeros(0, 4, 4, dtype=torch.float64, device="cpu")
 
 
 class SerialKinematics:
