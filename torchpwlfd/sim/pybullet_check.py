@@ -477,15 +477,16 @@ class _World:
     def _self_collision_pairs(self) -> list[tuple[int, int]]:
         """Pairs of links (with collision geometry) whose relative pose the arm's joints change by
         more than one joint: ``|k_a - k_b| >= 2`` with ``k`` the number of chain joints between the
-        root and a link. Neighbours across one joint touch by construction; links with equal ``k``
+        root and a link, the chain's mimic joints counted (they move the links below them as the
+        arm's joints do). Neighbours across one joint touch by construction; links with equal ``k``
         (the other arm and the torso, both at ``k = 0``; fingers on one hand) never move relative
         to each other. Static parts of the robot (``k = 0``) collide with the arm's far links."""
-        chain = {joint: index + 1 for index, joint in enumerate(self.joints)}
+        chain = set(self.joints) | {m[0] for m in self.mimic}  # PyBullet: joint j moves link j
         depth: dict[int, int] = {-1: 0}
 
         def k(link: int) -> int:
             if link not in depth:
-                depth[link] = max(chain.get(link, 0), k(self.parents[link]))
+                depth[link] = k(self.parents[link]) + (link in chain)
             return depth[link]
 
         links = sorted(link for link in self.link_names if self.has_collision[link])
