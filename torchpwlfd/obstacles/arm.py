@@ -109,7 +109,7 @@ class _ArmGroups:
         differs more than twofold between a stretched and a folded rest posture), so every set of
         a batch is solved as it would be alone."""
         a, b, _, o = self.kin.capsules(rest.reshape(1, -1))
-        ends, origins = torch.cat([a, b], 1)[0], o[0]  # (2E, 3), (J, 3)
+        ends, origins = torch.cat([a, b], 1)[0], o[0]  # (2E, 3), (Jc, 3): the chain joints, mimic ones included
         # chain[i]: the length of the chain of origins from joint 0 to joint i
         chain = torch.cat([origins.new_zeros(1), (origins[1:] - origins[:-1]).norm(dim=-1).cumsum(0)])
         attach = self.kin.attach.repeat(2)  # (2E,) 0: the base, i + 1: joint i
