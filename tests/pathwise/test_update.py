@@ -3,7 +3,9 @@ via-points, batch-vs-loop, dtypes and devices; the model is left unchanged."""
 
 from __future__ import annotations
 
+import copy
 import math
+import warnings
 
 import pytest
 import torch
@@ -13,7 +15,7 @@ from torchpwlfd.pathwise import pathwise_update
 
 from conftest import cuda_or_skip, rounding_tol, solve_tol
 
-from .common import GRID, T_VIA, Y_VIA, _solved, closed_form
+from .common import GRID, T_VIA, Y_VIA, _solved, closed_form, sample_paths_tol
 
 
 def test_matches_closed_form(model):
@@ -93,16 +95,33 @@ def test_batch_equals_loop(model, batch):
     torch.testing.assert_close(batched.reshape(-1, 301, 2), loop, rtol=0, atol=_solved(adapted, loop))
 
 
-def test_per_set_times_and_samples_batch_equals_loop(model):
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_per_set_times_and_samples_batch_equals_loop(model, dtype):
+    """Five sets with their own times and four sample paths: all at once equals one by one. The two
+    differ in rounding only: the sample paths at the via-points (15 times in one call vs 3) and the
+    via solve. float32 runs the same comparison under the same formula at float32's eps (the model
+    converted: the demonstrations' solve in float32 too)."""
+    if dtype != torch.float64:
+        model = copy.deepcopy(model).to(dtype)
     g = torch.Generator().manual_seed(4)
-    t_v = torch.sort(0.2 + 2.6 * torch.rand(5, 3, generator=g, dtype=torch.float64), -1).values
-    y_v = torch.randn(5, 3, 2, generator=g, dtype=torch.float64)
-    batched = model.adapt(tp.ViaPoints(t=t_v, y=y_v), n_samples=4, generator=torch.Generator().manual_seed(9))(GRID)
-    assert batched.shape == (4, 5, 301, 2)
-    for i in range(5):
-        single = model.adapt(tp.ViaPoints(t=t_v[i], y=y_v[i]), n_samples=4, generator=torch.Generator().manual_seed(9))(GRID)
-        adapted = model.adapt(tp.ViaPoints(t=t_v[i], y=y_v[i]))  # the same Gram, the samples' too
-        torch.testing.assert_close(batched[:, i], single, rtol=0, atol=_solved(adapted, single))
+    t_v = torch.sort(0.2 + 2.6 * torch.rand(5, 3, generator=g, dtype=torch.float64), -1).values.to(dtype)
+    y_v = torch.randn(5, 3, 2, generator=g, dtype=torch.float64).to(dtype)
+    grid = GRID.to(dtype)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # float32: set 1's close via times (cond ~1e6) warn that they are met loosely
+        batched = model.adapt(tp.ViaPoints(t=t_v, y=y_v), n_samples=4, generator=torch.Generator().manual_seed(9))(grid)
+        assert batched.shape == (4, 5, 301, 2)
+        for i in range(5):
+            one = model.adapt(tp.ViaPoints(t=t_v[i], y=y_v[i]), n_samples=4, generator=torch.Generator().manual_seed(9))
+            single = one(grid)
+            adapted = model.adapt(tp.ViaPoints(t=t_v[i], y=y_v[i]))  # the same Gram, the samples' too
+            # both solves' c K eps cond |y| (sum of the two) + the paths' rounding at the via-points
+            # carried to the grid (sample_paths_tol). Measured on an AVX-512 EPYC, worst set: float64
+            # rbf 3.3e-10 of 8.9e-7, matern52 1.6e-8 of 4.2e-5; float32 rbf 0.21 of 518, matern52 22.7
+            # of 2.4e4 (every set at most 1e-3 of its bound in both dtypes). The float64 bound is
+            # still 1e-6 of the O(0.1-1) a real bug (other sample paths, a set's times mixed up) moves it.
+            tol = _solved(adapted, single) + sample_paths_tol(model, one, t_v[i], grid)
+            torch.testing.assert_close(batched[:, i], single, rtol=0, atol=tol)
 
 
 def test_learned_mean_on_a_seen_grid_is_reused(model):
