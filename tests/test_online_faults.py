@@ -12,6 +12,7 @@ import math
 import pytest
 import torch
 
+from conftest import rounding_tol
 from torchpwlfd.online import OnlineAdaptationLoop, interpolate_joints
 from torchpwlfd.orientation import geodesic_distance, quaternion_exp, quaternion_multiply
 
@@ -106,6 +107,13 @@ def test_a_marker_teleporting_out_of_reach_and_back(primitive, robot):
     loop = OnlineAdaptationLoop(primitive, robot, VIA_TIMES, confirm_ticks=4)
     p, q = nominal_vias(primitive)
     first = loop.step(0.0, Observation(p, q))
+    # what the first tick stored: the position as given, the quaternion normalised (q / |q|, which
+    # moves a unit-to-rounding q by up to c n eps |q|, n = 4 terms of the norm: rounding_tol). Not
+    # bit for bit: |q| rounds differently on another CPU. Validated in float32 by the same
+    # normalisation (test_quaternion_normalisation_bound).
+    stored_p, stored_q = loop.via_position.clone(), loop.via_quaternion.clone()
+    assert torch.equal(stored_p, p)  # copied, no arithmetic: the same bits
+    assert float((stored_q - q).abs().max()) <= rounding_tol(q, n=4)
     far = p.clone()
     far[1] = torch.tensor([-1.5, 1.5, 1.5], dtype=torch.float64)  # 2.4 m away, beyond the arm's reach
     flipped = q.clone()
@@ -120,7 +128,8 @@ def test_a_marker_teleporting_out_of_reach_and_back(primitive, robot):
         assert_safe(robot, tick)
         previous = tick
     assert rejected == [[0, 1]] * 3  # via 0 turned by pi, via 1 moved 2.4 m
-    assert torch.equal(loop.via_position, p) and torch.equal(loop.via_quaternion, q)
+    # rejected ticks write nothing: the tensors are still those the first tick stored (no operation ran on them)
+    assert torch.equal(loop.via_position, stored_p) and torch.equal(loop.via_quaternion, stored_q)
     # the fourth consistent tick confirms the jump: via 1 is now out of reach
     tick = loop.step(4 * PERIOD, Observation(far, flipped), current_joints=previous.q_next)
     assert tick.report.has("jump_accepted") and tick.report.has("ik_failed") and not tick.report.ik_ok
@@ -140,6 +149,16 @@ def test_a_marker_teleporting_out_of_reach_and_back(primitive, robot):
     assert all(b.report.ik_ok for b in back[recovered[0]:])
     assert float((planned_position_at(back[-1], 2.1) - p[1]).norm()) < 1e-6
     assert float(geodesic_distance(loop.via_quaternion[0], q[0])) < 1e-9
+
+
+def test_quaternion_normalisation_bound():
+    """The bound the loop's stored quaternion is checked to above, where rounding shows: the same
+    normalisation of near-unit quaternions in float32 stays inside c n eps |q| at float32's eps."""
+    g = torch.Generator().manual_seed(5)
+    q = torch.randn(1000, 4, generator=g, dtype=torch.float64)
+    q32 = (q / q.norm(dim=-1, keepdim=True)).float()  # unit to float32 rounding, as the predicted ones are
+    moved = (q32 / q32.norm(dim=-1, keepdim=True) - q32).abs().max()
+    assert 0 < float(moved) <= rounding_tol(q32, torch.float32, n=4)
 
 
 # ------------------------------------------------------------------ IK faults mid-trajectory
