@@ -48,6 +48,27 @@ def cuda_or_skip() -> torch.device:
 IN_CI = "CI" in os.environ
 
 
+# The numerical tests: .ci/run runs them a second time under another arithmetic (its
+# SECOND_ARITHMETIC; tests/test_arithmetic.py shows that it changes the bits), so that every derived
+# bound is checked where rounding really differs. Paths relative to tests/; a folder takes all of it.
+NUMERICAL = (
+    "pathwise/", "kernels/", "robots/", "test_arithmetic.py", "test_mll.py", "test_primitive.py", "test_pose.py",
+    "test_orientation.py", "test_properties.py", "test_noise.py", "test_viapoints.py", "test_metrics.py",
+    "test_align.py", "test_obstacles_qp.py", "test_obstacles_arm_closed_forms.py", "test_online_faults.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    tests = Path(__file__).resolve().parent
+    for item in items:
+        try:
+            rel = Path(str(item.path)).resolve().relative_to(tests).as_posix()
+        except ValueError:
+            continue
+        if any(rel == p or (p.endswith("/") and rel.startswith(p)) for p in NUMERICAL):
+            item.add_marker(pytest.mark.numerical)
+
+
 # Tolerances ----------------------------------------------------------------------------------
 # Every numerical tolerance of the suite comes from these two bounds (Higham, "Accuracy and
 # Stability of Numerical Algorithms", 2nd ed.): an n-term sum or dot product in floating point is
