@@ -170,15 +170,20 @@ def test_em_with_one_frame_equals_sklearn_gaussian_mixture():
                                atol=solve_tol(cond, ours["covariances"][0], n=steps, paths=2))
 
 
-def test_em_over_two_frames_never_decreases_the_likelihood():
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_em_over_two_frames_never_decreases_the_likelihood(dtype):
     positions, frames = frame_data_set(n_demos=4)
     model = TaskParameterizedGMM(n_components=6)
     local = model._local_data(positions, frames)
-    data = torch.cat([T.expand(2, 4, N).unsqueeze(-1), local], -1).reshape(2, 4 * N, 3)
+    data = torch.cat([T.expand(2, 4, N).unsqueeze(-1), local], -1).reshape(2, 4 * N, 3).to(dtype)
     reg = model._regularization(data)
     init = time_based_initialization(data, 6, reg)
     history = [fit_task_parameterized_gmm(data, *init, reg, max_iter=k, tol=0.0)["log_likelihood"] for k in range(1, 12)]
-    assert all(b >= a - 1e-10 for a, b in zip(history, history[1:]))
+    # EM never decreases the likelihood in exact arithmetic; each value is the mean of 4N log-sum-exps
+    # of nearly one sign (mean |term| within 0.1 % of |mean|, measured), off by c n eps |LL|, n = 4N,
+    # both values (rounding_tol). Validated by the float32 case: every step rises by >= 4.4e-3 in both
+    # dtypes, above that bound at float32's eps (1.4e-3) and far above it at float64's (2.7e-12)
+    assert all(b >= a - rounding_tol(abs(a), dtype, n=4 * N, paths=2) for a, b in zip(history, history[1:]))
     assert history[-1] > history[0] + 1e-3
 
 

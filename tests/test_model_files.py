@@ -35,10 +35,9 @@ def test_the_pose_model_file_is_small_and_loads_equal(pose_model):
     t = torch.linspace(lo, hi, 700, dtype=F64)
     pos, quat = pose_model.predict(t)
     pos2, quat2 = loaded.predict(t)
-    # the same factorisation of the same matrix: equal to 1e-12 of the values' size
-    scale = float(pos.abs().max())
-    assert float((pos2 - pos).abs().max()) <= 1e-12 * scale
-    assert float((quat2 - quat).abs().max()) <= 1e-12
+    # the mean is k(t, X) alpha with X, alpha and the hyperparameters restored bit for bit (the
+    # recomputed factor does not enter it): the same operations on the same data, in one process
+    assert torch.equal(pos2, pos) and torch.equal(quat2, quat)  # same ops, same data (above)
 
 
 def test_lasa_model_loads_equal_and_adapts_equal():
@@ -49,10 +48,12 @@ def test_lasa_model_loads_equal_and_adapts_equal():
     loaded = tp.GPMovementPrimitive.load(io.BytesIO(raw))
     lo, hi = model.time_range
     t = torch.linspace(lo, hi, 500, dtype=F64)
-    # the saved weights, a recomputed factor: the mean is the same product, the issue's 1e-12 relative
-    torch.testing.assert_close(loaded.predict(t)[0], model.predict(t)[0], rtol=1e-12, atol=learned_mean_tol(model, t))  # noqa
+    # the saved weights, a recomputed factor: the mean is the same product k(t, X) alpha of the same
+    # restored tensors, and the adaptation (learned correction kernel) solves the same via Gram
+    # against residuals from that mean: the same operations on the same data, in one process
+    assert torch.equal(loaded.predict(t)[0], model.predict(t)[0])  # same ops, same data (above)
     vias = tp.ViaPoints(t=torch.tensor([lo, hi], dtype=F64), y=torch.tensor([[0.0, 0.0], [5.0, -5.0]], dtype=F64))
-    torch.testing.assert_close(loaded.adapt(vias)(t), model.adapt(vias)(t), rtol=1e-12, atol=learned_mean_tol(model, t))  # 1e-12: as above
+    assert torch.equal(loaded.adapt(vias)(t), model.adapt(vias)(t))  # same ops, same data (above)
 
 
 def test_format_1_files_still_load():

@@ -14,6 +14,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from conftest import rounding_tol
+
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
@@ -51,6 +53,27 @@ def check_lasa_example(scope: dict, output: str) -> None:
     assert float((scope["traj"] - expected).abs().max()) < 1e-8  # two code paths, both eps x cond x scale
 
 
+def unit_quaternion_tol(dtype: torch.dtype) -> float:
+    """``| |q| - 1 |`` of ``q_ref exp(v)``: the exp map's cos and sin (4), the unit ``q_ref``'s own
+    normalisation (4), the product's 4-term sums (4) and the norm that measures it (4): c n eps,
+    n = 16 (rounding_tol). Validated in float32 by :func:`test_unit_quaternion_bound_in_float32`."""
+    return rounding_tol(1.0, dtype, n=16)
+
+
+def test_unit_quaternion_bound_in_float32():
+    """The pose route's decoding (``q_ref exp(v)``, rotation vectors up to pi) in float32 stays
+    inside :func:`unit_quaternion_tol` at float32's eps."""
+    from torchpwlfd.orientation import compose_rotation_vector
+
+    g = torch.Generator().manual_seed(2)
+    q_ref = torch.randn(1000, 4, generator=g, dtype=torch.float32)
+    q_ref = q_ref / q_ref.norm(dim=-1, keepdim=True)
+    v = torch.randn(1000, 3, generator=g, dtype=torch.float32)
+    v = v / v.norm(dim=-1, keepdim=True) * torch.rand(1000, 1, generator=g) * torch.pi
+    q = compose_rotation_vector(q_ref, v)
+    assert float((q.norm(dim=-1) - 1).abs().max()) <= unit_quaternion_tol(torch.float32)
+
+
 def check_pose_example(scope: dict, output: str) -> None:
     from torchpwlfd.orientation import geodesic_distance
 
@@ -61,7 +84,7 @@ def check_pose_example(scope: dict, output: str) -> None:
     # positions ~0.6 m, exact observations: cond x eps x scale, far below 1e-9 m
     assert float((pos[[150, 350]] - scope["p_v"]).norm(dim=-1).max()) < 1e-9
     assert float(geodesic_distance(quat[[150, 350]], scope["q_v"]).max()) < 1e-9
-    assert float((quat.norm(dim=-1) - 1).abs().max()) < 1e-12  # unit quaternions by construction (exp map)
+    assert float((quat.norm(dim=-1) - 1).abs().max()) <= unit_quaternion_tol(quat.dtype)  # by construction (exp map)
     assert bool(ik.reachable.all()) and ik.q.shape == (505, 7)
     assert report.max_position_error_m < 5e-3  # PyBullet tracks the commanded tool poses within 5 mm
     assert not report.joint_limit_violations and not report.collisions

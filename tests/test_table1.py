@@ -95,8 +95,18 @@ def test_scenario_frames_move_sideways_and_turn_as_documented():
     start, end = Frame([0.0, 0.0], 0.0), Frame([10.0, 0.0], math.pi / 2)
     scenarios = {s.name: s for s in table1.SCENARIOS}
     s_new, e_new = table1.scenario_frames((start, end), scenarios["both far"], extent=10.0)
-    np.testing.assert_allclose(s_new.origin.numpy(), [0.0, -5.0], atol=1e-12)  # to the start frame's right
-    np.testing.assert_allclose(e_new.origin.numpy(), [5.0, 0.0], atol=1e-12)  # to the end frame's left
+    # a few roundings (the direction from the angle: cos(fl(pi / 2)) = 6e-17, offset x extent, the
+    # sum; n = 3) of coordinates of the size of the extent: rounding_tol(extent, n=3). Frames are
+    # float64 only: validated by inputs moved by a few ulps, which move the result inside the bound
+    tol = rounding_tol(10.0, n=3)
+    np.testing.assert_allclose(s_new.origin.numpy(), [0.0, -5.0], rtol=0, atol=tol)  # to the start frame's right
+    np.testing.assert_allclose(e_new.origin.numpy(), [5.0, 0.0], rtol=0, atol=tol)  # to the end frame's left
+    e64 = float(torch.finfo(torch.float64).eps)
+    nudged = table1.scenario_frames((Frame([0.0, 0.0], 4 * e64), Frame([10.0, 0.0], math.pi / 2 * (1 + 4 * e64))),
+                                    scenarios["both far"], extent=10.0 * (1 + 4 * e64))
+    for frame, exact, unmoved in ((nudged[0], [0.0, -5.0], s_new), (nudged[1], [5.0, 0.0], e_new)):
+        assert not torch.equal(frame.origin, unmoved.origin)  # the ulps show in the result
+        np.testing.assert_allclose(frame.origin.numpy(), exact, rtol=0, atol=tol)
     assert s_new.angle == pytest.approx(-math.radians(75.0))
     assert e_new.angle == pytest.approx(math.pi / 2 + math.radians(75.0))
     s_near, e_near = table1.scenario_frames((start, end), scenarios["final near"], extent=10.0)
