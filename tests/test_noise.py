@@ -76,7 +76,7 @@ def test_envelope_mad_matches_numpy(count):
     y = y[:count]
     before = y.clone()
     lower, upper, inliers = envelope(y, k=2.5, floor=0.0, window=1)
-    assert torch.equal(y, before)
+    assert torch.equal(y, before)  # identity: the input is not written
     a = y.numpy()
     median = np.median(a, axis=0)
     scale = MAD_TO_STD * np.median(np.abs(a - median), axis=0)
@@ -201,7 +201,7 @@ def test_local_statistics_match_masked_numpy():
     stats = local_statistics(demos)
     assert isinstance(stats, LocalStatistics) and stats.n_demos == K
     lower, upper, inliers = envelope(y)
-    assert torch.equal(stats.inliers, inliers) and torch.equal(stats.lower, lower) and torch.equal(stats.upper, upper)
+    assert torch.equal(stats.inliers, inliers) and torch.equal(stats.lower, lower) and torch.equal(stats.upper, upper)  # local_statistics calls envelope on the same stack: same ops
     a, m = y.numpy(), inliers.numpy()
     count = m.sum(0)
     mean = (a * m).sum(0) / count
@@ -211,7 +211,7 @@ def test_local_statistics_match_masked_numpy():
     tol = rounding_tol(float(np.abs(a).max()), n=2 * len(a), paths=2)  # masked K-sample moments, summed two ways
     np.testing.assert_allclose(stats.mean.numpy(), mean, rtol=0, atol=tol)
     np.testing.assert_allclose(stats.std.numpy(), np.where(count >= 2, np.sqrt(var), 0.0), rtol=0, atol=tol)
-    assert torch.equal(stats.t, demos[0].t)
+    assert torch.equal(stats.t, demos[0].t)  # the common clock, copied
     # the outlier does not pull the inlier mean: compare with the mean of the six others
     clean = np.delete(a, 3, axis=0)[:, 200:300, 0].mean(0)
     assert np.abs(mean[200:300, 0] - clean).max() < np.abs(a[:, 200:300, 0].mean(0) - clean).min()
@@ -246,7 +246,7 @@ def test_one_demonstration_noise_is_the_floor():
     demo = tp.Demonstration(t, torch.stack([torch.sin(t), 10 * t], -1))
     stats = local_statistics([demo])
     assert bool((stats.std == 0).all()) and bool((stats.n_inliers == 1).all())
-    assert torch.equal(stats.mean, demo.y)
+    assert torch.equal(stats.mean, demo.y)  # one sample: its sum over one demonstration / 1 is exact
     noise = heteroscedastic_noise(stats)
     expected = default_noise_floor(demo.y) ** 2
     torch.testing.assert_close(noise, expected.expand(40, 2), rtol=0, atol=0)
@@ -306,7 +306,7 @@ def test_dtype_follows_inputs_and_inputs_are_untouched():
     assert stats.mean.dtype == torch.float32 and stats.std.dtype == torch.float32 and stats.t.dtype == torch.float32
     assert heteroscedastic_noise(stats).dtype == torch.float32
     for d, c in zip(demos, copies):
-        assert torch.equal(d.y, c)
+        assert torch.equal(d.y, c)  # identity: the inputs are not written
 
 
 def test_lasa_heee_statistics():
@@ -327,5 +327,12 @@ def test_statistics_on_cuda_follow_the_device():
     stats = local_statistics(_as_demos(y.to(device), torch.linspace(0, 2, N, dtype=torch.float64, device=device)))
     reference = local_statistics(_as_demos(y))
     assert stats.mean.device.type == "cuda" and stats.inliers.device.type == "cuda"
-    assert torch.equal(stats.inliers.cpu(), reference.inliers)
+    # inliers are decisions lower <= y <= upper, computed on two devices: they agree where no
+    # sample lies within both devices' rounding of the band's edges (a median, a scale, its moving
+    # average over the window and k x scale + centre: c n eps |y|, n = window + 4, both paths).
+    # Checked on the CPU's band (measured margin 8.6e-5 against a bound of 1.7e-13: a bound wrong
+    # by orders would still hold), so a flipped decision is a bug, not rounding
+    edge = torch.minimum((y - reference.lower).abs(), (y - reference.upper).abs()).min()
+    assert float(edge) > rounding_tol(y, n=2 * (N // 100) + 5, paths=2)
+    assert torch.equal(stats.inliers.cpu(), reference.inliers)  # decisions with a margin above rounding (above)
     torch.testing.assert_close(heteroscedastic_noise(stats).cpu(), heteroscedastic_noise(reference))

@@ -364,9 +364,9 @@ def test_bad_pose_demonstrations_and_fits(small_pose_model):
     with pytest.raises(ValueError):
         small_pose_model.fit([tp.PoseDemonstration(t, position, quaternion)],
                              via_points=tp.PoseViaPoints(t=[3.0], position=[[0.0, 0.0, 0.0]]))
-    assert torch.equal(small_pose_model.q_ref, q_ref)
+    assert torch.equal(small_pose_model.q_ref, q_ref)  # identity: a refused fit writes nothing
     for a, b in zip(before, small_pose_model.predict(grid)):
-        assert torch.equal(a, b)
+        assert torch.equal(a, b)  # unchanged model, same grid: same ops, same data
 
 
 def main() -> int:

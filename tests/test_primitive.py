@@ -233,14 +233,14 @@ def test_save_load_round_trip_is_exact(one_demo_model, tmp_path):
     assert loaded.selection_summary_ == one_demo_model.selection_summary_
     assert loaded.time_range == one_demo_model.time_range
     vias = tp.ViaPoints(t=[1.0, 3.0], y=[[0.0, 0.0], [-10.0, 5.0]])
-    assert torch.equal(one_demo_model.adapt(vias)(t), loaded.adapt(vias)(t))
+    assert torch.equal(one_demo_model.adapt(vias)(t), loaded.adapt(vias)(t))  # restored bit for bit: same ops, same data
     # the file holds tensors and plain data only
     state = torch.load(path, weights_only=True)
     assert isinstance(state, dict) and state["_extra_state"]["class"] == "GPMovementPrimitive"
-    assert torch.equal(state["alpha"], one_demo_model.alpha)
+    assert torch.equal(state["alpha"], one_demo_model.alpha)  # saved and read back: no arithmetic
     with pytest.raises(ValueError, match="^map_location 'gpu'"):
         tp.GPMovementPrimitive.load(path, map_location="gpu")
-    assert torch.equal(tp.GPMovementPrimitive.load(path, map_location="cpu").predict(t)[0], one_demo_model.predict(t)[0])
+    assert torch.equal(tp.GPMovementPrimitive.load(path, map_location="cpu").predict(t)[0], one_demo_model.predict(t)[0])  # same ops, same data
 
 
 class _Payload:
@@ -296,7 +296,7 @@ def test_loading_a_foreign_or_tampered_state_raises(small, tmp_path):
     before = target.predict(t)[0]
     with pytest.raises(ValueError):
         target.load_state_dict(dict(good, train_y=good["train_y"][:1]))
-    assert torch.equal(target.predict(t)[0], before)
+    assert torch.equal(target.predict(t)[0], before)  # a refused load leaves the state: same ops, same data
 
 
 # --- bad input ---------------------------------------------------------------------------------------
@@ -398,10 +398,10 @@ def test_a_failing_fit_leaves_the_model_unchanged(small):
         with pytest.raises(ValueError):
             fit()
         mean, var = small.predict(t)
-        assert torch.equal(mean, mean0) and torch.equal(var, var0)
+        assert torch.equal(mean, mean0) and torch.equal(var, var0)  # a failed fit leaves the state: same ops, same data
     for key, value in small.state_dict().items():
         if isinstance(value, torch.Tensor):
-            assert torch.equal(value, state0[key]), key
+            assert torch.equal(value, state0[key]), key  # identity: a failed fit writes nothing
 
 
 def test_caller_tensors_are_never_modified():
@@ -420,7 +420,7 @@ def test_caller_tensors_are_never_modified():
     before = model.predict(grid)[0]
     y.add_(100.0)
     t_via.add_(1.0)
-    assert torch.equal(demo.y, copies[1]) and torch.equal(model.predict(grid)[0], before)
+    assert torch.equal(demo.y, copies[1]) and torch.equal(model.predict(grid)[0], before)  # no aliasing: same ops, same data
 
 
 # --- kernel selection, reproducibility, float32 --------------------------------------------------------
@@ -443,7 +443,7 @@ def test_auto_kernel_selection_is_reported_and_reproducible():
     print("\n" + report)
     assert second.selection_.probabilities == selection.probabilities
     for a, b in zip(first.predict(t), second.predict(t)):
-        assert torch.equal(a, b)
+        assert torch.equal(a, b)  # the same deterministic fit of the same data: same ops
     # a fixed kernel reports itself with probability 1
     fixed = tp.GPMovementPrimitive(kernel="matern52", optimizer_iterations=0).fit([demo])
     assert fixed.selection_ is None and fixed.selection_summary_ == {"kernel": "matern52", "probabilities": {"matern52": 1.0}}

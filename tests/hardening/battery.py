@@ -61,7 +61,7 @@ def _same_state(a: dict[str, Any], b: dict[str, Any]) -> bool:
     for k in a:
         x, y = a[k], b[k]
         if isinstance(x, torch.Tensor):
-            if not (isinstance(y, torch.Tensor) and x.dtype == y.dtype and x.shape == y.shape and torch.equal(x, y)):
+            if not (isinstance(y, torch.Tensor) and x.dtype == y.dtype and x.shape == y.shape and torch.equal(x, y)):  # identity: a snapshot against the live tensor
                 return False
         elif x != y:
             return False
@@ -111,9 +111,9 @@ class Context:
     def assert_unchanged(self) -> None:
         assert _same_state(self.snapshots["model"], _state_snapshot(self.model)), "the GP model was modified"
         assert _same_state(self.snapshots["pose_model"], _state_snapshot(self.pose_model)), "the pose model was modified"
-        assert torch.equal(self.model.predict(self.grid)[0], self.snapshots["predict"])
+        assert torch.equal(self.model.predict(self.grid)[0], self.snapshots["predict"])  # same model state, same grid: same ops, same data
         for a, b in zip(self.pose_model.predict(self.pose_grid), self.snapshots["pose_predict"]):
-            assert torch.equal(a, b)
+            assert torch.equal(a, b)  # same model state, same grid: same ops, same data
 
 
 def make_context() -> Context:
@@ -218,7 +218,7 @@ def check_not_mutated(ctx: Context, call: Callable) -> None:
     assert given, "the case passed no tensor"
     for i, (tensor, before, version) in enumerate(given):
         assert tensor._version == version, f"argument {i} was written in place"
-        assert torch.equal(tensor, before) or (torch.isnan(before).any() and torch.equal(tensor.nan_to_num(7.0), before.nan_to_num(7.0)))
+        assert torch.equal(tensor, before) or (torch.isnan(before).any() and torch.equal(tensor.nan_to_num(7.0), before.nan_to_num(7.0)))  # identity: the argument is not written
     ctx.assert_unchanged()
 
 

@@ -145,7 +145,7 @@ def _(c):
 def _(c):
     a = c.model.adapt(tp.ViaPoints(t=torch.tensor([0, 1]), y=torch.tensor([[1, 0], [0, 1]])))(c.grid)
     b = c.model.adapt(tp.ViaPoints(t=torch.tensor([0.0, 1.0], dtype=F64), y=torch.tensor([[1.0, 0], [0, 1]], dtype=F64)))(c.grid)
-    assert torch.equal(a, b)
+    assert torch.equal(a, b)  # ints convert exactly: same ops on the same values
 
 
 @good("adapt-noncontiguous-expanded-vias")
@@ -155,7 +155,7 @@ def _(c):
     wide = torch.zeros(2, 4, dtype=F64)
     wide[:, ::2] = y
     ref = c.model.adapt(tp.ViaPoints(t=times, y=y))(c.grid)
-    assert torch.equal(c.model.adapt(tp.ViaPoints(t=times, y=wide[:, ::2]))(c.grid), ref)
+    assert torch.equal(c.model.adapt(tp.ViaPoints(t=times, y=wide[:, ::2]))(c.grid), ref)  # a strided view of the same values: copied, same ops
     batch = c.model.adapt(tp.ViaPoints(t=times, y=y.expand(3, 2, 2)))(c.grid)  # expanded batch
     tol = _same_solve(c, c.model.adapt(tp.ViaPoints(t=times, y=y)), times, ref)
     assert batch.shape == (3, 37, 2) and torch.allclose(batch, ref.expand(3, 37, 2), rtol=0, atol=tol)
@@ -238,7 +238,7 @@ def _(c):
     ref = tp.pathwise_update(**args)
     as_lists = {k: v.tolist() for k, v in args.items()}
     as_lists["gram"] = [[2, 0], [0, 2]]
-    assert torch.equal(tp.pathwise_update(**as_lists), ref)
+    assert torch.equal(tp.pathwise_update(**as_lists), ref)  # lists of the same values: same ops, same data
     # closed form: h = K_to G^-1 y
     assert torch.allclose(ref, args["cross_covariance"] @ torch.full((2,), 0.5, dtype=F64))
 

@@ -77,7 +77,7 @@ bad("predict-derivative-order-3", VE, "order must be 0, 1 or 2", lambda c: c.mod
 def _(c):
     mean, var = c.model.predict(torch.tensor([0, 1]))
     ref_mean, ref_var = c.model.predict(torch.tensor([0.0, 1.0], dtype=F64))
-    assert mean.dtype == F64 and torch.equal(mean, ref_mean) and torch.equal(var, ref_var)
+    assert mean.dtype == F64 and torch.equal(mean, ref_mean) and torch.equal(var, ref_var)  # ints convert exactly: same ops on the same values
 
 
 @good("predict-float32-t-follows-dtype")
@@ -98,9 +98,9 @@ def _(c):
 def _(c):
     wide = torch.stack([c.grid, c.grid], -1)[:, 0]  # a strided view
     assert not wide.is_contiguous()
-    assert torch.equal(c.model.predict(wide)[0], c.model.predict(c.grid)[0])
+    assert torch.equal(c.model.predict(wide)[0], c.model.predict(c.grid)[0])  # same values; t broadcasts along X (the inner loop) in both: same ops
     one = torch.tensor(0.4, dtype=F64).expand(5)
-    assert torch.equal(c.model.predict(one)[0], c.model.predict(torch.full((5,), 0.4, dtype=F64))[0])
+    assert torch.equal(c.model.predict(one)[0], c.model.predict(torch.full((5,), 0.4, dtype=F64))[0])  # as above: same ops, same values
 
 
 @good("predict-empty-t-gives-empty")
@@ -184,7 +184,7 @@ def _(c):
     other = tp.GPMovementPrimitive(kernel="rbf", optimizer_iterations=2).fit(tp.Demonstration(c.t, c.y[:, :1]))
     model = tp.GPMovementPrimitive(kernel="rbf", optimizer_iterations=2).fit(c.demo)
     model.load_state_dict(other.state_dict())  # the state is loaded whole, D included
-    assert model.n_dims == 1 and torch.equal(model.predict(c.grid)[0], other.predict(c.grid)[0])
+    assert model.n_dims == 1 and torch.equal(model.predict(c.grid)[0], other.predict(c.grid)[0])  # the whole state loaded: same ops, same data
 
 
 def _saved(tmp: Path, obj: Any, name: str) -> Path:
@@ -217,9 +217,9 @@ def _(c):
     c.pose_model.save(c._tmp / "pose.pt")
     model = tp.GPMovementPrimitive.load(c._tmp / "model.pt")
     pose = tp.PoseMovementPrimitive.load(c._tmp / "pose.pt")
-    assert torch.equal(model.predict(c.grid)[0], c.model.predict(c.grid)[0])
+    assert torch.equal(model.predict(c.grid)[0], c.model.predict(c.grid)[0])  # restored bit for bit; the mean is k(t, X) alpha: same ops, same data
     for a, b in zip(pose.predict(c.pose_grid), c.pose_model.predict(c.pose_grid)):
-        assert torch.equal(a, b)
+        assert torch.equal(a, b)  # as above: same ops, same data
 
 @mutation("GPMovementPrimitive.fit")
 def _(c, x):

@@ -154,8 +154,8 @@ def test_adapt_does_not_change_the_model(model):
     model.adapt(tp.ViaPoints(t=t, y=y), n_samples=2, generator=torch.Generator().manual_seed(0))(GRID)
     after = model.state_dict()
     for k, v in before.items():
-        assert torch.equal(v, after[k]), k
-    assert torch.equal(y, Y_VIA) and torch.equal(t, T_VIA)
+        assert torch.equal(v, after[k]), k  # identity: adapt must not write the model's tensors
+    assert torch.equal(y, Y_VIA) and torch.equal(t, T_VIA)  # identity: the inputs are not written
 
 
 def test_float32_in_float32_out(model):
