@@ -12,7 +12,7 @@ import pytest
 import torch
 
 import torchpwlfd as tp
-from conftest import eps, learned_mean_tol, solve_tol
+from conftest import learned_mean_tol, solve_tol
 
 F64 = torch.float64
 
@@ -34,8 +34,11 @@ GRID = torch.linspace(0, 3, 150, dtype=F64)
 
 def float32_tol(model, adapted, grid: torch.Tensor) -> float:
     """What float32 numerics can promise against float64: the learned mean's rounding in float32
-    (``k(t, X) alpha`` cancels from ~|k||alpha| to O(1)) plus the via solve's ``n eps cond |y|``."""
-    mean = learned_mean_tol(model, grid.float(), paths=1) * (eps(torch.float32) / eps(F64))
+    (``k(t, X) alpha`` cancels from ~|k||alpha| to O(1)) plus the via solve's ``n eps cond |y|``.
+    ``learned_mean_tol`` takes eps from the grid's dtype: float32's here (it was scaled by
+    eps32 / eps64 a second time, a bound of 1e8 that nothing could fail; measured rbf 8.2e-4
+    against 0.17 now)."""
+    mean = learned_mean_tol(model, grid.float(), paths=1)
     return mean + solve_tol(adapted.condition_number(), model.y_scale.max() * 10, torch.float32, n=3)
 
 
