@@ -18,6 +18,8 @@ import torch
 import torchpwlfd as tp
 from torchpwlfd.kernels import FAMILIES, TimeKernel, value_kernel
 
+from conftest import rounding_tol
+
 F64 = torch.float64
 
 
@@ -76,22 +78,26 @@ def assert_within(actual: torch.Tensor, expected: torch.Tensor, bound: torch.Ten
     assert float(excess) <= 0, f"difference exceeds the rounding bound by {float(excess):.3g}"
 
 
+@pytest.mark.parametrize("dtype", [F64, torch.float32])
 @pytest.mark.parametrize("spec", [f + lin for f in FAMILIES for lin in ("", "+linear")])
 @pytest.mark.parametrize("batched", [False, True])
-def test_value_kernel_equals_the_derivative_code(spec, batched):
+def test_value_kernel_equals_the_derivative_code(spec, batched, dtype):
     g = torch.Generator().manual_seed(3)
     d = 3
-    kernel = TimeKernel(spec, torch.rand(d, generator=g, dtype=F64) + 0.5, torch.rand(d, generator=g, dtype=F64) + 0.2,
-                        torch.rand(d, generator=g, dtype=F64) if "linear" in spec else None, center=0.7)
+
+    def draw(*shape):
+        return torch.rand(*shape, generator=g, dtype=F64).to(dtype)
+
+    kernel = TimeKernel(spec, draw(d) + 0.5, draw(d) + 0.2, draw(d) if "linear" in spec else None, center=0.7)
     shape = (4,) if batched else ()
-    t1 = torch.rand(*shape, 7, generator=g, dtype=F64) * 3
-    t2 = torch.rand(*shape, 9, generator=g, dtype=F64) * 3
+    t1, t2 = draw(*shape, 7) * 3, draw(*shape, 9) * 3
     fast = value_kernel(kernel.views(), t1, t2)
     # the mixed-order code (tensor orders) evaluates the same covariance independently; both are a
-    # few elementwise operations on values <= s + v (t - c)^2 ~ 6, so they agree to ~16 eps of it
+    # few elementwise operations (n = 4) on values <= s + v (t - c)^2 ~ 6: c n eps |k|, both codes
+    # (rounding_tol). Validated in float32 (the float32 cases): measured 1-2 eps of |k| in both dtypes
     slow = kernel(t1, t2, torch.zeros(t1.shape, dtype=torch.long), torch.zeros(t2.shape, dtype=torch.long))
     assert fast.shape == slow.shape == (*shape, d, 7, 9)
-    torch.testing.assert_close(fast, slow, rtol=0, atol=16 * torch.finfo(F64).eps * 8)
+    torch.testing.assert_close(fast, slow, rtol=0, atol=rounding_tol(slow, dtype, n=4, paths=2))
 
 
 def test_adaptation_equals_the_oracle_on_every_grid(model):
@@ -99,9 +105,23 @@ def test_adaptation_equals_the_oracle_on_every_grid(model):
     adapted = model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA))
     for grid in (model.train_t.clone(), torch.linspace(0.0, 3.0, 257, dtype=F64), T_VIA):
         assert_within(adapted(grid), oracle(model, T_VIA, Y_VIA, grid), adaptation_bound(model, T_VIA, Y_VIA, grid))
-    # exact via-points: met to the rounding of the solve
+    # exact via-points: met to the rounding of the solve, c cond eps in standardised units (c = 64:
+    # the solve and the correction's products); validated in float32 by
+    # test_exact_via_points_meet_the_same_bound_in_float32 (measured 0.16-0.76 cond eps, both dtypes)
     cond = float(adapted.condition_number().max())
     assert float(((adapted(T_VIA) - Y_VIA) / model.y_scale).abs().max()) <= 64 * cond * torch.finfo(F64).eps
+
+
+def test_exact_via_points_meet_the_same_bound_in_float32(model):
+    """The bound above where rounding shows: the model converted to float32, the same via-points
+    met to 64 cond eps at float32's eps."""
+    import copy
+
+    low = copy.deepcopy(model).to(torch.float32)
+    adapted = low.adapt(tp.ViaPoints(t=T_VIA.float(), y=Y_VIA.float()))
+    cond = float(adapted.condition_number().max())
+    miss = ((adapted(T_VIA.float()) - Y_VIA.float()) / low.y_scale).abs().max()
+    assert float(miss) <= 64 * cond * torch.finfo(torch.float32).eps
 
 
 def test_the_grid_prepared_from_the_last_evaluation(model):
@@ -151,7 +171,7 @@ def test_repeated_times_reuse_the_factor_and_stay_exact(model):
         assert adapted.chol is first.chol  # the cached factor
         assert_within(adapted(grid), oracle(model, T_VIA, y, grid), adaptation_bound(model, T_VIA, y, grid))
         cond = float(adapted.condition_number().max())
-        assert float(((adapted(T_VIA) - y) / model.y_scale).abs().max()) <= 64 * cond * torch.finfo(F64).eps
+        assert float(((adapted(T_VIA) - y) / model.y_scale).abs().max()) <= 64 * cond * torch.finfo(F64).eps  # as above
 
 
 def test_general_observations_agree_with_the_value_specialisation(model):
@@ -183,6 +203,7 @@ def test_state_changes_are_seen(model):
     out32 = clone.adapt(vias.to(torch.float32))(grid.float())
     assert out32.dtype == torch.float32
     fresh = copy.deepcopy(model).to(torch.float32)  # converted without any cache warmed
+    # bit for bit: .to() drops every cache, so both rebuild from the same float32 state by the same ops
     torch.testing.assert_close(out32, fresh.adapt(vias.to(torch.float32))(grid.float()), rtol=0, atol=0)
     clone.load_state_dict(model.state_dict())
     assert clone.posterior_state() is not model.posterior_state()
