@@ -80,6 +80,13 @@ def pytest_collection_modifyitems(config, items):
 # Tolerances built from these still catch real bugs: in test_fast_path a relative jitter of only
 # 1e-12 on the via-point Gram moves the adapted trajectory by ~60x the tolerance (measured, both
 # kernels, three via-point sets); a missing term or a wrong kernel moves it by orders more.
+# Where each bound is validated in float32 (the same comparison, the same formula at float32's eps,
+# so that a bound that holds in float64 only by luck fails): ``solve_tol`` in test_arithmetic.py
+# (two arithmetics' Gram solves) and pathwise/test_prepare.py (exact via-points); ``rounding_tol``
+# (probabilistic) in test_arithmetic.py (feature sums) and test_baselines.py (EM); the sample
+# paths' rounding (pathwise/common.py) and ``_solved`` in pathwise/test_update.py (batch vs loop);
+# ``learned_mean_tol`` in pathwise/test_adapted.py (float32 against float64). A test using one
+# of them names it; a bound of its own says where it is validated.
 
 
 def eps(dtype: torch.dtype = torch.float64) -> float:

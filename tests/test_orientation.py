@@ -63,17 +63,17 @@ def same_rotation(q1: torch.Tensor, q2: torch.Tensor, atol: float | None = None)
 def test_xyzw_wxyz_round_trip_and_layout():
     q = random_quaternions(50, 1).reshape(5, 10, 4)
     wxyz = xyzw_to_wxyz(q)
-    torch.testing.assert_close(wxyz[..., 0], q[..., 3], rtol=0, atol=0)
-    torch.testing.assert_close(wxyz[..., 1:], q[..., :3], rtol=0, atol=0)
-    torch.testing.assert_close(wxyz_to_xyzw(wxyz), q, rtol=0, atol=0)
-    torch.testing.assert_close(xyzw_to_wxyz(wxyz_to_xyzw(q)), q, rtol=0, atol=0)
+    torch.testing.assert_close(wxyz[..., 0], q[..., 3], rtol=0, atol=0)  # permutations: no arithmetic
+    torch.testing.assert_close(wxyz[..., 1:], q[..., :3], rtol=0, atol=0)  # as above
+    torch.testing.assert_close(wxyz_to_xyzw(wxyz), q, rtol=0, atol=0)  # as above
+    torch.testing.assert_close(xyzw_to_wxyz(wxyz_to_xyzw(q)), q, rtol=0, atol=0)  # as above
 
 
 def test_identity_quaternion():
     q = identity_quaternion((2, 3), dtype=F64)
     assert q.shape == (2, 3, 4)
-    torch.testing.assert_close(q, torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=F64).expand(2, 3, 4), rtol=0, atol=0)
-    torch.testing.assert_close(quaternion_to_matrix(q), torch.eye(3, dtype=F64).expand(2, 3, 3, 3), rtol=0, atol=0)
+    torch.testing.assert_close(q, torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=F64).expand(2, 3, 4), rtol=0, atol=0)  # exact constants
+    torch.testing.assert_close(quaternion_to_matrix(q), torch.eye(3, dtype=F64).expand(2, 3, 3, 3), rtol=0, atol=0)  # 0s and 1s: exact
 
 
 def test_matrix_matches_scipy_and_pytorch_kinematics_through_the_convention_boundary():
@@ -115,7 +115,7 @@ def test_multiply_broadcasts():
     assert out.shape == (3, 4, 4)
     for i in range(3):
         for j in range(4):
-            torch.testing.assert_close(out[i, j], quaternion_multiply(p[i, 0], q[0, j]), rtol=0, atol=0)
+            torch.testing.assert_close(out[i, j], quaternion_multiply(p[i, 0], q[0, j]), rtol=0, atol=0)  # broadcast: the same elementwise ops
 
 
 def test_exp_and_log_match_scipy():
@@ -238,16 +238,16 @@ def test_make_sign_continuous_batch_and_dim_vs_loop():
     out = make_sign_continuous(seqs)  # dim=-2
     for i in range(2):
         for j in range(3):
-            torch.testing.assert_close(out[i, j], make_sign_continuous(seqs[i, j]), rtol=0, atol=0)
+            torch.testing.assert_close(out[i, j], make_sign_continuous(seqs[i, j]), rtol=0, atol=0)  # sign flips: exact
     moved = make_sign_continuous(seqs.movedim(2, 0), dim=0)  # (50, 2, 3, 4), sequence along dim 0
-    torch.testing.assert_close(moved.movedim(0, 2), out, rtol=0, atol=0)
+    torch.testing.assert_close(moved.movedim(0, 2), out, rtol=0, atol=0)  # sign flips: exact
 
 
 @pytest.mark.parametrize("n", [0, 1])
 def test_make_sign_continuous_short_sequences(n):
     q = -random_quaternions(max(n, 1), 31)[:n]
     out = make_sign_continuous(q)
-    torch.testing.assert_close(out, q, rtol=0, atol=0)
+    torch.testing.assert_close(out, q, rtol=0, atol=0)  # nothing to flip: returned as given
     assert out.data_ptr() != q.data_ptr() or n == 0
 
 

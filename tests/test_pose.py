@@ -90,7 +90,7 @@ def test_adapted_pose_meets_rotated_and_displaced_via_poses(name, demos, models)
     # the via-poses really moved the trajectory (5-15 cm, 20-60 degrees)
     assert float((p - p0).norm(dim=-1).max()) > 0.04 and float(geodesic_distance(q, q0).max()) > 0.3
     # ... and the model was not changed by adapting
-    torch.testing.assert_close(model.predict(grid)[0], p0, rtol=0, atol=0)
+    torch.testing.assert_close(model.predict(grid)[0], p0, rtol=0, atol=0)  # unchanged model, same grid: same ops
     # where the correction kernel's correlation with every via-point is below 1e-6 the pose is the
     # prior. On these demonstrations no such time exists in the demonstrated range (lengthscales of
     # 0.1-2.6 s on 5.7-7.9 s, and a linear part never decays): the check that can fail is the next test

@@ -46,7 +46,7 @@ def test_adapted_primitive_keeps_its_tensors_as_buffers(model):
     adapted = model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA))
     state = adapted.state_dict()
     assert {"weights", "weights_data", "residual", "chol", "via_times", "via_orders", "via_active"} <= set(state)
-    torch.testing.assert_close(state["via_times"], T_VIA, rtol=0, atol=0)
+    torch.testing.assert_close(state["via_times"], T_VIA, rtol=0, atol=0)  # stored, not computed
     reference = adapted(GRID)
     low = model.adapt(tp.ViaPoints(t=T_VIA, y=Y_VIA)).to(torch.float32)
     assert low.weights.dtype == torch.float32 and low.chol.dtype == torch.float32
