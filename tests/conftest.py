@@ -148,3 +148,11 @@ def lebesgue_constant(model, t_via: torch.Tensor, grid: torch.Tensor) -> float:
     kernel = model.kernel_
     weights = torch.linalg.solve(kernel(t_via, t_via), kernel(grid, t_via).mT)  # (D, M, T)
     return float(weights.abs().sum(-2).max())
+
+
+def unit_quaternion_tol(dtype: torch.dtype = torch.float64) -> float:
+    """``| |q| - 1 |`` of the pose route's quaternions ``q_ref exp(v)``: the exp map's cos and sin
+    (4), the unit ``q_ref``'s own normalisation (4), the product's 4-term sums (4) and the norm that
+    measures it (4): ``c n eps``, n = 16 (:func:`rounding_tol`); a renormalised ``q / |q|`` is
+    within it too. Validated in float32 by test_pose.py::test_unit_quaternion_bound_in_float32."""
+    return rounding_tol(1.0, dtype, n=16)

@@ -18,7 +18,7 @@ import torchpwlfd as tp
 from torchpwlfd import metrics
 from torchpwlfd.orientation import compose_rotation_vector, geodesic_distance, quaternion_exp
 
-from conftest import learned_mean_tol, lebesgue_constant, rounding_tol, solve_tol
+from conftest import learned_mean_tol, lebesgue_constant, solve_tol, unit_quaternion_tol
 
 F64 = torch.float64
 NAN = float("nan")
@@ -85,7 +85,7 @@ def test_adapted_pose_meets_rotated_and_displaced_via_poses(name, demos, models)
     print(f"\n{name} ({model.gp.kernel_.spec}): via position error {float(position_error):.2e} m, orientation "
           f"{float(orientation_error):.2e} rad, |q| - 1 {float(norm):.1e}, least consecutive dot {float(dots.min()):.6f}")
     assert position_error <= 1e-6 and orientation_error <= 1e-6
-    assert norm <= rounding_tol(1.0, n=8)  # renormalised: a few roundings of 1
+    assert norm <= unit_quaternion_tol()  # q_ref exp(v): c n eps, n = 16 (conftest; validated in float32 below)
     assert float(dots.min()) > 0
     # the via-poses really moved the trajectory (5-15 cm, 20-60 degrees)
     assert float((p - p0).norm(dim=-1).max()) > 0.04 and float(geodesic_distance(q, q0).max()) > 0.3
@@ -150,12 +150,12 @@ def test_component_wise_quaternion_variant_side_by_side(demos, models, record_pr
         record_property(f"{name}_norm_violation", r["violation"])
         record_property(f"{name}_via_orientation_error", r["orientation"])
     tangent, component = rows["iiwa"], rows["iiwa-quaternion"]
-    assert tangent["violation"] == 0.0 and tangent["norm"] <= rounding_tol(1.0, n=8)  # exp of a rotation vector: unit to rounding
+    assert tangent["violation"] == 0.0 and tangent["norm"] <= unit_quaternion_tol()  # q_ref exp(v): unit to rounding (conftest)
     # the paper's variant meets the via orientations too (renormalising a matched component vector),
     # but leaves the unit sphere in between: measured 0.024 on this case
     assert component["position"] <= 1e-6 and component["orientation"] <= 1e-6
     assert 1e-4 < component["violation"] < 0.5
-    assert component["norm"] <= rounding_tol(1.0, n=8) and component["dot"] > 0  # renormalised
+    assert component["norm"] <= unit_quaternion_tol() and component["dot"] > 0  # renormalised (conftest)
     # both meet the same via-poses from (slightly) different priors: close, not equal
     gap = float(geodesic_distance(tangent["q"], component["q"]).max())
     print(f"largest orientation difference between the variants {gap:.3f} rad")
@@ -390,6 +390,18 @@ def main() -> int:
     failed = [r["shape"] for r in rows if min(r["start_cos"], r["end_cos"]) < 0.999 or r["end_error"] > 1e-6]
     print("failed:", failed or "none")
     return 1 if failed else 0
+
+
+def test_unit_quaternion_bound_in_float32():
+    """The pose route's decoding (``q_ref exp(v)``, rotation vectors up to pi) in float32 stays
+    inside :func:`unit_quaternion_tol` at float32's eps."""
+    g = torch.Generator().manual_seed(2)
+    q_ref = torch.randn(1000, 4, generator=g, dtype=torch.float32)
+    q_ref = q_ref / q_ref.norm(dim=-1, keepdim=True)
+    v = torch.randn(1000, 3, generator=g, dtype=torch.float32)
+    v = v / v.norm(dim=-1, keepdim=True) * torch.rand(1000, 1, generator=g) * torch.pi
+    q = compose_rotation_vector(q_ref, v)
+    assert float((q.norm(dim=-1) - 1).abs().max()) <= unit_quaternion_tol(torch.float32)
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from conftest import rounding_tol
+from conftest import unit_quaternion_tol
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -51,27 +51,6 @@ def check_lasa_example(scope: dict, output: str) -> None:
     expected = model.adapt(tp.ViaPoints(t=t[[0, -1]], y=vias.y + 1.0))(t)
     assert scope["traj"].shape == (1000, 2)
     assert float((scope["traj"] - expected).abs().max()) < 1e-8  # two code paths, both eps x cond x scale
-
-
-def unit_quaternion_tol(dtype: torch.dtype) -> float:
-    """``| |q| - 1 |`` of ``q_ref exp(v)``: the exp map's cos and sin (4), the unit ``q_ref``'s own
-    normalisation (4), the product's 4-term sums (4) and the norm that measures it (4): c n eps,
-    n = 16 (rounding_tol). Validated in float32 by :func:`test_unit_quaternion_bound_in_float32`."""
-    return rounding_tol(1.0, dtype, n=16)
-
-
-def test_unit_quaternion_bound_in_float32():
-    """The pose route's decoding (``q_ref exp(v)``, rotation vectors up to pi) in float32 stays
-    inside :func:`unit_quaternion_tol` at float32's eps."""
-    from torchpwlfd.orientation import compose_rotation_vector
-
-    g = torch.Generator().manual_seed(2)
-    q_ref = torch.randn(1000, 4, generator=g, dtype=torch.float32)
-    q_ref = q_ref / q_ref.norm(dim=-1, keepdim=True)
-    v = torch.randn(1000, 3, generator=g, dtype=torch.float32)
-    v = v / v.norm(dim=-1, keepdim=True) * torch.rand(1000, 1, generator=g) * torch.pi
-    q = compose_rotation_vector(q_ref, v)
-    assert float((q.norm(dim=-1) - 1).abs().max()) <= unit_quaternion_tol(torch.float32)
 
 
 def check_pose_example(scope: dict, output: str) -> None:
