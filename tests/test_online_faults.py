@@ -128,8 +128,8 @@ def test_a_marker_teleporting_out_of_reach_and_back(primitive, robot):
         assert_safe(robot, tick)
         previous = tick
     assert rejected == [[0, 1]] * 3  # via 0 turned by pi, via 1 moved 2.4 m
-    # rejected ticks write nothing: the tensors are still those the first tick stored (no operation ran on them)
-    assert torch.equal(loop.via_position, stored_p) and torch.equal(loop.via_quaternion, stored_q)
+    # rejected ticks write nothing: the tensors are still those the first tick stored
+    assert torch.equal(loop.via_position, stored_p) and torch.equal(loop.via_quaternion, stored_q)  # no op ran on them
     # the fourth consistent tick confirms the jump: via 1 is now out of reach
     tick = loop.step(4 * PERIOD, Observation(far, flipped), current_joints=previous.q_next)
     assert tick.report.has("jump_accepted") and tick.report.has("ik_failed") and not tick.report.ik_ok
