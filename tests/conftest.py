@@ -54,6 +54,29 @@ def cuda_or_skip() -> torch.device:
 IN_CI = "CI" in os.environ
 
 
+# The numerical tests: .ci/run runs them a second time under another arithmetic (its
+# SECOND_ARITHMETIC; tests/test_arithmetic.py shows that it changes the bits), so that every derived
+# bound is checked where rounding really differs. Paths relative to tests/; a folder takes all of it.
+# Not test_align.py: its DTW is elementwise IEEE operations (the same bits under any arithmetic)
+# and it asserts its own speed, which ATen's unvectorised kernels do not keep.
+NUMERICAL = (
+    "pathwise/", "kernels/", "robots/", "test_arithmetic.py", "test_mll.py", "test_primitive.py", "test_pose.py",
+    "test_orientation.py", "test_properties.py", "test_noise.py", "test_viapoints.py", "test_metrics.py",
+    "test_obstacles_qp.py", "test_obstacles_arm_closed_forms.py", "test_online_faults.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    tests = Path(__file__).resolve().parent
+    for item in items:
+        try:
+            rel = Path(str(item.path)).resolve().relative_to(tests).as_posix()
+        except ValueError:
+            continue
+        if any(rel == p or (p.endswith("/") and rel.startswith(p)) for p in NUMERICAL):
+            item.add_marker(pytest.mark.numerical)
+
+
 # Tolerances ----------------------------------------------------------------------------------
 # Every numerical tolerance of the suite comes from these two bounds (Higham, "Accuracy and
 # Stability of Numerical Algorithms", 2nd ed.): an n-term sum or dot product in floating point is
@@ -65,6 +88,13 @@ IN_CI = "CI" in os.environ
 # Tolerances built from these still catch real bugs: in test_fast_path a relative jitter of only
 # 1e-12 on the via-point Gram moves the adapted trajectory by ~60x the tolerance (measured, both
 # kernels, three via-point sets); a missing term or a wrong kernel moves it by orders more.
+# Where each bound is validated in float32 (the same comparison, the same formula at float32's eps,
+# so that a bound that holds in float64 only by luck fails): ``solve_tol`` in test_arithmetic.py
+# (two arithmetics' Gram solves) and pathwise/test_prepare.py (exact via-points); ``rounding_tol``
+# (probabilistic) in test_arithmetic.py (feature sums) and test_baselines.py (EM); the sample
+# paths' rounding (pathwise/common.py) and ``_solved`` in pathwise/test_update.py (batch vs loop);
+# ``learned_mean_tol`` in pathwise/test_adapted.py (float32 against float64). A test using one
+# of them names it; a bound of its own says where it is validated.
 
 
 def eps(dtype: torch.dtype = torch.float64) -> float:
@@ -126,3 +156,11 @@ def lebesgue_constant(model, t_via: torch.Tensor, grid: torch.Tensor) -> float:
     kernel = model.kernel_
     weights = torch.linalg.solve(kernel(t_via, t_via), kernel(grid, t_via).mT)  # (D, M, T)
     return float(weights.abs().sum(-2).max())
+
+
+def unit_quaternion_tol(dtype: torch.dtype = torch.float64) -> float:
+    """``| |q| - 1 |`` of the pose route's quaternions ``q_ref exp(v)``: the exp map's cos and sin
+    (4), the unit ``q_ref``'s own normalisation (4), the product's 4-term sums (4) and the norm that
+    measures it (4): ``c n eps``, n = 16 (:func:`rounding_tol`); a renormalised ``q / |q|`` is
+    within it too. Validated in float32 by test_pose.py::test_unit_quaternion_bound_in_float32."""
+    return rounding_tol(1.0, dtype, n=16)

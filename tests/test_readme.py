@@ -14,6 +14,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from conftest import unit_quaternion_tol
+
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
@@ -61,7 +63,7 @@ def check_pose_example(scope: dict, output: str) -> None:
     # positions ~0.6 m, exact observations: cond x eps x scale, far below 1e-9 m
     assert float((pos[[150, 350]] - scope["p_v"]).norm(dim=-1).max()) < 1e-9
     assert float(geodesic_distance(quat[[150, 350]], scope["q_v"]).max()) < 1e-9
-    assert float((quat.norm(dim=-1) - 1).abs().max()) < 1e-12  # unit quaternions by construction (exp map)
+    assert float((quat.norm(dim=-1) - 1).abs().max()) <= unit_quaternion_tol(quat.dtype)  # by construction (exp map)
     assert bool(ik.reachable.all()) and ik.q.shape == (505, 7)
     assert report.max_position_error_m < 5e-3  # PyBullet tracks the commanded tool poses within 5 mm
     assert not report.joint_limit_violations and not report.collisions
