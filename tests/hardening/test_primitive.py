@@ -195,11 +195,11 @@ def _saved(tmp: Path, obj: Any, name: str) -> Path:
 
 bad("load-gp-file-of-a-list", VE, "not from a GPMovementPrimitive",
     lambda c: tp.GPMovementPrimitive.load(_saved(c._tmp, [1, 2, 3], "list.pt")))
-bad("load-pose-file-of-a-list", VE, "does not hold a PoseMovementPrimitive",
+bad("load-pose-file-of-a-list", VE, "not from a PoseMovementPrimitive: it holds no torchpwlfd model",
     lambda c: tp.PoseMovementPrimitive.load(_saved(c._tmp, [1, 2, 3], "list.pt")))
 bad("load-gp-from-pose-file", VE, "not from a GPMovementPrimitive",
     lambda c: tp.GPMovementPrimitive.load(_saved(c._tmp, c.pose_model.state_dict(), "pose.pt")))
-bad("load-pose-from-gp-file", VE, "does not hold a PoseMovementPrimitive",
+bad("load-pose-from-gp-file", VE, "not from a PoseMovementPrimitive: it holds a GPMovementPrimitive",
     lambda c: tp.PoseMovementPrimitive.load(_saved(c._tmp, c.model.state_dict(), "gp.pt")))
 def _garbage(tmp: Path) -> Path:
     path = tmp / "garbage.pt"
