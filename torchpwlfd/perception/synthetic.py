@@ -24,7 +24,8 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from torchpwlfd.perception.aruco import as_rigid_transforms, check_camera, check_marker_length, marker_dictionary
+from torchpwlfd.perception.checks import as_rigid_transforms, check_camera, check_marker_length
+from torchpwlfd.perception.detection import marker_dictionary
 
 __all__ = ["render_markers", "camera_matrix_from_fov"]
 

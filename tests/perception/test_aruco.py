@@ -328,7 +328,7 @@ def test_to_pose_via_points():
 
 def test_import_is_light():
     code = "import sys, torchpwlfd.perception; assert 'cv2' not in sys.modules, 'cv2 imported'"
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # tests/perception/ -> root
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
     completed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env)
     assert completed.returncode == 0, completed.stderr

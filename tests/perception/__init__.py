@@ -1,0 +1,1 @@
+"""Tests of torchpwlfd.perception (a package, so a conftest here would not shadow tests/conftest.py)."""
