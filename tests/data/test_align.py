@@ -257,8 +257,8 @@ def test_align_medoid_and_common_grid(monkeypatch):
         demos.append(tp.Demonstration(t * (1 + 0.1 * k), s * _shape(t)))
     aligned, info = align(demos, n_samples=150, return_alignment=True)
     # batched paths of different lengths agree with one-pair DTW, also when split into chunks
-    # (importlib: `import torchpwlfd.data.align as m` would give the function tp.data.align)
-    monkeypatch.setattr(importlib.import_module("torchpwlfd.data.align"), "_PATH_MEMORY_BYTES", 1)
+    # (the budget lives in torchpwlfd.data.dtw, where the batched paths are computed)
+    monkeypatch.setattr(importlib.import_module("torchpwlfd.data.dtw"), "_PATH_MEMORY_BYTES", 1)
     _, chunked = align(demos, n_samples=150, return_alignment=True)
     ref = demos[info.reference]
     for k, demo in enumerate(demos):
