@@ -198,73 +198,12 @@ def bench_adapt(repeats: int = 300, fresh_process: bool = True) -> dict[str, Any
 
     out: dict[str, Any] = {}
     with torch_threads(1):
-        demo = tp.data.load_lasa("heee", n_demos=1)[0]
-        model = tp.GPMovementPrimitive().fit([demo])
-        t = demo.t
-        idx = [0, 500, len(t) - 1]
-        t_via = t[idx].clone()
-        y_via = demo.y[idx] + torch.tensor([[5.0, -3.0], [4.0, 6.0], [-6.0, 2.0]], dtype=torch.float64)
-        g = torch.Generator().manual_seed(0)
-        moves = [y_via + torch.randn(3, 2, generator=g, dtype=torch.float64) for _ in range(16)]
-        counter = {"i": 0}
-
-        def next_values():
-            counter["i"] += 1
-            return moves[counter["i"] % len(moves)]
-
-        adapter = model.adapter(t_via, t)
-        out["cached_adapter_p50_s"], out["cached_adapter_p99_s"] = _median(lambda: adapter.update(next_values()), repeats)
-        begin = time.perf_counter()
-        sampled = model.adapter(t_via, t, n_samples=16, generator=torch.Generator().manual_seed(0))
-        out["sampled_adapter_setup_s"] = time.perf_counter() - begin
-        out["sampled_adapter_p50_s"], out["sampled_adapter_p99_s"] = _median(lambda: sampled.update(next_values()), repeats)
-        out["repeated_times_p50_s"], out["repeated_times_p99_s"] = _median(
-            lambda: model.adapt(tp.ViaPoints(t=t_via, y=next_values()))(t), repeats)
-        lo, hi = float(t[0]), float(t[-1])
-        new_times = [torch.sort(lo + (hi - lo) * torch.rand(3, generator=g, dtype=torch.float64)).values for _ in range(64)]
-
-        # grids: the demonstration's clock (the training inputs: the cross-covariance comes with the
-        # kernel call that gives the mean at the via times), one other fixed grid (prepared from the
-        # last evaluation, as in a control loop), and a new grid on every call (nothing prepared)
-        step = (hi - lo) / (len(t) - 1)
-        other = torch.linspace(lo + 0.37 * step, hi - 0.37 * step, len(t), dtype=torch.float64)
-        fresh_grids = [torch.linspace(lo, hi - (k + 1) * 1e-3 * step, len(t), dtype=torch.float64) for k in range(64)]
-
-        def scratch(grid=None):
-            counter["i"] += 1
-            if grid is None:
-                grid = fresh_grids[counter["i"] % 64]
-            return model.adapt(tp.ViaPoints(t=new_times[counter["i"] % 64], y=next_values()))(grid)
-
-        contenders = {"from_scratch": lambda: scratch(t), "from_scratch_other_grid": lambda: scratch(other)}
-        promp = _promp_condition(demo, t_via, y_via)
-        if promp is not None:
-            contenders["promp"] = promp
-        for name, (p50, p99) in _interleaved(contenders, repeats).items():
-            out[f"{name}_p50_s"], out[f"{name}_p99_s"] = p50, p99
-        # apart from the others (it would push their grids out of the model's cache of 4): the
-        # learned mean on a grid never seen before costs T x N kernel evaluations per dimension
-        out["from_scratch_new_grid_p50_s"], out["from_scratch_new_grid_p99_s"] = _median(
-            lambda: scratch(None), max(10, repeats // 10))
-        fresh = fresh_grids[0] - 0.5e-3 * step
-        out["learned_mean_new_grid_s"], _ = _median(lambda: model.posterior_state().mean(fresh), max(10, repeats // 10))
-        if promp is None:
-            out["promp_p50_s"], out["promp_note"] = None, "movement-primitives not installed"
-        # the same via-points with two references
-        out["exact_refit_p50_s"], _ = _median(lambda: _refit_posterior_mean(model, t_via, next_values(), t), max(10, repeats // 10))
-        # the re-fit equals our update with the posterior kernel (Matheron's rule)
-        ours = model.adapt(tp.ViaPoints(t=t_via, y=y_via, noise=1e-10 * model.y_scale**2), kernel="posterior")(t)
-        out["refit_max_difference"] = float((ours - _refit_posterior_mean(model, t_via, y_via, t)).abs().max())
-        with_dir = tp.ViaPoints(t=t_via[[0, 2]], y=y_via[[0, 2]], direction=torch.tensor([[1.0, 0.0], [0.0, 1.0]], dtype=torch.float64))
-        out["direction_repeated_times_p50_s"], _ = _median(lambda: model.adapt(with_dir)(t), repeats)
+        case = _AdaptCase(tp)
+        _time_adapters(case, repeats, out)
+        _time_from_scratch(case, repeats, out)
+        _time_references(case, repeats, out)
     if fresh_process:
-        runs = []
-        for _ in range(3):
-            done = subprocess.run([sys.executable, "-c", _FRESH], capture_output=True, text=True, timeout=300)
-            if done.returncode != 0:
-                raise RuntimeError(f"fresh-process benchmark failed: {done.stderr[-2000:]}")
-            runs.append(float(done.stdout.strip().splitlines()[-1]))
-        out["first_call_fresh_process_s"] = float(statistics.median(runs))
+        out["first_call_fresh_process_s"] = _first_call_fresh_process()
     ref = out.get("promp_p50_s")
     base = out["from_scratch_p50_s"]
     out["ratios"] = {
@@ -276,6 +215,98 @@ def bench_adapt(repeats: int = 300, fresh_process: bool = True) -> dict[str, Any
     out["torch_threads"] = 1
     out["targets"] = {"cached_adapter_p50_s": 1e-4, "from_scratch_p50_s": 5e-4, "first_call_fresh_process_s": 0.02}
     return out
+
+
+class _AdaptCase:
+    """What :func:`bench_adapt` times: one LASA ``heee`` primitive, three via-points, and the moved
+    via values handed out one per call (``next_values``); ``g`` draws the benchmark's randomness."""
+
+    def __init__(self, tp: Any):
+        self.tp = tp
+        self.demo = tp.data.load_lasa("heee", n_demos=1)[0]
+        self.model = tp.GPMovementPrimitive().fit([self.demo])
+        self.t = self.demo.t
+        idx = [0, 500, len(self.t) - 1]
+        self.t_via = self.t[idx].clone()
+        self.y_via = self.demo.y[idx] + torch.tensor([[5.0, -3.0], [4.0, 6.0], [-6.0, 2.0]], dtype=torch.float64)
+        self.g = torch.Generator().manual_seed(0)
+        self.moves = [self.y_via + torch.randn(3, 2, generator=self.g, dtype=torch.float64) for _ in range(16)]
+        self.i = 0
+
+    def next_values(self) -> torch.Tensor:
+        self.i += 1
+        return self.moves[self.i % len(self.moves)]
+
+
+def _time_adapters(case: _AdaptCase, repeats: int, out: dict[str, Any]) -> None:
+    """The cached adapter, the sampled adapter (set-up and update) and ``adapt`` at repeated times."""
+    tp, model, t, t_via, next_values = case.tp, case.model, case.t, case.t_via, case.next_values
+    adapter = model.adapter(t_via, t)
+    out["cached_adapter_p50_s"], out["cached_adapter_p99_s"] = _median(lambda: adapter.update(next_values()), repeats)
+    begin = time.perf_counter()
+    sampled = model.adapter(t_via, t, n_samples=16, generator=torch.Generator().manual_seed(0))
+    out["sampled_adapter_setup_s"] = time.perf_counter() - begin
+    out["sampled_adapter_p50_s"], out["sampled_adapter_p99_s"] = _median(lambda: sampled.update(next_values()), repeats)
+    out["repeated_times_p50_s"], out["repeated_times_p99_s"] = _median(
+        lambda: model.adapt(tp.ViaPoints(t=t_via, y=next_values()))(t), repeats)
+
+
+def _time_from_scratch(case: _AdaptCase, repeats: int, out: dict[str, Any]) -> None:
+    """``adapt`` at new via times on three kinds of grid, against ProMP conditioning where installed."""
+    tp, model, t, next_values = case.tp, case.model, case.t, case.next_values
+    lo, hi = float(t[0]), float(t[-1])
+    new_times = [torch.sort(lo + (hi - lo) * torch.rand(3, generator=case.g, dtype=torch.float64)).values for _ in range(64)]
+
+    # grids: the demonstration's clock (the training inputs: the cross-covariance comes with the
+    # kernel call that gives the mean at the via times), one other fixed grid (prepared from the
+    # last evaluation, as in a control loop), and a new grid on every call (nothing prepared)
+    step = (hi - lo) / (len(t) - 1)
+    other = torch.linspace(lo + 0.37 * step, hi - 0.37 * step, len(t), dtype=torch.float64)
+    fresh_grids = [torch.linspace(lo, hi - (k + 1) * 1e-3 * step, len(t), dtype=torch.float64) for k in range(64)]
+
+    def scratch(grid=None):
+        case.i += 1
+        if grid is None:
+            grid = fresh_grids[case.i % 64]
+        return model.adapt(tp.ViaPoints(t=new_times[case.i % 64], y=next_values()))(grid)
+
+    contenders = {"from_scratch": lambda: scratch(t), "from_scratch_other_grid": lambda: scratch(other)}
+    promp = _promp_condition(case.demo, case.t_via, case.y_via)
+    if promp is not None:
+        contenders["promp"] = promp
+    for name, (p50, p99) in _interleaved(contenders, repeats).items():
+        out[f"{name}_p50_s"], out[f"{name}_p99_s"] = p50, p99
+    # apart from the others (it would push their grids out of the model's cache of 4): the
+    # learned mean on a grid never seen before costs T x N kernel evaluations per dimension
+    out["from_scratch_new_grid_p50_s"], out["from_scratch_new_grid_p99_s"] = _median(
+        lambda: scratch(None), max(10, repeats // 10))
+    fresh = fresh_grids[0] - 0.5e-3 * step
+    out["learned_mean_new_grid_s"], _ = _median(lambda: model.posterior_state().mean(fresh), max(10, repeats // 10))
+    if promp is None:
+        out["promp_p50_s"], out["promp_note"] = None, "movement-primitives not installed"
+
+
+def _time_references(case: _AdaptCase, repeats: int, out: dict[str, Any]) -> None:
+    """The exact re-fit reference (and how far it is from ours) and ``adapt`` with direction via-points."""
+    tp, model, t, t_via, y_via = case.tp, case.model, case.t, case.t_via, case.y_via
+    # the same via-points with two references
+    out["exact_refit_p50_s"], _ = _median(lambda: _refit_posterior_mean(model, t_via, case.next_values(), t), max(10, repeats // 10))
+    # the re-fit equals our update with the posterior kernel (Matheron's rule)
+    ours = model.adapt(tp.ViaPoints(t=t_via, y=y_via, noise=1e-10 * model.y_scale**2), kernel="posterior")(t)
+    out["refit_max_difference"] = float((ours - _refit_posterior_mean(model, t_via, y_via, t)).abs().max())
+    with_dir = tp.ViaPoints(t=t_via[[0, 2]], y=y_via[[0, 2]], direction=torch.tensor([[1.0, 0.0], [0.0, 1.0]], dtype=torch.float64))
+    out["direction_repeated_times_p50_s"], _ = _median(lambda: model.adapt(with_dir)(t), repeats)
+
+
+def _first_call_fresh_process() -> float:
+    """Median over three fresh Python processes of the first adaptation (:data:`_FRESH`), s."""
+    runs = []
+    for _ in range(3):
+        done = subprocess.run([sys.executable, "-c", _FRESH], capture_output=True, text=True, timeout=300)
+        if done.returncode != 0:
+            raise RuntimeError(f"fresh-process benchmark failed: {done.stderr[-2000:]}")
+        runs.append(float(done.stdout.strip().splitlines()[-1]))
+    return float(statistics.median(runs))
 
 
 def _promp_condition(demo, t_via: torch.Tensor, y_via: torch.Tensor) -> Callable[[], Any] | None:
@@ -445,41 +476,9 @@ def format_speed(result: dict[str, Any]) -> str:
 
         lines += format_arm_obstacles(result["obstacles_arm"])
     if "fit" in result:
-        f = result["fit"]
-        lines += ["", f"fit (median, {f['torch_threads']} thread):",
-                  f"  pose 500 x 7 ({f['pose_kernel']}): {f['pose_500x7_s']:.3f} s   (target <= 0.45 s)",
-                  f"    = {f['pose_fit_over_exact_solve']:.1f} exact 7 x 500 x 500 solves ({1e3 * f['pose_exact_solve_s']:.1f} ms each,"
-                  " measured alternately; target <= 15)",
-                  f"  LASA heee 7 x 1000 x 2, DTW included ({f['lasa_kernel']}): {f['lasa_7x1000x2_s']:.3f} s   (target <= 2 s;"
-                  f" DTW alone {f['lasa_dtw_align_s']:.3f} s)"]
-    if "fit_default_threads" in result:
-        f = result["fit_default_threads"]
-        lines += [f"  with {f['torch_threads']} threads: pose {f['pose_500x7_s']:.3f} s"
-                  f" ({f['pose_fit_over_exact_solve']:.1f} exact solves), LASA {f['lasa_7x1000x2_s']:.3f} s"]
+        lines += _format_fit(result)
     if "adapt" in result:
-        a = result["adapt"]
-        lines += ["", "adapt, 2D, T = 1000, M = 3, one thread (p50 / p99):",
-                  f"  Adapter.update (cached weights): {_ms(a['cached_adapter_p50_s'])} / {_ms(a['cached_adapter_p99_s'])}   (target <= 0.1 ms)",
-                  f"    with 16 sample paths:          {_ms(a['sampled_adapter_p50_s'])} / {_ms(a['sampled_adapter_p99_s'])}"
-                  f"   (paths drawn once: {_ms(a['sampled_adapter_setup_s'])})",
-                  f"  adapt, repeated via times:       {_ms(a['repeated_times_p50_s'])} / {_ms(a['repeated_times_p99_s'])}",
-                  f"  adapt, new via times (scratch):  {_ms(a['from_scratch_p50_s'])} / {_ms(a['from_scratch_p99_s'])}   (target <= 0.5 ms;"
-                  " grid = the demonstration's clock)",
-                  f"    on another fixed grid:         {_ms(a['from_scratch_other_grid_p50_s'])} / {_ms(a['from_scratch_other_grid_p99_s'])}",
-                  f"    on a new grid every call:      {_ms(a['from_scratch_new_grid_p50_s'])} / {_ms(a['from_scratch_new_grid_p99_s'])}"
-                  f"   (the learned mean on a new grid alone: {_ms(a['learned_mean_new_grid_s'])})",
-                  f"  with 2 headings, repeated times: {_ms(a['direction_repeated_times_p50_s'])}",
-                  f"  exact GP re-fit (reference):     {_ms(a['exact_refit_p50_s'])}   (max difference {a['refit_max_difference']:.2e})",
-                  f"  ProMP conditioning (reference):  {_ms(a.get('promp_p50_s'))}"]
-        if "first_call_fresh_process_s" in a:
-            lines.append(f"  first call, fresh process:       {_ms(a['first_call_fresh_process_s'])}   (target <= 20 ms)")
-        r = a["ratios"]
-        lines.append("  ratios vs ours from scratch: re-fit x{:.1f}, ProMP {} (other fixed grid: {})".format(
-            r["exact_refit_over_ours_from_scratch"],
-            "n/a" if r["promp_over_ours_from_scratch"] is None else f"x{r['promp_over_ours_from_scratch']:.2f}",
-            "n/a" if r["promp_over_ours_from_scratch_other_grid"] is None
-            else f"x{r['promp_over_ours_from_scratch_other_grid']:.2f}"))
-        lines.append("  (ours on both grids and ProMP measured in alternating blocks of 20 calls, same via-points)")
+        lines += _format_adapt(result["adapt"])
     if "batched" in result:
         b = result["batched"]
         lines += ["", f"batched: B = {b['B']} x T = {b['T']} x D = 7, M = {b['M']} ({b['torch_threads']} threads):",
@@ -501,3 +500,48 @@ def format_speed(result: dict[str, Any]) -> str:
 
         lines += format_threads(result["threads"])
     return "\n".join(lines)
+
+
+def _format_fit(result: dict[str, Any]) -> list[str]:
+    """The fit section: one thread, then (where measured) the default threads."""
+    lines: list[str] = []
+    f = result["fit"]
+    lines += ["", f"fit (median, {f['torch_threads']} thread):",
+              f"  pose 500 x 7 ({f['pose_kernel']}): {f['pose_500x7_s']:.3f} s   (target <= 0.45 s)",
+              f"    = {f['pose_fit_over_exact_solve']:.1f} exact 7 x 500 x 500 solves ({1e3 * f['pose_exact_solve_s']:.1f} ms each,"
+              " measured alternately; target <= 15)",
+              f"  LASA heee 7 x 1000 x 2, DTW included ({f['lasa_kernel']}): {f['lasa_7x1000x2_s']:.3f} s   (target <= 2 s;"
+              f" DTW alone {f['lasa_dtw_align_s']:.3f} s)"]
+    if "fit_default_threads" in result:
+        f = result["fit_default_threads"]
+        lines += [f"  with {f['torch_threads']} threads: pose {f['pose_500x7_s']:.3f} s"
+                  f" ({f['pose_fit_over_exact_solve']:.1f} exact solves), LASA {f['lasa_7x1000x2_s']:.3f} s"]
+    return lines
+
+
+def _format_adapt(a: dict[str, Any]) -> list[str]:
+    """The adapt section: our adaptations, the references and the ratios."""
+    lines: list[str] = []
+    lines += ["", "adapt, 2D, T = 1000, M = 3, one thread (p50 / p99):",
+              f"  Adapter.update (cached weights): {_ms(a['cached_adapter_p50_s'])} / {_ms(a['cached_adapter_p99_s'])}   (target <= 0.1 ms)",
+              f"    with 16 sample paths:          {_ms(a['sampled_adapter_p50_s'])} / {_ms(a['sampled_adapter_p99_s'])}"
+              f"   (paths drawn once: {_ms(a['sampled_adapter_setup_s'])})",
+              f"  adapt, repeated via times:       {_ms(a['repeated_times_p50_s'])} / {_ms(a['repeated_times_p99_s'])}",
+              f"  adapt, new via times (scratch):  {_ms(a['from_scratch_p50_s'])} / {_ms(a['from_scratch_p99_s'])}   (target <= 0.5 ms;"
+              " grid = the demonstration's clock)",
+              f"    on another fixed grid:         {_ms(a['from_scratch_other_grid_p50_s'])} / {_ms(a['from_scratch_other_grid_p99_s'])}",
+              f"    on a new grid every call:      {_ms(a['from_scratch_new_grid_p50_s'])} / {_ms(a['from_scratch_new_grid_p99_s'])}"
+              f"   (the learned mean on a new grid alone: {_ms(a['learned_mean_new_grid_s'])})",
+              f"  with 2 headings, repeated times: {_ms(a['direction_repeated_times_p50_s'])}",
+              f"  exact GP re-fit (reference):     {_ms(a['exact_refit_p50_s'])}   (max difference {a['refit_max_difference']:.2e})",
+              f"  ProMP conditioning (reference):  {_ms(a.get('promp_p50_s'))}"]
+    if "first_call_fresh_process_s" in a:
+        lines.append(f"  first call, fresh process:       {_ms(a['first_call_fresh_process_s'])}   (target <= 20 ms)")
+    r = a["ratios"]
+    lines.append("  ratios vs ours from scratch: re-fit x{:.1f}, ProMP {} (other fixed grid: {})".format(
+        r["exact_refit_over_ours_from_scratch"],
+        "n/a" if r["promp_over_ours_from_scratch"] is None else f"x{r['promp_over_ours_from_scratch']:.2f}",
+        "n/a" if r["promp_over_ours_from_scratch_other_grid"] is None
+        else f"x{r['promp_over_ours_from_scratch_other_grid']:.2f}"))
+    lines.append("  (ours on both grids and ProMP measured in alternating blocks of 20 calls, same via-points)")
+    return lines

@@ -115,6 +115,22 @@ def record_demonstration(
             waypoints or motion values outside the joint limits or not of length `J`.
         TypeError: ``motion`` is neither array-like nor callable.
     """
+    ratio = _physics_steps_per_sample(duration, rate_hz, physics_hz)
+    path = _joint_path(robot, motion, duration)
+    commands = _joint_commands(robot, path, duration, physics_hz, ratio)
+    times, positions, quaternions, joints = _simulate(robot, commands, physics_hz, ratio)
+    demo = PoseDemonstration(
+        torch.tensor(times, dtype=torch.float64, device="cpu"),
+        torch.tensor(positions, dtype=torch.float64, device="cpu"),
+        torch.tensor(quaternions, dtype=torch.float64, device="cpu"),
+    )
+    if return_joint_positions:
+        return demo, torch.tensor(joints, dtype=torch.float64, device="cpu")
+    return demo
+
+
+def _physics_steps_per_sample(duration: float, rate_hz: float, physics_hz: float) -> int:
+    """``physics_hz / rate_hz`` as an int, after checking the duration and both rates."""
     if not duration > 0:
         raise ValueError(f"duration must be positive, got {duration}")
     if not (rate_hz > 0 and physics_hz > 0):
@@ -122,16 +138,23 @@ def record_demonstration(
     ratio = physics_hz / rate_hz
     if abs(ratio - round(ratio)) > 1e-9:
         raise ValueError(f"rate_hz must divide physics_hz = {physics_hz} Hz, got {rate_hz} Hz")
-    ratio = int(round(ratio))
+    return int(round(ratio))
+
+
+def _joint_path(robot: Any, motion: Any, duration: float) -> Callable[[float], Any]:
+    """``motion`` as a function of time: itself if callable, else its minimum-jerk path."""
     if callable(motion):
-        path = motion
-    else:
-        try:
-            path = minimum_jerk_path(motion, duration)
-        except TypeError as error:
-            raise TypeError(
-                f"motion must be (K, {robot.n_joints}) joint waypoints or a function of time, got {type(motion)}"
-            ) from error
+        return motion
+    try:
+        return minimum_jerk_path(motion, duration)
+    except TypeError as error:
+        raise TypeError(
+            f"motion must be (K, {robot.n_joints}) joint waypoints or a function of time, got {type(motion)}"
+        ) from error
+
+
+def _joint_commands(robot: Any, path: Callable[[float], Any], duration: float, physics_hz: float, ratio: int) -> np.ndarray:
+    """`(n_steps + 1, J)` joint commands, one per physics step, checked finite and within the limits."""
     lower = robot.joint_lower.double().cpu().numpy()
     upper = robot.joint_upper.double().cpu().numpy()
     n_steps = int(math.floor(duration * physics_hz / ratio + 1e-9)) * ratio
@@ -149,6 +172,13 @@ def record_demonstration(
             f"motion leaves the joint limits: joint {j} = {commands[k, j]:.4f} rad at t = {k / physics_hz:.4f} s "
             f"(limits [{lower[j]:.4f}, {upper[j]:.4f}])"
         )
+    return commands
+
+
+def _simulate(robot: Any, commands: np.ndarray, physics_hz: float, ratio: int) -> tuple[list, list, list, list]:
+    """Drive the arm through ``commands`` and record times, tool positions, quaternions and joint
+    positions every ``ratio`` physics steps (the first command's pose included)."""
+    n_steps = commands.shape[0] - 1
     times, positions, quaternions, joints = [], [], [], []
     with _World(robot, (), physics_hz) as world:
         world.reset(commands[0])
@@ -166,15 +196,7 @@ def record_demonstration(
             world.step()
             if k % ratio == 0:
                 record(k)
-    demo = PoseDemonstration(
-        torch.tensor(times, dtype=torch.float64, device="cpu"),
-        torch.tensor(positions, dtype=torch.float64, device="cpu"),
-        torch.tensor(quaternions, dtype=torch.float64, device="cpu"),
-    )
-    if return_joint_positions:
-        return demo, torch.tensor(joints, dtype=torch.float64, device="cpu")
-    return demo
-
+    return times, positions, quaternions, joints
 
 def default_demonstration() -> PoseDemonstration:
     """The shipped recording, regenerated: :data:`DEFAULT_WAYPOINTS` over 4.2 s at 120 Hz
