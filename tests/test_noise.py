@@ -76,7 +76,7 @@ def test_envelope_mad_matches_numpy(count):
     y = y[:count]
     before = y.clone()
     lower, upper, inliers = envelope(y, k=2.5, floor=0.0, window=1)
-    assert torch.equal(y, before)
+    assert torch.equal(y, before)  # bit for bit: the input itself, which envelope must not touch
     a = y.numpy()
     median = np.median(a, axis=0)
     scale = MAD_TO_STD * np.median(np.abs(a - median), axis=0)
@@ -201,7 +201,7 @@ def test_local_statistics_match_masked_numpy():
     stats = local_statistics(demos)
     assert isinstance(stats, LocalStatistics) and stats.n_demos == K
     lower, upper, inliers = envelope(y)
-    assert torch.equal(stats.inliers, inliers) and torch.equal(stats.lower, lower) and torch.equal(stats.upper, upper)
+    assert torch.equal(stats.inliers, inliers) and torch.equal(stats.lower, lower) and torch.equal(stats.upper, upper)  # bit for bit: local_statistics runs the same envelope on the same stacked y
     a, m = y.numpy(), inliers.numpy()
     count = m.sum(0)
     mean = (a * m).sum(0) / count
@@ -211,7 +211,7 @@ def test_local_statistics_match_masked_numpy():
     tol = rounding_tol(float(np.abs(a).max()), n=2 * len(a), paths=2)  # masked K-sample moments, summed two ways
     np.testing.assert_allclose(stats.mean.numpy(), mean, rtol=0, atol=tol)
     np.testing.assert_allclose(stats.std.numpy(), np.where(count >= 2, np.sqrt(var), 0.0), rtol=0, atol=tol)
-    assert torch.equal(stats.t, demos[0].t)
+    assert torch.equal(stats.t, demos[0].t)  # bit for bit: a copy of the demonstrations' clock
     # the outlier does not pull the inlier mean: compare with the mean of the six others
     clean = np.delete(a, 3, axis=0)[:, 200:300, 0].mean(0)
     assert np.abs(mean[200:300, 0] - clean).max() < np.abs(a[:, 200:300, 0].mean(0) - clean).min()
@@ -246,7 +246,7 @@ def test_one_demonstration_noise_is_the_floor():
     demo = tp.Demonstration(t, torch.stack([torch.sin(t), 10 * t], -1))
     stats = local_statistics([demo])
     assert bool((stats.std == 0).all()) and bool((stats.n_inliers == 1).all())
-    assert torch.equal(stats.mean, demo.y)
+    assert torch.equal(stats.mean, demo.y)  # bit for bit: a one-sample mean is 1 * y / 1, exact in IEEE arithmetic
     noise = heteroscedastic_noise(stats)
     expected = default_noise_floor(demo.y) ** 2
     torch.testing.assert_close(noise, expected.expand(40, 2), rtol=0, atol=0)
@@ -306,7 +306,7 @@ def test_dtype_follows_inputs_and_inputs_are_untouched():
     assert stats.mean.dtype == torch.float32 and stats.std.dtype == torch.float32 and stats.t.dtype == torch.float32
     assert heteroscedastic_noise(stats).dtype == torch.float32
     for d, c in zip(demos, copies):
-        assert torch.equal(d.y, c)
+        assert torch.equal(d.y, c)  # bit for bit: the inputs themselves, which must stay untouched
 
 
 def test_lasa_heee_statistics():
