@@ -56,9 +56,9 @@ def test_resample_is_exact_on_linear_data():
     out = resample(demo, t_new)
     # linear interpolation: a few roundings of the values' size
     torch.testing.assert_close(out.y, a + b * t_new[:, None], rtol=0, atol=rounding_tol(out.y, n=8))
-    assert torch.equal(out.t, t_new)
+    assert torch.equal(out.t, t_new)  # bit for bit: the requested times, passed through
     # at the original times the original samples come back bit for bit (both ends included)
-    assert torch.equal(resample(demo, t).y, demo.y)
+    assert torch.equal(resample(demo, t).y, demo.y)  # bit for bit: weights 0 / 1 at the samples, as said above
 
 
 def test_resample_errors_and_no_mutation():
@@ -68,7 +68,7 @@ def test_resample_errors_and_no_mutation():
     t_new = torch.tensor([0.0, 0.5, 1.0], dtype=torch.float64)
     before = t_new.clone()
     resample(demo, t_new)
-    assert torch.equal(t_new, before)
+    assert torch.equal(t_new, before)  # bit for bit: the input itself, which resample must not touch
     with pytest.raises(ValueError, match=r"t_new must lie within"):
         resample(demo, [0.0, 1.01])
     with pytest.raises(ValueError, match=r"t_new must lie within"):
@@ -172,7 +172,7 @@ def test_dtw_matches_tslearn():
         assert path.tolist() == [list(p) for p in expected_path]
         assert distance == expected
         path_t, distance_t = dtw_path(x, y, window=window, backend="tslearn")
-        assert torch.equal(path_t, path) and distance_t == distance
+        assert torch.equal(path_t, path) and distance_t == distance  # bit for bit: integer index paths; the distance from the same accumulated cost
 
 
 def test_dtw_band_limits_the_path():
@@ -201,7 +201,7 @@ def test_dtw_distances_matrix():
     series = [rng.standard_normal((int(n), 2)) for n in (20, 31, 17, 25)]
     matrix = dtw_distances(series)
     assert matrix.shape == (4, 4) and matrix.dtype == torch.float64
-    assert torch.equal(matrix, matrix.T) and bool((matrix.diagonal() == 0).all())
+    assert torch.equal(matrix, matrix.T) and bool((matrix.diagonal() == 0).all())  # bit for bit: each pair's one value written to both entries
     for a in range(4):
         for b in range(a + 1, 4):
             sums = rounding_tol(n=len(series[a]) + len(series[b]), paths=2)  # the same terms in another order
@@ -232,9 +232,9 @@ def test_align_undoes_a_known_time_warp():
     b = tp.Demonstration(t_b, _shape(phase))
     before = b.y.clone()
     aligned, info = align([a, b], reference=0, return_alignment=True)
-    assert torch.equal(b.y, before)
+    assert torch.equal(b.y, before)  # bit for bit: the input itself, which align must not touch
     assert isinstance(info, DTWAlignment) and info.reference == 0
-    assert torch.equal(aligned[0].t, aligned[1].t)
+    assert torch.equal(aligned[0].t, aligned[1].t)  # bit for bit: one grid, made by the same operations for every demonstration
     # the reference resampled onto its own times: interpolation roundings of the times' and values' size
     torch.testing.assert_close(aligned[0].t, t_a, rtol=0, atol=rounding_tol(t_a, n=4))
     torch.testing.assert_close(aligned[0].y, a.y, rtol=0, atol=rounding_tol(a.y, n=8))
@@ -264,7 +264,7 @@ def test_align_medoid_and_common_grid(monkeypatch):
     for k, demo in enumerate(demos):
         if k != info.reference:
             path, distance = dtw_path(ref.y, demo.y)
-            assert torch.equal(info.paths[k], path) and torch.equal(chunked.paths[k], path)
+            assert torch.equal(info.paths[k], path) and torch.equal(chunked.paths[k], path)  # bit for bit: integer index paths
             assert float(info.distances[k]) == distance
     pairwise = info.pairwise.numpy()
     assert info.reference == int(np.argmin(pairwise.sum(1)))
@@ -272,7 +272,7 @@ def test_align_medoid_and_common_grid(monkeypatch):
     np.testing.assert_array_equal(info.distances.numpy(), pairwise[info.reference])
     grid = aligned[0].t
     for demo in aligned:
-        assert torch.equal(demo.t, grid) and demo.y.shape == (150, 2)
+        assert torch.equal(demo.t, grid) and demo.y.shape == (150, 2)  # bit for bit: one grid, made by the same operations for every demonstration
     steps = torch.diff(grid)
     # a linspace's steps: differences of times of size |t|, each rounded
     torch.testing.assert_close(steps, torch.full_like(steps, float(steps.mean())), rtol=0, atol=rounding_tol(grid, n=4, paths=2))
@@ -288,9 +288,9 @@ def test_align_tslearn_backend_is_identical():
     slow, info_t = align(demos, window=0.2, backend="tslearn", return_alignment=True)
     assert info.reference == info_t.reference
     for a, b in zip(fast, slow):
-        assert torch.equal(a.y, b.y) and torch.equal(a.t, b.t)
+        assert torch.equal(a.y, b.y) and torch.equal(a.t, b.t)  # bit for bit: the same integer paths, then the same resampling on the same data
     for p, q in zip(info.paths, info_t.paths):
-        assert torch.equal(p, q)
+        assert torch.equal(p, q)  # bit for bit: integer index paths
 
 
 def test_align_lasa_reduces_spread_and_is_fast():
@@ -302,8 +302,8 @@ def test_align_lasa_reduces_spread_and_is_fast():
     elapsed = time.perf_counter() - start
     assert elapsed < 2.0, f"aligning 7 x 1000 x 2 took {elapsed:.2f} s"
     for d, y in zip(demos, before):
-        assert torch.equal(d.y, y)
-    assert len(aligned) == 7 and all(torch.equal(d.t, aligned[0].t) for d in aligned)
+        assert torch.equal(d.y, y)  # bit for bit: the inputs themselves, which align must not touch
+    assert len(aligned) == 7 and all(torch.equal(d.t, aligned[0].t) for d in aligned)  # bit for bit: one grid, made by the same operations for every demonstration
     assert aligned[0].n_samples == 1000
     assert info.pairwise.shape == (7, 7)
     # phase-normalised resampling (same fraction of each duration) vs DTW
