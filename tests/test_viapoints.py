@@ -98,7 +98,7 @@ def test_non_numeric_raises_type_error(bad):
 def test_nan_in_y_is_a_free_coordinate_and_is_kept():
     y = torch.tensor([[1.0, NAN], [NAN, NAN]], dtype=torch.float64)
     vias = tp.ViaPoints(t=[0.1, 0.2], y=y)
-    assert torch.equal(torch.isnan(vias.y), torch.isnan(y))
+    assert torch.equal(torch.isnan(vias.y), torch.isnan(y))  # bit for bit: the NaN pattern of the input, kept
     assert float(vias.y[0, 0]) == 1.0
 
 
@@ -122,7 +122,7 @@ def test_non_finite_times_raise(bad):
 def test_all_nan_direction_row_is_no_constraint_but_a_partly_nan_row_raises():
     direction = torch.tensor([[1.0, 0.0], [NAN, NAN]], dtype=torch.float64)
     vias = tp.ViaPoints(t=[0.1, 0.2], y=values(2, 2), direction=direction)
-    assert torch.isnan(vias.direction[1]).all() and torch.equal(vias.direction[0], direction[0])
+    assert torch.isnan(vias.direction[1]).all() and torch.equal(vias.direction[0], direction[0])  # bit for bit: the row [1, 0], kept (dividing by its norm 1 is exact)
     with pytest.raises(ValueError, match="^direction rows must be all finite or all NaN"):
         tp.ViaPoints(t=[0.1, 0.2], y=values(2, 2), direction=[[1.0, NAN], [0.0, 1.0]])
 
@@ -194,7 +194,7 @@ def test_caller_tensors_are_copied_not_aliased_nor_modified():
     direction = torch.tensor([[3.0, 4.0], [NAN, NAN]], dtype=torch.float64)
     t0, y0, d0 = t.clone(), y.clone(), direction.clone()
     vias = tp.ViaPoints(t=t, y=y, direction=direction)
-    assert torch.equal(t, t0) and torch.equal(y, y0)
+    assert torch.equal(t, t0) and torch.equal(y, y0)  # bit for bit: the inputs themselves, which must stay untouched
     torch.testing.assert_close(direction, d0, equal_nan=True, rtol=0, atol=0)  # not normalised in place
     t += 1.0
     y += 1.0

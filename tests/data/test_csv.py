@@ -96,8 +96,8 @@ def _write(path: Path, header: list[str] | None, rows: np.ndarray, delimiter: st
 
 
 def _same(demo: tp.PoseDemonstration, reference: tp.PoseDemonstration) -> None:
-    assert torch.equal(demo.t, reference.t)
-    assert torch.equal(demo.position, reference.position)
+    assert torch.equal(demo.t, reference.t)  # bit for bit: round-trip repr text parsed back: the same floats
+    assert torch.equal(demo.position, reference.position)  # bit for bit: round-trip repr text parsed back: the same floats
     assert torch.equal(demo.quaternion, reference.quaternion)  # the same numbers, the same normalisation
 
 
@@ -142,7 +142,7 @@ def test_rate_and_position_only(obstacle, tmp_path):
     no_time = _write(tmp_path / "no_time.csv", ["x", "y", "z", "qx", "qy", "qz", "qw"], raw[:, :7])
     demo = load_pose_csv(no_time, rate_hz=250.0)
     np.testing.assert_array_equal(demo.t.numpy(), np.arange(raw.shape[0]) / 250.0)
-    assert torch.equal(demo.position, reference.position)
+    assert torch.equal(demo.position, reference.position)  # bit for bit: round-trip repr text parsed back: the same floats
     with pytest.raises(ValueError, match=r"lacks the column\(s\) time .*rate_hz= or time_column="):
         load_pose_csv(no_time)
     with pytest.raises(ValueError, match="drop_duplicates needs a time column"):
@@ -153,11 +153,11 @@ def test_rate_and_position_only(obstacle, tmp_path):
         load_pose_csv(positions)
     only = load_pose_csv(positions, position_only=True)
     assert isinstance(only, tp.Demonstration) and only.names == ("x", "y", "z")
-    assert torch.equal(only.y, reference.position) and torch.equal(only.t, reference.t)
+    assert torch.equal(only.y, reference.position) and torch.equal(only.t, reference.t)  # bit for bit: round-trip repr text parsed back: the same floats
     # a full pose file read as positions only ignores the quaternion
-    assert torch.equal(load_pose_csv(tmp_path / "no_time.csv", rate_hz=1.0, position_only=True).y, reference.position)
+    assert torch.equal(load_pose_csv(tmp_path / "no_time.csv", rate_hz=1.0, position_only=True).y, reference.position)  # bit for bit: round-trip repr text parsed back: the same floats
     bare = _write(tmp_path / "bare_xyz.csv", None, raw[:, :3])
-    assert torch.equal(load_pose_csv(bare, header=False, position_only=True, rate_hz=100.0).y, reference.position)
+    assert torch.equal(load_pose_csv(bare, header=False, position_only=True, rate_hz=100.0).y, reference.position)  # bit for bit: round-trip repr text parsed back: the same floats
 
 
 def test_pose_csv_errors(obstacle, tmp_path):

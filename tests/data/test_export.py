@@ -32,11 +32,11 @@ def test_joint_csv_round_trip_is_exact(iiwa_joints, tmp_path):
     assert path.read_text().splitlines()[0] == "time," + ",".join(IIWA_JOINTS)
     back = tp.data.load_joint_csv(path, shift_time=False)
     assert back.names == tuple(IIWA_JOINTS)
-    assert torch.equal(back.t, iiwa_joints.t) and torch.equal(back.y, iiwa_joints.y)
+    assert torch.equal(back.t, iiwa_joints.t) and torch.equal(back.y, iiwa_joints.y)  # bit for bit: round-trip repr text parsed back: the same floats
     # a float32 trajectory goes through float64, exactly
     tp.data.save_joint_csv(tmp_path / "f32.csv", iiwa_joints.t.float(), iiwa_joints.y.float())
     back32 = tp.data.load_joint_csv(tmp_path / "f32.csv", shift_time=False, dtype=torch.float32)
-    assert torch.equal(back32.y, iiwa_joints.y.float()) and back32.names == tuple(f"joint_{j}" for j in range(7))
+    assert torch.equal(back32.y, iiwa_joints.y.float()) and back32.names == tuple(f"joint_{j}" for j in range(7))  # bit for bit: float32 through float64 repr text and back: exact
 
 
 @pytest.mark.parametrize("fmt", ["ros1", "sqlite3", "mcap"])
@@ -55,7 +55,7 @@ def test_joint_trajectory_bag_round_trip(iiwa_joints, tmp_path, fmt):
     # time_from_start is rounded to the nanosecond: |error| <= 0.5 ns plus one rounding of t
     assert float((back.t - t).abs().max()) <= 0.5e-9 + EPS * float(t[-1])
     reordered = tp.data.load_rosbag(path, topic="/joint_trajectory", joints=IIWA_JOINTS[::-1])[0]
-    assert torch.equal(reordered.y, q.flip(-1)) and reordered.names == tuple(IIWA_JOINTS[::-1])
+    assert torch.equal(reordered.y, q.flip(-1)) and reordered.names == tuple(IIWA_JOINTS[::-1])  # bit for bit: float64 in the message, columns reordered: exact
 
     # read independently with rosbags: message type, header stamp, velocities, durations
     from rosbags.highlevel import AnyReader
@@ -84,9 +84,9 @@ def test_adapted_joint_trajectory_exported_and_read_back(iiwa_joints, tmp_path):
     q = adapted(t).detach()
     path = tp.data.save_joint_trajectory_bag(tmp_path / "adapted", t, q, IIWA_JOINTS, storage="mcap")
     (back,) = tp.data.load_rosbag(path, topic="/joint_trajectory")
-    assert torch.equal(back.y, q)
+    assert torch.equal(back.y, q)  # bit for bit: float64 in the message: exact
     tp.data.save_joint_csv(tmp_path / "adapted.csv", t, q, IIWA_JOINTS)
-    assert torch.equal(tp.data.load_joint_csv(tmp_path / "adapted.csv").y, q)
+    assert torch.equal(tp.data.load_joint_csv(tmp_path / "adapted.csv").y, q)  # bit for bit: round-trip repr text parsed back: the same floats
 
 
 def test_export_errors(tmp_path):

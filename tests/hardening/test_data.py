@@ -38,13 +38,13 @@ bad("demo-meta-t", VE, "t is on the 'meta' device", lambda c: tp.Demonstration(c
 def _(c):
     d = tp.Demonstration(torch.arange(5), torch.arange(10).reshape(5, 2))
     assert d.t.dtype == F64 and d.y.dtype == F64
-    assert torch.equal(d.y, torch.arange(10, dtype=F64).reshape(5, 2))
+    assert torch.equal(d.y, torch.arange(10, dtype=F64).reshape(5, 2))  # bit for bit: small integers are exact in float64
 
 
 @good("demo-float16-promoted-to-float32")
 def _(c):
     d = tp.Demonstration(c.t.half(), c.y.half())
-    assert d.y.dtype == torch.float32 and torch.equal(d.y, c.y.half().float())
+    assert d.y.dtype == torch.float32 and torch.equal(d.y, c.y.half().float())  # bit for bit: the same half -> float cast of the same data
 
 
 @good("demo-noncontiguous-expanded-copied")
@@ -54,7 +54,7 @@ def _(c):
     t = c.t.clone()
     d = tp.Demonstration(t, y[:, ::2])
     e = tp.Demonstration(c.t, torch.tensor([1.0, 2.0], dtype=F64).expand(60, 2))
-    assert torch.equal(d.y, c.y) and d.y.is_contiguous() and torch.equal(e.y[:, 1], torch.full((60,), 2.0, dtype=F64))
+    assert torch.equal(d.y, c.y) and d.y.is_contiguous() and torch.equal(e.y[:, 1], torch.full((60,), 2.0, dtype=F64))  # bit for bit: a contiguous copy of the same values
     t[0] = -1.0  # the demonstration keeps its own copy
     assert float(d.t[0]) == 0.0
 
