@@ -187,8 +187,8 @@ def test_inputs_are_not_modified_and_colour_equals_grey():
     colour = np.repeat(grey[:, :, None], 3, axis=2)
     a = detect_markers(grey, K, None, LENGTH)
     b = detect_markers(torch.from_numpy(colour), K, None, LENGTH)
-    assert np.array_equal(grey, before) and torch.equal(K, K_before)
-    assert torch.equal(position, torch.tensor([[0.05, 0.0, 0.75]], dtype=torch.float64))
+    assert np.array_equal(grey, before) and torch.equal(K, K_before)  # bit for bit: the inputs themselves, which must stay untouched
+    assert torch.equal(position, torch.tensor([[0.05, 0.0, 0.75]], dtype=torch.float64))  # bit for bit: the input itself, against the literal it was made from
     assert a[0].id == b[0].id == 3
     assert torch.allclose(a[0].position, b[0].position, atol=1e-9)
 
@@ -328,7 +328,7 @@ def test_to_pose_via_points():
 
 def test_import_is_light():
     code = "import sys, torchpwlfd.perception; assert 'cv2' not in sys.modules, 'cv2 imported'"
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # tests/perception/ -> root
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
     completed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env)
     assert completed.returncode == 0, completed.stderr
