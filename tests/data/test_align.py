@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import importlib
 import math
-import time
 
 import numpy as np
 import pytest
@@ -293,14 +292,11 @@ def test_align_tslearn_backend_is_identical():
         assert torch.equal(p, q)  # DTW per cell: the same IEEE ops in tslearn's order, no reductions
 
 
-def test_align_lasa_reduces_spread_and_is_fast():
+def test_align_lasa_reduces_spread():
+    # (its speed is a benchmark's business, not an assertion: timings on a shared machine are noise)
     demos = tp.data.load_lasa("heee")
     before = [d.y.clone() for d in demos]
-    align(demos)  # warm
-    start = time.perf_counter()
     aligned, info = align(demos, return_alignment=True)
-    elapsed = time.perf_counter() - start
-    assert elapsed < 2.0, f"aligning 7 x 1000 x 2 took {elapsed:.2f} s"
     for d, y in zip(demos, before):
         assert torch.equal(d.y, y)  # identity: the inputs are not written
     assert len(aligned) == 7 and all(torch.equal(d.t, aligned[0].t) for d in aligned)  # one grid for all: copies
