@@ -1,0 +1,1 @@
+"""The applications built on the library: the online loop, the demo and the CLI's commands."""
