@@ -110,7 +110,7 @@ def test_pose_predict_and_adapt(pose_model):
 def test_ik_and_the_online_loop_step():
     """IK of a pose trajectory, and the real-time loop's ticks (adapt + IK of the horizon), with
     the loop built on the CPU and stepped under the meta default device."""
-    from test_online import VIA_TIMES, Observation, nominal_vias, reach_demonstration
+    from apps.test_online import VIA_TIMES, Observation, nominal_vias, reach_demonstration
     from torchpwlfd.online import OnlineAdaptationLoop
 
     pytest.importorskip("pybullet_data")

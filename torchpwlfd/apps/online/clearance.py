@@ -37,7 +37,8 @@ class ObstacleScene:
         from torchpwlfd.obstacles import Obstacle
 
         if clearance is not None:
-            if isinstance(clearance, bool) or not isinstance(clearance, (int, float)) or not math.isfinite(clearance) or clearance < 0:
+            if (isinstance(clearance, bool) or not isinstance(clearance, (int, float)) or not math.isfinite(clearance)
+                    or clearance < 0):
                 raise ValueError(f"clearance must be a finite non-negative number (m), got {clearance!r}")
             self.clearance = float(clearance)
         items = [] if obstacles is None else [obstacles] if isinstance(obstacles, Obstacle) else list(obstacles)
@@ -56,17 +57,18 @@ class ObstacleScene:
     def adapt(self, primitive: Any, vias: tuple[torch.Tensor, torch.Tensor, torch.Tensor], horizon: torch.Tensor,
               t_now: float, min_gap: float, t_end: float) -> tuple[torch.Tensor, torch.Tensor] | Blocked:
         """:func:`torchpwlfd.obstacles.adapt_pose` of ``primitive`` to the via poses ``vias``
-        (times `(V,)` s, positions `(V, 3)`, quaternions `(V, 4)`; possibly none) with the clearance checked on the remaining horizon from more than
-        ``min_gap`` s after ``t_now`` (and its knots); the poses on ``horizon`` `(K,)`, or
-        :class:`Blocked` when no clear plan is found."""
+        (times `(V,)` s, positions `(V, 3)`, quaternions `(V, 4)`; possibly none) with the
+        clearance checked on the remaining horizon from more than ``min_gap`` s after ``t_now``
+        (and its knots); the poses on ``horizon`` `(K,)`, or :class:`Blocked` when no clear plan
+        is found."""
         from torchpwlfd.obstacles import adapt_pose
         from torchpwlfd.pose import PoseViaPoints
 
         # from the next control time on: the robot is at the anchor now, wherever the obstacle is
         ahead = horizon[horizon > t_now + min_gap]
         t_next = float(ahead[0]) if ahead.numel() else t_end
-        grid = torch.unique(torch.cat([torch.linspace(t_next, t_end, self.grid_points, dtype=torch.float64,
-                                                      device=horizon.device), ahead]))
+        f64 = dict(dtype=torch.float64, device=horizon.device)
+        grid = torch.unique(torch.cat([torch.linspace(t_next, t_end, self.grid_points, **f64), ahead]))
         t_v, p_v, q_v = vias
         if t_v.numel() == 0:
             position, quaternion = primitive.predict(horizon)
@@ -75,7 +77,8 @@ class ObstacleScene:
         try:
             # an escape from an approaching obstacle may need a sharp turn: no smoothness bound here
             # (the IK and the joint limits bound what the robot is asked to do)
-            result = adapt_pose(primitive, PoseViaPoints(t=t_v, position=p_v, quaternion=q_v), self.obstacles, self.clearance, t=grid, on_failure="flag",
+            via_poses = PoseViaPoints(t=t_v, position=p_v, quaternion=q_v)
+            result = adapt_pose(primitive, via_poses, self.obstacles, self.clearance, t=grid, on_failure="flag",
                                 check_vias=False, max_acceleration_ratio=math.inf)
         except ValueError as error:
             return Blocked(str(error))

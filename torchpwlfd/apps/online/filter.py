@@ -68,8 +68,9 @@ class ViaPointFilter:
     def read(self, via_points: Any, events: list[LoopEvent]) -> tuple[torch.Tensor, torch.Tensor]:
         """`(M, 3)`, `(M, 4)` observed via poses, NaN rows where missing (NaN, partly NaN or masked)."""
         m = self.n
-        position = as_float_tensor(via_points.position, "via_points.position", dtype=torch.float64, allow_nan=True)
-        quaternion = as_float_tensor(via_points.quaternion, "via_points.quaternion", dtype=torch.float64, allow_nan=True)
+        read = dict(dtype=torch.float64, allow_nan=True)
+        position = as_float_tensor(via_points.position, "via_points.position", **read)
+        quaternion = as_float_tensor(via_points.quaternion, "via_points.quaternion", **read)
         if position.shape != (m, 3) or quaternion.shape != (m, 4):
             raise ValueError(
                 f"via_points must hold position (M, 3) and quaternion (M, 4) with M = {m}, "
@@ -79,7 +80,8 @@ class ViaPointFilter:
         if t is not None:
             t = as_float_tensor(t, "via_points.t", dtype=torch.float64).reshape(-1)
             if t.shape != self.via_times.shape or not torch.allclose(t, self.via_times):
-                raise ValueError(f"via_points.t {t.tolist()} differs from the loop's via_times {self.via_times.tolist()}")
+                raise ValueError(f"via_points.t {t.tolist()} differs from the loop's via_times "
+                                 f"{self.via_times.tolist()}")
         mask = getattr(via_points, "mask", None)
         position, quaternion = position.clone(), quaternion.clone()
         partial = (torch.isnan(position).any(-1) | torch.isnan(quaternion).any(-1)) & ~(

@@ -50,7 +50,7 @@ from torchpwlfd.apps.online.filter import ViaPointFilter
 from torchpwlfd.apps.online.ik import LoopIK
 from torchpwlfd.apps.online.inputs import read_current_joints, read_current_pose
 from torchpwlfd.apps.online.options import LoopOptions, resolve_times
-from torchpwlfd.apps.online.plan import Plan, PlanState, horizon_times, interpolate_joints
+from torchpwlfd.apps.online.plan import Plan, PlanState, horizon_times
 from torchpwlfd.apps.online.planners import make_planner
 from torchpwlfd.apps.online.results import Adapted, Blocked, LoopEvent, Solved, TickInputs, TickReport, TickResult
 
@@ -313,8 +313,7 @@ class OnlineAdaptationLoop:
         if self.scene and not self.scene.clear(self._planned_pose(t_next)[0].unsqueeze(0)):
             return self._hold_for_obstacles(inputs, t_now, t_next, "the last safe plan's next target collides",
                                             events, tick_start)
-        safe = self.plan_state.safe
-        return self._result(interpolate_joints(safe.t, safe.q, t_next), t_next, report)
+        return self._result(self.plan_state.safe.joints_at(t_next), t_next, report)
 
     def _hold_for_obstacles(self, inputs: TickInputs, t_now: float, t_next: float, reason: str,
                             events: list[LoopEvent], tick_start: float) -> TickResult:

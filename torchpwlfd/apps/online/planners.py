@@ -229,7 +229,8 @@ class JointPlanner(Planner):
             planned = state.attempt_at(now) if state.attempt is not None else \
                 torch.full((1, self.robot.n_joints), math.nan, **self._f64)
             t_solve, warm = torch.cat([now, t_solve]), torch.cat([planned, warm])
-            p_solve, q_solve = torch.cat([anchor[0].reshape(1, 3), p_solve]), torch.cat([anchor[1].reshape(1, 4), q_solve])
+            p_solve = torch.cat([anchor[0].reshape(1, 3), p_solve])
+            q_solve = torch.cat([anchor[1].reshape(1, 4), q_solve])
         q_via = warm.clone()
         position_error = torch.zeros(t_solve.shape, **self._f64)
         orientation_error = torch.zeros(t_solve.shape, **self._f64)

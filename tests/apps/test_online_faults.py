@@ -16,7 +16,7 @@ from torchpwlfd.online import OnlineAdaptationLoop, interpolate_joints
 from torchpwlfd.orientation import geodesic_distance, quaternion_exp, quaternion_multiply
 
 # the demonstration and the fixtures are the ones of the loop's own tests
-from test_online import DURATION, VIA_TIMES, Observation, nominal_vias, primitive, robot  # noqa: F401,E402
+from .test_online import DURATION, VIA_TIMES, Observation, nominal_vias, primitive, robot  # noqa: F401,E402
 
 PERIOD = 1 / 30
 
@@ -320,13 +320,13 @@ def test_an_adaptation_that_raises_mid_run_keeps_the_safe_plan(primitive, robot,
     loop = OnlineAdaptationLoop(primitive, robot, VIA_TIMES)
     p, q = nominal_vias(primitive)
     previous = loop.step(0.0, Observation(p, q))
-    original = type(loop)._adapt
-    monkeypatch.setattr(type(loop), "_adapt", lambda self, *a: (_ for _ in ()).throw(ValueError("cannot meet")))
+    original = type(loop.planner).adapt  # the pose planner's adaptation step
+    monkeypatch.setattr(type(loop.planner), "adapt", lambda self, *a: (_ for _ in ()).throw(ValueError("cannot meet")))
     tick = loop.step(PERIOD, Observation(p, q), current_joints=previous.q_next)
     assert "ik_failed" in kinds(tick) and not tick.report.ik_ok
     assert any("adaptation raised ValueError" in e.message for e in tick.report.events)
     assert_safe(robot, tick)
-    monkeypatch.setattr(type(loop), "_adapt", original)
+    monkeypatch.setattr(type(loop.planner), "adapt", original)
     recovered = loop.step(2 * PERIOD, Observation(p, q), current_joints=tick.q_next)
     assert recovered.report.ik_ok
 

@@ -12,7 +12,7 @@ from torchpwlfd.obstacles import Sphere, signed_distances
 from torchpwlfd.online import OnlineAdaptationLoop
 
 # the demonstration, the robot fixture and the observation are the ones of the loop's own tests
-from test_online import DURATION, VIA_TIMES, Observation, reach_demonstration, robot  # noqa: F401,E402
+from .test_online import DURATION, VIA_TIMES, Observation, reach_demonstration, robot  # noqa: F401,E402
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
