@@ -2,36 +2,27 @@
 
 Each tick (:meth:`OnlineAdaptationLoop.step`) runs four stages:
 
-1. **Read** the inputs: the via-points, from an image (ArUco detection +
-   :class:`~torchpwlfd.perception.MarkerViaPointMapper`) or given directly, through the via-point
-   filter (:class:`~torchpwlfd.apps.online.filter.ViaPointFilter`: missing and NaN observations keep
-   the last value, jumps are rejected until confirmed; a via-point never seen is left free), and the
-   robot's measured pose and joints.
-2. **Adapt** (pathwise, ``primitive.adapt``): the via-points still ahead plus an *anchor* at the
-   current time, the robot's measured pose when given (the "robot was pushed" case: the plan
-   restarts from where the robot is), else the previous plan's pose there, so a re-plan never
-   makes the targets jump. The adapted poses are evaluated on a coarse horizon: the current
-   time, the next control time, ``horizon_points`` samples up to the end and every via time ahead.
-3. **Solve**: inverse kinematics of that horizon, warm-started from the previous tick's solution
-   (linearly interpolated in time) and refined by a few damped-least-squares steps clamped to
-   the joint limits.
-4. **Keep**: if a horizon pose is not reached within the tolerances, the last safe plan is kept
-   (the failed attempt still warm-starts the next tick) and the tick is flagged.
+1. **Read**: the via-points (detected in an image, or given) through the via-point filter
+   (:mod:`.filter`), and the robot's measured pose and joints (:mod:`.inputs`).
+2. **Adapt** (pathwise): the via-points still ahead plus an *anchor* at the current time, the
+   measured pose when given (a pushed robot: the plan restarts from where it is), else the
+   executed plan's pose there, so a re-plan never makes the targets jump; evaluated on a coarse
+   horizon: now, the next control time, ``horizon_points`` samples to the end, every via time ahead.
+3. **Solve**: IK of that horizon, warm-started from the previous tick's solution and refined by a
+   few damped-least-squares steps inside the joint limits.
+4. **Keep**: a plan not reached within the tolerances keeps the last safe plan (the failed attempt
+   still warm-starts the next tick) and flags the tick (:class:`~.plan.PlanState`).
 
-How stages 2 and 3 run is the planner's (:mod:`~torchpwlfd.apps.online.planners`), chosen from the
-primitive: a :class:`~torchpwlfd.JointMovementPrimitive` swaps them: IK of the via-poses alone
-(warm-started from their last solutions), then adaptation in joint space with the measured (or
-planned) joints as the anchor, evaluated on the same horizon; no IK of the horizon.
+Stages 2 and 3 are the planner's (:mod:`.planners`), chosen from the primitive: for a
+:class:`~torchpwlfd.JointMovementPrimitive`, IK of the via-poses alone, then adaptation in joint
+space with the measured (or planned) joints as the anchor; no IK of the horizon.
 
-Targets are always inside the joint limits. Only the first segment of each plan is executed
-before the next tick re-plans, so the coarse far horizon only serves warm starts and the
-feasibility check; the executed path is solved exactly at every tick and every via time.
-
-A tick costs one kinematics pass with Jacobian per DLS step and one without after the last (the
-next tick's anchor is read from that pass's residual), one pathwise adaptation and its evaluation
-on the horizon, and the marker detection; the tick times the benchmark measures
-(:mod:`torchpwlfd.benchmarks.online`) are in the README. Ten horizon samples and at most four DLS
-steps suffice because each tick starts from the previous solution.
+Only the first segment of each plan is executed before the next tick re-plans, so the coarse far
+horizon only serves warm starts and the feasibility check. A tick costs one kinematics pass with
+Jacobian per DLS step and one without after the last (the next tick's anchor is read from its
+residual), one pathwise adaptation and its evaluation on the horizon, and the marker detection;
+the tick times (:mod:`torchpwlfd.benchmarks.online`) are in the README. Ten horizon samples and at
+most four DLS steps suffice because each tick starts from the previous solution.
 """
 
 from __future__ import annotations
@@ -39,7 +30,6 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import replace
 from typing import Any
 
 import torch
@@ -49,7 +39,7 @@ from torchpwlfd.apps.online.clearance import ObstacleScene
 from torchpwlfd.apps.online.filter import ViaPointFilter
 from torchpwlfd.apps.online.ik import LoopIK
 from torchpwlfd.apps.online.inputs import read_current_joints, read_current_pose
-from torchpwlfd.apps.online.options import LoopOptions, resolve_times
+from torchpwlfd.apps.online.options import LoopOptions, LoopSetting, merge_options, resolve_times
 from torchpwlfd.apps.online.plan import Plan, PlanState, horizon_times
 from torchpwlfd.apps.online.planners import make_planner
 from torchpwlfd.apps.online.results import Adapted, Blocked, LoopEvent, Solved, TickInputs, TickReport, TickResult
@@ -58,31 +48,6 @@ __all__ = ["OnlineAdaptationLoop"]
 
 # the channel the loop has always logged on (before it moved here from torchpwlfd/online.py)
 logger = logging.getLogger("torchpwlfd.online")
-
-
-class _Setting:
-    """A read-only loop attribute: the :class:`LoopOptions` field of the same name."""
-
-    def __set_name__(self, owner: type, name: str) -> None:
-        self.name = name
-
-    def __get__(self, loop: Any, owner: type | None = None) -> Any:
-        return self if loop is None else getattr(loop.options, self.name)
-
-    def __set__(self, loop: Any, value: Any) -> None:
-        raise AttributeError(f"{self.name} is fixed at construction: pass it to OnlineAdaptationLoop (or LoopOptions)")
-
-
-def _options(options: LoopOptions | None, settings: dict[str, Any]) -> LoopOptions:
-    """``options`` (default :class:`LoopOptions`) with the keyword ``settings`` replaced."""
-    unknown = sorted(set(settings) - set(LoopOptions.names()))
-    if unknown:
-        raise TypeError(f"OnlineAdaptationLoop got unexpected keyword arguments {unknown}")
-    if options is None:
-        return LoopOptions(**settings)
-    if not isinstance(options, LoopOptions):
-        raise TypeError(f"options must be a LoopOptions, got {type(options).__name__}")
-    return replace(options, **settings)
 
 
 class OnlineAdaptationLoop:
@@ -104,29 +69,27 @@ class OnlineAdaptationLoop:
         obstacles: 3-D :mod:`torchpwlfd.obstacles` (robot frame), kept ``clearance`` away from
             the tool point over the remaining horizon; updated with ``step(obstacles=...)``.
         clearance: m.
-        options: the settings, :class:`~torchpwlfd.apps.online.options.LoopOptions`.
-        **settings: any field of :class:`LoopOptions` by name (``control_period``,
-            ``horizon_points``, ``max_position_jump``, ``max_rotation_jump``, ``confirm_ticks``,
-            ``push_threshold``, ``ik_iterations``, ``position_tolerance``,
-            ``orientation_tolerance``, ``damping``, ``lm_damping``, ``obstacle_grid_points``),
-            replacing its value in ``options``; each is also a read-only attribute of the loop.
+        options: the settings (:class:`~torchpwlfd.apps.online.options.LoopOptions`).
+        **settings: any :class:`LoopOptions` field by name (``control_period``, ``confirm_ticks``,
+            ``position_tolerance``, ...), replacing its value in ``options``; each is also a
+            read-only attribute of the loop.
 
     Raises:
         ValueError / TypeError: bad times, limits or tolerances, or no time range to be found.
     """
 
-    control_period = _Setting()
-    horizon_points = _Setting()
-    max_position_jump = _Setting()
-    max_rotation_jump = _Setting()
-    confirm_ticks = _Setting()
-    push_threshold = _Setting()
-    ik_iterations = _Setting()
-    position_tolerance = _Setting()
-    orientation_tolerance = _Setting()
-    damping = _Setting()
-    lm_damping = _Setting()
-    obstacle_grid_points = _Setting()
+    control_period = LoopSetting()
+    horizon_points = LoopSetting()
+    max_position_jump = LoopSetting()
+    max_rotation_jump = LoopSetting()
+    confirm_ticks = LoopSetting()
+    push_threshold = LoopSetting()
+    ik_iterations = LoopSetting()
+    position_tolerance = LoopSetting()
+    orientation_tolerance = LoopSetting()
+    damping = LoopSetting()
+    lm_damping = LoopSetting()
+    obstacle_grid_points = LoopSetting()
 
     def __init__(self, primitive: Any, robot: Any, via_times: Any = None, *, detector: Any = None, mapper: Any = None,
                  time_range: tuple[float, float] | None = None, obstacles: Any = None, clearance: float = 0.0,
@@ -135,7 +98,7 @@ class OnlineAdaptationLoop:
         # the loop's own tensors live where the robot's do (float64: joint targets for a controller)
         self._f64 = dict(dtype=torch.float64, device=robot.joint_lower.device)
         self.via_times, self.t_start, self.t_end = resolve_times(primitive, via_times, mapper, time_range)
-        self._options = _options(options, settings)
+        self._options = merge_options(options, settings)
         self.scene = ObstacleScene(self._options.obstacle_grid_points)
         self.set_obstacles(obstacles, clearance)
         self.via_filter = ViaPointFilter(self.via_times, self._options, robot.joint_lower.device)
@@ -163,7 +126,6 @@ class OnlineAdaptationLoop:
         """The clearance kept from the obstacles, m."""
         return self.scene.clearance
 
-    # ------------------------------------------------------------------ state
     @property
     def n_via_points(self) -> int:
         return int(self.via_times.numel())
@@ -193,7 +155,6 @@ class OnlineAdaptationLoop:
         """The executed plan's tool pose `(3,)`, `(4,)` at ``t`` (:meth:`Plan.pose_at`)."""
         return self.plan_state.safe.pose_at(self.robot, t)
 
-    # ------------------------------------------------------------------ the tick
     @latency_path()  # a control tick: always one intra-op thread (see torchpwlfd.latency_single_thread)
     def step(self, t: float, via_points: Any = None, *, image: Any = None, current_pose: tuple[Any, Any] | None = None,
              current_joints: Any = None, obstacles: Any = None) -> TickResult:
@@ -233,9 +194,9 @@ class OnlineAdaptationLoop:
         adapted = self._adapt_stage(t_now, t_next, anchor)
         if isinstance(adapted, Blocked):
             return self._hold_for_obstacles(inputs, t_now, t_next, adapted.reason, events, tick_start)
-        solved = self._solve_stage(t_now, anchor, inputs.joints, adapted, events)
+        solved = self.planner.plan(t_now, anchor, inputs.joints, adapted, self.plan_state, events)
         reached = self.ik.within(solved.position_error, solved.orientation_error)
-        self._keep_plan(t_now, inputs.joints, adapted.horizon, solved, reached, events)
+        self.plan_state.keep(t_now, inputs.joints, adapted.horizon, solved, reached, self.robot, events)
         return self._finish_tick(inputs, t_now, t_next, solved, reached, events, tick_start)
 
     # ------------------------------------------------------------------ the tick's stages
@@ -291,16 +252,6 @@ class OnlineAdaptationLoop:
         if poses is not None:
             position, quaternion = poses
         return Adapted(horizon, position, quaternion, error, time.perf_counter() - start)
-
-    def _solve_stage(self, t_now: float, anchor: Any, joints: torch.Tensor | None, adapted: Adapted,
-                     events: list[LoopEvent]) -> Solved:
-        """The planner's joints on the horizon (faults replaced by the fallback, see :meth:`Planner.plan`)."""
-        return self.planner.plan(t_now, anchor, joints, adapted, self.plan_state, events)
-
-    def _keep_plan(self, t_now: float, joints: torch.Tensor | None, horizon: torch.Tensor, solved: Solved,
-                   reached: bool, events: list[LoopEvent]) -> None:
-        """The next warm start and the safe plan (:meth:`PlanState.keep`)."""
-        self.plan_state.keep(t_now, joints, horizon, solved, reached, self.robot, events)
 
     def _finish_tick(self, inputs: TickInputs, t_now: float, t_next: float, solved: Solved, reached: bool,
                      events: list[LoopEvent], tick_start: float) -> TickResult:

@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import torch
 
 from torchpwlfd._validation import as_float_tensor
 
-__all__ = ["LoopOptions", "resolve_times"]
+__all__ = ["LoopOptions", "LoopSetting", "merge_options", "resolve_times"]
 
 _POSITIVE = ("control_period", "max_position_jump", "max_rotation_jump", "push_threshold", "position_tolerance",
              "orientation_tolerance")
@@ -83,6 +83,31 @@ class LoopOptions:
     def names(cls) -> tuple[str, ...]:
         """The settings' names."""
         return tuple(f.name for f in fields(cls))
+
+
+class LoopSetting:
+    """A read-only loop attribute: the :class:`LoopOptions` field of the same name."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, loop: Any, owner: type | None = None) -> Any:
+        return self if loop is None else getattr(loop.options, self.name)
+
+    def __set__(self, loop: Any, value: Any) -> None:
+        raise AttributeError(f"{self.name} is fixed at construction: pass it to OnlineAdaptationLoop (or LoopOptions)")
+
+
+def merge_options(options: LoopOptions | None, settings: dict[str, Any]) -> LoopOptions:
+    """``options`` (default :class:`LoopOptions`) with the keyword ``settings`` replaced."""
+    unknown = sorted(set(settings) - set(LoopOptions.names()))
+    if unknown:
+        raise TypeError(f"OnlineAdaptationLoop got unexpected keyword arguments {unknown}")
+    if options is None:
+        return LoopOptions(**settings)
+    if not isinstance(options, LoopOptions):
+        raise TypeError(f"options must be a LoopOptions, got {type(options).__name__}")
+    return replace(options, **settings)
 
 
 def _primitive_time_range(primitive: Any) -> tuple[float, float] | None:
