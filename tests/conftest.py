@@ -73,7 +73,8 @@ def pytest_collection_modifyitems(config, items):
             rel = Path(str(item.path)).resolve().relative_to(tests).as_posix()
         except ValueError:
             continue
-        if any(rel == p or (p.endswith("/") and rel.startswith(p)) for p in NUMERICAL):
+        # a folder by its path, a file by its name wherever it sits (tests move with the package)
+        if any(rel.startswith(p) if p.endswith("/") else rel.rsplit("/", 1)[-1] == p for p in NUMERICAL):
             item.add_marker(pytest.mark.numerical)
 
 
