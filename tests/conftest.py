@@ -57,8 +57,7 @@ IN_CI = "CI" in os.environ
 # The numerical tests: .ci/run runs them a second time under another arithmetic (its
 # SECOND_ARITHMETIC; tests/test_arithmetic.py shows that it changes the bits), so that every derived
 # bound is checked where rounding really differs. Paths relative to tests/; a folder takes all of it.
-# Not test_align.py: its DTW is elementwise IEEE operations (the same bits under any arithmetic)
-# and it asserts its own speed, which ATen's unvectorised kernels do not keep.
+# Not test_align.py: its DTW is elementwise IEEE operations (the same bits under any arithmetic).
 NUMERICAL = (
     "pathwise/", "kernels/", "robots/", "test_arithmetic.py", "test_mll.py", "test_primitive.py", "test_pose.py",
     "test_orientation.py", "test_properties.py", "test_noise.py", "test_viapoints.py", "test_metrics.py",
