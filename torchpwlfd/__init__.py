@@ -21,15 +21,15 @@ from torchpwlfd.viapoints import ViaPoints
 
 # Public names whose modules pull in GPyTorch are resolved on first access.
 _LAZY_NAMES = {
-    "GPMovementPrimitive": "primitive",
+    "GPMovementPrimitive": "primitives.position",
     "AdaptedPrimitive": "pathwise",
     "Adapter": "pathwise",
     "pathwise_update": "pathwise",
-    "PoseMovementPrimitive": "pose",
-    "PoseViaPoints": "pose",
-    "AdaptedPosePrimitive": "pose",
-    "JointMovementPrimitive": "joint",
-    "AdaptedJointPrimitive": "joint",
+    "PoseMovementPrimitive": "primitives.pose",
+    "PoseViaPoints": "primitives.pose",
+    "AdaptedPosePrimitive": "primitives.pose",
+    "JointMovementPrimitive": "primitives.joint",
+    "AdaptedJointPrimitive": "primitives.joint",
     "latency_single_thread": "_threads",
 }
 
@@ -47,6 +47,7 @@ _LAZY_SUBMODULES = (
     "benchmarks",
     "metrics",
     "obstacles",
+    "primitives",
 )
 
 __all__ = [

@@ -1,7 +1,7 @@
 """The fitting model's exact marginal likelihood with its gradient in closed form, and the L-BFGS
 refinement of the hyperparameters on it.
 
-The model is the one :func:`torchpwlfd.primitive._make_gpytorch_model` builds: GPyTorch's
+The model is the one :func:`torchpwlfd.primitives.fitting.make_gpytorch_model` builds: GPyTorch's
 ``ExactGP`` with ``batch_shape = [D]``, zero mean, ``ScaleKernel(RBF | Matern)`` [+
 ``LinearKernel``] on ``t - center`` and ``FixedNoiseGaussianLikelihood``; every hyperparameter is a
 GPyTorch raw parameter with the ``Positive(exp, log)`` constraint, so the raw value is the log of
@@ -34,7 +34,7 @@ logger = logging.getLogger(__name__)
 __all__ = ["ExactNegativeMLL", "refine_hyperparameters"]
 
 _SQRT = {"matern52": math.sqrt(5.0), "matern32": math.sqrt(3.0), "matern12": 1.0}
-# GPyTorch's min_fixed_noise as primitive._make_gpytorch_model sets it
+# GPyTorch's min_fixed_noise as primitives.fitting.make_gpytorch_model sets it
 _MIN_NOISE = {torch.float64: 1e-14, torch.float32: 1e-10}
 
 

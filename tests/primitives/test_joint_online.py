@@ -12,7 +12,7 @@ import torch
 import torchpwlfd as tp
 from torchpwlfd.online import OnlineAdaptationLoop
 
-from test_joint import load_joint_csv
+from .test_joint import load_joint_csv
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
