@@ -16,6 +16,7 @@ orders and for per-entry orders alike.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -39,7 +40,6 @@ COEFFICIENTS = {
 
 _SQRT3 = math.sqrt(3.0)
 _SQRT5 = math.sqrt(5.0)
-_TABLES: dict = {}
 
 
 class KernelViews(NamedTuple):
@@ -109,13 +109,15 @@ def _int_order(family: str, r: torch.Tensor, lengthscale: torch.Tensor, n: int) 
 
 def _table(family: str, dtype: torch.dtype, device) -> torch.Tensor:
     """:data:`COEFFICIENTS` of ``family`` as a tensor: row j, column n (zero-padded)."""
-    key = (family, dtype, str(device))
-    if key not in _TABLES:
-        columns = COEFFICIENTS[family]
-        degree = max(len(c) for c in columns)
-        padded = [list(c) + [0.0] * (degree - len(c)) for c in columns]
-        _TABLES[key] = torch.tensor(padded, dtype=dtype, device=device).T.contiguous()
-    return _TABLES[key]
+    return _coefficient_table(family, dtype, str(device))
+
+
+@functools.lru_cache(maxsize=None)  # the cache's one owner: a constant table per (family, dtype, device)
+def _coefficient_table(family: str, dtype: torch.dtype, device: str) -> torch.Tensor:
+    columns = COEFFICIENTS[family]
+    degree = max(len(c) for c in columns)
+    padded = [list(c) + [0.0] * (degree - len(c)) for c in columns]
+    return torch.tensor(padded, dtype=dtype, device=device).T.contiguous()
 
 
 def _per_entry_order(family: str, r: torch.Tensor, lengthscale: torch.Tensor, n: torch.Tensor) -> torch.Tensor:

@@ -4,7 +4,7 @@ Approximate Bayesian Computation (see :func:`select_kernel`)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import torch
 
@@ -115,51 +115,91 @@ def select_kernel(
     """
     if not candidates:
         raise ValueError("candidates must name at least one kernel")
+    split = _split(t, y, noise, n_points)
+    distances: dict[str, torch.Tensor] = {}
+    particles: dict[str, dict[str, torch.Tensor]] = {}
+    for spec in candidates:
+        draw, init = _draw_particles(t, y, spec, n_particles, generator)
+        distances[spec] = _discrepancies(spec, draw, init, split, generator)
+        particles[spec] = {**draw, "center": init["center"]}
+    return _tally(distances, particles, candidates, acceptance_quantile, discard_below)
+
+
+class _Split(NamedTuple):
+    """The conditioning half (``c``) and the held-out half (``h``) of the thinned points."""
+
+    tc: torch.Tensor  # (Nc,)
+    th: torch.Tensor  # (Nh,)
+    yc: torch.Tensor  # (D, Nc)
+    yh: torch.Tensor  # (D, Nh)
+    nc: torch.Tensor  # (D, Nc) noise variances
+    nh: torch.Tensor  # (D, Nh)
+
+
+def _split(t: torch.Tensor, y: torch.Tensor, noise: torch.Tensor, n_points: int) -> _Split:
+    """Step 1: thin to ``2 * n_points`` points and split them alternately (one point: both halves)."""
     n = t.shape[0]
     stride = max(1, n // (2 * n_points))
     idx = torch.arange(0, n, stride, device=t.device)[: 2 * n_points]
     cond, held = idx[0::2], idx[1::2]
     if held.numel() == 0:
         cond = held = idx
-    tc, th = t[cond], t[held]
-    yc, yh = y[:, cond], y[:, held]
-    nc, nh = noise[:, cond], noise[:, held]
+    return _Split(t[cond], t[held], y[:, cond], y[:, held], noise[:, cond], noise[:, held])
+
+
+def _draw_particles(t: torch.Tensor, y: torch.Tensor, spec: str, n_particles: int,
+                    generator: torch.Generator | None) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+    """Step 2: ``n_particles`` log-normal draws `(P, D)` around the initialisation, and that
+    initialisation."""
+    _, linear = parse_spec(spec)
     d = y.shape[0]
     kw = dict(dtype=t.dtype, device=t.device)
-    distances: dict[str, torch.Tensor] = {}
-    particles: dict[str, dict[str, torch.Tensor]] = {}
-    eye = torch.eye(cond.numel(), **kw)
-    for spec in candidates:
-        family, linear = parse_spec(spec)
-        init = initial_hyperparameters(t, y, spec)
-        p = n_particles
-        draw = {
-            "lengthscale": init["lengthscale"] * torch.exp(0.75 * torch.randn((p, d), generator=generator, **kw)),
-            "outputscale": init["outputscale"] * torch.exp(0.5 * torch.randn((p, d), generator=generator, **kw)),
-        }
-        if linear:
-            draw["linear_variance"] = init["linear_variance"] * torch.exp(0.5 * torch.randn((p, d), generator=generator, **kw))
-        kernel = TimeKernel(
-            spec,
-            draw["outputscale"].reshape(-1),
-            draw["lengthscale"].reshape(-1),
-            draw["linear_variance"].reshape(-1) if linear else None,
-            init["center"],
-        )
-        # all particles x dims as one batch of P * D kernels
-        kcc = kernel(tc, tc).reshape(p, d, cond.numel(), cond.numel()) + torch.diag_embed(nc).unsqueeze(0)
-        khc = kernel(th, tc).reshape(p, d, held.numel(), cond.numel())
-        khh = kernel.diag(th).reshape(p, d, held.numel())
-        chol, info = torch.linalg.cholesky_ex(kcc + 1e-8 * eye)
-        alpha = torch.cholesky_solve(yc.unsqueeze(0).unsqueeze(-1), chol).squeeze(-1)
-        mean = (khc @ alpha.unsqueeze(-1)).squeeze(-1)
-        v = torch.linalg.solve_triangular(chol, khc.transpose(-1, -2), upper=False)
-        var = (khh - v.pow(2).sum(-2)).clamp_min(0) + nh.unsqueeze(0)
-        sim = mean + var.sqrt() * torch.randn(mean.shape, generator=generator, **kw)
-        rho = (sim - yh.unsqueeze(0)).pow(2).mean(dim=(-1, -2)).sqrt()
-        rho = torch.where(info.reshape(p, d).any(-1), torch.full_like(rho, float("inf")), rho)
-        distances[spec] = rho
-        particles[spec] = {**draw, "center": init["center"]}
+    init = initial_hyperparameters(t, y, spec)
+    p = n_particles
+    draw = {
+        "lengthscale": init["lengthscale"] * torch.exp(0.75 * torch.randn((p, d), generator=generator, **kw)),
+        "outputscale": init["outputscale"] * torch.exp(0.5 * torch.randn((p, d), generator=generator, **kw)),
+    }
+    if linear:
+        draw["linear_variance"] = init["linear_variance"] * torch.exp(0.5 * torch.randn((p, d), generator=generator, **kw))
+    return draw, init
+
+
+def _discrepancies(spec: str, draw: dict[str, torch.Tensor], init: dict[str, torch.Tensor], split: _Split,
+                   generator: torch.Generator | None) -> torch.Tensor:
+    """Steps 3-4: each particle's discrepancy `(P,)` between held-out data simulated from its
+    posterior predictive and the observed ones (inf where its factorisation failed)."""
+    _, linear = parse_spec(spec)
+    tc, th, yc, yh, nc, nh = split
+    p, d = draw["lengthscale"].shape
+    n_cond, n_held = tc.numel(), th.numel()
+    kw = dict(dtype=tc.dtype, device=tc.device)
+    eye = torch.eye(n_cond, **kw)
+    kernel = TimeKernel(
+        spec,
+        draw["outputscale"].reshape(-1),
+        draw["lengthscale"].reshape(-1),
+        draw["linear_variance"].reshape(-1) if linear else None,
+        init["center"],
+    )
+    # all particles x dims as one batch of P * D kernels
+    kcc = kernel(tc, tc).reshape(p, d, n_cond, n_cond) + torch.diag_embed(nc).unsqueeze(0)
+    khc = kernel(th, tc).reshape(p, d, n_held, n_cond)
+    khh = kernel.diag(th).reshape(p, d, n_held)
+    chol, info = torch.linalg.cholesky_ex(kcc + 1e-8 * eye)
+    alpha = torch.cholesky_solve(yc.unsqueeze(0).unsqueeze(-1), chol).squeeze(-1)
+    mean = (khc @ alpha.unsqueeze(-1)).squeeze(-1)
+    v = torch.linalg.solve_triangular(chol, khc.transpose(-1, -2), upper=False)
+    var = (khh - v.pow(2).sum(-2)).clamp_min(0) + nh.unsqueeze(0)
+    sim = mean + var.sqrt() * torch.randn(mean.shape, generator=generator, **kw)
+    rho = (sim - yh.unsqueeze(0)).pow(2).mean(dim=(-1, -2)).sqrt()
+    return torch.where(info.reshape(p, d).any(-1), torch.full_like(rho, float("inf")), rho)
+
+
+def _tally(distances: dict[str, torch.Tensor], particles: dict[str, dict[str, torch.Tensor]],
+           candidates: Sequence[str], acceptance_quantile: float, discard_below: float) -> KernelSelection:
+    """Step 5: acceptance below the tolerance, model probabilities, discards, the choice and its
+    best particle."""
     everything = torch.cat(list(distances.values()))
     tolerance = float(torch.quantile(everything[torch.isfinite(everything)], acceptance_quantile))
     accepted = {s: int((r <= tolerance).sum()) for s, r in distances.items()}
