@@ -2,7 +2,8 @@
 manifold (exact via-poses, unit quaternions, no sign jumps, locality), the paper's component-wise
 quaternion variant side by side, 2D headings on LASA, batch-vs-loop, bad input.
 
-Run as a script (``python tests/test_pose.py``) for the heading check on all 30 LASA shapes.
+Run as a script (``PYTHONPATH=tests python tests/primitives/test_pose.py``) for the heading check on
+all 30 LASA shapes.
 """
 
 from __future__ import annotations
