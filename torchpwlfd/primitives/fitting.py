@@ -78,6 +78,7 @@ def check_options(kernel: str, candidates: Sequence[str], via_noise: float, enve
 
 
 def as_demonstrations(demos: Any) -> list[Demonstration]:
+    """``demos`` as a non-empty list of :class:`Demonstration` of one `D` (checked)."""
     if isinstance(demos, Demonstration):
         return [demos]
     if not isinstance(demos, (list, tuple)):
@@ -183,7 +184,7 @@ def learn_kernel(model: Any, t, ys, rs):
 
 
 def refine_kernel(model: Any, spec: str, start: dict[str, torch.Tensor], t: torch.Tensor, y: torch.Tensor,
-            noise: torch.Tensor) -> TimeKernel:
+                  noise: torch.Tensor) -> TimeKernel:
     """Maximise the exact marginal likelihood of the GPyTorch model (:func:`make_gpytorch_model`)
     from ``start`` with L-BFGS on a subsample; the objective and its gradient are GPyTorch's,
     computed in closed form by :mod:`torchpwlfd._mll` (tested equal to GPyTorch's)."""
