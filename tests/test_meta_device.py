@@ -6,7 +6,7 @@ same call made on the default device (CPU), so a path that silently changed is c
 The baselines' adaptation, perception, the joint-space primitive, the robot presets and the
 obstacle-aware adaptation have the same check beside their own tests
 (``test_baselines_adapt_under_a_meta_default_device``, ``test_detection_rendering_and_mapping_under_a_meta_default_device``,
-``tests/robots``, ``tests/test_joint.py``, ``tests/test_obstacles_adapt.py``)."""
+``tests/robots``, ``tests/test_joint.py``, ``tests/obstacles/test_adapt.py``)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """An independent float64 evaluation of a URDF's text (the oracle of the kinematics tests):
-``tests/robots/test_urdf_arms.py`` (FK of public arm chains) and ``tests/test_obstacles_arm.py``
+``tests/robots/test_urdf_arms.py`` (FK of public arm chains) and ``tests/obstacles/test_arm.py``
 (the capsules of the whole-arm obstacle model)."""
 
 from __future__ import annotations

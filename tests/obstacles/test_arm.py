@@ -360,7 +360,7 @@ def _arm_of(preset: str):
         return tp.robots.IIWA()
     if preset == "panda":
         return tp.robots.panda()
-    urdf = Path(__file__).resolve().parents[1].parent / "shared" / "robots" / "adam" / "robotDummy.urdf"
+    urdf = Path(__file__).resolve().parents[2].parent / "shared" / "robots" / "adam" / "robotDummy.urdf"
     if not urdf.is_file():
         pytest.skip(f"ADAM URDF not found at {urdf}")
     return tp.robots.adam(arm=preset.split("-")[1], urdf_path=urdf)

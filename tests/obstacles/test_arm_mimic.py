@@ -10,7 +10,7 @@ import pytest
 import torch
 
 import torchpwlfd as tp
-from test_obstacles_arm import assert_capsules_match_the_oracle
+from .test_arm import assert_capsules_match_the_oracle
 from torchpwlfd.obstacles import LinkGeometry, Sphere, arm_signed_distances
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

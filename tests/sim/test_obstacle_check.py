@@ -17,7 +17,7 @@ pytest.importorskip("pybullet")
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 # Bullet's GJK/EPA distances between convex hulls and spheres are accurate to about 1e-4 m at
-# these sizes (tests/test_obstacles_pybullet.py measures it against the closed forms)
+# these sizes (tests/obstacles/test_pybullet.py measures it against the closed forms)
 BULLET_DISTANCE_TOL = 1e-3
 
 

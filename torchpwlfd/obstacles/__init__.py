@@ -10,7 +10,7 @@
   (fitted to the URDF's collision shapes); :mod:`~torchpwlfd.obstacles.arm`: :func:`adapt_joint`,
   whole-arm clearance for joint-space primitives; :mod:`~torchpwlfd.obstacles.arm_distance`:
   :func:`arm_signed_distances`, the arm's signed distance and its joint gradient.
-- :mod:`~torchpwlfd.obstacles.pybullet_bodies`: the obstacles as PyBullet bodies (lazy pybullet).
+- :mod:`~torchpwlfd.obstacles.pybullet_bodies`: re-exports :mod:`torchpwlfd.sim.obstacle_bodies`, the obstacles as PyBullet bodies (lazy pybullet).
 """
 
 from __future__ import annotations

@@ -148,10 +148,18 @@ class ObstacleAdaptedJointPrimitive(ObstacleAdaptedPrimitive):
     :class:`ArmObstacleReport`, ``.link_geometry`` the capsules used.
     """
 
+    arm: Any
+    link_geometry: LinkGeometry
+    obstacles: list[Obstacle]
+
     def __init__(self, base: Any, correction: _Correction, report: ArmObstacleReport, arm: Any,
                  geometry: LinkGeometry, obstacles: list[Obstacle]):
         super().__init__(base, correction, report)
-        self.__dict__.update(arm=arm, link_geometry=geometry, obstacles=obstacles)
+        # plain references, not submodules: the arm (an nn.Module) belongs to the caller, so this
+        # result's state_dict and .to() stay those of its base and correction
+        object.__setattr__(self, "arm", arm)
+        object.__setattr__(self, "link_geometry", geometry)
+        object.__setattr__(self, "obstacles", obstacles)
 
     @property
     def via_joints(self) -> torch.Tensor:

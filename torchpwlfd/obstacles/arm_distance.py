@@ -184,26 +184,30 @@ def _box_value(a_local: torch.Tensor, d_local: torch.Tensor, half: torch.Tensor)
     return value
 
 
-_BOX_TABLES: dict = {}
+def _box_index_tables() -> tuple[tuple[int, ...], tuple[int, ...], tuple[tuple[int, ...], ...]]:
+    """The index tables of :func:`_box_tables` as tuples (immutable)."""
+    pairs = [(k, m) for k in range(6) for m in range(k + 1, 6)]
+    states = [(i, j, k) for i in range(3) for j in range(3) for k in range(3) if (i, j, k) != (0, 0, 0)]
+    # choice 0: within, 1: above +h (piece 2 axis), 2: below -h (piece 2 axis + 1)
+    patterns = tuple(tuple(2 * axis + choice - 1 if choice else 6 for choice, axis in zip(state, range(3)))
+                     for state in states)
+    return tuple(k for k, _ in pairs), tuple(m for _, m in pairs), patterns
+
+
+# constants, not a cache: tuples, turned into tensors where they are used (a few small copies)
+_BOX_FIRST, _BOX_SECOND, _BOX_PATTERNS = _box_index_tables()
 
 
 def _box_tables(dtype: torch.dtype, device: torch.device):
-    """The fixed tables of :func:`_box_minimiser`, per dtype and device: the signs `(6,)` of the
+    """The fixed tables of :func:`_box_minimiser`, in ``dtype`` on ``device``: the signs `(6,)` of the
     pieces ``k = (axis, sign)``, the pairs `(15,)`, `(15,)` of pieces that cross, and the 26 outside
     patterns `(3, 26)` (each axis above, below or within the box, not all within) as the piece of
     each axis, 6 (a zero column) for an axis within."""
-    key = (dtype, torch.device(device))
-    if key not in _BOX_TABLES:
-        sign = torch.tensor([1.0, -1.0] * 3, dtype=dtype, device=device)
-        pairs = [(k, m) for k in range(6) for m in range(k + 1, 6)]
-        first = torch.tensor([k for k, _ in pairs], dtype=torch.long, device=device)
-        second = torch.tensor([m for _, m in pairs], dtype=torch.long, device=device)
-        states = [(i, j, k) for i in range(3) for j in range(3) for k in range(3) if (i, j, k) != (0, 0, 0)]
-        # choice 0: within, 1: above +h (piece 2 axis), 2: below -h (piece 2 axis + 1)
-        patterns = torch.tensor([[2 * axis + choice - 1 if choice else 6 for choice, axis in zip(state, range(3))]
-                                 for state in states], dtype=torch.long, device=device).T.contiguous()
-        _BOX_TABLES[key] = (sign, first, second, patterns)
-    return _BOX_TABLES[key]
+    sign = torch.tensor([1.0, -1.0] * 3, dtype=dtype, device=device)
+    first = torch.tensor(_BOX_FIRST, dtype=torch.long, device=device)
+    second = torch.tensor(_BOX_SECOND, dtype=torch.long, device=device)
+    patterns = torch.tensor(_BOX_PATTERNS, dtype=torch.long, device=device).T.contiguous()
+    return sign, first, second, patterns
 
 
 def _box_minimiser(a_local: torch.Tensor, d_local: torch.Tensor, half: torch.Tensor):

@@ -151,12 +151,19 @@ class Obstacle(abc.ABC):
 
     @classmethod
     def _from_fields(cls, fields: dict[str, torch.Tensor]) -> "Obstacle":
+        """An obstacle of already checked ``fields`` (no validation: indexing, reshaping, ``to``)."""
         obj = object.__new__(cls)
-        for k, v in fields.items():
-            object.__setattr__(obj, k, v)
-        object.__setattr__(obj, "dim", int(fields[next(iter(cls._event_dims))].shape[-1]))
-        object.__setattr__(obj, "batch_shape", _batch({k: v.shape[:v.dim() - cls._event_dims[k]] for k, v in fields.items()}))
+        obj._set_fields(fields)
         return obj
+
+    def _set_fields(self, fields: dict[str, torch.Tensor]) -> None:
+        """Set the tensor ``fields``, ``dim`` and ``batch_shape``: the one writer of a frozen
+        obstacle's attributes, shared by the validating ``__init__`` and :meth:`_from_fields`."""
+        event = type(self)._event_dims
+        for k, v in fields.items():
+            object.__setattr__(self, k, v)  # frozen dataclass: its own __setattr__ refuses
+        object.__setattr__(self, "dim", int(fields[next(iter(event))].shape[-1]))
+        object.__setattr__(self, "batch_shape", _batch({k: v.shape[:v.dim() - event[k]] for k, v in fields.items()}))
 
 
 @dataclass(frozen=True, init=False, eq=False)
@@ -178,8 +185,7 @@ class Sphere(Obstacle):
     def __init__(self, center: Any, radius: Any):
         c = _point(center, "center")
         r = _positive(radius, "radius", c)
-        obj = Sphere._from_fields({"center": c, "radius": r})
-        self.__dict__.update(obj.__dict__)
+        self._set_fields({"center": c, "radius": r})
 
     def signed_distance(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         c = self.center.unsqueeze(-2)
@@ -271,8 +277,7 @@ class Box(Obstacle):
                 if bool((off > 1e-6).any()):
                     raise ValueError(f"quaternion must be unit (xyzw); its norm is off 1 by {float(off.max()):.3g}")
                 rot = quaternion_to_matrix(q / torch.linalg.vector_norm(q, dim=-1, keepdim=True))
-        obj = Box._from_fields({"half_extents": h, "position": p, "rotation": rot})
-        self.__dict__.update(obj.__dict__)
+        self._set_fields({"half_extents": h, "position": p, "rotation": rot})
 
     def signed_distance(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         rot = self.rotation.unsqueeze(-3)  # (*B, 1, P, P)
@@ -317,8 +322,7 @@ class Capsule(Obstacle):
         if pa.shape[-1] != pb.shape[-1]:
             raise ValueError(f"a {shape_str(pa.shape)} and b {shape_str(pb.shape)} must have the same dimension")
         r = _positive(radius, "radius", pa)
-        obj = Capsule._from_fields({"a": pa, "b": pb, "radius": r})
-        self.__dict__.update(obj.__dict__)
+        self._set_fields({"a": pa, "b": pb, "radius": r})
 
     def signed_distance(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         a, b = self.a.unsqueeze(-2), self.b.unsqueeze(-2)

@@ -535,7 +535,7 @@ class _World:
 
         p, c = self.p, self.client
         if isinstance(spec, Obstacle):
-            from torchpwlfd.obstacles.pybullet_bodies import create_body
+            from torchpwlfd.sim.obstacle_bodies import create_body
 
             try:
                 body = create_body(spec, c)
