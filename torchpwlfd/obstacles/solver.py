@@ -5,7 +5,6 @@ groups, the active sets, the constraint set, the solution) is :mod:`torchpwlfd.o
 from __future__ import annotations
 
 import math
-import weakref
 from dataclasses import dataclass
 from typing import Any
 
@@ -13,8 +12,8 @@ import torch
 
 from torchpwlfd.kernels import TimeKernel, uniform_step
 from torchpwlfd.obstacles.constraints import _compact, _Obstacles, _Rows, _Solution, _State
-from torchpwlfd.obstacles.qp import nonnegative_qp
-from torchpwlfd.obstacles.shapes import _LARGE, _norm, _perpendicular
+from torchpwlfd.obstacles.shapes import _LARGE
+from torchpwlfd.obstacles.sides import _NewConstraints, _QPInputs, _relinearised_qp, _Sides, _sideways
 
 
 @dataclass
@@ -27,6 +26,33 @@ class _CorrectionState:
     active: torch.Tensor  # (*B, D, K)
     chol: torch.Tensor  # (*, D, K, K) Cholesky factor of the masked via Gram matrix
     y_scale: torch.Tensor  # (D,)
+
+
+@dataclass(frozen=True)
+class _SolveOptions:
+    """What one :meth:`_ClearanceSolver.solve` holds fixed: the obstacle ``groups``, ``clearance``
+    (a set stops when clear of it), ``target`` (the QP's distance), the QP's ``tol``, ``k`` violated
+    minima per obstacle and iteration, whether kernel columns come from the table, ``flip``."""
+
+    groups: Any
+    clearance: float
+    target: float
+    tol: float
+    k: int
+    table_mode: bool
+    flip: bool
+
+
+@dataclass(frozen=True)
+class _Measured:
+    """The active sets ``rows`` of one iteration, their paths ``xa (A, T, P)``, the distances
+    ``phi (A, O, T)`` along them, the gradients (or None) and each obstacle's minimum ``worst (A, O)``."""
+
+    rows: _Rows
+    xa: torch.Tensor
+    phi: torch.Tensor
+    grad: torch.Tensor | None
+    worst: torch.Tensor
 
 
 # --------------------------------------------------------------------------- the solver
@@ -42,11 +68,42 @@ def _flat(x: torch.Tensor, batch: torch.Size, event: int) -> torch.Tensor:
 _TABLE_MAX_GRID = 4096
 
 
-# the last Toeplitz table per correction kernel (no solver writes to a table): a control loop or a
-# batch re-adapted tick after tick uses one model on one grid. A table is reused only when its
-# row of T kernel values, recomputed each time, is equal, so a refitted kernel, another output
-# scale or another grid never reads a stale one; it goes with the kernel.
-_TOEPLITZ_TABLES: "weakref.WeakKeyDictionary[Any, tuple[torch.Tensor, torch.Tensor]]" = weakref.WeakKeyDictionary()
+class _ToeplitzCache:
+    """The last Toeplitz table of one correction kernel (no solver writes to a table): a control
+    loop or a batch re-adapted tick after tick uses one model on one grid. A table is reused only
+    when its row of T kernel values, recomputed each time, is equal, so a refitted kernel, another
+    output scale or another grid never reads a stale one.
+
+    Its owner is the kernel (:func:`_toeplitz_cache`): it lives and dies with it."""
+
+    def __init__(self) -> None:
+        self.row: torch.Tensor | None = None  # (P, T)
+        self.table: torch.Tensor | None = None  # (P, T, T)
+
+    def lookup(self, row: torch.Tensor) -> torch.Tensor | None:
+        """The table of ``row`` if it is the one kept (same shape, dtype, device, values), else None."""
+        kept = self.row
+        if kept is not None and kept.shape == row.shape and kept.dtype == row.dtype \
+                and kept.device == row.device and torch.equal(kept, row):
+            return self.table  # the table is a function of its row alone
+        return None
+
+    def store(self, row: torch.Tensor, table: torch.Tensor) -> None:
+        """Keep ``table``, built from ``row``, unless it carries an autograd graph (never kept alive)."""
+        if not row.requires_grad:
+            self.row, self.table = row, table
+
+
+def _toeplitz_cache(kernel: Any) -> _ToeplitzCache:
+    """``kernel``'s :class:`_ToeplitzCache`, made at its first table: an attribute of the kernel
+    object, so every solver of that kernel shares it and it goes with the kernel."""
+    cache = getattr(kernel, "_obstacle_toeplitz_cache", None)
+    if cache is None:
+        cache = _ToeplitzCache()
+        # a plain attribute (object.__setattr__: never a module, buffer or parameter of an nn.Module
+        # kernel, so state_dict, .to() and model files are those of the kernel alone)
+        object.__setattr__(kernel, "_obstacle_toeplitz_cache", cache)
+    return cache
 
 
 def _distance(groups, x: torch.Tensor, rows: torch.Tensor | None):
@@ -219,15 +276,14 @@ class _ClearanceSolver:
         s2 = self.s2[:, None, None]
         if isinstance(self.kc, TimeKernel) and not self.kc.linear and uniform_step(grid, min_length=3) is not None:
             row = self.kc(grid[:1], grid, 0, 0)[..., :p, 0, :].reshape(p, t_len) * s2[:, 0]  # (P, T): k(|i - j| h)
-            cached = _TOEPLITZ_TABLES.get(self.kc)
-            if cached is not None and cached[0].shape == row.shape and cached[0].dtype == row.dtype \
-                    and cached[0].device == row.device and torch.equal(cached[0], row):
-                return cached[1], True  # the table is a function of its row alone
+            cache = _toeplitz_cache(self.kc)
+            cached = cache.lookup(row)
+            if cached is not None:
+                return cached, True
             ext = torch.cat([row[:, 1:].flip(-1), row], -1)  # (P, 2T - 1): ext[m] = row[|m - (T - 1)|]
             # [s, j] = ext[s + j] = k(|j - (T - 1 - s)| h); a copy, as rows of the strided view are slow to gather
             table = ext.unfold(-1, t_len, 1).contiguous()
-            if not row.requires_grad:  # never keep an autograd graph alive
-                _TOEPLITZ_TABLES[self.kc] = (row, table)
+            cache.store(row, table)
             return table, True
         table = self.kc(grid, grid, 0, 0)
         return table[..., :p, :, :].reshape(p, t_len, t_len) * s2, False
@@ -238,57 +294,6 @@ class _ClearanceSolver:
         z = z if rows is None else rows.take(z)
         z = z.expand(n, *z.shape[1:]) if z.shape[0] == 1 else z
         return z.gather(-1, idx[:, None, None, :].expand(n, z.shape[1], z.shape[2], idx.shape[1]))
-
-    def _sideways(self, x, where, grad, ref, has_ref, new, overlap, k):  # overlap: the clusters
-        """Unit normals `(N, O, P)` of new constraints at grid indices ``where (N, O)``: sideways
-        (perpendicular to the direction of travel, so the path goes around, not back), on one side
-        per obstacle (its reference direction ``ref``, set at its first constraint) and one side
-        per cluster of overlapping obstacles (a path between two overlapping obstacles would have
-        to be on both sides of them at once)."""
-        n_set, slots, p = grad.shape
-        o_count = slots // k
-        t_len = x.shape[1]
-        gather = (lambda i: x.gather(1, i.unsqueeze(-1).expand(*i.shape, p)))
-        v = gather((where + 1).clamp_max(t_len - 1)) - gather((where - 1).clamp_min(0))
-        v_norm = _norm(v).unsqueeze(-1)
-        unit_v = v / torch.where(v_norm > 0, v_norm, torch.ones_like(v_norm))
-        if p == 2:
-            side = torch.stack([-unit_v[..., 1], unit_v[..., 0]], -1)
-            cand = None  # the side the gradient points to: made only for an obstacle's first constraint
-        else:
-            across = grad - (grad * unit_v).sum(-1, keepdim=True) * unit_v
-            a_norm = _norm(across).unsqueeze(-1)
-            # a gradient (nearly) along the path: the path runs through the centre or the axis
-            cand = torch.where(a_norm > 0.1, across / a_norm.clamp_min(1e-300), _perpendicular(unit_v))
-        new_o = new.reshape(n_set, o_count, k).any(-1)
-        first = new_o & ~has_ref
-        if bool(first.any()):  # else every obstacle with a new constraint has its side already
-            if cand is None:
-                cand = side * torch.where((grad * side).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(x.dtype)
-            ref, has_ref = self._first_sides(cand, ref, has_ref, new_o, first, overlap, k)
-        ref_slots = ref.repeat_interleave(k, dim=1)  # (N, O K, P)
-        if p == 2:
-            n = side * torch.where((side * ref_slots).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(x.dtype)
-        else:
-            n = cand * torch.where((cand * ref_slots).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(x.dtype)
-        return n, ref, has_ref
-
-    def _first_sides(self, cand, ref, has_ref, new_o, first, overlap, k):
-        """Sides `(N, O, P)` for the obstacles constrained ``first`` now, and the new ``has_ref``."""
-        n_set, o_count = first.shape
-        p = cand.shape[-1]
-        # an obstacle's first side: the candidate of its deepest new constraint (slot 0 of its k)
-        deepest = cand.reshape(n_set, o_count, k, p)[:, :, 0]
-        if getattr(self, "flip", False):
-            deepest = -deepest
-        own = torch.where(has_ref.unsqueeze(-1), ref, deepest)
-        # each cluster (``overlap``: see :func:`_clusters`) takes the side of its leader, the
-        # lowest-index member that has a side already, else the lowest-index member new now
-        index = torch.arange(o_count, device=cand.device, dtype=cand.dtype)
-        score = torch.where(has_ref, 2 * o_count - index, torch.where(new_o, o_count - index, torch.full_like(index, -1.0)))
-        leader = torch.where(overlap, score.unsqueeze(1), torch.full_like(overlap, -math.inf, dtype=cand.dtype)).argmax(-1)
-        inherited = own.gather(1, leader.unsqueeze(-1).expand(n_set, o_count, p))
-        return torch.where(first.unsqueeze(-1), inherited, ref), has_ref | new_o
 
     def solve(self, groups: "_Obstacles", clearance: float, target: float, max_iterations: int, tol: float,
               sets: torch.Tensor | None = None, flip: bool = False) -> _Solution:
@@ -302,7 +307,6 @@ class _ClearanceSolver:
         ``sets``: solve only these flat indices (the others stay the obstacle-free path);
         ``flip``: every obstacle cluster starts on the other side than its deepest point suggests.
         """
-        self.flip = flip
         x0 = self.x0
         n_set, t_len, p = x0.shape
         o_count = groups.count
@@ -311,9 +315,9 @@ class _ClearanceSolver:
         k = min(self.per_obstacle, t_len)
         st.slot_ids = torch.arange(o_count, device=dev).repeat_interleave(k).unsqueeze(0)  # (1, O k)
         act = torch.arange(n_set, device=dev) if sets is None else sets
-        overlap_all = None  # (N|1, O, O) clusters, made when a set first needs a side
         rows = _Rows(act, n_set)
-        table_mode = self._table_mode(act.shape[0] * o_count * k)
+        opts = _SolveOptions(groups, clearance, target, tol, k, self._table_mode(act.shape[0] * o_count * k), flip)
+        overlap_all = None  # (N|1, O, O) clusters, made when a set first needs a side
         # the active sets' paths are carried from one iteration to the next; a set's row of st.x
         # is written once, when it stops (no scatter and gather of every active path per iteration)
         xa = rows.take(st.x)
@@ -335,45 +339,47 @@ class _ClearanceSolver:
             st.iterations.index_add_(0, act, torch.ones_like(act))
             if overlap_all is None:
                 overlap_all = _clusters(groups.overlap(2 * target))
-            phi_p, grad_p = self._add_constraints(groups, st, rows, xa, phi, grad, worst, clearance, k, overlap_all,
-                                                  table_mode)
-            xa = self._step(st, rows, xa, phi_p, grad_p, target, tol, table_mode)
+            phi_p, grad_p = self._add_constraints(opts, st, _Measured(rows, xa, phi, grad, worst), overlap_all)
+            xa = self._step(opts, st, rows, xa, phi_p, grad_p)
         st.x = rows.put(st.x, xa)
         return self._solution(st, o_count)
 
-    def _add_constraints(self, groups, st: _State, rows: _Rows, xa, phi, grad, worst, clearance, k, overlap_all,
-                         table_mode):
-        """One iteration's new constraints of the active sets (the violated minima of ``phi``,
+    def _add_constraints(self, opts: _SolveOptions, st: _State, at: _Measured, overlap_all: torch.Tensor):
+        """One iteration's new constraints of the active sets (the violated minima of ``at.phi``,
         their sideways normals), appended to ``st``: the distance and gradient `(A, C)`,
         `(A, C, P)` at every constraint of the active sets after it."""
+        rows, xa, k = at.rows, at.xa, opts.k
         # phi is the solver's own buffer, needed later only with the gradients (small problems)
-        where, new = self._new_constraints(phi, clearance, k, st, rows, overwrite=grad is None, worst=worst)
+        where, new = self._new_constraints(at.phi, opts.clearance, k, st, rows, overwrite=at.grad is None,
+                                           worst=at.worst)
         # the distance and its gradient at the constraints so far and the candidates only
         n_old, p = st.idx.shape[1], self.p
         slots = st.slot_ids[:1].expand(rows.act.shape[0], -1)
-        phi_p, grad_p = _at_points(groups, xa, torch.cat([rows.take(st.idx), where], 1),
-                                   torch.cat([rows.take(st.obs), slots], 1), None if rows.full else rows.act, phi, grad)
-        new_normals, ref, has_ref = self._sideways(xa, where, grad_p[:, n_old:], rows.take(st.ref),
-                                                   rows.take(st.has_ref), new, rows.take(overlap_all), k)
+        phi_p, grad_p = _at_points(opts.groups, xa, torch.cat([rows.take(st.idx), where], 1),
+                                   torch.cat([rows.take(st.obs), slots], 1), None if rows.full else rows.act,
+                                   at.phi, at.grad)
+        sides = _Sides(rows.take(st.ref), rows.take(st.has_ref), rows.take(overlap_all), opts.flip)
+        new_normals, ref, has_ref = _sideways(xa, _NewConstraints(where, grad_p[:, n_old:], new, k), sides)
         st.ref, st.has_ref = rows.put(st.ref, ref), rows.put(st.has_ref, has_ref)
         # each set's new constraints first, cut to the busiest set's count: only those enter the QP
         where, new, new_normals, ids, pos = _compact(where, new, new_normals, st.slot_ids, n_old)
-        if table_mode:
+        if opts.table_mode:
             cross = self._kp_from_table(torch.cat([rows.take(st.idx), where], 1), where, rows)
             st.grow(rows, where, ids, new, new_normals, None, cross)
         else:
             st.grow(rows, where, ids, new, new_normals, self.columns(where, rows))
         return phi_p.gather(1, pos), grad_p.gather(1, pos.unsqueeze(-1).expand(*pos.shape, p))
 
-    def _step(self, st: _State, rows: _Rows, xa, phi_c, grad_c, target, tol, table_mode) -> torch.Tensor:
+    def _step(self, opts: _SolveOptions, st: _State, rows: _Rows, xa, phi_c, grad_c) -> torch.Tensor:
         """The QP on the active sets' constraints and their new paths `(A, T, P)`."""
         take = rows.take
         x0a = take(self.x0)  # once: the QP and the new path both read it
-        lam, free, used = self._qp(st.kpc, xa, x0a, take(st.idx), phi_c, grad_c, take(st.normals), take(st.valid),
-                                   take(st.free), target, tol, take(st.lam))
+        qp = _QPInputs(st.kpc, xa, x0a, take(st.idx), phi_c, grad_c, take(st.normals), take(st.valid),
+                       take(st.free), take(st.lam))
+        lam, free, used = _relinearised_qp(qp, opts.target, opts.tol)
         st.lam, st.free, st.used = rows.put(st.lam, lam), rows.put(st.free, free), rows.put(st.used, used)
         weights = lam.unsqueeze(-1) * used
-        g = self._correction_from_table(take(st.idx), weights, rows) if table_mode else st.correction(rows, weights)
+        g = self._correction_from_table(take(st.idx), weights, rows) if opts.table_mode else st.correction(rows, weights)
         return g.add_(x0a)
 
     def _solution(self, st: _State, o_count: int) -> _Solution:
@@ -409,29 +415,6 @@ class _ClearanceSolver:
                 & valid.unsqueeze(1)).any(-1)
         return where, torch.isfinite(depth) & ~seen
 
-    def _qp(self, rows, x, x0, idx_all, phi_c, grad_c, normals, valid, free, target, tol, lam0):
-        """Re-linearise every constraint along its (fixed) normal at the current path and solve the
-        dual; ``rows (N, P, C, C)`` is ``s^2 kp`` at the constraint times, ``phi_c (N, C)`` and
-        ``grad_c (N, C, P)`` the constraint's obstacle's distance and gradient there."""
-        n_set, p, c, _ = rows.shape
-        gather = (lambda v: v.gather(1, idx_all.unsqueeze(-1).expand(n_set, c, p)))
-        x_c, x0_c = gather(x), gather(x0)
-        # Where the path is clear of the constraint's obstacle, or its gradient agrees with the
-        # chosen side, the constraint is the signed distance linearised at the current path,
-        # grad . (x - x_k) >= target - phi(x_k): a lower bound (convexity), so it holds for the
-        # true distance too, whatever the other constraints do to the path. A point still inside
-        # on the far side of a centre keeps its sideways normal (the linearisation would push it
-        # back through the obstacle) with the slope phi(x + delta n) ~ phi(x) + delta max(grad . n, 1/2),
-        # so each iteration moves it at least twice its missing clearance towards the chosen side.
-        along = (grad_c * normals).sum(-1, keepdim=True)
-        use_grad = (phi_c.unsqueeze(-1) >= target) | (along >= 0.5)
-        used = torch.where(use_grad, grad_c, normals)
-        slope = torch.where(use_grad.squeeze(-1), torch.ones_like(phi_c), along.squeeze(-1).clamp_min(0.5))
-        q = torch.einsum("npij,nip,njp->nij", rows, used, used)
-        r = (used * (x_c - x0_c)).sum(-1) + (target - phi_c) / slope
-        r = torch.where(valid, r, torch.zeros_like(r))
-        lam, free = nonnegative_qp(q, r, valid, free, tol=tol, lam0=lam0)
-        return lam, free, used
 
 
 def _term_magnitude(solver: _ClearanceSolver, solution: _Solution) -> torch.Tensor:
