@@ -304,6 +304,38 @@ class ObstacleAdaptedPosePrimitive(_ObstacleAdapted):
 
 
 # --------------------------------------------------------------------------- entry points
+@dataclass(frozen=True)
+class _Problem:
+    """What :func:`_run` adapts: the obstacle-free ``path(grid) -> (*Bv, T, >= P)`` and its
+    correction ``state``, the model's ``n_dims`` of which the first ``p`` are the position, the via
+    times `(*Bt, K)` and points `(*Bv, M, P)`, the obstacles, and the model's dtype and device."""
+
+    path: Any
+    state: _CorrectionState
+    n_dims: int
+    p: int
+    vias_t: torch.Tensor
+    via_points: torch.Tensor
+    obstacles: Any
+    dtype: torch.dtype
+    device: torch.device
+
+
+@dataclass(frozen=True)
+class _Options:
+    """The user's options of :func:`adapt` that :func:`_run` reads (checked there), and the model's
+    ``time_range`` (the default grid's span)."""
+
+    clearance: Any
+    t: Any
+    n_grid: int
+    time_range: tuple[float, float]
+    max_iterations: Any
+    margin: Any
+    max_acceleration_ratio: Any
+    check_vias: bool
+
+
 def _solve(grids: _Grids, groups: _Obstacles, clearance, target, max_iterations, tol, max_ratio):
     """The attempts on the check grid: the deepest points' sides, then, for the sets still
     unsolved, every cluster's other side (a side chosen from the deepest point can box the path in,
@@ -334,25 +366,27 @@ def _solve(grids: _Grids, groups: _Obstacles, clearance, target, max_iterations,
     return solution, ratio
 
 
-def _run(base_traj, state, n_dims, p, vias_t, via_points, obstacles, clearance, t, n_grid, time_range,
-         max_iterations, margin, max_acceleration_ratio, check_vias, dtype, device):
+def _run(problem: _Problem, options: _Options):
     """Shared steps of :func:`adapt` and :func:`adapt_pose`; returns ``(correction, report)``."""
+    state, n_dims, p, dtype, device = problem.state, problem.n_dims, problem.p, problem.dtype, problem.device
+    via_points, clearance = problem.via_points, options.clearance
+    max_iterations, max_acceleration_ratio = options.max_iterations, options.max_acceleration_ratio
     clearance = _check_number(clearance, "clearance")
-    margin = _check_number(margin, "margin")
+    margin = _check_number(options.margin, "margin")
     if not (isinstance(max_acceleration_ratio, (int, float)) and not isinstance(max_acceleration_ratio, bool)
             and max_acceleration_ratio > 0):
         raise ValueError(f"max_acceleration_ratio must be a positive number (inf allowed), got {max_acceleration_ratio!r}")
     if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 0:
         raise ValueError(f"max_iterations must be a non-negative int, got {max_iterations!r}")
-    obstacles = _check_obstacles(obstacles, p, dtype, device)
-    grid = _check_grid(t, n_grid, time_range, dtype, device)
-    x0 = base_traj(grid)[..., :p]  # (*Bv, T, P)
+    obstacles = _check_obstacles(problem.obstacles, p, dtype, device)
+    grid = _check_grid(options.t, options.n_grid, options.time_range, dtype, device)
+    x0 = problem.path(grid)[..., :p]  # (*Bv, T, P)
     batch = torch.broadcast_shapes(x0.shape[:-2], via_points.shape[:-2], *(o.batch_shape for o in obstacles))
     n_set = math.prod(batch)
     groups = _Obstacles(obstacles, batch)
-    if check_vias:
+    if options.check_vias:
         _check_vias_clear(via_points.to(dtype).expand(*batch, *via_points.shape[-2:]).reshape(n_set, *via_points.shape[-2:]),
-                          vias_t, groups, clearance, batch)
+                          problem.vias_t, groups, clearance, batch)
     x0 = x0.expand(*batch, *x0.shape[-2:]).reshape(n_set, *x0.shape[-2:])
     grids = _Grids(state, grid, x0, batch, p, coarse_points=grid.shape[0])
     # the solver's tolerances: the data's extent on the grid x eps-level, 1e-9 of it is far
@@ -457,8 +491,9 @@ def adapt(model: Any, via_points: Any, obstacles: Obstacle | Sequence[Obstacle],
     dtype, device = model.train_t.dtype, model.train_t.device
     y = via_points.y if via_points.y is not None else \
         torch.full((*via_points.batch_shape, via_points.n_points, d), float("nan"), dtype=dtype, device=device)
-    correction, report = _run(base, state, d, d, via_points.t, y, obstacles, clearance, t, n_grid, model.time_range,
-                              max_iterations, margin, max_acceleration_ratio, check_vias, dtype, device)
+    correction, report = _run(_Problem(base, state, d, d, via_points.t, y, obstacles, dtype, device),
+                              _Options(clearance, t, n_grid, model.time_range, max_iterations, margin,
+                                       max_acceleration_ratio, check_vias))
     return _finish(ObstacleAdaptedPrimitive(base, correction, report), start, on_failure)
 
 
@@ -496,7 +531,8 @@ def adapt_pose(pose_model: Any, via_points: Any, obstacles: Obstacle | Sequence[
     y = via_points.position if via_points.position is not None else \
         torch.full((*via_points.batch_shape, via_points.n_points, 3), float("nan"), dtype=dtype, device=device)
     position_of = (lambda grid: base(grid)[0])
-    correction, report = _run(position_of, state, gp.n_dims, 3, via_points.t, y, obstacles, clearance, t, n_grid,
-                              gp.time_range, max_iterations, margin, max_acceleration_ratio, check_vias, dtype, device)
+    correction, report = _run(_Problem(position_of, state, gp.n_dims, 3, via_points.t, y, obstacles, dtype, device),
+                              _Options(clearance, t, n_grid, gp.time_range, max_iterations, margin,
+                                       max_acceleration_ratio, check_vias))
     report = replace(report, kept_clear="tool point")
     return _finish(ObstacleAdaptedPosePrimitive(base, correction, report), start, on_failure)
