@@ -21,7 +21,7 @@ import torch
 
 from torchpwlfd._validation import as_float_tensor
 from torchpwlfd.data.demonstration import Demonstration, PoseDemonstration
-from torchpwlfd.sim.pybullet_check import PHYSICS_HZ, _World
+from torchpwlfd.sim.world import PHYSICS_HZ, _World
 
 __all__ = [
     "record_demonstration",
