@@ -115,40 +115,9 @@ def record_demonstration(
             waypoints or motion values outside the joint limits or not of length `J`.
         TypeError: ``motion`` is neither array-like nor callable.
     """
-    if not duration > 0:
-        raise ValueError(f"duration must be positive, got {duration}")
-    if not (rate_hz > 0 and physics_hz > 0):
-        raise ValueError(f"rate_hz and physics_hz must be positive, got {rate_hz} and {physics_hz}")
-    ratio = physics_hz / rate_hz
-    if abs(ratio - round(ratio)) > 1e-9:
-        raise ValueError(f"rate_hz must divide physics_hz = {physics_hz} Hz, got {rate_hz} Hz")
-    ratio = int(round(ratio))
-    if callable(motion):
-        path = motion
-    else:
-        try:
-            path = minimum_jerk_path(motion, duration)
-        except TypeError as error:
-            raise TypeError(
-                f"motion must be (K, {robot.n_joints}) joint waypoints or a function of time, got {type(motion)}"
-            ) from error
-    lower = robot.joint_lower.double().cpu().numpy()
-    upper = robot.joint_upper.double().cpu().numpy()
+    ratio = _steps_per_sample(duration, rate_hz, physics_hz)
     n_steps = int(math.floor(duration * physics_hz / ratio + 1e-9)) * ratio
-    commands = np.stack([np.asarray(path(k / physics_hz), dtype=np.float64) for k in range(n_steps + 1)])
-    if commands.shape[1:] != (robot.n_joints,):
-        raise ValueError(
-            f"motion must give J = {robot.n_joints} joint positions ({robot.joint_names}), got shape {commands.shape[1:]}"
-        )
-    if not np.isfinite(commands).all():
-        raise ValueError("motion produced NaN or Inf joint positions")
-    outside = (commands < lower) | (commands > upper)
-    if outside.any():
-        k, j = map(int, np.argwhere(outside)[0])
-        raise ValueError(
-            f"motion leaves the joint limits: joint {j} = {commands[k, j]:.4f} rad at t = {k / physics_hz:.4f} s "
-            f"(limits [{lower[j]:.4f}, {upper[j]:.4f}])"
-        )
+    commands = _joint_commands(robot, motion, duration, physics_hz, n_steps)
     times, positions, quaternions, joints = [], [], [], []
     with _World(robot, (), physics_hz) as world:
         world.reset(commands[0])
@@ -174,6 +143,49 @@ def record_demonstration(
     if return_joint_positions:
         return demo, torch.tensor(joints, dtype=torch.float64, device="cpu")
     return demo
+
+
+def _steps_per_sample(duration: float, rate_hz: float, physics_hz: float) -> int:
+    """Physics steps per recorded sample, ``physics_hz / rate_hz``, after checking the numbers."""
+    if not duration > 0:
+        raise ValueError(f"duration must be positive, got {duration}")
+    if not (rate_hz > 0 and physics_hz > 0):
+        raise ValueError(f"rate_hz and physics_hz must be positive, got {rate_hz} and {physics_hz}")
+    ratio = physics_hz / rate_hz
+    if abs(ratio - round(ratio)) > 1e-9:
+        raise ValueError(f"rate_hz must divide physics_hz = {physics_hz} Hz, got {rate_hz} Hz")
+    return int(round(ratio))
+
+
+def _joint_commands(robot: Any, motion: Any, duration: float, physics_hz: float, n_steps: int) -> np.ndarray:
+    """The joint targets `(n_steps + 1, J)` of ``motion`` at every physics step, checked against the
+    arm's joint count and limits (see :func:`record_demonstration`)."""
+    if callable(motion):
+        path = motion
+    else:
+        try:
+            path = minimum_jerk_path(motion, duration)
+        except TypeError as error:
+            raise TypeError(
+                f"motion must be (K, {robot.n_joints}) joint waypoints or a function of time, got {type(motion)}"
+            ) from error
+    lower = robot.joint_lower.double().cpu().numpy()
+    upper = robot.joint_upper.double().cpu().numpy()
+    commands = np.stack([np.asarray(path(k / physics_hz), dtype=np.float64) for k in range(n_steps + 1)])
+    if commands.shape[1:] != (robot.n_joints,):
+        raise ValueError(
+            f"motion must give J = {robot.n_joints} joint positions ({robot.joint_names}), got shape {commands.shape[1:]}"
+        )
+    if not np.isfinite(commands).all():
+        raise ValueError("motion produced NaN or Inf joint positions")
+    outside = (commands < lower) | (commands > upper)
+    if outside.any():
+        k, j = map(int, np.argwhere(outside)[0])
+        raise ValueError(
+            f"motion leaves the joint limits: joint {j} = {commands[k, j]:.4f} rad at t = {k / physics_hz:.4f} s "
+            f"(limits [{lower[j]:.4f}, {upper[j]:.4f}])"
+        )
+    return commands
 
 
 def default_demonstration() -> PoseDemonstration:
