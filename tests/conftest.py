@@ -59,9 +59,10 @@ IN_CI = "CI" in os.environ
 # bound is checked where rounding really differs. Paths relative to tests/; a folder takes all of it.
 # Not test_align.py: its DTW is elementwise IEEE operations (the same bits under any arithmetic).
 NUMERICAL = (
-    "pathwise/", "kernels/", "robots/", "test_arithmetic.py", "test_mll.py", "test_primitive.py", "test_pose.py",
-    "test_orientation.py", "test_properties.py", "test_noise.py", "test_viapoints.py", "test_metrics.py",
-    "test_obstacles_qp.py", "test_obstacles_arm_closed_forms.py", "test_online_faults.py",
+    "pathwise/", "kernels/", "robots/", "test_arithmetic.py", "primitives/test_mll.py",
+    "primitives/test_primitive.py", "primitives/test_pose.py", "test_orientation.py", "test_properties.py",
+    "test_noise.py", "test_viapoints.py", "test_metrics.py", "obstacles/test_qp.py",
+    "obstacles/test_arm_closed_forms.py", "apps/test_online_faults.py",
 )
 
 
@@ -72,8 +73,7 @@ def pytest_collection_modifyitems(config, items):
             rel = Path(str(item.path)).resolve().relative_to(tests).as_posix()
         except ValueError:
             continue
-        # a folder by its path, a file by its name wherever it sits (tests move with the package)
-        if any(rel.startswith(p) if p.endswith("/") else rel.rsplit("/", 1)[-1] == p for p in NUMERICAL):
+        if any(rel.startswith(p) if p.endswith("/") else rel == p for p in NUMERICAL):
             item.add_marker(pytest.mark.numerical)
 
 

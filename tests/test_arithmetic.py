@@ -99,3 +99,12 @@ def test_the_feature_sum_differs_in_bits_and_agrees_to_its_bound(both, dtype):
     terms = (default["weight"].abs() @ (1 + angle)).double()
     tol = rounding_tol(terms, dtype, n=default["weight"].shape[-1], paths=2, probabilistic=True)
     assert float((a - b).abs().max()) <= tol
+
+
+def test_every_numerical_path_exists():
+    """A test file that moves must not drop out of the second arithmetic's run unnoticed."""
+    from conftest import NUMERICAL
+
+    tests = Path(__file__).resolve().parent
+    missing = [p for p in NUMERICAL if not (tests / p).exists()]
+    assert not missing, f"tests/conftest.py NUMERICAL names paths that do not exist: {missing}"
