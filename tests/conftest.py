@@ -91,7 +91,7 @@ def pytest_collection_modifyitems(config, items):
 # Where each bound is validated in float32 (the same comparison, the same formula at float32's eps,
 # so that a bound that holds in float64 only by luck fails): ``solve_tol`` in test_arithmetic.py
 # (two arithmetics' Gram solves) and pathwise/test_prepare.py (exact via-points); ``rounding_tol``
-# (probabilistic) in test_arithmetic.py (feature sums) and test_baselines.py (EM); the sample
+# (probabilistic) in test_arithmetic.py (feature sums) and baselines/test_baselines.py (EM); the sample
 # paths' rounding (pathwise/common.py) and ``_solved`` in pathwise/test_update.py (batch vs loop);
 # ``learned_mean_tol`` in pathwise/test_adapted.py (float32 against float64). A test using one
 # of them names it; a bound of its own says where it is validated.

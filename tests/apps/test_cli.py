@@ -13,7 +13,7 @@ import torchpwlfd
 from torchpwlfd import cli
 from torchpwlfd.benchmarks.table1 import METHODS
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _help(capsys, *argv: str) -> str:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from torchpwlfd.benchmarks import recordings
 
-PACKAGE = Path(__file__).resolve().parents[1] / "torchpwlfd"
+PACKAGE = Path(__file__).resolve().parents[2] / "torchpwlfd"
 
 
 def test_without_the_variables_nothing_is_found(monkeypatch):
