@@ -216,8 +216,9 @@ class ArmInverseKinematics:
         """
         if options is not None and not isinstance(options, IKOptions):
             raise TypeError(f"options must be an IKOptions, got {type(options).__name__}")
-        base = options if options is not None else IKOptions()
-        return IKSolver(self, dataclasses.replace(base, **changes) if changes else base)
+        if options is None:
+            return IKSolver(self, IKOptions(**changes))
+        return IKSolver(self, dataclasses.replace(options, **changes) if changes else options)
 
     def ik_step(
         self, like: torch.Tensor, damping: float = 1e-6, lm_damping: float = 0.1, max_step: float = 0.5,
