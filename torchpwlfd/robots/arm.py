@@ -45,6 +45,9 @@ class Arm(ArmKinematics, ArmInverseKinematics, torch.nn.Module):
 
     Build it with :meth:`from_urdf` (or a preset: :class:`~torchpwlfd.robots.IIWA`,
     :func:`~torchpwlfd.robots.panda`, :func:`~torchpwlfd.robots.adam`).
+    Code that solves IK again and again with the same settings builds the solver once:
+    ``solver = arm.ik_solver(position_tolerance=1e-4)`` (an :class:`~torchpwlfd.robots.IKSolver`),
+    then ``solver.solve(...)`` / ``solver.track(...)``.
 
     Attributes:
         urdf_path: the URDF file (absolute path).
