@@ -1,37 +1,72 @@
 """The fitted GP's posterior given the demonstrations, as adaptation reads it.
 
-:class:`PosteriorState` is the explicit contract between :class:`~torchpwlfd.GPMovementPrimitive`
-(which builds it after ``fit``, ``load_state_dict`` or ``.to()``) and
-:mod:`torchpwlfd.pathwise` (which only reads it): the kernel, the training data, the solved
-weights and factor, the standardisation, the time range, the learned mean at any times and
-orders, and every cache that adaptation keeps. The caches live here and nowhere else, so a new
-state is the one place where they are all cleared.
+:class:`PosteriorState` is the explicit, immutable contract between
+:class:`~torchpwlfd.GPMovementPrimitive` (which builds it after ``fit``, ``load_state_dict`` or
+``.to()``) and :mod:`torchpwlfd.pathwise` (which only reads it): the kernel, the training data,
+the solved weights and factor, the standardisation, the time range, the mean speed and the
+learned mean at any times and orders. What adaptation caches lives in the state's
+:class:`~torchpwlfd.posterior_cache.PosteriorCache` (one per state, with its own lock), so a new
+state is the one place where every cache starts empty.
 
 Units: the GPs work on standardised outputs ``(y - offset) / scale`` per dimension.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import threading
+from dataclasses import InitVar, dataclass, field
 from typing import Any, Callable
 
 import torch
 
 from torchpwlfd._validation import as_float_tensor, warn_at_caller
 from torchpwlfd.kernels import TimeKernel
+from torchpwlfd.posterior_cache import PosteriorCache
 
-__all__ = ["PosteriorState", "RESOLUTION"]
+__all__ = ["PosteriorState", "RESOLUTION", "learned_mean", "learned_mean_speed"]
 
 # Observations of the same order on the same dimension closer than this fraction of the kernel's
 # lengthscale are merged when they agree and rejected when they do not.
 RESOLUTION = 1e-6
-_FACTOR_CACHE_SIZE = 8  # via-time layouts whose factors are kept
-_GRID_CACHE_SIZE = 4  # grids whose learned mean is kept
 _MEAN_CHUNK = 1 << 17  # kernel values per dimension in one row chunk of the learned mean
 
 
+def learned_mean(kernel: TimeKernel, train_t: torch.Tensor, weights_column: torch.Tensor, t: torch.Tensor,
+                 order: torch.Tensor | int = 0) -> torch.Tensor:
+    """``d^order/dt^order`` of the standardised posterior mean ``k(t, X) weights``: `(*batch, D, T)`
+    for ``t (*batch, T)`` (``weights_column`` `(D, N, 1)`, ``order`` an int or per-time tensor).
+
+    In row chunks of about 2**17 kernel values per dimension on long 1-D grids (cache-sized:
+    1.5x faster for 1000 x 1000 here than one `(D, T, N)` tensor)."""
+    n = train_t.shape[0]
+    # derivatives keep more temporaries per kernel value: smaller chunks (measured 2x faster for
+    # the 512 x 500 velocity of fit)
+    rows = max(1, _MEAN_CHUNK // max(1, n) // (4 if isinstance(order, int) and order else 1))
+    if t.dim() != 1 or t.shape[0] <= 2 * rows or not isinstance(order, int):
+        return (kernel(t, train_t, order, 0) @ weights_column).squeeze(-1)
+    return torch.cat([(kernel(t[i:i + rows], train_t, order, 0) @ weights_column).squeeze(-1)
+                      for i in range(0, t.shape[0], rows)], dim=-1)
+
+
+def learned_mean_speed(kernel: TimeKernel, train_t: torch.Tensor, weights: torch.Tensor, scale: torch.Tensor,
+                       time_range: tuple[float, float]) -> torch.Tensor:
+    """Mean speed `()` of the learned mean over ``time_range`` (data units per second), on 512
+    points: its derivative where the kernel has one, else central differences (matern12 is not
+    differentiable). ``weights`` `(D, N)`, ``scale`` `(D,)`."""
+    lo, hi = time_range
+    grid = torch.linspace(lo, hi, 512, dtype=train_t.dtype, device=train_t.device)
+    column = weights.unsqueeze(-1)
+    if kernel.max_order >= 1:
+        velocity = learned_mean(kernel, train_t, column, grid, 1)
+    else:
+        velocity = torch.gradient(learned_mean(kernel, train_t, column, grid, 0), spacing=(grid,), dim=-1)[0]
+    return (velocity.T * scale).norm(dim=-1).mean()
+
+
+@dataclass(frozen=True, eq=False)
 class PosteriorState:
-    """The learned posterior, read-only for everything but its caches.
+    """The learned posterior, immutable; its caches are in ``cache``.
 
     Attributes:
         kernel: the learned :class:`~torchpwlfd.kernels.TimeKernel` (standardised units).
@@ -41,92 +76,92 @@ class PosteriorState:
         weights: `(D, N)` ``(K_XX + R)^-1 y``, so the mean is ``k(t, X) weights``.
         factor: `(D, N, N)` lower Cholesky factor of ``K_XX + R``.
         offset, scale: `(D,)` data = ``offset + scale * standardised``.
-        mean_speed: `()` mean speed of the learned mean (data units per second).
+        mean_speed: `()` mean speed of the learned mean (data units per second; see
+            :func:`learned_mean_speed`), given at construction.
         time_range: ``(t_min, t_max)`` the demonstrated time range in seconds (floats).
-        dtype, device, n_dims: of the numerics.
-        lock: guards the caches, so that several threads may adapt one model at once.
+        key: what the model checks to tell whether this state is still its own.
+        cache: the :class:`~torchpwlfd.posterior_cache.PosteriorCache` of this posterior (a new
+            one unless given); ``train_mean`` `(D, N)`, the standardised learned mean on
+            ``train_t`` when known, seeds it.
+        dtype, device, n_dims: of the numerics (derived).
+        lock: the cache's lock, so that several threads may adapt one model at once.
 
     Methods give the learned mean at any times and derivative orders (:meth:`mean`) and on grids
     seen before (:meth:`mean_on_grid`, cached).
     """
 
-    def __init__(self, kernel: TimeKernel, train_t: torch.Tensor, train_y: torch.Tensor, train_noise: torch.Tensor,
-                 weights: torch.Tensor, factor: torch.Tensor, offset: torch.Tensor, scale: torch.Tensor,
-                 mean_speed: torch.Tensor, time_range: tuple[float, float], *, key: Any = None,
-                 train_mean: torch.Tensor | None = None):
-        self.kernel = kernel
-        self.train_t, self.train_y, self.train_noise = train_t, train_y, train_noise
-        self.weights, self.factor = weights, factor
-        self.offset, self.scale, self.mean_speed = offset, scale, mean_speed
-        self.time_range = time_range
-        self.key = key  # what the model checks to tell whether this state is still its own
-        self.dtype, self.device, self.n_dims = train_t.dtype, train_t.device, int(weights.shape[0])
-        # derived once: read on every adaptation
-        self.views = kernel.views()
-        self.weights_column = weights.unsqueeze(-1)  # (D, N, 1)
-        self.inv_scale = 1.0 / scale
-        self.shift = -offset / scale  # standardised = y * inv_scale + shift
-        self.scale_column, self.offset_column = scale[:, None], offset[:, None]  # (D, 1)
-        self.min_gap = RESOLUTION * self.views.max_lengthscale  # via times closer than this are merged or rejected
-        # caches (all of them)
-        self.lock = threading.Lock()
-        self._factors: dict = {}  # via-time layout -> dict of factors (see pathwise.prepare)
-        self._grids: list[list] = []  # [grid, standardised mean (D, T), data (T, D) or None, data (D, T) or None]
-        if train_mean is not None:
-            self._grids.append([train_t, train_mean, None, None])
-        self.last_grid: torch.Tensor | None = None  # the grid the last adaptation was evaluated on
-        self.layouts: dict = {}  # small per-shape tensors of complete value observations
-        self._validated: tuple | None = None  # (tensor, version) of the last grid validated
+    kernel: TimeKernel
+    train_t: torch.Tensor
+    train_y: torch.Tensor
+    train_noise: torch.Tensor
+    weights: torch.Tensor
+    factor: torch.Tensor
+    offset: torch.Tensor
+    scale: torch.Tensor
+    mean_speed: torch.Tensor
+    time_range: tuple[float, float]
+    _: dataclasses.KW_ONLY
+    key: Any = None
+    train_mean: InitVar[torch.Tensor | None] = None
+    cache: PosteriorCache | None = None
+    # derived in the constructor from the fields above
+    dtype: torch.dtype = field(init=False, repr=False)
+    device: torch.device = field(init=False, repr=False)
+    n_dims: int = field(init=False, repr=False)
+    views: Any = field(init=False, repr=False)
+    weights_column: torch.Tensor = field(init=False, repr=False)
+    inv_scale: torch.Tensor = field(init=False, repr=False)
+    shift: torch.Tensor = field(init=False, repr=False)
+    scale_column: torch.Tensor = field(init=False, repr=False)
+    offset_column: torch.Tensor = field(init=False, repr=False)
+    min_gap: float = field(init=False, repr=False)
 
-    def __getstate__(self) -> dict:  # copies and pickles carry no lock and no caches
-        state = dict(self.__dict__)
-        del state["lock"]
-        state.update(_factors={}, last_grid=None, layouts={}, _validated=None,
-                     _grids=[item for item in self._grids if item[0] is self.train_t])
-        return state
+    def __post_init__(self, train_mean: torch.Tensor | None) -> None:
+        # derived once, read on every adaptation; set in the constructor, never changed after
+        init = object.__setattr__
+        init(self, "dtype", self.train_t.dtype)
+        init(self, "device", self.train_t.device)
+        init(self, "n_dims", int(self.weights.shape[0]))
+        init(self, "views", self.kernel.views())
+        init(self, "weights_column", self.weights.unsqueeze(-1))  # (D, N, 1)
+        init(self, "inv_scale", 1.0 / self.scale)
+        init(self, "shift", -self.offset / self.scale)  # standardised = y * inv_scale + shift
+        init(self, "scale_column", self.scale[:, None])  # (D, 1)
+        init(self, "offset_column", self.offset[:, None])
+        init(self, "min_gap", RESOLUTION * self.views.max_lengthscale)  # closer via times are merged or rejected
+        if self.cache is None:
+            init(self, "cache", PosteriorCache(self.train_t, train_mean))
 
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
-        self.lock = threading.Lock()
+    @property
+    def lock(self) -> threading.Lock:
+        return self.cache.lock
+
+    @property
+    def last_grid(self) -> torch.Tensor | None:
+        """The grid the last adaptation was evaluated on (kept in :attr:`cache`)."""
+        return self.cache.last_grid
 
     # --- the learned mean ----------------------------------------------------------------
 
     def mean(self, t: torch.Tensor, order: torch.Tensor | int = 0) -> torch.Tensor:
         """``d^order/dt^order`` of the standardised posterior mean: `(*batch, D, T)` for
-        ``t (*batch, T)`` (``order`` an int or per-time integer tensor).
-
-        ``k(t, X) weights`` in row chunks of about 2**17 kernel values per dimension on long 1-D
-        grids (cache-sized: 1.5x faster for 1000 x 1000 here than one `(D, T, N)` tensor)."""
-        n = self.train_t.shape[0]
-        # derivatives keep more temporaries per kernel value: smaller chunks (measured 2x faster for
-        # the 512 x 500 velocity of fit)
-        rows = max(1, _MEAN_CHUNK // max(1, n) // (4 if isinstance(order, int) and order else 1))
-        if t.dim() != 1 or t.shape[0] <= 2 * rows or not isinstance(order, int):
-            return (self.kernel(t, self.train_t, order, 0) @ self.weights_column).squeeze(-1)
-        return torch.cat([(self.kernel(t[i:i + rows], self.train_t, order, 0) @ self.weights_column).squeeze(-1)
-                          for i in range(0, t.shape[0], rows)], dim=-1)
+        ``t (*batch, T)`` (``order`` an int or per-time integer tensor; see :func:`learned_mean`)."""
+        return learned_mean(self.kernel, self.train_t, self.weights_column, t, order)
 
     def mean_on_grid(self, t: torch.Tensor, data_units: bool = False, dims_first: bool = False) -> torch.Tensor:
         """The standardised mean `(D, T)` on grid ``t (T,)``; with ``data_units`` the mean in data
         units, `(T, D)` (`(D, T)` with ``dims_first``). The last 4 grids are kept."""
-        with self.lock:
-            for item in self._grids:
-                grid = item[0]
-                if grid is t or (grid.shape == t.shape and grid.device == t.device and torch.equal(grid, t)):
-                    break
-            else:
-                item = None
-        if item is None:
-            item = [t.clone(), self.mean(t, 0), None, None]
-            with self.lock:
-                self._grids = [item] + self._grids[:_GRID_CACHE_SIZE - 1]
+        item = self.cache.grid_mean(t, self._mean_of_grid)
         if not data_units:
-            return item[1]
-        if item[3] is None:
-            dims_first_mean = torch.addcmul(self.offset_column, item[1], self.scale_column)  # (D, T)
-            item[2] = dims_first_mean.T.contiguous()
-            item[3] = dims_first_mean
-        return item[3] if dims_first else item[2]
+            return item.standardised
+        if item.data_dims_first is None:
+            dims_first_mean = torch.addcmul(self.offset_column, item.standardised, self.scale_column)  # (D, T)
+            item.data = dims_first_mean.T.contiguous()
+            item.data_dims_first = dims_first_mean
+        return item.data_dims_first if dims_first else item.data
+
+    def _mean_of_grid(self, t: torch.Tensor) -> torch.Tensor:
+        return self.mean(t, 0)
 
     def to_data(self, standardised: torch.Tensor, order: int = 0) -> torch.Tensor:
         """`(..., D, T)` standardised values (or derivatives) -> `(..., T, D)` data units."""
@@ -145,7 +180,7 @@ class PosteriorState:
         mean drifts back to the prior. A control loop evaluates on the same grid tensor again and
         again: a tensor validated before and not written to since (same in-place version counter)
         is not checked again."""
-        seen = self._validated
+        seen = self.cache.validated
         if seen is not None and seen[0] is t and seen[1] == t._version:
             if not (seen[2] or extrapolate):
                 self._warn_outside(name, seen[3])
@@ -159,9 +194,8 @@ class PosteriorState:
         if not (inside or extrapolate):
             self._warn_outside(name, span)
         if t.is_floating_point() and not t.requires_grad:
-            self._validated = (t, t._version, inside, span)
+            self.cache.validated = (t, t._version, inside, span)
         return t
-
     def _inside(self, t: torch.Tensor) -> tuple[bool, tuple[float, float]]:
         """Whether ``t`` lies in the time range, to the rounding of ``t``'s dtype."""
         if t.numel() == 0:
@@ -181,25 +215,14 @@ class PosteriorState:
 
     # --- caches --------------------------------------------------------------------------
 
-    def factor_entry(self, key: tuple) -> dict:
-        """The factor-cache entry for via-time layout ``key`` (a new empty one if absent), moved to
-        the most recently used end; the oldest are dropped beyond 8 layouts."""
-        with self.lock:
-            cache = self._factors
-            entry = cache.pop(key, None)
-            if entry is None:
-                entry = {}
-                while len(cache) >= _FACTOR_CACHE_SIZE:
-                    cache.pop(next(iter(cache)))
-            cache[key] = entry
-        return entry
+    def factor_entry(self, key: tuple):
+        """The cache's entry for via-time layout ``key`` (:meth:`PosteriorCache.factor_entry`)."""
+        return self.cache.factor_entry(key)
 
     def clear_factors(self) -> None:
         """Forget the factors kept per via-time layout (the learned mean on grids stays): what
         adaptation from scratch recomputes."""
-        with self.lock:
-            self._factors.clear()
-            self.last_grid = None
+        self.cache.clear_factors()
 
     def converted(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> "PosteriorState":
         """A new state with every tensor passed through ``fn`` (``nn.Module._apply``'s function:

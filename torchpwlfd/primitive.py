@@ -36,25 +36,12 @@ from torchpwlfd.data.demonstration import Demonstration
 from torchpwlfd.kernels import CANDIDATES, KernelSelection, TimeKernel, initial_hyperparameters, parse_spec, select_kernel
 from torchpwlfd.model_files import GP_DERIVED as _DERIVED, GP_PERSISTENT as _PERSISTENT, factorize as _factorize
 from torchpwlfd.pathwise import AdaptedPrimitive, Adapter
-from torchpwlfd.posterior import PosteriorState
+from torchpwlfd.posterior import PosteriorState, learned_mean_speed
 from torchpwlfd.viapoints import ViaPoints
 
 logger = logging.getLogger(__name__)
 
 __all__ = ["GPMovementPrimitive"]
-
-
-def _mean_speed(state: PosteriorState) -> torch.Tensor:
-    """Mean speed of the learned mean over the time range (data units per second), on 512 points:
-    its derivative where the kernel has one, else central differences (matern12 is not
-    differentiable)."""
-    lo, hi = state.time_range
-    grid = torch.linspace(lo, hi, 512, dtype=state.dtype, device=state.device)
-    if state.kernel.max_order >= 1:
-        velocity = state.mean(grid, 1)
-    else:
-        velocity = torch.gradient(state.mean(grid, 0), spacing=(grid,), dim=-1)[0]
-    return (velocity.T * state.scale).norm(dim=-1).mean()
 
 
 def _as_demonstrations(demos: Any) -> list[Demonstration]:
@@ -233,11 +220,11 @@ class GPMovementPrimitive(nn.Module):
         self.chol, self.alpha = chol, alpha
         self.noise_, self.demo_t = per_sample_noise, t
         self.t_range_ = torch.stack([t[0], t[-1]])
-        self.mean_speed_ = torch.zeros((), dtype=self.dtype, device=t.device)
+        lo, hi = self.t_range_.tolist()
+        self.mean_speed_ = learned_mean_speed(kernel, t_all, alpha, scale, (lo, hi))  # before the state: it holds it
         # the learned mean on the training inputs, the grid adapt() is most often asked for
         # (the demonstration's own clock): there it is free, K alpha = y - R alpha
-        state = self._build_state(ys - rs * alpha)
-        self.mean_speed_ = state.mean_speed = _mean_speed(state)
+        self._build_state(ys - rs * alpha)
         logger.info("fitted %s on %d points (D=%d)", spec, t_all.numel(), ys.shape[0])
         return self
 

@@ -114,7 +114,7 @@ def test_the_grid_prepared_from_the_last_evaluation(model):
         t_via = torch.sort(torch.rand(3, generator=g, dtype=F64) * 3).values
         y = torch.randn(3, 2, generator=g, dtype=F64)
         adapted = model.adapt(tp.ViaPoints(t=t_via, y=y))
-        assert adapted._spare is not None and torch.equal(adapted._spare, grid)
+        assert adapted._adaptation.spare is not None and torch.equal(adapted._adaptation.spare, grid)
         assert_within(adapted(grid), oracle(model, t_via, y, grid), adaptation_bound(model, t_via, y, grid))
     other = torch.linspace(0.0, 3.0, 101, dtype=F64)  # prepared for nothing: computed on demand
     assert_within(adapted(other), oracle(model, t_via, y, other), adaptation_bound(model, t_via, y, other))

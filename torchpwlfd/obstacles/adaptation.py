@@ -70,10 +70,12 @@ __all__ = ["adapt", "adapt_pose", "ObstacleAdaptedPrimitive", "ObstacleAdaptedPo
 
 # --------------------------------------------------------------------------- the core's internals
 def _correction_state(adapted) -> _CorrectionState:
-    """The one access to :class:`torchpwlfd.pathwise.AdaptedPrimitive` internals (the correction
-    kernel, the via observations and their Gram factor), to be re-pointed when pathwise moves."""
-    obs = adapted.obs
-    return _CorrectionState(adapted.kc, obs.times, obs.order_arg, obs.active, adapted.chol, adapted.state.scale)
+    """The obstacle-free adaptation's via-point correction (the correction kernel, the via
+    observations and their Gram factor), through its documented
+    :attr:`~torchpwlfd.pathwise.AdaptedPrimitive.via_correction`."""
+    via = adapted.via_correction
+    obs = via.obs
+    return _CorrectionState(via.kernel, obs.times, obs.order_arg, obs.active, via.chol, via.scale)
 
 
 # --------------------------------------------------------------------------- report and errors

@@ -1,22 +1,30 @@
 """The adapted primitive: a module that evaluates the corrected mean (or sample paths) on any
-time grid."""
+time grid.
+
+Its parts are typed: :class:`_Adaptation` what the preparation solved (fixed), :class:`_OnGrid`
+the kernel values on the grid evaluated last (replaced per grid), the solved tensors buffers.
+Other corrections on top of this one (the obstacle route) read :attr:`AdaptedPrimitive.via_correction`.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 from torch import nn
 
 from torchpwlfd._threads import elements, latency_path
-from torchpwlfd.pathwise.correction_kernels import correction_kernel
+from torchpwlfd.pathwise.correction_kernels import CorrectionKernel, correction_kernel
 from torchpwlfd.pathwise.observations import Observations
+from torchpwlfd.pathwise.paths import PosteriorPaths
 from torchpwlfd.pathwise.prepare import SPARE_GRID_LIMIT, AdaptOptions, Preparation, check_options, prepare
 from torchpwlfd.pathwise.update import apply_correction, block_diagonal
 from torchpwlfd.posterior import PosteriorState
+from torchpwlfd.posterior_cache import CrossOnGrid, FactorEntry
 from torchpwlfd.viapoints import ViaPoints
 
-__all__ = ["AdaptedPrimitive", "posterior_state_of"]
+__all__ = ["AdaptedPrimitive", "ViaCorrection", "posterior_state_of"]
 
 
 def posterior_state_of(model: Any) -> PosteriorState:
@@ -36,6 +44,54 @@ def _same_grid(grid: torch.Tensor | None, t: torch.Tensor) -> bool:
 def _output_elements(adapted: "AdaptedPrimitive", t: Any, *rest: Any) -> int:
     """`(S, *B, D) x T`: the size of an evaluation's output (the latency scope's estimate)."""
     return elements(adapted._buffers["weights"].shape[:-1], t)
+
+
+@dataclass(frozen=True)
+class ViaCorrection:
+    """The via-point correction of an :class:`AdaptedPrimitive`, as a further correction reads it.
+
+    Attributes:
+        kernel: the correction kernel ``k_c`` (standardised units).
+        obs: the via-point observations.
+        chol: `(*, D, K, K)` the masked Cholesky factor of ``k_c(t_o, t_o) + Sigma``.
+        scale: `(D,)` the posterior's output scale (data = offset + scale * standardised).
+    """
+
+    kernel: CorrectionKernel
+    obs: Observations
+    chol: torch.Tensor
+    scale: torch.Tensor
+
+
+@dataclass(frozen=True)
+class _Adaptation:
+    """What one adaptation solved and keeps: the posterior, the options, the correction kernel,
+    the observations, the sample paths (or None), the via-points; and the preparation's links
+    into the posterior's cache (``entry``) and its joint kernel call (``joint``, ``spare``), None
+    after a conversion."""
+
+    state: PosteriorState
+    options: AdaptOptions
+    kc: CorrectionKernel
+    obs: Observations
+    paths: PosteriorPaths | None
+    via_points: ViaPoints
+    entry: FactorEntry | None = None
+    joint: torch.Tensor | None = None
+    spare: torch.Tensor | None = None
+
+
+@dataclass(frozen=True)
+class _OnGrid:
+    """``k_c(t_o, t)`` on the grid evaluated last, its block-diagonal form and the prior there."""
+
+    grid: torch.Tensor | None = None
+    cross_t: torch.Tensor | None = None
+    prior_data: torch.Tensor | None = None
+    blocks: torch.Tensor | None = None
+
+
+_NO_GRID = _OnGrid()
 
 
 class AdaptedPrimitive(nn.Module):
@@ -65,31 +121,78 @@ class AdaptedPrimitive(nn.Module):
         state = posterior_state_of(model)
         opts = check_options(n_samples, generator, kernel, extrapolate, speed_factor, jitter, n_features,
                              residual_fn, paths)
-        self._install(state, opts, prepare(state, via_points, opts), via_points)
+        self._install(state, opts, prepare(state, via_points, opts, state.cache), via_points)
 
     def _install(self, state: PosteriorState, opts: AdaptOptions, prep: Preparation, vias: ViaPoints) -> None:
         obs = prep.obs
-        # plain attributes and a direct buffer update: adapt() sits on the real-time path
-        self.__dict__.update(
-            state=state, options=opts, kc=prep.kc, kernel_name=opts.kernel_name, obs=obs, paths=prep.paths,
-            n_samples=opts.n_samples, via_points=vias, batch_shape=vias.batch_shape, _entry=prep.entry,
-            _joint=prep.joint, _spare=prep.spare, _grid=None, _cross_t=None, _prior_data=None, _blocks=None)
+        self._adaptation = _Adaptation(state, opts, prep.kc, obs, prep.paths, vias, prep.entry, prep.joint, prep.spare)
+        self._on = _NO_GRID
+        # a direct buffer update: adapt() sits on the real-time path
         self._buffers.update(weights=prep.weights, weights_data=prep.weights * state.scale_column,
                              residual=prep.residual, chol=prep.chol, via_times=obs.times, via_orders=obs.orders,
                              via_active=obs.active)
 
     def _apply(self, fn, recurse=True):
         super()._apply(fn, recurse)
-        b, obs = self._buffers, self.obs
-        state = self.state.converted(fn)
+        b, old = self._buffers, self._adaptation
+        obs, state = old.obs, old.state.converted(fn)
         obs = Observations(times=b["via_times"], orders=b["via_orders"], targets=fn(obs.targets), active=b["via_active"],
                            noise=fn(obs.noise), via_index=fn(obs.via_index), blocks=obs.blocks, all_active=obs.all_active,
                            any_noise=obs.any_noise, time_key=obs.time_key)
-        self.__dict__.update(
-            state=state, kc=correction_kernel(state, self.options.kernel), obs=obs,
-            paths=None if self.paths is None else self.paths.converted(fn, state),
-            _entry=None, _joint=None, _spare=None, _grid=None, _cross_t=None, _prior_data=None, _blocks=None)
+        paths = None if old.paths is None else old.paths.converted(fn, state)
+        self._adaptation = _Adaptation(state, old.options, correction_kernel(state, old.options.kernel), obs, paths,
+                                       old.via_points)
+        self._on = _NO_GRID
         return self
+
+    # --- the parts -----------------------------------------------------------------------
+
+    @property
+    def state(self) -> PosteriorState:
+        """The posterior corrected (the model's, or a converted private copy after ``.to()``)."""
+        return self._adaptation.state
+
+    @property
+    def options(self) -> AdaptOptions:
+        return self._adaptation.options
+
+    @property
+    def kc(self) -> CorrectionKernel:
+        """The correction kernel ``k_c``."""
+        return self._adaptation.kc
+
+    @property
+    def kernel_name(self) -> str:
+        return self._adaptation.options.kernel_name
+
+    @property
+    def obs(self) -> Observations:
+        """The via-point observations."""
+        return self._adaptation.obs
+
+    @property
+    def paths(self) -> PosteriorPaths | None:
+        """The sample paths corrected (None for the mean prior)."""
+        return self._adaptation.paths
+
+    @property
+    def n_samples(self) -> int | None:
+        return self._adaptation.options.n_samples
+
+    @property
+    def via_points(self) -> ViaPoints:
+        return self._adaptation.via_points
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return self._adaptation.via_points.batch_shape
+
+    @property
+    def via_correction(self) -> ViaCorrection:
+        """The via-point correction's kernel, observations, factor and output scale: what a
+        further correction on top of this one (:func:`torchpwlfd.obstacles.adapt`) reads."""
+        a = self._adaptation
+        return ViaCorrection(a.kc, a.obs, self._buffers["chol"], a.state.scale)
 
     def condition_number(self) -> torch.Tensor:
         """2-norm condition number of each masked Gram matrix ``k_c(t_o, t_o) + Sigma``: `(*B, D)`
@@ -109,21 +212,21 @@ class AdaptedPrimitive(nn.Module):
         dtype = t_in.dtype if self.state.dtype == torch.float64 else self.state.dtype
         return out if out.dtype == dtype else out.to(dtype)
 
-    def _cached_cross(self, t: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-        """``k_c(t_o, t)`` from the model's factor cache or this preparation's joint kernel call."""
-        entry, state = self._entry, self.state
-        if entry is not None:
-            grid, cached = entry.get("cross", (None, None))
-            if _same_grid(grid, t):
-                return grid, cached
-        joint, spare = self._joint, self._spare
+    def _cached_cross(self, t: torch.Tensor) -> CrossOnGrid | None:
+        """``k_c(t_o, t)`` from the posterior's factor cache or this preparation's joint kernel call
+        (blocks None: not known)."""
+        a = self._adaptation
+        cached = None if a.entry is None else a.entry.cross
+        if cached is not None and _same_grid(cached.grid, t):
+            return cached
+        joint, spare, state = a.joint, a.spare, a.state
         if joint is not None and state.is_training_grid(t):
             # the grid is the training inputs: k(t_o, t) is a part of the joint evaluation
-            state.last_grid = None  # the next adaptation prepares no other grid
-            return state.train_t, joint.narrow(-1, self.obs.times.shape[-1], state.train_t.shape[0])
-        if joint is not None and _same_grid(spare, t):
-            return spare, joint.narrow(-1, joint.shape[-1] - spare.shape[0], spare.shape[0])  # prepared at adapt
-        return None, None
+            state.cache.last_grid = None  # the next adaptation prepares no other grid
+            return CrossOnGrid(state.train_t, joint.narrow(-1, a.obs.times.shape[-1], state.train_t.shape[0]), None)
+        if joint is not None and _same_grid(spare, t):  # prepared at adapt
+            return CrossOnGrid(spare, joint.narrow(-1, joint.shape[-1] - spare.shape[0], spare.shape[0]), None)
+        return None
 
     def _on_grid(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``k_c(t_o, t)`` `(*Bt, D, K, T)` and the prior in data units on grid ``t``, cached per grid.
@@ -131,26 +234,26 @@ class AdaptedPrimitive(nn.Module):
         The cross-covariance is kept as ``k_c(t_o, t)``: the layout in which one set's correction
         ``w^T k_c(t_o, t)`` is a fast product. The prior is `(D, T)` for the mean of one set,
         `(T, D)` for the mean of a batch, `(S, 1.., T, D)` for paths."""
-        if _same_grid(self._grid, t):
-            return self._cross_t, self._prior_data
-        state, entry = self.state, self._entry
-        one_mean = self.paths is None and self._buffers["weights"].dim() == 2
-        grid, cross_t = self._cached_cross(t)
-        blocks = None
-        if cross_t is not None and entry is not None and entry.get("cross", (None,))[0] is grid:
-            blocks = entry.get("blocks")
-        if cross_t is None:
-            cross_t = self.kc(self.obs.times, t, self.obs.order_arg, 0)  # (*Bt, D, K, T)
-            grid = t.clone()  # one private copy of the grid for every cache below
-            if self.kc is state.kernel and t.dim() == 1 and t.shape[0] <= SPARE_GRID_LIMIT:
-                state.last_grid = grid  # the next adaptation prepares it too
+        on = self._on
+        if _same_grid(on.grid, t):
+            return on.cross_t, on.prior_data
+        a = self._adaptation
+        state, kc = a.state, a.kc
+        one_mean = a.paths is None and self._buffers["weights"].dim() == 2
+        cached = self._cached_cross(t)
+        if cached is None:
+            cross_t = kc(a.obs.times, t, a.obs.order_arg, 0)  # (*Bt, D, K, T)
+            grid, blocks = t.clone(), None  # one private copy of the grid for every cache below
+            if kc is state.kernel and t.dim() == 1 and t.shape[0] <= SPARE_GRID_LIMIT:
+                state.cache.last_grid = grid  # the next adaptation prepares it too
+        else:
+            grid, cross_t, blocks = cached.grid, cached.cross_t, cached.blocks
         if blocks is None and cross_t.dim() == 3 and not one_mean:
             blocks = block_diagonal(cross_t.transpose(-1, -2))
-        if entry is not None:
-            entry["cross"] = (grid, cross_t)
-            entry["blocks"] = blocks
+        if a.entry is not None:
+            a.entry.cross = CrossOnGrid(grid, cross_t, blocks)  # one assignment: other threads see all or none
         prior = self._prior_on(grid, one_mean)
-        self.__dict__.update(_grid=grid, _cross_t=cross_t, _prior_data=prior, _blocks=blocks)
+        self._on = _OnGrid(grid, cross_t, prior, blocks)
         return cross_t, prior
 
     def _prior_on(self, grid: torch.Tensor, one_mean: bool) -> torch.Tensor:
@@ -176,7 +279,7 @@ class AdaptedPrimitive(nn.Module):
             # one set, mean prior: (D, 1, K) x (D, K, T) on top of the mean (D, T), returned as (T, D)
             out = torch.baddbmm(prior.unsqueeze(1), w.unsqueeze(1), cross_t).squeeze(1).transpose(0, 1)
         else:
-            out = apply_correction(cross_t.transpose(-1, -2), w, prior, self._blocks)
+            out = apply_correction(cross_t.transpose(-1, -2), w, prior, self._on.blocks)
         return self._output(out, t_in)
 
     @latency_path(_output_elements)
@@ -203,7 +306,7 @@ class AdaptedPrimitive(nn.Module):
         """``d^order/dt^order`` of the adapted trajectory, same shapes as :meth:`forward`."""
         if isinstance(order, bool) or order not in (0, 1, 2):
             raise ValueError(f"order must be 0, 1 or 2, got {order!r}")
-        if order > getattr(self.kc, "max_order", 2):
+        if order > self.kc.max_order:
             raise ValueError(f"order {order} exceeds what the correction kernel supports")
         t_in, ts = self._times(t)
         state = self.state

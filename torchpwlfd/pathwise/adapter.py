@@ -67,8 +67,8 @@ class Adapter(nn.Module):
         template = ViaPoints(t=t_via, y=zeros, direction=torch.ones_like(zeros) if direction else None)
         adapted = AdaptedPrimitive(state, template, kernel=kernel, extrapolate=extrapolate, speed_factor=speed_factor,
                                    jitter=jitter, n_samples=n_samples, generator=generator, n_features=n_features)
-        self.__dict__.update(state=state, options=adapted.options, direction=direction, paths=adapted.paths,
-                             n_samples=n_samples, n_via=m)
+        self.state, self.options, self.paths = state, adapted.options, adapted.paths  # none of them a module
+        self.direction, self.n_samples, self.n_via = direction, n_samples, m
         obs = adapted.obs
         inv = self._inverse(adapted)
         cross = adapted.kc(obs.times, t, obs.order_arg, 0).transpose(-1, -2)  # (D, T, K)
@@ -112,7 +112,7 @@ class Adapter(nn.Module):
     def _apply(self, fn, recurse=True):
         super()._apply(fn, recurse)
         state = self.state.converted(fn)
-        self.__dict__.update(state=state, paths=None if self.paths is None else self.paths.converted(fn, state))
+        self.state, self.paths = state, None if self.paths is None else self.paths.converted(fn, state)
         return self
 
     def _targets(self, y: torch.Tensor, direction: Any) -> tuple[torch.Tensor, torch.Tensor | None, bool]:

@@ -3,17 +3,41 @@ posterior kernel, or a user's GPyTorch kernel (closed forms where its structure 
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import torch
 
 from torchpwlfd.kernels import TimeKernel
 from torchpwlfd.posterior import PosteriorState
 
-__all__ = ["PosteriorKernel", "GPyTorchCorrectionKernel", "closed_form_kernel", "correction_kernel"]
+__all__ = ["CorrectionKernel", "PosteriorKernel", "GPyTorchCorrectionKernel", "closed_form_kernel", "correction_kernel"]
 
 
-class PosteriorKernel:
+@runtime_checkable
+class CorrectionKernel(Protocol):
+    """What the pathwise update needs of a correction kernel ``k_c`` (standardised units).
+
+    Implemented by the learned :class:`~torchpwlfd.kernels.TimeKernel` (structurally),
+    :class:`PosteriorKernel` and :class:`GPyTorchCorrectionKernel`.
+
+    Attributes:
+        max_order: the highest derivative order per argument the kernel can give (0, 1 or 2).
+    """
+
+    max_order: int
+
+    def __call__(self, t1: torch.Tensor, t2: torch.Tensor, order1: torch.Tensor | int = 0,
+                 order2: torch.Tensor | int = 0) -> torch.Tensor:
+        """``d^order1_t d^order2_t' k_c(t1, t2)``: `(*, D, n1, n2)` for ``t1 (*, n1)``, ``t2 (*, n2)``
+        (orders an int or a per-time integer tensor)."""
+        ...
+
+    def diag(self, t: torch.Tensor, order: int = 0) -> torch.Tensor:
+        """``d^o_t d^o_t' k_c(t, t)`` at equal times: `(*, D, n)` for ``t (*, n)``."""
+        ...
+
+
+class PosteriorKernel(CorrectionKernel):
     """The learned GP's posterior kernel (given the demonstrations), in standardised units.
 
     ``k_post(a, b) = k(a, b) - k(a, X) (K_XX + R)^-1 k(X, b)``, derivatives included.
@@ -41,7 +65,7 @@ class PosteriorKernel:
         return s.kernel.diag(t, order) - v.pow(2).sum(-2)
 
 
-class GPyTorchCorrectionKernel:
+class GPyTorchCorrectionKernel(CorrectionKernel):
     """A user's GPyTorch kernel used as correction kernel ``k_c``.
 
     It is evaluated on raw times (seconds) and read in data units (divided by each dimension's
@@ -137,7 +161,7 @@ def closed_form_kernel(kernel, state: PosteriorState) -> TimeKernel | None:
                       0.0, **kw)
 
 
-def correction_kernel(state: PosteriorState, kernel: Any):
+def correction_kernel(state: PosteriorState, kernel: Any) -> CorrectionKernel:
     """The correction kernel ``k_c`` named by ``kernel`` (see :meth:`GPMovementPrimitive.adapt`):
     a callable ``k_c(t1, t2, order1, order2) -> (*, D, n1, n2)`` with ``diag(t, order)`` and
     ``max_order``, in standardised units."""

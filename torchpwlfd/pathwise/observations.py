@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import torch
 
 from torchpwlfd.posterior import RESOLUTION, PosteriorState
+from torchpwlfd.posterior_cache import PosteriorCache
 from torchpwlfd.viapoints import ViaPoints
 
 __all__ = ["Observations", "build_observations", "merge_close", "check_time_range", "needs_merge"]
@@ -56,17 +57,13 @@ class Observations:
         return self.times[..., start:stop]
 
 
-_LAYOUTS: dict = {}
-
-
-def _layout(m: int, block_orders: tuple[int, ...], device) -> tuple[torch.Tensor, torch.Tensor]:
-    """Cached ``orders`` and ``via_index`` vectors `(K,)` of a block layout."""
-    key = (m, block_orders, str(device))
-    if key not in _LAYOUTS:
+def _layout(cache: PosteriorCache, m: int, block_orders: tuple[int, ...], device) -> tuple[torch.Tensor, torch.Tensor]:
+    """``orders`` and ``via_index`` vectors `(K,)` of a block layout, kept in the posterior's cache."""
+    def build() -> tuple[torch.Tensor, torch.Tensor]:
         orders = torch.tensor([o for o in block_orders for _ in range(m)], dtype=torch.long, device=device)
-        index = torch.arange(m, device=device).repeat(len(block_orders))
-        _LAYOUTS[key] = (orders, index)
-    return _LAYOUTS[key]
+        return orders, torch.arange(m, device=device).repeat(len(block_orders))
+
+    return cache.layout(("orders", m, block_orders, str(device)), build)
 
 
 def check_time_range(state: PosteriorState, times: list[float] | torch.Tensor) -> None:
@@ -114,20 +111,22 @@ def complete_values(state: PosteriorState, vias: ViaPoints) -> bool:
         and vias.y.shape[-1] == state.n_dims and vias.y.device == state.device
 
 
-def value_observations(state: PosteriorState, vias: ViaPoints, times: list[float]) -> Observations:
-    """:func:`build_observations` for :func:`complete_values` via-points (already validated)."""
+def value_observations(state: PosteriorState, vias: ViaPoints, times: list[float],
+                       cache: PosteriorCache | None = None) -> Observations:
+    """:func:`build_observations` for :func:`complete_values` via-points (already validated);
+    the small layout tensors are kept in ``cache`` (default: the state's)."""
+    cache = state.cache if cache is None else cache
     t, y = vias.t, vias.y
     m = len(times)
     targets = torch.addcmul(state.shift, y, state.inv_scale).transpose(-1, -2)  # (*B, D, M) standardised
-    layout = state.layouts.get(targets.shape)
-    if layout is None:
-        if len(state.layouts) >= 64:  # many batch shapes: keep the memo small
-            state.layouts = {}
-        orders, via_index = _layout(m, (0,), t.device)
-        layout = (orders, via_index, torch.ones((), dtype=torch.bool, device=t.device).expand(targets.shape),
-                  torch.zeros((), dtype=t.dtype, device=t.device).expand(targets.shape))
-        state.layouts[targets.shape] = layout
-    orders, via_index, active, noise = layout
+    shape = targets.shape
+
+    def build() -> tuple[torch.Tensor, ...]:
+        orders, via_index = _layout(cache, m, (0,), t.device)
+        return (orders, via_index, torch.ones((), dtype=torch.bool, device=t.device).expand(shape),
+                torch.zeros((), dtype=t.dtype, device=t.device).expand(shape))
+
+    orders, via_index, active, noise = cache.layout(("values", shape), build)
     return Observations(times=t, orders=orders, targets=targets, active=active, noise=noise, via_index=via_index,
                         blocks=((0, 0, m),), all_active=True, any_noise=False, time_key=tuple(times))
 
@@ -191,13 +190,16 @@ def _derivative_blocks(state: PosteriorState, vias: ViaPoints, blocks: _Blocks, 
 
 
 def build_observations(state: PosteriorState, vias: ViaPoints, *, speed_factor: float = 2.0,
-                       extrapolate: bool = False, check_resolution: bool = True) -> Observations:
+                       extrapolate: bool = False, check_resolution: bool = True,
+                       cache: PosteriorCache | None = None) -> Observations:
     """Turn via-points into standardised scalar observations for a model's posterior ``state``
     (``model.posterior_state()``), validated: type, dimension, device, time range (unless
     ``extrapolate``), derivative orders the kernel supports, and (``check_resolution``) close
-    via times merged or rejected."""
+    via times merged or rejected. Small layout tensors are kept in ``cache`` (default: the
+    state's :class:`~torchpwlfd.posterior_cache.PosteriorCache`)."""
     if not isinstance(state, PosteriorState):
         state = state.posterior_state()  # a fitted GPMovementPrimitive
+    cache = state.cache if cache is None else cache
     values = complete_values(state, vias)  # implies what _check_vias checks
     if not values:
         _check_vias(state, vias)
@@ -206,16 +208,16 @@ def build_observations(state: PosteriorState, vias: ViaPoints, *, speed_factor: 
     if not extrapolate:
         check_time_range(state, time_list if time_list is not None else t)
     if values:
-        obs = value_observations(state, vias, time_list)
+        obs = value_observations(state, vias, time_list, cache)
     else:
-        obs = _general_observations(state, vias, t, time_list, speed_factor)
+        obs = _general_observations(state, cache, vias, t, time_list, speed_factor)
     if check_resolution and needs_merge(state, time_list if time_list is not None else obs.block_times(0)):
         merge_close(obs, state.kernel.lengthscale)
     return obs
 
 
-def _general_observations(state: PosteriorState, vias: ViaPoints, t: torch.Tensor, time_list: list | None,
-                          speed_factor: float) -> Observations:
+def _general_observations(state: PosteriorState, cache: PosteriorCache, vias: ViaPoints, t: torch.Tensor,
+                          time_list: list | None, speed_factor: float) -> Observations:
     m = vias.n_points
     blocks = _Blocks(state)
     if vias.y is not None:
@@ -223,7 +225,7 @@ def _general_observations(state: PosteriorState, vias: ViaPoints, t: torch.Tenso
         blocks.add(0, y, ~torch.isnan(y), None if vias.noise is None else vias.noise.to(state.dtype))
     _derivative_blocks(state, vias, blocks, speed_factor)
     cat = (lambda xs: xs[0] if len(xs) == 1 else torch.cat(xs, dim=-1))
-    orders, via_index = _layout(m, tuple(blocks.orders), state.device)
+    orders, via_index = _layout(cache, m, tuple(blocks.orders), state.device)
     obs = Observations(
         times=t if len(blocks.orders) == 1 else t.repeat(*([1] * (t.dim() - 1)), len(blocks.orders)),
         orders=orders, targets=cat(blocks.targets), active=cat(blocks.active), noise=cat(blocks.noise),

@@ -7,7 +7,9 @@ observations are built in a few operations (:func:`~torchpwlfd.pathwise.observat
 one kernel evaluation ``k(t_o, [t_o, X, grid])`` gives the Gram matrix, the learned mean at the
 via times and the cross-covariance on the training inputs and on the grid the last adaptation
 was evaluated on (a control loop's), and the factors that depend on the via times only are
-kept per model (:meth:`~torchpwlfd.posterior.PosteriorState.factor_entry`).
+kept per model (:meth:`~torchpwlfd.posterior_cache.PosteriorCache.factor_entry`, typed
+:class:`~torchpwlfd.posterior_cache.FactorEntry`). The posterior's cache is passed to every step
+that reads or writes it.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from torchpwlfd.pathwise.observations import Observations, build_observations, m
 from torchpwlfd.pathwise.paths import PosteriorPaths
 from torchpwlfd.pathwise.solve import check_misfit, solve_weights, well_conditioned
 from torchpwlfd.posterior import PosteriorState
+from torchpwlfd.posterior_cache import FactorEntry, PosteriorCache
 from torchpwlfd.viapoints import ViaPoints
 
 __all__ = ["AdaptOptions", "Preparation", "check_options", "prepare"]
@@ -93,7 +96,7 @@ class Preparation:
         obs: the observations; kc: the correction kernel; paths: the sample paths (or None).
         weights: `(*B, D, K)` (or `(S, *B, D, K)`) standardised solve weights.
         residual: the residuals they solve for; chol: the masked Cholesky factor `(*, D, K, K)`.
-        entry: the model's factor-cache entry for these via times (or None).
+        entry: the posterior cache's entry for these via times (or None).
         joint: ``k(t_o, [t_o, X, spare])`` from the preparation (or None); spare: the grid it
             covers beyond the training inputs (or None).
     """
@@ -104,31 +107,31 @@ class Preparation:
     weights: torch.Tensor
     residual: torch.Tensor
     chol: torch.Tensor
-    entry: dict | None
+    entry: FactorEntry | None
     joint: torch.Tensor | None
     spare: torch.Tensor | None
 
 
-def _factor_entry(state: PosteriorState, opts: AdaptOptions, obs: Observations) -> dict | None:
+def _factor_entry(cache: PosteriorCache, opts: AdaptOptions, obs: Observations) -> FactorEntry | None:
     """The model's cache entry for this layout of via times; None where caching does not apply
     (user kernels, masked or noisy observations, per-set times, jitter)."""
     if not isinstance(opts.kernel, str) or not obs.all_active or obs.any_noise or obs.times.dim() != 1 \
             or opts.jitter != 0.0:
         return None
-    return state.factor_entry((opts.kernel, obs.blocks, obs.time_key))
+    return cache.factor_entry((opts.kernel, obs.blocks, obs.time_key))
 
 
-def _resolve_close(state: PosteriorState, obs: Observations, entry: dict | None) -> dict | None:
+def _resolve_close(state: PosteriorState, obs: Observations, entry: FactorEntry | None) -> FactorEntry | None:
     """Via-points closer than the kernel resolves: merged when they agree, else an error; decided
     once per cached layout (it depends on the times only)."""
-    if entry is not None and entry.get("separated"):
+    if entry is not None and entry.separated:
         return entry
     if needs_merge(state, obs.time_key if obs.time_key is not None else obs.block_times(0)):
         merge_close(obs, state.kernel.lengthscale)
         if not obs.all_active:
             return None  # a merge changed the layout
     if entry is not None:
-        entry["separated"] = True
+        entry.separated = True
     return entry
 
 
@@ -142,8 +145,8 @@ def _joint_kernel(state: PosteriorState, obs: Observations, spare: torch.Tensor 
     return state.kernel(obs.times, both, obs.orders, torch.cat([obs.orders, zeros]))
 
 
-def _prior_at_observations(state: PosteriorState, kc: Any, obs: Observations, entry: dict | None,
-                           paths: PosteriorPaths | None, batch_dims: int):
+def _prior_at_observations(state: PosteriorState, cache: PosteriorCache, kc: Any, obs: Observations,
+                           entry: FactorEntry | None, paths: PosteriorPaths | None, batch_dims: int):
     """The prior at the observations `(*, D, K)` (standardised), the Gram matrix when it came out
     of the same kernel call, and that call's joint evaluation and spare grid."""
     if paths is not None:
@@ -151,11 +154,11 @@ def _prior_at_observations(state: PosteriorState, kc: Any, obs: Observations, en
         while prior_obs.dim() < batch_dims + 3:
             prior_obs = prior_obs.unsqueeze(1)
         return prior_obs, None, None, None
-    if entry is not None and "prior_obs" in entry:
-        return entry["prior_obs"], None, None, None
+    if entry is not None and entry.prior_obs is not None:
+        return entry.prior_obs, None, None, None
     gram = joint = spare = None
     if kc is state.kernel and obs.times.dim() == 1:
-        spare = state.last_grid
+        spare = cache.last_grid
         joint = _joint_kernel(state, obs, spare)
         k, n = obs.times.shape[-1], state.train_t.shape[0]
         gram = joint.narrow(-1, 0, k)
@@ -165,20 +168,21 @@ def _prior_at_observations(state: PosteriorState, kc: Any, obs: Observations, en
     else:
         prior_obs = state.mean(obs.times, obs.order_arg)  # (*Bt, D, K)
     if entry is not None:
-        entry["prior_obs"] = prior_obs
+        entry.prior_obs = prior_obs
     return prior_obs, gram, joint, spare
 
 
-def _solve(kc: Any, obs: Observations, residual: torch.Tensor, jitter: float, entry: dict | None,
+def _solve(kc: Any, obs: Observations, residual: torch.Tensor, jitter: float, entry: FactorEntry | None,
            gram: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
     """Weights and factor: a cached factor is reused (its accuracy decided once, on its first
     reuse, and checked for every residual where it is not well conditioned)."""
-    if entry is not None and "chol" in entry:
-        chol, system = entry["chol"], entry["system"]
+    factor = None if entry is None else entry.factor
+    if factor is not None:
+        chol, system = factor
         weights = torch.cholesky_solve(residual.unsqueeze(-1), chol).squeeze(-1)
-        if "safe" not in entry:
-            entry["safe"] = well_conditioned(system)
-        if not entry["safe"]:
+        if entry.safe is None:
+            entry.safe = well_conditioned(system)
+        if not entry.safe:
             check_misfit(system, weights, residual)
         return weights, chol
     if gram is None:
@@ -186,22 +190,27 @@ def _solve(kc: Any, obs: Observations, residual: torch.Tensor, jitter: float, en
     weights, chol, system = solve_weights(gram, residual, None if obs.all_active else obs.active,
                                           obs.noise if obs.any_noise else None, jitter)
     if entry is not None:
-        entry.update(chol=chol, system=system)
+        entry.factor = (chol, system)  # one assignment: other threads see both or neither
     return weights, chol
 
 
-def prepare(state: PosteriorState, vias: ViaPoints, opts: AdaptOptions) -> Preparation:
-    """Validate ``vias`` against the model's posterior ``state`` and solve the update."""
+def prepare(state: PosteriorState, vias: ViaPoints, opts: AdaptOptions,
+            cache: PosteriorCache | None = None) -> Preparation:
+    """Validate ``vias`` against the model's posterior ``state`` and solve the update, reading
+    and filling ``cache`` (the posterior's :class:`~torchpwlfd.posterior_cache.PosteriorCache`;
+    default ``state.cache``)."""
+    cache = state.cache if cache is None else cache
     obs = build_observations(state, vias, speed_factor=opts.speed_factor, extrapolate=opts.extrapolate,
-                             check_resolution=False)
+                             check_resolution=False, cache=cache)
     kc = correction_kernel(state, opts.kernel)
-    entry = _resolve_close(state, obs, _factor_entry(state, opts, obs))
+    entry = _resolve_close(state, obs, _factor_entry(cache, opts, obs))
     paths = None
     if opts.n_samples is not None:
         # paths= : sample paths drawn before (an Adapter's), corrected again
         paths = opts.paths if opts.paths is not None else PosteriorPaths(state, opts.n_samples, opts.n_features,
                                                                          opts.generator)
-    prior_obs, gram, joint, spare = _prior_at_observations(state, kc, obs, entry, paths, len(vias.batch_shape))
+    prior_obs, gram, joint, spare = _prior_at_observations(state, cache, kc, obs, entry, paths,
+                                                           len(vias.batch_shape))
     residual = obs.targets - prior_obs if opts.residual_fn is None else opts.residual_fn(obs, prior_obs)
     weights, chol = _solve(kc, obs, residual, opts.jitter, entry, gram)
     return Preparation(obs, kc, paths, weights, residual, chol, entry, joint, spare)

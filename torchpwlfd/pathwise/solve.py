@@ -10,11 +10,28 @@ import torch
 
 from torchpwlfd._validation import warn_at_caller
 
-__all__ = ["cholesky", "misfit", "check_misfit", "well_conditioned", "solve_weights"]
+__all__ = ["jitter_term", "cholesky", "misfit", "check_misfit", "well_conditioned", "solve_weights"]
 
 # A solve that misses its via-points by more than this fraction of the data's standard deviation
 # (standardised units) warns.
 MISFIT_WARNING = 1e-3
+
+
+def jitter_term(diag: torch.Tensor, jitter: float, *, relative_to: str = "entry") -> torch.Tensor:
+    """What ``jitter`` adds to the diagonal `(*, K)` of a Gram matrix: the one meaning of jitter.
+
+    ``jitter`` is a fraction of the Gram matrix's own diagonal: each entry ``G_ii`` gets
+    ``jitter x |G_ii|`` (``relative_to="entry"``, what adaptation's ``jitter=`` means), so
+    values and derivative observations of different scales are regularised alike.
+    :func:`~torchpwlfd.pathwise.pathwise_update` documents its argument relative to the mean
+    diagonal; it is converted here, in this one place (``relative_to="mean"``: ``jitter x
+    mean_i G_ii`` for every entry), and gives the same numbers as before.
+    """
+    if relative_to == "entry":
+        return jitter * diag.abs()
+    if relative_to == "mean":
+        return jitter * diag.mean(-1, keepdim=True).expand_as(diag)
+    raise ValueError(f"relative_to must be 'entry' or 'mean', got {relative_to!r}")
 
 
 def cholesky(matrix: torch.Tensor) -> torch.Tensor:
@@ -83,7 +100,8 @@ def solve_weights(gram: torch.Tensor, residual: torch.Tensor, active: torch.Tens
         residual: `(*, D, K)` targets minus the prior at the observations.
         active: `(*, D, K)` which observations constrain the path; None: all of them.
         noise: `(*, D, K)` observation noise variances, or None.
-        jitter: relative diagonal jitter (0: none unless a factorisation fails).
+        jitter: relative diagonal jitter, ``jitter x |G_ii|`` (:func:`jitter_term`; 0: none
+            unless a factorisation fails).
 
     Returns:
         the weights `(*, D, K)`, the Cholesky factor `(*, D, K, K)` and the system matrix it
@@ -96,7 +114,7 @@ def solve_weights(gram: torch.Tensor, residual: torch.Tensor, active: torch.Tens
     else:
         system = gram
         diag = gram.diagonal(dim1=-2, dim2=-1)
-        extra = jitter * diag.abs()
+        extra = jitter_term(diag, jitter)
         if noise is not None:
             extra = extra + noise
         if active is not None:

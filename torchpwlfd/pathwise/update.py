@@ -8,7 +8,7 @@ import math
 import torch
 
 from torchpwlfd._validation import as_float_tensor
-from torchpwlfd.pathwise.solve import check_misfit, cholesky
+from torchpwlfd.pathwise.solve import check_misfit, cholesky, jitter_term
 
 __all__ = ["pathwise_update", "apply_correction", "block_diagonal"]
 
@@ -33,8 +33,9 @@ def pathwise_update(
         cross_covariance: `(*batch, T, M)` ``k_c(t, t_o)``.
         gram: `(*batch, M, M)` ``k_c(t_o, t_o)``.
         noise: `(*batch, M)` observation noise variances (default 0).
-        jitter: added to the diagonal relative to its mean; by default none, and a factorisation
-            that fails gets adaptive jitter (``psd_safe_cholesky``).
+        jitter: added to the diagonal relative to its mean, ``jitter x mean_i G_ii`` (converted
+            to the one meaning of jitter by :func:`~torchpwlfd.pathwise.solve.jitter_term`); by
+            default none, and a factorisation that fails gets adaptive jitter (``psd_safe_cholesky``).
 
     Returns:
         `(*batch, T)` the corrected values.
@@ -66,7 +67,7 @@ def pathwise_update(
     if not (math.isfinite(jitter) and jitter >= 0):
         raise ValueError(f"jitter must be a finite non-negative number, got {jitter}")
     diag = gram.diagonal(dim1=-2, dim2=-1)
-    extra = jitter * diag.mean(-1, keepdim=True).expand_as(diag)
+    extra = jitter_term(diag, jitter, relative_to="mean")  # this function's documented jitter, converted there
     if noise is not None:
         extra = extra + noise
     system = gram + torch.diag_embed(extra)
