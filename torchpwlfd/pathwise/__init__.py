@@ -31,13 +31,16 @@ Latency: with 3 via-points the update is a few microseconds of arithmetic and a 
 tensor-operation overhead, so the common case (mean prior, learned kernel, exact and complete
 value via-points at times shared by every set) is specialised inside the one preparation
 pipeline (:mod:`~torchpwlfd.pathwise.prepare`); factors that depend only on the via *times* are
-kept per model for the last 8 layouts, the learned mean for the last 4 grids; :class:`Adapter`
-precomputes everything but the values (mean or sample paths).
+kept for the last 8 layouts, the learned mean for the last 4 grids, both in the posterior's one
+:class:`~torchpwlfd.posterior_cache.PosteriorCache` (typed entries, its own lock), which the
+pipeline is handed explicitly; :class:`Adapter` precomputes everything but the values (mean or
+sample paths).
 
 Modules, one concept each:
 
 - :mod:`~torchpwlfd.pathwise.update`: the update as a tensor function, applying a correction;
-- :mod:`~torchpwlfd.pathwise.correction_kernels`: learned, posterior and GPyTorch kernels;
+- :mod:`~torchpwlfd.pathwise.correction_kernels`: the :class:`CorrectionKernel` protocol; learned,
+  posterior and GPyTorch kernels;
 - :mod:`~torchpwlfd.pathwise.observations`: via-points as scalar observations, merging;
 - :mod:`~torchpwlfd.pathwise.solve`: the masked solve and its accuracy check;
 - :mod:`~torchpwlfd.pathwise.prepare`: the preparation pipeline (options to solved weights);
@@ -51,7 +54,12 @@ imports the model.
 
 from torchpwlfd.pathwise.adapted import AdaptedPrimitive
 from torchpwlfd.pathwise.adapter import Adapter
-from torchpwlfd.pathwise.correction_kernels import GPyTorchCorrectionKernel, PosteriorKernel, correction_kernel
+from torchpwlfd.pathwise.correction_kernels import (
+    CorrectionKernel,
+    GPyTorchCorrectionKernel,
+    PosteriorKernel,
+    correction_kernel,
+)
 from torchpwlfd.pathwise.observations import Observations, build_observations
 from torchpwlfd.pathwise.paths import PosteriorPaths
 from torchpwlfd.pathwise.update import pathwise_update
@@ -62,6 +70,7 @@ __all__ = [
     "Adapter",
     "Observations",
     "build_observations",
+    "CorrectionKernel",
     "PosteriorKernel",
     "GPyTorchCorrectionKernel",
     "correction_kernel",
