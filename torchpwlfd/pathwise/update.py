@@ -81,7 +81,6 @@ def pathwise_update(
     return prior + (cross_covariance @ weights).squeeze(-1)
 
 
-_SPARE_GRID_LIMIT = 8192  # longest grid an adaptation prepares before it is asked for
 BLOCK_LIMIT = 1 << 23  # elements of the block-diagonal cross-covariance kept for one GEMM
 
 
