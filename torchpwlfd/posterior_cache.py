@@ -24,9 +24,11 @@ GRID_CACHE_SIZE = 4  # grids whose learned mean is kept
 LAYOUT_CACHE_SIZE = 64  # observation layouts (batch shapes) kept; many shapes: the memo starts again
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class CrossOnGrid:
-    """``k_c(t_o, t)`` `(*Bt, D, K, T)` on one grid and its block-diagonal form (or None)."""
+    """``k_c(t_o, t)`` `(*Bt, D, K, T)` on one grid and its block-diagonal form (or None); never
+    changed after construction, only replaced whole (slots, not frozen: built on the real-time
+    path, where a frozen dataclass's constructor costs 4x as much)."""
 
     grid: torch.Tensor
     cross_t: torch.Tensor

@@ -63,12 +63,14 @@ class ViaCorrection:
     scale: torch.Tensor
 
 
-@dataclass(frozen=True)
+# slots, not frozen: these records are built on every adaptation (a frozen dataclass's constructor
+# costs 4x as much) and never changed after it, only replaced whole
+@dataclass(slots=True)
 class _Adaptation:
     """What one adaptation solved and keeps: the posterior, the options, the correction kernel,
-    the observations, the sample paths (or None), the via-points; and the preparation's links
-    into the posterior's cache (``entry``) and its joint kernel call (``joint``, ``spare``), None
-    after a conversion."""
+    the observations, the sample paths (or None), the via-points; the memo of the grid
+    evaluated last; and the preparation's links into the posterior's cache (``entry``) and its
+    joint kernel call (``joint``, ``spare``), None after a conversion."""
 
     state: PosteriorState
     options: AdaptOptions
@@ -76,12 +78,13 @@ class _Adaptation:
     obs: Observations
     paths: PosteriorPaths | None
     via_points: ViaPoints
+    memo: _GridMemo
     entry: FactorEntry | None = None
     joint: torch.Tensor | None = None
     spare: torch.Tensor | None = None
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class _OnGrid:
     """``k_c(t_o, t)`` on the grid evaluated last, its block-diagonal form and the prior there."""
 
@@ -92,6 +95,16 @@ class _OnGrid:
 
 
 _NO_GRID = _OnGrid()
+
+
+class _GridMemo:
+    """Holds the :class:`_OnGrid` of the grid evaluated last, replaced by one assignment (so a
+    thread reading it sees one grid's values, never a mix)."""
+
+    __slots__ = ("on",)
+
+    def __init__(self) -> None:
+        self.on = _NO_GRID
 
 
 class AdaptedPrimitive(nn.Module):
@@ -125,8 +138,9 @@ class AdaptedPrimitive(nn.Module):
 
     def _install(self, state: PosteriorState, opts: AdaptOptions, prep: Preparation, vias: ViaPoints) -> None:
         obs = prep.obs
-        self._adaptation = _Adaptation(state, opts, prep.kc, obs, prep.paths, vias, prep.entry, prep.joint, prep.spare)
-        self._on = _NO_GRID
+        # one attribute: adapt() sits on the real-time path
+        self._adaptation = _Adaptation(state, opts, prep.kc, obs, prep.paths, vias, _GridMemo(), prep.entry,
+                                       prep.joint, prep.spare)
         # a direct buffer update: adapt() sits on the real-time path
         self._buffers.update(weights=prep.weights, weights_data=prep.weights * state.scale_column,
                              residual=prep.residual, chol=prep.chol, via_times=obs.times, via_orders=obs.orders,
@@ -141,8 +155,7 @@ class AdaptedPrimitive(nn.Module):
                            any_noise=obs.any_noise, time_key=obs.time_key)
         paths = None if old.paths is None else old.paths.converted(fn, state)
         self._adaptation = _Adaptation(state, old.options, correction_kernel(state, old.options.kernel), obs, paths,
-                                       old.via_points)
-        self._on = _NO_GRID
+                                       old.via_points, _GridMemo())
         return self
 
     # --- the parts -----------------------------------------------------------------------
@@ -234,10 +247,10 @@ class AdaptedPrimitive(nn.Module):
         The cross-covariance is kept as ``k_c(t_o, t)``: the layout in which one set's correction
         ``w^T k_c(t_o, t)`` is a fast product. The prior is `(D, T)` for the mean of one set,
         `(T, D)` for the mean of a batch, `(S, 1.., T, D)` for paths."""
-        on = self._on
+        a = self._adaptation
+        on = a.memo.on
         if _same_grid(on.grid, t):
             return on.cross_t, on.prior_data
-        a = self._adaptation
         state, kc = a.state, a.kc
         one_mean = a.paths is None and self._buffers["weights"].dim() == 2
         cached = self._cached_cross(t)
@@ -250,10 +263,10 @@ class AdaptedPrimitive(nn.Module):
             grid, cross_t, blocks = cached.grid, cached.cross_t, cached.blocks
         if blocks is None and cross_t.dim() == 3 and not one_mean:
             blocks = block_diagonal(cross_t.transpose(-1, -2))
-        if a.entry is not None:
+        if a.entry is not None and not (cached is not None and cached is a.entry.cross and cached.blocks is blocks):
             a.entry.cross = CrossOnGrid(grid, cross_t, blocks)  # one assignment: other threads see all or none
         prior = self._prior_on(grid, one_mean)
-        self._on = _OnGrid(grid, cross_t, prior, blocks)
+        a.memo.on = _OnGrid(grid, cross_t, prior, blocks)
         return cross_t, prior
 
     def _prior_on(self, grid: torch.Tensor, one_mean: bool) -> torch.Tensor:
@@ -279,7 +292,7 @@ class AdaptedPrimitive(nn.Module):
             # one set, mean prior: (D, 1, K) x (D, K, T) on top of the mean (D, T), returned as (T, D)
             out = torch.baddbmm(prior.unsqueeze(1), w.unsqueeze(1), cross_t).squeeze(1).transpose(0, 1)
         else:
-            out = apply_correction(cross_t.transpose(-1, -2), w, prior, self._on.blocks)
+            out = apply_correction(cross_t.transpose(-1, -2), w, prior, self._adaptation.memo.on.blocks)
         return self._output(out, t_in)
 
     @latency_path(_output_elements)
