@@ -219,8 +219,10 @@ def _check_vias_clear(points: torch.Tensor, times: torch.Tensor, groups: "_Obsta
 
 
 # --------------------------------------------------------------------------- public results
-class _Correction(nn.Module):
-    """The clearance correction ``g`` on any grid (shared by the position and pose results)."""
+class _Correction:
+    """The clearance correction ``g`` on any grid (shared by the position and pose results): the
+    second correction path of an obstacle-aware result, added to the via-point adaptation ``base``.
+    A plain object, not a module: its kernel and posterior state are the base's, not its own."""
 
     def __init__(self, solver: _ClearanceSolver, solution: _Solution, batch: torch.Size, n_dims: int,
                  path_grid: tuple[torch.Tensor, torch.Tensor] | None = None):
@@ -229,9 +231,9 @@ class _Correction(nn.Module):
         # ``(grid (T,), f0 there (N, T, P))`` when the iterations ran on another): kept, so
         # evaluating the result on that grid (the usual next step) costs no kernel evaluation
         grid, x0 = path_grid if path_grid is not None else (solver.grid, solver.x0)
-        self.__dict__.update(kc=solver.kc, state=solver.state, p=solver.p, s2=solver.s2, vias_t=solver.times,
-                             solution=solution, batch_shape=batch, n_dims=n_dims, grid=grid,
-                             on_grid=solution.x - x0)
+        self.kc, self.state, self.p, self.s2, self.vias_t = solver.kc, solver.state, solver.p, solver.s2, solver.times
+        self.solution, self.batch_shape, self.n_dims = solution, batch, n_dims
+        self.grid, self.on_grid = grid, solution.x - x0
 
     def data(self, t: torch.Tensor, order: int = 0) -> torch.Tensor:
         """``d^order g / dt^order`` in data units on ``t (T,)``: `(*B, T, D)` (zero beyond the position dims)."""
@@ -256,9 +258,18 @@ class _ObstacleAdapted(nn.Module):
     """The obstacle-free adaptation ``base``, its clearance correction and the report: what the
     position and pose results share."""
 
+    base: Any
+    report: ObstacleReport
+    _correction: _Correction
+
     def __init__(self, base: Any, correction: _Correction, report: ObstacleReport):
         super().__init__()
-        self.__dict__.update(base=base, report=report, _correction=correction)
+        # plain references, not submodules: ``base`` (an nn.Module) is the via-point adaptation this
+        # result adds its clearance correction to; registering it would change this result's
+        # state_dict and .to() from what they have always been
+        object.__setattr__(self, "base", base)
+        object.__setattr__(self, "report", report)
+        object.__setattr__(self, "_correction", correction)
 
     @property
     def batch_shape(self) -> torch.Size:
