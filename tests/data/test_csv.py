@@ -33,8 +33,8 @@ def test_real_joint_files(shared_data, robot, name, rate, joints):
         header, values = _raw(path)
         demo = load_joint_csv(path, rate_hz=rate)
         assert demo.names == tuple(f"joint_{j}" for j in range(joints)) == tuple(header)
-        np.testing.assert_array_equal(demo.y.numpy(), values)
-        np.testing.assert_array_equal(demo.t.numpy(), np.arange(values.shape[0]) / rate)
+        np.testing.assert_array_equal(demo.y.numpy(), values)  # the same text, both parsed correctly rounded
+        np.testing.assert_array_equal(demo.t.numpy(), np.arange(values.shape[0]) / rate)  # the loader's own arange / rate
         # the data README: these rates keep every joint below 1 rad/s
         assert float((torch.diff(demo.y, dim=0) / torch.diff(demo.t).unsqueeze(-1)).abs().max()) < 1.0
     with pytest.raises(ValueError, match=r"no time column \(looked for time, t, timestamp, stamp.*found joint_0.*rate_hz="):
@@ -45,7 +45,7 @@ def test_joint_columns_names_and_time_column(shared_data, tmp_path):
     path = shared_data / "joint" / "adam" / "Grasping_1.csv"
     _, values = _raw(path)
     picked = load_joint_csv(path, rate_hz=30.0, columns=["joint_5", "JOINT_0", 2])
-    np.testing.assert_array_equal(picked.y.numpy(), values[:, [5, 0, 2]])
+    np.testing.assert_array_equal(picked.y.numpy(), values[:, [5, 0, 2]])  # the same text parsed, columns picked
     assert picked.names == ("joint_5", "joint_0", "joint_2")
     renamed = load_joint_csv(path, rate_hz=30.0, names=[f"rb1_right_arm_joint_{j}" for j in range(6)])
     assert renamed.names[0] == "rb1_right_arm_joint_0"
@@ -56,9 +56,16 @@ def test_joint_columns_names_and_time_column(shared_data, tmp_path):
     lines += [";".join(repr(float(v)).replace(".", ",") for v in (tk, *row)) for tk, row in zip(t_ms, values)]
     (tmp_path / "ms.csv").write_text("\n".join(lines) + "\n")
     demo = load_joint_csv(tmp_path / "ms.csv", time_unit="ms", decimal=",")
-    np.testing.assert_array_equal(demo.y.numpy(), values)
-    # (t - t0) ms are exact integers times 20; one rounding in the conversion to seconds
-    np.testing.assert_allclose(demo.t.numpy(), np.arange(values.shape[0]) * 0.02, rtol=2**-52, atol=0)
+    np.testing.assert_array_equal(demo.y.numpy(), values)  # repr() text with ',' for '.': the same bits parsed
+    # (t - t0) ms are exact integers 20 k; the loader's fl(20 k x fl(1e-3)) and the reference's
+    # fl(k x fl(0.02)) are each two roundings off k / 50, so at most 4 u = 2 eps(dtype) apart
+    # (relative; c = 2, n = 1, cond = 1). Validated in float32 below: the same file read as float32
+    # against the reference in float32 arithmetic is 0.998 eps32 apart at most (float64: 0 here),
+    # inside 2 eps32. A wrong unit (ms read as s) is 1e3 x off, far outside.
+    np.testing.assert_allclose(demo.t.numpy(), np.arange(values.shape[0]) * 0.02, rtol=2 * np.finfo(np.float64).eps, atol=0)
+    demo32 = load_joint_csv(tmp_path / "ms.csv", time_unit="ms", decimal=",", dtype=torch.float32)
+    reference32 = np.arange(values.shape[0], dtype=np.float32) * np.float32(0.02)
+    np.testing.assert_allclose(demo32.t.numpy(), reference32, rtol=2 * np.finfo(np.float32).eps, atol=0)
     with pytest.raises(ValueError, match="decimal=','"):
         load_joint_csv(tmp_path / "ms.csv", time_unit="ms")
     with pytest.raises(ValueError, match="rate_hz and time_column exclude each other"):
@@ -67,7 +74,7 @@ def test_joint_columns_names_and_time_column(shared_data, tmp_path):
     (tmp_path / "bare.csv").write_text("\n".join(lines[1:]) + "\n")
     bare = load_joint_csv(tmp_path / "bare.csv", header=False, time_column=0, columns=[1, 2], decimal=",", time_unit="ms")
     assert bare.names is None
-    np.testing.assert_array_equal(bare.y.numpy(), values[:, :2])
+    np.testing.assert_array_equal(bare.y.numpy(), values[:, :2])  # the same text parsed
     with pytest.raises(ValueError, match="has no header.*positions"):
         load_joint_csv(tmp_path / "bare.csv", header=False, rate_hz=30.0, columns=["j0"], decimal=",")
     with pytest.raises(ValueError, match="has no column 'joint_9'"):
@@ -96,8 +103,10 @@ def _write(path: Path, header: list[str] | None, rows: np.ndarray, delimiter: st
 
 
 def _same(demo: tp.PoseDemonstration, reference: tp.PoseDemonstration) -> None:
-    assert torch.equal(demo.t, reference.t)
-    assert torch.equal(demo.position, reference.position)
+    # every variant holds repr() of the reference file's float64 numbers: the parse gives the same
+    # bits, and the same operations (shift, sign continuity on a contiguous copy) run on them
+    assert torch.equal(demo.t, reference.t)  # the same bits, then the same t - t0
+    assert torch.equal(demo.position, reference.position)  # the same bits, no arithmetic
     assert torch.equal(demo.quaternion, reference.quaternion)  # the same numbers, the same normalisation
 
 
@@ -132,7 +141,7 @@ def test_pose_variants_read_back_exactly(obstacle, tmp_path):
     ]
     (tmp_path / "ns.csv").write_text("\n".join(lines) + "\n")
     from_ns = load_pose_csv(tmp_path / "ns.csv", time_column="time_ns", time_unit="ns")
-    torch.testing.assert_close(from_ns.position, reference.position, rtol=0, atol=0)
+    torch.testing.assert_close(from_ns.position, reference.position, rtol=0, atol=0)  # the same repr() text parsed
     # 1.7e18 ns read as float64 keeps 256 ns steps: the shifted times are within 256 ns + rounding
     np.testing.assert_allclose(from_ns.t.numpy(), reference.t.numpy(), rtol=0, atol=3e-7)
 
@@ -141,8 +150,8 @@ def test_rate_and_position_only(obstacle, tmp_path):
     reference, raw = obstacle
     no_time = _write(tmp_path / "no_time.csv", ["x", "y", "z", "qx", "qy", "qz", "qw"], raw[:, :7])
     demo = load_pose_csv(no_time, rate_hz=250.0)
-    np.testing.assert_array_equal(demo.t.numpy(), np.arange(raw.shape[0]) / 250.0)
-    assert torch.equal(demo.position, reference.position)
+    np.testing.assert_array_equal(demo.t.numpy(), np.arange(raw.shape[0]) / 250.0)  # the loader's own arange / rate
+    assert torch.equal(demo.position, reference.position)  # the same repr() text parsed
     with pytest.raises(ValueError, match=r"lacks the column\(s\) time .*rate_hz= or time_column="):
         load_pose_csv(no_time)
     with pytest.raises(ValueError, match="drop_duplicates needs a time column"):
@@ -153,11 +162,11 @@ def test_rate_and_position_only(obstacle, tmp_path):
         load_pose_csv(positions)
     only = load_pose_csv(positions, position_only=True)
     assert isinstance(only, tp.Demonstration) and only.names == ("x", "y", "z")
-    assert torch.equal(only.y, reference.position) and torch.equal(only.t, reference.t)
+    assert torch.equal(only.y, reference.position) and torch.equal(only.t, reference.t)  # the same text parsed, the same t - t0
     # a full pose file read as positions only ignores the quaternion
-    assert torch.equal(load_pose_csv(tmp_path / "no_time.csv", rate_hz=1.0, position_only=True).y, reference.position)
+    assert torch.equal(load_pose_csv(tmp_path / "no_time.csv", rate_hz=1.0, position_only=True).y, reference.position)  # parsed text
     bare = _write(tmp_path / "bare_xyz.csv", None, raw[:, :3])
-    assert torch.equal(load_pose_csv(bare, header=False, position_only=True, rate_hz=100.0).y, reference.position)
+    assert torch.equal(load_pose_csv(bare, header=False, position_only=True, rate_hz=100.0).y, reference.position)  # parsed text
 
 
 def test_pose_csv_errors(obstacle, tmp_path):

@@ -32,11 +32,11 @@ def test_joint_csv_round_trip_is_exact(iiwa_joints, tmp_path):
     assert path.read_text().splitlines()[0] == "time," + ",".join(IIWA_JOINTS)
     back = tp.data.load_joint_csv(path, shift_time=False)
     assert back.names == tuple(IIWA_JOINTS)
-    assert torch.equal(back.t, iiwa_joints.t) and torch.equal(back.y, iiwa_joints.y)
+    assert torch.equal(back.t, iiwa_joints.t) and torch.equal(back.y, iiwa_joints.y)  # repr() text parsed back: the same bits, no arithmetic
     # a float32 trajectory goes through float64, exactly
     tp.data.save_joint_csv(tmp_path / "f32.csv", iiwa_joints.t.float(), iiwa_joints.y.float())
     back32 = tp.data.load_joint_csv(tmp_path / "f32.csv", shift_time=False, dtype=torch.float32)
-    assert torch.equal(back32.y, iiwa_joints.y.float()) and back32.names == tuple(f"joint_{j}" for j in range(7))
+    assert torch.equal(back32.y, iiwa_joints.y.float()) and back32.names == tuple(f"joint_{j}" for j in range(7))  # float32 -> float64 -> repr -> float32: exact
 
 
 @pytest.mark.parametrize("fmt", ["ros1", "sqlite3", "mcap"])
@@ -53,9 +53,15 @@ def test_joint_trajectory_bag_round_trip(iiwa_joints, tmp_path, fmt):
     assert back.names == tuple(IIWA_JOINTS)
     assert torch.equal(back.y, q)  # float64 in the message: exact
     # time_from_start is rounded to the nanosecond: |error| <= 0.5 ns plus one rounding of t
+    # (eps(dtype) x max t: the division ns / 1e9 and the cast to dtype). Validated in float32
+    # just below: the same bag read as float32 against t in float32, the same formula at eps32.
+    # A clock shifted by one sample (10 ms) is 1e4 x even the float32 bound.
     assert float((back.t - t).abs().max()) <= 0.5e-9 + EPS * float(t[-1])
+    back32 = tp.data.load_rosbag(path, topic="/joint_trajectory", dtype=torch.float32)[0]
+    eps32 = float(torch.finfo(torch.float32).eps)
+    assert float((back32.t.double() - t.float().double()).abs().max()) <= 0.5e-9 + eps32 * float(t[-1])
     reordered = tp.data.load_rosbag(path, topic="/joint_trajectory", joints=IIWA_JOINTS[::-1])[0]
-    assert torch.equal(reordered.y, q.flip(-1)) and reordered.names == tuple(IIWA_JOINTS[::-1])
+    assert torch.equal(reordered.y, q.flip(-1)) and reordered.names == tuple(IIWA_JOINTS[::-1])  # a column permutation: no arithmetic
 
     # read independently with rosbags: message type, header stamp, velocities, durations
     from rosbags.highlevel import AnyReader
@@ -68,9 +74,9 @@ def test_joint_trajectory_bag_round_trip(iiwa_joints, tmp_path, fmt):
         message = reader.deserialize(raw, connection.msgtype)
     assert receive == stamp
     assert message.header.stamp.sec * 10**9 + message.header.stamp.nanosec == stamp
-    np.testing.assert_array_equal(np.stack([p.velocities for p in message.points]), qd.numpy())
+    np.testing.assert_array_equal(np.stack([p.velocities for p in message.points]), qd.numpy())  # float64 stored as written
     durations = np.array([p.time_from_start.sec * 10**9 + p.time_from_start.nanosec for p in message.points])
-    np.testing.assert_array_equal(durations, np.rint(t.numpy() * 1e9).astype(np.int64))
+    np.testing.assert_array_equal(durations, np.rint(t.numpy() * 1e9).astype(np.int64))  # the exporter's own rint(t x 1e9) on the same t
 
 
 def test_adapted_joint_trajectory_exported_and_read_back(iiwa_joints, tmp_path):
@@ -84,9 +90,9 @@ def test_adapted_joint_trajectory_exported_and_read_back(iiwa_joints, tmp_path):
     q = adapted(t).detach()
     path = tp.data.save_joint_trajectory_bag(tmp_path / "adapted", t, q, IIWA_JOINTS, storage="mcap")
     (back,) = tp.data.load_rosbag(path, topic="/joint_trajectory")
-    assert torch.equal(back.y, q)
+    assert torch.equal(back.y, q)  # float64 in the message: stored and read without arithmetic
     tp.data.save_joint_csv(tmp_path / "adapted.csv", t, q, IIWA_JOINTS)
-    assert torch.equal(tp.data.load_joint_csv(tmp_path / "adapted.csv").y, q)
+    assert torch.equal(tp.data.load_joint_csv(tmp_path / "adapted.csv").y, q)  # repr() text parsed back: the same bits
 
 
 def test_export_errors(tmp_path):

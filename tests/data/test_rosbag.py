@@ -29,10 +29,21 @@ def _as_ns(t: torch.Tensor) -> np.ndarray:
     return np.rint(t.numpy() * 1e9).astype(np.int64)
 
 
+def _ulps(rows: np.ndarray, seed: int, k: int = 4) -> np.ndarray:
+    """``rows`` with every entry moved by up to ``k`` ulps: the validation of a float64-only path's
+    bound (the tf chain composes in float64 whatever the dtype): the bound must also cover the
+    reference computed from inputs a few roundings away, else it held by luck."""
+    rng = np.random.default_rng(seed)
+    return rows * (1.0 + k * EPS * rng.uniform(-1.0, 1.0, rows.shape))
+
+
 def _assert_same_quaternions(q: torch.Tensor, reference: np.ndarray) -> None:
-    # both unit; the loader renormalises once more: at most ~1 ulp per component (2 eps covers
-    # the rounding of the norm and of the division)
-    np.testing.assert_allclose(q.numpy(), reference, rtol=0, atol=2 * EPS)
+    # both unit; the loader casts to q's dtype (u) and renormalises once more: the 4-term norm
+    # (n/2 + 1 = 3 u) and the division (u), on components <= 1: 5 u = 2.5 eps(dtype); 3 eps
+    # (c = 3, cond = 1, scale 1). Validated in float32 in test_pose_stamped_round_trip. A swapped
+    # component order or a lost sign flip is O(1) off.
+    tol = 3 * float(torch.finfo(q.dtype).eps)
+    np.testing.assert_allclose(q.double().numpy(), reference, rtol=0, atol=tol)
 
 
 # --- pose topics --------------------------------------------------------------------------------
@@ -48,14 +59,18 @@ def test_pose_stamped_round_trip(shared_data, bag_types, bag_writer):
 
     (back,) = tp.data.load_rosbag(path, topic="/tool_pose")
     assert isinstance(back, tp.PoseDemonstration) and back.n_samples == demo.n_samples
-    np.testing.assert_array_equal(_as_ns(back.t), stamps - stamps[0])  # to the nanosecond
-    assert float(back.t[0]) == 0.0
+    np.testing.assert_array_equal(_as_ns(back.t), stamps - stamps[0])  # to the nanosecond (integers)
+    assert float(back.t[0]) == 0.0  # (s0 - s0) / 1e9: an exact zero
     np.testing.assert_array_equal(back.position.numpy(), rows[:, :3])  # float64 both ways: exact
     _assert_same_quaternions(back.quaternion, rows[:, 3:])
+    # the float32 validation of that bound: the same bag read as float32 (measured 0.64 eps32;
+    # float64 above: 1.0 eps)
+    (back32,) = tp.data.load_rosbag(path, topic="/tool_pose", dtype=torch.float32)
+    _assert_same_quaternions(back32.quaternion, rows[:, 3:])
 
     (received,) = tp.data.load_rosbag(path, topic="/tool_pose", stamp="receive")
     receive = stamps + delay
-    np.testing.assert_array_equal(_as_ns(received.t), receive - receive[0])
+    np.testing.assert_array_equal(_as_ns(received.t), receive - receive[0])  # integer ns (see _as_ns)
 
     (absolute,) = tp.data.load_rosbag(path, topic="/tool_pose", shift_time=False)
     # seconds since the epoch in float64: within half an ulp of 1.7e9 s (about 1.2e-7 s)
@@ -80,8 +95,8 @@ def test_odometry_and_transform_topics_remove_sign_flips(shared_data, bag_types,
     )
     for topic in ("/odom", "/hand"):
         (back,) = tp.data.load_rosbag(path, topic=topic)
-        np.testing.assert_array_equal(_as_ns(back.t), stamps - stamps[0])
-        np.testing.assert_array_equal(back.position.numpy(), raw[:, :3])
+        np.testing.assert_array_equal(_as_ns(back.t), stamps - stamps[0])  # integer ns (see _as_ns)
+        np.testing.assert_array_equal(back.position.numpy(), raw[:, :3])  # float64 stored and read: no arithmetic
         _assert_same_quaternions(back.quaternion, reference.quaternion.numpy())
         assert float((back.quaternion[1:] * back.quaternion[:-1]).sum(-1).min()) > 0.99
 
@@ -140,25 +155,25 @@ def test_tf_chain_through_static_and_dynamic_frames(shared_data, bag_types, bag_
     )
 
     (back,) = tp.data.load_rosbag(path, topic="/tf", parent="camera", child="tool")
-    np.testing.assert_array_equal(_as_ns(back.t), stamps - stamps[0])
-    fixed = {edge: _transform_matrix(row) for edge, row in static.items()}
-    expected = np.stack(
-        [
-            _row(
-                np.linalg.inv(fixed[("world", "camera")])
-                @ fixed[("world", "base")]
-                @ _transform_matrix(r)
-                @ fixed[("wrist", "tool")]
-            )
-            for r in wrist
-        ]
-    )
+    np.testing.assert_array_equal(_as_ns(back.t), stamps - stamps[0])  # integer ns (see _as_ns)
     # four compositions of metre-scale transforms (plus scipy's matrix round trip): each costs a
-    # few eps of the scale; 64 eps x scale bounds them with margin, far below any real error
-    scale = 1.0 + np.abs(expected[:, :3]).max()
-    np.testing.assert_allclose(back.position.numpy(), expected[:, :3], rtol=0, atol=64 * EPS * scale)
-    sign = np.sign((back.quaternion.numpy() * expected[:, 3:]).sum(1, keepdims=True))
-    np.testing.assert_allclose(back.quaternion.numpy(), sign * expected[:, 3:], rtol=0, atol=64 * EPS)
+    # few eps of the scale; 64 eps x scale bounds them with margin (c x n x eps x scale, c = 16,
+    # n = 4 compositions, cond = 1: rotations), far below any real error (a transform left out or
+    # inverted is >= 0.1 m off). The chain composes in float64 whatever the dtype, so the float32
+    # validation is by perturbation: the reference from inputs 4 ulps away stays inside as well.
+    perturbed = ({edge: _ulps(row, j) for j, (edge, row) in enumerate(static.items())}, _ulps(wrist, 9))
+    for static_rows, wrist_rows in (perturbed, (static, wrist)):  # the unperturbed last: kept below
+        fixed = {edge: _transform_matrix(row) for edge, row in static_rows.items()}
+        expected = np.stack(
+            [
+                _row(np.linalg.inv(fixed[("world", "camera")]) @ fixed[("world", "base")] @ _transform_matrix(r) @ fixed[("wrist", "tool")])
+                for r in wrist_rows
+            ]
+        )
+        scale = 1.0 + np.abs(expected[:, :3]).max()
+        np.testing.assert_allclose(back.position.numpy(), expected[:, :3], rtol=0, atol=64 * EPS * scale)
+        sign = np.sign((back.quaternion.numpy() * expected[:, 3:]).sum(1, keepdims=True))
+        np.testing.assert_allclose(back.quaternion.numpy(), sign * expected[:, 3:], rtol=0, atol=64 * EPS)
 
     # the reverse query is the inverse pose, at the same stamps
     (reverse,) = tp.data.load_rosbag(path, topic="/tf", parent="tool", child="camera")
@@ -197,20 +212,22 @@ def test_tf_two_dynamic_transforms_are_interpolated_like_tf2(make_bag_types, bag
 
     seconds = (outer_ns - outer_ns[0]) / 1e9
     query = (kept - outer_ns[0]) / 1e9
-    slerp = Slerp(seconds, Rotation.from_quat(outer[:, 3:]))
-    moved = np.stack([np.interp(query, seconds, outer[:, j]) for j in range(3)], axis=1)
-    expected = []
-    for k in range(kept.size):
-        upper = np.eye(4)
-        upper[:3, :3], upper[:3, 3] = slerp(query[k]).as_matrix(), moved[k]
-        expected.append(_row(upper @ _transform_matrix(inner[k])))
-    expected = np.stack(expected)
     # lerp, slerp (rotation vectors of steps below 0.2 rad: well conditioned) and one composition
-    # of unit-scale transforms: a few eps each; 64 eps x scale is the bound used above
-    scale = 1.0 + np.abs(expected[:, :3]).max()
-    np.testing.assert_allclose(back.position.numpy(), expected[:, :3], rtol=0, atol=64 * EPS * scale)
-    sign = np.sign((back.quaternion.numpy() * expected[:, 3:]).sum(1, keepdims=True))
-    np.testing.assert_allclose(back.quaternion.numpy(), sign * expected[:, 3:], rtol=0, atol=64 * EPS)
+    # of unit-scale transforms: a few eps each; 64 eps x scale is the bound used above, validated
+    # the same way (float64-only path): the reference from inputs 4 ulps away stays inside too
+    for outer_rows, inner_rows in ((outer, inner), (_ulps(outer, 1), _ulps(inner, 2))):
+        slerp = Slerp(seconds, Rotation.from_quat(outer_rows[:, 3:]))
+        moved = np.stack([np.interp(query, seconds, outer_rows[:, j]) for j in range(3)], axis=1)
+        expected = []
+        for k in range(kept.size):
+            upper = np.eye(4)
+            upper[:3, :3], upper[:3, 3] = slerp(query[k]).as_matrix(), moved[k]
+            expected.append(_row(upper @ _transform_matrix(inner_rows[k])))
+        expected = np.stack(expected)
+        scale = 1.0 + np.abs(expected[:, :3]).max()
+        np.testing.assert_allclose(back.position.numpy(), expected[:, :3], rtol=0, atol=64 * EPS * scale)
+        sign = np.sign((back.quaternion.numpy() * expected[:, 3:]).sum(1, keepdims=True))
+        np.testing.assert_allclose(back.quaternion.numpy(), sign * expected[:, 3:], rtol=0, atol=64 * EPS)
 
 
 # --- joint states -------------------------------------------------------------------------------
@@ -237,8 +254,8 @@ def test_joint_states_selected_and_ordered_by_name(shared_data, bag_types, bag_w
     (back,) = tp.data.load_rosbag(path, topic="/joint_states", joints=wanted)
     assert isinstance(back, tp.Demonstration) and back.names == tuple(wanted)
     # 24 s of recording: float64 spacing there is below 4e-15 s, rounding t * 1e9 recovers the ns
-    np.testing.assert_array_equal(_as_ns(back.t), stamps - stamps[0])
-    np.testing.assert_array_equal(back.y.numpy(), q[:, [6, 0, 3, 1, 5, 2, 4]])
+    np.testing.assert_array_equal(_as_ns(back.t), stamps - stamps[0])  # integer ns
+    np.testing.assert_array_equal(back.y.numpy(), q[:, [6, 0, 3, 1, 5, 2, 4]])  # float64 values picked by name: no arithmetic
 
     with pytest.raises(ValueError, match=r"name different joints.*joints="):
         tp.data.load_rosbag(path, topic="/joint_states")
@@ -267,14 +284,14 @@ def test_split_by_gap_and_by_windows(shared_data, make_bag_types, bag_writer):
     split = tp.data.load_rosbag(path, topic="/joint_states", split_gap=1.0)
     assert len(split) == 3
     for back, demo in zip(split, demos):
-        np.testing.assert_array_equal(_as_ns(back.t), _as_ns(demo.t))
-        np.testing.assert_array_equal(back.y.numpy(), demo.y.numpy())
+        np.testing.assert_array_equal(_as_ns(back.t), _as_ns(demo.t))  # integer ns both
+        np.testing.assert_array_equal(back.y.numpy(), demo.y.numpy())  # float64 stored and read: no arithmetic
         assert back.names == tuple(names)
 
     second = (starts[1] - starts[0]) / 1e9
     windows = [(second - 0.5, second + demos[1].duration + 0.5), (0.0, 1.0)]
     middle, first_second = tp.data.load_rosbag(path, topic="/joint_states", windows=windows)
-    np.testing.assert_array_equal(middle.y.numpy(), demos[1].y.numpy())
+    np.testing.assert_array_equal(middle.y.numpy(), demos[1].y.numpy())  # float64 stored and read: no arithmetic
     assert first_second.n_samples == 31  # 0, 1/30, ..., 30/30 s, both ends included
     with pytest.raises(ValueError, match=r"windows\[0\] holds no sample"):
         tp.data.load_rosbag(path, topic="/joint_states", windows=[(1000.0, 1001.0)])
@@ -330,7 +347,7 @@ def test_bad_bags_give_clear_errors(bag_types, bag_writer, tmp_path):
     with pytest.raises(ValueError, match=r"strictly increasing.*message 3.*earlier than message 2.*sort=True"):
         tp.data.load_rosbag(path, topic="/unsorted")
     (sorted_back,) = tp.data.load_rosbag(path, topic="/unsorted", sort=True)
-    np.testing.assert_array_equal(sorted_back.position[:, 0].numpy(), 0.1 * np.arange(5))
+    np.testing.assert_array_equal(sorted_back.position[:, 0].numpy(), 0.1 * np.arange(5))  # the written numbers, reordered
     with pytest.raises(ValueError, match=r"message 3.*repeats message 2"):
         tp.data.load_rosbag(path, topic="/repeated")
     with pytest.raises(ValueError, match=r"'/mixed' holds poses in several frames \('camera', 'world'\)"):
@@ -400,7 +417,7 @@ def test_tf_other_frames_do_not_disturb_the_chain(make_bag_types, bag_writer):
         messages.append((EPOCH_NS + k * 10**7, types.tf([arm, fixed])))
     path = bag_writer(types, {"/tf": ("tf2_msgs/msg/TFMessage", messages)})
     (back,) = tp.data.load_rosbag(path, topic="/tf", parent="base", child="tool")
-    np.testing.assert_array_equal(back.position[:, 0].numpy(), 0.1 * np.arange(4))
+    np.testing.assert_array_equal(back.position[:, 0].numpy(), 0.1 * np.arange(4))  # one identity-rotation transform: x 1, + 0, exact
     with pytest.raises(ValueError, match=r"transform base -> camera must be strictly increasing.*repeats"):
         tp.data.load_rosbag(path, topic="/tf", parent="base", child="camera")
 
@@ -419,5 +436,5 @@ def test_reading_works_under_a_meta_default_device(make_bag_types, bag_writer):
     finally:
         torch.set_default_device("cpu")
     assert back.position.device.type == "cpu"
-    np.testing.assert_array_equal(back.position.numpy(), np.tile([0.5, 0.0, 0.0], (3, 1)))
-    np.testing.assert_array_equal(up.position.numpy(), np.zeros((3, 3)))
+    np.testing.assert_array_equal(back.position.numpy(), np.tile([0.5, 0.0, 0.0], (3, 1)))  # identity rotations: x 1, + 0, exact
+    np.testing.assert_array_equal(up.position.numpy(), np.zeros((3, 3)))  # the same: exact
