@@ -85,9 +85,17 @@ def test_planar_chain_joints_limits_and_closed_form_kinematics(planar):
     expected_p, yaw = closed_form_planar(q)
     # pytorch-kinematics stores URDF origins in float32: 0.3 m is off by up to eps32 x 0.4 m ~ 2.4e-8 m
     torch.testing.assert_close(position, expected_p, atol=1e-7, rtol=0)
-    expected_q = torch.stack([torch.zeros_like(yaw), torch.zeros_like(yaw), torch.sin(yaw / 2), torch.cos(yaw / 2)], -1)
-    dot = (quaternion * expected_q).sum(-1).abs()
-    assert float((1 - dot).abs().max()) < 1e-12  # the same rotation up to the quaternion sign
+    # the same rotation up to the quaternion sign: 1 - |<q, q_ref>| of two unit quaternions, each
+    # a few roundings of unit-size terms, through a 4-term dot: 2 paths x 4 x n = 4 x eps(dtype)
+    # (cond 1, scale 1) = 32 eps; a rotation error d shows as d^2 / 8, so this still catches a
+    # yaw wrong by 4e-7 rad (float64). Validated in float32: the same comparison with q in float32
+    # (the result cast, the closed form and the dot in float32) at 32 eps32.
+    for dtype in (torch.float64, torch.float32):
+        _, quaternion = planar.forward_kinematics(q.to(dtype))
+        _, yaw = closed_form_planar(q.to(dtype))
+        expected_q = torch.stack([torch.zeros_like(yaw), torch.zeros_like(yaw), torch.sin(yaw / 2), torch.cos(yaw / 2)], -1)
+        dot = (quaternion * expected_q).sum(-1).abs()
+        assert float((1 - dot).abs().max()) <= 32 * torch.finfo(dtype).eps
 
 
 def test_jacobian_matches_finite_differences_with_a_prismatic_joint(planar):

@@ -133,7 +133,7 @@ def test_the_retry_within_tolerance_gives_a_batch_what_it_gives_each_trajectory(
     assert batch.all_reachable
     for i in range(2):
         alone = arm.inverse_kinematics(position[i], quaternion[i], q0=q0)
-        assert torch.equal(alone.reachable, batch.reachable[i])
+        assert torch.equal(alone.reachable, batch.reachable[i])  # boolean verdicts, not floats: the same decision per trajectory
         # the same iterations on the same numbers; batched LAPACK may round differently, and the
         # near-singular steps at the reach amplify that by up to ~1/sigma_min ~ 1e3
         assert float((alone.q - batch.q[i]).abs().max()) <= 1e-9

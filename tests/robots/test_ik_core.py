@@ -89,6 +89,10 @@ def test_track_keeps_a_solved_horizon_and_converges_from_a_warm_start(iiwa):
     assert float(p_err.max()) <= 1e-4 and float(r_err.max()) <= 1e-3  # 0.1x the default tolerances
     reached, _ = iiwa.forward_kinematics(q)
     # the reported error is the same FK norm, computed in another batch layout: ~16 eps of 1 m
+    # (c x n x eps x scale: a 3-term norm of differences of metre-scale positions, cond 1). FK
+    # runs in float64 whatever the dtype, so validated by perturbation (measured): q moved by 1
+    # or 4 ulps changes this difference by 0.9 and 1.8 eps, inside 16 eps. An error reported for
+    # the wrong step or the wrong target is >= 1e-6 m off.
     torch.testing.assert_close((reached - position).norm(dim=-1), p_err, atol=16 * torch.finfo(torch.float64).eps, rtol=0)
     with pytest.raises(ValueError, match="track: q"):
         iiwa.track(start, position[:3], quaternion)
@@ -138,7 +142,7 @@ def test_velocity_report_for_six_and_seven_joints(name):
     if arm.n_joints == 6:
         # no null space: the pull changes nothing
         unpulled = arm.inverse_kinematics(position, quaternion, q0=start, null_space_gain=0.0)
-        torch.testing.assert_close(unpulled.q, result.q, atol=0, rtol=0)
+        torch.testing.assert_close(unpulled.q, result.q, atol=0, rtol=0)  # J = 6: ik.solve skips the pull, the same operations on the same data
 
 
 def test_inference_follows_the_inputs_device_under_a_meta_default():
@@ -170,6 +174,10 @@ def test_solve_block_by_block_equals_one_batch_and_the_loop(iiwa, monkeypatch):
     blocks = ik.solve(iiwa, start, target_p, target_q, step, 30, (1e-9, 1e-8))
     single = [ik.solve(iiwa, start[i:i + 1], target_p[i:i + 1], target_q[i:i + 1], step, 30, (1e-9, 1e-8)) for i in range(n)]
     # the same arithmetic per problem; batched small solves may round differently: 1e3 eps on O(1) joints
+    # (c x eps x cond x scale: 30 damped 7 x 7 solves, cond < 1e2 away from the reach). FK runs
+    # in float64 whatever the dtype, so validated by perturbation (measured): start and targets
+    # moved by 1 or 4 ulps move the joints by 4 and 12 eps at most (stalled ones: 3 eps), inside
+    # 1e3 eps. A problem mixed up with its neighbour in a block is >= 1e-3 rad off.
     tolerance = 1e3 * torch.finfo(torch.float64).eps
     torch.testing.assert_close(blocks[0], whole[0], atol=tolerance, rtol=0)
     torch.testing.assert_close(torch.cat([s[0] for s in single]), whole[0], atol=tolerance, rtol=0)

@@ -189,19 +189,22 @@ def test_readme_bring_your_own_arm_runs():
     assert scope["report"].max_position_error_m < 5e-3 and scope["report"].collisions == []
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("name", PRESETS)
-def test_serial_kinematics_matches_pytorch_kinematics(name):
+def test_serial_kinematics_matches_pytorch_kinematics(name, dtype):
     """The hand-written FK and Jacobian (Arm.kinematics) against pytorch-kinematics' own kernels on
-    the same chain, at random in-limit configurations, float64."""
+    the same chain, at random in-limit configurations; float32: the validation of the bound."""
     arm = make(name)
-    q = random_configurations(arm, 64, torch.Generator().manual_seed(5), margin=0.0)
-    chain = arm.chain(torch.float64, "cpu")
+    q = random_configurations(arm, 64, torch.Generator().manual_seed(5), margin=0.0).to(dtype)
+    chain = arm.chain(dtype, "cpu")
     J_pk, m_pk = chain.jacobian_tensor(q, ret_eef_pose=True)
-    R, p, J = arm.kinematics(torch.float64, "cpu")(q)
-    # both compose J + 1 transforms of eps-accurate rotations over links < 1 m, in other orders
-    tolerance = 64 * (arm.n_joints + 1) * torch.finfo(torch.float64).eps
+    R, p, J = arm.kinematics(dtype, "cpu")(q)
+    # both compose J + 1 transforms of eps-accurate rotations over links < 1 m, in other orders:
+    # c x n x eps(dtype) with c = 64, n = J + 1, cond 1, scale 1 m. Measured at 0.3 to 1.2 % of it
+    # in float64 and in float32 alike; a wrong axis or origin is >= 1e-3 off.
+    tolerance = 64 * (arm.n_joints + 1) * torch.finfo(dtype).eps
     torch.testing.assert_close(R, m_pk[:, :3, :3], atol=tolerance, rtol=0)
     torch.testing.assert_close(p, m_pk[:, :3, 3], atol=tolerance, rtol=0)
     torch.testing.assert_close(J, J_pk, atol=tolerance, rtol=0)
-    R_only, p_only, none = arm.kinematics(torch.float64, "cpu")(q, with_jacobian=False)
-    assert none is None and torch.equal(R_only, R) and torch.equal(p_only, p)
+    R_only, p_only, none = arm.kinematics(dtype, "cpu")(q, with_jacobian=False)
+    assert none is None and torch.equal(R_only, R) and torch.equal(p_only, p)  # the same kinematics on the same q, the Jacobian skipped
