@@ -188,9 +188,9 @@ def test_column_order_comes_from_the_header(tmp_path):
     header = [COLUMNS[i] for i in order] + ["gripper"]
     permuted_rows = [[row[i] for i in order] + [1.0] for row in rows]
     permuted = load_pose_csv(_write_csv(tmp_path / "permuted.csv", header, permuted_rows))
-    assert torch.equal(plain.t, permuted.t)
-    assert torch.equal(plain.position, permuted.position)
-    assert torch.equal(plain.quaternion, permuted.quaternion)
+    assert torch.equal(plain.t, permuted.t)  # the same text in other columns: the same bits, the same t - t0
+    assert torch.equal(plain.position, permuted.position)  # the same bits parsed
+    assert torch.equal(plain.quaternion, permuted.quaternion)  # the same bits, the same renormalisation
     np.testing.assert_allclose(plain.t.numpy(), np.arange(5) * 0.1, rtol=0, atol=rounding_tol(0.4, n=2))  # i x dt, shifted to 0
     np.testing.assert_array_equal(plain.position[:, 1].numpy(), np.full(5, 0.2))
 
@@ -210,7 +210,7 @@ def test_repeated_and_decreasing_times(tmp_path):
         load_pose_csv(path)
     dropped = load_pose_csv(path, drop_duplicates=True)
     reference = load_pose_csv(_write_csv(tmp_path / "ok.csv", COLUMNS, rows))
-    assert torch.equal(dropped.position, reference.position) and torch.equal(dropped.t, reference.t)
+    assert torch.equal(dropped.position, reference.position) and torch.equal(dropped.t, reference.t)  # the same rows parsed
 
     same_time = rows[:3] + [list(rows[2][:7]) + [rows[2][7]]] + rows[3:]
     same_time[3][0] += 1.0  # same timestamp, different pose: never silently dropped
@@ -258,8 +258,8 @@ def test_save_load_round_trip(tmp_path, shared_data):
     save_pose_csv(demo, path)
     assert path.read_text().splitlines()[0] == "x,y,z,qx,qy,qz,qw,time"
     back = load_pose_csv(path, shift_time=False)
-    assert torch.equal(back.t, demo.t)
-    assert torch.equal(back.position, demo.position)
+    assert torch.equal(back.t, demo.t)  # repr() text parsed back: the same bits
+    assert torch.equal(back.position, demo.position)  # repr() text parsed back: the same bits
     # quaternions are renormalised on construction: equal up to one rounding of q / |q|
     assert float((back.quaternion - demo.quaternion).abs().max()) <= 2 * eps()  # an ulp or two of components <= 1
     # the file itself holds every float exactly
@@ -273,6 +273,6 @@ def test_save_float32_round_trip(tmp_path):
     save_pose_csv(demo, tmp_path / "b.csv")
     back = load_pose_csv(tmp_path / "b.csv", shift_time=False, dtype=torch.float32)
     assert back.position.dtype == torch.float32
-    assert torch.equal(back.position, demo.position) and torch.equal(back.t, demo.t)
+    assert torch.equal(back.position, demo.position) and torch.equal(back.t, demo.t)  # float32 -> float64 text -> float32: exact
     with pytest.raises(TypeError, match="demo"):
         save_pose_csv(tp.Demonstration(torch.arange(3.0), torch.zeros(3, 2)), tmp_path / "c.csv")

@@ -83,7 +83,7 @@ def test_joint_via_point_is_met_and_the_rest_stays_smooth(model, iiwa, dense):
     assert_inside_limits(iiwa, q)
     assert int(adapted.n_limit_points) == 0
     # the very update of the wrapped GP: no limit observation was needed
-    assert torch.equal(q, model.gp.adapt(tp.ViaPoints(t=t_v, y=q_v))(dense))
+    assert torch.equal(q, model.gp.adapt(tp.ViaPoints(t=t_v, y=q_v))(dense))  # the same gp.adapt on the same via-points and grid
 
 
 def test_cartesian_via_pose_is_met_by_forward_kinematics(model, iiwa, dense):
@@ -237,4 +237,4 @@ def test_inference_under_the_meta_default_device(model):
     finally:
         torch.set_default_device("cpu")
     assert q.device.type == "cpu"
-    assert torch.equal(q, expected)
+    assert torch.equal(q, expected)  # the same operations on the same CPU inputs

@@ -91,7 +91,7 @@ def test_clear_scene_is_the_plain_adaptation(model_2d, grid):
     far = Sphere([500.0, 500.0], 3.0)
     result = adapt(model_2d, vias, [far], 1.0, t=grid)
     assert int(result.report.iterations) == 0 and int(result.report.n_constraints) == 0
-    assert torch.equal(result(grid), model_2d.adapt(vias)(grid))
+    assert torch.equal(result(grid), model_2d.adapt(vias)(grid))  # no constraint: the same model.adapt on the same vias, plus an exact zero correction
 
 
 def test_no_obstacles_is_the_plain_adaptation(model_2d, grid):
@@ -99,7 +99,7 @@ def test_no_obstacles_is_the_plain_adaptation(model_2d, grid):
     vias = _vias()
     result = model_2d.adapt(vias, obstacles=[], clearance=1.0, t=grid)
     assert int(result.report.iterations) == 0 and math.isinf(float(result.report.min_clearance))
-    assert torch.equal(result(grid), model_2d.adapt(vias)(grid))
+    assert torch.equal(result(grid), model_2d.adapt(vias)(grid))  # no obstacle: the same model.adapt on the same vias, plus an exact zero
 
 
 def test_via_point_inside_an_obstacle_raises_naming_both(model_2d, grid):
@@ -201,7 +201,7 @@ def test_pose_primitive_tool_point_keeps_the_clearance():
     phi, _ = signed_distances(obstacles, pos)
     assert float(phi.min()) >= 0.01
     # orientation untouched; via positions and orientations met as before
-    assert torch.equal(quat, quat0)
+    assert torch.equal(quat, quat0)  # the orientation is the base's: the same pmodel.adapt(pv) on the same grid
     pos_v, quat_v = result(pv.t)
     plain_err = float((pmodel.adapt(pv)(pv.t)[0] - pv.position).abs().max())
     assert float((pos_v - pv.position).abs().max()) <= plain_err + 100 * EPS * float(result.report.term_magnitude)
@@ -244,7 +244,7 @@ def test_cpu_inputs_under_a_meta_default_device(model_2d, grid):
         out = adapt(model_2d, vias, obstacles, clearance, t=grid)(grid)
     finally:
         torch.set_default_device(None)
-    assert out.device.type == "cpu" and torch.equal(out, expected)
+    assert out.device.type == "cpu" and torch.equal(out, expected)  # the same operations on the same CPU inputs: the default device only allocates
 
 
 def test_headings_and_free_coordinates_are_kept(model_2d, grid):
@@ -332,7 +332,7 @@ def test_a_large_batch_reads_the_table_and_equals_the_loop_also_under_a_meta_def
         on_meta = adapt(model_2d, vias, obstacles, 1.0, t=grid, on_failure="flag")(grid)
     finally:
         torch.set_default_device(None)
-    assert on_meta.device.type == "cpu" and torch.equal(on_meta, out)
+    assert on_meta.device.type == "cpu" and torch.equal(on_meta, out)  # the same operations on the same CPU inputs
 
 
 def test_kernel_columns_from_the_table_equal_the_direct_ones(model_2d):
@@ -413,11 +413,11 @@ def test_a_toeplitz_table_is_reused_only_for_the_same_kernel_row(model_2d):
     longer = torch.linspace(0, 1.5, 300, dtype=torch.float64)  # another step
     other = table_of(longer)
     assert other is not first
-    assert not torch.equal(other, first)
+    assert not torch.equal(other, first)  # another grid step: another table (an inequality, no rounding claim)
     scaled = table_of(longer, replace(state, y_scale=2 * state.y_scale))
     assert scaled is not other
     # twice the output scale: four times the table, exactly (a power of two)
-    assert torch.equal(scaled, 4 * other)
+    assert torch.equal(scaled, 4 * other)  # the same table built twice, scaled by 4: a power of two is exact
 
 
 @pytest.mark.parametrize("radius_shape", [(4, 1), (1, 3)])

@@ -283,7 +283,7 @@ def test_inference_under_the_meta_default_device(panda_model):
         torch.set_default_device(None)
     assert q.device.type == "cpu"
     # the same operations on the same device: bit for bit, like every meta-device check
-    assert torch.equal(q, expected(t))
+    assert torch.equal(q, expected(t))  # the same operations on the same CPU inputs: bit for bit
 
 
 def test_benchmark_section_measures_and_formats(panda_model):

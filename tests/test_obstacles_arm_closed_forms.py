@@ -157,4 +157,4 @@ def test_values_alone_are_the_values_with_gradients(kind):
     assert grad_v is None and grad.shape == (1, 1, 300, arm.n_joints)
     assert bool((phi < 0.09).any()) and bool((phi >= 0.09).any())  # exact and bounded capsules both
     # the same arithmetic on the same inputs, the normals left out: equal to the bit
-    assert torch.equal(phi, phi_v) and torch.equal(link, link_v)
+    assert torch.equal(phi, phi_v) and torch.equal(link, link_v)  # the same distance arithmetic on the same inputs, normals skipped

@@ -75,7 +75,7 @@ def _line_demo():
 
 
 def _same(a, b) -> bool:
-    return type(a) is type(b) and all(torch.equal(x, y) for x, y in zip(vars(a).values(), vars(b).values())
+    return type(a) is type(b) and all(torch.equal(x, y) for x, y in zip(vars(a).values(), vars(b).values())  # the same draws from the same seed
                                       if isinstance(x, torch.Tensor))
 
 
@@ -88,7 +88,7 @@ def test_redrawn_scenes_keep_the_draws_of_an_accepting_test_and_pass_the_test():
         # a test that accepts everything consumes the same random numbers: the tool-point scenes
         pv_all, accepted = _pose_scene(model, demo, grid, extent, 0.01, torch.Generator().manual_seed(seed),
                                        keep_clear=lambda pv: (lambda o: True))
-        torch.testing.assert_close(pv_all.position, pv.position, atol=0, rtol=0)
+        torch.testing.assert_close(pv_all.position, pv.position, atol=0, rtol=0)  # the same draws, the same arithmetic
         assert len(accepted) == len(plain) == 2 and all(_same(a, b) for a, b in zip(accepted, plain))
         # a test that rejects the first draw of each kind: other obstacles, every one passing it
         seen = []

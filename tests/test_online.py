@@ -99,17 +99,17 @@ def test_a_marker_jumping_across_the_workspace_is_rejected_and_flagged(primitive
     for tick in ticks:
         assert [(e.kind, e.via_index) for e in tick.report.events] == [("jump_rejected", 1)]
         assert torch.allclose(planned_position_at(tick, 2.1), p[1], atol=1e-6)
-    assert torch.equal(loop.via_position[1], p[1])
+    assert torch.equal(loop.via_position[1], p[1])  # the stored observation, untouched: no arithmetic
     # it stays at its new place: accepted on the third consistent tick
     third = loop.step(3 / 30, Observation(jumped, q))
     assert third.report.has("jump_accepted")
-    assert torch.equal(loop.via_position[1], jumped[1])
+    assert torch.equal(loop.via_position[1], jumped[1])  # the observation stored as given
 
     never = make_loop(primitive, robot, confirm_ticks=None)
     never.step(0.0, Observation(p, q))
     for k in range(1, 6):
         assert never.step(k / 30, Observation(jumped, q)).report.has("jump_rejected")
-    assert torch.equal(never.via_position[1], p[1])
+    assert torch.equal(never.via_position[1], p[1])  # the stored observation, untouched
 
 
 class SpyPrimitive:
@@ -137,7 +137,7 @@ def test_nan_poses_are_never_used(primitive, robot):
     bad_q[1, 3] = float("nan")
     tick = loop.step(1 / 30, Observation(bad_p, bad_q))
     assert sorted(e.via_index for e in tick.report.events if e.kind == "nan_observation") == [0, 1]
-    assert torch.equal(loop.via_position, p)
+    assert torch.equal(loop.via_position, p)  # the stored observations, untouched
     pushed = loop.step(
         2 / 30, None, current_pose=(torch.tensor([float("nan"), 0.0, 0.4]), TOOL_DOWN),
         current_joints=torch.full((7,), float("nan")),
@@ -163,7 +163,7 @@ def test_unreachable_via_keeps_the_last_safe_targets_inside_the_limits(primitive
     assert within_limits(robot, tick.q_next) and within_limits(robot, tick.horizon_q)
     later = loop.step(2 / 30, None, current_joints=tick.q_next)
     assert later.report.has("ik_failed") and within_limits(robot, later.q_next)
-    assert torch.equal(later.horizon_q, first.horizon_q)
+    assert torch.equal(later.horizon_q, first.horizon_q)  # the kept plan itself
 
 
 def test_push_reanchors_and_ticks_stay_continuous(primitive, robot):
@@ -198,7 +198,7 @@ def test_report_and_end_of_motion(primitive, robot):
     assert report.total_s >= report.adaptation_s + report.ik_s
     done = loop.step(DURATION + 0.1, Observation(p, q))
     assert done.report.has("finished")
-    assert torch.equal(done.q_next, tick.horizon_q[-1])
+    assert torch.equal(done.q_next, tick.horizon_q[-1])  # held: a copy of the last plan point
     with pytest.raises(ValueError, match="via_points"):
         loop.step(0.6, Observation(p[:1], q[:1]))
     with pytest.raises(ValueError, match="max_position_jump"):

@@ -95,9 +95,11 @@ def test_late_repeated_and_out_of_order_ticks(primitive, robot):
     assert late.report.ik_ok and late.t_next == pytest.approx(1.5 + PERIOD)
     # the via at 1.2 s has passed; the one at 2.1 s is still met
     assert float((planned_position_at(late, 2.1) - p[1]).norm()) < 1e-6
-    assert torch.equal(ticks[2].q_next, ticks[1].q_next) or float((ticks[2].q_next - ticks[1].q_next).abs().max()) < 1e-6
+    # a repeated tick re-plans from the same state: the same targets to well within the IK
+    # tolerance (no bit-for-bit claim: the two ticks' solves need not round alike)
+    assert float((ticks[2].q_next - ticks[1].q_next).abs().max()) < 1e-6
     assert ticks[-2].report.has("finished") and ticks[-1].report.has("finished")
-    assert torch.equal(ticks[-1].q_next, ticks[-1].horizon_q[-1])
+    assert torch.equal(ticks[-1].q_next, ticks[-1].horizon_q[-1])  # held: a copy of the last plan point
     assert sum(t.report.has("cold_start") for t in ticks) == 1
 
 
@@ -247,7 +249,7 @@ def test_nan_plan_from_the_primitive_is_never_commanded(primitive, robot):
     faulty.broken = True
     tick = loop.step(PERIOD, Observation(p, q), current_joints=safe.q_next)
     assert tick.report.has("ik_failed") and not tick.report.ik_ok
-    assert torch.equal(tick.horizon_q, safe.horizon_q)
+    assert torch.equal(tick.horizon_q, safe.horizon_q)  # the kept plan itself
     assert_safe(robot, tick)
     faulty.broken = False
     again = loop.step(2 * PERIOD, Observation(p, q), current_joints=tick.q_next)

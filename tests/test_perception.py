@@ -187,8 +187,8 @@ def test_inputs_are_not_modified_and_colour_equals_grey():
     colour = np.repeat(grey[:, :, None], 3, axis=2)
     a = detect_markers(grey, K, None, LENGTH)
     b = detect_markers(torch.from_numpy(colour), K, None, LENGTH)
-    assert np.array_equal(grey, before) and torch.equal(K, K_before)
-    assert torch.equal(position, torch.tensor([[0.05, 0.0, 0.75]], dtype=torch.float64))
+    assert np.array_equal(grey, before) and torch.equal(K, K_before)  # inputs untouched: compared with their copies
+    assert torch.equal(position, torch.tensor([[0.05, 0.0, 0.75]], dtype=torch.float64))  # untouched: the same literals
     assert a[0].id == b[0].id == 3
     assert torch.allclose(a[0].position, b[0].position, atol=1e-9)
 

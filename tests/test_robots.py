@@ -105,7 +105,7 @@ def test_forward_kinematics_shapes_dtype_and_tool_composition(robot, tooled):
     q_before = q.clone()
     position, quaternion = tooled.forward_kinematics(q)
     assert position.shape == (2, 3, 4, 3) and quaternion.shape == (2, 3, 4, 4)
-    assert torch.equal(q, q_before)
+    assert torch.equal(q, q_before)  # input untouched: compared with its copy
     torch.testing.assert_close(quaternion.norm(dim=-1), torch.ones(2, 3, 4, dtype=torch.float64))
     # Independent composition: world = base * flange * tool, with the default robot's flange pose.
     flange_p, flange_q = robot.forward_kinematics(q)
@@ -236,7 +236,7 @@ def test_ik_velocity_report(robot):
     fast = robot.inverse_kinematics(position, quaternion, times=slow / 1000)
     assert fast.velocity_ok is False and not fast.ok
     assert fast.velocity_violations.shape == (49,)
-    assert torch.equal(fast.velocity_violations, (fast.joint_velocity.abs() > 10.0).any(-1))
+    assert torch.equal(fast.velocity_violations, (fast.joint_velocity.abs() > 10.0).any(-1))  # booleans: the same comparison on the same velocities
     assert robot.inverse_kinematics(position, quaternion).velocity_ok is None
     # a user's (stricter) velocity limits replace the URDF's
     strict = tp.robots.IIWA(velocity_limit=[1e-3] * 7)
@@ -249,7 +249,7 @@ def test_ik_does_not_modify_inputs(robot):
     position, quaternion = robot.forward_kinematics(torch.tensor([[0.3, 0.8, 0.0, -1.2, 0.0, 1.0, 0.0]]))
     p0, q0 = position.clone(), quaternion.clone()
     robot.inverse_kinematics(position, quaternion, q0=torch.zeros(7))
-    assert torch.equal(position, p0) and torch.equal(quaternion, q0)
+    assert torch.equal(position, p0) and torch.equal(quaternion, q0)  # inputs untouched: compared with their copies
 
 
 @pytest.mark.parametrize(

@@ -172,7 +172,7 @@ def test_float32_and_inputs_untouched(robot):
     before = q32.clone()
     report = tp.sim.check_in_pybullet(robot, q32, times=times)
     assert report.simulated_position.dtype == torch.float32
-    assert torch.equal(q32, before)
+    assert torch.equal(q32, before)  # input untouched: compared with its copy
 
 
 @pytest.mark.parametrize(

@@ -87,7 +87,7 @@ def test_rrd_holds_obstacles_and_clearance(tmp_path, rerun_sdk):
 
     # the returned clearance is the closed-form minimum over the obstacles
     expected = signed_distances(obstacles, path)[0].amin(-2)
-    assert distance.shape == (2, 50) and torch.equal(distance, expected)
+    assert distance.shape == (2, 50) and torch.equal(distance, expected)  # log_clearance runs the same signed_distances(...).amin(-2) on the same path
     index = read_rrd(saved)
     kinds = {"world/obstacles/0": "Ellipsoids3D", "world/obstacles/1": "Boxes3D", "world/obstacles/2": "Capsules3D"}
     for entity, archetype in kinds.items():

@@ -52,12 +52,12 @@ def test_a_sphere_on_the_tool_path_collides_and_moved_away_does_not(robot, motio
     assert clear.collisions == [] and clear.ok
     (closest,) = clear.obstacle_distances
     assert 0 < closest.min_distance < 0.6
-    assert closest.min_distance == min(closest.link_min_distance.values())
-    assert closest.min_distance == min(closest.tool_link_min_distance, closest.other_links_min_distance)
+    assert closest.min_distance == min(closest.link_min_distance.values())  # a min selects one of the same floats: exact
+    assert closest.min_distance == min(closest.tool_link_min_distance, closest.other_links_min_distance)  # a min of the same floats
     assert clear.min_obstacle_distance.shape == (60,)
     # sampled at the physics steps nearest the sample times: never below the minimum over all steps
     assert float(clear.min_obstacle_distance.min()) >= closest.min_distance
-    assert clear.min_obstacle_distance_m == closest.min_distance
+    assert clear.min_obstacle_distance_m == closest.min_distance  # the same PyBullet distance, selected by min
 
 
 def test_the_closest_distance_follows_the_sphere_radius_exactly(robot, motion):
