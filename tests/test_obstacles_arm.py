@@ -54,9 +54,16 @@ def test_urdf_primitives_and_meshes(tmp_path):
     geom = LinkGeometry.from_urdf(urdf)
     assert geom.links == ("base", "arm", "arm")
     # the sphere exactly; the cylinder as its own axis (rotated onto x), length and radius
-    assert torch.allclose(geom.a[0], torch.tensor([0.0, 0.0, 0.5], dtype=torch.float64)) and float(geom.radius[0]) == 0.1
-    ends = torch.stack([geom.a[1], geom.b[1]]).sort(0).values
-    assert torch.allclose(ends[:, 0], torch.tensor([-0.1, 0.3], dtype=torch.float64), atol=1e-12)  # rounding of cos(pi/2)
+    assert torch.allclose(geom.a[0], torch.tensor([0.0, 0.0, 0.5], dtype=torch.float64)) and float(geom.radius[0]) == 0.1  # "0.1" parsed: exact
+    # the cylinder's ends: 0.1 -+ 0.2 x sin(fl(pi / 2)) (cos(fl(pi / 2)) = 6e-17 enters the other
+    # coordinates): one product and one sum of values <= 0.3 m, c x n x eps(dtype) x scale with
+    # c = 4, n = 2, scale 0.3 m; validated in float32 (the same URDF read as float32). A cylinder
+    # left along z or half its length is >= 0.1 m off.
+    for dtype in (torch.float64, torch.float32):
+        typed = LinkGeometry.from_urdf(urdf, dtype=dtype)
+        ends = torch.stack([typed.a[1], typed.b[1]]).sort(0).values
+        tol = 4 * 2 * torch.finfo(dtype).eps * 0.3
+        assert torch.allclose(ends[:, 0], torch.tensor([-0.1, 0.3], dtype=dtype), atol=tol, rtol=0)
     corners = 0.5 * torch.tensor([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=torch.float64) \
         * torch.tensor([0.2, 0.1, 0.1], dtype=torch.float64)
     assert float(_segment_distance(corners, geom.a[2], geom.b[2]).max()) <= float(geom.radius[2])
@@ -365,17 +372,18 @@ def _arm_of(preset: str):
     return tp.robots.adam(arm=preset.split("-")[1], urdf_path=urdf)
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
 @pytest.mark.parametrize("preset", ["iiwa", "panda", "adam-right", "adam-left"])
-def test_capsules_match_pytorch_kinematics_of_every_frame(preset):
+def test_capsules_match_pytorch_kinematics_of_every_frame(preset, dtype):
     """:meth:`ArmKinematics.capsules` (the arm's joint frames and one fixed transform per capsule)
     against pytorch-kinematics' forward kinematics of every frame of the URDF, the joints outside
-    the arm held, at random postures."""
+    the arm held, at random postures; float32 (f32) validates the bound."""
     from torchpwlfd.obstacles.arm_distance import ArmKinematics, _default_geometry
 
     arm = _arm_of(preset)
-    kin = ArmKinematics.of(arm, _default_geometry(arm), torch.float64, torch.device("cpu"))
+    kin = ArmKinematics.of(arm, _default_geometry(arm).to(dtype=dtype), dtype, torch.device("cpu"))
     lower, upper = arm.sample_range()
-    q = lower + (upper - lower) * torch.rand(40, arm.n_joints, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    q = (lower + (upper - lower) * torch.rand(40, arm.n_joints, generator=torch.Generator().manual_seed(2), dtype=torch.float64)).to(dtype)
     a, b, w, o = kin.capsules(q)
     full = kin.held.expand(q.shape[0], -1).clone()
     full[:, kin.arm_index] = q
@@ -387,22 +395,26 @@ def test_capsules_match_pytorch_kinematics_of_every_frame(preset):
     axis = kin.axis / kin.axis.norm(dim=-1, keepdim=True)
     expected = ((r_l @ kin.a.unsqueeze(-1)).squeeze(-1) + p_l, (r_l @ kin.b.unsqueeze(-1)).squeeze(-1) + p_l,
                 (r_j @ axis.unsqueeze(-1)).squeeze(-1), pos[kin.joint_frame_index].transpose(0, 1))
-    # two products of ~10 rotations of metre-scale offsets in another order: ~10 eps x 2 m each
+    # two products of ~10 rotations of metre-scale offsets in another order: ~10 eps x 2 m each,
+    # c x n x eps(dtype) x scale = 64 eps with c n = 32, scale 2 m, cond 1 (rotations)
     for got, want in zip((a, b, w, o), expected):
-        assert torch.allclose(got, want, atol=64 * EPS, rtol=0)
+        assert torch.allclose(got, want, atol=64 * torch.finfo(dtype).eps, rtol=0)
 
 
-def test_joint_frames_end_in_the_forward_kinematics(iiwa):
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+def test_joint_frames_end_in_the_forward_kinematics(iiwa, dtype):
     """The last joint frame of :meth:`SerialKinematics.joint_frames` times the chain's fixed end
     transform is the end frame of its ``__call__`` (the other frames: the capsule test above)."""
-    kin = iiwa.kinematics()
-    q = torch.rand(16, 7, generator=torch.Generator().manual_seed(4), dtype=torch.float64) * 4 - 2
+    kin = iiwa.kinematics(dtype)
+    q = (torch.rand(16, 7, generator=torch.Generator().manual_seed(4), dtype=torch.float64) * 4 - 2).to(dtype)
     rot, pos = kin.joint_frames(q)
     R, p, _ = kin(q, with_jacobian=False)
     assert rot.shape == (16, 7, 3, 3) and pos.shape == (16, 7, 3)
-    # one extra product of unit-scale matrices: a few eps
-    assert torch.allclose(rot[:, -1] @ kin.end_rotation, R, atol=16 * EPS, rtol=0)
-    assert torch.allclose(pos[:, -1] + (rot[:, -1] @ kin.end_translation.unsqueeze(-1)).squeeze(-1), p, atol=16 * EPS, rtol=0)
+    # one extra product of unit-scale matrices: a few eps, c x n x eps(dtype) = 16 eps (n = 3
+    # terms, c ~ 5, scale 1, cond 1); validated in float32 (f32)
+    e = torch.finfo(dtype).eps
+    assert torch.allclose(rot[:, -1] @ kin.end_rotation, R, atol=16 * e, rtol=0)
+    assert torch.allclose(pos[:, -1] + (rot[:, -1] @ kin.end_translation.unsqueeze(-1)).squeeze(-1), p, atol=16 * e, rtol=0)
 
 
 def test_bracket_search_finds_the_minimiser_of_convex_functions():
@@ -451,7 +463,8 @@ def test_coarse_iterations_are_judged_on_the_check_grid(panda_model, monkeypatch
     _check_result(arm, model, vias, box, result)
 
 
-def test_far_capsules_get_a_lower_bound_and_near_ones_the_exact_distance():
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+def test_far_capsules_get_a_lower_bound_and_near_ones_the_exact_distance(dtype):
     """:func:`_near_segments`: below the cutoff the exact segment distance, beyond it a value never
     above the exact one, for random segments: a box's bounding-sphere bound (slack at most the
     sphere's radius less the box's smallest half extent) and a capsule obstacle's 1-Lipschitz
@@ -468,16 +481,20 @@ def test_far_capsules_get_a_lower_bound_and_near_ones_the_exact_distance():
     a = torch.rand(1, 300, 3, generator=g, dtype=torch.float64) * 0.8 + torch.tensor([0.0, -0.4, 0.1], dtype=torch.float64)
     b = a + (torch.rand(1, 300, 3, generator=g, dtype=torch.float64) - 0.5) * 0.6
     radius = torch.full((300,), 0.05, dtype=torch.float64)
+    a, b, radius, box, capsule = a.to(dtype), b.to(dtype), radius.to(dtype), box.to(dtype=dtype), capsule.to(dtype=dtype)
+    # the bounds are sums and differences of exact metre-scale distances: rounding, 16 eps m
+    # (c x n x eps(dtype) x scale: a few 3-term norms and differences of ~1 m values, cond 1);
+    # validated in float32 (f32). A bound above the exact distance by 1e-12 m shows in float64.
+    tol = 16 * torch.finfo(dtype).eps
     # slack: |p - c| - R <= box(p) <= |p - c| - min h; L / 8 with L <= 0.3 sqrt(3) (components of b - a within +-0.3)
     for obstacle, slack in ((box, float(half.norm() - half.min())), (capsule, 0.3 * math.sqrt(3) / 8)):
         exact, _, _ = _closest_on_segments(obstacle, a, b)
         bound, _, _ = _near_segments(obstacle, a, b, radius, -math.inf)  # every capsule "far": all bounds
-        # the bounds are sums and differences of exact metre-scale distances: rounding, 16 eps m
-        assert bool((bound <= exact + 16 * EPS).all())
-        assert float((exact - bound).max()) <= slack + 16 * EPS
+        assert bool((bound <= exact + tol).all())
+        assert float((exact - bound).max()) <= slack + tol
         phi, _, _ = _near_segments(obstacle, a, b, radius, 0.05)
         near = phi - radius < 0.05
         assert bool(near.any()) and bool((~near).any())
         # the same closest point on the same segments, in another batch layout: a few eps of metre-scale values
-        assert torch.allclose(phi[near], exact[near], atol=16 * EPS, rtol=0)
-        assert bool((phi[~near] <= exact[~near] + 16 * EPS).all())
+        assert torch.allclose(phi[near], exact[near], atol=tol, rtol=0)
+        assert bool((phi[~near] <= exact[~near] + tol).all())
