@@ -18,9 +18,13 @@ EPS = torch.finfo(torch.float64).eps
 N_DENSE = 20001  # samples of each segment for the oracle
 
 
-def _segments(seed: int, n: int = 600):
+DTYPES = pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+
+
+def _segments(seed: int, n: int = 600, dtype: torch.dtype = torch.float64):
     """Random segments `(1, n, 3)` around a pillar, a quarter crossing it, some parallel to its faces
-    (one coordinate of ``b - a`` zeroed in its frame), some of no length."""
+    (one coordinate of ``b - a`` zeroed in its frame), some of no length; drawn in float64, then
+    cast to ``dtype`` (the float32 runs validate the eps-based bounds)."""
     g = torch.Generator().manual_seed(seed)
     box = Box(torch.tensor([[0.03, 0.02, 0.1]], dtype=torch.float64), torch.tensor([[0.4, 0.0, 0.5]], dtype=torch.float64),
               torch.tensor([[0.0, 0.0, math.sin(0.4), math.cos(0.4)]], dtype=torch.float64))
@@ -30,13 +34,13 @@ def _segments(seed: int, n: int = 600):
     d_local[0, n // 6: n // 3, :2] = 0.0  # along the pillar's axis
     d_local[0, -10:] = 0.0  # points
     b = a + d_local @ box.rotation[0].T
-    return box, a, b
+    return box.to(dtype=dtype), a.to(dtype), b.to(dtype)
 
 
 def _dense_minimum(obstacle, a, b):
     """The smallest signed distance over ``N_DENSE`` evenly spaced points of each segment and the spacing (m)."""
-    s = torch.linspace(0.0, 1.0, N_DENSE, dtype=torch.float64)
-    best = torch.full(a.shape[:-1], math.inf, dtype=torch.float64)
+    s = torch.linspace(0.0, 1.0, N_DENSE, dtype=a.dtype)
+    best = torch.full(a.shape[:-1], math.inf, dtype=a.dtype)
     for chunk in s.split(2001):
         points = a.unsqueeze(-2) + chunk[:, None] * (b - a).unsqueeze(-2)  # (1, X, S, 3)
         phi, _ = obstacle.signed_distance(points.reshape(1, -1, 3))
@@ -44,14 +48,16 @@ def _dense_minimum(obstacle, a, b):
     return best, (b - a).norm(dim=-1) / (N_DENSE - 1)
 
 
+@DTYPES
 @pytest.mark.parametrize("seed", [0, 1])
-def test_box_closest_points_are_the_minimum_along_the_segment(seed):
+def test_box_closest_points_are_the_minimum_along_the_segment(seed, dtype):
     """The 49-candidate closed form against dense sampling: never above the sampled minimum (it is
     the minimum), never below it by more than a 1-Lipschitz function can dip between samples;
     its point has its value and its normal is the box's gradient there (outside the box)."""
     from torchpwlfd.obstacles.arm_distance import _TIE, _closest_on_segments
 
-    box, a, b = _segments(seed)
+    box, a, b = _segments(seed, dtype=dtype)
+    EPS = torch.finfo(dtype).eps  # noqa: N806 - the bounds below at this dtype's eps
     phi, point, normal = _closest_on_segments(box, a, b)
     dense, spacing = _dense_minimum(box, a, b)
     assert bool((phi < 0).any()) and bool((phi > 0).any())  # both cases are tested
@@ -59,8 +65,10 @@ def test_box_closest_points_are_the_minimum_along_the_segment(seed):
     assert bool((phi <= dense + 16 * EPS).all())
     assert bool((phi >= dense - 0.5 * spacing - 16 * EPS).all())
     at_point, grad = box.signed_distance(point)
-    # the point is the first candidate within the tie tolerance of the minimum (1e-9 of a ~1 m scale)
-    assert bool(((at_point - phi).abs() <= _TIE * 2.0).all())
+    # the point is the first candidate within the tie tolerance of the minimum (1e-9 of a ~1 m scale),
+    # plus the rounding of the two evaluations of the box distance (16 eps m, as above): float32
+    # showed the term (3.7e-9 to 1.5e-8 m beyond 2 x _TIE); in float64 it adds 3.6e-15 m
+    assert bool(((at_point - phi).abs() <= _TIE * 2.0 + 16 * EPS).all())
     outside = at_point > 1e-6  # off the medial axis, where faces tie (1e-6 m: far above the tie tolerance)
     # the outward offset over its length: rounding of ~1 m coordinates (16 eps m) over a length of phi
     error = (normal - grad).abs().amax(-1)[outside]
@@ -82,12 +90,14 @@ def test_box_closest_points_improve_on_the_bracket_search():
     assert float((searched - phi).max()) <= 0.5 * (2 / 16) ** 7 * 0.35 + 16 * EPS
 
 
-def test_sphere_closest_points_are_the_projection():
+@DTYPES
+def test_sphere_closest_points_are_the_projection(dtype):
     """A sphere's closest point against dense sampling and its own signed distance at that point."""
     from torchpwlfd.obstacles.arm_distance import _closest_on_segments
 
-    _, a, b = _segments(3)
-    sphere = Sphere(torch.tensor([[0.4, 0.0, 0.5]], dtype=torch.float64), torch.tensor([0.04], dtype=torch.float64))
+    _, a, b = _segments(3, dtype=dtype)
+    EPS = torch.finfo(dtype).eps  # noqa: N806 - the bounds below at this dtype's eps
+    sphere = Sphere(torch.tensor([[0.4, 0.0, 0.5]], dtype=dtype), torch.tensor([0.04], dtype=dtype))
     phi, point, normal = _closest_on_segments(sphere, a, b)
     dense, spacing = _dense_minimum(sphere, a, b)
     assert bool((phi <= dense + 16 * EPS).all())  # rounding of metre-scale coordinates
@@ -96,15 +106,17 @@ def test_sphere_closest_points_are_the_projection():
     assert torch.allclose(phi, at_point, atol=16 * EPS, rtol=0) and torch.allclose(normal, grad, atol=16 * EPS, rtol=0)
 
 
+@DTYPES
 @pytest.mark.parametrize("kind", ["box", "sphere"])
-def test_closest_points_do_not_depend_on_the_batch(kind):
+def test_closest_points_do_not_depend_on_the_batch(kind, dtype):
     """Each segment alone and all of them at once: the same values and points to rounding, and the
     same minimiser where several tie (gathers and elementwise arithmetic, no matrix product whose
     blocking follows the batch; ties broken by a tolerance, not by rounding)."""
     from torchpwlfd.obstacles.arm_distance import _closest_on_segments
 
-    box, a, b = _segments(4, n=120)
-    obstacle = box if kind == "box" else Sphere(box.position, torch.tensor([0.04], dtype=torch.float64))
+    box, a, b = _segments(4, n=120, dtype=dtype)
+    EPS = torch.finfo(dtype).eps  # noqa: N806 - the bounds below at this dtype's eps
+    obstacle = box if kind == "box" else Sphere(box.position, torch.tensor([0.04], dtype=dtype))
     phi, point, normal = _closest_on_segments(obstacle, a, b)
     alone = [_closest_on_segments(obstacle, a[:, i:i + 1], b[:, i:i + 1]) for i in range(a.shape[1])]
     phi_1, point_1, normal_1 = (torch.cat([one[k] for one in alone], 1) for k in range(3))
