@@ -19,6 +19,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 # Bullet's convex distances are accurate to about 1e-4 m at these sizes; 200 Fibonacci directions
 # miss the best one by at most ~0.13 rad, which under-estimates a 2 cm offset by < 2e-4 m
 REACH_TOL = 1e-3
+EPS = torch.finfo(torch.float64).eps
 
 
 def test_tool_link_reach_of_an_offset_sphere(tmp_path):
@@ -55,15 +56,22 @@ def test_lowered_obstacles_reach_into_the_path_from_below():
                 size, centre = float(up.radius), up.center
                 # its top straight above the path point by size / 4; the path point inside
                 top = centre + torch.tensor([0.0, 0.0, 0.25 * size], dtype=torch.float64)
-                assert abs(float(low.signed_distance(top.reshape(1, 3))[0])) < 1e-12  # a few roundings of ~1 m coordinates
+                # a few roundings of ~1 m coordinates: c x n x eps x scale = 16 eps (the shift by
+                # 0.75 size, a 3-term norm, the radius), scale 1 m. The scene is drawn in float64
+                # only, so validated by perturbation (measured): top moved by 4 ulps gives at most
+                # 0.9 eps (unmoved: 0.16 eps). A sphere lowered by the wrong fraction is >= 1e-3 m off.
+                assert abs(float(low.signed_distance(top.reshape(1, 3))[0])) <= 16 * EPS
                 assert float(low.signed_distance(centre.reshape(1, 3))[0]) < 0
             else:
                 size, centre = float(up.half_extents[0]), up.position
                 # straight below the path point, its highest corner size / 4 above the point's height
                 signs = torch.tensor([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], dtype=torch.float64)
                 corners = low.position + (signs * low.half_extents) @ low.rotation.T
-                torch.testing.assert_close(low.position[:2], centre[:2], atol=0, rtol=0)
-                assert float(corners[:, 2].max()) == pytest.approx(float(centre[2]) + 0.25 * size, abs=1e-12)
+                torch.testing.assert_close(low.position[:2], centre[:2], atol=0, rtol=0)  # only z is moved: x, y copied
+                # the 3-term sum |R_z| h subtracted and the corner rebuilt from it (c x n x eps x scale
+                # = 16 eps, scale 1 m); validated by perturbation (float64-only scene): position and
+                # half extents moved by 4 ulps give at most 0.75 eps (unmoved: 0.25 eps)
+                assert float(corners[:, 2].max()) == pytest.approx(float(centre[2]) + 0.25 * size, abs=16 * EPS)
 
 
 def _line_demo():

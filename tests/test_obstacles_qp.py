@@ -45,16 +45,20 @@ def test_matches_scipy_and_the_kkt_conditions(c, rank):
         assert np.abs(res.x - lam[i].numpy()[v]).max() <= 1e-6 * max(1.0, float(np.abs(res.x).max()))
 
 
-def test_batch_equals_loop_and_warm_start_gives_the_same_answer():
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+def test_batch_equals_loop_and_warm_start_gives_the_same_answer(dtype):
+    # float32 (f32): the validation of the solve_tol bounds below, the same formula at eps32
     q, r, valid = _problems(8, 10, 5, seed=1)
+    q, r = q.to(dtype), r.to(dtype)
     lam, free = nonnegative_qp(q, r, valid)
-    cond = torch.linalg.cond(q)
+    cond = torch.linalg.cond(q.double())
+    tol = solve_tol(cond, lam, dtype=dtype, n=q.shape[-1], paths=2)
     for i in range(8):
         single, _ = nonnegative_qp(q[i:i + 1], r[i:i + 1], valid[i:i + 1])
         # the same pivots on the same numbers; the masked rows are exact zeros
-        assert torch.allclose(single[0], lam[i], atol=solve_tol(cond, lam, n=q.shape[-1], paths=2), rtol=0)  # batched vs single Cholesky solves: two c x c solves of cond(Q), each off by c eps cond |lam|
+        assert torch.allclose(single[0], lam[i], atol=tol, rtol=0)  # batched vs single Cholesky solves: two c x c solves of cond(Q), each off by c eps cond |lam|
     warm, _ = nonnegative_qp(q, r, valid, free=free)
-    assert torch.allclose(warm, lam, atol=solve_tol(cond, lam, n=q.shape[-1], paths=2), rtol=0)  # the same final free set reached by other pivots: two solves of cond(Q), each off by c eps cond |lam|
+    assert torch.allclose(warm, lam, atol=tol, rtol=0)  # the same final free set reached by other pivots: two solves of cond(Q), each off by c eps cond |lam|
 
 
 def test_single_pivots_from_a_previous_answer_reach_the_same_optimum(monkeypatch):
