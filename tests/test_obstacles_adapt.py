@@ -62,6 +62,7 @@ def test_via_points_exact_clearance_on_a_denser_grid_and_smooth(model_2d, grid):
     err_plain = float((plain(vias.t) - vias.y).abs().max())
     err = float((result(vias.t) - vias.y).abs().max())
     # cond(G) x eps x scale for the solve, eps x the correction's term size for its cancellation there
+    # (validated in float32: test_the_via_point_bounds_hold_in_float32, at 0.2 % of the bound)
     assert err <= err_plain + 10 * float(plain.condition_number().max()) * EPS * scale \
         + 100 * EPS * float(result.report.term_magnitude)
     # the clearance holds on the check grid and on a 7x denser one (the 5 % margin covers the gaps)
@@ -181,6 +182,8 @@ def test_three_dimensional_primitive_with_a_capsule_and_a_box():
     phi, _ = signed_distances(obstacles, result(grid))
     assert float(phi.min()) >= 0.01
     # a stiff (RBF) correction needs large terms that cancel at the via times: met to eps x their size
+    # (c = 100, the term size as scale; validated in float32 with an RBF model in
+    # test_the_via_point_bounds_hold_in_float32)
     bound = float((model.adapt(vias)(vias.t) - vias.y).abs().max()) + 100 * EPS * float(result.report.term_magnitude)
     assert float((result(vias.t) - vias.y).abs().max()) <= bound
 
@@ -200,7 +203,8 @@ def test_pose_primitive_tool_point_keeps_the_clearance():
     pos, quat = result(grid)
     phi, _ = signed_distances(obstacles, pos)
     assert float(phi.min()) >= 0.01
-    # orientation untouched; via positions and orientations met as before
+    # orientation untouched; via positions and orientations met as before, to the position
+    # case's bound (its float32 validation: test_the_via_point_bounds_hold_in_float32)
     assert torch.equal(quat, quat0)  # the orientation is the base's: the same pmodel.adapt(pv) on the same grid
     pos_v, quat_v = result(pv.t)
     plain_err = float((pmodel.adapt(pv)(pv.t)[0] - pv.position).abs().max())
@@ -247,16 +251,21 @@ def test_cpu_inputs_under_a_meta_default_device(model_2d, grid):
     assert out.device.type == "cpu" and torch.equal(out, expected)  # the same operations on the same CPU inputs: the default device only allocates
 
 
-def test_headings_and_free_coordinates_are_kept(model_2d, grid):
-    demo = _demo_2d()
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+def test_headings_and_free_coordinates_are_kept(model_2d, grid, dtype):
+    # float32 (f32): the validation of the eps x term size floors below, the same formulas at eps32
+    model = model_2d if dtype == torch.float64 else tp.GPMovementPrimitive(kernel="matern52", dtype=dtype).fit([_demo_2d()])
+    EPS = torch.finfo(dtype).eps  # noqa: N806 - the floors below at this dtype's eps
+    grid = grid.to(dtype)
+    demo = _demo_2d().to(dtype)
     nan = float("nan")
-    y = torch.stack([demo.y[0] + 2, demo.y[-1] - 2, torch.tensor([nan, 5.0], dtype=torch.float64)])
-    direction = torch.tensor([[1.0, 0.0], [1.0, 1.0], [nan, nan]], dtype=torch.float64)
-    vias = tp.ViaPoints(t=torch.tensor([0.0, 2.0, 1.0], dtype=torch.float64), y=y, direction=direction)
-    plain = model_2d.adapt(vias)
+    y = torch.stack([demo.y[0] + 2, demo.y[-1] - 2, torch.tensor([nan, 5.0], dtype=dtype)])
+    direction = torch.tensor([[1.0, 0.0], [1.0, 1.0], [nan, nan]], dtype=dtype)
+    vias = tp.ViaPoints(t=torch.tensor([0.0, 2.0, 1.0], dtype=dtype), y=y, direction=direction)
+    plain = model.adapt(vias)
     path = plain(grid)
     obstacles = [Sphere(path[300].clone(), 4.0), Sphere(path[700].clone(), 3.0)]
-    result = adapt(model_2d, vias, obstacles, 1.0, t=grid)
+    result = adapt(model, vias, obstacles, 1.0, t=grid)
     assert result.report.all_solved
     # the correction vanishes on every via observation: values (the given coordinate only),
     # velocities and the zero accelerations of the headings, to eps x its term size (times
@@ -353,8 +362,12 @@ def test_kernel_columns_from_the_table_equal_the_direct_ones(model_2d):
     assert solver.table is not None
     tabled = solver.columns(idx, rows)
     # the same kernel values (k symmetric in its arguments) minus the same via term: a few
-    # roundings of terms no larger than s^2 k(0), the table's largest entry
-    tol = 16 * EPS * float(solver.table.abs().max())
+    # roundings of terms no larger than s^2 k(0), the table's largest entry; the grid is uniform
+    # so the table is Toeplitz and takes |i - j| h for t_i - t_j: the slope term of the Toeplitz
+    # test below (16 eps max|t| x s^2 sqrt(5) / l). The model runs in float64 here, so validated
+    # by perturbation (measured): the grid moved by 1 or 4 ulps gives 4 % and 5 % of this bound.
+    slope = math.sqrt(5) / float(base.kc.lengthscale.min())
+    tol = float(solver.table.abs().max()) * (16 * EPS + 16 * EPS * float(grid.abs().max()) * slope)
     assert torch.allclose(tabled, direct, atol=tol, rtol=0)
     # the table mode's Gram entries and weighted sums against the direct columns
     at = torch.tensor([[7, 150, 260, 399]])
@@ -385,11 +398,13 @@ def test_the_toeplitz_table_equals_the_direct_kernel_table(model_2d, uniform):
     # the Toeplitz values take |i - j| h for t_i - t_j: the grid is uniform to 8 eps max|t|
     # (uniform_step), so r differs by ~16 eps max|t| and k by that times its largest slope,
     # at most s^2 sqrt(5) / l for these families, plus a few roundings of s^2 k(0)
+    # Validated by perturbation (the model is float64 here; measured): the grid moved by 1 or 4
+    # ulps gives 4 % and 5 % of this bound (uniform), 0 (the direct table).
     s2k0 = float(direct.abs().max())
     slope = math.sqrt(5) / float(kc.lengthscale.min())
     tol = s2k0 * (16 * EPS + 16 * EPS * float(grid.abs().max()) * slope)
     assert torch.allclose(rows, direct, atol=tol, rtol=0)
-    assert bool((rows == rows.transpose(-1, -2)).all())
+    assert bool((rows == rows.transpose(-1, -2)).all())  # k(|t_i - t_j|) of the same pair both ways: the same operations
 
 
 def test_a_toeplitz_table_is_reused_only_for_the_same_kernel_row(model_2d):
@@ -421,18 +436,45 @@ def test_a_toeplitz_table_is_reused_only_for_the_same_kernel_row(model_2d):
 
 
 @pytest.mark.parametrize("radius_shape", [(4, 1), (1, 3)])
-def test_the_large_batch_sphere_distance_equals_signed_distance(radius_shape):
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+def test_the_large_batch_sphere_distance_equals_signed_distance(radius_shape, dtype):
     # the values-only path (coordinate by coordinate, in place) of a batch above _LARGE elements,
     # also where the radius batch is wider than the centre's (the result cannot be its buffer)
     from torchpwlfd.obstacles.shapes import _LARGE
 
     g = torch.Generator().manual_seed(3)
-    x = torch.randn((4, 1, _LARGE // 4, 2), generator=g, dtype=torch.float64)
+    x = torch.randn((4, 1, _LARGE // 4, 2), generator=g, dtype=torch.float64).to(dtype)
     center = torch.randn((4, 1, 2), generator=g, dtype=torch.float64) if radius_shape[0] == 4 else \
         torch.randn((2,), generator=g, dtype=torch.float64)
-    sphere = Sphere(center, 0.5 + torch.rand(radius_shape, generator=g, dtype=torch.float64))
+    sphere = Sphere(center, 0.5 + torch.rand(radius_shape, generator=g, dtype=torch.float64)).to(dtype=dtype)
     values = sphere.distance(x)
     assert values.shape == (4, radius_shape[1], _LARGE // 4)
     # the same differences, squares and square root, summed in the same order: equal to rounding
     # of the last place of values of order |x - c| ~ 3 (EPS x 4 covers a different summation order)
-    assert torch.allclose(values, sphere.signed_distance(x)[0], atol=4 * EPS * float(values.abs().max()), rtol=0)
+    # (c x n x eps x scale with c n = 4, validated in float32: f32)
+    e = torch.finfo(dtype).eps
+    assert torch.allclose(values, sphere.signed_distance(x)[0], atol=4 * e * float(values.abs().max()), rtol=0)
+
+
+@pytest.mark.parametrize("kernel", ["matern52", "rbf"])
+def test_the_via_point_bounds_hold_in_float32(kernel):
+    """The float32 validation of the via-point bounds above (the 2-D scene's cond x eps x scale +
+    100 eps x term size, the RBF one's and the headings' 100 eps x term size): the same
+    comparisons with the model, via-points and obstacles in float32 fall inside the same formulas
+    at eps32 (measured: the Matern scene at 0.2 % of its bound)."""
+    dtype = torch.float32
+    e = torch.finfo(dtype).eps
+    model = tp.GPMovementPrimitive(kernel=kernel, dtype=dtype).fit([_demo_2d().to(dtype)])
+    grid = torch.linspace(0, 2, 1000, dtype=dtype)
+    vias = tp.ViaPoints(t=_vias().t.to(dtype), y=_vias().y.to(dtype))
+    plain = model.adapt(vias)
+    path = plain(grid)
+    obstacles = [Sphere(path[300].clone(), 5.0), Sphere(path[650].clone(), 4.0),
+                 Box(torch.tensor([3.0, 2.0], dtype=dtype), path[480].clone(), angle=0.5)]
+    result = adapt(model, vias, obstacles, 1.5, t=grid, on_failure="flag")
+    assert int(result.report.iterations) >= 1  # the correction is not zero: the bound is tested
+    floor = 100 * e * float(result.report.term_magnitude)
+    err_plain = float((plain(vias.t) - vias.y).abs().max())
+    err = float((result(vias.t) - vias.y).abs().max())
+    assert err <= err_plain + 10 * float(plain.condition_number().max()) * e * float(vias.y.abs().max()) + floor
+    assert float((result(vias.t) - plain(vias.t)).abs().max()) <= floor
