@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -159,19 +160,24 @@ def test_obstacle_step_goes_around_the_pillar_without_collision(smoke_run):
     assert "around the pillar: min clearance" in lines[-1] and "0 collisions in PyBullet" in lines[-1]
 
 
-def test_pillar_stands_under_the_path():
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+def test_pillar_stands_under_the_path(dtype):
     import torchpwlfd as tp
 
-    top = torch.tensor([0.6, 0.2, 0.37], dtype=torch.float64)
+    top = torch.tensor([0.6, 0.2, 0.37], dtype=dtype)
     pillar = demo._pillar(tp, "iiwa", top)
     half_width, above = demo.OBSTACLE_PILLAR["iiwa"]
-    torch.testing.assert_close(pillar.position[:2], top[:2], atol=0, rtol=0)
-    # from the floor to `above` over the path point: a closed form, exact up to one rounding
-    assert float(pillar.position[2] - pillar.half_extents[2]) == pytest.approx(0.0, abs=1e-15)
-    assert float(pillar.position[2] + pillar.half_extents[2]) == pytest.approx(0.37 + above, abs=1e-15)
+    torch.testing.assert_close(pillar.position[:2], top[:2], atol=0, rtol=0)  # x, y copied from top
+    # from the floor to `above` over the path point: a closed form, exact up to a few roundings
+    # of ~0.5 m values (height / 2 cast to dtype, the sum or the box's 3 subtractions): c x n x
+    # eps(dtype) x scale = 4 x eps x 0.5 m. Validated in float32 (f32); a pillar off the floor
+    # or short of `above` by 1e-12 m shows in float64.
+    tol = 4 * torch.finfo(dtype).eps * 0.5
+    assert float(pillar.position[2] - pillar.half_extents[2]) == pytest.approx(0.0, abs=tol)
+    assert float(pillar.position[2] + pillar.half_extents[2]) == pytest.approx(float(top[2]) + above, abs=tol)
     phi, _ = pillar.signed_distance(top.reshape(1, 3))
-    assert float(phi) == pytest.approx(-above, abs=1e-15)
-    assert pillar.half_extents[:2].tolist() == [half_width, half_width]
+    assert float(phi) == pytest.approx(-above, abs=tol)
+    assert pillar.half_extents[:2].tolist() == torch.tensor([half_width] * 2, dtype=dtype).tolist()  # the same cast of the same float
 
 
 def test_kernels_and_timings_reported(smoke_run):
@@ -317,8 +323,11 @@ def test_panda_runs_end_to_end_on_the_recorded_iiwa_poses(tmp_path):
     part = metrics["panda"]
     assert part["demonstration"] == "torchpwlfd/assets/iiwa_recorded_demo.csv"
     assert part["base_position_m"] == list(demo.PANDA_BASE_POSITION)
-    torch.testing.assert_close(torch.tensor(part["tool_quaternion_xyzw"]), torch.tensor(demo.PANDA_TOOL_QUATERNION),
-                               atol=1e-12, rtol=0)  # a unit quaternion, stored in float64
+    # a unit quaternion, renormalised by the arm (a 4-term norm and a division: the 3 eps(dtype)
+    # of tests/data/test_rosbag.py's renormalisation, validated in float32 there), stored in float64
+    torch.testing.assert_close(torch.tensor(part["tool_quaternion_xyzw"], dtype=torch.float64),
+                               torch.tensor(demo.PANDA_TOOL_QUATERNION, dtype=torch.float64),
+                               atol=3 * torch.finfo(torch.float64).eps, rtol=0)
     # the placement leaves every joint a margin: at least 10 % of its range from either limit
     # (with the hand's own frame, joint 7 came within 1 % of its lower limit)
     assert min(part["joint_range_used_min"]) >= 0.1 and max(part["joint_range_used_max"]) <= 0.9
@@ -366,8 +375,17 @@ def test_adam_demonstration_stays_inside_the_limits_and_in_reach(adam_urdf):
     arm = tp.robots.adam(arm="right", urdf_path=adam_urdf)
     pose, q = demo._adam_demonstration(tp, arm)
     assert q.shape == (int(demo.ADAM_DEMO_DURATION_S * demo.ADAM_DEMO_RATE_HZ) + 1, 6)
-    torch.testing.assert_close(q[[0, -1]], torch.tensor(demo.ADAM_JOINT_WAYPOINTS, dtype=q.dtype)[[0, -1]],
-                               atol=1e-12, rtol=0)  # the minimum-jerk path starts and ends at its waypoints
+    # the minimum-jerk path starts and ends at its waypoints: w_k + u (w_k+1 - w_k) at u = 0 or 1,
+    # two roundings of joint values: c x n x eps x scale = 4 x eps x max|w|. The path is numpy
+    # float64 only, so validated by perturbation: waypoints moved by 4 ulps meet the same bound.
+    waypoints = torch.tensor(demo.ADAM_JOINT_WAYPOINTS, dtype=q.dtype)
+    eps64 = torch.finfo(torch.float64).eps
+    tol = 4 * eps64 * float(waypoints.abs().max())
+    torch.testing.assert_close(q[[0, -1]], waypoints[[0, -1]], atol=tol, rtol=0)
+    moved = waypoints * (1 + 4 * eps64 * (2 * torch.rand(waypoints.shape, generator=torch.Generator().manual_seed(0), dtype=q.dtype) - 1))
+    path = tp.sim.minimum_jerk_path(moved.tolist(), demo.ADAM_DEMO_DURATION_S)
+    ends = torch.tensor(np.stack([path(0.0), path(demo.ADAM_DEMO_DURATION_S)]), dtype=q.dtype)
+    torch.testing.assert_close(ends, moved[[0, -1]], atol=tol, rtol=0)
     assert bool(arm.within_limits(q).all())
     # the hand moves (not a still pose) and stays far from a singularity (UR3 Jacobians here: ~0.1)
     assert float((pose.position[-1] - pose.position[0]).norm()) > 0.1
