@@ -13,17 +13,30 @@ from torchpwlfd.obstacles import Box, Capsule, Sphere, signed_distances
 from torchpwlfd.orientation import quaternion_to_matrix
 from torchpwlfd.viz.obstacle_geometry import primitives, rotation_z_to
 
-# quaternion <-> matrix round trips in float64 on unit-size shapes: a few eps
-ROUND_TRIP_TOL = 1e-12
+# quaternion <-> matrix round trips in float64 (primitives() casts to float64 whatever the input)
+# on shapes up to 3 m: a quaternion from a matrix and the matrix back (~10 roundings each), a
+# 3-term rotation and a shift: c x n x eps x scale = 16 x 4 x eps x 3 m = 4.3e-14 m. Validated by
+# perturbation (the path is float64 only): the capsule and box tests rerun on inputs moved by
+# 4 ulps; a capsule pointing the wrong way or a grow added twice is >= 1e-2 m off.
+ROUND_TRIP_TOL = 16 * 4 * float(np.finfo(np.float64).eps) * 3.0
+
+
+def _ulps(x: torch.Tensor, seed: int, k: int = 4) -> torch.Tensor:
+    """``x`` with each entry moved by up to ``k`` ulps."""
+    g = torch.Generator().manual_seed(seed)
+    return x * (1 + k * float(np.finfo(np.float64).eps) * (2 * torch.rand(x.shape, generator=g, dtype=x.dtype) - 1))
 
 
 def _rotate(quaternion_xyzw: np.ndarray, v: np.ndarray) -> np.ndarray:
     return (quaternion_to_matrix(torch.from_numpy(quaternion_xyzw)) @ torch.from_numpy(v).unsqueeze(-1)).squeeze(-1).numpy()
 
 
-def test_capsule_runs_from_a_to_b():
+@pytest.mark.parametrize("moved", [False, True], ids=["exact", "ulps"])
+def test_capsule_runs_from_a_to_b(moved):
     a = torch.tensor([[0.1, 0.2, 0.3], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
     b = torch.tensor([[0.4, -0.2, 0.9], [1.0, 0.0, -2.0], [0.0, 0.0, 3.0]], dtype=torch.float64)  # one along -z, one along +z
+    if moved:  # the validation of ROUND_TRIP_TOL: inputs a few roundings away
+        a, b = _ulps(a, 1), _ulps(b, 2)
     kind, args = primitives(Capsule(a, b, torch.tensor([0.05, 0.1, 0.2], dtype=torch.float64)), grow=0.01)
     assert kind == "capsules"
     # Rerun's capsule: from its translation along its local +z for its length
@@ -33,8 +46,10 @@ def test_capsule_runs_from_a_to_b():
     np.testing.assert_allclose(np.linalg.norm(rotation_z_to(np.zeros((1, 3))), axis=-1), 1.0)
 
 
-def test_box_and_sphere_keep_their_pose_and_size():
+@pytest.mark.parametrize("moved", [False, True], ids=["exact", "ulps"])
+def test_box_and_sphere_keep_their_pose_and_size(moved):
     q = torch.tensor([0.2, -0.3, 0.4, 0.8], dtype=torch.float64)
+    q = _ulps(q, 3) if moved else q  # the validation of ROUND_TRIP_TOL: a quaternion a few roundings away
     box = Box([0.1, 0.2, 0.3], [1.0, 2.0, 3.0], q / q.norm())
     kind, args = primitives(box, grow=0.05)
     assert kind == "boxes"
@@ -48,13 +63,13 @@ def test_box_and_sphere_keep_their_pose_and_size():
 
 def test_2d_shapes_lie_flat_on_the_plane():
     kind, args = primitives(Box([1.0, 0.5], [3.0, 4.0], angle=math.pi / 6))
-    assert kind == "boxes" and args["centers"].tolist() == [[3.0, 4.0, 0.0]]
+    assert kind == "boxes" and args["centers"].tolist() == [[3.0, 4.0, 0.0]]  # copied, z = 0 appended: no arithmetic
     corner = args["centers"][0] + _rotate(args["quaternions"][0], args["half_sizes"][0] * np.array([1.0, 1.0, 0.0]))
     c, s = math.cos(math.pi / 6), math.sin(math.pi / 6)
     np.testing.assert_allclose(corner, [3.0 + c * 1.0 - s * 0.5, 4.0 + s * 1.0 + c * 0.5, 0.0], atol=ROUND_TRIP_TOL)
     assert args["half_sizes"][0, 2] < 1e-2 * args["half_sizes"][0, :2].min()
     kind, args = primitives(Sphere([1.0, 2.0], 0.5))
-    assert args["centers"].tolist() == [[1.0, 2.0, 0.0]] and args["half_sizes"][0, 2] < 1e-2
+    assert args["centers"].tolist() == [[1.0, 2.0, 0.0]] and args["half_sizes"][0, 2] < 1e-2  # copied: no arithmetic
 
 
 def test_bad_primitive_input():
