@@ -167,8 +167,12 @@ def test_rrd_axes_follow_quaternion(tmp_path, rerun_sdk):
     np.testing.assert_allclose(origins, np.tile([1.0, 2.0, 3.0], (3, 1)), atol=1e-6)
 
 
-def test_axes_vectors_are_rotation_columns():
-    q = _z_rotation(torch.tensor([0.0, math.pi], dtype=torch.float64))
+@pytest.mark.parametrize("ulps", [0, 4])
+def test_axes_vectors_are_rotation_columns(ulps):
+    # axes_vectors works in float64 whatever the input, so the bound is validated by perturbation:
+    # the angles moved by 4 ulps (ulps=4) stay inside it too
+    angle = torch.tensor([0.0, math.pi], dtype=torch.float64) * (1 + ulps * float(torch.finfo(torch.float64).eps))
+    q = _z_rotation(angle)
     vectors = axes_vectors(q, 2.0)
     assert vectors.shape == (2, 3, 3)
     tol = rounding_tol(2.0, n=4)  # rotation columns times 2; cos(fl(pi) / 2) = 6e-17
@@ -261,6 +265,9 @@ def test_plot_dimensions(tmp_path, session):
     assert len(correction_ax.lines) == 1 + 3 and len(correction_ax.collections) == 3  # zero, sets; vias
     assert len(corrected_ax.lines) == 1 + 3 and len(corrected_ax.collections) == 3 + 3  # bands + vias
     np.testing.assert_allclose(correction_ax.lines[3].get_ydata(), 0.2, rtol=0, atol=rounding_tol(1.0, n=4))  # a difference of values <= 1
+    # the plot works in float64; the formula (p + 0.2) - p against 0.2 checked at float32's eps on the same data
+    p32 = position.float().numpy()
+    np.testing.assert_allclose((p32 + np.float32(0.2)) - p32, np.float32(0.2), rtol=0, atol=rounding_tol(1.0, torch.float32, n=4))
     vias_set_1 = corrected_ax.collections[3].get_offsets()  # set 1's via-points, the NaN one left off
     assert vias_set_1.shape == (1, 2)
     assert [ax.get_title() for ax in fig.axes[:3]] == ["prior", "correction", "corrected"]
@@ -275,8 +282,11 @@ def test_plot_dimensions(tmp_path, session):
         plots.plot_dimensions(t, position, corrected=corrected[:2], t_v=torch.tensor([0.5, 1.5]), y_v=y_v)
 
 
-def test_u_frame_opens_along_heading():
-    corners = plots.u_frame([1.0, 2.0], math.pi / 2, size=2.0, depth=1.0)
+@pytest.mark.parametrize("ulps", [0, 4])
+def test_u_frame_opens_along_heading(ulps):
+    # float64 only (numpy): the bound validated by perturbation, the heading moved by 4 ulps (ulps=4)
+    heading = math.pi / 2 * (1 + ulps * float(np.finfo(np.float64).eps))
+    corners = plots.u_frame([1.0, 2.0], heading, size=2.0, depth=1.0)
     # Opening upwards (+y): base from (2, 2) to (0, 2), arms up to y = 3.
     np.testing.assert_allclose(corners, [[0.0, 3.0], [0.0, 2.0], [2.0, 2.0], [2.0, 3.0]], rtol=0, atol=rounding_tol(3.0, n=4))  # rotated by fl(pi/2)
 
@@ -345,6 +355,9 @@ def test_plot_method_comparison(tmp_path):
     # start_cos of tp-gmm averaged over the two shapes: (0.8 + 0.9) / 2.
     heights = [p.get_height() for p in bars[0][1].patches]
     np.testing.assert_allclose(heights, 0.85, rtol=0, atol=rounding_tol(1.0, n=2))  # (0.8 + 0.9) / 2, rounded
+    # matplotlib keeps float64; the same formula at float32's eps on the same arithmetic
+    mean32 = (np.float32(0.8) + np.float32(0.9)) / np.float32(2)
+    np.testing.assert_allclose(mean32, np.float32(0.85), rtol=0, atol=rounding_tol(1.0, torch.float32, n=2))
     # end_dist of the last method in "both far" comes from its one remaining shape.
     assert bars[2][4].patches[3].get_height() == pytest.approx(0.05)
     assert fig.axes[3].get_yscale() == "log"
