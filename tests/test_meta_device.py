@@ -38,8 +38,7 @@ def same_on_meta(fn):
     flat_g = got if isinstance(got, tuple) else (got,)
     for e, g in zip(flat_e, flat_g):
         assert g.device.type == "cpu", g.device
-        # identical arithmetic on identical inputs: identical results
-        torch.testing.assert_close(g, e, rtol=0, atol=0, equal_nan=True)
+        torch.testing.assert_close(g, e, rtol=0, atol=0, equal_nan=True)  # identical arithmetic on identical CPU inputs
     return got
 
 

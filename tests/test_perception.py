@@ -138,6 +138,8 @@ def test_observation_unpacks_as_id_position_quaternion():
     assert marker_id == 9 and isinstance(marker_id, int)
     assert p.shape == (3,) and q.shape == (4,) and p.dtype == torch.float64
     assert abs(float(q.norm()) - 1.0) < rounding_tol(1.0, n=8)  # a unit quaternion, to rounding
+    # the detector is float64 only; the same norm formula at float32's eps, on q cast to float32
+    assert abs(float(q.float().norm()) - 1.0) < rounding_tol(1.0, torch.float32, n=8)
     assert torch.allclose(observations[0].transform()[:3, 3], p)
     assert observations[0].corners.shape == (4, 2)
 
@@ -237,7 +239,15 @@ def make_mapper(**kwargs) -> MarkerViaPointMapper:
     )
 
 
-def test_mapper_matches_the_explicit_transform_product():
+def _ulps(x: torch.Tensor, k: int, seed: int) -> torch.Tensor:
+    """``x`` with each entry moved by up to ``k`` ulps: the mapper composes in float64 whatever the
+    input, so its rounding bounds are validated by rerunning on inputs a few roundings away."""
+    g = torch.Generator().manual_seed(seed)
+    return x * (1 + k * float(torch.finfo(torch.float64).eps) * (2 * torch.rand(x.shape, generator=g, dtype=x.dtype) - 1))
+
+
+@pytest.mark.parametrize("ulps", [0, 4])
+def test_mapper_matches_the_explicit_transform_product(ulps):
     offset_q = quaternion_exp(torch.tensor([math.pi, 0.0, 0.0], dtype=torch.float64))
     offset_p = torch.tensor([0.0, 0.0, 0.05], dtype=torch.float64)
     mapper = make_mapper(marker_to_via=(offset_p, offset_q))
@@ -245,18 +255,20 @@ def test_mapper_matches_the_explicit_transform_product():
     p_cam = torch.randn(2, 3, generator=generator, dtype=torch.float64)
     q_cam = torch.randn(2, 4, generator=generator, dtype=torch.float64)
     q_cam = q_cam / q_cam.norm(dim=-1, keepdim=True)
+    p_cam, q_cam = _ulps(p_cam, ulps, 1), _ulps(q_cam, ulps, 2)  # ulps = 4: the validation of the bound
     result = mapper([(7, p_cam[0], q_cam[0]), (4, p_cam[1], q_cam[1]), (33, p_cam[0], q_cam[0])])
     T_bc = transform(CAMERA_POSITION, CAMERA_QUATERNION)
     T_mv = transform(offset_p, offset_q)
     for row, k in ((0, 1), (1, 0)):
         expected = T_bc @ transform(p_cam[k], q_cam[k]) @ T_mv
         # three rigid transforms composed (4 x 4 products), ours and the test's: roundings of the positions' size
+        # (c x n x eps x scale, n = 24, 2 paths); validated by perturbation: ulps = 4
         tol = rounding_tol(expected[:3, 3].abs().max() + 3.0, n=24, paths=2)
         assert torch.allclose(result.position[row], expected[:3, 3], rtol=0, atol=tol)
         assert float(geodesic_distance(result.quaternion[row], matrix_to_quaternion(expected[:3, :3]))) < 1e-9
     assert result.mask.tolist() == [True, True, False]
     assert torch.isnan(result.position[2]).all() and torch.isnan(result.quaternion[2]).all()
-    assert result.t.tolist() == [0.2, 0.5, 0.9] and result.marker_ids.tolist() == [4, 7, 2]
+    assert result.t.tolist() == [0.2, 0.5, 0.9] and result.marker_ids.tolist() == [4, 7, 2]  # the given floats, stored: no arithmetic
 
 
 def test_mapper_4x4_extrinsic_equals_position_quaternion():
@@ -281,13 +293,15 @@ def test_mapper_prefers_lower_reprojection_error_and_skips_nan():
     assert mapper([]).mask.tolist() == [False, False, False]
 
 
-def test_mapper_inverse_round_trip_and_errors():
+@pytest.mark.parametrize("ulps", [0, 4])
+def test_mapper_inverse_round_trip_and_errors(ulps):
     mapper = make_mapper(marker_to_via=torch.tensor(
         [[1.0, 0, 0, 0.01], [0, -1, 0, 0.02], [0, 0, -1, 0.03], [0, 0, 0, 1]], dtype=torch.float64))
     generator = torch.Generator().manual_seed(8)
     p = torch.randn(3, 3, generator=generator, dtype=torch.float64)
     q = torch.randn(3, 4, generator=generator, dtype=torch.float64)
     q = q / q.norm(dim=-1, keepdim=True)
+    p = _ulps(p, ulps, 3)  # ulps = 4: the validation of the round trip's bound (float64-only path)
     p_cam, q_cam = mapper.marker_poses_in_camera(p, q)
     back = mapper([(i, p_cam[k], q_cam[k]) for k, i in enumerate([4, 7, 2])])
     assert torch.allclose(back.position, p, rtol=0, atol=rounding_tol(p.abs().max() + 3.0, n=24, paths=2))  # to the camera and back
@@ -362,11 +376,11 @@ def test_detection_rendering_and_mapping_under_a_meta_default_device():
         got_image, got = pipeline()
     finally:
         torch.set_default_device("cpu")
-    np.testing.assert_array_equal(got_image, image)
+    np.testing.assert_array_equal(got_image, image)  # the same rendering on the same inputs
     assert len(got) == len(expected) > 15
     for a, b in zip(got, expected):
         assert a.device.type == "cpu"
-        torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)
+        torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)  # the same pipeline on the same CPU inputs
 
 
 def test_one_threshold_window_finds_the_markers_of_the_sweep_at_the_same_corners():
