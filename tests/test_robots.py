@@ -108,18 +108,23 @@ def test_forward_kinematics_shapes_dtype_and_tool_composition(robot, tooled):
     assert torch.equal(q, q_before)  # input untouched: compared with its copy
     torch.testing.assert_close(quaternion.norm(dim=-1), torch.ones(2, 3, 4, dtype=torch.float64))
     # Independent composition: world = base * flange * tool, with the default robot's flange pose.
-    flange_p, flange_q = robot.forward_kinematics(q)
-    base_q = torch.tensor(BASE_QUATERNION, dtype=torch.float64)
-    tool_q = torch.tensor(TOOL_QUATERNION, dtype=torch.float64)
-    R_base = tp.orientation.quaternion_to_matrix(base_q)
-    R_flange = tp.orientation.quaternion_to_matrix(flange_q)
-    expected_p = torch.tensor(BASE_POSITION, dtype=torch.float64) + (
-        R_base @ (flange_p + (R_flange @ torch.tensor(TOOL_POSITION, dtype=torch.float64)))[..., None]
-    ).squeeze(-1)
-    expected_q = quaternion_multiply(quaternion_multiply(base_q, flange_q), tool_q)
-    # pytorch-kinematics' chain of ~10 rigid transforms vs three composed here: roundings of the reach (~1 m)
-    torch.testing.assert_close(position, expected_p, atol=rounding_tol(expected_p.abs().max() + 1.0, n=8 * 10, paths=2), rtol=0)
-    assert geodesic_distance(quaternion, expected_q).max() < 1e-9
+    # FK runs in float64 whatever the dtype, so the bound is validated by perturbation: the same
+    # comparison on q moved by 4 ulps (the second pass).
+    moved = q * (1 + 4 * float(torch.finfo(torch.float64).eps) * (2 * torch.rand(q.shape, generator=generator, dtype=q.dtype) - 1))
+    for q_in, (position, quaternion) in ((q, (position, quaternion)), (moved, tooled.forward_kinematics(moved))):
+        flange_p, flange_q = robot.forward_kinematics(q_in)
+        base_q = torch.tensor(BASE_QUATERNION, dtype=torch.float64)
+        tool_q = torch.tensor(TOOL_QUATERNION, dtype=torch.float64)
+        R_base = tp.orientation.quaternion_to_matrix(base_q)
+        R_flange = tp.orientation.quaternion_to_matrix(flange_q)
+        expected_p = torch.tensor(BASE_POSITION, dtype=torch.float64) + (
+            R_base @ (flange_p + (R_flange @ torch.tensor(TOOL_POSITION, dtype=torch.float64)))[..., None]
+        ).squeeze(-1)
+        expected_q = quaternion_multiply(quaternion_multiply(base_q, flange_q), tool_q)
+        # pytorch-kinematics' chain of ~10 rigid transforms vs three composed here: roundings of the reach (~1 m)
+        torch.testing.assert_close(position, expected_p, atol=rounding_tol(expected_p.abs().max() + 1.0, n=8 * 10, paths=2), rtol=0)
+        assert geodesic_distance(quaternion, expected_q).max() < 1e-9
+    position, quaternion = tooled.forward_kinematics(q)
     # float32 in -> float32 out
     p32, q32 = tooled.forward_kinematics(q.float())
     assert p32.dtype == torch.float32 and q32.dtype == torch.float32

@@ -148,8 +148,11 @@ def test_obstacles_box_and_urdf(robot):
     assert clear.collisions == [] and clear.ok
 
 
-def test_batched_check_equals_single_checks(robot):
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+def test_batched_check_equals_single_checks(robot, dtype):
+    # float32 (f32): the validation of the rounding bound below, the same formula at eps32
     q, times = reach(T=60, duration=0.6)
+    q = q.to(dtype)
     batch = torch.stack([q, q.flip(0)]).reshape(2, 1, 60, 7)
     report = tp.sim.check_in_pybullet(robot, batch, times=times)
     assert isinstance(report, tp.sim.BatchSimulationReport)
@@ -161,9 +164,9 @@ def test_batched_check_equals_single_checks(robot):
         # the same PyBullet steps for each member (the world is reset): at most one rounding of the
         # ~1 m positions per physics step (240 Hz) if any state carried over
         steps = int(240 * float(times[-1] - times[0])) + 1
-        torch.testing.assert_close(report[i].simulated_position, single.simulated_position, atol=rounding_tol(1.0, n=steps), rtol=0)
+        torch.testing.assert_close(report[i].simulated_position, single.simulated_position, atol=rounding_tol(1.0, dtype, n=steps), rtol=0)
     assert report.ok
-    assert report.max_position_error_m == max(r.max_position_error_m for r in report)
+    assert report.max_position_error_m == max(r.max_position_error_m for r in report)  # a max selects one of the same floats
 
 
 def test_float32_and_inputs_untouched(robot):
@@ -239,6 +242,8 @@ def test_shipped_asset_equals_a_fresh_recording():
     fresh = tp.sim.default_demonstration()
     assert table.shape == (505, 8)
     assert np.allclose(table[:, 7], fresh.t.numpy(), atol=rounding_tol(table[:, 7], n=2), rtol=0)  # repr-printed i x dt
+    # the recorder is float64 only: the same clocks compared at float32's eps after a cast each
+    assert np.allclose(table[:, 7].astype(np.float32), fresh.t.float().numpy(), atol=rounding_tol(table[:, 7], torch.float32, n=2), rtol=0)
     assert np.abs(table[:, :3] - fresh.position.numpy()).max() < 1e-6
     recorded_q = torch.from_numpy(table[:, 3:7])
     assert geodesic_distance(recorded_q / recorded_q.norm(dim=-1, keepdim=True), fresh.quaternion).max() < 1e-6
