@@ -74,6 +74,7 @@ def test_joint_via_point_pushed_towards_a_panda_limit_is_kept_inside(panda, mode
     q = adapted(grid)
     assert int(adapted.n_limit_points) >= 1
     assert bool(panda.within_limits(q).all())
-    # met to cond x eps x scale (joints ~3 rad)
+    # met to cond x eps x scale (joints ~3 rad); the formula's float32 validation:
+    # tests/test_joint.py::test_joint_via_point_bound_holds_in_float32
     cond = float(adapted.adapted.condition_number().max())
     assert float((adapted(t_v) - q_v).abs().max()) <= 64 * cond * torch.finfo(torch.float64).eps * 3
