@@ -267,11 +267,14 @@ def test_the_anchor_read_from_the_ik_residual_is_the_plans_forward_kinematics(pr
             for at in (t, t + 0.25 / 30):  # the knot, and between knots
                 position, quaternion = loop._planned_pose(at)
                 joints = interpolate_joints(loop._safe.t, loop._safe.q, torch.tensor([at], dtype=torch.float64))
-                fk_p, fk_q = robot.forward_kinematics(joints)
                 # rounding of p* - e and exp(e)^-1 q* against a 7-joint FK, all of order 1 m / 1 rad
+                # (c x n x eps x scale, c n = 100, scale 1). The loop is float64 only, so validated
+                # by perturbation: the joints moved by 4 ulps stay inside the same bound
                 tolerance = 100 * torch.finfo(torch.float64).eps
-                assert float((position - fk_p[0]).norm()) <= tolerance
-                assert float(geodesic_distance(quaternion, fk_q[0])) <= 10 * tolerance
+                moved = joints * (1 + 4 * torch.finfo(torch.float64).eps * torch.tensor([1.0, -1.0] * 3 + [1.0], dtype=torch.float64))
+                for fk_p, fk_q in (robot.forward_kinematics(joints), robot.forward_kinematics(moved)):
+                    assert float((position - fk_p[0]).norm()) <= tolerance
+                    assert float(geodesic_distance(quaternion, fk_q[0])) <= 10 * tolerance
             checked += 1
         loop.step(t, Observation(p + 0.01 * math.sin(k / 3), q))
     assert checked >= 10
