@@ -145,7 +145,7 @@ def test_iiwa_obstacle_1(shared_data):
     assert float(dots.min()) > 0.99  # no sign jumps
 
     unshifted = load_pose_csv(path, shift_time=False)
-    assert float(unshifted.t[0]) == raw["time"][0] and raw["time"][0] > 0.003
+    assert float(unshifted.t[0]) == raw["time"][0] and raw["time"][0] > 0.003  # the same text parsed, not shifted
 
 
 @pytest.mark.parametrize("name", ["obstacle_1", "obstacle_2", "obstacle_3"])
@@ -181,7 +181,7 @@ def test_adam_sign_flip_is_removed(shared_data):
     np.testing.assert_allclose(np.abs(per_row32), 1.0, rtol=0, atol=norm_error + rounding_tol(1.0, torch.float32, n=8))
     assert (per_row < 0).any() and (per_row > 0).any()
     # uniform 0.1 -> 8 s clock, shifted to 0 -> 7.9 s
-    assert float(demo.t[0]) == 0.0
+    assert float(demo.t[0]) == 0.0  # t0 - t0
     assert abs(demo.duration - 7.9) < rounding_tol(8.0, n=2)  # 8.0 - 0.1 from the file's times, rounded
 
 

@@ -129,7 +129,7 @@ def test_targets_met(smoke_run):
         assert scenario["end_dist_mm"] < 1e-4 * lasa["extent_mm"]
     # iiwa: via-poses met, every pose reachable, PyBullet tracks within 5 mm / 0.05 rad, no violations
     assert iiwa["via_position_error_m"] < 1e-6 and iiwa["via_orientation_error_rad"] < 1e-6
-    assert iiwa["ik_reachable_fraction"] == 1.0
+    assert iiwa["ik_reachable_fraction"] == 1.0  # k / k: exact
     assert iiwa["tracking_max_position_error_m"] <= 5e-3
     assert iiwa["tracking_max_orientation_error_rad"] <= 0.05
     assert iiwa["joint_limit_violations"] == 0 and iiwa["collisions"] == 0
@@ -153,7 +153,7 @@ def test_obstacle_step_goes_around_the_pillar_without_collision(smoke_run):
     assert obstacle["pybullet_tool_link_min_distance_m"] > 0.01
     assert obstacle["pybullet_other_links_min_distance_m"] > 0.01
     assert obstacle["pybullet_min_distance_m"] <= obstacle["min_clearance_m"]  # the links reach past the tool point
-    assert obstacle["tracking_max_position_error_m"] <= 5e-3 and obstacle["ik_reachable_fraction"] == 1.0
+    assert obstacle["tracking_max_position_error_m"] <= 5e-3 and obstacle["ik_reachable_fraction"] == 1.0  # k / k: exact
     for name in ("iiwa_obstacle_collisions", "iiwa_obstacle_clearance_ratio", "iiwa_obstacle_via_position_error_m"):
         assert metrics["checks"][name]["passed"], name
     assert re.fullmatch(r"\[12/14\] iiwa: adapting around a pillar \(8 cm clearance\).+: done in \d+\.\d\d s", lines[12]), lines[12]
@@ -301,7 +301,7 @@ def _robot_targets_met(metrics, robot, out):
     assert set(metrics["checks"]) == set(demo.robot_targets(robot))
     assert all(check["passed"] for check in metrics["checks"].values()), metrics["checks"]
     assert part["via_position_error_m"] < 1e-6 and part["via_orientation_error_rad"] < 1e-6
-    assert part["ik_reachable_fraction"] == 1.0
+    assert part["ik_reachable_fraction"] == 1.0  # k / k: exact
     assert part["tracking_max_position_error_m"] <= 5e-3  # the robot experiments' tracking bound
     assert part["tracking_max_orientation_error_rad"] <= 0.05
     assert part["joint_limit_violations"] == 0 and part["collisions"] == 0

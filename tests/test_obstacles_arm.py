@@ -299,8 +299,8 @@ def test_benchmark_section_measures_and_formats(panda_model):
     from torchpwlfd.benchmarks.obstacles_arm import bench_robot, format_arm_obstacles
 
     result = bench_robot("panda", 2, seed=4, replay=False)
-    assert result["scenes"] == 2 and result["plain_collision_percent"] == 100.0
-    assert result["solved_percent"] == 100.0 and result["median_s"] > 0
+    assert result["scenes"] == 2 and result["plain_collision_percent"] == 100.0  # 100 x k / k: exact
+    assert result["solved_percent"] == 100.0 and result["median_s"] > 0  # 100 x k / k: exact
     lines = format_arm_obstacles({"clearance_m": 0.02, "iiwa": None, "panda": result})
     assert "iiwa  skipped" in lines[1] and "ours solved 100 %" in lines[2]
     assert 0 <= result["naive_solved_percent"] <= 100 and "naive loop solved" in lines[2]

@@ -36,7 +36,7 @@ def test_scenes_meet_their_conditions(scene_model):
             r = float(o.radius)
             assert 0.04 * extent <= r <= 0.10 * extent
             # centred on the obstacle-free path (one of its grid points), far enough from the via-points
-            assert float((path - o.center).norm(dim=-1).min()) == 0.0
+            assert float((path - o.center).norm(dim=-1).min()) == 0.0  # the same model.adapt(vias)(grid) the scene copied its centre from
             assert float((vias.y - o.center).norm(dim=-1).min()) > r + 3 * clearance
         moved = (vias.y - demo.y[[0, -1]]).abs()
         assert float(moved.max()) <= 0.10 * extent

@@ -56,4 +56,4 @@ def test_batched_or_2d_obstacles_are_refused():
         pybullet_geometry(Sphere(torch.zeros(2, 3), torch.ones(2)))
     with pytest.raises(ValueError, match="one 3-D obstacle"):
         pybullet_geometry(Sphere([0.0, 0.0], 1.0))
-    assert pybullet_geometry(Sphere(torch.zeros(2, 3), torch.ones(2)).select(1))["radius"] == 1.0
+    assert pybullet_geometry(Sphere(torch.zeros(2, 3), torch.ones(2)).select(1))["radius"] == 1.0  # passed through: no arithmetic

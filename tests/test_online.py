@@ -193,8 +193,8 @@ def test_report_and_end_of_motion(primitive, robot):
     p, q = nominal_vias(primitive)
     tick = loop.step(0.5, Observation(p, q))
     report = tick.report
-    assert report.t == 0.5 and tick.t_next == pytest.approx(0.5 + 1 / 30)
-    assert min(report.adaptation_s, report.ik_s) > 0 and report.detection_s == 0.0
+    assert report.t == 0.5 and tick.t_next == pytest.approx(0.5 + 1 / 30)  # the given time, stored
+    assert min(report.adaptation_s, report.ik_s) > 0 and report.detection_s == 0.0  # no image: the constant 0
     assert report.total_s >= report.adaptation_s + report.ik_s
     done = loop.step(DURATION + 0.1, Observation(p, q))
     assert done.report.has("finished")

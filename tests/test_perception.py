@@ -210,7 +210,7 @@ def test_render_noise_is_seeded_and_has_the_asked_spread():
     a = render_markers(*args, noise_std=5.0, background=100, generator=torch.Generator().manual_seed(4))
     b = render_markers(*args, noise_std=5.0, background=100, generator=torch.Generator().manual_seed(4))
     c = render_markers(*args, noise_std=5.0, background=100, generator=torch.Generator().manual_seed(5))
-    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)  # uint8 images: the same seed, the same operations
     n = a.size
     # rounding to integers adds variance 1/12; the standard error of a sample std is std / sqrt(2n)
     expected = math.sqrt(25 + 1 / 12)

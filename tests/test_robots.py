@@ -62,10 +62,10 @@ def test_limits_are_read_from_the_urdf(robot):
     assert robot.joint_names == [f"lbr_iiwa_joint_{i}" for i in range(1, 8)]
     for i, name in enumerate(robot.joint_names):
         limit = joints[name]
-        assert float(robot.joint_lower[i]) == float(limit.get("lower"))
-        assert float(robot.joint_upper[i]) == float(limit.get("upper"))
-        assert float(robot.velocity_limit[i]) == float(limit.get("velocity"))
-        assert float(robot.effort_limit[i]) == float(limit.get("effort"))
+        assert float(robot.joint_lower[i]) == float(limit.get("lower"))  # the same URDF text parsed: exact
+        assert float(robot.joint_upper[i]) == float(limit.get("upper"))  # parsed text
+        assert float(robot.velocity_limit[i]) == float(limit.get("velocity"))  # parsed text
+        assert float(robot.effort_limit[i]) == float(limit.get("effort"))  # parsed text
     assert robot.urdf_path.endswith("kuka_iiwa/model.urdf")
 
 

@@ -87,7 +87,7 @@ def test_commanded_poses_and_via_points(robot):
         (float(times[-1]), position[-1], torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=torch.float64)),
     ]
     report = tp.sim.check_in_pybullet(robot, q, times=times, via_points=via)
-    assert report.via_points_reached.tolist() == [True, False, False]
+    assert report.via_points_reached.tolist() == [True, False, False]  # booleans
     assert report.via_point_position_error[0] < 1e-4
     assert abs(float(report.via_point_position_error[1]) - 0.02) < 1e-4
     assert not report.ok
@@ -98,7 +98,7 @@ def test_commanded_poses_and_via_points(robot):
         t=times[[k]], position=position[[k]], quaternion=torch.full((1, 4), float("nan"), dtype=torch.float64)
     )
     report = tp.sim.check_in_pybullet(robot, q, times=times, via_points=vias)
-    assert report.via_points_reached.tolist() == [True]
+    assert report.via_points_reached.tolist() == [True]  # booleans
     assert torch.isnan(report.via_point_orientation_error).all()
 
 

@@ -137,7 +137,7 @@ def test_rrd_round_trip_entities_and_time_points(tmp_path, session, rerun_sdk):
     for entity in static_only:
         assert index[entity].static and index[entity].n_times("time") == 0, entity
     for entity in stepped:
-        np.testing.assert_array_equal(index[entity].times["step"], [0, 1, 2])
+        np.testing.assert_array_equal(index[entity].times["step"], [0, 1, 2])  # integer steps
         assert not index[entity].static and index[entity].n_times("time") == 0, entity
     np.testing.assert_allclose(index["plots/x/mean"].times["time"], t.numpy(), atol=1e-9)
     np.testing.assert_allclose(index["plots/x/via/new/1"].times["time"], t_new.numpy(), atol=1e-9)

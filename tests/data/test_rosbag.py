@@ -355,7 +355,7 @@ def test_bad_bags_give_clear_errors(bag_types, bag_writer, tmp_path):
     with pytest.raises(ValueError, match="no header stamp.*stamp='receive'"):
         tp.data.load_rosbag(path, topic="/bare_pose")
     (bare,) = tp.data.load_rosbag(path, topic="/bare_pose", stamp="receive")
-    np.testing.assert_array_equal(_as_ns(bare.t), [0, 1, 2])
+    np.testing.assert_array_equal(_as_ns(bare.t), [0, 1, 2])  # integer ns
     with pytest.raises(ValueError, match="parent= and child= apply to a tf topic"):
         tp.data.load_rosbag(path, topic="/tool_pose", parent="world", child="tool")
     with pytest.raises(ValueError, match="joints= applies"):
