@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -193,7 +194,7 @@ def test_targets_met(smoke_run):
         assert scenario["end_dist_mm"] < 1e-4 * lasa["extent_mm"]
     # iiwa: via-poses met, every pose reachable, PyBullet tracks within 5 mm / 0.05 rad, no violations
     assert iiwa["via_position_error_m"] < 1e-6 and iiwa["via_orientation_error_rad"] < 1e-6
-    assert iiwa["ik_reachable_fraction"] == 1.0
+    assert iiwa["ik_reachable_fraction"] == 1.0  # k / k: exact
     assert iiwa["tracking_max_position_error_m"] <= 5e-3
     assert iiwa["tracking_max_orientation_error_rad"] <= 0.05
     assert iiwa["joint_limit_violations"] == 0 and iiwa["collisions"] == 0
@@ -217,7 +218,7 @@ def test_obstacle_step_goes_around_the_pillar_without_collision(smoke_run):
     assert obstacle["pybullet_tool_link_min_distance_m"] > 0.01
     assert obstacle["pybullet_other_links_min_distance_m"] > 0.01
     assert obstacle["pybullet_min_distance_m"] <= obstacle["min_clearance_m"]  # the links reach past the tool point
-    assert obstacle["tracking_max_position_error_m"] <= 5e-3 and obstacle["ik_reachable_fraction"] == 1.0
+    assert obstacle["tracking_max_position_error_m"] <= 5e-3 and obstacle["ik_reachable_fraction"] == 1.0  # k / k: exact
     for name in ("iiwa_obstacle_collisions", "iiwa_obstacle_clearance_ratio", "iiwa_obstacle_via_position_error_m"):
         assert metrics["checks"][name]["passed"], name
     assert re.fullmatch(r"\[12/14\] iiwa: adapting around a pillar \(8 cm clearance\).+: done in \d+\.\d\d s", lines[12]), lines[12]
@@ -227,19 +228,24 @@ def test_obstacle_step_goes_around_the_pillar_without_collision(smoke_run):
     assert "of the tool point (only it is kept clear, not the links; whole-arm route: tp.obstacles.adapt_joint)" in lines[-1]
 
 
-def test_pillar_stands_under_the_path():
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+def test_pillar_stands_under_the_path(dtype):
     import torchpwlfd as tp
 
-    top = torch.tensor([0.6, 0.2, 0.37], dtype=torch.float64)
+    top = torch.tensor([0.6, 0.2, 0.37], dtype=dtype)
     pillar = demo._pillar(tp, "iiwa", top)
     half_width, above = demo.OBSTACLE_PILLAR["iiwa"]
-    torch.testing.assert_close(pillar.position[:2], top[:2], atol=0, rtol=0)
-    # from the floor to `above` over the path point: a closed form, exact up to one rounding
-    assert float(pillar.position[2] - pillar.half_extents[2]) == pytest.approx(0.0, abs=1e-15)
-    assert float(pillar.position[2] + pillar.half_extents[2]) == pytest.approx(0.37 + above, abs=1e-15)
+    torch.testing.assert_close(pillar.position[:2], top[:2], atol=0, rtol=0)  # x, y copied from top
+    # from the floor to `above` over the path point: a closed form, exact up to a few roundings
+    # of ~0.5 m values (height / 2 cast to dtype, the sum or the box's 3 subtractions): c x n x
+    # eps(dtype) x scale = 4 x eps x 0.5 m. Validated in float32 (f32); a pillar off the floor
+    # or short of `above` by 1e-12 m shows in float64.
+    tol = 4 * torch.finfo(dtype).eps * 0.5
+    assert float(pillar.position[2] - pillar.half_extents[2]) == pytest.approx(0.0, abs=tol)
+    assert float(pillar.position[2] + pillar.half_extents[2]) == pytest.approx(float(top[2]) + above, abs=tol)
     phi, _ = pillar.signed_distance(top.reshape(1, 3))
-    assert float(phi) == pytest.approx(-above, abs=1e-15)
-    assert pillar.half_extents[:2].tolist() == [half_width, half_width]
+    assert float(phi) == pytest.approx(-above, abs=tol)
+    assert pillar.half_extents[:2].tolist() == torch.tensor([half_width] * 2, dtype=dtype).tolist()  # the same cast of the same float
 
 
 def test_kernels_and_timings_reported(smoke_run):
@@ -363,7 +369,7 @@ def _robot_targets_met(metrics, robot, out):
     assert set(metrics["checks"]) == set(demo.robot_targets(robot))
     assert all(check["passed"] for check in metrics["checks"].values()), metrics["checks"]
     assert part["via_position_error_m"] < 1e-6 and part["via_orientation_error_rad"] < 1e-6
-    assert part["ik_reachable_fraction"] == 1.0
+    assert part["ik_reachable_fraction"] == 1.0  # k / k: exact
     assert part["tracking_max_position_error_m"] <= 5e-3  # the robot experiments' tracking bound
     assert part["tracking_max_orientation_error_rad"] <= 0.05
     assert part["joint_limit_violations"] == 0 and part["collisions"] == 0
@@ -385,8 +391,11 @@ def test_panda_runs_end_to_end_on_the_recorded_iiwa_poses(tmp_path):
     part = metrics["panda"]
     assert part["demonstration"] == "torchpwlfd/assets/iiwa_recorded_demo.csv"
     assert part["base_position_m"] == list(demo.PANDA_BASE_POSITION)
-    torch.testing.assert_close(torch.tensor(part["tool_quaternion_xyzw"]), torch.tensor(demo.PANDA_TOOL_QUATERNION),
-                               atol=1e-12, rtol=0)  # a unit quaternion, stored in float64
+    # a unit quaternion, renormalised by the arm (a 4-term norm and a division: the 3 eps(dtype)
+    # of tests/data/test_rosbag.py's renormalisation, validated in float32 there), stored in float64
+    torch.testing.assert_close(torch.tensor(part["tool_quaternion_xyzw"], dtype=torch.float64),
+                               torch.tensor(demo.PANDA_TOOL_QUATERNION, dtype=torch.float64),
+                               atol=3 * torch.finfo(torch.float64).eps, rtol=0)
     # the placement leaves every joint a margin: at least 10 % of its range from either limit
     # (with the hand's own frame, joint 7 came within 1 % of its lower limit)
     assert min(part["joint_range_used_min"]) >= 0.1 and max(part["joint_range_used_max"]) <= 0.9
@@ -434,8 +443,17 @@ def test_adam_demonstration_stays_inside_the_limits_and_in_reach(adam_urdf):
     arm = tp.robots.adam(arm="right", urdf_path=adam_urdf)
     pose, q = demo._adam_demonstration(tp, arm)
     assert q.shape == (int(demo.ADAM_DEMO_DURATION_S * demo.ADAM_DEMO_RATE_HZ) + 1, 6)
-    torch.testing.assert_close(q[[0, -1]], torch.tensor(demo.ADAM_JOINT_WAYPOINTS, dtype=q.dtype)[[0, -1]],
-                               atol=1e-12, rtol=0)  # the minimum-jerk path starts and ends at its waypoints
+    # the minimum-jerk path starts and ends at its waypoints: w_k + u (w_k+1 - w_k) at u = 0 or 1,
+    # two roundings of joint values: c x n x eps x scale = 4 x eps x max|w|. The path is numpy
+    # float64 only, so validated by perturbation: waypoints moved by 4 ulps meet the same bound.
+    waypoints = torch.tensor(demo.ADAM_JOINT_WAYPOINTS, dtype=q.dtype)
+    eps64 = torch.finfo(torch.float64).eps
+    tol = 4 * eps64 * float(waypoints.abs().max())
+    torch.testing.assert_close(q[[0, -1]], waypoints[[0, -1]], atol=tol, rtol=0)
+    moved = waypoints * (1 + 4 * eps64 * (2 * torch.rand(waypoints.shape, generator=torch.Generator().manual_seed(0), dtype=q.dtype) - 1))
+    path = tp.sim.minimum_jerk_path(moved.tolist(), demo.ADAM_DEMO_DURATION_S)
+    ends = torch.tensor(np.stack([path(0.0), path(demo.ADAM_DEMO_DURATION_S)]), dtype=q.dtype)
+    torch.testing.assert_close(ends, moved[[0, -1]], atol=tol, rtol=0)
     assert bool(arm.within_limits(q).all())
     # the hand moves (not a still pose) and stays far from a singularity (UR3 Jacobians here: ~0.1)
     assert float((pose.position[-1] - pose.position[0]).norm()) > 0.1

@@ -54,9 +54,16 @@ def test_urdf_primitives_and_meshes(tmp_path):
     geom = LinkGeometry.from_urdf(urdf)
     assert geom.links == ("base", "arm", "arm")
     # the sphere exactly; the cylinder as its own axis (rotated onto x), length and radius
-    assert torch.allclose(geom.a[0], torch.tensor([0.0, 0.0, 0.5], dtype=torch.float64)) and float(geom.radius[0]) == 0.1
-    ends = torch.stack([geom.a[1], geom.b[1]]).sort(0).values
-    assert torch.allclose(ends[:, 0], torch.tensor([-0.1, 0.3], dtype=torch.float64), atol=1e-12)  # rounding of cos(pi/2)
+    assert torch.allclose(geom.a[0], torch.tensor([0.0, 0.0, 0.5], dtype=torch.float64)) and float(geom.radius[0]) == 0.1  # "0.1" parsed: exact
+    # the cylinder's ends: 0.1 -+ 0.2 x sin(fl(pi / 2)) (cos(fl(pi / 2)) = 6e-17 enters the other
+    # coordinates): one product and one sum of values <= 0.3 m, c x n x eps(dtype) x scale with
+    # c = 4, n = 2, scale 0.3 m; validated in float32 (the same URDF read as float32). A cylinder
+    # left along z or half its length is >= 0.1 m off.
+    for dtype in (torch.float64, torch.float32):
+        typed = LinkGeometry.from_urdf(urdf, dtype=dtype)
+        ends = torch.stack([typed.a[1], typed.b[1]]).sort(0).values
+        tol = 4 * 2 * torch.finfo(dtype).eps * 0.3
+        assert torch.allclose(ends[:, 0], torch.tensor([-0.1, 0.3], dtype=dtype), atol=tol, rtol=0)
     corners = 0.5 * torch.tensor([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=torch.float64) \
         * torch.tensor([0.2, 0.1, 0.1], dtype=torch.float64)
     assert float(_segment_distance(corners, geom.a[2], geom.b[2]).max()) <= float(geom.radius[2])
@@ -151,7 +158,9 @@ def _check_result(arm, model, vias, box, result):
     base = model.adapt(vias)
     assert float(arm_signed_distances(arm, base(dense), box)[0].min()) < 0  # the plain adaptation collides
     assert bool(result.report.solved)
-    # via-points: the obstacle-free accuracy plus eps x the correction's term magnitude (it cancels there)
+    # via-points: the obstacle-free accuracy plus eps x the correction's term magnitude (it cancels there),
+    # c = 64. The arm distances run in float64 whatever the dtype, so validated by perturbation
+    # (measured, Panda seed 5): vias moved by 4 ulps use 0.6 % of the term (0.6 % unmoved)
     base_error = float((base(vias.t) - vias.y).abs().max())
     error = float((result(vias.t) - vias.y).abs().max())
     assert error <= base_error + 64 * EPS * (1.0 + float(result.report.term_magnitude))
@@ -284,15 +293,15 @@ def test_inference_under_the_meta_default_device(panda_model):
         torch.set_default_device(None)
     assert q.device.type == "cpu"
     # the same operations on the same device: bit for bit, like every meta-device check
-    assert torch.equal(q, expected(t))
+    assert torch.equal(q, expected(t))  # the same operations on the same CPU inputs: bit for bit
 
 
 def test_benchmark_section_measures_and_formats(panda_model):
     from torchpwlfd.benchmarks.obstacles_arm import bench_robot, format_arm_obstacles
 
     result = bench_robot("panda", 2, seed=4, replay=False)
-    assert result["scenes"] == 2 and result["plain_collision_percent"] == 100.0
-    assert result["solved_percent"] == 100.0 and result["median_s"] > 0
+    assert result["scenes"] == 2 and result["plain_collision_percent"] == 100.0  # 100 x k / k: exact
+    assert result["solved_percent"] == 100.0 and result["median_s"] > 0  # 100 x k / k: exact
     lines = format_arm_obstacles({"clearance_m": 0.02, "iiwa": None, "panda": result})
     assert "iiwa  skipped" in lines[1] and "ours solved 100 %" in lines[2]
     assert 0 <= result["naive_solved_percent"] <= 100 and "naive loop solved" in lines[2]
@@ -349,7 +358,8 @@ def test_given_link_geometry_is_the_one_kept_clear(panda_model):
     q = result(torch.linspace(*model.time_range, DENSE, dtype=torch.float64))
     assert float(arm_signed_distances(arm, q, box, fatter)[0].min()) >= CLEARANCE
     # the fitted capsules are then 1 cm farther still (a radius is a distance offset: the same closest
-    # points, the values 0.01 apart up to the rounding of metre-scale sums, 64 eps m)
+    # points, the values 0.01 apart up to the rounding of metre-scale sums, 64 eps m; validated by
+    # perturbation, float64-only path: q moved by 4 ulps, measured 0.02 eps below 0.01)
     assert float(arm_signed_distances(arm, q, box)[0].min()) >= CLEARANCE + 0.01 - 64 * EPS
 
 
@@ -400,17 +410,20 @@ def assert_capsules_match_the_oracle(arm, dtype: torch.dtype, n: int, geometry: 
         assert error <= tolerance, (name, error, tolerance)
 
 
-def test_joint_frames_end_in_the_forward_kinematics(iiwa):
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+def test_joint_frames_end_in_the_forward_kinematics(iiwa, dtype):
     """The last joint frame of :meth:`SerialKinematics.joint_frames` times the chain's fixed end
     transform is the end frame of its ``__call__`` (the other frames: the capsule test above)."""
-    kin = iiwa.kinematics()
-    q = torch.rand(16, 7, generator=torch.Generator().manual_seed(4), dtype=torch.float64) * 4 - 2
+    kin = iiwa.kinematics(dtype)
+    q = (torch.rand(16, 7, generator=torch.Generator().manual_seed(4), dtype=torch.float64) * 4 - 2).to(dtype)
     rot, pos = kin.joint_frames(q)
     R, p, _ = kin(q, with_jacobian=False)
     assert rot.shape == (16, 7, 3, 3) and pos.shape == (16, 7, 3)
-    # one extra product of unit-scale matrices: a few eps
-    assert torch.allclose(rot[:, -1] @ kin.end_rotation, R, atol=16 * EPS, rtol=0)
-    assert torch.allclose(pos[:, -1] + (rot[:, -1] @ kin.end_translation.unsqueeze(-1)).squeeze(-1), p, atol=16 * EPS, rtol=0)
+    # one extra product of unit-scale matrices: a few eps, c x n x eps(dtype) = 16 eps (n = 3
+    # terms, c ~ 5, scale 1, cond 1); validated in float32 (f32)
+    e = torch.finfo(dtype).eps
+    assert torch.allclose(rot[:, -1] @ kin.end_rotation, R, atol=16 * e, rtol=0)
+    assert torch.allclose(pos[:, -1] + (rot[:, -1] @ kin.end_translation.unsqueeze(-1)).squeeze(-1), p, atol=16 * e, rtol=0)
 
 
 def test_bracket_search_finds_the_minimiser_of_convex_functions():
@@ -450,7 +463,8 @@ def test_coarse_iterations_are_judged_on_the_check_grid(panda_model, monkeypatch
     result = model.adapt(vias, obstacles=[box], clearance=CLEARANCE, t=grid, on_failure="flag")
     assert bool(result.report.solved)
     phi, _ = arm_signed_distances(arm, result(grid), box)
-    # the report's minimum is the check grid's, by the same kinematics (summed in another order: 64 eps m)
+    # the report's minimum is the check grid's, by the same kinematics (summed in another order: 64 eps m;
+    # validated by perturbation, float64-only path: the path moved by 4 ulps, measured 0.19 eps)
     assert abs(float(phi.min()) - float(result.report.min_clearance)) <= 64 * EPS
     assert float(phi.min()) >= CLEARANCE
     # 12 points: the sub-grid answer is not clear between its points and is solved again on the
@@ -459,7 +473,8 @@ def test_coarse_iterations_are_judged_on_the_check_grid(panda_model, monkeypatch
     _check_result(arm, model, vias, box, result)
 
 
-def test_far_capsules_get_a_lower_bound_and_near_ones_the_exact_distance():
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["f64", "f32"])
+def test_far_capsules_get_a_lower_bound_and_near_ones_the_exact_distance(dtype):
     """:func:`_near_segments`: below the cutoff the exact segment distance, beyond it a value never
     above the exact one, for random segments: a box's bounding-sphere bound (slack at most the
     sphere's radius less the box's smallest half extent) and a capsule obstacle's 1-Lipschitz
@@ -476,16 +491,20 @@ def test_far_capsules_get_a_lower_bound_and_near_ones_the_exact_distance():
     a = torch.rand(1, 300, 3, generator=g, dtype=torch.float64) * 0.8 + torch.tensor([0.0, -0.4, 0.1], dtype=torch.float64)
     b = a + (torch.rand(1, 300, 3, generator=g, dtype=torch.float64) - 0.5) * 0.6
     radius = torch.full((300,), 0.05, dtype=torch.float64)
+    a, b, radius, box, capsule = a.to(dtype), b.to(dtype), radius.to(dtype), box.to(dtype=dtype), capsule.to(dtype=dtype)
+    # the bounds are sums and differences of exact metre-scale distances: rounding, 16 eps m
+    # (c x n x eps(dtype) x scale: a few 3-term norms and differences of ~1 m values, cond 1);
+    # validated in float32 (f32). A bound above the exact distance by 1e-12 m shows in float64.
+    tol = 16 * torch.finfo(dtype).eps
     # slack: |p - c| - R <= box(p) <= |p - c| - min h; L / 8 with L <= 0.3 sqrt(3) (components of b - a within +-0.3)
     for obstacle, slack in ((box, float(half.norm() - half.min())), (capsule, 0.3 * math.sqrt(3) / 8)):
         exact, _, _ = _closest_on_segments(obstacle, a, b)
         bound, _, _ = _near_segments(obstacle, a, b, radius, -math.inf)  # every capsule "far": all bounds
-        # the bounds are sums and differences of exact metre-scale distances: rounding, 16 eps m
-        assert bool((bound <= exact + 16 * EPS).all())
-        assert float((exact - bound).max()) <= slack + 16 * EPS
+        assert bool((bound <= exact + tol).all())
+        assert float((exact - bound).max()) <= slack + tol
         phi, _, _ = _near_segments(obstacle, a, b, radius, 0.05)
         near = phi - radius < 0.05
         assert bool(near.any()) and bool((~near).any())
         # the same closest point on the same segments, in another batch layout: a few eps of metre-scale values
-        assert torch.allclose(phi[near], exact[near], atol=16 * EPS, rtol=0)
-        assert bool((phi[~near] <= exact[~near] + 16 * EPS).all())
+        assert torch.allclose(phi[near], exact[near], atol=tol, rtol=0)
+        assert bool((phi[~near] <= exact[~near] + tol).all())

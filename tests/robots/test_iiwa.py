@@ -62,10 +62,10 @@ def test_limits_are_read_from_the_urdf(robot):
     assert robot.joint_names == [f"lbr_iiwa_joint_{i}" for i in range(1, 8)]
     for i, name in enumerate(robot.joint_names):
         limit = joints[name]
-        assert float(robot.joint_lower[i]) == float(limit.get("lower"))
-        assert float(robot.joint_upper[i]) == float(limit.get("upper"))
-        assert float(robot.velocity_limit[i]) == float(limit.get("velocity"))
-        assert float(robot.effort_limit[i]) == float(limit.get("effort"))
+        assert float(robot.joint_lower[i]) == float(limit.get("lower"))  # the same URDF text parsed: exact
+        assert float(robot.joint_upper[i]) == float(limit.get("upper"))  # parsed text
+        assert float(robot.velocity_limit[i]) == float(limit.get("velocity"))  # parsed text
+        assert float(robot.effort_limit[i]) == float(limit.get("effort"))  # parsed text
     assert robot.urdf_path.endswith("kuka_iiwa/model.urdf")
 
 
@@ -105,21 +105,26 @@ def test_forward_kinematics_shapes_dtype_and_tool_composition(robot, tooled):
     q_before = q.clone()
     position, quaternion = tooled.forward_kinematics(q)
     assert position.shape == (2, 3, 4, 3) and quaternion.shape == (2, 3, 4, 4)
-    assert torch.equal(q, q_before)
+    assert torch.equal(q, q_before)  # input untouched: compared with its copy
     torch.testing.assert_close(quaternion.norm(dim=-1), torch.ones(2, 3, 4, dtype=torch.float64))
     # Independent composition: world = base * flange * tool, with the default robot's flange pose.
-    flange_p, flange_q = robot.forward_kinematics(q)
-    base_q = torch.tensor(BASE_QUATERNION, dtype=torch.float64)
-    tool_q = torch.tensor(TOOL_QUATERNION, dtype=torch.float64)
-    R_base = tp.orientation.quaternion_to_matrix(base_q)
-    R_flange = tp.orientation.quaternion_to_matrix(flange_q)
-    expected_p = torch.tensor(BASE_POSITION, dtype=torch.float64) + (
-        R_base @ (flange_p + (R_flange @ torch.tensor(TOOL_POSITION, dtype=torch.float64)))[..., None]
-    ).squeeze(-1)
-    expected_q = quaternion_multiply(quaternion_multiply(base_q, flange_q), tool_q)
-    # pytorch-kinematics' chain of ~10 rigid transforms vs three composed here: roundings of the reach (~1 m)
-    torch.testing.assert_close(position, expected_p, atol=rounding_tol(expected_p.abs().max() + 1.0, n=8 * 10, paths=2), rtol=0)
-    assert geodesic_distance(quaternion, expected_q).max() < 1e-9
+    # FK runs in float64 whatever the dtype, so the bound is validated by perturbation: the same
+    # comparison on q moved by 4 ulps (the second pass).
+    moved = q * (1 + 4 * float(torch.finfo(torch.float64).eps) * (2 * torch.rand(q.shape, generator=generator, dtype=q.dtype) - 1))
+    for q_in, (position, quaternion) in ((q, (position, quaternion)), (moved, tooled.forward_kinematics(moved))):
+        flange_p, flange_q = robot.forward_kinematics(q_in)
+        base_q = torch.tensor(BASE_QUATERNION, dtype=torch.float64)
+        tool_q = torch.tensor(TOOL_QUATERNION, dtype=torch.float64)
+        R_base = tp.orientation.quaternion_to_matrix(base_q)
+        R_flange = tp.orientation.quaternion_to_matrix(flange_q)
+        expected_p = torch.tensor(BASE_POSITION, dtype=torch.float64) + (
+            R_base @ (flange_p + (R_flange @ torch.tensor(TOOL_POSITION, dtype=torch.float64)))[..., None]
+        ).squeeze(-1)
+        expected_q = quaternion_multiply(quaternion_multiply(base_q, flange_q), tool_q)
+        # pytorch-kinematics' chain of ~10 rigid transforms vs three composed here: roundings of the reach (~1 m)
+        torch.testing.assert_close(position, expected_p, atol=rounding_tol(expected_p.abs().max() + 1.0, n=8 * 10, paths=2), rtol=0)
+        assert geodesic_distance(quaternion, expected_q).max() < 1e-9
+    position, quaternion = tooled.forward_kinematics(q)
     # float32 in -> float32 out
     p32, q32 = tooled.forward_kinematics(q.float())
     assert p32.dtype == torch.float32 and q32.dtype == torch.float32
@@ -236,7 +241,7 @@ def test_ik_velocity_report(robot):
     fast = robot.inverse_kinematics(position, quaternion, times=slow / 1000)
     assert fast.velocity_ok is False and not fast.ok
     assert fast.velocity_violations.shape == (49,)
-    assert torch.equal(fast.velocity_violations, (fast.joint_velocity.abs() > 10.0).any(-1))
+    assert torch.equal(fast.velocity_violations, (fast.joint_velocity.abs() > 10.0).any(-1))  # booleans: the same comparison on the same velocities
     assert robot.inverse_kinematics(position, quaternion).velocity_ok is None
     # a user's (stricter) velocity limits replace the URDF's
     strict = tp.robots.IIWA(velocity_limit=[1e-3] * 7)
@@ -249,7 +254,7 @@ def test_ik_does_not_modify_inputs(robot):
     position, quaternion = robot.forward_kinematics(torch.tensor([[0.3, 0.8, 0.0, -1.2, 0.0, 1.0, 0.0]]))
     p0, q0 = position.clone(), quaternion.clone()
     robot.inverse_kinematics(position, quaternion, q0=torch.zeros(7))
-    assert torch.equal(position, p0) and torch.equal(quaternion, q0)
+    assert torch.equal(position, p0) and torch.equal(quaternion, q0)  # inputs untouched: compared with their copies
 
 
 @pytest.mark.parametrize(
