@@ -76,7 +76,7 @@ def test_the_filter_rejects_a_jump_until_it_is_confirmed():
         kinds.append([(e.kind, e.via_index) for e in events])
     assert kinds == [[("jump_rejected", 1)], [("jump_rejected", 1)], [("jump_rejected", 1), ("jump_accepted", 1)]]
     # the positions are copied values: the same numbers, no arithmetic on them
-    assert torch.equal(vias.position, moved)
+    assert torch.equal(vias.position, moved)  # a copy: no arithmetic
 
 
 def test_the_filter_reports_nan_and_missing_rows_and_keeps_the_last_value():

@@ -76,7 +76,7 @@ def test_copies_carry_a_fresh_cache(model):
     assert clone.cache is not state.cache and clone.lock is not state.lock
     assert clone.cache.sizes()["factors"] == 0 and clone.cache.last_grid is None
     # the same operations on copies of the same data: the same bits
-    assert torch.equal(clone.mean_on_grid(GRID), state.mean_on_grid(GRID))
+    assert torch.equal(clone.mean_on_grid(GRID), state.mean_on_grid(GRID))  # same ops on copied data
 
 
 def test_concurrent_adaptation_from_threads_matches_the_serial_results(model):

@@ -151,7 +151,7 @@ def test_every_primitive_round_trips_with_equal_predictions(models, iiwa, kind):
         assert loaded.orientation == model.orientation
         for a, b in zip(loaded.predict(t), model.predict(t)):
             assert torch.equal(a, b)  # decoded from the equal means above: the same operations
-        assert torch.equal(loaded.q_ref, model.q_ref) and torch.equal(loaded.position_speed_, model.position_speed_)
+        assert torch.equal(loaded.q_ref, model.q_ref) and torch.equal(loaded.position_speed_, model.position_speed_)  # stored tensors read back: no arithmetic
     if kind == "joint":
         assert loaded.arm is iiwa
         t_v = t[[100, 250]]

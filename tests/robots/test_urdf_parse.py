@@ -83,7 +83,7 @@ def test_zero_axis_is_refused_and_others_normalised(tmp_path):
     reference = load(tmp_path, chain3())
     q = torch.tensor([[0.3, -0.4, 0.9]], dtype=torch.float64)
     # the same unit axis: the same operations on the same data, so the same bits
-    assert torch.equal(arm.forward_kinematics(q)[1], reference.forward_kinematics(q)[1])
+    assert torch.equal(arm.forward_kinematics(q)[1], reference.forward_kinematics(q)[1])  # same ops, same data (above)
 
 
 def test_unknown_joint_type_and_bad_limits_are_named(tmp_path):
@@ -103,7 +103,7 @@ def test_mimic_joint_in_the_chain_follows_its_master(tmp_path):
     q = torch.tensor([[0.3, -0.4]], dtype=torch.float64)
     expected = torch.tensor([[0.3, -0.4, -0.5 * -0.4 + 0.1]], dtype=torch.float64)
     # the free arm at the mimic's value: the same chained products on the same joint values
-    assert torch.equal(arm.forward_kinematics(q)[0], free.forward_kinematics(expected)[0])
+    assert torch.equal(arm.forward_kinematics(q)[0], free.forward_kinematics(expected)[0])  # exact: -0.5 q is a power-of-two scaling, then the same ops
     J_free = free.jacobian(expected)
     # the mimic column folded into its master's: one multiply-add of unit-scale entries
     torch.testing.assert_close(arm.jacobian(q), torch.stack([J_free[..., 0], J_free[..., 1] - 0.5 * J_free[..., 2]], -1),
