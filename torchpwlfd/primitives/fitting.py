@@ -1,5 +1,5 @@
-"""The fit pipeline of :class:`~torchpwlfd.primitives.position.GPMovementPrimitive` (METHOD.md
-section 2), one named step each, read from the model's options and never changing the model:
+"""The fit pipeline of :class:`~torchpwlfd.primitives.position.GPMovementPrimitive` (``docs/METHOD.md``
+section 3), one named step each, read from the model's options and never changing the model:
 
 1. :func:`aligned_demonstrations`: the demonstrations in the model's dtype, on one DTW clock;
 2. :func:`demonstration_statistics`: the envelope's inlier mean and its noise ``R(t) / n_in``;

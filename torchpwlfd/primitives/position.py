@@ -1,6 +1,6 @@
 """GPMovementPrimitive: one exact GP per output dimension, learned from demonstrations.
 
-Learning (METHOD.md section 2), in order:
+Learning (``docs/METHOD.md`` section 3), in order:
 
 1. Several demonstrations are aligned by DTW onto one clock (:func:`torchpwlfd.data.align`); the
    envelope rejects outlier samples and gives per-time inlier mean ``mu_in(t)`` and spread
