@@ -89,28 +89,13 @@ def paths():
 
 
 def robot_paths():
-    from torchpwlfd.online import OnlineAdaptationLoop
-    from torchpwlfd.orientation import quaternion_exp, quaternion_multiply
+    from torchpwlfd.benchmarks.threads import robot_scene
 
-    arm = tp.robots.IIWA()
-    tt = torch.linspace(0.0, 3.0, 121, dtype=torch.float64)
-    s = (tt / 3.0).unsqueeze(-1)
-    q_home = torch.tensor([0.0, 0.6, 0.0, -1.2, 0.0, 0.9, 0.0], dtype=torch.float64)
-    joints = q_home + 0.3 * torch.sin(math.pi * s) * torch.linspace(-1, 1, 7, dtype=torch.float64)
-    joint_model = tp.JointMovementPrimitive(arm).fit([tp.Demonstration(tt, joints)])
-    t_v = torch.tensor([1.0, 2.0], dtype=torch.float64)
-    p_v, q_v = joint_model.predict_pose(t_v)
-    pose_vias = tp.PoseViaPoints(t=t_v, position=p_v + 0.02, quaternion=q_v)
-    position, quaternion = arm.forward_kinematics(joints[::8][:15])
-    tool_down = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=torch.float64)
-    start, end = torch.tensor([0.55, -0.2, 0.45], dtype=torch.float64), torch.tensor([0.5, 0.3, 0.38], dtype=torch.float64)
-    reach = tp.PoseDemonstration(tt, start + (10 * s**3 - 15 * s**4 + 6 * s**5) * (end - start),
-                                 quaternion_multiply(quaternion_exp(torch.zeros(121, 3, dtype=torch.float64)),
-                                                     tool_down.expand(121, 4)))
-    pose_model = tp.PoseMovementPrimitive().fit([reach])
-    loop_times = torch.tensor([1.2, 2.1], dtype=torch.float64)
-    loop = OnlineAdaptationLoop(pose_model, arm, loop_times)
-    p_loop, q_loop = pose_model.predict(loop_times)
+    sc = robot_scene()  # the bench's scene: the same paths it times
+    arm, tt, joints, joint_model, pose_model = sc.arm, sc.tt, sc.joints, sc.joint_model, sc.pose_model
+    position, quaternion, loop, loop_times, p_loop, q_loop = (sc.position, sc.quaternion, sc.loop, sc.loop_times,
+                                                              sc.p_loop, sc.q_loop)
+    pose_vias = tp.PoseViaPoints(t=sc.t_v, position=sc.p_v + 0.02, quaternion=sc.q_v)
     ticks = {"k": 0}
 
     class Observation:

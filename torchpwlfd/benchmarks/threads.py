@@ -18,6 +18,8 @@ via-pose adaptation of the iiwa, IK of a 15-pose horizon and one online tick (th
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import math
 import statistics
 import subprocess
@@ -124,8 +126,29 @@ def _adaptation_paths() -> dict[str, Callable[[], Any]]:
     }
 
 
-def _robot_paths() -> dict[str, Callable[[], Any]]:
-    """Joint via-pose adaptation, IK of a 15-pose horizon and an online tick on the iiwa."""
+@dataclass(frozen=True)
+class RobotScene:
+    """The iiwa scene of the robot latency paths: a joint primitive of a smooth in-limit joint
+    motion, its via-poses, a 15-pose IK horizon, a pose primitive of a reach and its online loop."""
+
+    arm: Any
+    tt: torch.Tensor
+    joints: torch.Tensor
+    joint_model: Any
+    t_v: torch.Tensor
+    p_v: torch.Tensor
+    q_v: torch.Tensor
+    position: torch.Tensor
+    quaternion: torch.Tensor
+    pose_model: Any
+    loop: Any
+    loop_times: torch.Tensor
+    p_loop: torch.Tensor
+    q_loop: torch.Tensor
+
+
+def robot_scene() -> RobotScene:
+    """Build the :class:`RobotScene` (the bench times its paths; ``tests/test_threads.py`` probes them)."""
     import torchpwlfd as tp
     from torchpwlfd.online import OnlineAdaptationLoop
     from torchpwlfd.orientation import quaternion_exp, quaternion_multiply
@@ -139,7 +162,6 @@ def _robot_paths() -> dict[str, Callable[[], Any]]:
         joint_model = tp.JointMovementPrimitive(arm).fit([tp.Demonstration(tt, joints)])
     t_v = torch.tensor([1.0, 2.0], dtype=torch.float64)
     p_v, q_v = joint_model.predict_pose(t_v)
-    shifts = [torch.tensor([0.02, -0.01 * k, 0.01], dtype=torch.float64) for k in range(4)]
     position, quaternion = arm.forward_kinematics(joints[::8][:15])
     tool_down = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=torch.float64)
     start = torch.tensor([0.55, -0.2, 0.45], dtype=torch.float64)
@@ -151,6 +173,18 @@ def _robot_paths() -> dict[str, Callable[[], Any]]:
     loop_times = torch.tensor([1.2, 2.1], dtype=torch.float64)
     loop = OnlineAdaptationLoop(pose_model, arm, loop_times)
     p_loop, q_loop = pose_model.predict(loop_times)
+    return RobotScene(arm, tt, joints, joint_model, t_v, p_v, q_v, position, quaternion, pose_model, loop,
+                      loop_times, p_loop, q_loop)
+
+
+def _robot_paths() -> dict[str, Callable[[], Any]]:
+    """Joint via-pose adaptation, IK of a 15-pose horizon and an online tick on the iiwa."""
+    import torchpwlfd as tp
+
+    sc = robot_scene()
+    arm, tt, joints, joint_model, t_v, p_v, q_v = sc.arm, sc.tt, sc.joints, sc.joint_model, sc.t_v, sc.p_v, sc.q_v
+    position, quaternion, loop, p_loop, q_loop = sc.position, sc.quaternion, sc.loop, sc.p_loop, sc.q_loop
+    shifts = [torch.tensor([0.02, -0.01 * k, 0.01], dtype=torch.float64) for k in range(4)]
     counter = {"i": 0}
 
     class _Observation:
